@@ -1,0 +1,20 @@
+"""Delay and loss on every edge, bounded by ``tau_bar``, as pure functions of the message."""
+
+from netem.model import EdgeModel, Hop, Netem, Transit, check_routes, due_sample
+from netem.profiles import Constant, DelayProfile, RandomWalk, Sine, Trace, Uniform, make_profile
+
+__all__ = [
+    "Constant",
+    "DelayProfile",
+    "EdgeModel",
+    "Hop",
+    "Netem",
+    "RandomWalk",
+    "Sine",
+    "Trace",
+    "Transit",
+    "Uniform",
+    "check_routes",
+    "due_sample",
+    "make_profile",
+]

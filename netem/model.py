@@ -1,0 +1,126 @@
+"""The netem model: what every edge does to a message (delay, loss), clock-agnostic.
+
+A message is named by ``(origin, dest, sample)``. Crossing the edge ``(src, dst)`` at plant
+time ``t`` it gets the edge's delay ``profile.delay(t, key)`` and is lost with the edge's
+probability; both are pure functions of the edge, the message and ``t``. Along a route the
+hops are applied in turn, each hop sent at the origin's sample time plus the delay
+accumulated so far, so the accumulated delay of a route is a pure function too: the
+in-process simulation, each relay in a virtual-time swarm and each receiver compute the same
+numbers, and a receiver knows which messages will never arrive.
+
+In virtual time a message that left at sample ``s`` with accumulated delay ``d`` is due at
+sample ``s + ceil(d / dt)`` (a delay of exactly ``k dt`` is due at ``s + k``, not later).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from itertools import pairwise
+
+from netem.profiles import Constant, DelayProfile
+from netem.rng import uniform01
+
+_LOSS_SALT = 0x1055
+_DELAY_SALT = 0xDE1A
+#: Tolerance on delay / dt so that float noise (0.27 / 0.001 = 270.00000000000006) is not a sample.
+_TICK_TOL = 1e-9
+
+
+@dataclass(frozen=True)
+class EdgeModel:
+    profile: DelayProfile
+    loss: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.loss < 1.0:
+            raise ValueError(f"loss: expected a probability in [0, 1), found {self.loss!r}")
+
+
+@dataclass(frozen=True)
+class Hop:
+    src: int
+    dst: int
+    sent: float  # plant time the hop starts
+    delay: float
+    lost: bool
+
+
+@dataclass(frozen=True)
+class Transit:
+    """What happens to one message along its route."""
+
+    hops: tuple[Hop, ...]
+
+    @property
+    def delay(self) -> float:
+        return sum(h.delay for h in self.hops)
+
+    @property
+    def lost(self) -> bool:
+        return any(h.lost for h in self.hops)
+
+    @property
+    def lost_on(self) -> tuple[int, int] | None:
+        for h in self.hops:
+            if h.lost:
+                return (h.src, h.dst)
+        return None
+
+
+@dataclass
+class Netem:
+    """Per-edge delay and loss; ``default`` applies to edges without an override."""
+
+    default: EdgeModel = field(default_factory=lambda: EdgeModel(Constant(0.0)))
+    edges: dict[tuple[int, int], EdgeModel] = field(default_factory=dict)
+    seed: int = 0
+
+    def model(self, src: int, dst: int) -> EdgeModel:
+        return self.edges.get((src, dst), self.default)
+
+    def hop(self, src: int, dst: int, sent: float, msg: tuple[int, int, int]) -> Hop:
+        """Delay and loss of message ``msg = (origin, dest, sample)`` on edge ``src -> dst``."""
+        m = self.model(src, dst)
+        key = (self.seed, src, dst, *msg)
+        lost = m.loss > 0.0 and uniform01(*key, _LOSS_SALT) < m.loss
+        return Hop(src, dst, sent, m.profile.delay(sent, (src, dst, *key, _DELAY_SALT)), lost)
+
+    def transit(
+        self, route: Sequence[int], sample: int, dt: float, dest: int | None = None
+    ) -> Transit:
+        """Apply every hop of ``route`` to the message sent by ``route[0]`` at ``sample``."""
+        origin = route[0]
+        msg = (origin, route[-1] if dest is None else dest, sample)
+        t = sample * dt
+        hops = []
+        for src, dst in pairwise(route):
+            h = self.hop(src, dst, t, msg)
+            hops.append(h)
+            if h.lost:
+                break
+            t += h.delay
+        return Transit(tuple(hops))
+
+    def route_bound(self, route: Sequence[int]) -> float:
+        """Worst accumulated delay of a route: the sum of its hops' bounds."""
+        return sum(self.model(s, d).profile.bound for s, d in pairwise(route))
+
+
+def due_sample(sample: int, delay: float, dt: float) -> int:
+    """First sample index at which a message sent at ``sample`` with ``delay`` has arrived."""
+    return sample + max(0, math.ceil(delay / dt - _TICK_TOL))
+
+
+def check_routes(netem: Netem, routes: Iterable[Sequence[int]], tau_bar: float) -> list[str]:
+    """One line per route whose worst accumulated delay exceeds ``tau_bar``."""
+    bad = []
+    for r in routes:
+        b = netem.route_bound(r)
+        if b > tau_bar * (1 + 1e-12) + 1e-15:
+            path = " -> ".join(str(v) for v in r)
+            bad.append(
+                f"route {path}: worst accumulated delay {b:.6g} s > tau_bar = {tau_bar:.6g} s"
+            )
+    return bad

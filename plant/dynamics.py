@@ -1,0 +1,130 @@
+"""The plant ``x' = A x + d_x``, ``y_i = C_i x + d_y,i``, sampled every ``dt``.
+
+The linear part is discretised exactly, ``x_{k+1} = e^{A dt} x_k + (disturbance term)``:
+
+- ``sine``: ``d_x(t) = a sin(omega t)`` on every state. With ``u = [sin(omega t), cos(omega t)]``,
+  ``u' = [[0, omega], [-omega, 0]] u`` and the pair ``(x, u)`` is linear, so one matrix
+  exponential of the augmented system gives the exact step.
+- ``uniform``: ``d_x`` constant over each sample interval, each component uniform in
+  ``[-b, b]``: ``x_{k+1} = e^{A dt} x_k + (int_0^dt e^{A s} ds) w_k``.
+
+Output noise is uniform in ``[-b, b]`` per output row. Every agent's noise comes from its own
+generator, seeded by ``(seed, agent id)``, and is drawn in fixed blocks, so ``y_i`` is the same
+whether 1 or 100 agents run and whether the plant streams or precomputes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.linalg import expm
+
+from topology.observability import Array
+
+#: Samples of output noise drawn at a time (part of the reproducibility contract).
+NOISE_BLOCK = 4096
+_OUTPUT_STREAM = 0x0A7
+_PROCESS_STREAM = 0x9D5
+
+
+@dataclass(frozen=True)
+class Disturbance:
+    kind: str = "none"  # none | sine | uniform
+    amplitude: float = 0.0
+    omega: float = 0.0
+    bound: float = 0.0
+
+
+class Plant:
+    """Exact sampled-data model of the plant, stepped one sample at a time."""
+
+    def __init__(
+        self,
+        A: Array,
+        dt: float,
+        x0: Array,
+        disturbance: Disturbance = Disturbance(),
+        seed: int = 0,
+    ) -> None:
+        n = A.shape[0]
+        self.n = n
+        self.dt = dt
+        self.dist = disturbance
+        self.Phi = expm(A * dt)
+        if disturbance.kind == "sine":
+            w = disturbance.omega
+            Aug = np.zeros((n + 2, n + 2))
+            Aug[:n, :n] = A
+            Aug[:n, n] = disturbance.amplitude  # a * sin(omega t) on every state
+            Aug[n, n + 1] = w
+            Aug[n + 1, n] = -w
+            E = expm(Aug * dt)
+            self.Phi = E[:n, :n]
+            self.Bu = E[:n, n:]  # x_{k+1} = Phi x_k + Bu [sin(w t_k), cos(w t_k)]
+        elif disturbance.kind == "uniform":
+            Aug = np.zeros((2 * n, 2 * n))
+            Aug[:n, :n] = A
+            Aug[:n, n:] = np.eye(n)
+            E = expm(Aug * dt)
+            self.Phi = E[:n, :n]
+            self.Bw = E[:n, n:]
+            self._rng = np.random.default_rng([seed, _PROCESS_STREAM])
+        self.x = np.asarray(x0, dtype=np.float64).copy()
+        self.k = 0
+
+    def step(self) -> Array:
+        """Return ``x(t_k)`` and advance to ``k + 1``."""
+        x = self.x
+        k = self.k
+        nxt = self.Phi @ x
+        if self.dist.kind == "sine":
+            wt = self.dist.omega * (k * self.dt)
+            nxt = nxt + self.Bu @ np.array([np.sin(wt), np.cos(wt)])
+        elif self.dist.kind == "uniform":
+            b = self.dist.bound
+            nxt = nxt + self.Bw @ self._rng.uniform(-b, b, self.n)
+        self.x = nxt
+        self.k = k + 1
+        return x
+
+    def trajectory(self, K: int) -> Array:
+        """``x(t_k)`` for ``k = 0 .. K-1`` (the same numbers :meth:`step` streams)."""
+        return np.array([self.step() for _ in range(K)])
+
+
+class OutputNoise:
+    """Bounded uniform noise for one agent's outputs, reproducible per ``(seed, agent)``."""
+
+    def __init__(self, bound: float, m: int, agent: int, seed: int) -> None:
+        self.bound = bound
+        self.m = m
+        self._rng = np.random.default_rng([seed, _OUTPUT_STREAM, agent])
+        self._block = np.zeros((0, m))
+        self._k0 = 0
+
+    def at(self, k: int) -> Array:
+        """Noise of sample ``k``; samples must be asked for in increasing order."""
+        if self.bound == 0.0:
+            return np.zeros(self.m)
+        while k >= self._k0 + self._block.shape[0]:
+            self._k0 += self._block.shape[0]
+            self._block = self._rng.uniform(-self.bound, self.bound, (NOISE_BLOCK, self.m))
+        return np.asarray(self._block[k - self._k0], dtype=np.float64)
+
+
+class Sensors:
+    """All agents' outputs: ``y_i(t_k) = C_i x(t_k) + d_y,i(t_k)``, one noise stream per agent."""
+
+    def __init__(self, C: list[Array] | tuple[Array, ...], bound: float, seed: int) -> None:
+        self.C = [np.atleast_2d(Ci) for Ci in C]
+        self.noise = [OutputNoise(bound, Ci.shape[0], i + 1, seed) for i, Ci in enumerate(self.C)]
+
+    def sample(self, k: int, x: Array) -> list[Array]:
+        """Every agent's output at sample ``k`` (ask for samples in increasing order)."""
+        return [Ci @ x + nz.at(k) for Ci, nz in zip(self.C, self.noise, strict=True)]
+
+    def record(self, X: Array) -> list[Array]:
+        """Every agent's outputs over a trajectory: a list of (K, m_i) arrays."""
+        ys = [self.sample(k, x) for k, x in enumerate(X)]
+        return [np.array([y[i] for y in ys]) for i in range(len(self.C))]

@@ -1,0 +1,1 @@
+"""fdo's shell: the CLI, scenarios, the in-process engine, the launcher and the process nodes."""

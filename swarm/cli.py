@@ -1,0 +1,60 @@
+"""The ``fdo`` command line: one typer app, one module per command."""
+
+from __future__ import annotations
+
+import sys
+import traceback
+
+import typer
+
+from swarm.errors import InputError, RunError
+
+app = typer.Typer(
+    name="fdo",
+    help=(
+        "Fixed-time convergent distributed observers of linear systems, "
+        "on a real network (Eclipse Zenoh).\n\n"
+        "Start with: fdo plan examples/paper.toml, then fdo simulate or fdo swarm up."
+    ),
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+    context_settings={"help_option_names": ["-h", "--help"]},
+)
+_state = {"debug": False}
+
+
+@app.callback()
+def _root(
+    debug: bool = typer.Option(False, "--debug", help="Show tracebacks on errors."),
+) -> None:
+    _state["debug"] = debug
+
+
+def _register() -> None:
+    from swarm import cmd_plan, cmd_simulate
+
+    app.command("plan")(cmd_plan.plan)
+    app.command("simulate")(cmd_simulate.simulate_cmd)
+
+
+_register()
+
+
+def main() -> None:
+    """Console entry point: one clear line per error, exit 2 for bad input, 1 for failed runs."""
+    try:
+        app()
+    except InputError as e:
+        if _state["debug"]:
+            traceback.print_exc()
+        print(f"fdo: error: {e}", file=sys.stderr)
+        sys.exit(2)
+    except RunError as e:
+        if _state["debug"]:
+            traceback.print_exc()
+        print(f"fdo: error: {e}", file=sys.stderr)
+        sys.exit(1)
+    except KeyboardInterrupt:
+        print("fdo: interrupted", file=sys.stderr)
+        sys.exit(130)

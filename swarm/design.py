@@ -1,0 +1,53 @@
+"""From a validated scenario to the plan every process loads (with the delay-route check)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from netem import check_routes
+from swarm.errors import InputError
+from swarm.scenario import Scenario
+from topology import NoComplementarySet, Plan, build_plan, read_plan, write_plan
+from topology.cnsets import DEFAULT_BUDGET, Objective
+
+
+def design(sc: Scenario, objective: Objective = "paper", budget: int = DEFAULT_BUDGET) -> Plan:
+    """Algorithm 1 on the scenario; every CN route must stay within ``tau_bar``."""
+    try:
+        plan = build_plan(sc.A, sc.C, sc.adjacency, objective, budget)
+    except NoComplementarySet as e:
+        raise InputError(str(e), source=str(sc.path), field="graph.adjacency") from None
+    bad = check_routes(sc.netem, [f.route for f in plan.flows], sc.tau_bar)
+    if bad:
+        raise InputError("; ".join(bad), source=str(sc.path), field="network.tau_bar")
+    return plan
+
+
+def plan_extra(sc: Scenario) -> dict[str, Any]:
+    return {
+        "scenario": {"name": sc.name, "hash": sc.hash, "path": str(sc.path)},
+        "tau_bar": sc.tau_bar,
+        "t_delta": sc.t_delta,
+        "fixed_time": sc.t_delta + sc.tau_bar,
+    }
+
+
+def save_plan(sc: Scenario, plan: Plan, path: Path) -> None:
+    write_plan(plan, path, plan_extra(sc))
+
+
+def load_plan_for(sc: Scenario, path: Path) -> Plan:
+    """Read a plan file and check that it was made from this very scenario."""
+    try:
+        plan, raw = read_plan(path)
+    except (OSError, ValueError, KeyError) as e:
+        raise InputError(f"not a readable fdo plan ({e})", source=str(path)) from None
+    h = raw.get("scenario", {}).get("hash")
+    if h != sc.hash:
+        raise InputError(
+            f"expected a plan made from {sc.path} (hash {sc.hash}), found one for hash {h}",
+            source=str(path),
+            field="scenario.hash",
+        )
+    return plan

@@ -1,0 +1,70 @@
+"""Counting what crosses each edge: messages, floats, payload bytes, losses, delays."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+
+@dataclass
+class EdgeCount:
+    messages: int = 0
+    floats: int = 0
+    payload_bytes: int = 0
+    lost: int = 0
+    wire_bytes: int | None = None
+
+    def add(self, floats: int, nbytes: int, lost: bool) -> None:
+        self.messages += 1
+        self.floats += floats
+        self.payload_bytes += nbytes
+        self.lost += int(lost)
+
+
+@dataclass
+class NetemLog:
+    """One row per hop a message crossed: what the netem layer did to it."""
+
+    rows: list[tuple[int, int, int, int, int, float, bool]] = field(default_factory=list)
+
+    def add(
+        self, src: int, dst: int, origin: int, dest: int, sample: int, delay: float, lost: bool
+    ) -> None:
+        self.rows.append((src, dst, origin, dest, sample, delay, lost))
+
+    def arrays(self) -> dict[str, Any]:
+        a = np.array(self.rows, dtype=np.float64).reshape(-1, 7)
+        names = ("src", "dst", "origin", "dest", "sample")
+        out: dict[str, Any] = {f"netem_{k}": a[:, i].astype(np.int64) for i, k in enumerate(names)}
+        out["netem_delay"] = a[:, 5]
+        out["netem_lost"] = a[:, 6].astype(bool)
+        return out
+
+
+def edge_table(
+    edges: dict[tuple[int, int], EdgeCount], samples: int, duration: float
+) -> list[dict[str, Any]]:
+    """Per-edge rows for metrics.json (per sample and per second as well as totals)."""
+    out = []
+    for (s, d), c in sorted(edges.items()):
+        row: dict[str, Any] = {
+            "src": s,
+            "dst": d,
+            "messages": c.messages,
+            "lost": c.lost,
+            "floats": c.floats,
+            "payload_bytes": c.payload_bytes,
+            "floats_per_sample": c.floats / samples,
+            "messages_per_sample": c.messages / samples,
+            "payload_bytes_per_sample": c.payload_bytes / samples,
+            "messages_per_second": c.messages / duration,
+            "payload_bytes_per_second": c.payload_bytes / duration,
+        }
+        if c.wire_bytes is not None:
+            row["wire_bytes"] = c.wire_bytes
+            row["wire_bytes_per_sample"] = c.wire_bytes / samples
+            row["wire_bytes_per_second"] = c.wire_bytes / duration
+        out.append(row)
+    return out

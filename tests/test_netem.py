@@ -1,0 +1,73 @@
+"""The netem model: bounded profiles, pure (order-free) draws, due samples, route checks."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from netem import (
+    Constant,
+    EdgeModel,
+    Netem,
+    RandomWalk,
+    Sine,
+    Trace,
+    Uniform,
+    check_routes,
+    due_sample,
+)
+
+
+@pytest.mark.parametrize(
+    "profile",
+    [Constant(0.05), Uniform(0.01, 0.05), Sine(0.05, 0.03, 2.0), RandomWalk(0.01, 0.05, 0.004)],
+    ids=["constant", "uniform", "sine", "random_walk"],
+)
+def test_profiles_stay_within_their_bound(profile) -> None:
+    d = [profile.delay(t, (1, 2, 0, 1, 2, k)) for k, t in enumerate(np.linspace(0, 20, 4001))]
+    assert max(d) <= profile.bound + 1e-15
+    assert min(d) >= 0.0
+
+
+def test_random_walk_moves_and_reflects() -> None:
+    w = RandomWalk(0.01, 0.02, 0.005, interval=0.01)
+    d = np.array([w.delay(t, (3, 4)) for t in np.arange(0, 50, 0.01)])
+    assert d.min() >= 0.01 and d.max() <= 0.02
+    assert len(np.unique(np.round(d, 12))) > 100
+    # The walk of an edge does not depend on the order it is asked in.
+    w2 = RandomWalk(0.01, 0.02, 0.005, interval=0.01)
+    assert w2.delay(37.5, (3, 4)) == w.delay(37.5, (3, 4))
+
+
+def test_trace_file(tmp_path: Path) -> None:
+    f = tmp_path / "trace.csv"
+    f.write_text("time, delay\n0.0, 0.01\n1.0, 0.05\n2.5, 0.02\n")
+    tr = Trace.from_file(f)
+    assert tr.bound == 0.05
+    assert [tr.delay(t, ()) for t in (-1, 0.5, 1.0, 2.0, 9.0)] == [0.01, 0.01, 0.05, 0.05, 0.02]
+
+
+def test_draws_are_pure_functions_of_the_message() -> None:
+    net = Netem(EdgeModel(Uniform(0.0, 0.1), loss=0.3), seed=5)
+    a = [net.transit((1, 2, 3), k, 1e-3) for k in range(2000)]
+    b = [net.transit((1, 2, 3), k, 1e-3) for k in reversed(range(2000))][::-1]
+    assert a == b
+    lost = np.mean([t.lost for t in a])
+    assert 0.4 < lost < 0.6  # two hops, 0.3 each: 1 - 0.7^2 = 0.51
+    assert all(len(t.hops) == 1 for t in a if t.lost_on == (1, 2))
+
+
+def test_due_sample_treats_exact_multiples_exactly() -> None:
+    assert due_sample(100, 0.27, 1e-3) == 370  # 0.27 / 0.001 = 270.00000000000006
+    assert due_sample(100, 0.2701, 1e-3) == 371
+    assert due_sample(5, 0.0, 1e-3) == 5
+
+
+def test_route_check_names_the_route() -> None:
+    net = Netem(EdgeModel(Constant(0.1)), edges={(2, 3): EdgeModel(Sine(0.1, 0.05, 1.0))})
+    assert check_routes(net, [(1, 2, 3)], 0.2) == [
+        "route 1 -> 2 -> 3: worst accumulated delay 0.25 s > tau_bar = 0.2 s"
+    ]
+    assert check_routes(net, [(1, 2, 3)], 0.25) == []

@@ -1,0 +1,42 @@
+"""Offline design: per-agent observability, CN sets (Algorithm 1), rows ``T*``, routes, the plan."""
+
+from topology.cnsets import NoComplementarySet, choose_cn_sets
+from topology.observability import (
+    AgentObservability,
+    Channel,
+    agent_observability,
+    canonical_channel,
+    observable_basis,
+    obsv,
+    unobservable_direction,
+)
+from topology.plan import (
+    AgentPlan,
+    Flow,
+    Plan,
+    build_plan,
+    plan_from_dict,
+    plan_to_dict,
+    read_plan,
+    write_plan,
+)
+
+__all__ = [
+    "AgentObservability",
+    "AgentPlan",
+    "Channel",
+    "Flow",
+    "NoComplementarySet",
+    "Plan",
+    "agent_observability",
+    "build_plan",
+    "canonical_channel",
+    "choose_cn_sets",
+    "observable_basis",
+    "obsv",
+    "plan_from_dict",
+    "plan_to_dict",
+    "read_plan",
+    "unobservable_direction",
+    "write_plan",
+]

@@ -1,0 +1,271 @@
+"""The offline design as one data artefact: every process loads the same plan file.
+
+A plan holds, per agent, its channels (``c``, ``a_p``, ``T_alpha``), the rows it uses of its
+own coordinates, its CN set with the rows taken from each member and their routes, and
+``M_i = [T_i_alpha(own); T*]`` with its condition number; per edge, the floats per sample it
+carries (relayed traffic included); and the totals beside a Luenberger-type observer that
+sends all ``n`` states on every edge.
+
+Floats are written with ``repr`` precision, so a plan read back is bit-identical to the one
+that was built.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from topology.cnsets import DEFAULT_BUDGET, Objective, choose_cn_sets
+from topology.observability import Array, Channel, agent_observability
+from topology.routes import Adjacency, edges
+
+PLAN_VERSION = 1
+
+
+@dataclass(frozen=True)
+class Flow:
+    """A stream of rows from ``origin`` to ``dest`` along ``route`` (ids, both ends included)."""
+
+    origin: int
+    dest: int
+    rows: tuple[int, ...]
+    route: tuple[int, ...]
+
+    @property
+    def hops(self) -> int:
+        return len(self.route) - 1
+
+    def links(self) -> list[tuple[int, int]]:
+        return list(zip(self.route[:-1], self.route[1:], strict=True))
+
+
+@dataclass(frozen=True)
+class AgentPlan:
+    id: int
+    n_i: int
+    channels: tuple[Channel, ...]
+    dropped_rows: tuple[int, ...]
+    own_rows: tuple[int, ...]
+    P: int
+    cn: tuple[int, ...]
+    exact: bool
+    rows: dict[int, tuple[int, ...]]
+    routes: dict[int, tuple[int, ...]]
+    M: Array
+    cond_M: float
+
+    @property
+    def full_state(self) -> bool:
+        return not self.cn
+
+    @property
+    def T_alpha(self) -> Array:
+        return np.vstack([ch.T_alpha for ch in self.channels])
+
+    @property
+    def inflow_floats(self) -> int:
+        return sum(len(r) for r in self.rows.values())
+
+
+@dataclass(frozen=True)
+class Plan:
+    n: int
+    objective: Objective
+    adjacency: Adjacency
+    agents: tuple[AgentPlan, ...]
+    flows: tuple[Flow, ...]
+
+    def agent(self, i: int) -> AgentPlan:
+        return self.agents[i - 1]
+
+    @property
+    def N(self) -> int:
+        return len(self.agents)
+
+    def edge_loads(self) -> dict[tuple[int, int], int]:
+        """Floats per sample on every graph edge, relayed traffic included (0 if unused)."""
+        load = dict.fromkeys(edges(self.adjacency), 0)
+        for f in self.flows:
+            for e in f.links():
+                load[e] += len(f.rows)
+        return load
+
+    @property
+    def proposed_floats_per_sample(self) -> int:
+        return sum(self.edge_loads().values())
+
+    @property
+    def luenberger_floats_per_sample(self) -> int:
+        return self.n * len(edges(self.adjacency))
+
+    @property
+    def float_hops(self) -> int:
+        return sum(len(f.rows) * f.hops for f in self.flows)
+
+
+def build_plan(
+    A: Array,
+    C: list[Array],
+    adjacency: Adjacency,
+    objective: Objective = "paper",
+    budget: int = DEFAULT_BUDGET,
+) -> Plan:
+    """Design the whole scheme: observability per agent, Algorithm 1, rows, routes, ``M_i``."""
+    obs = [agent_observability(A, Ci, i + 1) for i, Ci in enumerate(C)]
+    choices = choose_cn_sets(obs, adjacency, objective, budget)
+    agents = []
+    flows = []
+    for o, ch in zip(obs, choices, strict=True):
+        # M is stacked in the order the agent stacks its vector: own rows, then members by id.
+        blocks = [o.T_alpha[list(o.own_rows)]]
+        blocks += [obs[j - 1].T_alpha[ch.rows[j]] for j in ch.cn]
+        M = np.vstack(blocks)
+        agents.append(
+            AgentPlan(
+                id=o.id,
+                n_i=o.n_i,
+                channels=o.channels,
+                dropped_rows=o.dropped_rows,
+                own_rows=o.own_rows,
+                P=ch.P,
+                cn=tuple(ch.cn),
+                exact=ch.exact,
+                rows={j: tuple(r) for j, r in ch.rows.items()},
+                routes={j: tuple(r) for j, r in ch.routes.items()},
+                M=M,
+                cond_M=float(np.linalg.cond(M)),
+            )
+        )
+        for j in ch.cn:
+            flows.append(Flow(j, o.id, tuple(ch.rows[j]), tuple(ch.routes[j])))
+    flows.sort(key=lambda f: (f.origin, f.dest))
+    return Plan(
+        n=A.shape[0],
+        objective=objective,
+        adjacency=adjacency,
+        agents=tuple(agents),
+        flows=tuple(flows),
+    )
+
+
+# --- JSON ---------------------------------------------------------------------------------
+
+
+def _floats(a: Array) -> list[Any]:
+    return np.asarray(a, dtype=np.float64).tolist()  # type: ignore[no-any-return]
+
+
+def plan_to_dict(plan: Plan, extra: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The plan as JSON-ready data (the ``fdo plan --json`` schema, plus design detail)."""
+    loads = plan.edge_loads()
+    out: dict[str, Any] = {
+        "version": PLAN_VERSION,
+        "n": plan.n,
+        "N": plan.N,
+        "objective": plan.objective,
+        "adjacency": plan.adjacency.tolist(),
+        "agents": [],
+        "edges": [],
+        "flows": [],
+        "totals": {
+            "proposed_floats_per_sample": plan.proposed_floats_per_sample,
+            "luenberger_floats_per_sample": plan.luenberger_floats_per_sample,
+            "ratio": plan.proposed_floats_per_sample / max(1, plan.luenberger_floats_per_sample),
+            "float_hops_per_sample": plan.float_hops,
+        },
+    }
+    for ap in plan.agents:
+        out["agents"].append(
+            {
+                "id": ap.id,
+                "n_i": ap.n_i,
+                "P": ap.P,
+                "cn": list(ap.cn),
+                "exact": ap.exact,
+                "full_state": ap.full_state,
+                "rows": {str(j): list(r) for j, r in ap.rows.items()},
+                "routes": {str(j): list(r) for j, r in ap.routes.items()},
+                "inflow_floats": ap.inflow_floats,
+                "cond_M": ap.cond_M,
+                "own_rows": list(ap.own_rows),
+                "dropped_rows": list(ap.dropped_rows),
+                "channels": [
+                    {
+                        "row": ch.row,
+                        "order": ch.order,
+                        "c": _floats(ch.c),
+                        "a": _floats(ch.a),
+                        "T_alpha": _floats(ch.T_alpha),
+                    }
+                    for ch in ap.channels
+                ],
+                "M": _floats(ap.M),
+            }
+        )
+    for (src, dst), floats in loads.items():
+        out["edges"].append({"src": src, "dst": dst, "floats_per_sample": floats})
+    for f in plan.flows:
+        out["flows"].append(
+            {"origin": f.origin, "dest": f.dest, "rows": list(f.rows), "route": list(f.route)}
+        )
+    if extra:
+        out.update(extra)
+    return out
+
+
+def plan_from_dict(d: dict[str, Any]) -> Plan:
+    """Inverse of :func:`plan_to_dict` (extra keys are ignored)."""
+    if d.get("version") != PLAN_VERSION:
+        raise ValueError(f"plan version {d.get('version')!r} is not {PLAN_VERSION}")
+    agents = []
+    for a in d["agents"]:
+        channels = tuple(
+            Channel(
+                row=int(c["row"]),
+                c=np.asarray(c["c"], dtype=np.float64),
+                a=np.asarray(c["a"], dtype=np.float64).reshape(-1),
+                T_alpha=np.asarray(c["T_alpha"], dtype=np.float64).reshape(int(c["order"]), -1),
+            )
+            for c in a["channels"]
+        )
+        agents.append(
+            AgentPlan(
+                id=int(a["id"]),
+                n_i=int(a["n_i"]),
+                channels=channels,
+                dropped_rows=tuple(a["dropped_rows"]),
+                own_rows=tuple(a["own_rows"]),
+                P=int(a["P"]),
+                cn=tuple(a["cn"]),
+                exact=bool(a["exact"]),
+                rows={int(j): tuple(r) for j, r in a["rows"].items()},
+                routes={int(j): tuple(r) for j, r in a["routes"].items()},
+                M=np.asarray(a["M"], dtype=np.float64),
+                cond_M=float(a["cond_M"]),
+            )
+        )
+    flows = tuple(
+        Flow(int(f["origin"]), int(f["dest"]), tuple(f["rows"]), tuple(f["route"]))
+        for f in d["flows"]
+    )
+    return Plan(
+        n=int(d["n"]),
+        objective=d["objective"],
+        adjacency=np.asarray(d["adjacency"], dtype=np.int64),
+        agents=tuple(agents),
+        flows=flows,
+    )
+
+
+def write_plan(plan: Plan, path: Path, extra: dict[str, Any] | None = None) -> None:
+    path.write_text(json.dumps(plan_to_dict(plan, extra), indent=1) + "\n")
+
+
+def read_plan(path: Path) -> tuple[Plan, dict[str, Any]]:
+    """Read a plan file; returns the plan and the raw dict (for the extra keys)."""
+    d = json.loads(path.read_text())
+    return plan_from_dict(d), d

@@ -1,0 +1,68 @@
+"""Directed-graph helpers: who can reach whom, and deterministic shortest routes.
+
+Convention (the paper's): ``adjacency[i][j] = 1`` iff agent ``i+1`` sends to agent ``j+1``.
+Agent ids are 1-based everywhere outside this module's index arithmetic.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+from numpy.typing import NDArray
+
+Adjacency = NDArray[np.int64]
+
+
+def out_neighbours(adj: Adjacency, i: int) -> list[int]:
+    """Agents that ``i`` sends to (sorted ids)."""
+    return [int(j) + 1 for j in np.flatnonzero(adj[i - 1])]
+
+
+def in_neighbours(adj: Adjacency, i: int) -> list[int]:
+    """Agents that send to ``i`` (sorted ids): the paper's ``N_i``."""
+    return [int(j) + 1 for j in np.flatnonzero(adj[:, i - 1])]
+
+
+def hops_to(adj: Adjacency, i: int) -> dict[int, int]:
+    """``{j: length of the shortest path j -> i}`` for every ``j != i`` that can reach ``i``."""
+    dist = {i: 0}
+    queue = deque([i])
+    while queue:
+        v = queue.popleft()
+        for u in in_neighbours(adj, v):
+            if u not in dist:
+                dist[u] = dist[v] + 1
+                queue.append(u)
+    del dist[i]
+    return dist
+
+
+def shortest_route(adj: Adjacency, src: int, dst: int) -> list[int]:
+    """The lexicographically smallest among the shortest paths ``src -> dst`` (ids, inclusive).
+
+    Walks forward from ``src``, always to the smallest-id out-neighbour that is one hop
+    closer to ``dst``; that is the deterministic tie-break every process reproduces.
+    """
+    if src == dst:
+        return [src]
+    dist = hops_to(adj, dst)
+    dist[dst] = 0
+    if src not in dist:
+        raise ValueError(f"agent {dst} is not reachable from agent {src}")
+    path = [src]
+    v = src
+    while v != dst:
+        v = min(u for u in out_neighbours(adj, v) if dist.get(u, -1) == dist[v] - 1)
+        path.append(v)
+    return path
+
+
+def edges(adj: Adjacency) -> list[tuple[int, int]]:
+    """All directed edges ``(src, dst)``, sorted."""
+    return [(int(i) + 1, int(j) + 1) for i, j in zip(*np.nonzero(adj), strict=True)]
+
+
+def is_strongly_connected(adj: Adjacency) -> bool:
+    N = adj.shape[0]
+    return all(len(hops_to(adj, i)) == N - 1 for i in range(1, N + 1))
