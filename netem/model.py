@@ -49,13 +49,10 @@ class Hop:
 
 @dataclass(frozen=True)
 class Transit:
-    """What happens to one message along its route."""
+    """What happens to one message along its route (``delay``: accumulated over the hops)."""
 
     hops: tuple[Hop, ...]
-
-    @property
-    def delay(self) -> float:
-        return sum(h.delay for h in self.hops)
+    delay: float
 
     @property
     def lost(self) -> bool:
@@ -90,18 +87,21 @@ class Netem:
     def transit(
         self, route: Sequence[int], sample: int, dt: float, dest: int | None = None
     ) -> Transit:
-        """Apply every hop of ``route`` to the message sent by ``route[0]`` at ``sample``."""
-        origin = route[0]
-        msg = (origin, route[-1] if dest is None else dest, sample)
-        t = sample * dt
+        """Apply every hop of ``route`` to the message sent by ``route[0]`` at ``sample``.
+
+        Hop ``h`` leaves at ``sample * dt + acc`` with ``acc`` the delay of the hops before it:
+        exactly what a relay computes from the accumulated delay a message carries.
+        """
+        msg = (route[0], route[-1] if dest is None else dest, sample)
+        acc = 0.0
         hops = []
         for src, dst in pairwise(route):
-            h = self.hop(src, dst, t, msg)
+            h = self.hop(src, dst, sample * dt + acc, msg)
             hops.append(h)
             if h.lost:
                 break
-            t += h.delay
-        return Transit(tuple(hops))
+            acc = acc + h.delay
+        return Transit(tuple(hops), acc)
 
     def route_bound(self, route: Sequence[int]) -> float:
         """Worst accumulated delay of a route: the sum of its hops' bounds."""

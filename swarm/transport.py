@@ -1,0 +1,161 @@
+"""Eclipse Zenoh, and only here: sessions, publishers, subscribers, liveliness.
+
+Choices that matter (see docs/network.md):
+
+- data publishers are RELIABLE with BLOCK congestion control: Zenoh's default (DROP) loses
+  messages silently under load, and a lost sample would stall a virtual-time run;
+- multicast scouting is off and so is gossip: a peer talks to exactly the endpoints it is
+  told to connect to, so when the launcher wires agents along the graph's edges the TCP
+  links *are* the edges (peers do not broker for each other), and a message cannot travel
+  between two agents that are not joined by an edge;
+- callbacks run on Zenoh's threads and must not call Zenoh: handlers given here only put the
+  payload on the caller's queue, and the caller's own thread does the rest;
+- close undeclares everything first (an undrained subscriber can make close hang for 10 s).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+
+import zenoh
+
+MODES = ("peer", "client", "router")
+
+
+@dataclass
+class ZenohOptions:
+    """How a process joins the network (the common ``--mode/--listen/--connect`` flags)."""
+
+    mode: str = "peer"
+    listen: list[str] = field(default_factory=list)
+    connect: list[str] = field(default_factory=list)
+    config_file: Path | None = None
+    gossip: bool = False
+    lease_ms: int = 2000
+
+    def to_args(self) -> list[str]:
+        """The same options as command-line flags (for spawning a process)."""
+        args = ["--mode", self.mode]
+        for e in self.listen:
+            args += ["--listen", e]
+        for e in self.connect:
+            args += ["--connect", e]
+        if self.config_file is not None:
+            args += ["--zenoh-config", str(self.config_file)]
+        return args
+
+
+def make_config(opts: ZenohOptions) -> Any:
+    """A ``zenoh.Config`` from a file (optional), with the explicit options applied on top."""
+    if opts.mode not in MODES:
+        raise ValueError(f"--mode: expected one of {', '.join(MODES)}, found {opts.mode!r}")
+    conf = zenoh.Config.from_file(str(opts.config_file)) if opts.config_file else zenoh.Config()
+    conf.insert_json5("mode", json.dumps(opts.mode))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("scouting/gossip/enabled", json.dumps(opts.gossip))
+    conf.insert_json5("transport/link/tx/lease", json.dumps(opts.lease_ms))
+    if opts.listen:
+        conf.insert_json5("listen/endpoints", json.dumps(opts.listen))
+    if opts.connect:
+        conf.insert_json5("connect/endpoints", json.dumps(opts.connect))
+    return conf
+
+
+class Publisher:
+    """A reliable, blocking publisher on one key."""
+
+    def __init__(self, pub: Any, key: str) -> None:
+        self._pub = pub
+        self.key = key
+        self.sent = 0
+        self.bytes = 0
+
+    def put(self, data: bytes) -> None:
+        self._pub.put(data)
+        self.sent += 1
+        self.bytes += len(data)
+
+    def matched(self) -> bool:
+        """Whether at least one subscriber currently matches this key."""
+        return bool(self._pub.matching_status.matching)
+
+
+Handler = Callable[[str, bytes], None]
+LivelinessHandler = Callable[[str, bool], None]
+
+
+class Transport:
+    """One Zenoh session with what this process declared on it."""
+
+    def __init__(self, opts: ZenohOptions) -> None:
+        self.opts = opts
+        self._session = zenoh.open(make_config(opts))
+        self._declared: list[Any] = []
+        self._lock = threading.Lock()
+        self.closed = False
+
+    def __enter__(self) -> Transport:
+        return self
+
+    def __exit__(
+        self, et: type[BaseException] | None, ev: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        self.close()
+
+    def publisher(self, key: str, express: bool = True) -> Publisher:
+        pub = self._session.declare_publisher(
+            key,
+            congestion_control=zenoh.CongestionControl.BLOCK,
+            reliability=zenoh.Reliability.RELIABLE,
+            priority=zenoh.Priority.DATA_HIGH,
+            express=express,
+        )
+        self._declared.append(pub)
+        return Publisher(pub, key)
+
+    def subscribe(self, key: str, handler: Handler) -> None:
+        """Call ``handler(key, payload)`` for every sample on ``key`` (on a Zenoh thread)."""
+
+        def cb(sample: Any) -> None:
+            handler(str(sample.key_expr), sample.payload.to_bytes())
+
+        self._declared.append(self._session.declare_subscriber(key, cb))
+
+    def token(self, key: str) -> None:
+        """Declare this process alive under ``key`` for as long as the session lives."""
+        self._declared.append(self._session.liveliness().declare_token(key))
+
+    def watch(self, key: str, handler: LivelinessHandler) -> None:
+        """Call ``handler(key, alive)`` when a token matching ``key`` appears or goes."""
+
+        def cb(sample: Any) -> None:
+            handler(str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
+
+        sub = self._session.liveliness().declare_subscriber(key, cb, history=True)
+        self._declared.append(sub)
+
+    def peers(self) -> int:
+        return len(self._session.info.peers_zid())
+
+    def close(self) -> None:
+        with self._lock:
+            if self.closed:
+                return
+            self.closed = True
+        for d in reversed(self._declared):
+            with contextlib.suppress(Exception):  # gone with a dead peer: nothing to release
+                d.undeclare()
+        self._declared.clear()
+        self._session.close()  # type: ignore[no-untyped-call]
+
+
+def open_router(listen: list[str], config_file: Path | None = None) -> Transport:
+    """A session in router mode: routes between clients and peers (no zenohd needed)."""
+    return Transport(ZenohOptions(mode="router", listen=listen, config_file=config_file))
