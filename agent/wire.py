@@ -13,6 +13,7 @@ count such messages and drop them.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -80,10 +81,10 @@ def decode(data: bytes) -> LinkMessage:
     rows = d.get("r")
     if not isinstance(rows, list) or not all(isinstance(r, int) and r >= 0 for r in rows):
         raise WireError(f"field 'r': expected a list of row indices, found {rows!r}")
-    values = np.frombuffer(x, dtype="<f8").astype(np.float64)
+    values = np.frombuffer(x, dtype="<f8")  # read-only view: nobody writes received values
     if kind == KIND_Z and len(rows) != values.size:
         raise WireError(f"{len(rows)} rows but {values.size} values")
-    if not np.all(np.isfinite(values)):
+    if not math.isfinite(float(values.sum())):  # NaN and Inf propagate through the sum
         raise WireError("field 'x': non-finite values")
     dl = d.get("dl")
     if not isinstance(dl, float) or not dl >= 0:

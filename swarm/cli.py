@@ -7,7 +7,7 @@ import traceback
 
 import typer
 
-from swarm.errors import InputError, RunError
+from swarm.errors import InputError, Interrupted, RunError
 
 app = typer.Typer(
     name="fdo",
@@ -55,6 +55,9 @@ def main() -> None:
             traceback.print_exc()
         print(f"fdo: error: {e}", file=sys.stderr)
         sys.exit(2)
+    except Interrupted as e:
+        print(f"fdo: interrupted: {e}", file=sys.stderr)
+        sys.exit(130)
     except RunError as e:
         if _state["debug"]:
             traceback.print_exc()

@@ -16,3 +16,7 @@ class InputError(Exception):
 
 class RunError(Exception):
     """A run failed for a reason other than bad input (a process died, a timeout). Exit 1."""
+
+
+class Interrupted(RunError):
+    """The user stopped a run (Ctrl-C). Exit 130, like a shell."""

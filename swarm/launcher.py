@@ -30,7 +30,7 @@ from typing import Any
 
 from swarm import wirebytes
 from swarm.design import design, save_plan
-from swarm.errors import RunError
+from swarm.errors import Interrupted, RunError
 from swarm.protocol import Keys, ProtocolError, pack, unpack
 from swarm.scenario import Scenario
 from swarm.transport import Transport, ZenohOptions
@@ -233,6 +233,7 @@ class Swarm:
                 )
         # Only now, with every child started, may this process hold a session.
         self.tr = Transport(w.launcher)
+        self.ctl = self.tr.publisher(self.keys.ctl)
         self.tr.token(self.keys.alive("launcher", 0))
         self.tr.subscribe(self.keys.status, self._on_status)
 
@@ -253,27 +254,36 @@ class Swarm:
                 return p
         return None
 
-    def all_exited(self) -> bool:
-        return all(p.popen is not None and p.popen.poll() is not None for p in self.procs)
+    def all_exited(self, include_router: bool = False) -> bool:
+        """Whether every node has exited (a router serves until it is stopped)."""
+        return all(
+            p.popen is not None and p.popen.poll() is not None
+            for p in self.procs
+            if include_router or p.role != "router"
+        )
 
     def send_info(self) -> None:
         """The recorder has everything: measure the links now and hand over the results."""
         assert self.tr is not None
         wire: dict[str, int] | None = None
+        links: list[list[int]] | None = None
         if not self.opts.router and wirebytes.available():
             pids = {p.popen.pid: p.id for p in self.procs if p.role == "agent" and p.popen}
-            per = wirebytes.per_edge(wirebytes.snapshot(), pids)
+            socks = wirebytes.snapshot()
+            per = wirebytes.per_edge(socks, pids)
             wire = {f"{s}->{d}": per.get((s, d), 0) for s, d in graph_edges(self.sc.adjacency)}
+            links = [list(p) for p in sorted(wirebytes.agent_links(socks, pids))]
         processes = [
             {"role": p.role, "id": p.id, "pid": p.popen.pid if p.popen else None}
             for p in self.procs
         ]
-        self.tr.publisher(self.keys.ctl).put(
+        self.ctl.put(
             pack(
                 "ctl",
                 cmd="info",
                 wire=wire,
                 processes=processes,
+                links=links,
                 wire_method=wirebytes.METHOD
                 if wire is not None
                 else "not measured (all traffic through one router: links do not separate edges)",
@@ -287,7 +297,7 @@ class Swarm:
             if p.popen is not None and p.popen.poll() is None:
                 _signal_group(p.popen, signal.SIGINT)
         t_end = time.time() + STOP_GRACE
-        while time.time() < t_end and not self.all_exited():
+        while time.time() < t_end and not self.all_exited(include_router=True):
             time.sleep(0.02)
         for p in self.procs:
             if p.popen is not None and p.popen.poll() is None:
@@ -345,6 +355,9 @@ def swarm_up(
                 raise RunError(f"the run did not finish within {limit:g} s (see {out}/logs)")
             if sw.written is not None and not sw.all_exited():
                 _wait_exit(sw, STOP_GRACE + 3.0)
+    except KeyboardInterrupt:
+        sw.stop()
+        raise Interrupted(f"stopped all {len(sw.procs)} processes of run {sw.run}") from None
     finally:
         sw.stop()
     metrics: dict[str, Any] = json.loads((out / "metrics.json").read_text())

@@ -65,6 +65,9 @@ def make_config(opts: ZenohOptions) -> Any:
         conf.insert_json5("listen/endpoints", json.dumps(opts.listen))
     if opts.connect:
         conf.insert_json5("connect/endpoints", json.dumps(opts.connect))
+        # Processes start in any order: keep trying (a client would otherwise give up at once).
+        conf.insert_json5("connect/timeout_ms", "-1")
+        conf.insert_json5("connect/exit_on_failure", "false")
     return conf
 
 

@@ -57,6 +57,11 @@ def snapshot() -> list[Socket]:
     return parse_ss(res.stdout)
 
 
+def agent_links(sockets: list[Socket], agent_pids: dict[int, int]) -> set[tuple[int, int]]:
+    """Pairs ``(a, b)``, ``a < b``, of agent processes joined by an established TCP socket."""
+    return {(min(a, b), max(a, b)) for a, b in per_edge(sockets, agent_pids)}
+
+
 def per_edge(sockets: list[Socket], agent_pids: dict[int, int]) -> dict[tuple[int, int], int]:
     """``{(a, b): bytes a sent to b}`` over the sockets that join two agent processes.
 

@@ -52,9 +52,13 @@ def main(cfg: NodeConfig, i: int, zopts: ZenohOptions) -> int:
     ev = Events()
     ev.install_signals()
     with Transport(zopts) as tr:
-        pubs = {j: tr.publisher(keys.link(i, j)) for j in out_neighbours(plan.adjacency, i)}
+        # Wall clock: every message leaves at once. Virtual: let Zenoh batch (throughput).
+        pubs = {
+            j: tr.publisher(keys.link(i, j), express=wall)
+            for j in out_neighbours(plan.adjacency, i)
+        }
         est_pub = tr.publisher(keys.est(i), express=False)
-        prog_pub = tr.publisher(keys.progress(i))
+        prog_pub = tr.publisher(keys.progress(i), express=wall)
         stats_pub = tr.publisher(keys.stats("agent", i), express=False)
         tr.subscribe(keys.y(i), ev.handler("y"))
         tr.subscribe(keys.link("*", i), ev.handler("link"))
@@ -63,7 +67,16 @@ def main(cfg: NodeConfig, i: int, zopts: ZenohOptions) -> int:
         tr.token(keys.alive("agent", i))
         log(f"agent {i}", f"up: {len(rt.inbound)} inbound flows, relays {sorted(rt.next_hop)}")
         loop = _Loop(i, rt, K, wall, pubs, est_pub, prog_pub, stats_pub, keys, t_start)
-        loop.run(ev)
+        import os
+
+        if os.environ.get("FDO_PROFILE"):
+            import cProfile
+
+            prof = cProfile.Profile()
+            prof.runcall(loop.run, ev)
+            prof.dump_stats(f"{os.environ['FDO_PROFILE']}/agent-{i}.prof")
+        else:
+            loop.run(ev)
     return 0
 
 

@@ -92,4 +92,6 @@ def process_stats(t_start: float) -> dict[str, float]:
 
 
 def log(role: str, msg: str) -> None:
-    print(f"[{role}] {msg}", file=sys.stderr, flush=True)
+    t = time.time()
+    stamp = time.strftime("%H:%M:%S", time.localtime(t)) + f".{int(t * 1000) % 1000:03d}"
+    print(f"{stamp} [{role}] {msg}", file=sys.stderr, flush=True)

@@ -36,7 +36,7 @@ def main(cfg: NodeConfig, zopts: ZenohOptions, up_timeout: float = 60.0) -> int:
     ev.install_signals()
     wall = cfg.clock == "wall"
     with Transport(zopts) as tr:
-        ypubs = {i: tr.publisher(keys.y(i)) for i in range(1, sc.N + 1)}
+        ypubs = {i: tr.publisher(keys.y(i), express=wall) for i in range(1, sc.N + 1)}
         truth_pub = tr.publisher(keys.truth, express=False)
         ctl_pub = tr.publisher(keys.ctl)
         stats_pub = tr.publisher(keys.stats("plant", 0), express=False)

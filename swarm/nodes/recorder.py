@@ -218,6 +218,7 @@ def main(cfg: NodeConfig, out: Path, zopts: ZenohOptions, figures: bool = True) 
         if info:
             extra["processes"] = info.get("processes", [])
             extra["wire"] = info.get("wire_method")
+            extra["agent_links"] = info.get("links")
         write_run(out, sc, run, extra, figures=figures)
         status_pub.put(pack("status", **col.status(), written=str(out)))
         log("recorder", f"wrote {out}")

@@ -1,0 +1,216 @@
+"""The networked swarm: real OS processes, real Zenoh sessions, real TCP links.
+
+Virtual time must reproduce ``fdo simulate`` bit for bit; wall time must be exact after
+t_delta + tau_bar with no late message; losses must degrade, not stop; a dead process or a
+Ctrl-C must stop everything within seconds, with no orphan left.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import psutil
+import pytest
+
+from swarm.cmd_simulate import run_in_process
+from swarm.errors import RunError
+from swarm.launcher import SwarmOptions, swarm_up
+from swarm.scenario import Scenario, load_scenario
+from tests.conftest import example
+
+pytestmark = pytest.mark.slow
+
+
+def _short(tmp: Path, name: str, duration: float, extra: str = "") -> Scenario:
+    text = example(name).read_text().replace("duration = 5.0", f"duration = {duration}")
+    p = tmp / f"{name}.toml"
+    p.write_text(text + extra)
+    return load_scenario(p)
+
+
+def _bits(a: np.ndarray) -> np.ndarray:
+    return a.view(np.uint64)
+
+
+@pytest.mark.parametrize("name", ["paper", "ring-multihop"])
+def test_virtual_swarm_is_bit_identical_to_simulate(tmp_path: Path, name: str) -> None:
+    sc = _short(tmp_path, name, 2.0)
+    out = tmp_path / "run"
+    m = swarm_up(sc, out, SwarmOptions(figures=False))
+    ref = run_in_process(sc, "kernel", show_progress=False)
+    tr = np.load(out / "trace.npz")
+    assert np.array_equal(_bits(tr["xhat"]), _bits(ref.xhat))
+    assert np.array_equal(tr["x"], ref.x)
+    # N + 2 distinct processes, all really started.
+    procs = m["processes"]
+    assert sorted(p["role"] for p in procs) == ["agent"] * sc.N + ["plant", "recorder"]
+    assert len({p["pid"] for p in procs}) == sc.N + 2
+    # Per-edge traffic is the same as the in-process engine's, message for message.
+    sim = {(s, d): c for (s, d), c in ref.edges.items()}
+    for e in m["edges"]:
+        c = sim[(e["src"], e["dst"])]
+        assert (e["messages"], e["floats"], e["payload_bytes"]) == (
+            c.messages,
+            c.floats,
+            c.payload_bytes,
+        )
+        assert e["wire_bytes"] > 0
+        if e["messages"]:
+            assert e["wire_bytes"] > e["payload_bytes"]  # framing on top of the payload
+    # The Zenoh links between agents are exactly the graph's edges (in either direction).
+    undirected = sorted(
+        {tuple(sorted((i + 1, j + 1))) for i, j in zip(*np.nonzero(sc.adjacency), strict=True)}
+    )
+    assert [tuple(p) for p in m["agent_links"]] == undirected
+    if name == "ring-multihop":
+        assert sum(a["relayed"] for a in m["agents"]) > 0
+
+
+def test_wall_clock_run_is_exact_with_no_late_message(tmp_path: Path) -> None:
+    sc = _short(tmp_path, "paper", 3.0)
+    m = swarm_up(sc, tmp_path / "run", SwarmOptions(clock="wall", figures=False))
+    assert m["clock"] == "wall"
+    for a in m["agents"]:
+        assert a["late_messages"] == 0
+        assert a["max_error_after_fixed_time"] <= 1e-6
+        assert a["missing_after_fixed_time"] == 0
+        assert a["latency_ms"]["p50"] > 0 and "deadline_misses" in a
+    print("\nwall clock:", [(a["id"], a["deadline_misses"], a["latency_ms"]) for a in m["agents"]])
+
+
+def test_lossy_edges_degrade_but_never_stop(tmp_path: Path) -> None:
+    extra = (
+        "\n[[network.edge]]\nsrc = 2\ndst = 1\nloss = 0.2\n"
+        "\n[[network.edge]]\nsrc = 3\ndst = 2\nloss = 0.05\n"
+    )
+    sc = _short(tmp_path, "paper", 2.0, extra)
+    m = swarm_up(sc, tmp_path / "run", SwarmOptions(figures=False))
+    edges = {(e["src"], e["dst"]): e for e in m["edges"]}
+    assert edges[(2, 1)]["lost"] > 0.1 * edges[(2, 1)]["messages"]
+    assert edges[(3, 2)]["lost"] > 0
+    a1 = m["agents"][0]
+    assert a1["stale_estimates"] > 0  # it predicted forward from an older complete set
+    # The plant is noise-free, so the prediction from an older exact set is still exact.
+    assert a1["max_error_after_fixed_time"] <= 1e-6
+    ref = run_in_process(sc, "kernel", show_progress=False)
+    tr = np.load(tmp_path / "run" / "trace.npz")
+    assert np.array_equal(_bits(tr["xhat"]), _bits(ref.xhat))
+
+
+def test_router_mode_runs_through_one_router(tmp_path: Path) -> None:
+    sc = _short(tmp_path, "paper", 1.5)
+    m = swarm_up(sc, tmp_path / "run", SwarmOptions(router=True, figures=False))
+    roles = sorted(p["role"] for p in m["processes"])
+    assert roles == ["agent"] * 4 + ["plant", "recorder", "router"]
+    ref = run_in_process(sc, "kernel", show_progress=False)
+    tr = np.load(tmp_path / "run" / "trace.npz")
+    assert np.array_equal(_bits(tr["xhat"]), _bits(ref.xhat))
+    assert "not measured" in m["wire"]
+
+
+def _fdo_swarm(tmp: Path, scenario: Path) -> subprocess.Popen[str]:
+    exe = Path(sys.executable).parent / "fdo"
+    return subprocess.Popen(
+        [str(exe), "swarm", "up", str(scenario), "--out", str(tmp / "run"), "--no-live"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
+
+
+def _wait_for_agents(
+    proc: subprocess.Popen[str], n: int, timeout: float = 60
+) -> list[psutil.Process]:
+    t_end = time.time() + timeout
+    while time.time() < t_end:
+        kids = [
+            c for c in psutil.Process(proc.pid).children(recursive=True) if "agent" in c.cmdline()
+        ]
+        if len(kids) == n:
+            return kids
+        time.sleep(0.1)
+    raise AssertionError("agents did not start")
+
+
+def _up(tmp: Path, agent: int, timeout: float = 60) -> None:
+    log = tmp / "run" / "logs" / f"agent-{agent}.log"
+    t_end = time.time() + timeout
+    while time.time() < t_end:
+        if log.exists() and "up:" in log.read_text():
+            return
+        time.sleep(0.1)
+    raise AssertionError(f"agent {agent} never came up")
+
+
+def test_killing_an_agent_stops_the_swarm_cleanly(tmp_path: Path) -> None:
+    sc = _short(tmp_path, "paper", 30.0)
+    proc = _fdo_swarm(tmp_path, sc.path)
+    try:
+        kids = _wait_for_agents(proc, 4)
+        all_kids = psutil.Process(proc.pid).children(recursive=True)
+        _up(tmp_path, 2)
+        victim = next(k for k in kids if k.cmdline()[k.cmdline().index("--id") + 1] == "2")
+        t_kill = time.time()
+        victim.kill()
+        _, err = proc.communicate(timeout=15)
+        elapsed = time.time() - t_kill
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 1
+    assert f"agent 2 (pid {victim.pid}) was killed by SIGKILL" in err
+    assert err.strip().count("\n") == 0, err  # one clear line
+    assert elapsed < 5.0
+    time.sleep(0.2)
+    assert not [k for k in all_kids if k.is_running() and k.status() != psutil.STATUS_ZOMBIE]
+
+
+def test_ctrl_c_stops_everything_within_five_seconds(tmp_path: Path) -> None:
+    sc = _short(tmp_path, "paper", 30.0)
+    proc = _fdo_swarm(tmp_path, sc.path)
+    try:
+        _wait_for_agents(proc, 4)
+        all_kids = psutil.Process(proc.pid).children(recursive=True)
+        _up(tmp_path, 1)
+        t0 = time.time()
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=15)
+        elapsed = time.time() - t0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, err
+    assert "interrupted" in err
+    assert elapsed < 5.0
+    time.sleep(0.2)
+    assert not [k for k in all_kids if k.is_running() and k.status() != psutil.STATUS_ZOMBIE]
+
+
+def test_swarm_cli_reports_where_the_outputs_are(tmp_path: Path) -> None:
+    sc = _short(tmp_path, "paper", 1.5)
+    exe = Path(sys.executable).parent / "fdo"
+    r = subprocess.run(
+        [str(exe), "swarm", "up", str(sc.path), "--out", str(tmp_path / "r"), "--no-figures"],
+        capture_output=True,
+        text=True,
+        timeout=180,
+    )
+    assert r.returncode == 0, r.stderr
+    assert f"outputs in {tmp_path / 'r'}" in r.stdout.replace("\n", "")
+    m = json.loads((tmp_path / "r" / "metrics.json").read_text())
+    assert m["engine"] == "swarm" and len(m["processes"]) == 6
+
+
+def test_a_dead_process_is_a_run_error(tmp_path: Path) -> None:
+    # Nodes that cannot start at all (here: not even an interpreter) are named with their code.
+    sc = _short(tmp_path, "paper", 1.5)
+    opts = SwarmOptions(figures=False, python="/bin/false")
+    with pytest.raises(RunError, match=r"(agent \d|plant|recorder) \(pid \d+\) exited with code 1"):
+        swarm_up(sc, tmp_path / "run", opts)
