@@ -17,8 +17,7 @@ $(STAMP): pyproject.toml
 setup: $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/fdo plan examples/paper.toml
-	$(BIN)/fdo simulate examples/paper.toml --out runs/paper
+	$(BIN)/fdo swarm up examples/paper.toml --out runs/paper
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
