@@ -4,8 +4,11 @@ A core is pure: no clock, no network, no files. Both engines (``fdo simulate`` i
 and ``fdo swarm up`` with one process per agent) make the same calls in the same order, so
 the estimates agree to the last bit:
 
-- ``observe(k, y)`` consumes agent ``i``'s sample ``y_i(t_k)`` and returns the messages to send
-  (it depends on nothing received, so producing it never waits on the network);
+- ``observe(k, y)`` consumes agent ``i``'s sample ``y_i(t_k)`` and returns the messages to send.
+  For the kernel method they depend on the agent's own outputs only, so they are produced
+  the moment the sample arrives and never wait on the network. A core that sends what its
+  previous step computed (the baselines send ``x_hat_i(t_k)``) sets ``lockstep = True``: its
+  ``observe(k)`` must follow ``estimate(k - 1)``, and the drivers do so;
 - ``estimate(k, inbox)`` takes the messages that are due at sample ``k`` (sorted by origin,
   then sample) and returns ``x_hat_i(t_k)``, NaN where the data do not allow an estimate yet.
 """

@@ -77,6 +77,7 @@ class AgentRuntime:
     ) -> None:
         self.core = core
         self.id = i = core.id
+        self.lockstep = bool(getattr(core, "lockstep", False))
         self.netem = netem
         self.dt = dt
         self.flows = list(flows)
@@ -104,10 +105,20 @@ class AgentRuntime:
     # --- inputs -----------------------------------------------------------------------------
 
     def on_y(self, k: int, y: Array) -> list[Forward]:
-        """An output sample arrived; produce this agent's own messages for every new sample."""
+        """An output sample arrived; produce this agent's own messages for what it can."""
         self.ys[k] = y
+        return self.observe_ready()
+
+    def observe_ready(self) -> list[Forward]:
+        """Observe every sample whose output is in; messages to send.
+
+        A kernel core's messages depend on its own outputs only, so it observes as soon as a
+        sample arrives. A ``lockstep`` core (the baselines: they send the estimate that the
+        previous step's messages produced) observes sample ``k`` only after step ``k - 1``; the
+        caller must call this again after every :meth:`step`.
+        """
         out: list[Forward] = []
-        while self.observed + 1 in self.ys:
+        while self.observed + 1 in self.ys and (not self.lockstep or self.observed < self.k):
             s = self.observed + 1
             for m in self.core.observe(s, self.ys[s]):
                 out.append(self._forward(self.first_hop[m.dest], LinkMessage(m, 0.0), s, 0.0))

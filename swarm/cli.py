@@ -32,15 +32,17 @@ def _root(
 
 
 def _register() -> None:
-    from swarm import cmd_nodes, cmd_plan, cmd_simulate, cmd_swarm
+    from swarm import cmd_compare, cmd_compose, cmd_nodes, cmd_plan, cmd_simulate, cmd_swarm
 
     app.command("plan")(cmd_plan.plan)
     app.command("simulate")(cmd_simulate.simulate_cmd)
     app.add_typer(cmd_swarm.app, name="swarm")
+    app.command("compare")(cmd_compare.compare_cmd)
     app.command("plant")(cmd_nodes.plant_cmd)
     app.command("agent")(cmd_nodes.agent_cmd)
     app.command("recorder")(cmd_nodes.recorder_cmd)
     app.command("router")(cmd_nodes.router_cmd)
+    app.command("compose")(cmd_compose.compose_cmd)
 
 
 _register()

@@ -6,7 +6,9 @@ started. Wiring (peer mode, no multicast, no gossip): every process listens on i
 loopback endpoint; agent ``i`` connects to each graph neighbour ``j > i``; the plant connects
 to every agent; the recorder to the plant and every agent; the launcher to everyone. So the
 agent-to-agent TCP links are exactly the graph's edges. With ``--router`` every process is a
-client of one ``fdo router`` instead.
+client of one ``fdo router`` instead. With ``--netns`` (Linux, root) every process, the router
+included, runs in a network namespace of its own with its own address (swarm/netns.py), a
+client of the router over TCP across a bridge, with the command lines of the compose services.
 
 Any process dying, or Ctrl-C, stops all of them (SIGINT, then SIGKILL after a grace period)
 and the launcher exits non-zero naming the process and its last output line.
@@ -22,13 +24,14 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from swarm import wirebytes
+from swarm import netns, wirebytes
 from swarm.design import design, save_plan
 from swarm.errors import Interrupted, RunError
 from swarm.protocol import Keys, ProtocolError, pack, unpack
@@ -50,6 +53,7 @@ class SwarmOptions:
     up_timeout: float = 60.0
     run_timeout: float | None = None  # default: 60 s + 20x the plant time
     python: str = sys.executable
+    netns: bool = False  # each process in its own network namespace, all through one router
 
 
 @dataclass
@@ -132,6 +136,21 @@ def router_wiring(N: int, port: int, host: str = "127.0.0.1") -> Wiring:
     return w
 
 
+def served_wiring(N: int, router_host: str, port: int = 7447) -> Wiring:
+    """Every node a client of one router at ``router_host``, which listens on all interfaces.
+
+    The wiring of hosts that do not share a loopback: ``--netns`` and ``fdo compose``.
+    """
+    ep = endpoint(port, router_host)
+    return Wiring(
+        agents={i: ZenohOptions(mode="client", connect=[ep]) for i in range(1, N + 1)},
+        plant=ZenohOptions(mode="client", connect=[ep]),
+        recorder=ZenohOptions(mode="client", connect=[ep]),
+        launcher=ZenohOptions(mode="client", connect=[ep]),
+        router=ZenohOptions(mode="router", listen=[endpoint(port, "0.0.0.0")]),
+    )
+
+
 @dataclass(frozen=True)
 class NodeArgs:
     """What every node's command line shares."""
@@ -142,6 +161,7 @@ class NodeArgs:
     run: str
     clock: str
     method: str
+    figures: bool = True
 
     def argv(
         self, role: str, zopts: ZenohOptions, ident: int | None = None, out: Path | None = None
@@ -164,6 +184,8 @@ class NodeArgs:
             argv += ["--id", str(ident)]
         if out is not None:
             argv += ["--out", str(out)]
+        if role == "recorder" and not self.figures:
+            argv += ["--no-figures"]
         return argv + zopts.to_args()
 
 
@@ -181,6 +203,7 @@ class Swarm:
         self.written: str | None = None
         self.info_sent = False
         self.tr: Transport | None = None
+        self.net: netns.Net | None = None
 
     def plan_and_wire(self) -> Wiring:
         sc, out = self.sc, self.out
@@ -189,14 +212,29 @@ class Swarm:
         plan = design(sc)
         self.plan_path = out / "plan.json"
         save_plan(sc, plan, self.plan_path)
+        if self.opts.netns:
+            return self._netns_wiring()
         if self.opts.router:
             return router_wiring(sc.N, free_ports(1)[0])
         return peer_wiring(sc.adjacency, free_ports(sc.N + 2))
 
+    def _netns_wiring(self) -> Wiring:
+        roles = [("router", 0), ("plant", 0), ("recorder", 0)]
+        roles += [("agent", i) for i in range(1, self.sc.N + 1)]
+        self.net = netns.create(roles, self.run, note=lambda m: print(f"fdo: {m}", file=sys.stderr))
+        (self.out / "netns.json").write_text(json.dumps(self.net.describe(), indent=1) + "\n")
+        return served_wiring(self.sc.N, self.net.host("router", 0).address, netns.ROUTER_PORT)
+
     def start(self, w: Wiring) -> None:
         o, sc = self.opts, self.sc
         na = NodeArgs(
-            o.python, sc.path.resolve(), self.plan_path.resolve(), self.run, o.clock, o.method
+            o.python,
+            sc.path.resolve(),
+            self.plan_path.resolve(),
+            self.run,
+            o.clock,
+            o.method,
+            o.figures,
         )
         logs = self.out / "logs"
         if w.router is not None:
@@ -214,6 +252,9 @@ class Swarm:
                 logs / "recorder.log",
             )
         )
+        if self.net is not None:
+            for p in self.procs:
+                p.argv = self.net.exec_prefix(p.role, p.id) + p.argv
         env = dict(
             os.environ,
             FDO_PARENT_PID=str(os.getpid()),
@@ -231,11 +272,29 @@ class Swarm:
                     start_new_session=True,
                     stdin=subprocess.DEVNULL,
                 )
+            if self.net is not None and p.role == "router":
+                self._wait_listening(p)
         # Only now, with every child started, may this process hold a session.
         self.tr = Transport(w.launcher)
         self.ctl = self.tr.publisher(self.keys.ctl)
         self.tr.token(self.keys.alive("launcher", 0))
         self.tr.subscribe(self.keys.status, self._on_status)
+
+    def _wait_listening(self, p: Proc) -> None:
+        """Hold the nodes back until the router listens (--netns).
+
+        Clients that find no router retry with a growing back-off, and the launcher's own
+        session, opened last, could then join after a short run is already complete (and
+        the recorder would not wait for its info).
+        """
+        assert p.popen is not None
+        t_end = time.time() + self.opts.up_timeout
+        while "listening on" not in p.last_line():
+            if p.popen.poll() is not None:
+                raise RunError(describe_exit(p))
+            if time.time() > t_end:
+                raise RunError(f"the router did not listen within {self.opts.up_timeout:g} s")
+            time.sleep(0.02)
 
     def _on_status(self, key: str, data: bytes) -> None:  # on a Zenoh thread: no Zenoh calls
         try:
@@ -267,16 +326,20 @@ class Swarm:
         assert self.tr is not None
         wire: dict[str, int] | None = None
         links: list[list[int]] | None = None
-        if not self.opts.router and wirebytes.available():
+        if not (self.opts.router or self.opts.netns) and wirebytes.available():
             pids = {p.popen.pid: p.id for p in self.procs if p.role == "agent" and p.popen}
             socks = wirebytes.snapshot()
             per = wirebytes.per_edge(socks, pids)
             wire = {f"{s}->{d}": per.get((s, d), 0) for s, d in graph_edges(self.sc.adjacency)}
             links = [list(p) for p in sorted(wirebytes.agent_links(socks, pids))]
-        processes = [
+        processes: list[dict[str, Any]] = [
             {"role": p.role, "id": p.id, "pid": p.popen.pid if p.popen else None}
             for p in self.procs
         ]
+        if self.net is not None:
+            for d in processes:
+                h = self.net.host(d["role"], d["id"])
+                d.update(netns=h.netns, address=h.address)
         self.ctl.put(
             pack(
                 "ctl",
@@ -306,6 +369,8 @@ class Swarm:
         if self.tr is not None:
             self.tr.close()
             self.tr = None
+        if self.net is not None:
+            self.net.destroy()
 
 
 def _signal_group(popen: subprocess.Popen[bytes], sig: int) -> None:
@@ -336,6 +401,19 @@ def swarm_up(
     on_status: Callable[[Swarm], None] | None = None,
 ) -> dict[str, Any]:
     """Run the whole swarm; returns metrics.json. Raises RunError when a process fails."""
+    if opts.netns:
+        # Kernel objects outlive a killed launcher: make SIGTERM unwind (and tear down) too.
+        with _sigterm_interrupts():
+            return _swarm_up(sc, out, opts, on_status)
+    return _swarm_up(sc, out, opts, on_status)
+
+
+def _swarm_up(
+    sc: Scenario,
+    out: Path,
+    opts: SwarmOptions,
+    on_status: Callable[[Swarm], None] | None = None,
+) -> dict[str, Any]:
     sw = Swarm(sc, out, opts)
     wiring = sw.plan_and_wire()
     limit = opts.run_timeout if opts.run_timeout is not None else 60.0 + 20.0 * sc.duration
@@ -362,6 +440,22 @@ def swarm_up(
         sw.stop()
     metrics: dict[str, Any] = json.loads((out / "metrics.json").read_text())
     return metrics
+
+
+@contextlib.contextmanager
+def _sigterm_interrupts() -> Iterator[None]:
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def on_term(signum: int, frame: object) -> None:
+        raise KeyboardInterrupt
+
+    old = signal.signal(signal.SIGTERM, on_term)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
 
 
 def _wait_exit(sw: Swarm, timeout: float) -> None:

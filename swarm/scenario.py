@@ -68,13 +68,20 @@ SCHEMA: dict[str, Any] = {
     "plant*": {"dt*": "num", "duration*": "num", "x0": "vector", "seed": "int"},
     "noise": {"output": _NOISE, "process": _NOISE},
     "baselines": {
-        "luenberger": {"poles": "vector", "k": "num", "gamma": "num", "x0_range": "num"},
-        "finite_time": {
-            "alpha": "num",
+        "luenberger": {
             "poles": "vector",
             "k": "num",
             "gamma": "num",
             "x0_range": "num",
+            "hold": "str",
+        },
+        "finite_time": {
+            "alpha": "num",
+            "beta": "num",
+            "poles": "vector",
+            "gamma": "num",
+            "x0_range": "num",
+            "hold": "str",
         },
         "kalman": {"q": "num", "r": "num"},
     },
@@ -120,6 +127,7 @@ class Scenario:
     baselines: dict[str, dict[str, Any]] = field(default_factory=dict)
     description: str = ""
     warnings: list[str] = field(default_factory=list)
+    doc: dict[str, Any] = field(default_factory=dict)  # the file as parsed (to derive variants)
 
     @property
     def n(self) -> int:
@@ -485,6 +493,7 @@ def load_scenario(path: Path | str) -> Scenario:
         baselines=dict(doc.get("baselines", {})),
         description=str(doc.get("description", "")),
         warnings=warnings,
+        doc=doc,
     )
 
 

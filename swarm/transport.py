@@ -18,6 +18,7 @@ from __future__ import annotations
 import contextlib
 import json
 import threading
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -68,6 +69,10 @@ def make_config(opts: ZenohOptions) -> Any:
         # Processes start in any order: keep trying (a client would otherwise give up at once).
         conf.insert_json5("connect/timeout_ms", "-1")
         conf.insert_json5("connect/exit_on_failure", "false")
+        # ... and quickly: the default backoff (1 s, doubling to 4 s) delays a swarm's start.
+        conf.insert_json5(
+            "connect/retry", "{period_init_ms: 50, period_max_ms: 500, period_increase_factor: 1.5}"
+        )
     return conf
 
 
@@ -88,6 +93,21 @@ class Publisher:
     def matched(self) -> bool:
         """Whether at least one subscriber currently matches this key."""
         return bool(self._pub.matching_status.matching)
+
+
+def wait_matched(pubs: list[Publisher], stop: Callable[[], bool], timeout: float = 30.0) -> None:
+    """Block until every publisher has a subscriber (so nothing is published into the void).
+
+    Raises TimeoutError naming the keys nobody listens to; returns early if ``stop()``.
+    """
+    t_end = time.time() + timeout
+    while not all(p.matched() for p in pubs):
+        if stop():
+            return
+        if time.time() > t_end:
+            missing = [p.key for p in pubs if not p.matched()]
+            raise TimeoutError(f"no subscriber on {', '.join(missing)} after {timeout:g} s")
+        time.sleep(0.01)
 
 
 Handler = Callable[[str, bytes], None]

@@ -33,7 +33,7 @@ def run_on_random_bus(sc: Scenario, method: str, seed: int) -> np.ndarray:
     Y = sc.sensors().record(X)
     rts = {i: AgentRuntime(m.core(i), flows, sc.netem, sc.dt) for i in range(1, sc.N + 1)}
     links: dict[tuple[int, int], deque[bytes]] = {}
-    ys = {i: 0 for i in rts}
+    ys = dict.fromkeys(rts, 0)
     xhat = np.full((sc.N, sc.K, sc.n), np.nan)
     done = 0
     while done < sc.N:
@@ -53,6 +53,8 @@ def run_on_random_bus(sc: Scenario, method: str, seed: int) -> np.ndarray:
                 ys[i] += 1
             while rt.k < sc.K and rt.ready():
                 k, x = rt.step()
+                for f in rt.observe_ready():
+                    links.setdefault((i, f.dst), deque()).append(encode(f.msg))
                 xhat[i - 1, k] = x
                 if k == sc.K - 1:
                     done += 1
@@ -72,14 +74,17 @@ def _short(name: str, tmp: Path, extra: str = "", duration: float = 1.6) -> Scen
         ("paper", ""),
         ("paper-delay-free", ""),
         ("ring-multihop", ""),
-        ("ring-multihop", '\n[[network.edge]]\nsrc = 4\ndst = 1\nloss = 0.2\n'),
+        ("ring-multihop", "\n[[network.edge]]\nsrc = 4\ndst = 1\nloss = 0.2\n"),
     ],
     ids=["paper", "delay-free", "multihop", "multihop-lossy"],
 )
-def test_random_bus_is_bit_identical_to_simulate(tmp_path: Path, name: str, extra: str) -> None:
-    sc = _short(name, tmp_path, extra.replace("[[network.edge]]", "[[network.edge]]"))
-    ref = run_in_process(sc, "kernel", show_progress=False).xhat
-    got = run_on_random_bus(sc, "kernel", seed=1)
+@pytest.mark.parametrize("method", ["kernel", "luenberger", "finite-time"])
+def test_random_bus_is_bit_identical_to_simulate(
+    tmp_path: Path, name: str, extra: str, method: str
+) -> None:
+    sc = _short(name, tmp_path, extra)
+    ref = run_in_process(sc, method, show_progress=False).xhat
+    got = run_on_random_bus(sc, method, seed=1)
     assert np.array_equal(ref.view(np.uint64), got.view(np.uint64))
     assert not np.isnan(got[:, -1]).any()
 

@@ -22,7 +22,7 @@ from swarm.design import load_plan_for
 from swarm.nodes.common import Events, NodeConfig, die_with_parent, log, process_stats
 from swarm.protocol import Keys, ProtocolError, arr, pack, unarr, unpack
 from swarm.scenario import load_scenario
-from swarm.transport import Transport, ZenohOptions
+from swarm.transport import Transport, ZenohOptions, wait_matched
 from topology.routes import out_neighbours
 
 #: Estimates per batch sent to the recorder.
@@ -63,7 +63,10 @@ def main(cfg: NodeConfig, i: int, zopts: ZenohOptions) -> int:
         tr.subscribe(keys.y(i), ev.handler("y"))
         tr.subscribe(keys.link("*", i), ev.handler("link"))
         tr.subscribe(keys.ctl, ev.handler("ctl"))
-        _wait_matched([pubs[j] for j in rt.out_links], ev)
+        # Up only once everyone this agent publishes to listens: the first message counts.
+        wait_matched(
+            [pubs[j] for j in rt.out_links] + [est_pub, prog_pub, stats_pub], lambda: ev.stopping
+        )
         tr.token(keys.alive("agent", i))
         log(f"agent {i}", f"up: {len(rt.inbound)} inbound flows, relays {sorted(rt.next_hop)}")
         loop = _Loop(i, rt, K, wall, pubs, est_pub, prog_pub, stats_pub, keys, t_start)
@@ -78,16 +81,6 @@ def main(cfg: NodeConfig, i: int, zopts: ZenohOptions) -> int:
         else:
             loop.run(ev)
     return 0
-
-
-def _wait_matched(pubs: list[Any], ev: Events, timeout: float = 30.0) -> None:
-    """Do not declare ourselves up before every neighbour we send to has subscribed."""
-    t_end = time.time() + timeout
-    while not all(p.matched() for p in pubs):
-        if time.time() > t_end or ev.stopping:
-            missing = [p.key for p in pubs if not p.matched()]
-            raise TimeoutError(f"no subscriber on {', '.join(missing)} after {timeout:g} s")
-        time.sleep(0.01)
 
 
 class _Loop:
@@ -191,6 +184,7 @@ class _Loop:
             elif not rt.ready():
                 return
             k, x = rt.step()
+            self.send(rt.observe_ready())
             if self.wall:
                 assert self.t0 is not None
                 lag = time.time() - (self.t0 + k * rt.dt)

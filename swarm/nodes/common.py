@@ -16,6 +16,7 @@ from typing import Any
 import psutil
 
 from swarm.protocol import Keys
+from swarm.transport import Transport
 
 CLOCKS = ("virtual", "wall")
 
@@ -78,6 +79,23 @@ def die_with_parent() -> None:
         return
     if os.getppid() != int(parent):  # the parent died before prctl took effect
         os.kill(os.getpid(), signal.SIGTERM)
+
+
+#: A file a node touches once its liveliness token is declared (a container healthcheck).
+READY_ENV = "FDO_READY_FILE"
+
+
+def declare_alive(tr: Transport, key: str) -> None:
+    """Declare this node's liveliness token, then mark it ready for healthchecks."""
+    tr.token(key)
+    mark_ready()
+
+
+def mark_ready() -> None:
+    """Touch ``$FDO_READY_FILE`` if it is set (``fdo compose`` sets it; nothing else needs it)."""
+    path = os.environ.get(READY_ENV)
+    if path:
+        Path(path).touch()
 
 
 def process_stats(t_start: float) -> dict[str, float]:

@@ -48,7 +48,8 @@ def main(cfg: NodeConfig, zopts: ZenohOptions, up_timeout: float = 60.0) -> int:
         tr.token(keys.alive("plant", 0))
         need = {keys.alive("agent", i) for i in range(1, sc.N + 1)} | {keys.alive("recorder", 0)}
         t_end = time.time() + up_timeout
-        while not (need <= alive and all(p.matched() for p in ypubs.values())):
+        pubs = [*ypubs.values(), truth_pub, stats_pub]
+        while not (need <= alive and all(p.matched() for p in pubs)):
             if _drain(ev, progress, alive, 0.05) or time.time() > t_end:
                 if not ev.stopping:
                     log("plant", f"not up after {up_timeout:g} s: {sorted(need - alive)}")

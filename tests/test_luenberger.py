@@ -1,0 +1,213 @@
+"""The Luenberger-type baseline (Han et al. 2019, reconstructed): design, stepping, traffic."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.linalg import expm
+
+from agent.core import KIND_X, CoreStats, Message
+from agent.luenberger import LuenbergerMethod, NeighbourHold, rk4_linear
+from agent.methods import make_method
+from swarm.cmd_simulate import run_in_process
+from swarm.design import design
+from swarm.scenario import Scenario, load_scenario
+from swarm.simulate import RunData
+from tests.conftest import example
+from topology.observability import agent_observability
+from topology.routes import edges, in_neighbours
+
+
+def with_baselines(tmp_path: Path, name: str, table: str) -> Scenario:
+    """An example scenario with a ``[baselines.*]`` table appended."""
+    path = tmp_path / f"{name}.toml"
+    path.write_text(example(name).read_text() + "\n" + table + "\n")
+    return load_scenario(path)
+
+
+def sample(run: RunData, t: float) -> int:
+    return int(np.argmin(np.abs(run.t - t)))
+
+
+def max_error(run: RunData, t: float) -> float:
+    return float(np.abs(run.xhat[:, sample(run, t)] - run.x[sample(run, t)]).max())
+
+
+@pytest.fixture(scope="module")
+def free_run() -> RunData:
+    return run_in_process(load_scenario(example("paper-delay-free")), "luenberger", False)
+
+
+@pytest.fixture(scope="module")
+def delayed_run() -> RunData:
+    return run_in_process(load_scenario(example("paper")), "luenberger", False)
+
+
+def test_gains_place_the_poles_and_weight_by_the_lyapunov_matrix() -> None:
+    sc = load_scenario(example("paper"))
+    m = LuenbergerMethod(sc.spec())
+    for i, (g, Ci) in enumerate(zip(m.gains, sc.C, strict=True), 1):
+        n_i = agent_observability(sc.A, Ci, i).n_i  # Krylov, not the SVD used by the design
+        assert g.decomposition.n_i == n_i
+        np.testing.assert_allclose(g.poles, np.linspace(-2.0, -6.0, n_i))
+        # Output injection moves the observable modes to the poles, the rest stay A's.
+        eig = np.linalg.eigvals(sc.A - g.L @ Ci)
+        for p in g.poles:
+            assert np.min(np.abs(eig - p)) < 1e-6, (i, p, eig)
+        assert np.all(np.linalg.eigvalsh(g.M) > 0) and np.allclose(g.M, g.M.T)
+    # Agent 4's second row is twice its first: it is not used.
+    assert m.gains[3].decomposition.rows == (0,)
+    assert np.all(m.gains[3].L[:, 1] == 0.0) and np.any(m.gains[3].L[:, 0] != 0.0)
+
+
+def test_error_matrix_is_hurwitz_on_the_paper_example() -> None:
+    rep = LuenbergerMethod(load_scenario(example("paper")).spec()).design_report()
+    assert rep["stable"] and rep["strongly_connected"]
+    # baselines.md found -1.34 for poles -2..-6, k = 10, gamma = 5 with its own script.
+    assert rep["max_real_part"] == pytest.approx(-1.34, abs=0.01)
+    assert rep["decay_rate"] == pytest.approx(-rep["max_real_part"])
+    assert rep["rk4_amplification"] < 1.0  # dt = 1e-3 is inside RK4's stability region
+    assert (rep["gamma"], rep["k"], rep["n_i"]) == (5.0, 10.0, [2, 5, 1, 5])
+
+
+def test_delay_free_error_follows_the_error_matrix(tmp_path: Path, free_run: RunData) -> None:
+    """Against ``expm(F t) e(0)`` of the continuous-time design: the discretisation is O(dt^2)
+    with the neighbours extended along their slope, O(dt) when they are held."""
+    sc = load_scenario(example("paper-delay-free"))
+    F = LuenbergerMethod(sc.spec()).error_matrix()
+    held = run_in_process(
+        with_baselines(tmp_path, "paper-delay-free", '[baselines.luenberger]\nhold = "zero"'),
+        "luenberger",
+        False,
+    )
+    e0 = (free_run.xhat[:, 0] - free_run.x[0]).reshape(-1)
+    for t in (1.0, 2.0, 3.0, 5.0):
+        ref = expm(F * t) @ e0
+        k = sample(free_run, t)
+        dev = np.abs((free_run.xhat[:, k] - free_run.x[k]).reshape(-1) - ref).max()
+        dev_held = np.abs((held.xhat[:, k] - held.x[k]).reshape(-1) - ref).max()
+        assert dev < 1e-4, (t, dev)
+        assert 1e-3 < dev_held < 2e-2, (t, dev_held)
+    # The error really decays at the designed rate: from t = 1 to 5 it shrinks like F's modes.
+    assert max_error(free_run, 5.0) < 0.02 < 1.0 < max_error(free_run, 1.0)
+
+
+def test_rk4_linear_is_the_four_stage_rk4() -> None:
+    rng = np.random.default_rng(7)
+    n, h = 5, 0.01
+    F = rng.normal(size=(n, n))
+    a, b, c = rng.normal(size=(3, n))
+
+    def u(t: float) -> np.ndarray:  # any input: RK4 samples it at t, t + h/2, t + h
+        return np.asarray(a * np.sin(3 * t) + b * t**2 + c)
+
+    x = rng.normal(size=n)
+    t0 = 0.3
+    k1 = F @ x + u(t0)
+    k2 = F @ (x + h / 2 * k1) + u(t0 + h / 2)
+    k3 = F @ (x + h / 2 * k2) + u(t0 + h / 2)
+    k4 = F @ (x + h * k3) + u(t0 + h)
+    stagewise = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    Phi, W_a, W_b, W_c = rk4_linear(F, h)
+    matrix = Phi @ x + W_a @ u(t0) + W_b @ u(t0 + h / 2) + W_c @ u(t0 + h)
+    np.testing.assert_allclose(matrix, stagewise, rtol=0, atol=1e-13)
+
+
+def test_every_edge_carries_the_full_state_every_sample(delayed_run: RunData) -> None:
+    sc = load_scenario(example("paper"))
+    K, n = sc.K, sc.n
+    assert set(delayed_run.edges) == set(edges(sc.adjacency))
+    for e in edges(sc.adjacency):
+        assert delayed_run.edges[e].messages == K and delayed_run.edges[e].floats == n * K
+    assert sum(c.floats for c in delayed_run.edges.values()) == 36 * K
+    # The last D samples' messages are still in flight when the run ends.
+    got = [a["floats_received"] for a in delayed_run.agent_stats]
+    assert got == [n * len(in_neighbours(sc.adjacency, i)) * (K - sc.D) for i in (1, 2, 3, 4)]
+    assert all(a["bad_messages"] == 0 for a in delayed_run.agent_stats)
+    m = make_method("luenberger", sc.spec(), design(sc))
+    assert all(f.floats == n and f.start == 0 and f.kind == KIND_X for f in m.flows())
+
+
+def test_delay_biases_the_estimate(free_run: RunData, delayed_run: RunData) -> None:
+    """Han et al.'s design ignores delays: 0.27 s on every edge leaves a large error."""
+    for t in (3.0, 4.0, 5.0):
+        assert max_error(delayed_run, t) > 10 * max_error(free_run, t), t
+    late = delayed_run.t >= 3.0
+    err = np.abs(delayed_run.xhat[:, late] - delayed_run.x[None, late]).max(axis=(0, 2))
+    assert err.min() > 0.1
+
+
+def test_initial_estimates_are_seeded_per_agent(tmp_path: Path) -> None:
+    sc = with_baselines(tmp_path, "paper", "[baselines.luenberger]\nx0_range = 5.0")
+    sc.duration = 0.05
+    a, b = LuenbergerMethod(sc.spec()), LuenbergerMethod(sc.spec())
+    x0 = np.array([a.initial[i] for i in (1, 2, 3, 4)])
+    assert np.array_equal(x0, np.array([b.initial[i] for i in (1, 2, 3, 4)]))
+    assert np.abs(x0).max() <= 5.0 and np.abs(x0).max() > 1.0
+    assert len({tuple(v) for v in x0}) == 4
+    run = run_in_process(sc, "luenberger", False)
+    assert np.array_equal(run.xhat[:, 0], x0)
+    again = run_in_process(sc, "luenberger", False)
+    assert np.array_equal(run.xhat, again.xhat)  # deterministic to the last bit
+
+
+def test_neighbour_hold_keeps_the_newest_sample() -> None:
+    stats = CoreStats()
+    x0 = {2: np.zeros(3), 4: np.ones(3)}
+    h = NeighbourHold(1, 3, 0.1, x0, linear=True, stats=stats)
+    v = np.array([1.0, 2.0, 3.0])
+    h.take([Message(KIND_X, 2, 1, 2, (), v)])
+    np.testing.assert_allclose(h.sum_value, v + 1.0)
+    np.testing.assert_allclose(h.sum_slope, v / 0.2)  # two samples after the initial one
+    h.take([Message(KIND_X, 2, 1, 1, (), 9 * v)])  # late and older: ignored
+    np.testing.assert_allclose(h.sum_value, v + 1.0)
+    h.take(
+        [
+            Message(KIND_X, 3, 1, 5, (), v),  # not an in-neighbour
+            Message(KIND_X, 4, 1, 5, (), v[:2]),  # wrong size
+            Message("z", 4, 1, 5, (), v),  # wrong kind
+        ]
+    )
+    assert (stats.messages, stats.bad_messages) == (2, 3)
+
+
+@pytest.mark.parametrize(
+    ("table", "key"),
+    [
+        ("k = -1.0", "k"),
+        ("gamma = 0.0", "gamma"),
+        ("poles = [-1.0, 2.0]", "poles"),
+        ("poles = [-1.0, -2.0, -3.0]", "poles"),  # three values for n_i = 5
+        ('hold = "cubic"', "hold"),
+        ("x0_range = -1.0", "x0_range"),
+    ],
+)
+def test_bad_options_name_the_key(tmp_path: Path, table: str, key: str) -> None:
+    sc = with_baselines(tmp_path, "paper", "[baselines.luenberger]\n" + table)
+    with pytest.raises(ValueError, match=f"baselines.luenberger.{key}"):
+        LuenbergerMethod(sc.spec())
+
+
+def test_poles_override(tmp_path: Path) -> None:
+    sc = with_baselines(tmp_path, "paper", "[baselines.luenberger]\npoles = [-1.0, -3.0]")
+    rep = LuenbergerMethod(sc.spec()).design_report()
+    assert rep["poles"][1] == [-1.0, -1.5, -2.0, -2.5, -3.0] and rep["poles"][2] == [-1.0]
+
+
+@pytest.mark.parametrize("method", ["luenberger", "finite-time"])
+def test_cores_refuse_to_run_ahead(method: str) -> None:
+    """x_hat_i(t_k) depends on what estimate(k - 1) received: observe(k) may not come first."""
+    sc = load_scenario(example("paper"))
+    core = make_method(method, sc.spec(), design(sc)).core(1)
+    y = sc.C[0] @ sc.x0
+    assert getattr(core, "lockstep", False)
+    core.observe(0, y)
+    with pytest.raises(ValueError, match="lock-step"):
+        core.observe(1, y)
+    core.estimate(0, [])
+    with pytest.raises(ValueError, match="lock-step"):
+        core.estimate(1, [])
+    core.observe(1, y)
+    core.estimate(1, [])
