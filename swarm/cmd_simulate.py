@@ -9,8 +9,8 @@ import typer
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
-from agent.methods import METHODS, make_method
-from swarm.design import design
+from agent.methods import METHODS
+from swarm.design import design, method_for
 from swarm.errors import InputError
 from swarm.outputs import print_summary, write_run
 from swarm.scenario import Scenario, load_scenario, warn
@@ -29,7 +29,7 @@ def run_in_process(sc: Scenario, method: str, show_progress: bool = True) -> Run
     plan = design(sc)
     X = sc.plant().trajectory(sc.K)
     Y = sc.sensors().record(X)
-    m = make_method(method, sc.spec(), plan)
+    m = method_for(sc, plan, method)
     if not show_progress or sc.K * sc.N < PROGRESS_ABOVE:
         return simulate(m, X, Y, sc.netem, sc.dt, sc.adjacency)
     with Progress(

@@ -15,8 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from agent.methods import make_method
-from swarm.design import design
+from swarm.design import design, method_for
 from swarm.launcher import SwarmOptions, swarm_up
 from swarm.metrics import kalman_reference
 from swarm.outputs import write_run
@@ -108,7 +107,7 @@ def run_variant(
     Y = sc.sensors().record(X)
     xk, cov = kalman_reference(sc, X, Y)
     for name in methods:
-        m = make_method(name, sc.spec(), plan)
+        m = method_for(sc, plan, name)
         d = out / key / name
         if progress is not None:
             progress(f"{key}: {name}" + (" (swarm)" if swarm else ""))

@@ -5,6 +5,8 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+from agent.core import Method
+from agent.methods import METHODS, make_method
 from netem import check_routes
 from swarm.errors import InputError
 from swarm.scenario import Scenario
@@ -51,3 +53,21 @@ def load_plan_for(sc: Scenario, path: Path) -> Plan:
             field="scenario.hash",
         )
     return plan
+
+
+def method_for(sc: Scenario, plan: Plan, name: str) -> Method:
+    """The estimation method ``name`` designed for this scenario; bad options are input errors.
+
+    The baselines design their gains here (pole placement, Lyapunov equations) and reject
+    unusable ``[baselines.*]`` values with the field's name.
+    """
+    if name not in METHODS:
+        raise InputError(f"expected one of {', '.join(METHODS)}, found {name!r}", field="--method")
+    try:
+        return make_method(name, sc.spec(), plan)
+    except ValueError as e:
+        msg = str(e)
+        fld, _, rest = msg.partition(": ")
+        if rest and fld.startswith("baselines."):
+            raise InputError(rest, source=str(sc.path), field=fld) from None
+        raise InputError(msg, source=str(sc.path)) from None

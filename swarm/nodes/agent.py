@@ -15,10 +15,9 @@ from typing import Any
 
 import numpy as np
 
-from agent.methods import make_method
 from agent.runtime import AgentRuntime, Forward
 from agent.wire import WireError, decode, encode
-from swarm.design import load_plan_for
+from swarm.design import load_plan_for, method_for
 from swarm.nodes.common import Events, NodeConfig, die_with_parent, log, process_stats
 from swarm.protocol import Keys, ProtocolError, arr, pack, unarr, unpack
 from swarm.scenario import load_scenario
@@ -43,7 +42,7 @@ def main(cfg: NodeConfig, i: int, zopts: ZenohOptions) -> int:
     plan = load_plan_for(sc, cfg.plan)
     if not 1 <= i <= sc.N:
         raise ValueError(f"--id: expected an agent id in 1..{sc.N}, found {i}")
-    method = make_method(cfg.method, sc.spec(), plan)
+    method = method_for(sc, plan, cfg.method)
     flows = method.flows()
     keys = cfg.keys
     wall = cfg.clock == "wall"
