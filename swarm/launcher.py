@@ -332,6 +332,11 @@ class Swarm:
             per = wirebytes.per_edge(socks, pids)
             wire = {f"{s}->{d}": per.get((s, d), 0) for s, d in graph_edges(self.sc.adjacency)}
             links = [list(p) for p in sorted(wirebytes.agent_links(socks, pids))]
+        agent_sent: dict[str, int] | None = None
+        if self.opts.router and wirebytes.available():
+            pids = {p.popen.pid: p.id for p in self.procs if p.role == "agent" and p.popen}
+            sent = wirebytes.sent_per_process(wirebytes.snapshot(), pids)
+            agent_sent = {str(i): b for i, b in sent.items()}
         processes: list[dict[str, Any]] = [
             {"role": p.role, "id": p.id, "pid": p.popen.pid if p.popen else None}
             for p in self.procs
@@ -347,6 +352,7 @@ class Swarm:
                 wire=wire,
                 processes=processes,
                 links=links,
+                agent_sent=agent_sent,
                 wire_method=wirebytes.METHOD
                 if wire is not None
                 else "not measured (all traffic through one router: links do not separate edges)",

@@ -62,6 +62,9 @@ def make_config(opts: ZenohOptions) -> Any:
     conf.insert_json5("scouting/multicast/enabled", "false")
     conf.insert_json5("scouting/gossip/enabled", json.dumps(opts.gossip))
     conf.insert_json5("transport/link/tx/lease", json.dumps(opts.lease_ms))
+    # Same-host Zenoh moves messages >= 3 KB through shared memory, around TCP: wire bytes
+    # would then count a reference, not the data. Off, so a run measures what hosts would send.
+    conf.insert_json5("transport/shared_memory/enabled", "false")
     if opts.listen:
         conf.insert_json5("listen/endpoints", json.dumps(opts.listen))
     if opts.connect:

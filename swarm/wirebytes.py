@@ -76,3 +76,31 @@ def per_edge(sockets: list[Socket], agent_pids: dict[int, int]) -> dict[tuple[in
         if a is not None and b is not None and a != b:
             out[(a, b)] = out.get((a, b), 0) + s.sent
     return out
+
+
+#: Zenoh's framing per message on a TCP link, measured in peer mode with the per-link
+#: counters above on the paper example (bytes_sent - payload over thousands of messages):
+#: 20.2 B when every message leaves alone (express, the wall clock), 16.5 B when Zenoh batches
+#: (the virtual clock). A link that carries nothing costs about 300 B (open, declarations).
+FRAMING = {"wall": 20.2, "virtual": 16.5}
+SESSION_BYTES = 300.0
+
+ESTIMATE = (
+    "estimated: payload + messages x {c:g} B of framing per message (measured in peer mode); "
+    "checked against each agent's measured socket total"
+)
+
+
+def sent_per_process(sockets: list[Socket], pids: dict[int, int]) -> dict[int, int]:
+    """``{id: bytes sent}`` over all the sockets each process holds (its link to a router)."""
+    out: dict[int, int] = {}
+    for s in sockets:
+        i = pids.get(s.pid)
+        if i is not None:
+            out[i] = out.get(i, 0) + s.sent
+    return out
+
+
+def estimate(payload: int, messages: int, clock: str) -> float:
+    """Wire bytes of ``messages`` Zenoh messages carrying ``payload`` bytes in all."""
+    return payload + FRAMING[clock] * messages

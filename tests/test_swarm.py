@@ -111,7 +111,16 @@ def test_router_mode_runs_through_one_router(tmp_path: Path) -> None:
     ref = run_in_process(sc, "kernel", show_progress=False)
     tr = np.load(tmp_path / "run" / "trace.npz")
     assert np.array_equal(_bits(tr["xhat"]), _bits(ref.xhat))
-    assert "not measured" in m["wire"]
+    # Links do not separate edges here: per-edge wire bytes are estimated, and the estimate is
+    # checked against each agent's measured socket to the router (the remainder is session
+    # traffic no edge owns, so the estimate is below the measurement, but not far below).
+    assert m["wire"].startswith("estimated")
+    for a in m["wire_check"]["agents"].values():
+        assert a["measured"] > 0
+        assert -0.5 < a["relative_error"] < 0.05, a
+    for e in m["edges"]:
+        if e["messages"]:
+            assert e["wire_bytes"] > e["payload_bytes"]
 
 
 def _fdo_swarm(tmp: Path, scenario: Path) -> subprocess.Popen[str]:

@@ -221,9 +221,12 @@ class _Loop:
         rows = np.array(rt.netem_rows, dtype=np.float64).reshape(-1, 7)
         lat = np.array(self.latency) if self.latency else np.zeros(1)
         core = rt.core.stats.as_dict()
+        pubs = [*self.pubs.values(), self.est_pub, self.prog_pub, self.stats_pub]
         stats = {
             "id": self.i,
             **core,
+            # What this agent handed to Zenoh (messages, payload bytes), stats message excluded.
+            "published": [sum(p.sent for p in pubs) + 1, sum(p.bytes for p in pubs)],
             "bad_messages": core["bad_messages"] + rt.bad + self.bad_inputs,
             "late_messages": rt.late,
             "relayed": rt.relayed,

@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from swarm import wirebytes
 from swarm.design import load_plan_for
 from swarm.nodes.common import Events, NodeConfig, die_with_parent, log, process_stats
 from swarm.outputs import write_run
@@ -108,6 +109,34 @@ class Collector:
             "edges": {f"{s}->{d}": m for (s, d), m in sorted(self.edges_now.items())},
             "complete": self.complete,
         }
+
+    def estimate_wire(self, run: RunData, sent: dict[int, int], clock: str) -> dict[str, Any]:
+        """Per-edge wire bytes where links do not separate edges (all through a router).
+
+        Each edge gets its payload plus the framing per message; the check compares, per agent,
+        everything it published (estimated the same way, plus one session's overhead) with the
+        bytes its socket to the router really sent.
+        """
+        for (s, _d), ec in run.edges.items():
+            ec.wire_bytes = (
+                round(wirebytes.estimate(ec.payload_bytes, ec.messages, clock))
+                if (s in self.agent_stats)
+                else None
+            )
+        agents = {}
+        for i, st in self.agent_stats.items():
+            msgs, nbytes = st.get("published", [0, 0])
+            est = wirebytes.estimate(int(nbytes), int(msgs), clock) + wirebytes.SESSION_BYTES
+            meas = sent.get(i)
+            agents[str(i)] = {
+                "estimated": round(est),
+                "measured": meas,
+                "relative_error": (est - meas) / meas if meas else None,
+            }
+        errs = [
+            abs(a["relative_error"]) for a in agents.values() if a["relative_error"] is not None
+        ]
+        return {"agents": agents, "max_relative_error": max(errs) if errs else None}
 
     def run_data(self, wire: dict[str, int] | None, wall: float) -> RunData:
         sc = self.sc
@@ -208,6 +237,11 @@ def main(cfg: NodeConfig, out: Path, zopts: ZenohOptions, figures: bool = True) 
         wall = (t_complete or time.time()) - (t_first or t_start)
         run = col.run_data(info.get("wire") if info else None, wall)
         run.method = cfg.method
+        check = None
+        if info and info.get("agent_sent"):
+            check = col.estimate_wire(
+                run, {int(i): int(b) for i, b in info["agent_sent"].items()}, cfg.clock
+            )
         extra: dict[str, Any] = {
             "engine": "swarm",
             "clock": cfg.clock,
@@ -219,6 +253,9 @@ def main(cfg: NodeConfig, out: Path, zopts: ZenohOptions, figures: bool = True) 
             extra["processes"] = info.get("processes", [])
             extra["wire"] = info.get("wire_method")
             extra["agent_links"] = info.get("links")
+        if check is not None:
+            extra["wire"] = wirebytes.ESTIMATE.format(c=wirebytes.FRAMING[cfg.clock])
+            extra["wire_check"] = check
         write_run(out, sc, run, extra, figures=figures)
         status_pub.put(pack("status", **col.status(), written=str(out)))
         log("recorder", f"wrote {out}")
