@@ -47,10 +47,29 @@ def _zopts(
     )
 
 
-def _cfg(scenario: Path, plan: Path, run: str, clock: str, method: str) -> NodeConfig:
+ExpectLauncher = Annotated[
+    bool,
+    typer.Option(
+        "--expect-launcher",
+        hidden=True,
+        help="Started by fdo swarm up: wait for the launcher before starting/writing.",
+    ),
+]
+
+
+def _cfg(
+    scenario: Path, plan: Path, run: str, clock: str, method: str, expect_launcher: bool = False
+) -> NodeConfig:
     if clock not in CLOCKS:
         raise InputError(f"expected one of {', '.join(CLOCKS)}, found {clock!r}", field="--clock")
-    return NodeConfig(scenario=scenario, plan=plan, run=run, clock=clock, method=method)
+    return NodeConfig(
+        scenario=scenario,
+        plan=plan,
+        run=run,
+        clock=clock,
+        method=method,
+        expect_launcher=expect_launcher,
+    )
 
 
 def agent_cmd(
@@ -87,13 +106,15 @@ def plant_cmd(
     listen: Listen = None,
     connect: Connect = None,
     zenoh_config: ZConfig = None,
+    expect_launcher: ExpectLauncher = False,
 ) -> None:
     """The plant: publishes every agent's output y_i(t_k), and the truth for the recorder."""
     from swarm.nodes import plant
 
     sys.exit(
         plant.main(
-            _cfg(scenario, plan, run, clock, method), _zopts(mode, listen, connect, zenoh_config)
+            _cfg(scenario, plan, run, clock, method, expect_launcher),
+            _zopts(mode, listen, connect, zenoh_config),
         )
     )
 
@@ -110,13 +131,14 @@ def recorder_cmd(
     connect: Connect = None,
     zenoh_config: ZConfig = None,
     figures: Annotated[bool, typer.Option(help="Write the PNG figures.")] = True,
+    expect_launcher: ExpectLauncher = False,
 ) -> None:
     """The recorder: collects truth, estimates and counters; writes the run directory."""
     from swarm.nodes import recorder
 
     sys.exit(
         recorder.main(
-            _cfg(scenario, plan, run, clock, method),
+            _cfg(scenario, plan, run, clock, method, expect_launcher),
             out,
             _zopts(mode, listen, connect, zenoh_config),
             figures=figures,

@@ -14,6 +14,7 @@ from rich.table import Table
 from agent.methods import METHODS
 from swarm.errors import InputError
 from swarm.launcher import Swarm, SwarmOptions, swarm_up
+from swarm.netns import check_available as check_netns
 from swarm.nodes.common import CLOCKS
 from swarm.outputs import print_summary
 from swarm.scenario import load_scenario, warn
@@ -71,6 +72,14 @@ def up(
     router: Annotated[
         bool, typer.Option("--router", help="Route everything through one fdo router process.")
     ] = False,
+    netns: Annotated[
+        bool,
+        typer.Option(
+            "--netns",
+            help="Linux, root: each process (router included) in its own network namespace, "
+            "joined by veth pairs to a bridge, all through the router over TCP.",
+        ),
+    ] = False,
     method: Annotated[str, typer.Option(help=f"Estimator: {', '.join(METHODS)}.")] = "kernel",
     run: Annotated[str | None, typer.Option(help="Run id (default: random).")] = None,
     live: Annotated[bool, typer.Option(help="Show the live view.")] = True,
@@ -85,7 +94,11 @@ def up(
         )
     sc = load_scenario(scenario)
     warn(sc.warnings)
-    opts = SwarmOptions(clock=clock, method=method, router=router, run=run, figures=figures)
+    if netns:
+        check_netns()  # before planning: say at once what is missing
+    opts = SwarmOptions(
+        clock=clock, method=method, router=router, run=run, figures=figures, netns=netns
+    )
     con = Console(stderr=True)
     if live and con.is_terminal:
         view = _View()

@@ -162,6 +162,7 @@ class NodeArgs:
     clock: str
     method: str
     figures: bool = True
+    launcher: bool = False  # started by swarm_up (not by compose): plant and recorder wait for it
 
     def argv(
         self, role: str, zopts: ZenohOptions, ident: int | None = None, out: Path | None = None
@@ -186,6 +187,8 @@ class NodeArgs:
             argv += ["--out", str(out)]
         if role == "recorder" and not self.figures:
             argv += ["--no-figures"]
+        if role in ("plant", "recorder") and self.launcher:
+            argv += ["--expect-launcher"]
         return argv + zopts.to_args()
 
 
@@ -235,6 +238,7 @@ class Swarm:
             o.clock,
             o.method,
             o.figures,
+            launcher=True,
         )
         logs = self.out / "logs"
         if w.router is not None:
@@ -337,6 +341,8 @@ class Swarm:
             pids = {p.popen.pid: p.id for p in self.procs if p.role == "agent" and p.popen}
             sent = wirebytes.sent_per_process(wirebytes.snapshot(), pids)
             agent_sent = {str(i): b for i, b in sent.items()}
+        if self.net is not None and wirebytes.available():
+            agent_sent = {str(i): b for i, b in self._netns_sent().items()}
         processes: list[dict[str, Any]] = [
             {"role": p.role, "id": p.id, "pid": p.popen.pid if p.popen else None}
             for p in self.procs
@@ -359,6 +365,25 @@ class Swarm:
             )
         )
         self.info_sent = True
+
+    def _netns_sent(self) -> dict[int, int]:
+        """Bytes each agent's socket to the router sent (``ss`` run inside its namespace).
+
+        A namespace's sockets are invisible from the root namespace, where this runs.
+        """
+        assert self.net is not None
+        socks: list[wirebytes.Socket] = []
+        for p in self.procs:
+            if p.role == "agent":
+                r = subprocess.run(
+                    [*self.net.exec_prefix("agent", p.id), "ss", "-tinpH", "state", "established"],
+                    capture_output=True,
+                    text=True,
+                    timeout=10,
+                )
+                socks += wirebytes.parse_ss(r.stdout)
+        pids = {p.popen.pid: p.id for p in self.procs if p.role == "agent" and p.popen}
+        return wirebytes.sent_per_process(socks, pids)
 
     def stop(self) -> None:
         """SIGINT every process group, SIGKILL what is left after the grace period."""

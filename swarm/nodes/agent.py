@@ -18,7 +18,14 @@ import numpy as np
 from agent.runtime import AgentRuntime, Forward
 from agent.wire import WireError, decode, encode
 from swarm.design import load_plan_for, method_for
-from swarm.nodes.common import Events, NodeConfig, die_with_parent, log, process_stats
+from swarm.nodes.common import (
+    Events,
+    NodeConfig,
+    declare_alive,
+    die_with_parent,
+    log,
+    process_stats,
+)
 from swarm.protocol import Keys, ProtocolError, arr, pack, unarr, unpack
 from swarm.scenario import load_scenario
 from swarm.transport import Transport, ZenohOptions, wait_matched
@@ -66,7 +73,7 @@ def main(cfg: NodeConfig, i: int, zopts: ZenohOptions) -> int:
         wait_matched(
             [pubs[j] for j in rt.out_links] + [est_pub, prog_pub, stats_pub], lambda: ev.stopping
         )
-        tr.token(keys.alive("agent", i))
+        declare_alive(tr, keys.alive("agent", i))
         log(f"agent {i}", f"up: {len(rt.inbound)} inbound flows, relays {sorted(rt.next_hop)}")
         loop = _Loop(i, rt, K, wall, pubs, est_pub, prog_pub, stats_pub, keys, t_start)
         import os

@@ -30,6 +30,7 @@ class NodeConfig:
     run: str
     clock: str = "virtual"
     method: str = "kernel"
+    expect_launcher: bool = False  # started by fdo swarm up: wait for it (status, measurements)
 
     @property
     def keys(self) -> Keys:

@@ -13,7 +13,14 @@ import time
 import numpy as np
 
 from swarm.design import load_plan_for
-from swarm.nodes.common import Events, NodeConfig, die_with_parent, log, process_stats
+from swarm.nodes.common import (
+    Events,
+    NodeConfig,
+    declare_alive,
+    die_with_parent,
+    log,
+    process_stats,
+)
 from swarm.protocol import Keys, ProtocolError, arr, pack, unpack
 from swarm.scenario import load_scenario
 from swarm.transport import Transport, ZenohOptions
@@ -45,8 +52,10 @@ def main(cfg: NodeConfig, zopts: ZenohOptions, up_timeout: float = 60.0) -> int:
         tr.subscribe(keys.progress("*"), ev.handler("progress"))
         tr.subscribe(keys.ctl, ev.handler("ctl"))
         tr.watch(keys.base + "/alive/**", lambda k, up: ev.put("alive", k, b"1" if up else b""))
-        tr.token(keys.alive("plant", 0))
+        declare_alive(tr, keys.alive("plant", 0))
         need = {keys.alive("agent", i) for i in range(1, sc.N + 1)} | {keys.alive("recorder", 0)}
+        if cfg.expect_launcher:  # so it sees the run from its first sample
+            need.add(keys.alive("launcher", 0))
         t_end = time.time() + up_timeout
         pubs = [*ypubs.values(), truth_pub, stats_pub]
         while not (need <= alive and all(p.matched() for p in pubs)):

@@ -17,7 +17,14 @@ import numpy as np
 
 from swarm import wirebytes
 from swarm.design import load_plan_for
-from swarm.nodes.common import Events, NodeConfig, die_with_parent, log, process_stats
+from swarm.nodes.common import (
+    Events,
+    NodeConfig,
+    declare_alive,
+    die_with_parent,
+    log,
+    process_stats,
+)
 from swarm.outputs import write_run
 from swarm.protocol import ProtocolError, pack, unarr, unpack
 from swarm.scenario import Scenario, load_scenario
@@ -197,7 +204,7 @@ def main(cfg: NodeConfig, out: Path, zopts: ZenohOptions, figures: bool = True) 
         tr.watch(
             keys.alive("launcher", "*"), lambda k, up: ev.put("launcher", k, b"1" if up else b"")
         )
-        tr.token(keys.alive("recorder", 0))
+        declare_alive(tr, keys.alive("recorder", 0))
         next_status = time.time()
         t_complete: float | None = None
         info: dict[str, Any] | None = None
@@ -231,7 +238,8 @@ def main(cfg: NodeConfig, out: Path, zopts: ZenohOptions, figures: bool = True) 
                 if t_complete is None:
                     t_complete = now
                     status_pub.put(pack("status", **col.status()))
-                if launcher_up and info is None and now < t_complete + INFO_TIMEOUT:
+                waiting = launcher_up or cfg.expect_launcher
+                if waiting and info is None and now < t_complete + INFO_TIMEOUT:
                     continue
                 break
         wall = (t_complete or time.time()) - (t_first or t_start)

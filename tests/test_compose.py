@@ -1,0 +1,226 @@
+"""``fdo compose`` and the shipped docker-compose.yml.
+
+There is no Docker engine here, so the files are checked as far as that allows: against the
+Compose specification's JSON schema, every service command parsed by fdo's own command line,
+every mounted path resolved, and the healthchecks run for real against a real router.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+import typer
+import yaml
+
+from swarm.cli import app
+from swarm.compose import READY_FILE, compose_dict, listening_check
+from swarm.launcher import free_ports
+from swarm.nodes import common
+from swarm.scenario import load_scenario
+from tests.conftest import ROOT, example, run_fdo
+
+try:  # recent typer vendors its own click; older ones use the click package
+    from typer._click.exceptions import UsageError
+except ImportError:  # pragma: no cover
+    from click.exceptions import UsageError  # type: ignore[assignment]
+
+COMPOSE = ROOT / "docker-compose.yml"
+CHECK_JSONSCHEMA = Path(sys.executable).parent / "check-jsonschema"
+
+
+def _schema_check(path: Path) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [str(CHECK_JSONSCHEMA), "--builtin-schema", "vendor.compose-spec", str(path)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+
+
+def _interpolate(s: str) -> str:
+    """What compose does with ``${VAR:-default}`` when VAR is unset."""
+    out = re.sub(r"\$\{(\w+):-([^}]*)\}", lambda m: m.group(2), s)
+    assert "$" not in out, f"an interpolation compose would not resolve to a default: {s}"
+    return out
+
+
+def _parse_fdo(args: list[str]) -> Any:
+    """Parse ``fdo ARGS`` the way the console script would, without running it.
+
+    Returns the subcommand's click context; raises UsageError where fdo would refuse.
+    """
+    root: Any = typer.main.get_command(app)
+    ctx = root.make_context("fdo", list(args), resilient_parsing=False)
+    sub = root.get_command(ctx, args[0])
+    if sub is None:
+        raise UsageError(f"no such command {args[0]!r}")
+    return sub.make_context(args[0], list(args[1:]), parent=ctx, resilient_parsing=False)
+
+
+def _load(path: Path) -> dict[str, Any]:
+    d = yaml.safe_load(path.read_text())
+    assert isinstance(d, dict)
+    return d
+
+
+def test_top_level_compose_file_is_fdo_compose_of_the_paper_example() -> None:
+    r = run_fdo("compose", "examples/paper.toml", cwd=ROOT)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout == COMPOSE.read_text(), (
+        "docker-compose.yml is stale: regenerate it with "
+        "`fdo compose examples/paper.toml --out docker-compose.yml`"
+    )
+
+
+def test_compose_file_validates_against_the_compose_spec(tmp_path: Path) -> None:
+    r = _schema_check(COMPOSE)
+    assert r.returncode == 0, r.stdout + r.stderr
+    # The check does reject what compose would: a misspelt dependency condition.
+    bad = tmp_path / "bad.yml"
+    bad.write_text(COMPOSE.read_text().replace("service_completed_successfully", "completed"))
+    r = _schema_check(bad)
+    assert r.returncode != 0 and "completed" in r.stdout + r.stderr
+
+
+def test_the_emitted_yaml_is_the_intended_mapping() -> None:
+    sc = load_scenario(example("paper"))
+    assert _load(COMPOSE) == compose_dict(sc, ROOT)
+
+
+def test_every_service_command_is_a_valid_fdo_invocation() -> None:
+    d = _load(COMPOSE)
+    services = d["services"]
+    roles = set()
+    for name, svc in services.items():
+        args = [_interpolate(a) for a in svc["command"]]
+        ctx = _parse_fdo(args)  # raises UsageError on anything fdo would refuse
+        roles.add(args[0])
+        if args[0] in ("agent", "plant", "recorder"):
+            assert ctx.params["mode"] == "client"
+            assert ctx.params["connect"] == ["tcp/router:7447"]
+            assert svc["depends_on"]["plan"]["condition"] == "service_completed_successfully"
+            assert svc["depends_on"]["router"]["condition"] == "service_healthy"
+            assert str(ctx.params["plan"]) == "/run/fdo/plan.json"
+        if args[0] == "agent":
+            assert name == f"agent-{ctx.params['id']}"
+        if args[0] == "router":
+            assert ctx.params["listen"] == ["tcp/0.0.0.0:7447"]
+    assert roles == {"plan", "router", "agent", "plant", "recorder"}
+    agents = sorted(n for n in services if n.startswith("agent-"))
+    assert agents == [f"agent-{i}" for i in range(1, 5)]
+    # The checker can fail: an option fdo does not have is a usage error.
+    good = [_interpolate(a) for a in services["agent-1"]["command"]]
+    with pytest.raises(UsageError, match="--bogus"):
+        _parse_fdo([*good, "--bogus"])
+
+
+def test_every_mounted_path_exists_and_the_scenario_is_read_only() -> None:
+    d = _load(COMPOSE)
+    for svc in d["services"].values():
+        mounts = {}
+        for v in svc.get("volumes", []):
+            src, dst, *mode = v.split(":")
+            mounts[dst] = (src, mode)
+        scen = [a for a in svc["command"] if a.startswith("/scenario/")]
+        for a in scen:
+            src, mode = mounts["/scenario"]
+            assert mode == ["ro"]
+            assert (ROOT / src / a.removeprefix("/scenario/")).is_file()
+            load_scenario(ROOT / src / a.removeprefix("/scenario/"))
+        if svc["command"][0] != "router":
+            assert mounts["/run/fdo"][0] in d["volumes"]  # the named run volume
+
+
+def test_a_generated_8_agent_scenario(tmp_path: Path) -> None:
+    from swarm.generate import generate_scenario
+
+    scen = tmp_path / "gen8.toml"
+    scen.write_text(generate_scenario(8, seed=3))
+    out = tmp_path / "deploy" / "compose.yml"
+    out.parent.mkdir()
+    r = run_fdo("compose", str(scen), "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    assert r.stdout == ""
+    r = _schema_check(out)
+    assert r.returncode == 0, r.stdout + r.stderr
+    services = _load(out)["services"]
+    assert sorted(services) == sorted(
+        ["plan", "router", "plant", "recorder", *(f"agent-{i}" for i in range(1, 9))]
+    )
+    for i in range(1, 9):
+        args = [_interpolate(a) for a in services[f"agent-{i}"]["command"]]
+        assert _parse_fdo(args).params["id"] == i
+    # Host paths are relative to the compose file's directory.
+    assert services["plan"]["volumes"][0] == "..:/scenario:ro"
+
+
+def test_compose_refuses_a_bad_scenario(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.toml"
+    bad.write_text(example("paper").read_text().replace("tau_bar = 0.27", "tau_bar = -1"))
+    r = run_fdo("compose", str(bad))
+    assert r.returncode == 2
+    assert r.stdout == ""
+    assert "tau_bar" in r.stderr and r.stderr.strip().count("\n") == 0
+
+
+@pytest.mark.slow
+def test_router_healthcheck_passes_only_while_a_router_listens() -> None:
+    d = _load(COMPOSE)
+    assert d["services"]["router"]["healthcheck"]["test"] == [
+        "CMD",
+        "python",
+        "-c",
+        listening_check(7447),
+    ]
+    (port,) = free_ports(1)
+
+    def check() -> int:
+        return subprocess.run([sys.executable, "-c", listening_check(port)]).returncode
+
+    assert check() == 1
+    exe = Path(sys.executable).parent / "fdo"
+    router = subprocess.Popen(
+        [str(exe), "router", "--listen", f"tcp/0.0.0.0:{port}"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    try:
+        t_end = time.time() + 30
+        while check() != 0:
+            assert router.poll() is None, "the router died"
+            assert time.time() < t_end, "the router never passed its healthcheck"
+            time.sleep(0.2)
+    finally:
+        router.terminate()
+        router.wait(timeout=10)
+    assert check() == 1
+
+
+class _FakeTransport:
+    def __init__(self) -> None:
+        self.tokens: list[str] = []
+
+    def token(self, key: str) -> None:
+        self.tokens.append(key)
+
+
+def test_node_healthcheck_marker(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    marker = tmp_path / "ready"
+    tr = _FakeTransport()
+    monkeypatch.delenv(common.READY_ENV, raising=False)
+    common.declare_alive(tr, "fdo/@v1/r/alive/agent/1")  # type: ignore[arg-type]
+    assert tr.tokens == ["fdo/@v1/r/alive/agent/1"] and not marker.exists()
+    monkeypatch.setenv(common.READY_ENV, str(marker))
+    common.declare_alive(tr, "fdo/@v1/r/alive/agent/2")  # type: ignore[arg-type]
+    assert marker.exists()
+    svc = _load(COMPOSE)["services"]["agent-1"]
+    assert svc["environment"][common.READY_ENV] == READY_FILE
+    assert svc["healthcheck"]["test"] == ["CMD", "test", "-e", READY_FILE]
+    assert os.path.isabs(READY_FILE)
