@@ -223,3 +223,36 @@ def test_a_dead_process_is_a_run_error(tmp_path: Path) -> None:
     opts = SwarmOptions(figures=False, python="/bin/false")
     with pytest.raises(RunError, match=r"(agent \d|plant|recorder) \(pid \d+\) exited with code 1"):
         swarm_up(sc, tmp_path / "run", opts)
+
+
+def test_bad_messages_are_counted_and_dropped(tmp_path: Path) -> None:
+    import msgpack
+
+    from agent.core import KIND_Z, Message
+    from agent.wire import LinkMessage, encode
+
+    sc = _short(tmp_path, "paper", 2.0)
+    injected = {"done": False}
+
+    def inject(sw) -> None:  # type: ignore[no-untyped-def]
+        # Through the launcher's own session, connected to every process: junk on agent 1's
+        # output key and on its in-edge from agent 2, once the run is under way.
+        if injected["done"] or sw.tr is None or sw.status.get("t", 0.0) < 0.2:
+            return
+        y = sw.tr.publisher(sw.keys.y(1))
+        link = sw.tr.publisher(sw.keys.link(2, 1))
+        y.put(b"\x00not msgpack")
+        link.put(msgpack.packb({"v": 99}))
+        link.put(b"\xc1")
+        # Well formed, but a flow that is not routed over 2 -> 1 (agent 3's rows to agent 1).
+        link.put(encode(LinkMessage(Message(KIND_Z, 3, 1, 5, (0,), np.zeros(1)), 0.0)))
+        injected["done"] = True
+
+    m = swarm_up(sc, tmp_path / "run", SwarmOptions(figures=False), on_status=inject)
+    assert injected["done"]
+    a1 = m["agents"][0]
+    assert a1["bad_messages"] == 4
+    assert all(a["bad_messages"] == 0 for a in m["agents"][1:])
+    ref = run_in_process(sc, "kernel", show_progress=False)
+    tr = np.load(tmp_path / "run" / "trace.npz")
+    assert np.array_equal(_bits(tr["xhat"]), _bits(ref.xhat))
