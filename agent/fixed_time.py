@@ -61,8 +61,14 @@ class KernelAgent:
         self.members = list(ap.cn)
         self.member_rows = {j: len(ap.rows[j]) for j in ap.cn}
         self.out = [(f.dest, f.rows) for f in plan.flows if f.origin == i]
+        # Index arrays built once: a fancy index from a list costs more than the step itself.
+        self._own_idx = np.asarray(self.own_rows, dtype=np.intp)
+        self._out_idx = [(dest, rows, np.asarray(rows, dtype=np.intp)) for dest, rows in self.out]
+        self._kernels = [ch for _, ch in self.channels]
+        self._scalar = all(ch.r == 1 for ch in self._kernels)
         self.Minv = np.linalg.solve(ap.M, np.eye(self.n))
         self._R: dict[int, Array] = {}
+        self._nan = nan_vector(self.n)
         self.own: dict[int, Array] = {}
         self.got: dict[tuple[int, int], Array] = {}
         self.last_good: tuple[int, Array] | None = None
@@ -79,9 +85,19 @@ class KernelAgent:
             ch.update(y[row])
         if k < self.k_delta:
             return []
-        z = np.concatenate([ch.z_hat() for _, ch in self.channels])
-        self.own[k] = z[self.own_rows]
-        return [Message(KIND_Z, self.id, dest, k, rows, z[list(rows)]) for dest, rows in self.out]
+        z = self._z_hat()
+        self.own[k] = z[self._own_idx]
+        i = self.id
+        return [Message(KIND_Z, i, dest, k, rows, z[idx]) for dest, rows, idx in self._out_idx]
+
+    def _z_hat(self) -> Array:
+        """The stacked ``z_hat_i`` of all channels at the newest sample."""
+        chans = self._kernels
+        if len(chans) == 1:
+            return chans[0].z_hat()
+        if self._scalar:
+            return np.array([ch.z_scalar() for ch in chans])
+        return np.concatenate([ch.z_hat() for ch in chans])
 
     def _accept(self, m: Message) -> bool:
         size = self.member_rows.get(m.origin)
@@ -97,44 +113,60 @@ class KernelAgent:
         return ok
 
     def _vector(self, s: int) -> Array | None:
+        """The stacked vector ``[z_i; z*_j1; ...]`` of sample ``s`` if every part has arrived."""
         own = self.own.get(s)
         if own is None:
             return None
+        if not self.members:
+            return own
         parts = [own]
+        got = self.got
         for j in self.members:
-            v = self.got.get((j, s))
-            if v is None:
+            p = got.get((j, s))
+            if p is None:
                 return None
-            parts.append(v)
-        return np.concatenate(parts) if len(parts) > 1 else own
+            parts.append(p)
+        return np.concatenate(parts)
 
     def estimate(self, k: int, inbox: Sequence[Message]) -> Array:
-        for m in inbox:
-            if self._accept(m):
-                self.got[(m.origin, m.sample)] = m.values
-                self.stats.messages += 1
-                self.stats.floats += m.values.size
+        if inbox:
+            got, stats = self.got, self.stats
+            for m in inbox:
+                if self._accept(m):
+                    got[(m.origin, m.sample)] = m.values
+                    stats.messages += 1
+                    stats.floats += m.values.size
         target = k - self.D
         if target < self.k_delta:
-            return nan_vector(self.n)
-        floor = max(self.k_delta, target - HISTORY, self.last_good[0] + 1 if self.last_good else 0)
+            return self._nan.copy()
+        last = self.last_good
+        floor = max(self.k_delta, target - HISTORY, last[0] + 1 if last is not None else 0)
         for s in range(target, floor - 1, -1):
             v = self._vector(s)
             if v is not None:
-                self.last_good = (s, v)
+                self.last_good = last = (s, v)
                 break
-        self._prune(target - HISTORY)
-        if self.last_good is None:
-            return nan_vector(self.n)
-        s, v = self.last_good
+        below = target - HISTORY
+        if below > 0 and not below % 256:
+            self._prune(below)
+        if last is None:
+            return self._nan.copy()
+        s, v = last
         if s != target:
             self.stats.stale_estimates += 1
-        return np.asarray(self._R_at(k - s) @ v, dtype=np.float64)
+        R = self._R.get(k - s)
+        if R is None:
+            R = self._R_at(k - s)
+        return R.dot(v)  # type: ignore[no-any-return]
 
     def _prune(self, below: int) -> None:
-        if below <= 0 or (below % 256):
-            return
-        for s in [s for s in self.own if s < below]:
+        # own is filled in sample order, so its old entries are at the front.
+        old = []
+        for s in self.own:
+            if s >= below:
+                break
+            old.append(s)
+        for s in old:
             del self.own[s]
         for key in [key for key in self.got if key[1] < below]:
             del self.got[key]

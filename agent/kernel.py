@@ -50,6 +50,8 @@ from topology.observability import Array
 _GL_POINTS = 16
 #: Steps of e^{-k omega_bar t} and Gamma(t) tabulated at a time.
 _CHUNK = 1024
+#: Length of the ring buffer of samples (d of them are copied every _YBUF - d steps).
+_YBUF = 4096
 
 
 def _lagrange(nodes: Array, s: Array) -> Array:
@@ -91,6 +93,16 @@ class KernelChannel:
     interpolation : ``"cubic"`` (default) or ``"linear"`` between samples. The cubic needs
         four samples: the first three intervals are integrated once ``y_3`` is in, through
         ``y_0 .. y_3``, so ``z_hat`` is available from the fourth sample on.
+
+    A step is a few numpy calls (the arithmetic is tiny, the calls are not): per chunk of
+    samples the steady weights are tabulated already multiplied by ``e_k(t_{m-1})``, beside
+    ``Gamma(t_m)``, and the window is a view of a ring buffer of samples, so a step is one
+    small matrix-vector product, ``I <- decay o I + (W o e) y_window``, ``Lambda = L I`` and
+    one LAPACK solve. A channel of order 1 (two basis integrals, a scalar ``Gamma``) runs in
+    plain Python floats instead, where numpy's call overhead would be most of the cost.
+    (Advancing ``I e^{k omega_bar t}`` with one constant matrix would save two numpy calls,
+    but its growing factors ``e^{-beta dt} > 1`` let rounding accumulate linearly: 20x the
+    error after ``t_delta`` on the paper example, so it is not done.)
     """
 
     def __init__(
@@ -114,7 +126,8 @@ class KernelChannel:
         Lw = -c[None, :] * chi  # Lambda_h = sum_k Lw[h, k] I[h, k]
         self.c = c
         self.beta = beta
-        self.L = np.zeros((r, r * (r + 1)))
+        R = r * (r + 1)
+        self.L = np.zeros((r, R))
         for h in range(r):
             self.L[h, h * (r + 1) : (h + 1) * (r + 1)] = Lw[h]
         G = np.empty((r, r, r + 1))  # Gamma[h, q] = (-1)^{r-1-q} sum_k c_k beta^{r-1-q} e_k
@@ -130,45 +143,112 @@ class KernelChannel:
         self.W = [
             interval_weights(
                 om, self.kwbar, dt, np.arange(-j, d + 1 - j, dtype=np.float64)
-            ).reshape(r * (r + 1), d + 1)
+            ).reshape(R, d + 1)
             for j in range(d)
         ]
-        self.state = np.zeros(r * (r + 1))
-        self.window: list[float] = []
+        self.window: list[float] = []  # the start-up samples (the order-1 path: its window)
         self.m = -1  # index of the newest sample seen
+        self._scalar = r == 1
+        self._s = np.zeros(R)  # I_hk, flattened h-major (r >= 2)
+        self._ybuf = np.zeros(_YBUF)  # the newest samples (r >= 2), oldest first from _p - d
+        self._p = 0
+        # The order-1 path: I_00, I_01 and its constants as Python floats.
+        self._I0 = self._I1 = 0.0
+        self._w0 = tuple(float(w) for w in self.W[d - 1][0])
+        self._w1 = tuple(float(w) for w in self.W[d - 1][1])
+        self._dec0 = self._dec1 = float(self.decay[0])
+        self._l0, self._l1 = float(self.L[0, 0]), float(self.L[0, 1])
+        # Per-chunk tables, by the step's sample m: weights o e_k(t_{m-1}), and Gamma(t_m).
         self._chunk0 = -(1 << 62)
-        self._e = np.zeros((0, r + 1))
+        self._j = 0  # row of sample m
+        self._we = np.zeros((0, R, d + 1))
         self._gamma = np.zeros((0, r, r))
+        self._e1: list[float] = []  # e_1(t_{m-1}) (order 1)
+        self._g: list[float] = []  # Gamma(t_m) (order 1)
+
+    @property
+    def state(self) -> Array:
+        """The basis integrals ``I_hk(t_m)``, flattened h-major (r (r + 1),)."""
+        if self._scalar:
+            return np.array([self._I0, self._I1])
+        return self._s
 
     def _tabulate(self, m: int) -> None:
-        """Tabulate ``e_k(t) = exp(-k omega_bar t)`` (tiled per h) and ``Gamma(t)`` for a chunk."""
+        """Tabulate the chunk of steps holding sample ``m``."""
         c0 = m - m % _CHUNK
-        t = np.arange(c0, c0 + _CHUNK, dtype=np.float64) * self.dt
-        e = np.exp(-np.outer(t, self.kwbar))
-        self._e = np.tile(e, (1, self.r))
-        self._gamma = np.einsum("hqk,mk->mhq", self.G, e)
+        t = np.arange(c0 - 1, c0 + _CHUNK, dtype=np.float64) * self.dt
+        e = np.exp(-np.outer(t, self.kwbar))  # e_k(t_{c0-1}) .. e_k(t_{c0+CHUNK-1})
+        self._gamma = np.einsum("hqk,mk->mhq", self.G, e[1:])
+        if self._scalar:
+            self._e1 = e[:-1, 1].tolist()
+            self._g = self._gamma[:, 0, 0].tolist()
+        else:
+            et = np.tile(e[:-1], (1, self.r))  # (CHUNK, r (r + 1))
+            self._we = self.W[self.deg - 1][None, :, :] * et[:, :, None]
         self._chunk0 = c0
 
-    def _e_at(self, m: int) -> Array:
-        if not 0 <= m - self._chunk0 < _CHUNK:
+    def _row(self, m: int) -> int:
+        j = m - self._chunk0
+        if not 0 <= j < _CHUNK:
             self._tabulate(m)
-        return self._e[m - self._chunk0]  # type: ignore[no-any-return]
+            j = m - self._chunk0
+        return j
 
     def update(self, y: float) -> None:
         """Consume sample ``y(t_m)``, ``m = 0, 1, ...``: integrate over ``[t_{m-1}, t_m]``."""
         self.m = m = self.m + 1
-        win = self.window
-        win.append(float(y))
         d = self.deg
         if m > d:
-            del win[0]
-            self.state = self.decay * self.state + (self.W[d - 1] @ np.asarray(win)) * self._e_at(
-                m - 1
-            )
-        elif m == d:  # start-up: the first d intervals, all through y_0 .. y_d
-            yv = np.asarray(win)
-            for j in range(d):
-                self.state = self.decay * self.state + (self.W[j] @ yv) * self._e_at(j)
+            j = m - self._chunk0
+            if not 0 <= j < _CHUNK:
+                self._tabulate(m)
+                j = m - self._chunk0
+            self._j = j
+            if self._scalar:
+                self._step_scalar(float(y), self._e1[j])
+                return
+            buf = self._ybuf
+            p = self._p + 1
+            if p == _YBUF:  # wrap: the newest d samples to the front
+                buf[:d] = buf[_YBUF - d :]
+                p = d
+            buf[p] = y
+            self._p = p
+            self._s = self.decay * self._s + self._we[j].dot(buf[p - d : p + 1])
+            return
+        self.window.append(float(y))
+        if m == d:  # start-up: the first d intervals, all through y_0 .. y_d
+            self._start_up()
+            self._j = self._row(m)
+
+    def _start_up(self) -> None:
+        d = self.deg
+        yv = np.asarray(self.window)
+        s = np.zeros(self.r * (self.r + 1))
+        for j in range(d):  # the interval [t_j, t_{j+1}]
+            e = np.exp(-self.kwbar * (j * self.dt))
+            s = self.decay * s + (self.W[j] @ yv) * np.tile(e, self.r)
+        self._s = s
+        self._I0, self._I1 = float(s[0]), float(s[1])
+        self._ybuf[: d + 1] = yv
+        self._p = d
+
+    def _step_scalar(self, y: float, e1: float) -> None:
+        w0, w1 = self._w0, self._w1
+        win = self.window
+        win.append(y)
+        del win[0]
+        if self.deg == 3:
+            y0, y1, y2, y3 = win
+            a0 = w0[0] * y0 + w0[1] * y1 + w0[2] * y2 + w0[3] * y3
+            a1 = w1[0] * y0 + w1[1] * y1 + w1[2] * y2 + w1[3] * y3
+        else:
+            y0, y1 = win
+            a0 = w0[0] * y0 + w0[1] * y1
+            a1 = w1[0] * y0 + w1[1] * y1
+        # e_0(t) = exp(-0 t) = 1 exactly, so the k = 0 integral needs no factor.
+        self._I0 = self._dec0 * self._I0 + a0
+        self._I1 = self._dec1 * self._I1 + a1 * e1
 
     def images(self) -> Array:
         """The Volterra images ``xi[h, p] = [V_{K_h^(p)} y](t_m)``, ``p = 0 .. r`` (r, r+1)."""
@@ -185,19 +265,23 @@ class KernelChannel:
 
     def gamma(self) -> Array:
         """``Gamma(t_m)`` (r x r)."""
-        self._e_at(self.m)
-        return np.asarray(self._gamma[self.m - self._chunk0], dtype=np.float64)
+        return np.asarray(self._gamma[self._row(self.m)], dtype=np.float64)
+
+    def z_scalar(self) -> float:
+        """``z_hat(t_m)`` of an order-1 channel as a float: ``Lambda / Gamma``."""
+        if self.m < self.deg:
+            raise RuntimeError("z_hat needs at least deg + 1 samples")
+        if not self._scalar:
+            raise ValueError(f"z_scalar is for order-1 channels; this one has order {self.r}")
+        return (self._l0 * self._I0 + self._l1 * self._I1) / self._g[self._j]
 
     def z_hat(self) -> Array:
         """``z_hat(t_m)``: the solution of ``Gamma(t_m) z = Lambda(t_m)`` (LU, never an inverse)."""
         if self.m < self.deg:
             raise RuntimeError("z_hat needs at least deg + 1 samples")
-        lam = self.L @ self.state
-        self._e_at(self.m)
-        gam = self._gamma[self.m - self._chunk0]
-        if self.r == 1:
-            return np.asarray(lam / gam[0], dtype=np.float64)
-        _, _, z, info = dgesv(gam, lam)
+        if self._scalar:
+            return np.array([self.z_scalar()])
+        _, _, z, info = dgesv(self._gamma[self._j], self.L.dot(self._s))
         if info != 0:
             raise np.linalg.LinAlgError(f"Gamma(t) is singular at t = {self.m * self.dt:g}")
-        return np.asarray(z, dtype=np.float64)
+        return z  # type: ignore[no-any-return]

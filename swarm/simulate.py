@@ -12,13 +12,14 @@ import time
 from collections import defaultdict
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from itertools import pairwise
 from typing import Any
 
 import numpy as np
 
 from agent.core import Message, Method
 from agent.wire import LinkMessage, encode
-from netem import Netem, due_sample
+from netem import Constant, Hop, Netem, due_sample
 from swarm.traffic import EdgeCount, NetemLog
 from topology.observability import Array
 from topology.routes import edges as graph_edges
@@ -44,6 +45,45 @@ def route_table(method: Method) -> dict[tuple[int, int], tuple[int, ...]]:
     return {(f.origin, f.dest): f.route for f in method.flows()}
 
 
+class PayloadSizes:
+    """``len(encode(LinkMessage(m, delay, seq)))`` without encoding every message.
+
+    For a given stream (kind, origin, dest, rows, number of values) the encoded size depends
+    only on how msgpack encodes the two growing integers, the sample and the sequence number
+    (fixint, uint8, 16, 32 or 64: a function of their bit lengths): the values are raw bytes
+    of a fixed length and the delay is always a float64. So a message is encoded once per
+    (stream, bit lengths) and the length remembered.
+    """
+
+    def __init__(self) -> None:
+        self._size: dict[tuple[object, ...], int] = {}
+
+    def __call__(self, m: Message, delay: float, seq: int) -> int:
+        key = (
+            m.kind,
+            m.origin,
+            m.dest,
+            m.rows,
+            m.values.size,
+            m.sample.bit_length(),
+            seq.bit_length(),
+        )
+        size = self._size.get(key)
+        if size is None:
+            size = self._size[key] = len(encode(LinkMessage(m, delay, seq)))
+        return size
+
+
+def _fixed_transit(netem: Netem, route: tuple[int, ...]) -> bool:
+    """True when every edge of ``route`` has a constant delay and no loss: the transit is
+    then the same for every sample (delay and loss are pure functions of the message)."""
+    for src, dst in pairwise(route):
+        em = netem.model(src, dst)
+        if not (isinstance(em.profile, Constant) and em.loss == 0.0):
+            return False
+    return True
+
+
 def simulate(
     method: Method,
     X: Array,
@@ -61,28 +101,50 @@ def simulate(
     routes = route_table(method)
     edges = {e: EdgeCount() for e in graph_edges(adjacency)}
     log = NetemLog()
-    pending: dict[int, list[Message]] = defaultdict(list)
-    xhat = np.full((N, K, n), np.nan)
+    size = PayloadSizes()
+    # Per flow: the route, and for time-invariant routes the (hops, offset in samples) computed
+    # once from the netem model itself (a message sent at 0 fares like one sent at any k).
+    fixed: dict[tuple[int, int], tuple[list[tuple[EdgeCount, Hop]], int, bool]] = {}
+    for key, route in routes.items():
+        if _fixed_transit(netem, route):
+            tr = netem.transit(route, 0, dt, key[1])
+            hops = [(edges[(h.src, h.dst)], h) for h in tr.hops]
+            fixed[key] = (hops, due_sample(0, tr.delay, dt), tr.lost)
+    # pending[due sample][dest] -> messages, in the order they were sent.
+    pending: dict[int, dict[int, list[Message]]] = defaultdict(lambda: defaultdict(list))
+    est: list[list[Array]] = [[] for _ in range(N)]
+    ids = [(i, i + 1, core) for i, core in enumerate(cores)]
+    nothing: list[Message] = []
+    sort_key = Message.sort_key
     for k in range(K):
-        for i, core in enumerate(cores):
+        for i, _, core in ids:
             for m in core.observe(k, Y[i][k]):
-                route = routes[(m.origin, m.dest)]
-                tr = netem.transit(route, k, dt, m.dest)
+                fx = fixed.get((m.origin, m.dest))
+                if fx is not None:
+                    hops, offset, lost = fx
+                    for c, h in hops:
+                        c.add(m.values.size, size(m, h.delay, c.messages), h.lost)
+                        log.add(h.src, h.dst, m.origin, m.dest, k, h.delay, h.lost)
+                    if not lost:
+                        pending[k + offset][m.dest].append(m)
+                    continue
+                tr = netem.transit(routes[(m.origin, m.dest)], k, dt, m.dest)
                 for h in tr.hops:
                     c = edges[(h.src, h.dst)]
-                    c.add(m.values.size, len(encode(LinkMessage(m, h.delay, c.messages))), h.lost)
+                    c.add(m.values.size, size(m, h.delay, c.messages), h.lost)
                     log.add(h.src, h.dst, m.origin, m.dest, k, h.delay, h.lost)
                 if not tr.lost:
-                    pending[due_sample(k, tr.delay, dt)].append(m)
-        due = pending.pop(k, [])
-        by_dest: dict[int, list[Message]] = defaultdict(list)
-        for m in due:
-            by_dest[m.dest].append(m)
-        for i, core in enumerate(cores):
-            inbox = sorted(by_dest.get(i + 1, []), key=Message.sort_key)
-            xhat[i, k] = core.estimate(k, inbox)
+                    pending[due_sample(k, tr.delay, dt)][m.dest].append(m)
+        due = pending.pop(k, None)
+        for i, dest, core in ids:
+            box = due.get(dest, nothing) if due is not None else nothing
+            inbox = sorted(box, key=sort_key) if len(box) > 1 else box
+            est[i].append(core.estimate(k, inbox))
         if progress is not None and (k % 100 == 0 or k == K - 1):
             progress(k)
+    xhat = np.empty((N, K, n))
+    for i, rows in enumerate(est):
+        xhat[i] = rows
     return RunData(
         method=method.name,
         t=np.arange(K, dtype=np.float64) * dt,

@@ -1,0 +1,335 @@
+"""Accuracy of the kernel observer against discretisation and kernel parameters.
+
+``python -m benchmarks.bench_accuracy`` prints markdown tables (docs/accuracy.md quotes them):
+
+A. the noise-free error floor, ``max_i max_{t >= t_delta + tau_bar} |x_hat_i - x|``, on
+   ``examples/paper.toml`` against ``dt`` and the interpolation between samples;
+B. against the kernel parameters (the same ``omega_h``, ``omega_bar`` for every agent): the
+   noise-free floor, ``cond Gamma(t_delta)`` of the order-5 channel, the steady-state RMS of
+   every agent on ``examples/paper-noisy.toml`` (its one noise realisation) beside the
+   centralised Kalman reference of ``swarm.metrics.evaluate``, and the *expected* RMS of the
+   worst agent (below);
+C. the parameters shipped in ``examples/paper-noisy.toml`` on the scenario's noise and on
+   other noise seeds, and the same parameters noise-free on ``examples/paper.toml``;
+D. old against shipped parameters: the expected RMS split into its deterministic part (the
+   process disturbance) and its noise part, the noise part's lower bound, and the noise
+   standard deviation over time after the fixed time.
+
+Expected RMS. The kernel estimate is linear in the samples, so its error is a deterministic
+part (the disturbance ``0.1 sin 50 t``, computed by a run with output noise off) plus a noise
+part whose covariance is exact: each channel's basis integrals ``I`` follow
+``I_m = decay o I_{m-1} + (W o e(t_{m-1})) [n_{m-3} .. n_m]``, so the covariance of
+``[I; n_{m-2}; n_{m-1}; n_m]`` is propagated step by step, mapped through ``Gamma^{-1} L``
+to ``z_hat``, and through ``e^{A tau_bar} M_i^{-1}`` (own and received rows are independent,
+every agent's sensor noise being its own) to ``x_hat_i``. The last half's mean squared error
+is the mean of the two, so the expected RMS needs no noise seed; it agrees with Monte Carlo
+over seeds to within the latter's spread.
+
+Lower bound. Whatever the kernels, ``z_hat`` of a channel is a linear function of that
+channel's samples, exact for every noise-free model trajectory: an unbiased linear estimate.
+Its covariance is at least that of the least-squares (Gauss-Markov) estimate from the same
+samples, ``(sum_k psi_k psi_k^T / sigma^2)^{-1}`` with ``y_k = psi_k^T z(t_m) + n_k``, and so is
+the agent's, through the same fixed ``e^{A tau_bar} M_i^{-1}``. That bounds the noise part
+for any ``omega_h``, ``omega_bar``.
+
+``--quick`` skips ``dt = 1e-4`` and the expected-RMS columns and uses fewer seeds.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+import time
+from typing import Any
+
+import numpy as np
+from scipy.linalg import expm
+
+from agent.kernel import KernelChannel
+from swarm.cmd_simulate import run_in_process
+from swarm.design import design
+from swarm.metrics import evaluate, kalman_reference
+from swarm.scenario import OutputNoise, Scenario, load_scenario
+from topology.observability import Array
+
+CLEAN = "examples/paper.toml"
+NOISY = "examples/paper-noisy.toml"
+OMEGA_SETS = {
+    "1..5": [1.0, 2.0, 3.0, 4.0, 5.0],
+    "0.5..2.5": [0.5, 1.0, 1.5, 2.0, 2.5],
+    "2..10": [2.0, 4.0, 6.0, 8.0, 10.0],
+}
+OMEGA_BARS = [1.0, 1.5, 2.0, 3.0, 5.0]
+#: The parameters the examples had before the noise study (still those of paper.toml).
+OLD = ([1.0, 2.0, 3.0, 4.0, 5.0], 2.0)
+
+
+def with_params(sc: Scenario, omega: list[list[float]], omega_bar: list[float]) -> Scenario:
+    return dataclasses.replace(sc, omega=[list(w) for w in omega], omega_bar=list(omega_bar))
+
+
+def common(sc: Scenario, omega: list[float], omega_bar: float) -> Scenario:
+    return with_params(sc, [omega] * sc.N, [omega_bar] * sc.N)
+
+
+def kernel_metrics(sc: Scenario, kalman: bool = False) -> dict[str, Any]:
+    """``swarm.metrics.evaluate`` of an in-process kernel run."""
+    return evaluate(sc, run_in_process(sc, "kernel", show_progress=False), kalman=kalman)
+
+
+def floor(m: dict[str, Any]) -> float:
+    """The largest error of any agent after ``t_delta + tau_bar``."""
+    return max(float(a["max_error_after_fixed_time"]) for a in m["agents"])
+
+
+def rms(m: dict[str, Any]) -> list[float]:
+    return [float(a["rms_steady"]) for a in m["agents"]]
+
+
+def kalman_rms(sc: Scenario) -> float:
+    """Steady-state RMS of the centralised Kalman reference (the metric's last half)."""
+    X = sc.plant().trajectory(sc.K)
+    Y = sc.sensors().record(X)
+    xk, _ = kalman_reference(sc, X, Y)
+    h = sc.K // 2
+    return float(np.sqrt(np.mean((xk[h:] - X[h:]) ** 2)))
+
+
+def cond_gamma(omega: list[float], omega_bar: float, t: float, dt: float, r: int = 5) -> float:
+    """``cond(Gamma(t))`` of an order-``r`` channel (it depends on omega, omega_bar, t only)."""
+    ch = KernelChannel(np.zeros(r), omega, omega_bar, dt)
+    for _ in range(round(t / dt) + 1):
+        ch.update(0.0)
+    return float(np.linalg.cond(ch.gamma()))
+
+
+# --- expected RMS -------------------------------------------------------------------------
+
+
+def channel_noise_cov(ch: KernelChannel, K: int, var: float, first: int) -> Array:
+    """Covariance of ``z_hat(t_m)`` (K, r, r) for white noise of variance ``var`` on ``y``.
+
+    NaN before ``first``; the recursion mirrors :meth:`KernelChannel.update` (cubic or linear).
+    """
+    r, d, dt = ch.r, ch.deg, ch.dt
+    R = r * (r + 1)
+    S = np.zeros((R, d + 1))  # I_d as a linear map of n_0 .. n_d (the start-up)
+    for j in range(d):
+        S = ch.decay[:, None] * S + ch.W[j] * np.tile(np.exp(-ch.kwbar * (j * dt)), r)[:, None]
+    T = np.vstack([S, np.eye(d + 1)[1:]])  # [I_d; n_1 .. n_d]
+    P = var * T @ T.T
+    nx = R + d
+    F = np.zeros((nx, nx))
+    F[:R, :R] = np.diag(ch.decay)
+    F[R : nx - 1, R + 1 :] = np.eye(d - 1)
+    g = np.zeros(nx)
+    g[-1] = 1.0
+    out = np.full((K, r, r), np.nan)
+    for m in range(d + 1, K):
+        We = ch.W[d - 1] * np.tile(np.exp(-ch.kwbar * ((m - 1) * dt)), r)[:, None]
+        F[:R, R:] = We[:, :d]
+        g[:R] = We[:, d]
+        P = F @ P @ F.T + var * np.outer(g, g)
+        if m >= first:
+            G = np.einsum("hqk,k->hq", ch.G, np.exp(-ch.kwbar * (m * dt)))
+            X = np.linalg.solve(G, ch.L @ P[:R, :R])  # Gamma^{-1} L P
+            out[m] = np.linalg.solve(G, (X @ ch.L.T).T).T  # ... L^T Gamma^{-T}
+    return out
+
+
+def unbiased_bound_cov(a: Array, K: int, var: float, dt: float, first: int) -> Array:
+    """Covariance of the least-squares ``z(t_m)`` from ``y_0 .. y_m`` (K, r, r): the bound.
+
+    In canonical coordinates ``z' = A_z z`` (first column ``a_{r-1} .. a_0``, ones above the
+    diagonal) and ``y = z_0``. It is computed as a Kalman filter without process noise from a
+    diffuse prior (1e10, the limit is reached from 1e8 on), in Joseph form: the information
+    form would need the inverse of a matrix whose condition grows like ``e^{8 t}`` here.
+    """
+    r = a.size
+    Az = np.zeros((r, r))
+    Az[:, 0] = a[::-1]
+    Az[:-1, 1:] = np.eye(r - 1)
+    Phi = expm(Az * dt)
+    e0 = np.zeros(r)
+    e0[0] = 1.0
+    P = 1e10 * np.eye(r)
+    out = np.full((K, r, r), np.nan)
+    for m in range(K):
+        if m:
+            P = Phi @ P @ Phi.T
+        gain = P @ e0 / (e0 @ P @ e0 + var)
+        IKH = np.eye(r) - np.outer(gain, e0)
+        P = IKH @ P @ IKH.T + var * np.outer(gain, gain)
+        if m >= first:
+            out[m] = P
+    return out
+
+
+def _stack(blocks: list[Array]) -> Array:
+    w = sum(b.shape[1] for b in blocks)
+    out = np.zeros((blocks[0].shape[0], w, w))
+    o = 0
+    for b in blocks:
+        out[:, o : o + b.shape[1], o : o + b.shape[1]] = b
+        o += b.shape[1]
+    return out
+
+
+def noise_var_x(sc: Scenario, bound: bool = False) -> list[Array]:
+    """Per agent, ``tr Cov(x_hat_i(t_k)) / n`` for every sample (NaN where undefined)."""
+    plan = design(sc)
+    var = sc.output_noise.bound**2 / 3.0
+    K, D, n = sc.K, sc.D, sc.n
+    first = sc.k_delta
+    zc: dict[int, Array] = {}
+    for ap in plan.agents:
+        blocks = []
+        for chp in ap.channels:
+            if bound:
+                blocks.append(unbiased_bound_cov(chp.a, K, var, sc.dt, first))
+            else:
+                om, wb = list(sc.omega[ap.id - 1]), sc.omega_bar[ap.id - 1]
+                ch = KernelChannel(chp.a, om, wb, sc.dt, sc.interpolation)
+                blocks.append(channel_noise_cov(ch, K, var, first))
+        zc[ap.id] = _stack(blocks)
+    out = []
+    for ap in plan.agents:
+        Rm = expm(sc.A * (D * sc.dt)) @ np.linalg.inv(ap.M)
+        parts = [zc[ap.id][:, list(ap.own_rows)][:, :, list(ap.own_rows)]]
+        parts += [zc[j][:, list(ap.rows[j])][:, :, list(ap.rows[j])] for j in ap.cn]
+        B = _stack(parts)  # Cov of [z_i(own); z*_j ...] at each sample
+        v = np.full(K, np.nan)
+        v[D:] = np.einsum("ij,kjl,il->k", Rm, B[: K - D], Rm) / n
+        out.append(v)
+    return out
+
+
+def expected_rms(sc: Scenario) -> list[tuple[float, float, float]]:
+    """Per agent: expected RMS over the last half, and its deterministic and noise parts."""
+    det = run_in_process(dataclasses.replace(sc, output_noise=OutputNoise()), "kernel", False)
+    h = sc.K // 2
+    out = []
+    for i, v in enumerate(noise_var_x(sc)):
+        d2 = float(np.mean((det.xhat[i, h:] - det.x[h:]) ** 2))
+        n2 = float(np.mean(v[h:]))
+        out.append((float(np.sqrt(d2 + n2)), float(np.sqrt(d2)), float(np.sqrt(n2))))
+    return out
+
+
+# --- tables -------------------------------------------------------------------------------
+
+
+def table_dt(quick: bool) -> None:
+    print("\n### A. Noise-free error floor against dt and interpolation (examples/paper.toml)\n")
+    print("| dt | samples | linear | cubic |")
+    print("|---|---|---|---|")
+    base = load_scenario(CLEAN)
+    for dt in [1e-2, 1e-3] + ([] if quick else [1e-4]):
+        row = []
+        for interp in ("linear", "cubic"):
+            sc = dataclasses.replace(base, dt=dt, interpolation=interp)
+            row.append(floor(kernel_metrics(sc)))
+        print(f"| {dt:g} | {sc.K} | {row[0]:.1e} | {row[1]:.1e} |", flush=True)
+
+
+def table_params(quick: bool, ref: float) -> None:
+    clean, noisy = load_scenario(CLEAN), load_scenario(NOISY)
+    print(
+        "\n### B. Against the kernel parameters (every agent the same; Kalman reference RMS "
+        f"{ref:.2e} on this noise, 3x = {3 * ref:.2e})\n"
+    )
+    print(
+        "| omega_h | omega_bar | noise-free floor | cond Gamma(t_delta) | "
+        "RMS agent 1 | 2 | 3 | 4 | worst / Kalman | expected RMS, worst agent |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for name, om in OMEGA_SETS.items():
+        for wb in OMEGA_BARS:
+            fl = floor(kernel_metrics(common(clean, om, wb)))
+            r = rms(kernel_metrics(common(noisy, om, wb)))
+            cg = cond_gamma(om, wb, clean.t_delta, clean.dt)
+            ex = "-" if quick else f"{max(t[0] for t in expected_rms(common(noisy, om, wb))):.2e}"
+            cells = " | ".join(f"{x:.2e}" for x in r)
+            print(
+                f"| {name} | {wb:g} | {fl:.1e} | {cg:.1e} | {cells} | {max(r) / ref:.2f} | {ex} |",
+                flush=True,
+            )
+
+
+def table_shipped(quick: bool) -> list[float]:
+    clean, noisy = load_scenario(CLEAN), load_scenario(NOISY)
+    print(f"\n### C. The parameters shipped in {NOISY}\n")
+    for i in range(noisy.N):
+        print(f"- agent {i + 1}: omega = {noisy.omega[i]}, omega_bar = {noisy.omega_bar[i]:g}")
+    same = with_params(clean, noisy.omega, noisy.omega_bar)
+    fl = floor(kernel_metrics(same))
+    print(f"\nnoise-free floor with these parameters on {CLEAN}: {fl:.1e}")
+    print("\n| noise seed | Kalman RMS | RMS agent 1 | 2 | 3 | 4 | worst / Kalman |")
+    print("|---|---|---|---|---|---|---|")
+    refs, runs = [], []
+    for seed in range(4 if quick else 8):
+        sc = dataclasses.replace(noisy, seed=seed)
+        refs.append(kalman_rms(sc))
+        runs.append(rms(kernel_metrics(sc)))
+        mark = " (the scenario's)" if seed == noisy.seed else ""
+        cells = " | ".join(f"{x:.2e}" for x in runs[-1])
+        print(f"| {seed}{mark} | {refs[-1]:.2e} | {cells} | {max(runs[-1]) / refs[-1]:.2f} |")
+    k = float(np.sqrt(np.mean(np.square(refs))))
+    pooled = np.sqrt(np.mean(np.square(runs), axis=0))
+    cells = " | ".join(f"{x:.2e}" for x in pooled)
+    print(f"| pooled (RMS over seeds) | {k:.2e} | {cells} | {max(pooled) / k:.2f} |")
+    return refs
+
+
+def table_analysis(refs: list[float]) -> None:
+    noisy = load_scenario(NOISY)
+    k = float(np.sqrt(np.mean(np.square(refs))))
+    print(
+        "\n### D. Expected RMS (no seed), its parts, and the bound for unbiased estimates "
+        f"(Kalman, pooled over {len(refs)} seeds: {k:.2e})\n"
+    )
+    print("| parameters | agent | expected RMS | disturbance part | noise part | / Kalman |")
+    print("|---|---|---|---|---|---|")
+    shipped = (noisy.omega, noisy.omega_bar)
+    for label, (om, wb) in (
+        ("old: 1..5, 2", ([OLD[0]] * noisy.N, [OLD[1]] * noisy.N)),
+        ("shipped", shipped),
+    ):
+        for i, (tot, d, nz) in enumerate(expected_rms(with_params(noisy, om, wb)), 1):
+            print(f"| {label} | {i} | {tot:.2e} | {d:.2e} | {nz:.2e} | {tot / k:.2f} |")
+    bound = noise_var_x(noisy, bound=True)
+    h = noisy.K // 2
+    cells = ", ".join(
+        f"agent {i}: {np.sqrt(np.mean(v[h:])):.2e} ({np.sqrt(np.mean(v[h:])) / k:.2f}x)"
+        for i, v in enumerate(bound, 1)
+    )
+    print(f"\nlower bound on the noise part alone (any kernel parameters): {cells}")
+    times = [1.27, 1.5, 2.0, 2.5, 3.0, 4.0, 5.0]
+    print("\nNoise standard deviation per state of agent 1 over time:\n")
+    print("| t (s) | " + " | ".join(f"{t:g}" for t in times) + " |")
+    print("|---" * (len(times) + 1) + "|")
+    for label, (om, wb) in (
+        ("old: 1..5, 2", ([OLD[0]] * noisy.N, [OLD[1]] * noisy.N)),
+        ("shipped", shipped),
+    ):
+        v = noise_var_x(with_params(noisy, om, wb))[0]
+        cells = " | ".join(f"{np.sqrt(v[round(t / noisy.dt)]):.1e}" for t in times)
+        print(f"| {label} | {cells} |")
+    cells = " | ".join(f"{np.sqrt(bound[0][round(t / noisy.dt)]):.1e}" for t in times)
+    print(f"| bound | {cells} |")
+
+
+def main() -> None:
+    quick = "--quick" in sys.argv[1:]
+    t0 = time.perf_counter()
+    table_dt(quick)
+    ref = kalman_rms(load_scenario(NOISY))
+    table_params(quick, ref)
+    refs = table_shipped(quick)
+    if not quick:
+        table_analysis(refs)
+    print(f"\n({time.perf_counter() - t0:.0f} s)")
+
+
+if __name__ == "__main__":
+    main()

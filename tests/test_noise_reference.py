@@ -1,0 +1,88 @@
+"""The kernel observer under noise, against the centralised Kalman reference.
+
+Run with ``-s`` to see the numbers (they are in the assertion messages too). Why the limits
+are what they are is in docs/accuracy.md: each agent estimates its own canonical coordinates
+without bias from its own output alone, and no choice of kernel parameters brings the
+expected steady-state RMS of agent 1 below about 3.3x the Kalman filter's (which sees every
+output at once, without delay). The shipped parameters reach about 3.5x in expectation; one
+noise realisation scatters widely around that (2x to 8x over 16 seeds), and the scenario's
+own (seed 0) gives 5.8x.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from swarm.cmd_simulate import run_in_process
+from swarm.metrics import evaluate, kalman_reference
+from swarm.scenario import OutputNoise, ProcessNoise, Scenario, load_scenario
+from tests.conftest import example
+
+#: Worst agent RMS / Kalman RMS allowed on the scenario's own noise (measured: 5.79).
+SEED0_LIMIT = 6.0
+#: Over seeds 1-4 (RMS pooled over the seeds): the shipped parameters against Kalman
+#: (measured 4.88x for agent 1, the expectation being 3.5x) and against the noise-free
+#: examples' omega = 1..5, omega_bar = 2 (measured 0.66 for agents 1-3, 0.34 for agent 4).
+POOLED_LIMIT = 5.5
+BETTER_THAN_OLD = 0.75
+OLD = ([1.0, 2.0, 3.0, 4.0, 5.0], 2.0)
+
+
+def _table(rows: list[tuple[str, float]], ref: float) -> str:
+    lines = [f"Kalman reference RMS {ref:.3e}"]
+    lines += [f"  {name}: RMS {v:.3e} = {v / ref:.2f} x Kalman" for name, v in rows]
+    return "\n".join(lines)
+
+
+def _kernel_rms(sc: Scenario) -> list[float]:
+    m = evaluate(sc, run_in_process(sc, "kernel", show_progress=False), kalman=False)
+    return [float(a["rms_steady"]) for a in m["agents"]]
+
+
+def _kalman_rms(sc: Scenario) -> float:
+    X = sc.plant().trajectory(sc.K)
+    xk, _ = kalman_reference(sc, X, sc.sensors().record(X))
+    h = sc.K // 2
+    return float(np.sqrt(np.mean((xk[h:] - X[h:]) ** 2)))
+
+
+def test_every_agent_against_the_kalman_reference() -> None:
+    sc = load_scenario(example("paper-noisy"))
+    m = evaluate(sc, run_in_process(sc, "kernel", show_progress=False))
+    ref = float(m["kalman"]["rms_steady"])
+    rows = [(f"agent {a['id']}", float(a["rms_steady"])) for a in m["agents"]]
+    report = _table(rows, ref)
+    print("\n" + report)
+    assert all(v / ref <= SEED0_LIMIT for _, v in rows), report
+
+
+def test_the_same_parameters_are_exact_without_noise() -> None:
+    sc = load_scenario(example("paper-noisy"))
+    clean = dataclasses.replace(sc, output_noise=OutputNoise(), process_noise=ProcessNoise())
+    run = run_in_process(clean, "kernel", show_progress=False)
+    k = round((sc.t_delta + sc.tau_bar) / sc.dt)
+    worst = float(np.linalg.norm(run.xhat[:, k:] - run.x[None, k:], axis=2).max())
+    print(f"\nnoise-free, omega = {sc.omega[0]}, omega_bar = {sc.omega_bar[0]}: {worst:.2e}")
+    assert worst <= 1e-6
+
+
+def _pooled(values: list[list[float]]) -> np.ndarray:
+    """RMS over noise seeds of per-seed RMS values (the RMS of all their samples together)."""
+    return np.asarray(np.sqrt(np.mean(np.square(values), axis=0)))
+
+
+def test_pooled_over_noise_seeds() -> None:
+    sc = load_scenario(example("paper-noisy"))
+    seeds = [1, 2, 3, 4]
+    old_sc = dataclasses.replace(sc, omega=[OLD[0]] * sc.N, omega_bar=[OLD[1]] * sc.N)
+    ref = float(_pooled([[_kalman_rms(dataclasses.replace(sc, seed=s))] for s in seeds])[0])
+    shipped = _pooled([_kernel_rms(dataclasses.replace(sc, seed=s)) for s in seeds])
+    old = _pooled([_kernel_rms(dataclasses.replace(old_sc, seed=s)) for s in seeds])
+    rows = [(f"agent {i} shipped", float(v)) for i, v in enumerate(shipped, 1)]
+    rows += [(f"agent {i} omega 1..5, omega_bar 2", float(v)) for i, v in enumerate(old, 1)]
+    report = f"pooled over seeds {seeds}\n" + _table(rows, ref)
+    print("\n" + report)
+    assert np.all(shipped / ref <= POOLED_LIMIT), report
+    assert np.all(shipped <= BETTER_THAN_OLD * old), report
