@@ -2,8 +2,14 @@
 
 from __future__ import annotations
 
+import os
 import sys
 import traceback
+
+# One BLAS thread: fdo's matrices are tiny (threads only contend on 2 cores), and every
+# process, in process or in a swarm, then runs the same single-threaded kernels.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import typer
 
@@ -32,12 +38,21 @@ def _root(
 
 
 def _register() -> None:
-    from swarm import cmd_compare, cmd_compose, cmd_nodes, cmd_plan, cmd_simulate, cmd_swarm
+    from swarm import (
+        cmd_compare,
+        cmd_compose,
+        cmd_generate,
+        cmd_nodes,
+        cmd_plan,
+        cmd_simulate,
+        cmd_swarm,
+    )
 
     app.command("plan")(cmd_plan.plan)
     app.command("simulate")(cmd_simulate.simulate_cmd)
     app.add_typer(cmd_swarm.app, name="swarm")
     app.command("compare")(cmd_compare.compare_cmd)
+    app.command("generate")(cmd_generate.generate_cmd)
     app.command("plant")(cmd_nodes.plant_cmd)
     app.command("agent")(cmd_nodes.agent_cmd)
     app.command("recorder")(cmd_nodes.recorder_cmd)

@@ -234,7 +234,7 @@ def test_bad_messages_are_counted_and_dropped(tmp_path: Path) -> None:
     sc = _short(tmp_path, "paper", 2.0)
     injected = {"done": False}
 
-    def inject(sw) -> None:  # type: ignore[no-untyped-def]
+    def inject(sw) -> None:
         # Through the launcher's own session, connected to every process: junk on agent 1's
         # output key and on its in-edge from agent 2, once the run is under way.
         if injected["done"] or sw.tr is None or sw.status.get("t", 0.0) < 0.2:

@@ -6,10 +6,11 @@ Paper objective (default), per agent ``i`` with ``n_i < n``:
    ``N_i^P``, complete the rank: ``rank [T_i_alpha; col_{j in N_i^P} T_j_alpha] = n``.
 2. ``CN_i`` is a minimum-size subset of ``N_i^P`` with that rank; ties go to the
    lexicographically smallest sorted tuple of ids. The search is exhaustive (depth-first,
-   lexicographic, with a rank bound) while it stays within ``budget`` visited subsets;
-   beyond that a greedy cover (largest rank gain first, ties to the smaller id, then pruning
-   of members that became redundant) is used and the set is marked ``exact = False`` unless
-   the exhaustive part already proved that no smaller set exists.
+   lexicographic, cut by a rank bound) while it stays within ``budget`` rank evaluations
+   (one candidate's rank gain modulo one partial set counts one); beyond that a greedy
+   cover (largest rank gain first, ties to the smaller id, then pruning of members that
+   became redundant) is used and the set is marked ``exact = False`` unless the exhaustive
+   part already proved that no smaller set exists.
 3. ``T*`` takes exactly ``n - n_i`` rows from the members' ``T_j_alpha``: rows of nearer
    members first (fewer hops), and within one hop count by QR with column pivoting on the
    normalised rows (the row farthest from the current span next; ties to the lower
@@ -29,24 +30,29 @@ rank of the stacked ``T_alpha``); ``T*`` itself is chosen among the true ``T_j_a
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Literal, cast
 
 import numpy as np
+from numpy.typing import NDArray
 
 from topology.observability import (
     RANK_TOL,
     AgentObservability,
     Array,
     extend_basis,
-    orthonormal_rows,
     pivot_rows,
 )
 from topology.routes import Adjacency, hops_to, shortest_route
 
 Objective = Literal["paper", "bandwidth"]
 
-#: Subsets visited by the exhaustive minimum-size search before it falls back to greedy.
-DEFAULT_BUDGET = 20_000
+#: Rank evaluations the exhaustive minimum-size search may spend before it falls back to
+#: greedy. On generated systems (swarm/generate.py, 20 seeds each) an exact search needed at
+#: most 35 evaluations for N = 16 agents, 217 for N = 25 and 2862 for N = 32 (98 % within
+#: 1000; N = 40: 86 %), while at N = 100 no agent's search finishes within 20 000: there the
+#: budget is pure cost, about 15 us per evaluation. 1000 keeps everything up to N = 25 exact
+#: with a margin of 4 and bounds the waste at N = 100 to about 1.5 s (docs/benchmarks.md).
+DEFAULT_BUDGET = 1_000
 
 
 class NoComplementarySet(ValueError):
@@ -88,36 +94,187 @@ def _complement(basis: Array) -> Array:
     return np.asarray(Vt[basis.shape[0] :], dtype=np.float64)
 
 
-def _in_complement(U: Array, basis: Array) -> Array:
-    """``span(basis)`` projected on ``span(U)``, in ``U``'s coordinates (orthonormal rows).
+class _Bases:
+    """Every agent's observable basis, stacked by dimension, for batched projections."""
 
-    ``basis`` has orthonormal rows, so the projections' sizes are absolute: round-off of
-    1e-17 must stay a zero, never be normalised into a direction.
+    def __init__(self, obs: list[AgentObservability]) -> None:
+        self.groups: list[tuple[list[int], Array]] = []
+        for r in sorted({o.n_i for o in obs}):
+            ids = [o.id for o in obs if o.n_i == r]
+            self.groups.append((ids, np.stack([o.basis for o in obs if o.n_i == r])))
+
+    def in_complement(self, U: Array, wanted: set[int]) -> dict[int, Array]:
+        """``span(basis_j)`` projected on ``span(U)``, in ``U``'s coordinates, ``j`` in ``wanted``.
+
+        Orthonormal rows, by one batched SVD per basis size. The bases have orthonormal
+        rows, so the projections' sizes are absolute: round-off of 1e-17 must stay a zero,
+        never be normalised into a direction (the rule of ``orthonormal_rows``).
+        """
+        out: dict[int, Array] = {}
+        for ids, stack in self.groups:
+            sel = [k for k, j in enumerate(ids) if j in wanted]
+            if not sel:
+                continue
+            _, s, Vt = np.linalg.svd(stack[sel] @ U.T, full_matrices=False)
+            # orthonormal_rows' rule, per matrix: s > tol * max(1, s_max).
+            keep = s > RANK_TOL * np.maximum(1.0, s[:, :1])
+            for k, kp, v in zip(sel, keep, Vt, strict=True):
+                out[ids[k]] = np.asarray(v[kp], dtype=np.float64)
+        return out
+
+
+# --- rank gains of many candidates at once ------------------------------------------------
+# A candidate is a block of stacked unit rows. Its *gain* modulo a span is the rank of its
+# rows once that span is projected out (twice: Kahan-Parlett), decided by singular values
+# above RANK_TOL: the rule of extend_basis. Projecting out more never raises a gain (matroid
+# rank is submodular), so a gain of 0 stays 0 and is never evaluated again.
+
+
+def _unit_rows(W: Array) -> Array:
+    norms = np.sqrt(np.add.reduce(W * W, axis=1))
+    return np.asarray(W / norms[:, None], dtype=np.float64)
+
+
+def _new_rows(R: Array) -> Array:
+    """Orthonormal rows spanning a residual block (what ``extend_basis`` appends)."""
+    _, s, Vt = np.linalg.svd(R, full_matrices=False)
+    return np.asarray(Vt[s > RANK_TOL], dtype=np.float64)
+
+
+class _Residuals:
+    """Candidate blocks ``R[first[q] : first[q] + dims[q]]`` reduced modulo a growing span.
+
+    ``pos[q]`` is the candidate's position in the caller's id list. ``sv[q]`` holds the
+    block's singular values as of its last SVD (padded with ``-inf``), ``drift[q]`` a bound
+    on how far the block has moved since: the norm of what was projected out of it. By
+    Weyl's inequality no singular value has moved further, so while every stored one is more
+    than ``drift`` away from RANK_TOL the gain is decided without a new SVD: blocks that the
+    new directions do not touch (other modes, other subsystems) cost a matrix product, not a
+    decomposition.
     """
-    return orthonormal_rows(basis @ U.T)
+
+    def __init__(
+        self,
+        R: Array,
+        first: NDArray[np.int64],
+        dims: NDArray[np.int64],
+        pos: NDArray[np.int64],
+        gain: NDArray[np.int64],
+        sv: Array,
+        drift: Array,
+    ) -> None:
+        self.R, self.first, self.dims, self.pos = R, first, dims, pos
+        self.gain, self.sv, self.drift = gain, sv, drift
+
+    @classmethod
+    def of(cls, ids: list[int], W: dict[int, Array], d: int) -> _Residuals:
+        """Orthonormal blocks modulo nothing: every singular value is 1, the gain the size."""
+        dims = np.array([W[j].shape[0] for j in ids], dtype=np.int64)
+        first = np.concatenate([[0], np.cumsum(dims)[:-1]]).astype(np.int64)
+        R = _unit_rows(np.vstack([W[j] for j in ids])) if ids else np.zeros((0, d))
+        width = int(dims.max()) if ids else 0
+        sv = np.where(np.arange(width) < dims[:, None], 1.0, -np.inf)
+        drift = np.full(len(ids), 1e-12)  # orthonormal to round-off, not exactly
+        pos = np.arange(len(ids), dtype=np.int64)
+        return cls(R, first, dims, pos, dims.copy(), sv, drift)
+
+    def block(self, q: int) -> Array:
+        return self.R[self.first[q] : self.first[q] + self.dims[q]]
+
+    def tail(self, q: int) -> _Residuals:
+        """The candidates after index ``q`` that still have a gain (a copy)."""
+        return self.take(q + 1 + np.flatnonzero(self.gain[q + 1 :] > 0))
+
+    def take(self, keep: NDArray[np.int64]) -> _Residuals:
+        """The candidates ``keep`` (increasing indices), as a copy."""
+        dims = self.dims[keep]
+        width = np.arange(self.sv.shape[1])
+        rows = (self.first[keep, None] + width)[width < dims[:, None]]
+        first = np.concatenate([[0], np.cumsum(dims)[:-1]]).astype(np.int64)
+        return _Residuals(
+            self.R[rows],
+            first,
+            dims,
+            self.pos[keep],
+            self.gain[keep],
+            self.sv[keep],
+            self.drift[keep],
+        )
+
+    def remove(self, V: Array) -> None:
+        """Project ``span(V)`` (orthonormal rows) out of every block and update the gains."""
+        live = np.flatnonzero(self.gain > 0)
+        if live.size == 0:
+            return
+        R = self.R
+        moved = np.zeros(R.shape[0])
+        for _ in range(2):
+            Cp = R @ V.T
+            R = R - Cp @ V
+            moved += np.sqrt(np.add.reduce(Cp * Cp, axis=1))
+        self.R = R
+        # ||dR_block||_2 <= sum over its rows of ||dR_row||, per pass.
+        self.drift = self.drift + np.add.reduceat(moved, self.first)
+        near = np.abs(self.sv[live] - RANK_TOL) <= self.drift[live, None]
+        sel = live[near.any(axis=1)]
+        if sel.size == 0:
+            return
+        # One batched SVD: blocks padded to a common height with a zero row (no new values).
+        width = int(self.dims[sel].max())
+        idx = self.first[sel, None] + np.arange(width)
+        idx[np.arange(width) >= self.dims[sel, None]] = R.shape[0]
+        s = np.linalg.svd(np.vstack([R, np.zeros((1, R.shape[1]))])[idx], compute_uv=False)
+        s[np.arange(width) >= self.dims[sel, None]] = -np.inf
+        self.sv[sel, :width] = s
+        self.drift[sel] = 0.0
+        self.gain[sel] = np.count_nonzero(s > RANK_TOL, axis=1)
+
+
+def _top_sums(g: NDArray[np.int64], t: int) -> tuple[list[int], list[int]]:
+    """``(a, b)``: ``a[p]`` = sum of the ``t`` largest of ``g[p:]``, ``b[p]`` of the ``t - 1``.
+
+    Both end with a 0 (``a[len(g)] = b[len(g)] = 0``). Layer cake: the sum of the ``t``
+    largest non-negative integers is ``sum_{v >= 1} min(t, #{values >= v})``.
+    """
+    V = int(g.max()) if g.size else 0
+    if t <= 0 or V <= 0:
+        z = [0] * (g.size + 1)
+        return z, z
+    ge = np.cumsum(g[::-1, None] >= np.arange(1, V + 1), axis=0)[::-1]  # (p, v): #{g[p:] >= v}
+    a = np.minimum(ge, t).sum(axis=1).tolist()
+    b = np.minimum(ge, t - 1).sum(axis=1).tolist()
+    return [*a, 0], [*b, 0]
 
 
 class _MinCoverSearch:
-    """Exhaustive lexicographic search for a minimum-size spanning subset, with a budget."""
+    """Exhaustive lexicographic search for a minimum-size spanning subset, with a budget.
+
+    Depth-first over the subsets of each size ``k`` in lexicographic order; a branch is cut
+    when even the largest remaining gains cannot complete the rank,
+    ``rank(chosen) + g_j + (sum of the k - |chosen| - 1 largest gains after j) < d``, gains
+    taken modulo the span chosen so far. That bound only removes branches with no spanning
+    subset, so the first subset found is still the lexicographically smallest of its size.
+    ``visited`` counts rank evaluations (one candidate's gain modulo one partial set); the
+    search gives up once it exceeds ``budget``.
+    """
 
     def __init__(self, ids: list[int], W: dict[int, Array], d: int, budget: int) -> None:
         self.ids = ids
-        self.W = W
         self.d = d
         self.budget = budget
         self.visited = 0
-        self.dims = [W[j].shape[0] for j in ids]
+        self.root = _Residuals.of(ids, W, d)
 
     def run(self) -> tuple[list[int] | None, int]:
         """Return (the set or None if the budget ran out, the size proven infeasible below)."""
         proven = 0  # every size <= proven is known infeasible
-        order = sorted(self.dims, reverse=True)
+        order = sorted(self.root.dims.tolist(), reverse=True)
         for k in range(1, len(self.ids) + 1):
             if sum(order[:k]) < self.d:
                 proven = k
                 continue
             try:
-                found = self._dfs(k, 0, np.zeros((0, self.d)), [], order)
+                found = self._dfs(k, 0, self.root, [])
             except _BudgetExhausted:
                 return None, proven
             if found is not None:
@@ -125,23 +282,26 @@ class _MinCoverSearch:
             proven = k
         return None, proven
 
-    def _dfs(
-        self, k: int, start: int, Q: Array, chosen: list[int], order: list[int]
-    ) -> list[int] | None:
-        if len(chosen) == k:
-            return list(chosen) if Q.shape[0] == self.d else None
+    def _dfs(self, k: int, rank: int, res: _Residuals, chosen: list[int]) -> list[int] | None:
+        """``res``: the live candidates after ``chosen``'s last, modulo ``span(chosen)``."""
         need = k - len(chosen)
-        if Q.shape[0] + sum(order[:need]) < self.d:
-            return None
-        for pos in range(start, len(self.ids) - need + 1):
-            self.visited += 1
+        head, tail = _top_sums(res.gain, need)
+        g = res.gain.tolist()
+        for t in range(len(g) - need + 1):
+            if rank + head[t] < self.d:
+                break  # not even the best `need` of what is left completes the rank
+            if g[t] == 0 or rank + g[t] + tail[t + 1] < self.d:
+                continue
+            j = self.ids[int(res.pos[t])]
+            if need == 1:
+                return [*chosen, j]
+            new = _new_rows(res.block(t))
+            child = res.tail(t)
+            self.visited += child.pos.size
             if self.visited > self.budget:
                 raise _BudgetExhausted
-            j = self.ids[pos]
-            new = extend_basis(Q, self.W[j]) if Q.shape[0] else self.W[j]
-            if new.shape[0] == 0:
-                continue
-            found = self._dfs(k, pos + 1, np.vstack([Q, new]), [*chosen, j], order)
+            child.remove(new)
+            found = self._dfs(k, rank + new.shape[0], child, [*chosen, j])
             if found is not None:
                 return found
         return None
@@ -153,34 +313,74 @@ class _BudgetExhausted(Exception):
 
 def _greedy_cover(ids: list[int], W: dict[int, Array], d: int) -> list[int]:
     """Largest rank gain first (ties to the smaller id), then drop members made redundant."""
-    Q = np.zeros((0, d))
-    chosen: list[int] = []
-    left = list(ids)
-    while Q.shape[0] < d:
-        gains = [(extend_basis(Q, W[j]).shape[0], -j) for j in left]
-        best_gain, neg_j = max(gains)
-        if best_gain == 0:
+    ids = sorted(ids)
+    res = _Residuals.of(ids, W, d)
+    rank = 0
+    picked: list[int] = []
+    while rank < d:
+        p = int(np.argmax(res.gain))  # the first maximum: the smallest id of the largest gain
+        if res.gain[p] <= 0:
             raise AssertionError("greedy cover called without a spanning candidate set")
-        j = -neg_j
-        Q = np.vstack([Q, extend_basis(Q, W[j])])
-        chosen.append(j)
-        left.remove(j)
+        new = _new_rows(res.block(p))
+        rank += new.shape[0]
+        picked.append(ids[int(res.pos[p])])
+        res.gain[p] = 0
+        res = res.take(np.flatnonzero(res.gain > 0))  # the spent ones never gain again
+        res.remove(new)
+    return _prune(sorted(picked), W, d)
+
+
+def _prune(chosen: list[int], W: dict[int, Array], d: int) -> list[int]:
+    """Drop, highest id first, every member without which the others still span ``d``.
+
+    The test is ``_span_dim(rest) == d``. Most members are needed, and that is certified
+    without a decomposition of the rest: with ``M = Q R`` the stacked unit rows of all
+    members (rank ``d``, so ``R`` is invertible) and ``u`` the unit vector that member
+    ``j``'s rows of ``Q`` capture most, the others' rows map ``x = R^-1 u / |R^-1 u|`` to a
+    vector whose norm bounds ``sigma_min(rest)`` from above; below ``RANK_TOL / 2`` the rest
+    is rank deficient under the SVD rule as well.
+    """
+    chosen = sorted(chosen)
+    factored: tuple[Array, NDArray[np.int64], Array, Array] | None = None
     for j in sorted(chosen, reverse=True):
         rest = [m for m in chosen if m != j]
-        if rest and _span_dim(rest, W, d) == d:
+        if not rest:
+            continue
+        if factored is None:
+            M = _unit_rows(np.vstack([W[m] for m in chosen]))
+            own = np.repeat(np.asarray(chosen), [W[m].shape[0] for m in chosen])
+            Q, Rq = np.linalg.qr(M)
+            factored = (M, own, Q, Rq)
+        M, own, Q, Rq = factored
+        _, _, vt = np.linalg.svd(Q[own == j], full_matrices=False)
+        x = np.linalg.solve(Rq, vt[0])
+        x /= np.linalg.norm(x)
+        if np.linalg.norm(M[own != j] @ x) <= 0.5 * RANK_TOL:
+            continue  # the others miss x: j is needed
+        if _span_dim(rest, W, d) == d:
             chosen = rest
-    return sorted(chosen)
+            factored = None
+    return chosen
+
+
+def _rank(rows: Array) -> int:
+    """Rank of a stack of rows: singular values of the unit rows above RANK_TOL.
+
+    The rule of ``extend_basis`` on an empty span, without the singular vectors.
+    """
+    if rows.shape[0] == 0:
+        return 0
+    s = np.linalg.svd(_unit_rows(rows), compute_uv=False)
+    return int(np.count_nonzero(s > RANK_TOL))
 
 
 def _span_dim(ids: list[int], W: dict[int, Array], d: int) -> int:
-    Q = np.zeros((0, d))
-    for j in ids:
-        Q = np.vstack([Q, extend_basis(Q, W[j])])
-    return int(Q.shape[0])
+    """Dimension of the joint span of the candidates ``ids``."""
+    return _rank(np.vstack([W[j] for j in ids])) if ids else 0
 
 
 def _choose_rows(
-    own: Array, members: list[tuple[int, int]], obs: dict[int, AgentObservability], need: int
+    own: Array, members: list[tuple[int, int]], T: dict[int, Array], need: int
 ) -> dict[int, list[int]]:
     """``need`` rows from the members' ``T_j_alpha``: by hop class, pivoting within a class.
 
@@ -191,8 +391,8 @@ def _choose_rows(
     taken = 0
     for h in sorted({hop for hop, _ in members}):
         klass = sorted(j for hop, j in members if hop == h)
-        labels = [(j, r) for j in klass for r in range(obs[j].T_alpha.shape[0])]
-        cand = np.vstack([obs[j].T_alpha for j in klass])
+        labels = [(j, r) for j in klass for r in range(T[j].shape[0])]
+        cand = np.vstack([T[j] for j in klass])
         picked, Q = pivot_rows(Q, cand, limit=need - taken)
         for p in picked:
             j, r = labels[p]
@@ -216,7 +416,8 @@ def choose_cn_sets(
     Raises :class:`NoComplementarySet` naming every agent for which Assumption 2 fails.
     """
     n = obs[0].basis.shape[1]
-    by_id = {o.id: o for o in obs}
+    T = {o.id: o.T_alpha for o in obs}
+    bases = _Bases(obs)
     results: list[CNChoice] = []
     failures: list[str] = []
     for o in obs:
@@ -227,19 +428,31 @@ def choose_cn_sets(
         dist = hops_to(adj, i)
         U = _complement(o.basis)
         d = n - o.n_i
-        W = {j: _in_complement(U, by_id[j].basis) for j in sorted(dist)}
+        W = bases.in_complement(U, set(dist))
         useful = [j for j in sorted(dist) if W[j].shape[0] > 0]
-        reach_rank = o.n_i + _span_dim(useful, W, d)
+        # P: the first hop count at which the agents within reach complete the rank. The
+        # rows met so far are carried as the triangular factor of their QR decomposition:
+        # same row space, same singular values, at most d rows.
+        P, rank = 0, 0
+        Rf = np.zeros((0, d))
+        for L in sorted({dist[j] for j in useful}):
+            ring = _unit_rows(np.vstack([W[j] for j in useful if dist[j] == L]))
+            Rf = cast(Array, np.linalg.qr(np.vstack([Rf, ring]), mode="r"))  # stubs: QRResult
+            rank = int(np.count_nonzero(np.linalg.svd(Rf, compute_uv=False) > RANK_TOL))
+            if rank == d:
+                P = L
+                break
+        reach_rank = o.n_i + rank
         if reach_rank < n:
             failures.append(
                 f"agent {i}: no complementary set: the agents that can reach it give rank "
                 f"{reach_rank} < {n}"
             )
             continue
-        own = o.T_alpha[list(o.own_rows)]
+        own = T[i][list(o.own_rows)]
         if objective == "bandwidth":
             members = [(dist[j], j) for j in useful]
-            rows = _choose_rows(own, members, by_id, d)
+            rows = _choose_rows(own, members, T, d)
             choice = CNChoice(
                 id=i,
                 P=max(dist[j] for j in rows),
@@ -249,11 +462,6 @@ def choose_cn_sets(
                 hops={j: dist[j] for j in rows},
             )
         else:
-            P = next(
-                L
-                for L in range(1, max(dist.values()) + 1)
-                if _span_dim([j for j in useful if dist[j] <= L], W, d) == d
-            )
             cand = [j for j in useful if dist[j] <= P]
             search = _MinCoverSearch(cand, W, d, budget)
             found, proven = search.run()
@@ -262,7 +470,7 @@ def choose_cn_sets(
             else:
                 cn = _greedy_cover(cand, W, d)
                 exact = len(cn) == proven + 1
-            rows = _choose_rows(own, [(dist[j], j) for j in cn], by_id, d)
+            rows = _choose_rows(own, [(dist[j], j) for j in cn], T, d)
             choice = CNChoice(
                 id=i,
                 P=P,
@@ -272,7 +480,7 @@ def choose_cn_sets(
                 hops={j: dist[j] for j in cn},
                 visited=search.visited,
             )
-        choice.routes = {j: shortest_route(adj, j, i) for j in choice.cn}
+        choice.routes = {j: shortest_route(adj, j, i, dist) for j in choice.cn}
         results.append(choice)
     if failures:
         raise NoComplementarySet(failures)

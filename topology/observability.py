@@ -133,10 +133,15 @@ def channel_order(A: Array, c: Array, tol: float = RANK_TOL) -> int:
     return int(observable_basis(A, np.atleast_2d(c), tol).shape[0])
 
 
-def canonical_channel(A: Array, c: Array, row: int, tol: float = RANK_TOL) -> Channel:
-    """Build the channel of output row ``c``: order, coefficients ``a_p`` and ``T_alpha``."""
+def canonical_channel(
+    A: Array, c: Array, row: int, tol: float = RANK_TOL, order: int | None = None
+) -> Channel:
+    """Build the channel of output row ``c``: order, coefficients ``a_p`` and ``T_alpha``.
+
+    ``order`` may pass ``channel_order(A, c, tol)`` when the caller already has it.
+    """
     c = np.asarray(c, dtype=np.float64).reshape(-1)
-    r = channel_order(A, c, tol)
+    r = channel_order(A, c, tol) if order is None else order
     powers = [c]
     for _ in range(r):
         powers.append(powers[-1] @ A)
@@ -220,7 +225,7 @@ def agent_observability(A: Array, C_i: Array, agent_id: int) -> AgentObservabili
         if new.shape[0] == 0:
             dropped.append(row)
             continue
-        channels.append(canonical_channel(A, c, row))
+        channels.append(canonical_channel(A, c, row, order=Qc.shape[0]))
         Q = np.vstack([Q, new])
     T = np.vstack([ch.T_alpha for ch in channels])
     own, _ = pivot_rows(np.zeros((0, n)), T, limit=Q.shape[0])

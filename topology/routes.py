@@ -6,8 +6,6 @@ Agent ids are 1-based everywhere outside this module's index arithmetic.
 
 from __future__ import annotations
 
-from collections import deque
-
 import numpy as np
 from numpy.typing import NDArray
 
@@ -25,28 +23,37 @@ def in_neighbours(adj: Adjacency, i: int) -> list[int]:
 
 
 def hops_to(adj: Adjacency, i: int) -> dict[int, int]:
-    """``{j: length of the shortest path j -> i}`` for every ``j != i`` that can reach ``i``."""
-    dist = {i: 0}
-    queue = deque([i])
-    while queue:
-        v = queue.popleft()
-        for u in in_neighbours(adj, v):
-            if u not in dist:
-                dist[u] = dist[v] + 1
-                queue.append(u)
-    del dist[i]
-    return dist
+    """``{j: length of the shortest path j -> i}`` for every ``j != i`` that can reach ``i``.
+
+    Breadth-first backwards from ``i``, one whole frontier per step; keys in order of
+    (hops, id).
+    """
+    N = adj.shape[0]
+    dist = np.full(N, -1, dtype=np.int64)
+    dist[i - 1] = 0
+    frontier = np.zeros(N, dtype=bool)
+    frontier[i - 1] = True
+    h = 0
+    while frontier.any():
+        h += 1
+        frontier = adj[:, frontier].any(axis=1) & (dist < 0)
+        dist[frontier] = h
+    order = np.lexsort((np.arange(N), dist))
+    return {int(j) + 1: int(dist[j]) for j in order if dist[j] > 0}
 
 
-def shortest_route(adj: Adjacency, src: int, dst: int) -> list[int]:
+def shortest_route(
+    adj: Adjacency, src: int, dst: int, dist_to_dst: dict[int, int] | None = None
+) -> list[int]:
     """The lexicographically smallest among the shortest paths ``src -> dst`` (ids, inclusive).
 
     Walks forward from ``src``, always to the smallest-id out-neighbour that is one hop
     closer to ``dst``; that is the deterministic tie-break every process reproduces.
+    ``dist_to_dst`` may pass ``hops_to(adj, dst)`` when the caller already has it.
     """
     if src == dst:
         return [src]
-    dist = hops_to(adj, dst)
+    dist = dict(hops_to(adj, dst) if dist_to_dst is None else dist_to_dst)
     dist[dst] = 0
     if src not in dist:
         raise ValueError(f"agent {dst} is not reachable from agent {src}")

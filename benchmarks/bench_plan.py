@@ -1,0 +1,154 @@
+"""Planner benchmark: ``fdo plan``'s work on generated scenarios of growing size.
+
+For each N the scenario text comes from :func:`swarm.generate.generate_scenario` (seed 0 by
+default) and is written to a temporary file; a *fresh* Python process then does what
+``fdo plan`` does before printing: ``load_scenario`` and ``design`` for both objectives
+(``fdo plan`` always designs the other one for its comparison line). That child reports
+wall and CPU seconds per phase and ``ru_maxrss`` (the process's peak resident set, which
+includes the interpreter and numpy: the ``base`` column is the same figure taken after the
+imports, before loading) plus the CN-set statistics.
+
+Run: ``.venv/bin/python -m benchmarks.bench_plan [--sizes 25,50,100,200] [--seed 0]
+[--budget N] [--threads K]``. ``--threads`` sets ``OPENBLAS_NUM_THREADS`` (and the OpenMP/MKL
+equivalents) in the child; the default leaves the environment as it is, as ``fdo plan`` would
+run. Target: N = 100 in under 5 s (load + both designs).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+TARGET_N, TARGET_S = 100, 5.0
+
+
+def _child(path: str, budget: int | None) -> None:
+    """Measure one scenario in this (fresh) process and print one JSON line."""
+    from swarm.design import design
+    from swarm.scenario import load_scenario
+    from topology.cnsets import DEFAULT_BUDGET
+
+    b = DEFAULT_BUDGET if budget is None else budget
+    base_kib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    marks = [(time.perf_counter(), time.process_time())]
+    sc = load_scenario(path)
+    marks.append((time.perf_counter(), time.process_time()))
+    paper = design(sc, "paper", b)
+    marks.append((time.perf_counter(), time.process_time()))
+    bw = design(sc, "bandwidth", b)
+    marks.append((time.perf_counter(), time.process_time()))
+    peak_kib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    wall = [marks[k + 1][0] - marks[k][0] for k in range(3)]
+    cpu = [marks[k + 1][1] - marks[k][1] for k in range(3)]
+    consumers = [a for a in paper.agents if not a.full_state]
+    out = {
+        "N": sc.N,
+        "n": sc.n,
+        "edges": int(sc.adjacency.sum()),
+        "budget": b,
+        "wall": wall,
+        "cpu": cpu,
+        "base_mib": base_kib / 1024,
+        "peak_mib": peak_kib / 1024,
+        "full_state": sc.N - len(consumers),
+        "exact": sum(a.exact for a in consumers),
+        "greedy": sum(not a.exact for a in consumers),
+        "max_cn": max((len(a.cn) for a in consumers), default=0),
+        "max_P": max((a.P for a in consumers), default=0),
+        "paper_floats": paper.proposed_floats_per_sample,
+        "bandwidth_floats": bw.proposed_floats_per_sample,
+        "luenberger_floats": paper.luenberger_floats_per_sample,
+        "paper_float_hops": paper.float_hops,
+        "bandwidth_float_hops": bw.float_hops,
+    }
+    print(json.dumps(out))
+
+
+def measure(
+    N: int, seed: int, budget: int | None, threads: int | None, tmp: Path
+) -> dict[str, Any]:
+    from swarm.generate import generate_scenario
+
+    t0 = time.perf_counter()
+    text = generate_scenario(N, seed)
+    gen_s = time.perf_counter() - t0
+    path = tmp / f"generated-N{N}-seed{seed}.toml"
+    path.write_text(text)
+    env = dict(os.environ)
+    if threads is not None:
+        for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+            env[var] = str(threads)
+    cmd = [sys.executable, "-m", "benchmarks.bench_plan", "--child", str(path)]
+    if budget is not None:
+        cmd += ["--budget", str(budget)]
+    r = subprocess.run(cmd, capture_output=True, text=True, env=env, check=False)
+    if r.returncode != 0:
+        raise SystemExit(f"N = {N}: the child failed:\n{r.stderr}")
+    res: dict[str, Any] = json.loads(r.stdout.strip().splitlines()[-1])
+    res["generate_s"] = gen_s
+    res["toml_kib"] = len(text.encode()) / 1024
+    return res
+
+
+HEADER = (
+    "|   N |   n | edges | load s | paper s | bandwidth s | total s (cpu) | peak MiB (base) "
+    "| CN exact/greedy/full | max CN, P | floats/sample paper / bandwidth / Luenberger |"
+)
+
+
+def row(r: dict[str, Any]) -> str:
+    w, c = r["wall"], r["cpu"]
+    return (
+        f"| {r['N']:3d} | {r['n']:3d} | {r['edges']:5d} | {w[0]:6.2f} | {w[1]:7.2f} "
+        f"| {w[2]:11.2f} | {sum(w):6.2f} ({sum(c):5.2f}) "
+        f"| {r['peak_mib']:6.1f} ({r['base_mib']:5.1f}) "
+        f"| {r['exact']:3d} / {r['greedy']:3d} / {r['full_state']:2d} "
+        f"| {r['max_cn']:3d}, {r['max_P']} "
+        f"| {r['paper_floats']} / {r['bandwidth_floats']} / {r['luenberger_floats']} |"
+    )
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--sizes", default="25,50,100,200", help="comma-separated agent counts")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--budget", type=int, default=None, help="CN search budget (default: ours)")
+    ap.add_argument("--threads", type=int, default=None, help="BLAS threads in the child")
+    ap.add_argument("--child", default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--json", action="store_true", help="print the raw results as JSON lines")
+    args = ap.parse_args(argv)
+    if args.child is not None:
+        _child(args.child, args.budget)
+        return
+    sizes = [int(x) for x in args.sizes.split(",")]
+    threads = os.environ.get("OPENBLAS_NUM_THREADS", "default")
+    print(
+        f"fdo plan work (load + paper + bandwidth design), generated scenarios, seed "
+        f"{args.seed}, BLAS threads {args.threads if args.threads is not None else threads}, "
+        f"{os.cpu_count()} CPUs"
+    )
+    print(HEADER)
+    print("|" + "|".join("-" * (len(c)) for c in HEADER.split("|")[1:-1]) + "|")
+    results = []
+    with tempfile.TemporaryDirectory() as td:
+        for N in sizes:
+            r = measure(N, args.seed, args.budget, args.threads, Path(td))
+            results.append(r)
+            print(json.dumps(r) if args.json else row(r), flush=True)
+    for r in results:
+        if r["N"] == TARGET_N:
+            total = sum(r["wall"])
+            verdict = "met" if total < TARGET_S else "MISSED"
+            print(f"target N = {TARGET_N} under {TARGET_S:g} s: {verdict} ({total:.2f} s)")
+
+
+if __name__ == "__main__":
+    main()
