@@ -8,6 +8,8 @@ slowest), in wall time at ``t0 + k dt``. The true state goes to the recorder alo
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
 import time
 
 import numpy as np
@@ -42,6 +44,8 @@ def main(cfg: NodeConfig, zopts: ZenohOptions, up_timeout: float = 60.0) -> int:
     ev = Events()
     ev.install_signals()
     wall = cfg.clock == "wall"
+    if wall:
+        _tight_timers()
     with Transport(zopts) as tr:
         ypubs = {i: tr.publisher(keys.y(i), express=wall) for i in range(1, sc.N + 1)}
         truth_pub = tr.publisher(keys.truth, express=False)
@@ -109,11 +113,21 @@ def main(cfg: NodeConfig, zopts: ZenohOptions, up_timeout: float = 60.0) -> int:
 
 
 def _sleep_until(t: float) -> float:
-    """Sleep, then spin, until wall time ``t``; returns how late we woke (s)."""
+    """Sleep, then spin the last ~0.1 ms, until wall time ``t``; returns how late we woke (s).
+
+    Spinning costs a core's time, so it is kept short; with a 1 us timer slack (see
+    :func:`_tight_timers`) a sleep wakes within tens of microseconds of its target.
+    """
     while (rem := t - time.time()) > 0:
-        if rem > 0.0004:
-            time.sleep(rem - 0.0003)
+        if rem > 0.00015:
+            time.sleep(rem - 0.0001)
     return time.time() - t
+
+
+def _tight_timers() -> None:
+    """Linux: 1 us timer slack for this process (the default 50 us blurs every sleep)."""
+    with contextlib.suppress(OSError, AttributeError):
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(29, 1000)  # PR_SET_TIMERSLACK, ns
 
 
 def _drain(ev: Events, progress: dict[int, int], alive: set[str], timeout: float) -> bool:
