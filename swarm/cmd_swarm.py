@@ -42,6 +42,7 @@ class _View:
         head = (
             f"[bold]{sw.sc.name}[/bold]  run {sw.run}  {sw.opts.clock} clock  "
             f"t = {st.get('t', 0.0):.2f} / {sw.sc.duration:g} s  "
+            f"up {len(sw.up)}/{sum(p.role != 'router' for p in sw.procs)}  "
             f"({len(sw.procs)} processes)"
         )
         ta = Table(box=None)

@@ -203,6 +203,7 @@ class Swarm:
         self.keys = Keys(self.run)
         self.procs: list[Proc] = []
         self.status: dict[str, Any] = {}
+        self.up: set[tuple[str, int]] = set()  # (role, id) of the nodes whose token is alive
         self.written: str | None = None
         self.info_sent = False
         self.tr: Transport | None = None
@@ -283,6 +284,12 @@ class Swarm:
         self.ctl = self.tr.publisher(self.keys.ctl)
         self.tr.token(self.keys.alive("launcher", 0))
         self.tr.subscribe(self.keys.status, self._on_status)
+        self.tr.watch(self.keys.base + "/alive/**", self._on_alive)
+
+    def _on_alive(self, key: str, up: bool) -> None:  # on a Zenoh thread: no Zenoh calls
+        role, ident = Keys.tail(key, 2)
+        if role != "launcher":
+            (self.up.add if up else self.up.discard)((role, int(ident)))
 
     def _wait_listening(self, p: Proc) -> None:
         """Hold the nodes back until the router listens (--netns).

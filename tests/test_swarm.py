@@ -42,7 +42,10 @@ def _bits(a: np.ndarray) -> np.ndarray:
 def test_virtual_swarm_is_bit_identical_to_simulate(tmp_path: Path, name: str) -> None:
     sc = _short(tmp_path, name, 2.0)
     out = tmp_path / "run"
-    m = swarm_up(sc, out, SwarmOptions(figures=False))
+    seen: set[tuple[str, int]] = set()
+    m = swarm_up(sc, out, SwarmOptions(figures=False), on_status=lambda sw: seen.update(sw.up))
+    # The launcher saw every node's liveliness token.
+    assert seen == {("agent", i) for i in range(1, sc.N + 1)} | {("plant", 0), ("recorder", 0)}
     ref = run_in_process(sc, "kernel", show_progress=False)
     tr = np.load(out / "trace.npz")
     assert np.array_equal(_bits(tr["xhat"]), _bits(ref.xhat))
