@@ -31,13 +31,20 @@ from topology.observability import Array
 
 
 @dataclass
-class EdgeIn:
-    """Traffic received on one in-edge (what crossed the wire, lost ones included)."""
+class EdgeCount:
+    """Traffic on one edge: what crossed the wire (lost ones included), as both engines count it."""
 
     messages: int = 0
     floats: int = 0
     payload_bytes: int = 0
     lost: int = 0
+    wire_bytes: int | None = None
+
+    def add(self, floats: int, nbytes: int, lost: bool) -> None:
+        self.messages += 1
+        self.floats += floats
+        self.payload_bytes += nbytes
+        self.lost += int(lost)
 
 
 @dataclass
@@ -95,7 +102,7 @@ class AgentRuntime:
         self.k = 0  # next sample to step
         self.observed = -1  # newest sample whose messages were produced
         self.seq: dict[int, int] = defaultdict(int)
-        self.edges: dict[int, EdgeIn] = defaultdict(EdgeIn)
+        self.edges: dict[int, EdgeCount] = defaultdict(EdgeCount)
         self.netem_rows: list[tuple[int, int, int, int, int, float, bool]] = []
         self.late = 0
         self._late: list[Message] = []  # arrived after the step that needed them
@@ -131,15 +138,11 @@ class AgentRuntime:
         if self.prev_hop.get((m.origin, m.dest)) != src:  # not a flow routed through this edge
             self.bad += 1
             return []
-        edge = self.edges[src]
-        edge.messages += 1
-        edge.floats += m.values.size
-        edge.payload_bytes += nbytes
         sent = m.sample * self.dt + lm.delay
         h = self.netem.hop(src, self.id, sent, (m.origin, m.dest, m.sample))
+        self.edges[src].add(m.values.size, nbytes, h.lost)
         self.netem_rows.append((src, self.id, m.origin, m.dest, m.sample, h.delay, h.lost))
         if h.lost:
-            edge.lost += 1
             return []
         acc = lm.delay + h.delay
         if m.dest != self.id:

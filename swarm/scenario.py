@@ -94,12 +94,8 @@ class OutputNoise:
     bound: float = 0.0
 
 
-@dataclass(frozen=True)
-class ProcessNoise:
-    kind: str = "none"  # none | sine | uniform
-    amplitude: float = 0.0
-    omega: float = 0.0
-    bound: float = 0.0
+#: The process disturbance d_x of a scenario is the plant's Disturbance (none | sine | uniform).
+ProcessNoise = Disturbance
 
 
 @dataclass
@@ -172,9 +168,7 @@ class Scenario:
         )
 
     def plant(self) -> Plant:
-        pn = self.process_noise
-        dist = Disturbance(pn.kind, pn.amplitude, pn.omega, pn.bound)
-        return Plant(self.A, self.dt, self.x0, dist, self.seed)
+        return Plant(self.A, self.dt, self.x0, self.process_noise, self.seed)
 
     def sensors(self) -> Sensors:
         return Sensors(self.C, self.output_noise.bound, self.seed)

@@ -7,20 +7,9 @@ from typing import Any
 
 import numpy as np
 
+from agent.runtime import EdgeCount
 
-@dataclass
-class EdgeCount:
-    messages: int = 0
-    floats: int = 0
-    payload_bytes: int = 0
-    lost: int = 0
-    wire_bytes: int | None = None
-
-    def add(self, floats: int, nbytes: int, lost: bool) -> None:
-        self.messages += 1
-        self.floats += floats
-        self.payload_bytes += nbytes
-        self.lost += int(lost)
+__all__ = ["EdgeCount", "NetemLog", "edge_table"]
 
 
 @dataclass
