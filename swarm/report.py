@@ -267,7 +267,12 @@ def write_report(out: Path, variants: list[Variant], swarm: bool) -> dict[str, A
     ]
     for name in variants[0].results:
         lines.append(f"- **{LABELS.get(name, name)}**: {ABOUT.get(name, '')}.")
-    lines += ["", "Cases:", ""]
+    lines += [
+        "",
+        "Cases (all with the scenario's kernel parameters; examples/paper-noisy.toml "
+        "tunes them for noise, see docs/accuracy.md):",
+        "",
+    ]
     for v in variants:
         lines.append(f"- **{v.title}** (`{v.scenario.path}`)")
     lines += ["", "## Figures", ""]
