@@ -94,8 +94,3 @@ def decode(data: bytes) -> LinkMessage:
         delay=dl,
         seq=_int(d, "q"),
     )
-
-
-def payload_size(m: Message) -> int:
-    """Bytes of the encoded message as it crosses one edge (what the bandwidth counts)."""
-    return len(encode(LinkMessage(m, 0.0, 0)))

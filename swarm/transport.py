@@ -167,9 +167,6 @@ class Transport:
         sub = self._session.liveliness().declare_subscriber(key, cb, history=True)
         self._declared.append(sub)
 
-    def peers(self) -> int:
-        return len(self._session.info.peers_zid())
-
     def close(self) -> None:
         with self._lock:
             if self.closed:
@@ -180,8 +177,3 @@ class Transport:
                 d.undeclare()
         self._declared.clear()
         self._session.close()  # type: ignore[no-untyped-call]
-
-
-def open_router(listen: list[str], config_file: Path | None = None) -> Transport:
-    """A session in router mode: routes between clients and peers (no zenohd needed)."""
-    return Transport(ZenohOptions(mode="router", listen=listen, config_file=config_file))

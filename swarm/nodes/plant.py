@@ -23,7 +23,7 @@ from swarm.nodes.common import (
     log,
     process_stats,
 )
-from swarm.protocol import Keys, ProtocolError, arr, pack, unpack
+from swarm.protocol import ProtocolError, arr, pack, unpack
 from swarm.scenario import load_scenario
 from swarm.transport import Transport, ZenohOptions
 
@@ -151,6 +151,3 @@ def _drain(ev: Events, progress: dict[int, int], alive: set[str], timeout: float
             log("plant", f"dropped a bad {kind} message on {key}: {e}")
         item = ev.get(0.0)
     return False
-
-
-__all__ = ["Keys", "main"]
