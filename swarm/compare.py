@@ -117,7 +117,9 @@ def run_variant(
             t, xs, xhat = tr["t"], tr["x"], tr["xhat"]
         else:
             run = simulate(m, X, Y, sc.netem, sc.dt, sc.adjacency)
-            metrics = write_run(d, sc, run, {"engine": "simulate"}, figures=False)
+            metrics = write_run(
+                d, sc, run, {"engine": "simulate"}, figures=False, reference=(xk, cov)
+            )
             t, xs, xhat = run.t, run.x, run.xhat
         design_report = getattr(m, "design_report", None)
         v.results[name] = MethodResult(

@@ -67,8 +67,13 @@ def kalman_reference(sc: Scenario, X: Array, Y: list[Array]) -> tuple[Array, dic
     return xk, {"q": q, "r": r}
 
 
-def evaluate(sc: Scenario, run: RunData, kalman: bool = True) -> dict[str, Any]:
-    """metrics.json for one run."""
+def evaluate(
+    sc: Scenario,
+    run: RunData,
+    kalman: bool = True,
+    reference: tuple[Array, dict[str, Any]] | None = None,
+) -> dict[str, Any]:
+    """metrics.json for one run (``reference``: the Kalman reference, when already computed)."""
     t, x = run.t, run.x
     fixed = sc.t_delta + sc.tau_bar
     k_fixed = round(fixed / sc.dt)
@@ -104,8 +109,8 @@ def evaluate(sc: Scenario, run: RunData, kalman: bool = True) -> dict[str, Any]:
     }
     if all(r.get("wire_bytes") is not None for r in table) and table:
         out["totals"]["wire_bytes"] = sum(r["wire_bytes"] for r in table)
-    if kalman and run.y:
-        xk, cov = kalman_reference(sc, x, run.y)
+    if kalman and (run.y or reference is not None):
+        xk, cov = reference if reference is not None else kalman_reference(sc, x, run.y)
         ek = np.linalg.norm(xk - x, axis=1)
         acc = _accuracy(ek, xk, x, t, k_fixed, thr)
         out["kalman"] = {**cov, **acc}

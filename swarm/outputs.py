@@ -14,14 +14,24 @@ from swarm.figures import plot_errors, plot_states
 from swarm.metrics import error_norms, evaluate
 from swarm.scenario import Scenario
 from swarm.simulate import RunData
+from topology.observability import Array
 
 
 def write_run(
-    out: Path, sc: Scenario, run: RunData, extra: dict[str, Any] | None = None, figures: bool = True
+    out: Path,
+    sc: Scenario,
+    run: RunData,
+    extra: dict[str, Any] | None = None,
+    figures: bool = True,
+    reference: tuple[Array, dict[str, Any]] | None = None,
 ) -> dict[str, Any]:
-    """Evaluate ``run`` and write every output into ``out``; returns the metrics."""
+    """Evaluate ``run`` and write every output into ``out``; returns the metrics.
+
+    ``reference`` is the centralised Kalman reference when the caller has it already (a
+    comparison runs several methods on one trajectory).
+    """
     out.mkdir(parents=True, exist_ok=True)
-    metrics = evaluate(sc, run)
+    metrics = evaluate(sc, run, reference=reference)
     if extra:
         metrics.update(extra)
     np.savez_compressed(out / "trace.npz", t=run.t, x=run.x, xhat=run.xhat, **run.netem.arrays())
