@@ -83,7 +83,7 @@ def evaluate(
     for i, st in enumerate(run.agent_stats):
         agents.append({**st, **_accuracy(E[i], run.xhat[i], x, t, k_fixed, thr)})
     K = t.size
-    table = edge_table(run.edges, K, sc.duration)
+    table = edge_table(run.edges, K, sc.duration, run.netem.first_samples())
     out: dict[str, Any] = {
         "scenario": {"name": sc.name, "hash": sc.hash, "path": str(sc.path)},
         "method": run.method,
@@ -102,6 +102,7 @@ def evaluate(
             "messages": sum(r["messages"] for r in table),
             "lost": sum(r["lost"] for r in table),
             "floats_per_sample": sum(r["floats_per_sample"] for r in table),
+            "floats_per_active_sample": sum(r["floats_per_active_sample"] for r in table),
             "payload_bytes": sum(r["payload_bytes"] for r in table),
             "payload_bytes_per_second": sum(r["payload_bytes_per_second"] for r in table),
         },

@@ -113,8 +113,9 @@ def print_summary(metrics: dict[str, Any], out: Path, console: Console | None = 
     con.print(t)
     tot = metrics["totals"]
     con.print(
-        f"traffic: {tot['messages']} messages, {tot['floats_per_sample']:.3g} floats per "
-        f"sample, {tot['payload_bytes_per_second'] / 1e3:.1f} kB/s payload"
+        f"traffic: {tot['messages']} messages, {tot['floats_per_active_sample']:.3g} floats per "
+        f"sample once sending ({tot['floats_per_sample']:.3g} averaged over the run), "
+        f"{tot['payload_bytes_per_second'] / 1e3:.1f} kB/s payload"
         + (f", {tot['lost']} lost" if tot.get("lost") else "")
     )
     con.print(f"outputs in [bold]{out}[/bold] (metrics.json, trace.npz, states.png, errors.png)")

@@ -31,13 +31,29 @@ class NetemLog:
         out["netem_lost"] = a[:, 6].astype(bool)
         return out
 
+    def first_samples(self) -> dict[tuple[int, int], int]:
+        """The first sample index each edge carried a message for."""
+        out: dict[tuple[int, int], int] = {}
+        for src, dst, _o, _d, k, _dl, _lost in self.rows:
+            if k < out.get((src, dst), k + 1):
+                out[(src, dst)] = k
+        return out
+
 
 def edge_table(
-    edges: dict[tuple[int, int], EdgeCount], samples: int, duration: float
+    edges: dict[tuple[int, int], EdgeCount],
+    samples: int,
+    duration: float,
+    first: dict[tuple[int, int], int] | None = None,
 ) -> list[dict[str, Any]]:
-    """Per-edge rows for metrics.json (per sample and per second as well as totals)."""
+    """Per-edge rows for metrics.json (per sample and per second as well as totals).
+
+    ``floats_per_sample`` averages over the whole run; ``floats_per_active_sample`` over the
+    samples from the edge's first message on (the kernel method sends from ``t_delta``).
+    """
     out = []
     for (s, d), c in sorted(edges.items()):
+        active = samples - (first or {}).get((s, d), 0)
         row: dict[str, Any] = {
             "src": s,
             "dst": d,
@@ -46,6 +62,7 @@ def edge_table(
             "floats": c.floats,
             "payload_bytes": c.payload_bytes,
             "floats_per_sample": c.floats / samples,
+            "floats_per_active_sample": c.floats / active if c.floats else 0.0,
             "messages_per_sample": c.messages / samples,
             "payload_bytes_per_sample": c.payload_bytes / samples,
             "messages_per_second": c.messages / duration,

@@ -62,6 +62,8 @@ def test_simulate_cli_writes_the_run_directory(tmp_path: Path) -> None:
     assert {a["id"] for a in m["agents"]} == {1, 2, 3, 4}
     assert all(a["max_error_after_fixed_time"] <= 1e-6 for a in m["agents"])
     assert {(e["src"], e["dst"]) for e in m["edges"]} == {(1, 2), (2, 3), (3, 4), (4, 1)}
+    # Once sending (from t_delta), the edges carry exactly the plan's load, relays included.
+    assert m["totals"]["floats_per_active_sample"] == pytest.approx(24)
     assert "rms_steady" in m["kalman"]
     tr = np.load(out / "trace.npz")
     assert tr["xhat"].shape == (4, tr["t"].size, 6) and tr["x"].shape == (tr["t"].size, 6)
