@@ -239,8 +239,9 @@ def test_bad_messages_are_counted_and_dropped(tmp_path: Path) -> None:
 
     def inject(sw) -> None:
         # Through the launcher's own session, connected to every process: junk on agent 1's
-        # output key and on its in-edge from agent 2, once the run is under way.
-        if injected["done"] or sw.tr is None or sw.status.get("t", 0.0) < 0.2:
+        # output key and on its in-edge from agent 2, as soon as agent 1 is up (it subscribes
+        # before it declares its token, and its final counters come seconds later).
+        if injected["done"] or sw.tr is None or ("agent", 1) not in sw.up:
             return
         y = sw.tr.publisher(sw.keys.y(1))
         link = sw.tr.publisher(sw.keys.link(2, 1))
@@ -252,7 +253,7 @@ def test_bad_messages_are_counted_and_dropped(tmp_path: Path) -> None:
         injected["done"] = True
 
     m = swarm_up(sc, tmp_path / "run", SwarmOptions(figures=False), on_status=inject)
-    assert injected["done"]
+    assert injected["done"], "the run was over before the junk could be sent"
     a1 = m["agents"][0]
     assert a1["bad_messages"] == 4
     assert all(a["bad_messages"] == 0 for a in m["agents"][1:])
