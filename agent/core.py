@@ -85,11 +85,17 @@ class SystemSpec:
 
     @property
     def k_delta(self) -> int:
-        return round(self.t_delta / self.dt)
+        return samples(self.t_delta, self.dt)
 
     @property
     def D(self) -> int:
-        return round(self.tau_bar / self.dt)
+        """``tau_bar`` in samples."""
+        return samples(self.tau_bar, self.dt)
+
+
+def samples(seconds: float, dt: float) -> int:
+    """A duration in whole samples (scenarios make every duration a multiple of dt)."""
+    return round(seconds / dt)
 
 
 @dataclass

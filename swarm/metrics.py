@@ -76,7 +76,7 @@ def evaluate(
     """metrics.json for one run (``reference``: the Kalman reference, when already computed)."""
     t, x = run.t, run.x
     fixed = sc.t_delta + sc.tau_bar
-    k_fixed = round(fixed / sc.dt)
+    k_fixed = sc.k_delta + sc.D
     thr = CONVERGED * float(np.max(np.linalg.norm(x, axis=1)))
     E = error_norms(run.xhat, x)
     agents = []

@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from agent.core import SystemSpec
+from agent.core import SystemSpec, samples
 from netem import EdgeModel, Netem, make_profile
 from netem.profiles import OPTIONAL_FIELDS, PROFILE_FIELDS
 from plant import Disturbance, Plant, Sensors
@@ -136,16 +136,16 @@ class Scenario:
     @property
     def K(self) -> int:
         """Number of samples, ``t_k = k dt`` for ``k = 0 .. K-1`` (both ends of the run)."""
-        return round(self.duration / self.dt) + 1
+        return samples(self.duration, self.dt) + 1
 
     @property
     def k_delta(self) -> int:
-        return round(self.t_delta / self.dt)
+        return samples(self.t_delta, self.dt)
 
     @property
     def D(self) -> int:
         """``tau_bar`` in samples."""
-        return round(self.tau_bar / self.dt)
+        return samples(self.tau_bar, self.dt)
 
     @property
     def noisy(self) -> bool:

@@ -76,16 +76,7 @@ def main(cfg: NodeConfig, i: int, zopts: ZenohOptions) -> int:
         declare_alive(tr, keys.alive("agent", i))
         log(f"agent {i}", f"up: {len(rt.inbound)} inbound flows, relays {sorted(rt.next_hop)}")
         loop = _Loop(i, rt, K, wall, pubs, est_pub, prog_pub, stats_pub, keys, t_start)
-        import os
-
-        if os.environ.get("FDO_PROFILE"):
-            import cProfile
-
-            prof = cProfile.Profile()
-            prof.runcall(loop.run, ev)
-            prof.dump_stats(f"{os.environ['FDO_PROFILE']}/agent-{i}.prof")
-        else:
-            loop.run(ev)
+        loop.run(ev)
     return 0
 
 
