@@ -21,7 +21,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from topology.observability import Array
+from fdo.topology.observability import Array
 
 #: Message kinds: reduced-dimension canonical rows (kernel), or a full estimate (baselines).
 KIND_Z = "z"

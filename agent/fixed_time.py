@@ -23,10 +23,10 @@ from collections.abc import Sequence
 import numpy as np
 from scipy.linalg import expm
 
-from agent.core import KIND_Z, CoreStats, FlowSpec, Message, SystemSpec, nan_vector
-from agent.kernel import KernelChannel
-from topology import Plan
-from topology.observability import Array
+from fdo.agent.core import KIND_Z, CoreStats, FlowSpec, Message, SystemSpec, nan_vector
+from fdo.agent.kernel import KernelChannel
+from fdo.topology import Plan
+from fdo.topology.observability import Array
 
 #: Samples of history kept for the fallback search (a bound on memory, not on results).
 HISTORY = 2000

@@ -28,7 +28,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.linalg import expm, solve_discrete_are
 
-from topology.observability import Array
+from fdo.topology.observability import Array
 
 
 def kalman_gain(A: Array, C: Array, dt: float, q: float, r: float) -> tuple[Array, Array]:

@@ -44,7 +44,7 @@ from math import comb
 import numpy as np
 from scipy.linalg.lapack import dgesv
 
-from topology.observability import Array
+from fdo.topology.observability import Array
 
 #: Nodes used for the interpolation weights (Gauss-Legendre on one sample interval).
 _GL_POINTS = 16

@@ -6,8 +6,8 @@ The method modules are imported on demand: a node process pays for the one it ru
 
 from __future__ import annotations
 
-from agent.core import Method, SystemSpec
-from topology import Plan
+from fdo.agent.core import Method, SystemSpec
+from fdo.topology import Plan
 
 METHODS = ("kernel", "luenberger", "finite-time")
 
@@ -15,15 +15,15 @@ METHODS = ("kernel", "luenberger", "finite-time")
 def make_method(name: str, spec: SystemSpec, plan: Plan) -> Method:
     """The method called ``name`` for this system and plan."""
     if name == "kernel":
-        from agent.fixed_time import KernelMethod
+        from fdo.agent.fixed_time import KernelMethod
 
         return KernelMethod(spec, plan)
     if name == "luenberger":
-        from agent.luenberger import LuenbergerMethod
+        from fdo.agent.baselines.luenberger import LuenbergerMethod
 
         return LuenbergerMethod(spec, plan)
     if name == "finite-time":
-        from agent.finite_time import FiniteTimeMethod
+        from fdo.agent.baselines.finite_time import FiniteTimeMethod
 
         return FiniteTimeMethod(spec, plan)
     raise ValueError(f"expected one of {', '.join(METHODS)}, found {name!r}")

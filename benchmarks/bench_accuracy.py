@@ -7,7 +7,7 @@ A. the noise-free error floor, ``max_i max_{t >= t_delta + tau_bar} |x_hat_i - x
 B. against the kernel parameters (the same ``omega_h``, ``omega_bar`` for every agent): the
    noise-free floor, ``cond Gamma(t_delta)`` of the order-5 channel, the steady-state RMS of
    every agent on ``examples/paper-noisy.toml`` (its one noise realisation) beside the
-   centralised Kalman reference of ``swarm.metrics.evaluate``, and the *expected* RMS of the
+   centralised Kalman reference of ``fdo.study.metrics.evaluate``, and the *expected* RMS of the
    worst agent (below);
 C. the parameters shipped in ``examples/paper-noisy.toml`` on the scenario's noise and on
    other noise seeds, and the same parameters noise-free on ``examples/paper.toml``;
@@ -45,12 +45,12 @@ from typing import Any
 import numpy as np
 from scipy.linalg import expm
 
-from agent.kernel import KernelChannel
-from swarm.cmd_simulate import run_in_process
-from swarm.design import design
-from swarm.metrics import evaluate, kalman_reference
-from swarm.scenario import OutputNoise, Scenario, load_scenario
-from topology.observability import Array
+from fdo.agent.kernel import KernelChannel
+from fdo.cli.simulate import run_in_process
+from fdo.config.design import design
+from fdo.config.scenario import OutputNoise, Scenario, load_scenario
+from fdo.study.metrics import evaluate, kalman_reference
+from fdo.topology.observability import Array
 
 CLEAN = "examples/paper.toml"
 NOISY = "examples/paper-noisy.toml"
@@ -73,7 +73,7 @@ def common(sc: Scenario, omega: list[float], omega_bar: float) -> Scenario:
 
 
 def kernel_metrics(sc: Scenario, kalman: bool = False) -> dict[str, Any]:
-    """``swarm.metrics.evaluate`` of an in-process kernel run."""
+    """``fdo.study.metrics.evaluate`` of an in-process kernel run."""
     return evaluate(sc, run_in_process(sc, "kernel", show_progress=False), kalman=kalman)
 
 

@@ -21,13 +21,13 @@ from typing import Any
 
 import numpy as np
 
-from agent.core import Message
-from agent.fixed_time import KernelAgent, KernelMethod
-from agent.kernel import KernelChannel
-from swarm.design import design
-from swarm.scenario import Scenario, load_scenario
-from swarm.simulate import simulate
-from topology.observability import Array
+from fdo.agent.core import Message
+from fdo.agent.fixed_time import KernelAgent, KernelMethod
+from fdo.agent.kernel import KernelChannel
+from fdo.config.design import design
+from fdo.config.scenario import Scenario, load_scenario
+from fdo.engine.inprocess import simulate
+from fdo.topology.observability import Array
 
 EXAMPLE = "examples/paper.toml"
 DURATION = 10.0

@@ -1,6 +1,6 @@
 """Planner benchmark: ``fdo plan``'s work on generated scenarios of growing size.
 
-For each N the scenario text comes from :func:`swarm.generate.generate_scenario` (seed 0 by
+For each N the scenario text comes from :func:`fdo.config.generate.generate_scenario` (seed 0 by
 default) and is written to a temporary file; a *fresh* Python process then does what
 ``fdo plan`` does before printing: ``load_scenario`` and ``design`` for both objectives
 (``fdo plan`` always designs the other one for its comparison line). That child reports
@@ -32,9 +32,9 @@ TARGET_N, TARGET_S = 100, 5.0
 
 def _child(path: str, budget: int | None) -> None:
     """Measure one scenario in this (fresh) process and print one JSON line."""
-    from swarm.design import design
-    from swarm.scenario import load_scenario
-    from topology.cnsets import DEFAULT_BUDGET
+    from fdo.config.design import design
+    from fdo.config.scenario import load_scenario
+    from fdo.topology.cnsets import DEFAULT_BUDGET
 
     b = DEFAULT_BUDGET if budget is None else budget
     base_kib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
@@ -75,7 +75,7 @@ def _child(path: str, budget: int | None) -> None:
 def measure(
     N: int, seed: int, budget: int | None, threads: int | None, tmp: Path
 ) -> dict[str, Any]:
-    from swarm.generate import generate_scenario
+    from fdo.config.generate import generate_scenario
 
     t0 = time.perf_counter()
     text = generate_scenario(N, seed)

@@ -21,9 +21,9 @@ from typing import Any
 
 import numpy as np
 
-from swarm.cmd_simulate import run_in_process
-from swarm.launcher import SwarmOptions, swarm_up
-from swarm.scenario import load_scenario
+from fdo.cli.simulate import run_in_process
+from fdo.config.scenario import load_scenario
+from fdo.net.launcher import SwarmOptions, swarm_up
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -112,7 +112,7 @@ def wall_clock(tmp: Path, duration: float) -> None:
 
 
 def scale(tmp: Path, N: int, duration: float) -> None:
-    from swarm.generate import generate_scenario
+    from fdo.config.generate import generate_scenario
 
     sc = _scenario(tmp, f"gen{N}", duration, generate_scenario(N, seed=1, duration=duration))
     t0 = time.perf_counter()

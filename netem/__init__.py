@@ -1,7 +1,15 @@
 """Delay and loss on every edge, bounded by ``tau_bar``, as pure functions of the message."""
 
-from netem.model import EdgeModel, Hop, Netem, Transit, check_routes, due_sample
-from netem.profiles import Constant, DelayProfile, RandomWalk, Sine, Trace, Uniform, make_profile
+from fdo.netem.model import EdgeModel, Hop, Netem, Transit, check_routes, due_sample
+from fdo.netem.profiles import (
+    Constant,
+    DelayProfile,
+    RandomWalk,
+    Sine,
+    Trace,
+    Uniform,
+    make_profile,
+)
 
 __all__ = [
     "Constant",

@@ -19,8 +19,8 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from itertools import pairwise
 
-from netem.profiles import Constant, DelayProfile
-from netem.rng import uniform01
+from fdo.netem.profiles import Constant, DelayProfile
+from fdo.netem.rng import uniform01
 
 _LOSS_SALT = 0x1055
 _DELAY_SALT = 0xDE1A

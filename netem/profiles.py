@@ -15,7 +15,7 @@ from typing import Protocol
 
 import numpy as np
 
-from netem.rng import uniform01
+from fdo.netem.rng import uniform01
 
 
 class DelayProfile(Protocol):

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import expm
 
-from topology.observability import Array
+from fdo.topology.observability import Array
 
 #: Samples of output noise drawn at a time (part of the reproducibility contract).
 NOISE_BLOCK = 4096

@@ -13,8 +13,8 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from topology.cnsets import _greedy_cover, _MinCoverSearch, _top_sums
-from topology.observability import orthonormal_rows
+from fdo.topology.cnsets import _greedy_cover, _MinCoverSearch, _top_sums
+from fdo.topology.observability import orthonormal_rows
 
 
 def _rank(blocks: list[np.ndarray]) -> int:

@@ -19,11 +19,11 @@ import pytest
 import typer
 import yaml
 
-from swarm.cli import app
-from swarm.compose import READY_FILE, compose_dict, listening_check
-from swarm.launcher import free_ports
-from swarm.nodes import common
-from swarm.scenario import load_scenario
+from fdo.cli.app import app
+from fdo.config.scenario import load_scenario
+from fdo.net.compose import READY_FILE, compose_dict, listening_check
+from fdo.net.launcher import free_ports
+from fdo.net.nodes import common
 from tests.conftest import ROOT, example, run_fdo
 
 try:  # recent typer vendors its own click; older ones use the click package
@@ -139,7 +139,7 @@ def test_every_mounted_path_exists_and_the_scenario_is_read_only() -> None:
 
 
 def test_a_generated_8_agent_scenario(tmp_path: Path) -> None:
-    from swarm.generate import generate_scenario
+    from fdo.config.generate import generate_scenario
 
     scen = tmp_path / "gen8.toml"
     scen.write_text(generate_scenario(8, seed=3))

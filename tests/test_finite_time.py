@@ -8,13 +8,13 @@ import numpy as np
 import pytest
 from scipy.linalg import expm
 
-from agent.finite_time import FiniteTimeMethod
-from swarm.cmd_simulate import run_in_process
-from swarm.scenario import load_scenario
-from swarm.simulate import RunData
+from fdo.agent.baselines.finite_time import FiniteTimeMethod
+from fdo.cli.simulate import run_in_process
+from fdo.config.scenario import load_scenario
+from fdo.engine.inprocess import RunData
+from fdo.topology.routes import edges
 from tests.conftest import example
 from tests.test_luenberger import max_error, sample, with_baselines
-from topology.routes import edges
 
 
 @pytest.fixture(scope="module")

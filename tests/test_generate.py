@@ -1,4 +1,4 @@
-"""Generated scenarios: valid, runnable-sized, reproducible (swarm/generate.py, fdo generate)."""
+"""Generated scenarios: valid, runnable-sized, reproducible (config/generate.py, fdo generate)."""
 
 from __future__ import annotations
 
@@ -11,11 +11,11 @@ import typer
 from scipy.sparse.csgraph import connected_components
 from typer.testing import CliRunner
 
-from swarm.cmd_generate import generate_cmd
-from swarm.design import design
-from swarm.errors import InputError
-from swarm.generate import generate_scenario, generate_system
-from swarm.scenario import load_scenario
+from fdo.cli.generate import generate_cmd
+from fdo.config.design import design
+from fdo.config.generate import generate_scenario, generate_system
+from fdo.config.scenario import load_scenario
+from fdo.errors import InputError
 
 CASES = [(2, 0), (3, 1), (5, 0), (8, 0), (8, 1), (16, 0), (16, 3), (25, 2), (33, 7)]
 

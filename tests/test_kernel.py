@@ -8,9 +8,9 @@ import pytest
 import sympy as sp
 from scipy.linalg import expm
 
-from agent.kernel import KernelChannel
-from swarm.design import design
-from swarm.scenario import load_scenario
+from fdo.agent.kernel import KernelChannel
+from fdo.config.design import design
+from fdo.config.scenario import load_scenario
 from tests.conftest import example
 
 

@@ -8,16 +8,16 @@ import numpy as np
 import pytest
 from scipy.linalg import expm
 
-from agent.core import KIND_X, CoreStats, Message
-from agent.luenberger import LuenbergerMethod, NeighbourHold, rk4_linear
-from agent.methods import make_method
-from swarm.cmd_simulate import run_in_process
-from swarm.design import design
-from swarm.scenario import Scenario, load_scenario
-from swarm.simulate import RunData
+from fdo.agent.baselines.luenberger import LuenbergerMethod, NeighbourHold, rk4_linear
+from fdo.agent.core import KIND_X, CoreStats, Message
+from fdo.agent.methods import make_method
+from fdo.cli.simulate import run_in_process
+from fdo.config.design import design
+from fdo.config.scenario import Scenario, load_scenario
+from fdo.engine.inprocess import RunData
+from fdo.topology.observability import agent_observability
+from fdo.topology.routes import edges, in_neighbours
 from tests.conftest import example
-from topology.observability import agent_observability
-from topology.routes import edges, in_neighbours
 
 
 def with_baselines(tmp_path: Path, name: str, table: str) -> Scenario:

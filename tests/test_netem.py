@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from netem import (
+from fdo.netem import (
     Constant,
     EdgeModel,
     Netem,

@@ -22,11 +22,11 @@ import numpy as np
 import psutil
 import pytest
 
-from swarm import netns
-from swarm.cmd_simulate import run_in_process
-from swarm.errors import RunError
-from swarm.launcher import Swarm, SwarmOptions, swarm_up
-from swarm.scenario import Scenario, load_scenario
+from fdo.cli.simulate import run_in_process
+from fdo.config.scenario import Scenario, load_scenario
+from fdo.errors import RunError
+from fdo.net import netns
+from fdo.net.launcher import Swarm, SwarmOptions, swarm_up
 from tests.conftest import example, run_fdo
 
 

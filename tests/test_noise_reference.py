@@ -15,9 +15,9 @@ import dataclasses
 
 import numpy as np
 
-from swarm.cmd_simulate import run_in_process
-from swarm.metrics import evaluate, kalman_reference
-from swarm.scenario import OutputNoise, ProcessNoise, Scenario, load_scenario
+from fdo.cli.simulate import run_in_process
+from fdo.config.scenario import OutputNoise, ProcessNoise, Scenario, load_scenario
+from fdo.study.metrics import evaluate, kalman_reference
 from tests.conftest import example
 
 #: Worst agent RMS / Kalman RMS allowed on the scenario's own noise (measured: 5.79).

@@ -9,12 +9,12 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from agent.core import KIND_X, KIND_Z, Message
-from agent.wire import LinkMessage, encode
-from netem import EdgeModel, Netem, Uniform
-from swarm.cmd_simulate import run_in_process
-from swarm.scenario import load_scenario
-from swarm.simulate import PayloadSizes, route_table
+from fdo.agent.core import KIND_X, KIND_Z, Message
+from fdo.cli.simulate import run_in_process
+from fdo.config.scenario import load_scenario
+from fdo.engine.inprocess import PayloadSizes, route_table
+from fdo.engine.wire import LinkMessage, encode
+from fdo.netem import EdgeModel, Netem, Uniform
 from tests.conftest import example
 
 # Integers on both sides of every msgpack boundary (fixint, uint8, 16, 32, 64).
@@ -71,8 +71,8 @@ def _check(sc_name: str, netem: Netem | None = None) -> None:
     if netem is not None:
         sc = dataclasses.replace(sc, netem=netem)
     run = run_in_process(sc, "kernel", show_progress=False)
-    from agent.methods import make_method
-    from swarm.design import design
+    from fdo.agent.methods import make_method
+    from fdo.config.design import design
 
     method = make_method("kernel", sc.spec(), design(sc))
     flows = {key: f.rows for f in method.flows() for key in [(f.origin, f.dest)]}

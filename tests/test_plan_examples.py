@@ -7,11 +7,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from swarm.design import design
-from swarm.errors import InputError
-from swarm.scenario import load_scenario
+from fdo.config.design import design
+from fdo.config.scenario import load_scenario
+from fdo.errors import InputError
+from fdo.topology.routes import is_strongly_connected
 from tests.conftest import example, run_fdo
-from topology.routes import is_strongly_connected
 
 
 def test_ring_needs_multihop_routes() -> None:

@@ -6,10 +6,10 @@ import json
 
 import numpy as np
 
-from swarm.design import design
-from swarm.scenario import load_scenario
+from fdo.config.design import design
+from fdo.config.scenario import load_scenario
+from fdo.topology import obsv, read_plan
 from tests.conftest import example, run_fdo
-from topology import obsv, read_plan
 
 
 def test_paper_numbers_in_process() -> None:

@@ -8,8 +8,8 @@ import numpy as np
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from topology import NoComplementarySet, build_plan, observable_basis, obsv
-from topology.routes import hops_to
+from fdo.topology import NoComplementarySet, build_plan, observable_basis, obsv
+from fdo.topology.routes import hops_to
 
 
 @st.composite

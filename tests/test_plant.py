@@ -6,8 +6,8 @@ import numpy as np
 from scipy.integrate import solve_ivp
 from scipy.linalg import expm
 
-from plant import Disturbance, OutputNoise, Plant, Sensors
-from swarm.scenario import load_scenario
+from fdo.config.scenario import load_scenario
+from fdo.plant import Disturbance, OutputNoise, Plant, Sensors
 from tests.conftest import example
 
 

@@ -15,12 +15,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from agent.methods import make_method
-from agent.runtime import AgentRuntime
-from agent.wire import decode, encode
-from swarm.cmd_simulate import run_in_process
-from swarm.design import design
-from swarm.scenario import Scenario, load_scenario
+from fdo.agent.methods import make_method
+from fdo.cli.simulate import run_in_process
+from fdo.config.design import design
+from fdo.config.scenario import Scenario, load_scenario
+from fdo.engine.runtime import AgentRuntime
+from fdo.engine.wire import decode, encode
 from tests.conftest import example
 
 
@@ -98,8 +98,8 @@ def test_relays_forward_and_lost_messages_are_not_awaited(tmp_path: Path) -> Non
     assert rt1.next_hop == {(3, 2): 2}
     assert rt1.prev_hop == {(3, 1): 4, (3, 2): 4, (4, 1): 4}
     # A message from a sender that is not the route's previous hop is counted and dropped.
-    from agent.core import KIND_Z, Message
-    from agent.wire import LinkMessage
+    from fdo.agent.core import KIND_Z, Message
+    from fdo.engine.wire import LinkMessage
 
     bogus = LinkMessage(Message(KIND_Z, 3, 1, 0, (0, 1), np.zeros(2)), 0.0)
     assert rt1.on_link(2, bogus, 10) == [] and rt1.bad == 1

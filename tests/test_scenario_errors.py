@@ -6,8 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from swarm.errors import InputError
-from swarm.scenario import load_scenario
+from fdo.config.scenario import load_scenario
+from fdo.errors import InputError
 from tests.conftest import example, run_fdo
 
 PAPER = example("paper").read_text()

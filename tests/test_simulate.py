@@ -8,9 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from swarm.cmd_simulate import run_in_process
-from swarm.metrics import evaluate
-from swarm.scenario import load_scenario
+from fdo.cli.simulate import run_in_process
+from fdo.config.scenario import load_scenario
+from fdo.study.metrics import evaluate
 from tests.conftest import example, run_fdo
 
 EXACT = ["paper", "paper-delay-free", "ring-multihop", "leader-not-strongly-connected"]

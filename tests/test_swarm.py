@@ -18,10 +18,10 @@ import numpy as np
 import psutil
 import pytest
 
-from swarm.cmd_simulate import run_in_process
-from swarm.errors import RunError
-from swarm.launcher import SwarmOptions, swarm_up
-from swarm.scenario import Scenario, load_scenario
+from fdo.cli.simulate import run_in_process
+from fdo.config.scenario import Scenario, load_scenario
+from fdo.errors import RunError
+from fdo.net.launcher import SwarmOptions, swarm_up
 from tests.conftest import example
 
 pytestmark = pytest.mark.slow
@@ -231,8 +231,8 @@ def test_a_dead_process_is_a_run_error(tmp_path: Path) -> None:
 def test_bad_messages_are_counted_and_dropped(tmp_path: Path) -> None:
     import msgpack
 
-    from agent.core import KIND_Z, Message
-    from agent.wire import LinkMessage, encode
+    from fdo.agent.core import KIND_Z, Message
+    from fdo.engine.wire import LinkMessage, encode
 
     sc = _short(tmp_path, "paper", 2.0)
     injected = {"done": False}

@@ -1,7 +1,7 @@
 """Offline design: per-agent observability, CN sets (Algorithm 1), rows ``T*``, routes, the plan."""
 
-from topology.cnsets import NoComplementarySet, choose_cn_sets
-from topology.observability import (
+from fdo.topology.cnsets import NoComplementarySet, choose_cn_sets
+from fdo.topology.observability import (
     AgentObservability,
     Channel,
     agent_observability,
@@ -10,7 +10,7 @@ from topology.observability import (
     obsv,
     unobservable_direction,
 )
-from topology.plan import (
+from fdo.topology.plan import (
     AgentPlan,
     Flow,
     Plan,

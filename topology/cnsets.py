@@ -35,19 +35,19 @@ from typing import Literal, cast
 import numpy as np
 from numpy.typing import NDArray
 
-from topology.observability import (
+from fdo.topology.observability import (
     RANK_TOL,
     AgentObservability,
     Array,
     extend_basis,
     pivot_rows,
 )
-from topology.routes import Adjacency, hops_to, shortest_route
+from fdo.topology.routes import Adjacency, hops_to, shortest_route
 
 Objective = Literal["paper", "bandwidth"]
 
 #: Rank evaluations the exhaustive minimum-size search may spend before it falls back to
-#: greedy. On generated systems (swarm/generate.py, 20 seeds each) an exact search needed at
+#: greedy. On generated systems (config/generate.py, 20 seeds each) an exact search needed at
 #: most 35 evaluations for N = 16 agents, 217 for N = 25 and 2862 for N = 32 (98 % within
 #: 1000; N = 40: 86 %), while at N = 100 no agent's search finishes within 20 000: there the
 #: budget is pure cost, about 15 us per evaluation. 1000 keeps everything up to N = 25 exact

@@ -19,9 +19,9 @@ from typing import Any
 
 import numpy as np
 
-from topology.cnsets import DEFAULT_BUDGET, Objective, choose_cn_sets
-from topology.observability import Array, Channel, agent_observability
-from topology.routes import Adjacency, edges
+from fdo.topology.cnsets import DEFAULT_BUDGET, Objective, choose_cn_sets
+from fdo.topology.observability import Array, Channel, agent_observability
+from fdo.topology.routes import Adjacency, edges
 
 PLAN_VERSION = 1
 

@@ -1,0 +1,74 @@
+"""``fdo compare``: every method on the same plant, noise, graph and delays, and the report."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+
+from fdo.agent.methods import METHODS
+from fdo.config.scenario import load_scenario, warn
+from fdo.errors import InputError
+
+
+def compare_cmd(
+    scenario: Annotated[Path, typer.Argument(help="Scenario file (TOML).")],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Directory for the report.")],
+    methods: Annotated[str, typer.Option(help="Comma-separated methods to compare.")] = (
+        "kernel,luenberger,finite-time"
+    ),
+    swarm: Annotated[
+        bool,
+        typer.Option(
+            "--swarm", help="Run every method as a real swarm (also measures wire bytes)."
+        ),
+    ] = False,
+    variants: Annotated[
+        bool,
+        typer.Option(
+            "--variants",
+            help="Run the paper's three cases: delay-free, delayed, delayed and noisy.",
+        ),
+    ] = False,
+) -> None:
+    """Compare methods side by side: report.md with the paper's figures, bandwidth.json."""
+    from fdo.study.compare import run_variant, variants_of
+    from fdo.study.report import write_report
+
+    names = [m.strip() for m in methods.split(",") if m.strip()]
+    for m in names:
+        if m not in METHODS:
+            raise InputError(
+                f"expected methods among {', '.join(METHODS)}, found {m!r}", field="--methods"
+            )
+    sc = load_scenario(scenario)
+    warn(sc.warnings)
+    con = Console(stderr=True)
+    t0 = time.perf_counter()
+    cases = variants_of(sc, out) if variants else [("scenario", sc.name, sc)]
+    runs = []
+    for key, title, vsc in cases:
+        runs.append(
+            run_variant(
+                key,
+                title,
+                vsc,
+                names,
+                out,
+                swarm,
+                progress=lambda s: con.print(f"[dim]running {s}[/dim]"),
+            )
+        )
+    bw = write_report(out, runs, swarm)
+    (out / "bandwidth.json").write_text(json.dumps(bw, indent=1) + "\n")
+    con.print(
+        f"compared {', '.join(names)} on {len(runs)} case(s) in {time.perf_counter() - t0:.1f} s"
+    )
+    Console().print(
+        f"report in [bold]{out / 'report.md'}[/bold], bandwidth in "
+        f"[bold]{out / 'bandwidth.json'}[/bold]"
+    )

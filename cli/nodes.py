@@ -1,0 +1,171 @@
+"""The process commands: ``fdo plant``, ``fdo agent``, ``fdo recorder``, ``fdo router``.
+
+Each is a thin wrapper around a typed ``main(config, zenoh_options)`` in net/nodes/, with the
+same Zenoh flags for all of them.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from fdo.errors import InputError
+from fdo.net.nodes.common import CLOCKS, NodeConfig
+from fdo.net.transport import MODES, ZenohOptions
+
+Scenario = Annotated[Path, typer.Argument(help="Scenario file (TOML).")]
+PlanFile = Annotated[Path, typer.Option("--plan", help="The plan file (from fdo plan --out).")]
+Run = Annotated[str, typer.Option("--run", help="Run id: the key-expression namespace.")]
+Clock = Annotated[str, typer.Option("--clock", help="virtual (as fast as possible) or wall.")]
+MethodOpt = Annotated[str, typer.Option("--method", help="Estimator of the agents.")]
+Mode = Annotated[str, typer.Option("--mode", help="Zenoh mode: peer, client or router.")]
+Listen = Annotated[
+    list[str] | None, typer.Option("--listen", "-l", help="Endpoint to listen on (repeat).")
+]
+Connect = Annotated[
+    list[str] | None, typer.Option("--connect", "-e", help="Endpoint to connect to (repeat).")
+]
+ZConfig = Annotated[
+    Path | None,
+    typer.Option("--zenoh-config", help="A Zenoh JSON5 config file (flags apply on top)."),
+]
+
+
+def _zopts(
+    mode: str, listen: list[str] | None, connect: list[str] | None, zconfig: Path | None
+) -> ZenohOptions:
+    if mode not in MODES:
+        raise InputError(f"expected one of {', '.join(MODES)}, found {mode!r}", field="--mode")
+    if zconfig is not None and not zconfig.is_file():
+        raise InputError("no such file", field="--zenoh-config", source=str(zconfig))
+    return ZenohOptions(
+        mode=mode, listen=list(listen or []), connect=list(connect or []), config_file=zconfig
+    )
+
+
+ExpectLauncher = Annotated[
+    bool,
+    typer.Option(
+        "--expect-launcher",
+        hidden=True,
+        help="Started by fdo swarm up: wait for the launcher before starting/writing.",
+    ),
+]
+
+
+def _cfg(
+    scenario: Path, plan: Path, run: str, clock: str, method: str, expect_launcher: bool = False
+) -> NodeConfig:
+    if clock not in CLOCKS:
+        raise InputError(f"expected one of {', '.join(CLOCKS)}, found {clock!r}", field="--clock")
+    return NodeConfig(
+        scenario=scenario,
+        plan=plan,
+        run=run,
+        clock=clock,
+        method=method,
+        expect_launcher=expect_launcher,
+    )
+
+
+def agent_cmd(
+    scenario: Scenario,
+    plan: PlanFile,
+    id: Annotated[int, typer.Option("--id", help="Agent id (1..N).")],
+    run: Run = "default",
+    clock: Clock = "virtual",
+    method: MethodOpt = "kernel",
+    mode: Mode = "peer",
+    listen: Listen = None,
+    connect: Connect = None,
+    zenoh_config: ZConfig = None,
+) -> None:
+    """One agent: its output key in, its reduced estimate out, relaying along CN routes."""
+    from fdo.net.nodes import agent
+
+    sys.exit(
+        agent.main(
+            _cfg(scenario, plan, run, clock, method),
+            id,
+            _zopts(mode, listen, connect, zenoh_config),
+        )
+    )
+
+
+def plant_cmd(
+    scenario: Scenario,
+    plan: PlanFile,
+    run: Run = "default",
+    clock: Clock = "virtual",
+    method: MethodOpt = "kernel",
+    mode: Mode = "peer",
+    listen: Listen = None,
+    connect: Connect = None,
+    zenoh_config: ZConfig = None,
+    expect_launcher: ExpectLauncher = False,
+) -> None:
+    """The plant: publishes every agent's output y_i(t_k), and the truth for the recorder."""
+    from fdo.net.nodes import plant
+
+    sys.exit(
+        plant.main(
+            _cfg(scenario, plan, run, clock, method, expect_launcher),
+            _zopts(mode, listen, connect, zenoh_config),
+        )
+    )
+
+
+def recorder_cmd(
+    scenario: Scenario,
+    plan: PlanFile,
+    out: Annotated[Path, typer.Option("--out", "-o", help="Run directory for the outputs.")],
+    run: Run = "default",
+    clock: Clock = "virtual",
+    method: MethodOpt = "kernel",
+    mode: Mode = "peer",
+    listen: Listen = None,
+    connect: Connect = None,
+    zenoh_config: ZConfig = None,
+    figures: Annotated[bool, typer.Option(help="Write the PNG figures.")] = True,
+    expect_launcher: ExpectLauncher = False,
+) -> None:
+    """The recorder: collects truth, estimates and counters; writes the run directory."""
+    from fdo.net.nodes import recorder
+
+    sys.exit(
+        recorder.main(
+            _cfg(scenario, plan, run, clock, method, expect_launcher),
+            out,
+            _zopts(mode, listen, connect, zenoh_config),
+            figures=figures,
+        )
+    )
+
+
+def router_cmd(
+    listen: Listen = None,
+    mode: Mode = "router",
+    connect: Connect = None,
+    zenoh_config: ZConfig = None,
+) -> None:
+    """A Zenoh router in this process (no zenohd needed): routes between clients and peers."""
+    import signal
+
+    from fdo.net.transport import Transport
+
+    opts = _zopts(mode, listen or ["tcp/0.0.0.0:7447"], connect, zenoh_config)
+    stop = {"now": False}
+
+    def on_signal(signum: int, frame: object) -> None:
+        stop["now"] = True
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    with Transport(opts):
+        print(f"[router] listening on {', '.join(opts.listen)}", file=sys.stderr, flush=True)
+        while not stop["now"]:
+            time.sleep(0.1)

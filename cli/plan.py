@@ -1,0 +1,129 @@
+"""``fdo plan``: the offline design (Algorithm 1) as a table, JSON, or the plan file."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from fdo.config.design import design, plan_extra, save_plan
+from fdo.config.scenario import load_scenario, warn
+from fdo.topology import Plan, plan_to_dict
+from fdo.topology.cnsets import Objective
+
+
+def plan(
+    scenario: Annotated[Path, typer.Argument(help="Scenario file (TOML).")],
+    json_out: Annotated[bool, typer.Option("--json", help="Print only the plan as JSON.")] = False,
+    objective: Annotated[
+        str,
+        typer.Option(help="paper: minimal CN sets (Algorithm 1); bandwidth: fewest floats x hops."),
+    ] = "paper",
+    out: Annotated[
+        Path | None, typer.Option("--out", "-o", help="Write the plan file every process loads.")
+    ] = None,
+) -> None:
+    """Design the data-exchange scheme: CN sets, rows T*, routes and per-edge load."""
+    from fdo.errors import InputError
+
+    if objective not in ("paper", "bandwidth"):
+        raise InputError(f"expected paper or bandwidth, found {objective!r}", field="--objective")
+    sc = load_scenario(scenario)
+    warn(sc.warnings)
+    obj: Objective = "paper" if objective == "paper" else "bandwidth"
+    p = design(sc, obj)
+    other = design(sc, "bandwidth" if obj == "paper" else "paper")
+    extra = plan_extra(sc) | {"comparison": {other.objective: _totals(other)}}
+    if out is not None:
+        save_plan(sc, p, out)
+    if json_out:
+        typer.echo(json.dumps(plan_to_dict(p, extra), indent=1))
+        return
+    _print_tables(sc.name, p, other)
+    if out is not None:
+        Console(stderr=True).print(f"plan written to [bold]{out}[/bold]")
+
+
+def _totals(p: Plan) -> dict[str, int]:
+    return {
+        "proposed_floats_per_sample": p.proposed_floats_per_sample,
+        "float_hops_per_sample": p.float_hops,
+    }
+
+
+def _print_tables(name: str, p: Plan, other: Plan) -> None:
+    con = Console()
+    t = Table(title=f"{name}: CN sets ({p.objective} objective), n = {p.n}")
+    for col in (
+        "agent",
+        "n_i",
+        "P",
+        "CN set",
+        "exact",
+        "rows from each member",
+        "routes",
+        "inflow floats/sample",
+        "cond(M_i)",
+    ):
+        t.add_column(
+            col, justify="right" if col in ("n_i", "P", "inflow floats/sample") else "left"
+        )
+    for a in p.agents:
+        if a.full_state:
+            t.add_row(
+                str(a.id),
+                str(a.n_i),
+                "0",
+                "-",
+                "yes",
+                "observes the full state: no CN set needed",
+                "-",
+                "0",
+                f"{a.cond_M:.3g}",
+            )
+            continue
+        rows = "; ".join(f"{j}: {list(r)}" for j, r in a.rows.items())
+        routes = "; ".join("->".join(map(str, r)) for r in a.routes.values())
+        t.add_row(
+            str(a.id),
+            str(a.n_i),
+            str(a.P),
+            "{" + ", ".join(map(str, a.cn)) + "}",
+            "yes" if a.exact else "greedy",
+            rows,
+            routes,
+            str(a.inflow_floats),
+            f"{a.cond_M:.3g}",
+        )
+    con.print(t)
+    e = Table(title="Per-edge load (floats per sample)")
+    e.add_column("edge")
+    e.add_column("proposed", justify="right")
+    e.add_column("Luenberger-type", justify="right")
+    for (s, d), f in p.edge_loads().items():
+        e.add_row(f"{s} -> {d}", str(f), str(p.n))
+    tot, lu = p.proposed_floats_per_sample, p.luenberger_floats_per_sample
+    e.add_row("[bold]total[/bold]", f"[bold]{tot}[/bold]", f"[bold]{lu}[/bold]")
+    con.print(e)
+    con.print(
+        f"proposed / Luenberger-type = {tot}/{lu} = {tot / max(1, lu):.3f}; "
+        f"floats x hops per sample: {p.float_hops}"
+    )
+    saved = other.float_hops - p.float_hops
+    if other.objective == "bandwidth":
+        con.print(
+            f"bandwidth objective (rows, not agents): {other.float_hops} floats x hops "
+            f"per sample, {other.proposed_floats_per_sample} on the edges "
+            f"({-saved} fewer than the paper objective)"
+            if saved <= 0
+            else ""
+        )
+    else:
+        con.print(
+            f"paper objective: {other.float_hops} floats x hops per sample "
+            f"({saved} more than this bandwidth-optimal plan)"
+        )

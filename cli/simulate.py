@@ -1,0 +1,62 @@
+"""``fdo simulate``: every agent in one process, messages through the netem model."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+from fdo.agent.methods import METHODS
+from fdo.config.design import design, method_for
+from fdo.config.scenario import Scenario, load_scenario, warn
+from fdo.engine.inprocess import RunData, simulate
+from fdo.errors import InputError
+from fdo.study.outputs import print_summary, write_run
+
+#: Runs with more agent-steps than this get a progress bar.
+PROGRESS_ABOVE = 20_000
+
+
+def run_in_process(sc: Scenario, method: str, show_progress: bool = True) -> RunData:
+    """Plan, record the plant, and run ``method`` in process."""
+    if method not in METHODS:
+        raise InputError(
+            f"expected one of {', '.join(METHODS)}, found {method!r}", field="--method"
+        )
+    plan = design(sc)
+    X = sc.plant().trajectory(sc.K)
+    Y = sc.sensors().record(X)
+    m = method_for(sc, plan, method)
+    if not show_progress or sc.K * sc.N < PROGRESS_ABOVE:
+        return simulate(m, X, Y, sc.netem, sc.dt, sc.adjacency)
+    with Progress(
+        TextColumn("[bold]simulate[/bold] {task.description}"),
+        BarColumn(),
+        TextColumn("t = {task.fields[t]:.2f} s"),
+        TimeRemainingColumn(),
+        console=Console(stderr=True),
+        transient=True,
+    ) as prog:
+        task = prog.add_task(f"{sc.name} ({method})", total=sc.K, t=0.0)
+
+        def tick(k: int) -> None:
+            prog.update(task, completed=k + 1, t=k * sc.dt)
+
+        return simulate(m, X, Y, sc.netem, sc.dt, sc.adjacency, tick)
+
+
+def simulate_cmd(
+    scenario: Annotated[Path, typer.Argument(help="Scenario file (TOML).")],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Run directory for the outputs.")],
+    method: Annotated[str, typer.Option(help=f"Estimator: {', '.join(METHODS)}.")] = "kernel",
+    figures: Annotated[bool, typer.Option(help="Write the PNG figures.")] = True,
+) -> None:
+    """Run every agent in one process (virtual time) and write trace, metrics and figures."""
+    sc = load_scenario(scenario)
+    warn(sc.warnings)
+    run = run_in_process(sc, method)
+    metrics = write_run(out, sc, run, {"engine": "simulate"}, figures=figures)
+    print_summary(metrics, out)

@@ -1,0 +1,73 @@
+"""From a validated scenario to the plan every process loads (with the delay-route check)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from fdo.agent.core import Method
+from fdo.agent.methods import METHODS, make_method
+from fdo.config.scenario import Scenario
+from fdo.errors import InputError
+from fdo.netem import check_routes
+from fdo.topology import NoComplementarySet, Plan, build_plan, read_plan, write_plan
+from fdo.topology.cnsets import DEFAULT_BUDGET, Objective
+
+
+def design(sc: Scenario, objective: Objective = "paper", budget: int = DEFAULT_BUDGET) -> Plan:
+    """Algorithm 1 on the scenario; every CN route must stay within ``tau_bar``."""
+    try:
+        plan = build_plan(sc.A, sc.C, sc.adjacency, objective, budget)
+    except NoComplementarySet as e:
+        raise InputError(str(e), source=str(sc.path), field="graph.adjacency") from None
+    bad = check_routes(sc.netem, [f.route for f in plan.flows], sc.tau_bar)
+    if bad:
+        raise InputError("; ".join(bad), source=str(sc.path), field="network.tau_bar")
+    return plan
+
+
+def plan_extra(sc: Scenario) -> dict[str, Any]:
+    return {
+        "scenario": {"name": sc.name, "hash": sc.hash, "path": str(sc.path)},
+        "tau_bar": sc.tau_bar,
+        "t_delta": sc.t_delta,
+        "fixed_time": sc.t_delta + sc.tau_bar,
+    }
+
+
+def save_plan(sc: Scenario, plan: Plan, path: Path) -> None:
+    write_plan(plan, path, plan_extra(sc))
+
+
+def load_plan_for(sc: Scenario, path: Path) -> Plan:
+    """Read a plan file and check that it was made from this very scenario."""
+    try:
+        plan, raw = read_plan(path)
+    except (OSError, ValueError, KeyError) as e:
+        raise InputError(f"not a readable fdo plan ({e})", source=str(path)) from None
+    h = raw.get("scenario", {}).get("hash")
+    if h != sc.hash:
+        raise InputError(
+            f"expected a plan made from {sc.path} (hash {sc.hash}), found one for hash {h}",
+            source=str(path),
+            field="scenario.hash",
+        )
+    return plan
+
+
+def method_for(sc: Scenario, plan: Plan, name: str) -> Method:
+    """The estimation method ``name`` designed for this scenario; bad options are input errors.
+
+    The baselines design their gains here (pole placement, Lyapunov equations) and reject
+    unusable ``[baselines.*]`` values with the field's name.
+    """
+    if name not in METHODS:
+        raise InputError(f"expected one of {', '.join(METHODS)}, found {name!r}", field="--method")
+    try:
+        return make_method(name, sc.spec(), plan)
+    except ValueError as e:
+        msg = str(e)
+        fld, _, rest = msg.partition(": ")
+        if rest and fld.startswith("baselines."):
+            raise InputError(rest, source=str(sc.path), field=fld) from None
+        raise InputError(msg, source=str(sc.path)) from None

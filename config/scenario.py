@@ -1,0 +1,538 @@
+"""Scenario files (TOML): one file describes a whole experiment.
+
+Loading validates everything a run depends on and raises :class:`InputError` with one line
+naming the file and the field, what was expected and what was found. Field names are the
+contract of the scenario format (see ``examples/paper.toml`` and ``docs/scenario.md``).
+"""
+
+from __future__ import annotations
+
+import difflib
+import hashlib
+import math
+import sys
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from fdo.agent.core import SystemSpec, samples
+from fdo.errors import InputError
+from fdo.netem import EdgeModel, Netem, make_profile
+from fdo.netem.profiles import OPTIONAL_FIELDS, PROFILE_FIELDS
+from fdo.plant import Disturbance, Plant, Sensors
+from fdo.topology.observability import (
+    Array,
+    agent_observability,
+    observable_basis,
+    unobservable_direction,
+)
+
+# --- the schema ---------------------------------------------------------------------------
+# A dict maps allowed keys to sub-schemas; a list means "array of tables of this schema";
+# a string is a leaf kind checked by _leaf. "*" marks required keys.
+
+_PROFILE = {
+    "profile": "str",
+    "value": "num",
+    "low": "num",
+    "high": "num",
+    "mean": "num",
+    "amplitude": "num",
+    "period": "num",
+    "step": "num",
+    "interval": "num",
+    "file": "str",
+}
+_NOISE = {"kind": "str", "bound": "num", "amplitude": "num", "omega": "num"}
+SCHEMA: dict[str, Any] = {
+    "name*": "str",
+    "description": "str",
+    "system*": {"A*": "matrix"},
+    "agent*": [{"C*": "matrix", "omega": "vector", "omega_bar": "num", "name": "str"}],
+    "graph*": {"adjacency*": "matrix"},
+    "observer*": {
+        "t_delta*": "num",
+        "omega*": "vector",
+        "omega_bar*": "num",
+        "interpolation": "str",
+    },
+    "network": {
+        "tau_bar*": "num",
+        "delay": _PROFILE,
+        "loss": "num",
+        "edge": [{"src*": "int", "dst*": "int", "delay": _PROFILE, "loss": "num"}],
+    },
+    "plant*": {"dt*": "num", "duration*": "num", "x0": "vector", "seed": "int"},
+    "noise": {"output": _NOISE, "process": _NOISE},
+    "baselines": {
+        "luenberger": {
+            "poles": "vector",
+            "k": "num",
+            "gamma": "num",
+            "x0_range": "num",
+            "hold": "str",
+        },
+        "finite_time": {
+            "alpha": "num",
+            "beta": "num",
+            "poles": "vector",
+            "gamma": "num",
+            "x0_range": "num",
+            "hold": "str",
+        },
+        "kalman": {"q": "num", "r": "num"},
+    },
+}
+INTERPOLATIONS = ("linear", "cubic")
+
+
+@dataclass(frozen=True)
+class OutputNoise:
+    bound: float = 0.0
+
+
+#: The process disturbance d_x of a scenario is the plant's Disturbance (none | sine | uniform).
+ProcessNoise = Disturbance
+
+
+@dataclass
+class Scenario:
+    """A validated experiment."""
+
+    name: str
+    path: Path
+    hash: str
+    A: Array
+    C: list[Array]
+    adjacency: np.ndarray[Any, np.dtype[np.int64]]
+    t_delta: float
+    omega: list[list[float]]  # per agent (override or default)
+    omega_bar: list[float]
+    interpolation: str
+    tau_bar: float
+    netem: Netem
+    dt: float
+    duration: float
+    x0: Array
+    seed: int
+    output_noise: OutputNoise
+    process_noise: ProcessNoise
+    baselines: dict[str, dict[str, Any]] = field(default_factory=dict)
+    description: str = ""
+    warnings: list[str] = field(default_factory=list)
+    doc: dict[str, Any] = field(default_factory=dict)  # the file as parsed (to derive variants)
+
+    @property
+    def n(self) -> int:
+        return int(self.A.shape[0])
+
+    @property
+    def N(self) -> int:
+        return len(self.C)
+
+    @property
+    def K(self) -> int:
+        """Number of samples, ``t_k = k dt`` for ``k = 0 .. K-1`` (both ends of the run)."""
+        return samples(self.duration, self.dt) + 1
+
+    @property
+    def k_delta(self) -> int:
+        return samples(self.t_delta, self.dt)
+
+    @property
+    def D(self) -> int:
+        """``tau_bar`` in samples."""
+        return samples(self.tau_bar, self.dt)
+
+    @property
+    def noisy(self) -> bool:
+        return self.output_noise.bound > 0 or self.process_noise.kind != "none"
+
+    def spec(self) -> SystemSpec:
+        """What the estimator cores need (they never see files)."""
+        return SystemSpec(
+            A=self.A,
+            C=tuple(self.C),
+            adjacency=self.adjacency,
+            dt=self.dt,
+            t_delta=self.t_delta,
+            tau_bar=self.tau_bar,
+            omega=tuple(tuple(w) for w in self.omega),
+            omega_bar=tuple(self.omega_bar),
+            interpolation=self.interpolation,
+            baselines=self.baselines,
+            seed=self.seed,
+        )
+
+    def plant(self) -> Plant:
+        return Plant(self.A, self.dt, self.x0, self.process_noise, self.seed)
+
+    def sensors(self) -> Sensors:
+        return Sensors(self.C, self.output_noise.bound, self.seed)
+
+
+# --- generic checks ---------------------------------------------------------------------
+
+
+class _Ctx:
+    def __init__(self, source: str) -> None:
+        self.source = source
+
+    def fail(self, fld: str, expected: str, found: object) -> InputError:
+        return InputError(f"expected {expected}, found {found}", source=self.source, field=fld)
+
+
+def _describe(v: object) -> str:
+    if isinstance(v, bool):
+        return f"boolean {str(v).lower()}"
+    if isinstance(v, str):
+        return f"string {v!r}"
+    if isinstance(v, list):
+        return f"a list of {len(v)}"
+    if isinstance(v, dict):
+        return "a table"
+    return repr(v)
+
+
+def _is_num(v: object) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool)
+
+
+def _walk_finite(ctx: _Ctx, v: object, fld: str) -> None:
+    if isinstance(v, float) and not math.isfinite(v):
+        raise ctx.fail(fld, "a finite number", v)
+    if isinstance(v, dict):
+        for k, x in v.items():
+            _walk_finite(ctx, x, f"{fld}.{k}" if fld else k)
+    elif isinstance(v, list):
+        for i, x in enumerate(v):
+            _walk_finite(ctx, x, f"{fld}[{i}]")
+
+
+def _leaf(ctx: _Ctx, kind: str, v: object, fld: str) -> None:
+    if kind == "str" and not isinstance(v, str):
+        raise ctx.fail(fld, "a string", _describe(v))
+    if kind == "num" and not _is_num(v):
+        raise ctx.fail(fld, "a number", _describe(v))
+    if kind == "int" and not (isinstance(v, int) and not isinstance(v, bool)):
+        raise ctx.fail(fld, "an integer", _describe(v))
+    if kind == "vector" and (not isinstance(v, list) or not v or not all(_is_num(x) for x in v)):
+        raise ctx.fail(fld, "a non-empty list of numbers", _describe(v))
+    if kind == "matrix":
+        if not isinstance(v, list) or not v or not all(isinstance(r, list) for r in v):
+            raise ctx.fail(fld, "a matrix (a non-empty list of rows)", _describe(v))
+        widths = {len(r) for r in v}
+        if len(widths) != 1 or 0 in widths:
+            raise ctx.fail(fld, "rows of one non-zero length", f"row lengths {sorted(widths)}")
+        for i, r in enumerate(v):
+            for j, x in enumerate(r):
+                if not _is_num(x):
+                    raise ctx.fail(f"{fld}[{i}][{j}]", "a number", _describe(x))
+
+
+def _check(ctx: _Ctx, schema: Any, v: object, fld: str) -> None:
+    if isinstance(schema, str):
+        _leaf(ctx, schema, v, fld)
+        return
+    if isinstance(schema, list):
+        if not isinstance(v, list) or not all(isinstance(x, dict) for x in v):
+            raise ctx.fail(fld, f"an array of tables ([[{fld}]])", _describe(v))
+        for i, x in enumerate(v):
+            _check(ctx, schema[0], x, f"{fld}[{i + 1}]")
+        return
+    if not isinstance(v, dict):
+        raise ctx.fail(fld, "a table", _describe(v))
+    keys = {k.rstrip("*"): k.endswith("*") for k in schema}
+    for k in v:
+        if k not in keys:
+            close = difflib.get_close_matches(k, list(keys), n=1)
+            hint = f" (did you mean '{close[0]}'?)" if close else ""
+            where = f"{fld}.{k}" if fld else k
+            raise InputError(f"unknown key{hint}", source=ctx.source, field=where)
+    for k, required in keys.items():
+        where = f"{fld}.{k}" if fld else k
+        if k not in v:
+            if required:
+                raise ctx.fail(where, "this key to be present", "nothing")
+            continue
+        _check(ctx, schema[k + "*" if required else k], v[k], where)
+
+
+def _positive(ctx: _Ctx, fld: str, v: float, allow_zero: bool = False) -> None:
+    if not (v > 0 or (allow_zero and v == 0)):
+        raise ctx.fail(fld, "a number >= 0" if allow_zero else "a number > 0", v)
+
+
+def _multiple_of(ctx: _Ctx, fld: str, v: float, dt: float) -> None:
+    q = v / dt
+    if abs(q - round(q)) > 1e-6 * max(1.0, abs(q)):
+        raise ctx.fail(fld, f"a whole multiple of plant.dt = {dt:g}", f"{v:g} = {q:.6g} dt")
+
+
+def _omega(ctx: _Ctx, fld: str, omega: list[float], need: int) -> None:
+    if len(omega) < need:
+        raise ctx.fail(
+            fld,
+            f"at least {need} values (the largest channel order uses {need})",
+            f"{len(omega)}",
+        )
+    for h, w in enumerate(omega):
+        if not w > 0:
+            raise ctx.fail(f"{fld}[{h}]", "a number > 0", w)
+    if len(set(omega[:need])) != need:
+        raise ctx.fail(fld, "distinct values", f"repeated values in {omega[:need]}")
+
+
+def _profile(ctx: _Ctx, fld: str, spec: dict[str, Any], base: Path) -> Any:
+    kind = spec.get("profile")
+    if kind not in PROFILE_FIELDS:
+        raise ctx.fail(f"{fld}.profile", f"one of {', '.join(PROFILE_FIELDS)}", _describe(kind))
+    allowed = PROFILE_FIELDS[kind]
+    for k in spec:
+        if k != "profile" and k not in allowed:
+            raise ctx.fail(f"{fld}.{k}", f"only {', '.join(allowed)} for profile '{kind}'", k)
+    for k in allowed:
+        if k not in spec and k not in OPTIONAL_FIELDS:
+            raise ctx.fail(f"{fld}.{k}", f"this key for profile '{kind}'", "nothing")
+    try:
+        return make_profile(str(kind), spec, base)
+    except (ValueError, OSError) as e:
+        msg = str(e)
+        sub, _, rest = msg.partition(": ")
+        if rest and sub.isidentifier():
+            raise InputError(rest, source=ctx.source, field=f"{fld}.{sub}") from None
+        raise InputError(msg, source=ctx.source, field=fld) from None
+
+
+# --- loading ------------------------------------------------------------------------------
+
+
+def load_scenario(path: Path | str) -> Scenario:
+    """Read and validate a scenario file."""
+    path = Path(path)
+    src = str(path)
+    ctx = _Ctx(src)
+    try:
+        raw_bytes = path.read_bytes()
+    except OSError as e:
+        raise InputError(f"cannot read the file: {e.strerror}", source=src) from None
+    try:
+        doc = tomllib.loads(raw_bytes.decode("utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+        raise InputError(f"malformed TOML: {e}", source=src) from None
+    _walk_finite(ctx, doc, "")
+    _check(ctx, SCHEMA, doc, "")
+    warnings: list[str] = []
+
+    A = np.asarray(doc["system"]["A"], dtype=np.float64)
+    if A.shape[0] != A.shape[1]:
+        raise ctx.fail("system.A", "a square matrix", f"{A.shape[0]}x{A.shape[1]}")
+    n = A.shape[0]
+
+    agents = doc["agent"]
+    if not agents:
+        raise ctx.fail("agent", "at least one [[agent]]", "none")
+    C: list[Array] = []
+    for i, ag in enumerate(agents, 1):
+        Ci = np.asarray(ag["C"], dtype=np.float64)
+        if Ci.shape[1] != n:
+            raise ctx.fail(f"agent[{i}].C", f"{n} columns (A is {n}x{n})", f"{Ci.shape[1]}")
+        if not np.any(Ci):
+            raise ctx.fail(f"agent[{i}].C", "a non-zero matrix", "all zeros")
+        C.append(Ci)
+    N = len(C)
+    for i in range(N):
+        for j in range(i + 1, N):
+            if C[i].shape == C[j].shape and np.array_equal(C[i], C[j]):
+                warnings.append(
+                    f"{src}: agent[{i + 1}].C and agent[{j + 1}].C are identical "
+                    "(the paper assumes the C_i differ)"
+                )
+
+    adj_raw = doc["graph"]["adjacency"]
+    adjf = np.asarray(adj_raw, dtype=np.float64)
+    if adjf.shape != (N, N):
+        raise ctx.fail(
+            "graph.adjacency", f"{N}x{N} (one row per agent)", f"{adjf.shape[0]}x{adjf.shape[1]}"
+        )
+    for (i, j), a_ij in np.ndenumerate(adjf):
+        if a_ij not in (0.0, 1.0):
+            raise ctx.fail(f"graph.adjacency[{i}][{j}]", "0 or 1", a_ij)
+    adjacency = adjf.astype(np.int64)
+    if np.any(np.diag(adjacency)):
+        k = int(np.flatnonzero(np.diag(adjacency))[0])
+        raise ctx.fail(f"graph.adjacency[{k}][{k}]", "0 on the diagonal (no self-loops)", 1)
+
+    Ctot = np.vstack(C)
+    if observable_basis(A, Ctot).shape[0] < n:
+        direction = unobservable_direction(A, Ctot)
+        vs = "[" + ", ".join(f"{x:.3g}" for x in direction) + "]"
+        raise InputError(
+            f"(A, C) is not observable: no agent sees the direction x = {vs}",
+            source=src,
+            field="agent[*].C",
+        )
+
+    pl = doc["plant"]
+    dt = float(pl["dt"])
+    _positive(ctx, "plant.dt", dt)
+    duration = float(pl["duration"])
+    _positive(ctx, "plant.duration", duration)
+    _multiple_of(ctx, "plant.duration", duration, dt)
+    seed = int(pl.get("seed", 0))
+    if seed < 0:
+        raise ctx.fail("plant.seed", "an integer >= 0", seed)
+    x0: Array
+    if "x0" in pl:
+        x0 = np.asarray(pl["x0"], dtype=np.float64)
+        if x0.shape != (n,):
+            raise ctx.fail("plant.x0", f"{n} values", len(x0))
+    else:
+        x0 = np.asarray(np.random.default_rng(seed).uniform(-1.0, 1.0, n), dtype=np.float64)
+
+    ob = doc["observer"]
+    t_delta = float(ob["t_delta"])
+    _positive(ctx, "observer.t_delta", t_delta)
+    _multiple_of(ctx, "observer.t_delta", t_delta, dt)
+    if interpolation_raw(ob) == "cubic" and t_delta < 3 * dt * (1 - 1e-9):
+        raise ctx.fail(
+            "observer.t_delta", f"at least 3 dt = {3 * dt:g} (the cubic start-up)", t_delta
+        )
+    if t_delta >= duration:
+        raise ctx.fail("observer.t_delta", f"less than plant.duration = {duration:g}", t_delta)
+    omega_bar_default = float(ob["omega_bar"])
+    _positive(ctx, "observer.omega_bar", omega_bar_default)
+    interpolation = str(ob.get("interpolation", "cubic"))
+    if interpolation not in INTERPOLATIONS:
+        raise ctx.fail(
+            "observer.interpolation",
+            f"one of {', '.join(INTERPOLATIONS)}",
+            _describe(interpolation),
+        )
+    omegas: list[list[float]] = []
+    omega_bars: list[float] = []
+    for i, (ag, Ci) in enumerate(zip(agents, C, strict=True), 1):
+        order = agent_observability(A, Ci, i).max_order
+        if "omega" in ag:
+            om, fld = [float(w) for w in ag["omega"]], f"agent[{i}].omega"
+        else:
+            om, fld = [float(w) for w in ob["omega"]], "observer.omega"
+        _omega(ctx, fld, om, order)
+        wb = float(ag.get("omega_bar", omega_bar_default))
+        _positive(ctx, f"agent[{i}].omega_bar", wb)
+        omegas.append(om)
+        omega_bars.append(wb)
+
+    net = doc.get("network", {"tau_bar": 0.0})
+    tau_bar = float(net["tau_bar"])
+    _positive(ctx, "network.tau_bar", tau_bar, allow_zero=True)
+    _multiple_of(ctx, "network.tau_bar", tau_bar, dt)
+    base = path.parent
+    loss = float(net.get("loss", 0.0))
+    if not 0 <= loss < 1:
+        raise ctx.fail("network.loss", "a probability in [0, 1)", loss)
+    default_delay = (
+        _profile(ctx, "network.delay", net["delay"], base)
+        if "delay" in net
+        else make_profile("constant", {"value": 0.0}, base)
+    )
+    default = EdgeModel(default_delay, loss)
+    overrides: dict[tuple[int, int], EdgeModel] = {}
+    for e_i, edge in enumerate(net.get("edge", []), 1):
+        fld = f"network.edge[{e_i}]"
+        s, d = int(edge["src"]), int(edge["dst"])
+        for key, node in (("src", s), ("dst", d)):
+            if not 1 <= node <= N:
+                raise ctx.fail(f"{fld}.{key}", f"an agent id in 1..{N}", node)
+        if not adjacency[s - 1, d - 1]:
+            raise ctx.fail(fld, "an edge of graph.adjacency", f"{s} -> {d}, which is not one")
+        if (s, d) in overrides:
+            raise ctx.fail(fld, "one override per edge", f"a second one for {s} -> {d}")
+        el = float(edge.get("loss", loss))
+        if not 0 <= el < 1:
+            raise ctx.fail(f"{fld}.loss", "a probability in [0, 1)", el)
+        prof = (
+            _profile(ctx, f"{fld}.delay", edge["delay"], base) if "delay" in edge else default_delay
+        )
+        overrides[(s, d)] = EdgeModel(prof, el)
+    netem = Netem(default=default, edges=overrides, seed=seed)
+
+    noise = doc.get("noise", {})
+    out_spec = noise.get("output", {"kind": "none"})
+    output_noise = _output_noise(ctx, out_spec)
+    process_noise = _process_noise(ctx, noise.get("process", {"kind": "none"}))
+
+    return Scenario(
+        name=str(doc["name"]),
+        path=path,
+        hash=hashlib.sha256(raw_bytes).hexdigest()[:16],
+        A=A,
+        C=C,
+        adjacency=adjacency,
+        t_delta=t_delta,
+        omega=omegas,
+        omega_bar=omega_bars,
+        interpolation=interpolation,
+        tau_bar=tau_bar,
+        netem=netem,
+        dt=dt,
+        duration=duration,
+        x0=x0,
+        seed=seed,
+        output_noise=output_noise,
+        process_noise=process_noise,
+        baselines=dict(doc.get("baselines", {})),
+        description=str(doc.get("description", "")),
+        warnings=warnings,
+        doc=doc,
+    )
+
+
+def interpolation_raw(ob: dict[str, Any]) -> str:
+    return str(ob.get("interpolation", "cubic"))
+
+
+def _output_noise(ctx: _Ctx, spec: dict[str, Any]) -> OutputNoise:
+    kind = spec.get("kind")
+    if kind == "none":
+        return OutputNoise()
+    if kind != "uniform":
+        raise ctx.fail("noise.output.kind", "'uniform' or 'none'", _describe(kind))
+    _only(ctx, "noise.output", spec, ("kind", "bound"))
+    b = float(spec.get("bound", math.nan))
+    if not b >= 0:
+        raise ctx.fail("noise.output.bound", "a number >= 0", spec.get("bound", "nothing"))
+    return OutputNoise(b)
+
+
+def _process_noise(ctx: _Ctx, spec: dict[str, Any]) -> ProcessNoise:
+    kind = spec.get("kind")
+    if kind == "none":
+        return ProcessNoise()
+    if kind == "sine":
+        _only(ctx, "noise.process", spec, ("kind", "amplitude", "omega"))
+        for k in ("amplitude", "omega"):
+            if k not in spec:
+                raise ctx.fail(f"noise.process.{k}", "this key for kind 'sine'", "nothing")
+        return ProcessNoise("sine", amplitude=float(spec["amplitude"]), omega=float(spec["omega"]))
+    if kind == "uniform":
+        _only(ctx, "noise.process", spec, ("kind", "bound"))
+        b = float(spec.get("bound", math.nan))
+        if not b >= 0:
+            raise ctx.fail("noise.process.bound", "a number >= 0", spec.get("bound", "nothing"))
+        return ProcessNoise("uniform", bound=b)
+    raise ctx.fail("noise.process.kind", "'sine', 'uniform' or 'none'", _describe(kind))
+
+
+def _only(ctx: _Ctx, fld: str, spec: dict[str, Any], allowed: tuple[str, ...]) -> None:
+    for k in spec:
+        if k not in allowed:
+            raise ctx.fail(f"{fld}.{k}", f"only {', '.join(allowed)} here", k)
+
+
+def warn(lines: list[str]) -> None:
+    for line in lines:
+        print(f"fdo: warning: {line}", file=sys.stderr)

@@ -1,0 +1,502 @@
+"""``fdo swarm up``: plan, start every process, watch them, collect the run, tear down.
+
+Processes are fresh interpreters (``python -m fdo <role> ...``), each in its own session,
+so no Zenoh session is ever forked; the launcher opens its own session only after they are
+started. Wiring (peer mode, no multicast, no gossip): every process listens on its own
+loopback endpoint; agent ``i`` connects to each graph neighbour ``j > i``; the plant connects
+to every agent; the recorder to the plant and every agent; the launcher to everyone. So the
+agent-to-agent TCP links are exactly the graph's edges. With ``--router`` every process is a
+client of one ``fdo router`` instead. With ``--netns`` (Linux, root) every process, the router
+included, runs in a network namespace of its own with its own address (net/netns.py), a
+client of the router over TCP across a bridge, with the command lines of the compose services.
+
+Any process dying, or Ctrl-C, stops all of them (SIGINT, then SIGKILL after a grace period)
+and the launcher exits non-zero naming the process and its last output line.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import secrets
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from fdo.config.design import design, save_plan
+from fdo.config.scenario import Scenario
+from fdo.errors import Interrupted, RunError
+from fdo.net import netns, wirebytes
+from fdo.net.protocol import Keys, ProtocolError, pack, unpack
+from fdo.net.transport import Transport, ZenohOptions
+from fdo.topology.routes import edges as graph_edges
+
+#: Seconds a process gets to exit after SIGINT before it is killed.
+STOP_GRACE = 2.0
+
+
+@dataclass
+class SwarmOptions:
+    clock: str = "virtual"
+    method: str = "kernel"
+    router: bool = False
+    run: str | None = None
+    figures: bool = True
+    up_timeout: float = 60.0
+    run_timeout: float | None = None  # default: 60 s + 20x the plant time
+    python: str = sys.executable
+    netns: bool = False  # each process in its own network namespace, all through one router
+
+
+@dataclass
+class Proc:
+    role: str
+    id: int
+    argv: list[str]
+    log: Path
+    popen: subprocess.Popen[bytes] | None = None
+
+    @property
+    def name(self) -> str:
+        return (
+            self.role if self.role in ("plant", "recorder", "router") else f"{self.role} {self.id}"
+        )
+
+    def last_line(self) -> str:
+        try:
+            lines = [ln for ln in self.log.read_text(errors="replace").splitlines() if ln.strip()]
+        except OSError:
+            return ""
+        return lines[-1].strip() if lines else ""
+
+
+def free_ports(n: int) -> list[int]:
+    """``n`` distinct free TCP ports on loopback (held open together, then released)."""
+    socks = []
+    try:
+        for _ in range(n):
+            s = socket.socket()
+            s.bind(("127.0.0.1", 0))
+            socks.append(s)
+        return [s.getsockname()[1] for s in socks]
+    finally:
+        for s in socks:
+            s.close()
+
+
+def endpoint(port: int, host: str = "127.0.0.1") -> str:
+    return f"tcp/{host}:{port}"
+
+
+@dataclass
+class Wiring:
+    """Who listens where and connects to whom (one ZenohOptions per process)."""
+
+    agents: dict[int, ZenohOptions] = field(default_factory=dict)
+    plant: ZenohOptions = field(default_factory=ZenohOptions)
+    recorder: ZenohOptions = field(default_factory=ZenohOptions)
+    launcher: ZenohOptions = field(default_factory=ZenohOptions)
+    router: ZenohOptions | None = None
+
+
+def peer_wiring(adjacency: Any, ports: list[int], host: str = "127.0.0.1") -> Wiring:
+    N = adjacency.shape[0]
+    ep = {i: endpoint(ports[i - 1], host) for i in range(1, N + 1)}
+    ep_plant, ep_rec = endpoint(ports[N], host), endpoint(ports[N + 1], host)
+    w = Wiring()
+    for i in range(1, N + 1):
+        nbrs = [
+            j for j in range(i + 1, N + 1) if adjacency[i - 1, j - 1] or adjacency[j - 1, i - 1]
+        ]
+        w.agents[i] = ZenohOptions(listen=[ep[i]], connect=[ep[j] for j in nbrs])
+    w.plant = ZenohOptions(listen=[ep_plant], connect=list(ep.values()))
+    w.recorder = ZenohOptions(listen=[ep_rec], connect=[ep_plant, *ep.values()])
+    w.launcher = ZenohOptions(connect=[ep_plant, ep_rec, *ep.values()])
+    return w
+
+
+def router_wiring(N: int, port: int, host: str = "127.0.0.1") -> Wiring:
+    ep = endpoint(port, host)
+    client = ZenohOptions(mode="client", connect=[ep])
+    w = Wiring(
+        agents={i: ZenohOptions(mode="client", connect=[ep]) for i in range(1, N + 1)},
+        plant=ZenohOptions(mode="client", connect=[ep]),
+        recorder=ZenohOptions(mode="client", connect=[ep]),
+        launcher=client,
+        router=ZenohOptions(mode="router", listen=[endpoint(port, "127.0.0.1")]),
+    )
+    return w
+
+
+def served_wiring(N: int, router_host: str, port: int = 7447) -> Wiring:
+    """Every node a client of one router at ``router_host``, which listens on all interfaces.
+
+    The wiring of hosts that do not share a loopback: ``--netns`` and ``fdo compose``.
+    """
+    ep = endpoint(port, router_host)
+    return Wiring(
+        agents={i: ZenohOptions(mode="client", connect=[ep]) for i in range(1, N + 1)},
+        plant=ZenohOptions(mode="client", connect=[ep]),
+        recorder=ZenohOptions(mode="client", connect=[ep]),
+        launcher=ZenohOptions(mode="client", connect=[ep]),
+        router=ZenohOptions(mode="router", listen=[endpoint(port, "0.0.0.0")]),
+    )
+
+
+@dataclass(frozen=True)
+class NodeArgs:
+    """What every node's command line shares."""
+
+    python: str
+    scenario: Path
+    plan: Path
+    run: str
+    clock: str
+    method: str
+    figures: bool = True
+    launcher: bool = False  # started by swarm_up (not by compose): plant and recorder wait for it
+
+    def argv(
+        self, role: str, zopts: ZenohOptions, ident: int | None = None, out: Path | None = None
+    ) -> list[str]:
+        """``python -m fdo <role> SCENARIO --plan ... <zenoh flags>`` (``fdo <role> ...``)."""
+        argv = [self.python, "-m", "fdo", role]
+        if role != "router":
+            argv += [
+                str(self.scenario),
+                "--plan",
+                str(self.plan),
+                "--run",
+                self.run,
+                "--clock",
+                self.clock,
+                "--method",
+                self.method,
+            ]
+        if ident is not None:
+            argv += ["--id", str(ident)]
+        if out is not None:
+            argv += ["--out", str(out)]
+        if role == "recorder" and not self.figures:
+            argv += ["--no-figures"]
+        if role in ("plant", "recorder") and self.launcher:
+            argv += ["--expect-launcher"]
+        return argv + zopts.to_args()
+
+
+class Swarm:
+    """A running swarm (use :func:`swarm_up`)."""
+
+    def __init__(self, sc: Scenario, out: Path, opts: SwarmOptions) -> None:
+        self.sc = sc
+        self.out = out
+        self.opts = opts
+        self.run = opts.run or secrets.token_hex(4)
+        self.keys = Keys(self.run)
+        self.procs: list[Proc] = []
+        self.status: dict[str, Any] = {}
+        self.up: set[tuple[str, int]] = set()  # (role, id) of the nodes whose token is alive
+        self.written: str | None = None
+        self.info_sent = False
+        self.tr: Transport | None = None
+        self.net: netns.Net | None = None
+
+    def plan_and_wire(self) -> Wiring:
+        sc, out = self.sc, self.out
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "logs").mkdir(exist_ok=True)
+        plan = design(sc)
+        self.plan_path = out / "plan.json"
+        save_plan(sc, plan, self.plan_path)
+        if self.opts.netns:
+            return self._netns_wiring()
+        if self.opts.router:
+            return router_wiring(sc.N, free_ports(1)[0])
+        return peer_wiring(sc.adjacency, free_ports(sc.N + 2))
+
+    def _netns_wiring(self) -> Wiring:
+        roles = [("router", 0), ("plant", 0), ("recorder", 0)]
+        roles += [("agent", i) for i in range(1, self.sc.N + 1)]
+        self.net = netns.create(roles, self.run, note=lambda m: print(f"fdo: {m}", file=sys.stderr))
+        (self.out / "netns.json").write_text(json.dumps(self.net.describe(), indent=1) + "\n")
+        return served_wiring(self.sc.N, self.net.host("router", 0).address, netns.ROUTER_PORT)
+
+    def start(self, w: Wiring) -> None:
+        o, sc = self.opts, self.sc
+        na = NodeArgs(
+            o.python,
+            sc.path.resolve(),
+            self.plan_path.resolve(),
+            self.run,
+            o.clock,
+            o.method,
+            o.figures,
+            launcher=True,
+        )
+        logs = self.out / "logs"
+        if w.router is not None:
+            self.procs.append(Proc("router", 0, na.argv("router", w.router), logs / "router.log"))
+        for i, z in w.agents.items():
+            self.procs.append(
+                Proc("agent", i, na.argv("agent", z, ident=i), logs / f"agent-{i}.log")
+            )
+        self.procs.append(Proc("plant", 0, na.argv("plant", w.plant), logs / "plant.log"))
+        self.procs.append(
+            Proc(
+                "recorder",
+                0,
+                na.argv("recorder", w.recorder, out=self.out.resolve()),
+                logs / "recorder.log",
+            )
+        )
+        if self.net is not None:
+            for p in self.procs:
+                p.argv = self.net.exec_prefix(p.role, p.id) + p.argv
+        env = dict(
+            os.environ,
+            FDO_PARENT_PID=str(os.getpid()),
+            OPENBLAS_NUM_THREADS="1",
+            OMP_NUM_THREADS="1",
+            PYTHONUNBUFFERED="1",
+        )
+        for p in self.procs:
+            with p.log.open("wb") as fh:
+                p.popen = subprocess.Popen(
+                    p.argv,
+                    stdout=fh,
+                    stderr=subprocess.STDOUT,
+                    env=env,
+                    start_new_session=True,
+                    stdin=subprocess.DEVNULL,
+                )
+            if self.net is not None and p.role == "router":
+                self._wait_listening(p)
+        # Only now, with every child started, may this process hold a session.
+        self.tr = Transport(w.launcher)
+        self.ctl = self.tr.publisher(self.keys.ctl)
+        self.tr.token(self.keys.alive("launcher", 0))
+        self.tr.subscribe(self.keys.status, self._on_status)
+        self.tr.watch(self.keys.base + "/alive/**", self._on_alive)
+
+    def _on_alive(self, key: str, up: bool) -> None:  # on a Zenoh thread: no Zenoh calls
+        role, ident = Keys.tail(key, 2)
+        if role != "launcher":
+            (self.up.add if up else self.up.discard)((role, int(ident)))
+
+    def _wait_listening(self, p: Proc) -> None:
+        """Hold the nodes back until the router listens (--netns).
+
+        Clients that find no router retry with a growing back-off, and the launcher's own
+        session, opened last, could then join after a short run is already complete (and
+        the recorder would not wait for its info).
+        """
+        assert p.popen is not None
+        t_end = time.time() + self.opts.up_timeout
+        while "listening on" not in p.last_line():
+            if p.popen.poll() is not None:
+                raise RunError(describe_exit(p))
+            if time.time() > t_end:
+                raise RunError(f"the router did not listen within {self.opts.up_timeout:g} s")
+            time.sleep(0.02)
+
+    def _on_status(self, key: str, data: bytes) -> None:  # on a Zenoh thread: no Zenoh calls
+        try:
+            d = unpack(data, "status")
+        except ProtocolError:
+            return
+        self.status = d
+        if d.get("written"):
+            self.written = str(d["written"])
+
+    def dead(self) -> Proc | None:
+        for p in self.procs:
+            assert p.popen is not None
+            code = p.popen.poll()
+            if code is not None and (code != 0 or self.written is None):
+                return p
+        return None
+
+    def all_exited(self, include_router: bool = False) -> bool:
+        """Whether every node has exited (a router serves until it is stopped)."""
+        return all(
+            p.popen is not None and p.popen.poll() is not None
+            for p in self.procs
+            if include_router or p.role != "router"
+        )
+
+    def send_info(self) -> None:
+        """The recorder has everything: measure the links now and hand over the results."""
+        assert self.tr is not None
+        wire: dict[str, int] | None = None
+        links: list[list[int]] | None = None
+        if not (self.opts.router or self.opts.netns) and wirebytes.available():
+            pids = {p.popen.pid: p.id for p in self.procs if p.role == "agent" and p.popen}
+            socks = wirebytes.snapshot()
+            per = wirebytes.per_edge(socks, pids)
+            wire = {f"{s}->{d}": per.get((s, d), 0) for s, d in graph_edges(self.sc.adjacency)}
+            links = [list(p) for p in sorted(wirebytes.agent_links(socks, pids))]
+        agent_sent: dict[str, int] | None = None
+        if self.opts.router and wirebytes.available():
+            pids = {p.popen.pid: p.id for p in self.procs if p.role == "agent" and p.popen}
+            sent = wirebytes.sent_per_process(wirebytes.snapshot(), pids)
+            agent_sent = {str(i): b for i, b in sent.items()}
+        if self.net is not None and wirebytes.available():
+            agent_sent = {str(i): b for i, b in self._netns_sent().items()}
+        processes: list[dict[str, Any]] = [
+            {"role": p.role, "id": p.id, "pid": p.popen.pid if p.popen else None}
+            for p in self.procs
+        ]
+        if self.net is not None:
+            for d in processes:
+                h = self.net.host(d["role"], d["id"])
+                d.update(netns=h.netns, address=h.address)
+        self.ctl.put(
+            pack(
+                "ctl",
+                cmd="info",
+                wire=wire,
+                processes=processes,
+                links=links,
+                agent_sent=agent_sent,
+                wire_method=wirebytes.METHOD
+                if wire is not None
+                else "not measured (all traffic through one router: links do not separate edges)",
+            )
+        )
+        self.info_sent = True
+
+    def _netns_sent(self) -> dict[int, int]:
+        """Bytes each agent's socket to the router sent (``ss`` run inside its namespace).
+
+        A namespace's sockets are invisible from the root namespace, where this runs.
+        """
+        assert self.net is not None
+        socks: list[wirebytes.Socket] = []
+        for p in self.procs:
+            if p.role == "agent":
+                r = subprocess.run(
+                    [*self.net.exec_prefix("agent", p.id), "ss", "-tinpH", "state", "established"],
+                    capture_output=True,
+                    text=True,
+                    timeout=10,
+                )
+                socks += wirebytes.parse_ss(r.stdout)
+        pids = {p.popen.pid: p.id for p in self.procs if p.role == "agent" and p.popen}
+        return wirebytes.sent_per_process(socks, pids)
+
+    def stop(self) -> None:
+        """SIGINT every process group, SIGKILL what is left after the grace period."""
+        for p in self.procs:
+            if p.popen is not None and p.popen.poll() is None:
+                _signal_group(p.popen, signal.SIGINT)
+        t_end = time.time() + STOP_GRACE
+        while time.time() < t_end and not self.all_exited(include_router=True):
+            time.sleep(0.02)
+        for p in self.procs:
+            if p.popen is not None and p.popen.poll() is None:
+                _signal_group(p.popen, signal.SIGKILL)
+                p.popen.wait(timeout=5)
+        if self.tr is not None:
+            self.tr.close()
+            self.tr = None
+        if self.net is not None:
+            self.net.destroy()
+
+
+def _signal_group(popen: subprocess.Popen[bytes], sig: int) -> None:
+    with contextlib.suppress(ProcessLookupError):
+        os.killpg(popen.pid, sig)
+
+
+def describe_exit(p: Proc) -> str:
+    assert p.popen is not None
+    code = p.popen.returncode
+    if code is None:
+        how = "stopped responding"
+    elif code < 0:
+        how = f"was killed by {signal.Signals(-code).name}"
+    elif code == 0:
+        how = "exited before the run was complete"
+    else:
+        how = f"exited with code {code}"
+    last = p.last_line()
+    pid = p.popen.pid
+    return f"{p.name} (pid {pid}) {how}" + (f"; its last output: {last}" if last else "")
+
+
+def swarm_up(
+    sc: Scenario,
+    out: Path,
+    opts: SwarmOptions,
+    on_status: Callable[[Swarm], None] | None = None,
+) -> dict[str, Any]:
+    """Run the whole swarm; returns metrics.json. Raises RunError when a process fails."""
+    if opts.netns:
+        # Kernel objects outlive a killed launcher: make SIGTERM unwind (and tear down) too.
+        with _sigterm_interrupts():
+            return _swarm_up(sc, out, opts, on_status)
+    return _swarm_up(sc, out, opts, on_status)
+
+
+def _swarm_up(
+    sc: Scenario,
+    out: Path,
+    opts: SwarmOptions,
+    on_status: Callable[[Swarm], None] | None = None,
+) -> dict[str, Any]:
+    sw = Swarm(sc, out, opts)
+    wiring = sw.plan_and_wire()
+    limit = opts.run_timeout if opts.run_timeout is not None else 60.0 + 20.0 * sc.duration
+    t_end = time.time() + opts.up_timeout + limit
+    try:
+        sw.start(wiring)
+        while sw.written is None or not sw.all_exited():
+            time.sleep(0.05)
+            if on_status is not None:
+                on_status(sw)
+            if sw.status.get("complete") and not sw.info_sent:
+                sw.send_info()
+            bad = sw.dead()
+            if bad is not None:
+                raise RunError(describe_exit(bad))
+            if time.time() > t_end:
+                raise RunError(f"the run did not finish within {limit:g} s (see {out}/logs)")
+            if sw.written is not None and not sw.all_exited():
+                _wait_exit(sw, STOP_GRACE + 3.0)
+    except KeyboardInterrupt:
+        sw.stop()
+        raise Interrupted(f"stopped all {len(sw.procs)} processes of run {sw.run}") from None
+    finally:
+        sw.stop()
+    metrics: dict[str, Any] = json.loads((out / "metrics.json").read_text())
+    return metrics
+
+
+@contextlib.contextmanager
+def _sigterm_interrupts() -> Iterator[None]:
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def on_term(signum: int, frame: object) -> None:
+        raise KeyboardInterrupt
+
+    old = signal.signal(signal.SIGTERM, on_term)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
+
+
+def _wait_exit(sw: Swarm, timeout: float) -> None:
+    t_end = time.time() + timeout
+    while time.time() < t_end and not sw.all_exited():
+        time.sleep(0.02)

@@ -1,0 +1,1 @@
+"""One typed ``main(cfg, zopts)`` per process role: plant, agent, recorder."""

@@ -1,0 +1,116 @@
+"""What every node process shares: its configuration, an event queue, process hygiene."""
+
+from __future__ import annotations
+
+import ctypes
+import os
+import queue
+import resource
+import signal
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import psutil
+
+from fdo.net.protocol import Keys
+from fdo.net.transport import Transport
+
+CLOCKS = ("virtual", "wall")
+
+
+@dataclass
+class NodeConfig:
+    """The arguments every node takes (besides its Zenoh options)."""
+
+    scenario: Path
+    plan: Path
+    run: str
+    clock: str = "virtual"
+    method: str = "kernel"
+    expect_launcher: bool = False  # started by fdo swarm up: wait for it (status, measurements)
+
+    @property
+    def keys(self) -> Keys:
+        return Keys(self.run)
+
+
+class Events:
+    """One queue that every Zenoh callback feeds and the node's own thread drains.
+
+    Callbacks only enqueue (they must not call Zenoh); SIGINT and SIGTERM enqueue a stop.
+    """
+
+    def __init__(self) -> None:
+        self.q: queue.SimpleQueue[tuple[str, str, bytes]] = queue.SimpleQueue()
+        self.stopping = False
+
+    def put(self, kind: str, key: str, data: bytes) -> None:
+        self.q.put((kind, key, data))
+
+    def handler(self, kind: str) -> Any:
+        return lambda key, data: self.q.put((kind, key, data))
+
+    def get(self, timeout: float) -> tuple[str, str, bytes] | None:
+        try:
+            return self.q.get(timeout=max(0.0, timeout))
+        except queue.Empty:
+            return None
+
+    def install_signals(self) -> None:
+        def on_signal(signum: int, frame: object) -> None:
+            self.stopping = True
+            self.q.put(("signal", signal.Signals(signum).name, b""))
+
+        signal.signal(signal.SIGINT, on_signal)
+        signal.signal(signal.SIGTERM, on_signal)
+
+
+def die_with_parent() -> None:
+    """Ask Linux to SIGTERM this process when the launcher that spawned it dies (no orphans)."""
+    parent = os.environ.get("FDO_PARENT_PID")
+    if not parent or not sys.platform.startswith("linux"):
+        return
+    try:
+        libc = ctypes.CDLL("libc.so.6", use_errno=True)
+        libc.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except OSError:
+        return
+    if os.getppid() != int(parent):  # the parent died before prctl took effect
+        os.kill(os.getpid(), signal.SIGTERM)
+
+
+#: A file a node touches once its liveliness token is declared (a container healthcheck).
+READY_ENV = "FDO_READY_FILE"
+
+
+def declare_alive(tr: Transport, key: str) -> None:
+    """Declare this node's liveliness token, then mark it ready for healthchecks."""
+    tr.token(key)
+    mark_ready()
+
+
+def mark_ready() -> None:
+    """Touch ``$FDO_READY_FILE`` if it is set (``fdo compose`` sets it; nothing else needs it)."""
+    path = os.environ.get(READY_ENV)
+    if path:
+        Path(path).touch()
+
+
+def process_stats(t_start: float) -> dict[str, float]:
+    """CPU seconds, peak RSS and wall seconds of this process so far."""
+    ru = resource.getrusage(resource.RUSAGE_SELF)
+    return {
+        "cpu_seconds": ru.ru_utime + ru.ru_stime,
+        "max_rss_mb": ru.ru_maxrss / 1024.0,
+        "rss_mb": psutil.Process().memory_info().rss / 2**20,
+        "wall_seconds": time.time() - t_start,
+    }
+
+
+def log(role: str, msg: str) -> None:
+    t = time.time()
+    stamp = time.strftime("%H:%M:%S", time.localtime(t)) + f".{int(t * 1000) % 1000:03d}"
+    print(f"{stamp} [{role}] {msg}", file=sys.stderr, flush=True)

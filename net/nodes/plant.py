@@ -1,0 +1,153 @@
+"""The plant process: samples the plant and publishes each agent's output on its own key.
+
+It waits until every agent and the recorder are up (liveliness) and subscribed, announces the
+start time ``t0`` on the control key, then publishes ``y_i(t_k)`` for ``k = 0 .. K-1``:
+in virtual time as fast as the agents keep up (at most ``WINDOW`` samples ahead of the
+slowest), in wall time at ``t0 + k dt``. The true state goes to the recorder alone.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import time
+
+import numpy as np
+
+from fdo.config.design import load_plan_for
+from fdo.config.scenario import load_scenario
+from fdo.net.nodes.common import (
+    Events,
+    NodeConfig,
+    declare_alive,
+    die_with_parent,
+    log,
+    process_stats,
+)
+from fdo.net.protocol import ProtocolError, arr, pack, unpack
+from fdo.net.transport import Transport, ZenohOptions
+
+#: Virtual clock: how many samples the plant may run ahead of the slowest agent.
+WINDOW = 200
+#: True states per batch to the recorder.
+TRUTH_BATCH = 250
+#: Wall clock: the first sample is this far in the future when the start is announced.
+LEAD_IN = 0.3
+
+
+def main(cfg: NodeConfig, zopts: ZenohOptions, up_timeout: float = 60.0) -> int:
+    die_with_parent()
+    t_start = time.time()
+    sc = load_scenario(cfg.scenario)
+    load_plan_for(sc, cfg.plan)  # the plant does not need the plan, but refuses a wrong one
+    keys = cfg.keys
+    ev = Events()
+    ev.install_signals()
+    wall = cfg.clock == "wall"
+    if wall:
+        _tight_timers()
+    with Transport(zopts) as tr:
+        ypubs = {i: tr.publisher(keys.y(i), express=wall) for i in range(1, sc.N + 1)}
+        truth_pub = tr.publisher(keys.truth, express=False)
+        ctl_pub = tr.publisher(keys.ctl)
+        stats_pub = tr.publisher(keys.stats("plant", 0), express=False)
+        progress = dict.fromkeys(range(1, sc.N + 1), -1)
+        alive: set[str] = set()
+        tr.subscribe(keys.progress("*"), ev.handler("progress"))
+        tr.subscribe(keys.ctl, ev.handler("ctl"))
+        tr.watch(keys.base + "/alive/**", lambda k, up: ev.put("alive", k, b"1" if up else b""))
+        declare_alive(tr, keys.alive("plant", 0))
+        need = {keys.alive("agent", i) for i in range(1, sc.N + 1)} | {keys.alive("recorder", 0)}
+        if cfg.expect_launcher:  # so it sees the run from its first sample
+            need.add(keys.alive("launcher", 0))
+        t_end = time.time() + up_timeout
+        pubs = [*ypubs.values(), truth_pub, stats_pub]
+        while not (need <= alive and all(p.matched() for p in pubs)):
+            if _drain(ev, progress, alive, 0.05) or time.time() > t_end:
+                if not ev.stopping:
+                    log("plant", f"not up after {up_timeout:g} s: {sorted(need - alive)}")
+                return 0 if ev.stopping else 1
+        t0 = time.time() + LEAD_IN
+        ctl_pub.put(pack("ctl", cmd="start", t0=t0, clock=cfg.clock))
+        log("plant", f"all {sc.N} agents up; {sc.K} samples, {cfg.clock} clock")
+        plant, sensors = sc.plant(), sc.sensors()
+        rows: list[np.ndarray] = []
+        k0 = 0
+        late = []
+        for k in range(sc.K):
+            if wall:
+                late.append(_sleep_until(t0 + k * sc.dt))
+            else:
+                while k > min(progress.values()) + WINDOW:
+                    if _drain(ev, progress, alive, 0.5):
+                        return 0
+            if ev.stopping:
+                return 0
+            x = plant.step()
+            for i, y in enumerate(sensors.sample(k, x), 1):
+                ypubs[i].put(pack("y", k=k, y=arr(y), t0=t0))
+            rows.append(x)
+            if len(rows) >= TRUTH_BATCH or k == sc.K - 1:
+                truth_pub.put(pack("truth", k0=k0, x=arr(np.array(rows)), n=sc.n))
+                k0 += len(rows)
+                rows = []
+            if not wall and k % 64 == 0:
+                _drain(ev, progress, alive, 0.0)
+        lat = np.array(late) if late else np.zeros(1)
+        stats = {
+            "samples": sc.K,
+            "tick_late_ms": {
+                "p50": float(np.percentile(lat, 50) * 1e3),
+                "p99": float(np.percentile(lat, 99) * 1e3),
+                "max": float(lat.max() * 1e3),
+            }
+            if wall
+            else None,
+            "process": process_stats(t_start),
+        }
+        stats_pub.put(pack("stats", role="plant", id=0, stats=stats))
+        log("plant", "all samples published")
+        while not _drain(ev, progress, alive, 0.5):
+            pass
+    return 0
+
+
+def _sleep_until(t: float) -> float:
+    """Sleep, then spin the last ~0.1 ms, until wall time ``t``; returns how late we woke (s).
+
+    Spinning costs a core's time, so it is kept short; with a 1 us timer slack (see
+    :func:`_tight_timers`) a sleep wakes within tens of microseconds of its target.
+    """
+    while (rem := t - time.time()) > 0:
+        if rem > 0.00015:
+            time.sleep(rem - 0.0001)
+    return time.time() - t
+
+
+def _tight_timers() -> None:
+    """Linux: 1 us timer slack for this process (the default 50 us blurs every sleep)."""
+    with contextlib.suppress(OSError, AttributeError):
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(29, 1000)  # PR_SET_TIMERSLACK, ns
+
+
+def _drain(ev: Events, progress: dict[int, int], alive: set[str], timeout: float) -> bool:
+    """Handle queued events; True when the plant must stop."""
+    item = ev.get(timeout)
+    while item is not None:
+        kind, key, data = item
+        if kind == "signal":
+            return True
+        try:
+            if kind == "progress":
+                d = unpack(data, "progress")
+                i = int(d["i"])
+                if i in progress:
+                    progress[i] = max(progress[i], int(d["k"]))
+            elif kind == "alive":
+                (alive.add if data else alive.discard)(key)
+            elif kind == "ctl" and unpack(data, "ctl").get("cmd") == "stop":
+                return True
+        except (ProtocolError, KeyError, ValueError, TypeError) as e:
+            log("plant", f"dropped a bad {kind} message on {key}: {e}")
+        item = ev.get(0.0)
+    return False

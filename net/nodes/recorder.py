@@ -1,0 +1,272 @@
+"""The recorder process: collects truth, estimates and counters, writes the run directory.
+
+It publishes a live status (sample time, each agent's progress and current error, per-edge
+message counts) twice a second. When every sample of every agent and every node's final
+counters are in, it says so; if a launcher is up (liveliness) it waits for the launcher's
+measurements (per-link wire bytes, the process list), then writes exactly what
+``fdo simulate`` writes (trace.npz, metrics.json, figures) and tells every node to stop.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from fdo.config.design import load_plan_for
+from fdo.config.scenario import Scenario, load_scenario
+from fdo.engine.inprocess import RunData
+from fdo.engine.traffic import EdgeCount, NetemLog
+from fdo.net import wirebytes
+from fdo.net.nodes.common import (
+    Events,
+    NodeConfig,
+    declare_alive,
+    die_with_parent,
+    log,
+    process_stats,
+)
+from fdo.net.protocol import ProtocolError, pack, unarr, unpack
+from fdo.net.transport import Transport, ZenohOptions
+from fdo.study.outputs import write_run
+from fdo.topology.routes import edges as graph_edges
+
+STATUS_EVERY = 0.5
+#: How long to wait for the launcher's measurements once everything else is in.
+INFO_TIMEOUT = 15.0
+
+
+class Collector:
+    """What the recorder has received so far (pure bookkeeping, no network)."""
+
+    def __init__(self, sc: Scenario) -> None:
+        self.sc = sc
+        K, n, N = sc.K, sc.n, sc.N
+        self.x = np.full((K, n), np.nan)
+        self.x_have = 0
+        self.xhat = np.full((N, K, n), np.nan)
+        self.xhat_have = np.zeros(N, dtype=np.int64)
+        self.agent_stats: dict[int, dict[str, Any]] = {}
+        self.netem: dict[int, np.ndarray] = {}
+        self.plant_stats: dict[str, Any] | None = None
+        self.edges_now: dict[tuple[int, int], int] = {}
+        self.progress: dict[int, int] = {}
+        self.bad = 0
+
+    def on(self, kind: str, key: str, data: bytes) -> dict[str, Any] | None:
+        """Take one message; returns a control message when it is one."""
+        sc = self.sc
+        if kind == "truth":
+            d = unpack(data, "truth")
+            k0, n = int(d["k0"]), int(d["n"])
+            block = unarr(d["x"], (-1, n))
+            self.x[k0 : k0 + block.shape[0]] = block
+            self.x_have += block.shape[0]
+        elif kind == "est":
+            d = unpack(data, "est")
+            i, k0 = int(d["i"]), int(d["k0"])
+            block = unarr(d["x"], (-1, int(d["n"])))
+            self.xhat[i - 1, k0 : k0 + block.shape[0]] = block
+            self.xhat_have[i - 1] += block.shape[0]
+        elif kind == "stats":
+            d = unpack(data, "stats")
+            if d["role"] == "agent":
+                i = int(d["id"])
+                self.agent_stats[i] = d["stats"]
+                self.netem[i] = unarr(d["netem"], (-1, 7))
+            else:
+                self.plant_stats = d["stats"]
+        elif kind == "progress":
+            d = unpack(data, "progress")
+            i = int(d["i"])
+            self.progress[i] = int(d["k"])
+            for s, m in d["edges"].items():
+                self.edges_now[(int(s), i)] = int(m)
+        elif kind == "ctl":
+            return unpack(data, "ctl")
+        _ = sc
+        return None
+
+    @property
+    def complete(self) -> bool:
+        K, N = self.sc.K, self.sc.N
+        return (
+            self.x_have >= K
+            and bool(np.all(self.xhat_have >= K))
+            and len(self.agent_stats) == N
+            and self.plant_stats is not None
+        )
+
+    def status(self) -> dict[str, Any]:
+        """A compact live summary (what the launcher shows)."""
+        sc = self.sc
+        agents = {}
+        for i in range(1, sc.N + 1):
+            k = int(self.xhat_have[i - 1]) - 1
+            err = None
+            if 0 <= k < self.x_have:
+                e = self.xhat[i - 1, k] - self.x[k]
+                err = None if np.isnan(e).any() else float(np.linalg.norm(e))
+            agents[str(i)] = {"k": k, "err": err}
+        return {
+            "t": max(self.x_have - 1, 0) * sc.dt,
+            "agents": agents,
+            "edges": {f"{s}->{d}": m for (s, d), m in sorted(self.edges_now.items())},
+            "complete": self.complete,
+        }
+
+    def estimate_wire(self, run: RunData, sent: dict[int, int], clock: str) -> dict[str, Any]:
+        """Per-edge wire bytes where links do not separate edges (all through a router).
+
+        Each edge gets its payload plus the framing per message; the check compares, per agent,
+        everything it published (estimated the same way, plus one session's overhead) with the
+        bytes its socket to the router really sent.
+        """
+        for (s, _d), ec in run.edges.items():
+            ec.wire_bytes = (
+                round(wirebytes.estimate(ec.payload_bytes, ec.messages, clock))
+                if (s in self.agent_stats)
+                else None
+            )
+        agents = {}
+        for i, st in self.agent_stats.items():
+            msgs, nbytes = st.get("published", [0, 0])
+            est = wirebytes.estimate(int(nbytes), int(msgs), clock) + wirebytes.SESSION_BYTES
+            meas = sent.get(i)
+            agents[str(i)] = {
+                "estimated": round(est),
+                "measured": meas,
+                "relative_error": (est - meas) / meas if meas else None,
+            }
+        errs = [
+            abs(a["relative_error"]) for a in agents.values() if a["relative_error"] is not None
+        ]
+        return {"agents": agents, "max_relative_error": max(errs) if errs else None}
+
+    def run_data(self, wire: dict[str, int] | None, wall: float) -> RunData:
+        sc = self.sc
+        edges = {e: EdgeCount() for e in graph_edges(sc.adjacency)}
+        for i, st in self.agent_stats.items():
+            for s, c in st["edges_in"].items():
+                ec = edges[(int(s), i)]
+                ec.messages, ec.floats = int(c["messages"]), int(c["floats"])
+                ec.payload_bytes, ec.lost = int(c["payload_bytes"]), int(c["lost"])
+        if wire is not None:
+            for key, b in wire.items():
+                s, d = (int(v) for v in key.split("->"))
+                if (s, d) in edges:
+                    edges[(s, d)].wire_bytes = int(b)
+        log_ = NetemLog()
+        rows = np.vstack([self.netem[i] for i in sorted(self.netem)]) if self.netem else None
+        if rows is not None and rows.size:
+            order = np.lexsort((rows[:, 1], rows[:, 0], rows[:, 4]))
+            log_.rows = [
+                (int(r[0]), int(r[1]), int(r[2]), int(r[3]), int(r[4]), float(r[5]), bool(r[6]))
+                for r in rows[order]
+            ]
+        X = self.x
+        return RunData(
+            method="?",
+            t=np.arange(sc.K, dtype=np.float64) * sc.dt,
+            x=X,
+            xhat=self.xhat,
+            agent_stats=[{"id": i, **self.agent_stats[i]} for i in range(1, sc.N + 1)],
+            edges=edges,
+            netem=log_,
+            wall_seconds=wall,
+            y=sc.sensors().record(X),
+        )
+
+
+def main(cfg: NodeConfig, out: Path, zopts: ZenohOptions, figures: bool = True) -> int:
+    die_with_parent()
+    t_start = time.time()
+    sc = load_scenario(cfg.scenario)
+    load_plan_for(sc, cfg.plan)
+    keys = cfg.keys
+    ev = Events()
+    ev.install_signals()
+    col = Collector(sc)
+    launcher_up = False
+    with Transport(zopts) as tr:
+        status_pub = tr.publisher(keys.status, express=False)
+        ctl_pub = tr.publisher(keys.ctl)
+        for kind, key in (
+            ("truth", keys.truth),
+            ("est", keys.est("*")),
+            ("stats", keys.stats("*", "*")),
+            ("progress", keys.progress("*")),
+            ("ctl", keys.ctl),
+        ):
+            tr.subscribe(key, ev.handler(kind))
+        tr.watch(
+            keys.alive("launcher", "*"), lambda k, up: ev.put("launcher", k, b"1" if up else b"")
+        )
+        declare_alive(tr, keys.alive("recorder", 0))
+        next_status = time.time()
+        t_complete: float | None = None
+        info: dict[str, Any] | None = None
+        t_first: float | None = None
+        while True:
+            item = ev.get(0.1)
+            while item is not None:
+                kind, key, data = item
+                if kind == "signal":
+                    return 0
+                if kind == "launcher":
+                    launcher_up = bool(data)
+                else:
+                    try:
+                        ctl = col.on(kind, key, data)
+                        if ctl and ctl.get("cmd") == "info":
+                            info = ctl
+                        elif ctl and ctl.get("cmd") == "start":
+                            t_first = time.time()
+                        elif ctl and ctl.get("cmd") == "stop":
+                            return 0
+                    except (ProtocolError, KeyError, ValueError, TypeError) as e:
+                        col.bad += 1
+                        log("recorder", f"dropped a bad {kind} message on {key}: {e}")
+                item = ev.get(0.0)
+            now = time.time()
+            if now >= next_status:
+                status_pub.put(pack("status", **col.status()))
+                next_status = now + STATUS_EVERY
+            if col.complete:
+                if t_complete is None:
+                    t_complete = now
+                    status_pub.put(pack("status", **col.status()))
+                waiting = launcher_up or cfg.expect_launcher
+                if waiting and info is None and now < t_complete + INFO_TIMEOUT:
+                    continue
+                break
+        wall = (t_complete or time.time()) - (t_first or t_start)
+        run = col.run_data(info.get("wire") if info else None, wall)
+        run.method = cfg.method
+        check = None
+        if info and info.get("agent_sent"):
+            check = col.estimate_wire(
+                run, {int(i): int(b) for i, b in info["agent_sent"].items()}, cfg.clock
+            )
+        extra: dict[str, Any] = {
+            "engine": "swarm",
+            "clock": cfg.clock,
+            "run": cfg.run,
+            "plant": col.plant_stats,
+            "recorder": {"bad_messages": col.bad, "process": process_stats(t_start)},
+        }
+        if info:
+            extra["processes"] = info.get("processes", [])
+            extra["wire"] = info.get("wire_method")
+            extra["agent_links"] = info.get("links")
+        if check is not None:
+            extra["wire"] = wirebytes.ESTIMATE.format(c=wirebytes.FRAMING[cfg.clock])
+            extra["wire_check"] = check
+        write_run(out, sc, run, extra, figures=figures)
+        status_pub.put(pack("status", **col.status(), written=str(out)))
+        log("recorder", f"wrote {out}")
+        ctl_pub.put(pack("ctl", cmd="stop"))
+        time.sleep(0.2)  # let the stop leave before the session closes
+    return 0

@@ -1,0 +1,81 @@
+"""PNG figures of a run: states against estimates, and error norms on a log axis."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from fdo.topology.observability import Array
+
+
+def _plt() -> Any:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot_states(
+    path: Path,
+    t: Array,
+    x: Array,
+    xhat: Array,
+    fixed_time: float,
+    title: str,
+    agents: list[int] | None = None,
+) -> None:
+    """One panel per state: the true state and each agent's estimate."""
+    plt = _plt()
+    n = x.shape[1]
+    cols = 2 if n > 1 else 1
+    rows = (n + cols - 1) // cols
+    fig, axes = plt.subplots(rows, cols, figsize=(10, 2.2 * rows), sharex=True, squeeze=False)
+    show = agents if agents is not None else list(range(1, xhat.shape[0] + 1))
+    for j in range(n):
+        ax = axes[j // cols][j % cols]
+        ax.plot(t, x[:, j], color="black", lw=2.0, label="true")
+        for i in show:
+            ax.plot(t, xhat[i - 1, :, j], lw=1.0, ls="--", label=f"agent {i}")
+        ax.axvline(fixed_time, color="grey", ls=":", lw=1)
+        ax.set_ylabel(f"$x_{j + 1}$")
+        lo, hi = np.nanmin(x[:, j]), np.nanmax(x[:, j])
+        pad = 0.5 * max(hi - lo, 1e-3)
+        ax.set_ylim(lo - pad, hi + pad)
+    for ax in axes[-1]:
+        ax.set_xlabel("t (s)")
+    for j in range(n, rows * cols):
+        axes[j // cols][j % cols].axis("off")
+    axes[0][0].legend(fontsize=7, ncol=2)
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_errors(
+    path: Path,
+    t: Array,
+    curves: dict[str, Array],
+    fixed_time: float,
+    title: str,
+) -> None:
+    """Error norms (one curve per label) on a log axis, with ``t_delta + tau_bar`` marked."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(10, 4))
+    for label, e in curves.items():
+        ax.semilogy(t, np.maximum(e, 1e-16), lw=1.0, label=label)
+    ax.axvline(
+        fixed_time, color="grey", ls=":", lw=1.2, label=f"$t_\\delta+\\bar\\tau$ = {fixed_time:g} s"
+    )
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("$|\\hat x_i - x|$")
+    ax.set_title(title)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8, ncol=3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

@@ -1,0 +1,121 @@
+"""Writing a run directory: trace.npz, metrics.json, PNG figures, and the terminal summary."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from rich.console import Console
+from rich.table import Table
+
+from fdo.config.scenario import Scenario
+from fdo.engine.inprocess import RunData
+from fdo.study.figures import plot_errors, plot_states
+from fdo.study.metrics import error_norms, evaluate
+from fdo.topology.observability import Array
+
+
+def write_run(
+    out: Path,
+    sc: Scenario,
+    run: RunData,
+    extra: dict[str, Any] | None = None,
+    figures: bool = True,
+    reference: tuple[Array, dict[str, Any]] | None = None,
+) -> dict[str, Any]:
+    """Evaluate ``run`` and write every output into ``out``; returns the metrics.
+
+    ``reference`` is the centralised Kalman reference when the caller has it already (a
+    comparison runs several methods on one trajectory).
+    """
+    out.mkdir(parents=True, exist_ok=True)
+    metrics = evaluate(sc, run, reference=reference)
+    if extra:
+        metrics.update(extra)
+    np.savez_compressed(out / "trace.npz", t=run.t, x=run.x, xhat=run.xhat, **run.netem.arrays())
+    (out / "metrics.json").write_text(
+        json.dumps(metrics, indent=1, allow_nan=False, default=_jsonable) + "\n"
+    )
+    if figures:
+        fixed = sc.t_delta + sc.tau_bar
+        plot_states(
+            out / "states.png",
+            run.t,
+            run.x,
+            run.xhat,
+            fixed,
+            f"{sc.name} ({run.method}): true states and every agent's estimate",
+        )
+        curves = {f"agent {i + 1}": e for i, e in enumerate(error_norms(run.xhat, run.x))}
+        if "kalman_xhat" in run.extra:
+            curves["centralised Kalman"] = np.linalg.norm(run.extra["kalman_xhat"] - run.x, axis=1)
+        plot_errors(
+            out / "errors.png",
+            run.t,
+            curves,
+            fixed,
+            f"{sc.name} ({run.method}): estimation error norms",
+        )
+    return metrics
+
+
+def _jsonable(v: object) -> object:
+    if isinstance(v, np.integer):
+        return int(v)
+    if isinstance(v, np.floating):
+        return float(v)
+    raise TypeError(f"not JSON serialisable: {type(v).__name__}")
+
+
+def _g(v: float | None, fmt: str = ".2e") -> str:
+    return "-" if v is None else format(v, fmt)
+
+
+def print_summary(metrics: dict[str, Any], out: Path, console: Console | None = None) -> None:
+    con = console or Console()
+    t = Table(
+        title=f"{metrics['scenario']['name']} ({metrics['method']}): "
+        f"fixed time t_delta + tau_bar = {metrics['fixed_time']:g} s"
+    )
+    for c in (
+        "agent",
+        "first estimate (s)",
+        "max error after fixed time",
+        "converged at (s)",
+        "steady RMS",
+        "messages in",
+        "floats in",
+    ):
+        t.add_column(c, justify="right")
+    for a in metrics["agents"]:
+        t.add_row(
+            str(a["id"]),
+            _g(a["first_estimate_time"], ".3f"),
+            _g(a["max_error_after_fixed_time"]),
+            _g(a["convergence_time"], ".3f"),
+            _g(a["rms_steady"]),
+            str(a["messages_received"]),
+            str(a["floats_received"]),
+        )
+    if "kalman" in metrics:
+        k = metrics["kalman"]
+        t.add_row(
+            "Kalman (centralised)",
+            _g(k["first_estimate_time"], ".3f"),
+            _g(k["max_error_after_fixed_time"]),
+            _g(k["convergence_time"], ".3f"),
+            _g(k["rms_steady"]),
+            "-",
+            "-",
+        )
+    con.print(t)
+    tot = metrics["totals"]
+    con.print(
+        f"traffic: {tot['messages']} messages, {tot['floats_per_active_sample']:.3g} floats per "
+        f"sample once sending ({tot['floats_per_sample']:.3g} averaged over the run), "
+        f"{tot['payload_bytes_per_second'] / 1e3:.1f} kB/s payload"
+        + (f", {tot['lost']} lost" if tot.get("lost") else "")
+    )
+    con.print(f"outputs in [bold]{out}[/bold] (metrics.json, trace.npz, states.png, errors.png)")

@@ -1,1 +1,0 @@
-"""fdo's shell: the CLI, scenarios, the in-process engine, the launcher and the process nodes."""
