@@ -42,6 +42,11 @@ class Message:
     def sort_key(self) -> tuple[int, int]:
         return (self.origin, self.sample)
 
+    @property
+    def key(self) -> tuple[int, int, int]:
+        """``(origin, dest, sample)``: what names the message to the netem model."""
+        return (self.origin, self.dest, self.sample)
+
 
 @dataclass(frozen=True)
 class FlowSpec:

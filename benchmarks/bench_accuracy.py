@@ -46,9 +46,9 @@ import numpy as np
 from scipy.linalg import expm
 
 from fdo.agent.kernel import KernelChannel
-from fdo.cli.simulate import run_in_process
 from fdo.config.design import design
 from fdo.config.scenario import OutputNoise, Scenario, load_scenario
+from fdo.engine.inprocess import run_scenario
 from fdo.study.metrics import evaluate, kalman_reference
 from fdo.topology.observability import Array
 
@@ -73,8 +73,8 @@ def common(sc: Scenario, omega: list[float], omega_bar: float) -> Scenario:
 
 
 def kernel_metrics(sc: Scenario, kalman: bool = False) -> dict[str, Any]:
-    """``fdo.study.metrics.evaluate`` of an in-process kernel run."""
-    return evaluate(sc, run_in_process(sc, "kernel", show_progress=False), kalman=kalman)
+    """``fdo.study.metrics.evaluate`` of an in-process kernel run, as metrics.json holds it."""
+    return evaluate(sc, run_scenario(sc, "kernel"), kalman=kalman).to_dict()
 
 
 def floor(m: dict[str, Any]) -> float:
@@ -206,7 +206,7 @@ def noise_var_x(sc: Scenario, bound: bool = False) -> list[Array]:
 
 def expected_rms(sc: Scenario) -> list[tuple[float, float, float]]:
     """Per agent: expected RMS over the last half, and its deterministic and noise parts."""
-    det = run_in_process(dataclasses.replace(sc, output_noise=OutputNoise()), "kernel", False)
+    det = run_scenario(dataclasses.replace(sc, output_noise=OutputNoise()), "kernel")
     h = sc.K // 2
     out = []
     for i, v in enumerate(noise_var_x(sc)):

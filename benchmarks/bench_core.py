@@ -26,7 +26,7 @@ from fdo.agent.fixed_time import KernelAgent, KernelMethod
 from fdo.agent.kernel import KernelChannel
 from fdo.config.design import design
 from fdo.config.scenario import Scenario, load_scenario
-from fdo.engine.inprocess import simulate
+from fdo.engine.inprocess import run_method
 from fdo.topology.observability import Array
 
 EXAMPLE = "examples/paper.toml"
@@ -105,7 +105,7 @@ def agent_steps(sc: Scenario) -> list[tuple[int, float]]:
     X = sc.plant().trajectory(sc.K)
     Y = sc.sensors().record(X)
     meth = _RecordingMethod(KernelMethod(sc.spec(), plan))
-    simulate(meth, X, Y, sc.netem, sc.dt, sc.adjacency)
+    run_method(meth, X, Y, sc.netem, sc.dt, sc.adjacency)
     out = []
     for rec in meth.recorders:
         inputs = rec.inputs
@@ -140,7 +140,7 @@ def whole_run(sc: Scenario) -> dict[str, float]:
         Y = sc.sensors().record(X)
         t1 = time.perf_counter()
         meth = KernelMethod(sc.spec(), plan)
-        run = simulate(meth, X, Y, sc.netem, sc.dt, sc.adjacency)
+        run = run_method(meth, X, Y, sc.netem, sc.dt, sc.adjacency)
         t2 = time.perf_counter()
         if not parts or t2 - t0 < parts["total"]:
             parts.update(setup=t1 - t0, engine=run.wall_seconds, total=t2 - t0)
@@ -164,7 +164,7 @@ def main() -> None:
     parts = whole_run(sc)
     print(f"in-process run of {EXAMPLE}, {sc.duration:g} s at {1 / sc.dt:g} Hz ({sc.K} samples):")
     print(f"  set-up (plan, plant, sensors): {parts['setup']:.3f} s")
-    print(f"  engine (swarm.simulate.simulate): {parts['engine']:.3f} s")
+    print(f"  engine (fdo.engine.inprocess.run_method): {parts['engine']:.3f} s")
     print(f"  total: {parts['total']:.3f} s   (target < 1 s)")
 
 

@@ -21,8 +21,8 @@ from typing import Any
 
 import numpy as np
 
-from fdo.cli.simulate import run_in_process
 from fdo.config.scenario import load_scenario
+from fdo.engine.inprocess import run_scenario
 from fdo.net.launcher import SwarmOptions, swarm_up
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -56,11 +56,11 @@ def _run_seconds(out: Path) -> float:
 def virtual_vs_simulate(tmp: Path, duration: float) -> None:
     sc = _scenario(tmp, "paper", duration)
     t0 = time.perf_counter()
-    run = run_in_process(sc, "kernel", show_progress=False)
+    run = run_scenario(sc, "kernel")
     t_sim = time.perf_counter() - t0
     out = tmp / "virtual"
     t0 = time.perf_counter()
-    m = swarm_up(sc, out, SwarmOptions(figures=False))
+    m = swarm_up(sc, out, SwarmOptions(figures=False)).to_dict()
     t_swarm = time.perf_counter() - t0
     same = np.array_equal(
         np.load(out / "trace.npz")["xhat"].view(np.uint64), run.xhat.view(np.uint64)
@@ -83,7 +83,7 @@ def _per_process(m: dict[str, Any]) -> list[tuple[str, dict[str, float]]]:
 
 def wall_clock(tmp: Path, duration: float) -> None:
     sc = _scenario(tmp, "paper", duration)
-    m = swarm_up(sc, tmp / "wall", SwarmOptions(clock="wall", figures=False))
+    m = swarm_up(sc, tmp / "wall", SwarmOptions(clock="wall", figures=False)).to_dict()
     print(f"\n2. paper example, {duration:g} s, wall clock (dt = 1 ms)")
     print(
         "| agent | deadline misses | latency p50 (ms) | p99 (ms) | max (ms) | late messages | "
@@ -116,7 +116,7 @@ def scale(tmp: Path, N: int, duration: float) -> None:
 
     sc = _scenario(tmp, f"gen{N}", duration, generate_scenario(N, seed=1, duration=duration))
     t0 = time.perf_counter()
-    m = swarm_up(sc, tmp / f"scale{N}", SwarmOptions(figures=False))
+    m = swarm_up(sc, tmp / f"scale{N}", SwarmOptions(figures=False)).to_dict()
     t = time.perf_counter() - t0
     worst = max(a["max_error_after_fixed_time"] for a in m["agents"])
     rss = [p["max_rss_mb"] for _, p in _per_process(m)]

@@ -7,12 +7,15 @@ import time
 from pathlib import Path
 from typing import Annotated
 
+import numpy as np
 import typer
 from rich.console import Console
 
 from fdo.agent.methods import METHODS
-from fdo.config.scenario import load_scenario, warn
+from fdo.config.scenario import Scenario, load_scenario, warn
 from fdo.errors import InputError
+from fdo.study.metrics import RunMetrics
+from fdo.topology.observability import Array
 
 
 def compare_cmd(
@@ -36,7 +39,7 @@ def compare_cmd(
     ] = False,
 ) -> None:
     """Compare methods side by side: report.md with the paper's figures, bandwidth.json."""
-    from fdo.study.compare import run_variant, variants_of
+    from fdo.study.compare import Engine, in_process, run_variant, variants_of
     from fdo.study.report import write_report
 
     names = [m.strip() for m in methods.split(",") if m.strip()]
@@ -50,6 +53,7 @@ def compare_cmd(
     con = Console(stderr=True)
     t0 = time.perf_counter()
     cases = variants_of(sc, out) if variants else [("scenario", sc.name, sc)]
+    engine: Engine = _swarm_engine if swarm else in_process
     runs = []
     for key, title, vsc in cases:
         runs.append(
@@ -59,8 +63,10 @@ def compare_cmd(
                 vsc,
                 names,
                 out,
-                swarm,
-                progress=lambda s: con.print(f"[dim]running {s}[/dim]"),
+                engine,
+                progress=lambda s: con.print(
+                    f"[dim]running {s}" + (" (swarm)" if swarm else "") + "[/dim]"
+                ),
             )
         )
     bw = write_report(out, runs, swarm)
@@ -72,3 +78,14 @@ def compare_cmd(
         f"report in [bold]{out / 'report.md'}[/bold], bandwidth in "
         f"[bold]{out / 'bandwidth.json'}[/bold]"
     )
+
+
+def _swarm_engine(
+    sc: Scenario, method: str, out: Path, reference: tuple[Array, dict[str, float]]
+) -> tuple[RunMetrics, Array, Array, Array]:
+    """Every method as a real swarm (the Kalman reference comes from the recorder's run)."""
+    from fdo.net.launcher import SwarmOptions, swarm_up
+
+    metrics = swarm_up(sc, out, SwarmOptions(method=method, figures=False))
+    tr = np.load(out / "trace.npz")
+    return metrics, tr["t"], tr["x"], tr["xhat"]

@@ -10,9 +10,9 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
 from fdo.agent.methods import METHODS
-from fdo.config.design import design, method_for
 from fdo.config.scenario import Scenario, load_scenario, warn
-from fdo.engine.inprocess import RunData, simulate
+from fdo.engine.inprocess import run_scenario
+from fdo.engine.record import RunRecord
 from fdo.errors import InputError
 from fdo.study.outputs import print_summary, write_run
 
@@ -20,18 +20,14 @@ from fdo.study.outputs import print_summary, write_run
 PROGRESS_ABOVE = 20_000
 
 
-def run_in_process(sc: Scenario, method: str, show_progress: bool = True) -> RunData:
-    """Plan, record the plant, and run ``method`` in process."""
+def run_in_process(sc: Scenario, method: str, show_progress: bool = True) -> RunRecord:
+    """Run ``method`` in process, with a progress bar on stderr for long runs."""
     if method not in METHODS:
         raise InputError(
             f"expected one of {', '.join(METHODS)}, found {method!r}", field="--method"
         )
-    plan = design(sc)
-    X = sc.plant().trajectory(sc.K)
-    Y = sc.sensors().record(X)
-    m = method_for(sc, plan, method)
     if not show_progress or sc.K * sc.N < PROGRESS_ABOVE:
-        return simulate(m, X, Y, sc.netem, sc.dt, sc.adjacency)
+        return run_scenario(sc, method)
     with Progress(
         TextColumn("[bold]simulate[/bold] {task.description}"),
         BarColumn(),
@@ -45,7 +41,7 @@ def run_in_process(sc: Scenario, method: str, show_progress: bool = True) -> Run
         def tick(k: int) -> None:
             prog.update(task, completed=k + 1, t=k * sc.dt)
 
-        return simulate(m, X, Y, sc.netem, sc.dt, sc.adjacency, tick)
+        return run_scenario(sc, method, tick)
 
 
 def simulate_cmd(
@@ -58,5 +54,5 @@ def simulate_cmd(
     sc = load_scenario(scenario)
     warn(sc.warnings)
     run = run_in_process(sc, method)
-    metrics = write_run(out, sc, run, {"engine": "simulate"}, figures=figures)
+    metrics = write_run(out, sc, run, "simulate", figures=figures)
     print_summary(metrics, out)

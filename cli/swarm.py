@@ -108,7 +108,7 @@ def up(
     else:
         metrics = swarm_up(sc, out, opts)
     print_summary(metrics, out)
-    procs = metrics.get("processes", [])
+    procs = metrics.extra.get("processes", [])
     names = [
         p["role"] if p["role"] in ("plant", "recorder", "router") else f"agent {p['id']}"
         for p in procs

@@ -1,20 +1,19 @@
-"""The networked agent's logic, without the network: what to send, relay, wait for, and when.
+"""One agent's delivery logic, without the network: what to send, relay, wait for, and count.
 
-An :class:`AgentRuntime` wraps one estimator core. The process around it (net/nodes/agent.py)
-only moves bytes: it hands over every output sample (:meth:`on_y`) and every link message
-(:meth:`on_link`), sends what they return, and steps the core when :meth:`ready` says so.
+An :class:`AgentRuntime` wraps one estimator core. Whatever moves the bytes (the in-memory
+bus of the in-process engine, or Zenoh in an agent process) hands over every output sample
+(:meth:`AgentRuntime.on_y`) and every link message (:meth:`AgentRuntime.on_link`), sends
+what they return, and steps the core when :meth:`AgentRuntime.ready` says so. When to step
+and when to release a relayed message is the clock's business (:mod:`fdo.engine.driver`).
 
-Netem is applied by the receiver of each hop: a message crossing ``src -> me`` that was sent at
-plant time ``s dt + acc`` (``acc`` the delay of the earlier hops, carried in the message) gets
-the edge's delay and may be lost, exactly as in :meth:`netem.Netem.transit`. A relay forwards at
-once in virtual time, or at ``t0 + s dt + acc`` in wall time.
-
+Netem is applied by the receiver of each hop: a message crossing ``src -> me`` that was sent
+at plant time ``s dt + acc`` (``acc`` the delay of the earlier hops, carried in the message)
+gets the edge's delay and may be lost, exactly as :meth:`fdo.netem.Netem.transit` computes it.
 Because delay and loss are pure functions of the message, the receiver also knows, for every
-inbound flow and every sample, whether and when (in sample time) the message is due. In
-virtual time a step ``k`` waits for exactly the messages due by ``k``; they are handed to the
-core in the same order as the in-process engine does, so the estimates are bit-identical.
-In wall time a step waits at most a grace period; what comes later is counted as late and
-handed over at the next step.
+inbound flow and every sample, whether and when (in sample time) the message is due. A step
+``k`` uses exactly the messages due by ``k``, sorted by (origin, sample): the estimates do
+not depend on the order in which messages arrive, which is what makes every engine agree to
+the last bit.
 """
 
 from __future__ import annotations
@@ -23,35 +22,27 @@ import heapq
 from collections import defaultdict
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from itertools import pairwise
 
 from fdo.agent.core import EstimatorCore, FlowSpec, Message
+from fdo.engine.traffic import EdgeCount, NetemRow
 from fdo.engine.wire import LinkMessage
-from fdo.netem import Netem, due_sample
+from fdo.netem import Constant, Netem, due_sample
 from fdo.topology.observability import Array
 
-
-@dataclass
-class EdgeCount:
-    """Traffic on one edge: what crossed the wire (lost ones included), as both engines count it."""
-
-    messages: int = 0
-    floats: int = 0
-    payload_bytes: int = 0
-    lost: int = 0
-    wire_bytes: int | None = None
-
-    def add(self, floats: int, nbytes: int, lost: bool) -> None:
-        self.messages += 1
-        self.floats += floats
-        self.payload_bytes += nbytes
-        self.lost += int(lost)
+__all__ = ["AgentRuntime", "Forward"]
 
 
 @dataclass
 class _Inbound:
-    """Expected messages of one flow into this agent."""
+    """Expected messages of one flow into this agent.
+
+    ``offset`` is the flow's constant due lag in samples when every hop of its route has a
+    constant delay and no loss (then no transit needs computing per sample), else ``None``.
+    """
 
     flow: FlowSpec
+    offset: int | None
     next_s: int = 0
     due: list[tuple[int, int]] = field(default_factory=list)  # heap of (due sample, sample)
     now: list[int] = field(default_factory=list)  # samples due by the current step
@@ -59,7 +50,7 @@ class _Inbound:
     missed: set[int] = field(default_factory=set)  # needed but not there in time (wall clock)
 
 
-@dataclass
+@dataclass(frozen=True, slots=True)
 class Forward:
     """A message to put on the link ``self -> dst``, not before plant time ``release`` (s).
 
@@ -72,8 +63,28 @@ class Forward:
     release: float
 
 
+def _fixed_edge(netem: Netem, src: int, dst: int) -> float | None:
+    """The edge's delay if it is constant and lossless (the same hop for every message)."""
+    em = netem.model(src, dst)
+    if isinstance(em.profile, Constant) and em.loss == 0.0:
+        return em.profile.value
+    return None
+
+
 class AgentRuntime:
-    """Scheduling, relaying and accounting for agent ``i`` around its estimator ``core``."""
+    """Scheduling, relaying and accounting for agent ``i`` around its estimator ``core``.
+
+    Parameters
+    ----------
+    core
+        The agent's estimator (kernel observer or a baseline).
+    flows
+        Every flow of the method (the runtime keeps those that start, cross or end here).
+    netem
+        The network model; applied by the receiver of every hop.
+    dt
+        The sample period (s).
+    """
 
     def __init__(
         self,
@@ -88,7 +99,6 @@ class AgentRuntime:
         self.netem = netem
         self.dt = dt
         self.flows = list(flows)
-        self.inbound = {f.origin: _Inbound(f, next_s=f.start) for f in flows if f.dest == i}
         self.first_hop = {f.dest: f.route[1] for f in flows if f.origin == i}
         self.next_hop: dict[tuple[int, int], int] = {}
         self.prev_hop: dict[tuple[int, int], int] = {}  # who may hand us a flow's messages
@@ -98,16 +108,35 @@ class AgentRuntime:
                     self.prev_hop[(f.origin, f.dest)] = a
                     if c:
                         self.next_hop[(f.origin, f.dest)] = c
+        self.inbound = {
+            f.origin: _Inbound(f, self._fixed_offset(f.route), next_s=f.start)
+            for f in flows
+            if f.dest == i
+        }
+        self._fixed_in = {
+            s: d
+            for s in {a for (a, b) in self._in_edges()}
+            if (d := _fixed_edge(netem, s, i)) is not None
+        }
         self.ys: dict[int, Array] = {}
         self.k = 0  # next sample to step
         self.observed = -1  # newest sample whose messages were produced
         self.seq: dict[int, int] = defaultdict(int)
         self.edges: dict[int, EdgeCount] = defaultdict(EdgeCount)
-        self.netem_rows: list[tuple[int, int, int, int, int, float, bool]] = []
+        self.netem_rows: list[NetemRow] = []
         self.late = 0
         self._late: list[Message] = []  # arrived after the step that needed them
         self.relayed = 0
         self.bad = 0
+
+    def _in_edges(self) -> set[tuple[int, int]]:
+        return {(a, b) for f in self.flows for a, b in pairwise(f.route) if b == self.id}
+
+    def _fixed_offset(self, route: Sequence[int]) -> int | None:
+        delays = [_fixed_edge(self.netem, a, b) for a, b in pairwise(route)]
+        if any(d is None for d in delays):
+            return None
+        return due_sample(0, self.netem.transit(route, 0, self.dt).delay, self.dt)
 
     # --- inputs -----------------------------------------------------------------------------
 
@@ -127,8 +156,9 @@ class AgentRuntime:
         out: list[Forward] = []
         while self.observed + 1 in self.ys and (not self.lockstep or self.observed < self.k):
             s = self.observed + 1
+            release = s * self.dt
             for m in self.core.observe(s, self.ys[s]):
-                out.append(self._forward(self.first_hop[m.dest], LinkMessage(m, 0.0), s, 0.0))
+                out.append(self._forward(self.first_hop[m.dest], m, 0.0, release))
             self.observed = s
         return out
 
@@ -138,17 +168,21 @@ class AgentRuntime:
         if self.prev_hop.get((m.origin, m.dest)) != src:  # not a flow routed through this edge
             self.bad += 1
             return []
-        sent = m.sample * self.dt + lm.delay
-        h = self.netem.hop(src, self.id, sent, (m.origin, m.dest, m.sample))
-        self.edges[src].add(m.values.size, nbytes, h.lost)
-        self.netem_rows.append((src, self.id, m.origin, m.dest, m.sample, h.delay, h.lost))
-        if h.lost:
+        fixed = self._fixed_in.get(src)
+        if fixed is not None:
+            delay, lost = fixed, False
+        else:
+            h = self.netem.hop(src, self.id, m.sample * self.dt + lm.delay, m.key)
+            delay, lost = h.delay, h.lost
+        self.edges[src].add(m.values.size, nbytes, lost)
+        self.netem_rows.append((src, self.id, m.origin, m.dest, m.sample, delay, lost))
+        if lost:
             return []
-        acc = lm.delay + h.delay
+        acc = lm.delay + delay
         if m.dest != self.id:
             self.relayed += 1
             nxt = self.next_hop[(m.origin, m.dest)]
-            return [self._forward(nxt, LinkMessage(m, acc), m.sample, acc)]
+            return [self._forward(nxt, m, acc, m.sample * self.dt + acc)]
         inb = self.inbound[m.origin]
         if m.sample in inb.missed:  # it was needed at a step that has already run
             inb.missed.discard(m.sample)
@@ -158,22 +192,25 @@ class AgentRuntime:
             inb.arrived[m.sample] = m
         return []
 
-    def _forward(self, dst: int, lm: LinkMessage, sample: int, acc: float) -> Forward:
+    def _forward(self, dst: int, m: Message, acc: float, release: float) -> Forward:
         seq = self.seq[dst]
         self.seq[dst] = seq + 1
-        return Forward(dst, LinkMessage(lm.msg, lm.delay, seq), sample * self.dt + acc)
+        return Forward(dst, LinkMessage(m, acc, seq), release)
 
     def expected_in(self, K: int) -> dict[int, int]:
-        """Messages that will cross each in-edge for samples ``< K``, as the engine counts them.
+        """Messages that will cross each in-edge for samples ``< K``, as the receiver counts them.
 
         A hop is crossed unless the message was lost on an earlier hop; lost on this very hop
-        still counts (it was on the wire). Waiting for these before reporting makes the
-        per-edge counts of a virtual-time swarm equal the in-process engine's.
+        still counts (it was on the wire). A process waits for these before reporting, so that
+        nothing still in flight is missing from its counts.
         """
         out: dict[int, int] = defaultdict(int)
         for f in self.flows:
-            for src, dst in zip(f.route[:-1], f.route[1:], strict=True):
+            for src, dst in pairwise(f.route):
                 if dst != self.id:
+                    continue
+                if self._fixed_offset(f.route) is not None:
+                    out[src] += max(0, K - f.start)
                     continue
                 for s in range(f.start, K):
                     tr = self.netem.transit(f.route, s, self.dt, f.dest)
@@ -186,6 +223,11 @@ class AgentRuntime:
     def _advance(self, k: int) -> None:
         """For every inbound flow: which samples up to ``k`` arrive (when) or are lost."""
         for inb in self.inbound.values():
+            if inb.offset is not None:  # due lag constant: sample k - offset is due at k
+                while inb.next_s <= k - inb.offset:
+                    inb.now.append(inb.next_s)
+                    inb.next_s += 1
+                continue
             f = inb.flow
             while inb.next_s <= k:  # a message is never due before it is sent
                 s = inb.next_s
@@ -199,7 +241,13 @@ class AgentRuntime:
     def missing(self, k: int) -> int:
         """Messages due by sample ``k`` that have not arrived (0 means step ``k`` may run)."""
         self._advance(k)
-        return sum(s not in inb.arrived for inb in self.inbound.values() for s in inb.now)
+        n = 0
+        for inb in self.inbound.values():
+            arrived = inb.arrived
+            for s in inb.now:
+                if s not in arrived:
+                    n += 1
+        return n
 
     @property
     def out_links(self) -> list[int]:
@@ -208,24 +256,31 @@ class AgentRuntime:
 
     def ready(self) -> bool:
         """The next sample's output and every message due by then are here."""
-        k = self.k
-        return self.observed >= k and self.missing(k) == 0
+        return self.observed >= self.k and self.missing(self.k) == 0
 
     def step(self) -> tuple[int, Array]:
-        """Run the core's estimate for the next sample with the messages due by then."""
+        """Run the core's estimate for the next sample with the messages due by then.
+
+        Messages still missing (only a wall clock steps without them) are remembered: if one
+        comes later it is counted as late and handed to the core at the next step.
+        """
         k = self.k
         self._advance(k)
-        inbox: list[Message] = list(self._late)
+        inbox: list[Message] = self._late
         self._late = []
         for inb in self.inbound.values():
+            if not inb.now:
+                continue
+            arrived = inb.arrived
             for s in inb.now:
-                m = inb.arrived.pop(s, None)
+                m = arrived.pop(s, None)
                 if m is None:
                     inb.missed.add(s)
                 else:
                     inbox.append(m)
             inb.now = []
-        inbox.sort(key=Message.sort_key)
+        if len(inbox) > 1:
+            inbox.sort(key=Message.sort_key)
         xhat = self.core.estimate(k, inbox)
         self.ys.pop(k, None)
         self.k = k + 1

@@ -37,6 +37,7 @@ from fdo.errors import Interrupted, RunError
 from fdo.net import netns, wirebytes
 from fdo.net.protocol import Keys, ProtocolError, pack, unpack
 from fdo.net.transport import Transport, ZenohOptions
+from fdo.study.metrics import RunMetrics
 from fdo.topology.routes import edges as graph_edges
 
 #: Seconds a process gets to exit after SIGINT before it is killed.
@@ -437,8 +438,9 @@ def swarm_up(
     out: Path,
     opts: SwarmOptions,
     on_status: Callable[[Swarm], None] | None = None,
-) -> dict[str, Any]:
-    """Run the whole swarm; returns metrics.json. Raises RunError when a process fails."""
+) -> RunMetrics:
+    """Run the whole swarm; returns its metrics (metrics.json). Raises RunError when a process
+    fails."""
     if opts.netns:
         # Kernel objects outlive a killed launcher: make SIGTERM unwind (and tear down) too.
         with _sigterm_interrupts():
@@ -451,7 +453,7 @@ def _swarm_up(
     out: Path,
     opts: SwarmOptions,
     on_status: Callable[[Swarm], None] | None = None,
-) -> dict[str, Any]:
+) -> RunMetrics:
     sw = Swarm(sc, out, opts)
     wiring = sw.plan_and_wire()
     limit = opts.run_timeout if opts.run_timeout is not None else 60.0 + 20.0 * sc.duration
@@ -476,8 +478,7 @@ def _swarm_up(
         raise Interrupted(f"stopped all {len(sw.procs)} processes of run {sw.run}") from None
     finally:
         sw.stop()
-    metrics: dict[str, Any] = json.loads((out / "metrics.json").read_text())
-    return metrics
+    return RunMetrics.from_dict(json.loads((out / "metrics.json").read_text()))
 
 
 @contextlib.contextmanager

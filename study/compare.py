@@ -1,26 +1,25 @@
 """Side-by-side runs of several methods on the same plant trajectory, noise, graph and delays.
 
-In process (default) the trajectory and outputs are recorded once and every method runs on
-them through the same netem model; with ``swarm=True`` every method runs as a real swarm
-(each regenerates the same trajectory and noise from the scenario's seed), which also measures
-wire bytes.
+The engine comes in as a callable (:data:`Engine`): :func:`in_process` runs every method in
+this process on the same recorded trajectory; the CLI passes a swarm engine for
+``fdo compare --swarm`` (every method as real processes, which regenerate the same trajectory
+and noise from the scenario's seed, and also measure wire bytes). Nothing here imports the
+network shell.
 """
 
 from __future__ import annotations
 
 import copy
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from fdo.config.design import design, method_for
 from fdo.config.scenario import Scenario, load_scenario
 from fdo.config.tomlwrite import dumps
-from fdo.engine.inprocess import simulate
-from fdo.net.launcher import SwarmOptions, swarm_up
-from fdo.study.metrics import kalman_reference
+from fdo.engine.inprocess import run_method
+from fdo.study.metrics import EdgeMetrics, RunMetrics, kalman_reference
 from fdo.study.outputs import write_run
 from fdo.topology.observability import Array
 
@@ -34,12 +33,30 @@ PAPER_NOISE = {
 @dataclass
 class MethodResult:
     method: str
-    metrics: dict[str, Any]
+    metrics: RunMetrics
     t: Array
     x: Array
     xhat: Array
-    starts: dict[tuple[int, int], int]  # first sample each edge carries traffic
     design: dict[str, Any] | None = None
+
+
+#: An engine runs one method on one scenario into a run directory and returns its metrics
+#: and ``(t, x, xhat)``; ``reference`` is the Kalman reference of the variant's trajectory.
+Engine = Callable[
+    [Scenario, str, Path, tuple[Array, dict[str, float]]],
+    tuple[RunMetrics, Array, Array, Array],
+]
+
+
+def in_process(
+    sc: Scenario, method: str, out: Path, reference: tuple[Array, dict[str, float]]
+) -> tuple[RunMetrics, Array, Array, Array]:
+    """The in-process engine as a comparison :data:`Engine`."""
+    m = method_for(sc, design(sc), method)
+    X = sc.plant().trajectory(sc.K)
+    run = run_method(m, X, sc.sensors().record(X), sc.netem, sc.dt, sc.adjacency)
+    metrics = write_run(out, sc, run, "simulate", figures=False, reference=reference)
+    return metrics, run.t, run.x, run.xhat
 
 
 @dataclass
@@ -83,90 +100,67 @@ def variants_of(sc: Scenario, out: Path) -> list[tuple[str, str, Scenario]]:
     return res
 
 
-def _starts(method: Any) -> dict[tuple[int, int], int]:
-    out: dict[tuple[int, int], int] = {}
-    for f in method.flows():
-        for e in f.links():
-            out[e] = min(out.get(e, f.start), f.start)
-    return out
-
-
 def run_variant(
     key: str,
     title: str,
     sc: Scenario,
     methods: list[str],
     out: Path,
-    swarm: bool = False,
-    progress: Any = None,
+    engine: Engine = in_process,
+    progress: Callable[[str], None] | None = None,
 ) -> Variant:
     """Every method on one scenario; each method's run directory is ``out/<key>/<method>``."""
     v = Variant(key, title, sc)
     plan = design(sc)
     X = sc.plant().trajectory(sc.K)
-    Y = sc.sensors().record(X)
-    xk, cov = kalman_reference(sc, X, Y)
+    xk, cov = kalman_reference(sc, X, sc.sensors().record(X))
     for name in methods:
         m = method_for(sc, plan, name)
-        d = out / key / name
         if progress is not None:
-            progress(f"{key}: {name}" + (" (swarm)" if swarm else ""))
-        if swarm:
-            metrics = swarm_up(sc, d, SwarmOptions(method=name, figures=False))
-            tr = np.load(d / "trace.npz")
-            t, xs, xhat = tr["t"], tr["x"], tr["xhat"]
-        else:
-            run = simulate(m, X, Y, sc.netem, sc.dt, sc.adjacency)
-            metrics = write_run(
-                d, sc, run, {"engine": "simulate"}, figures=False, reference=(xk, cov)
-            )
-            t, xs, xhat = run.t, run.x, run.xhat
+            progress(f"{key}: {name}")
+        metrics, t, xs, xhat = engine(sc, name, out / key / name, (xk, cov))
         design_report = getattr(m, "design_report", None)
         v.results[name] = MethodResult(
-            name,
-            metrics,
-            t,
-            xs,
-            xhat,
-            _starts(m),
-            design_report() if callable(design_report) else None,
+            name, metrics, t, xs, xhat, design_report() if callable(design_report) else None
         )
-    first = next(iter(v.results.values()))
-    v.kalman = {**cov, **first.metrics.get("kalman", {})}
+    first = next(iter(v.results.values())).metrics.kalman
+    v.kalman = {**cov, **(first.to_dict() if first is not None else {})}
     v.kalman_xhat = xk
     return v
 
 
+def _bandwidth_edge(e: EdgeMetrics) -> dict[str, Any]:
+    d = e.to_dict()
+    keep = (
+        "src",
+        "dst",
+        "first_sample",
+        "floats_per_sending_sample",
+        "messages",
+        "payload_bytes",
+        "messages_per_second",
+        "payload_bytes_per_second",
+    )
+    row = {k: d[k] for k in keep}
+    row["wire_bytes"] = d.get("wire_bytes")
+    row["wire_bytes_per_second"] = d.get("wire_bytes_per_second")
+    return row
+
+
 def bandwidth(v: Variant) -> dict[str, Any]:
-    """bandwidth.json's ``methods`` for one variant (per edge and totals)."""
+    """bandwidth.json's ``methods`` for one variant: per edge and totals, floats counted per
+    sending sample (from each edge's first message on: the kernel method sends from t_delta)."""
     out: dict[str, Any] = {}
     for name, r in v.results.items():
-        K = r.metrics["samples"]
-        edges = []
-        for e in r.metrics["edges"]:
-            start = r.starts.get((e["src"], e["dst"]), K)
-            active = max(1, K - start)
-            edges.append(
-                {
-                    "src": e["src"],
-                    "dst": e["dst"],
-                    "floats_per_sample": e["floats"] / active if e["floats"] else 0.0,
-                    "messages": e["messages"],
-                    "payload_bytes": e["payload_bytes"],
-                    "wire_bytes": e.get("wire_bytes"),
-                    "messages_per_second": e["messages_per_second"],
-                    "payload_bytes_per_second": e["payload_bytes_per_second"],
-                    "wire_bytes_per_second": e.get("wire_bytes_per_second"),
-                }
-            )
-        wires = [e["wire_bytes"] for e in edges]
+        edges = r.metrics.edges
+        tot = r.metrics.totals
         out[name] = {
-            "edges": edges,
+            "edges": [_bandwidth_edge(e) for e in edges],
             "totals": {
-                "floats_per_sample": sum(e["floats_per_sample"] for e in edges),
-                "messages": sum(e["messages"] for e in edges),
-                "payload_bytes": sum(e["payload_bytes"] for e in edges),
-                "wire_bytes": sum(wires) if all(w is not None for w in wires) else None,
+                "floats_per_sending_sample": tot.floats_per_sending_sample,
+                "messages": tot.messages,
+                "payload_bytes": tot.payload_bytes,
+                "wire_bytes": tot.wire_bytes,
             },
         }
     return out
@@ -182,6 +176,6 @@ def ratios(bw: dict[str, Any], base: str = "luenberger") -> dict[str, dict[str, 
         t = b["totals"]
         out[name] = {
             k: (t[k] / ref[k] if t[k] is not None and ref[k] else None)
-            for k in ("floats_per_sample", "messages", "payload_bytes", "wire_bytes")
+            for k in ("floats_per_sending_sample", "messages", "payload_bytes", "wire_bytes")
         }
     return out

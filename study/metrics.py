@@ -1,25 +1,44 @@
-"""Accuracy and traffic metrics of a run (pure functions of the recorded arrays).
+"""Accuracy and traffic metrics of a run, typed (pure functions of a :class:`RunRecord`).
 
 Definitions (per agent, ``e_k = |x_hat_i(t_k) - x(t_k)|``, the Euclidean norm):
 
 - ``max_error_after_fixed_time``: ``max e_k`` over ``t_k >= t_delta + tau_bar``;
 - ``convergence_time``: the first ``t_c`` after which ``e_k < 1e-6 max_k |x(t_k)|`` holds
-  for every remaining sample (``null`` if it never does);
+  for every remaining sample (``None`` if it never does);
 - ``first_estimate_time``: the first ``t_k`` with an estimate (before it, NaN);
-- ``rms_steady``: ``sqrt(mean_{k, j} (x_hat_ij - x_j)^2)`` over the last half of the run.
+- ``rms_steady``: ``sqrt(mean_{k, j} (x_hat_ij - x_j)^2)`` over the steady-state window,
+  by default the last half of the run (``steady_window`` says which samples).
+
+Traffic per edge (counted by the edge's receiver): ``floats_per_sample`` averages over the
+whole run; ``floats_per_sending_sample`` over the samples from the edge's first message on
+(the kernel method sends from ``t_delta``). These two names mean the same everywhere.
 """
 
 from __future__ import annotations
 
+from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import numpy as np
 
 from fdo.agent.kalman import default_covariances, kalman_filter
 from fdo.config.scenario import Scenario
-from fdo.engine.inprocess import RunData
-from fdo.engine.traffic import edge_table
+from fdo.engine.record import AgentRecord, RunRecord
+from fdo.engine.traffic import EdgeCount
 from fdo.topology.observability import Array
+
+__all__ = [
+    "CONVERGED",
+    "Accuracy",
+    "AgentMetrics",
+    "EdgeMetrics",
+    "KalmanMetrics",
+    "RunMetrics",
+    "Totals",
+    "error_norms",
+    "evaluate",
+    "kalman_reference",
+]
 
 #: Relative threshold of the convergence time.
 CONVERGED = 1e-6
@@ -30,33 +49,291 @@ def error_norms(xhat: Array, x: Array) -> Array:
     return np.asarray(np.linalg.norm(xhat - x[None], axis=-1), dtype=np.float64)
 
 
-def _accuracy(
-    e: Array, xhat_i: Array, x: Array, t: Array, k_fixed: int, thr: float
-) -> dict[str, Any]:
-    K = t.size
-    has = ~np.isnan(e)
-    first = int(np.argmax(has)) if has.any() else None
-    after = e[k_fixed:]
-    ok = np.where(np.isnan(e), False, e < thr)
-    bad = np.flatnonzero(~ok)
-    if bad.size == 0:
-        conv: float | None = float(t[0])
-    elif bad[-1] < K - 1:
-        conv = float(t[bad[-1] + 1])
-    else:
-        conv = None
-    half = xhat_i[K // 2 :] - x[K // 2 :]
-    return {
-        "max_error_after_fixed_time": float(np.nanmax(after)) if np.any(~np.isnan(after)) else None,
-        "missing_after_fixed_time": int(np.isnan(after).sum()),
-        "convergence_time": conv,
-        "first_estimate_time": float(t[first]) if first is not None else None,
-        "rms_steady": float(np.sqrt(np.mean(half**2))) if not np.isnan(half).any() else None,
-    }
+@dataclass(frozen=True)
+class Accuracy:
+    """How close one estimate came to the truth (see the module docstring)."""
+
+    max_error_after_fixed_time: float | None
+    missing_after_fixed_time: int
+    convergence_time: float | None
+    first_estimate_time: float | None
+    rms_steady: float | None
+
+    @classmethod
+    def of(
+        cls, xhat_i: Array, x: Array, t: Array, k_fixed: int, thr: float, steady: slice
+    ) -> Accuracy:
+        """The accuracy of estimates ``xhat_i`` (K, n) of ``x`` (K, n)."""
+        e = np.linalg.norm(xhat_i - x, axis=-1)
+        K = t.size
+        has = ~np.isnan(e)
+        first = int(np.argmax(has)) if has.any() else None
+        after = e[k_fixed:]
+        ok = np.where(np.isnan(e), False, e < thr)
+        bad = np.flatnonzero(~ok)
+        if bad.size == 0:
+            conv: float | None = float(t[0])
+        elif bad[-1] < K - 1:
+            conv = float(t[bad[-1] + 1])
+        else:
+            conv = None
+        win = xhat_i[steady] - x[steady]
+        return cls(
+            max_error_after_fixed_time=float(np.nanmax(after)) if has[k_fixed:].any() else None,
+            missing_after_fixed_time=int(np.isnan(after).sum()),
+            convergence_time=conv,
+            first_estimate_time=float(t[first]) if first is not None else None,
+            rms_steady=float(np.sqrt(np.mean(win**2))) if not np.isnan(win).any() else None,
+        )
 
 
-def kalman_reference(sc: Scenario, X: Array, Y: list[Array]) -> tuple[Array, dict[str, Any]]:
-    """The centralised steady-state Kalman filter on all outputs, no delay."""
+@dataclass(frozen=True)
+class AgentMetrics:
+    """One agent: what its runtime counted and how accurate it was."""
+
+    record: AgentRecord
+    accuracy: Accuracy
+
+    @property
+    def id(self) -> int:
+        return self.record.id
+
+    def to_dict(self) -> dict[str, Any]:
+        return {**self.record.to_dict(), **asdict(self.accuracy)}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> AgentMetrics:
+        acc = {k: d[k] for k in Accuracy.__dataclass_fields__}
+        return cls(AgentRecord.from_dict(d), Accuracy(**acc))
+
+
+@dataclass(frozen=True)
+class EdgeMetrics:
+    """Traffic on one directed edge over a run of ``samples`` samples (``duration`` s)."""
+
+    src: int
+    dst: int
+    messages: int
+    lost: int
+    floats: int
+    payload_bytes: int
+    samples: int
+    duration: float
+    #: The first sample the edge carried a message for (``None``: never used).
+    first_sample: int | None = None
+    wire_bytes: int | None = None
+
+    @classmethod
+    def of(
+        cls,
+        edge: tuple[int, int],
+        c: EdgeCount,
+        samples: int,
+        duration: float,
+        first: int | None,
+    ) -> EdgeMetrics:
+        return cls(
+            edge[0],
+            edge[1],
+            c.messages,
+            c.lost,
+            c.floats,
+            c.payload_bytes,
+            samples,
+            duration,
+            first,
+            c.wire_bytes,
+        )
+
+    @property
+    def floats_per_sample(self) -> float:
+        """Floats averaged over every sample of the run."""
+        return self.floats / self.samples
+
+    @property
+    def sending_samples(self) -> int:
+        """Samples from the edge's first message to the end of the run."""
+        return 0 if self.first_sample is None else self.samples - self.first_sample
+
+    @property
+    def floats_per_sending_sample(self) -> float:
+        """Floats per sample once the edge is in use (0 for an unused edge)."""
+        return self.floats / self.sending_samples if self.sending_samples else 0.0
+
+    def to_dict(self) -> dict[str, Any]:
+        d = self.samples
+        s = self.duration
+        row: dict[str, Any] = {
+            "src": self.src,
+            "dst": self.dst,
+            "messages": self.messages,
+            "lost": self.lost,
+            "floats": self.floats,
+            "payload_bytes": self.payload_bytes,
+            "first_sample": self.first_sample,
+            "floats_per_sample": self.floats_per_sample,
+            "floats_per_sending_sample": self.floats_per_sending_sample,
+            "messages_per_sample": self.messages / d,
+            "payload_bytes_per_sample": self.payload_bytes / d,
+            "messages_per_second": self.messages / s,
+            "payload_bytes_per_second": self.payload_bytes / s,
+        }
+        if self.wire_bytes is not None:
+            row["wire_bytes"] = self.wire_bytes
+            row["wire_bytes_per_sample"] = self.wire_bytes / d
+            row["wire_bytes_per_second"] = self.wire_bytes / s
+        return row
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any], samples: int, duration: float) -> EdgeMetrics:
+        return cls(
+            int(d["src"]),
+            int(d["dst"]),
+            int(d["messages"]),
+            int(d["lost"]),
+            int(d["floats"]),
+            int(d["payload_bytes"]),
+            samples,
+            duration,
+            d.get("first_sample"),
+            d.get("wire_bytes"),
+        )
+
+
+@dataclass(frozen=True)
+class Totals:
+    """Every edge's traffic added up."""
+
+    messages: int
+    lost: int
+    floats: int
+    floats_per_sample: float
+    floats_per_sending_sample: float
+    payload_bytes: int
+    payload_bytes_per_second: float
+    wire_bytes: int | None
+
+    @classmethod
+    def of(cls, edges: list[EdgeMetrics]) -> Totals:
+        wires = [e.wire_bytes for e in edges]
+        return cls(
+            messages=sum(e.messages for e in edges),
+            lost=sum(e.lost for e in edges),
+            floats=sum(e.floats for e in edges),
+            floats_per_sample=sum(e.floats_per_sample for e in edges),
+            floats_per_sending_sample=sum(e.floats_per_sending_sample for e in edges),
+            payload_bytes=sum(e.payload_bytes for e in edges),
+            payload_bytes_per_second=sum(e.payload_bytes / e.duration for e in edges),
+            wire_bytes=sum(w for w in wires if w is not None)
+            if edges and all(w is not None for w in wires)
+            else None,
+        )
+
+
+@dataclass(frozen=True)
+class KalmanMetrics:
+    """The centralised Kalman filter on all outputs (no delay): the accuracy reference."""
+
+    q: float
+    r: float
+    accuracy: Accuracy
+    xhat: Array = field(repr=False, compare=False)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"q": self.q, "r": self.r, **asdict(self.accuracy)}
+
+
+@dataclass
+class RunMetrics:
+    """metrics.json of one run, typed. ``extra`` holds what only a swarm knows (clock, run
+    id, processes, wire-byte method and check), written as top-level keys."""
+
+    scenario: dict[str, str]
+    method: str
+    fixed_time: float
+    t_delta: float
+    tau_bar: float
+    dt: float
+    duration: float
+    samples: int
+    n: int
+    N: int
+    convergence_threshold: float
+    steady_window: tuple[float, float]
+    agents: list[AgentMetrics]
+    edges: list[EdgeMetrics]
+    totals: Totals
+    wall_seconds: float
+    engine: str = "simulate"
+    kalman: KalmanMetrics | None = None
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def agent(self, i: int) -> AgentMetrics:
+        return self.agents[i - 1]
+
+    def to_dict(self) -> dict[str, Any]:
+        """The metrics.json document."""
+        out: dict[str, Any] = {
+            "scenario": self.scenario,
+            "engine": self.engine,
+            "method": self.method,
+            "fixed_time": self.fixed_time,
+            "t_delta": self.t_delta,
+            "tau_bar": self.tau_bar,
+            "dt": self.dt,
+            "duration": self.duration,
+            "samples": self.samples,
+            "n": self.n,
+            "N": self.N,
+            "convergence_threshold": self.convergence_threshold,
+            "steady_window": list(self.steady_window),
+            "agents": [a.to_dict() for a in self.agents],
+            "edges": [e.to_dict() for e in self.edges],
+            "totals": asdict(self.totals),
+            "wall_seconds": self.wall_seconds,
+        }
+        if self.kalman is not None:
+            out["kalman"] = self.kalman.to_dict()
+        out.update(self.extra)
+        return out
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> RunMetrics:
+        """Inverse of :meth:`to_dict` (a metrics.json read back; the Kalman estimates are not
+        in the file, so ``kalman.xhat`` is empty)."""
+        K, dur = int(d["samples"]), float(d["duration"])
+        edges = [EdgeMetrics.from_dict(e, K, dur) for e in d["edges"]]
+        kal = d.get("kalman")
+        km = None
+        if kal is not None:
+            acc = Accuracy(**{k: kal[k] for k in Accuracy.__dataclass_fields__})
+            km = KalmanMetrics(float(kal["q"]), float(kal["r"]), acc, np.empty((0, int(d["n"]))))
+        known = set(cls.__dataclass_fields__) - {"extra"}
+        return cls(
+            scenario=d["scenario"],
+            method=d["method"],
+            fixed_time=float(d["fixed_time"]),
+            t_delta=float(d["t_delta"]),
+            tau_bar=float(d["tau_bar"]),
+            dt=float(d["dt"]),
+            duration=dur,
+            samples=K,
+            n=int(d["n"]),
+            N=int(d["N"]),
+            convergence_threshold=float(d["convergence_threshold"]),
+            steady_window=(float(d["steady_window"][0]), float(d["steady_window"][1])),
+            agents=[AgentMetrics.from_dict(a) for a in d["agents"]],
+            edges=edges,
+            totals=Totals.of(edges),
+            wall_seconds=float(d["wall_seconds"]),
+            engine=d.get("engine", "simulate"),
+            kalman=km,
+            extra={k: v for k, v in d.items() if k not in known},
+        )
+
+
+def kalman_reference(sc: Scenario, X: Array, Y: list[Array]) -> tuple[Array, dict[str, float]]:
+    """The centralised Kalman filter on all outputs, no delay: estimates and ``(q, r)``."""
     kal = sc.baselines.get("kalman", {})
     pn = sc.process_noise
     q, r = default_covariances(sc.dt, sc.output_noise.bound, pn.kind, pn.amplitude, pn.bound)
@@ -67,54 +344,74 @@ def kalman_reference(sc: Scenario, X: Array, Y: list[Array]) -> tuple[Array, dic
     return xk, {"q": q, "r": r}
 
 
+def _first_samples(run: RunRecord) -> dict[tuple[int, int], int]:
+    """The first sample index each edge carried a message for (from the netem log)."""
+    out: dict[tuple[int, int], int] = {}
+    for src, dst, _o, _d, k, _dl, _lost in run.netem.rows:
+        if k < out.get((src, dst), k + 1):
+            out[(src, dst)] = k
+    return out
+
+
 def evaluate(
     sc: Scenario,
-    run: RunData,
+    run: RunRecord,
     kalman: bool = True,
-    reference: tuple[Array, dict[str, Any]] | None = None,
-) -> dict[str, Any]:
-    """metrics.json for one run (``reference``: the Kalman reference, when already computed)."""
+    reference: tuple[Array, dict[str, float]] | None = None,
+    steady: tuple[float, float] | None = None,
+) -> RunMetrics:
+    """The metrics of one run.
+
+    Parameters
+    ----------
+    sc
+        The scenario the run was made from.
+    run
+        The run's record (either engine).
+    kalman
+        Also evaluate the centralised Kalman reference (needs the outputs ``run.y``).
+    reference
+        The Kalman reference ``(x_hat, {"q", "r"})`` when the caller has it already.
+    steady
+        The steady-state window ``[t_a, t_b)`` in seconds; default: the last half of the run.
+    """
     t, x = run.t, run.x
-    fixed = sc.t_delta + sc.tau_bar
+    K = t.size
     k_fixed = sc.k_delta + sc.D
     thr = CONVERGED * float(np.max(np.linalg.norm(x, axis=1)))
-    E = error_norms(run.xhat, x)
-    agents = []
-    for i, st in enumerate(run.agent_stats):
-        agents.append({**st, **_accuracy(E[i], run.xhat[i], x, t, k_fixed, thr)})
-    K = t.size
-    table = edge_table(run.edges, K, sc.duration, run.netem.first_samples())
-    out: dict[str, Any] = {
-        "scenario": {"name": sc.name, "hash": sc.hash, "path": str(sc.path)},
-        "method": run.method,
-        "fixed_time": fixed,
-        "t_delta": sc.t_delta,
-        "tau_bar": sc.tau_bar,
-        "dt": sc.dt,
-        "duration": sc.duration,
-        "samples": K,
-        "n": sc.n,
-        "N": sc.N,
-        "convergence_threshold": thr,
-        "agents": agents,
-        "edges": table,
-        "totals": {
-            "messages": sum(r["messages"] for r in table),
-            "lost": sum(r["lost"] for r in table),
-            "floats_per_sample": sum(r["floats_per_sample"] for r in table),
-            "floats_per_active_sample": sum(r["floats_per_active_sample"] for r in table),
-            "payload_bytes": sum(r["payload_bytes"] for r in table),
-            "payload_bytes_per_second": sum(r["payload_bytes_per_second"] for r in table),
-        },
-        "wall_seconds": run.wall_seconds,
-    }
-    if all(r.get("wire_bytes") is not None for r in table) and table:
-        out["totals"]["wire_bytes"] = sum(r["wire_bytes"] for r in table)
+    if steady is None:
+        win = slice(K // 2, K)
+    else:
+        win = slice(round(steady[0] / sc.dt), min(K, round(steady[1] / sc.dt)))
+    window = (float(win.start * sc.dt), float(win.stop * sc.dt))
+    agents = [
+        AgentMetrics(rec, Accuracy.of(run.xhat[i], x, t, k_fixed, thr, win))
+        for i, rec in enumerate(run.agents)
+    ]
+    first = _first_samples(run)
+    edges = [
+        EdgeMetrics.of(e, c, K, sc.duration, first.get(e)) for e, c in sorted(run.edges.items())
+    ]
+    km = None
     if kalman and (run.y or reference is not None):
         xk, cov = reference if reference is not None else kalman_reference(sc, x, run.y)
-        ek = np.linalg.norm(xk - x, axis=1)
-        acc = _accuracy(ek, xk, x, t, k_fixed, thr)
-        out["kalman"] = {**cov, **acc}
-        run.extra["kalman_xhat"] = xk
-    out.update(run.extra.get("metrics", {}))
-    return out
+        km = KalmanMetrics(cov["q"], cov["r"], Accuracy.of(xk, x, t, k_fixed, thr, win), xk)
+    return RunMetrics(
+        scenario={"name": sc.name, "hash": sc.hash, "path": str(sc.path)},
+        method=run.method,
+        fixed_time=sc.t_delta + sc.tau_bar,
+        t_delta=sc.t_delta,
+        tau_bar=sc.tau_bar,
+        dt=sc.dt,
+        duration=sc.duration,
+        samples=K,
+        n=sc.n,
+        N=sc.N,
+        convergence_threshold=thr,
+        steady_window=window,
+        agents=agents,
+        edges=edges,
+        totals=Totals.of(edges),
+        wall_seconds=run.wall_seconds,
+        kalman=km,
+    )

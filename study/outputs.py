@@ -11,32 +11,36 @@ from rich.console import Console
 from rich.table import Table
 
 from fdo.config.scenario import Scenario
-from fdo.engine.inprocess import RunData
+from fdo.engine.record import RunRecord
 from fdo.study.figures import plot_errors, plot_states
-from fdo.study.metrics import error_norms, evaluate
+from fdo.study.metrics import RunMetrics, error_norms, evaluate
 from fdo.topology.observability import Array
 
 
 def write_run(
     out: Path,
     sc: Scenario,
-    run: RunData,
+    run: RunRecord,
+    engine: str = "simulate",
     extra: dict[str, Any] | None = None,
     figures: bool = True,
-    reference: tuple[Array, dict[str, Any]] | None = None,
-) -> dict[str, Any]:
+    reference: tuple[Array, dict[str, float]] | None = None,
+    steady: tuple[float, float] | None = None,
+) -> RunMetrics:
     """Evaluate ``run`` and write every output into ``out``; returns the metrics.
 
-    ``reference`` is the centralised Kalman reference when the caller has it already (a
-    comparison runs several methods on one trajectory).
+    ``engine`` names the engine in metrics.json; ``extra`` adds top-level keys (what only a
+    swarm knows); ``reference`` is the centralised Kalman reference when the caller has it
+    already (a comparison runs several methods on one trajectory); ``steady`` the
+    steady-state window in seconds.
     """
     out.mkdir(parents=True, exist_ok=True)
-    metrics = evaluate(sc, run, reference=reference)
-    if extra:
-        metrics.update(extra)
+    metrics = evaluate(sc, run, reference=reference, steady=steady)
+    metrics.engine = engine
+    metrics.extra.update(extra or {})
     np.savez_compressed(out / "trace.npz", t=run.t, x=run.x, xhat=run.xhat, **run.netem.arrays())
     (out / "metrics.json").write_text(
-        json.dumps(metrics, indent=1, allow_nan=False, default=_jsonable) + "\n"
+        json.dumps(metrics.to_dict(), indent=1, allow_nan=False, default=_jsonable) + "\n"
     )
     if figures:
         fixed = sc.t_delta + sc.tau_bar
@@ -49,8 +53,8 @@ def write_run(
             f"{sc.name} ({run.method}): true states and every agent's estimate",
         )
         curves = {f"agent {i + 1}": e for i, e in enumerate(error_norms(run.xhat, run.x))}
-        if "kalman_xhat" in run.extra:
-            curves["centralised Kalman"] = np.linalg.norm(run.extra["kalman_xhat"] - run.x, axis=1)
+        if metrics.kalman is not None:
+            curves["centralised Kalman"] = np.linalg.norm(metrics.kalman.xhat - run.x, axis=1)
         plot_errors(
             out / "errors.png",
             run.t,
@@ -73,11 +77,12 @@ def _g(v: float | None, fmt: str = ".2e") -> str:
     return "-" if v is None else format(v, fmt)
 
 
-def print_summary(metrics: dict[str, Any], out: Path, console: Console | None = None) -> None:
+def print_summary(metrics: RunMetrics, out: Path, console: Console | None = None) -> None:
+    """The run's accuracy and traffic as a table on the terminal."""
     con = console or Console()
     t = Table(
-        title=f"{metrics['scenario']['name']} ({metrics['method']}): "
-        f"fixed time t_delta + tau_bar = {metrics['fixed_time']:g} s"
+        title=f"{metrics.scenario['name']} ({metrics.method}): "
+        f"fixed time t_delta + tau_bar = {metrics.fixed_time:g} s"
     )
     for c in (
         "agent",
@@ -89,33 +94,36 @@ def print_summary(metrics: dict[str, Any], out: Path, console: Console | None = 
         "floats in",
     ):
         t.add_column(c, justify="right")
-    for a in metrics["agents"]:
+    for a in metrics.agents:
+        acc = a.accuracy
         t.add_row(
-            str(a["id"]),
-            _g(a["first_estimate_time"], ".3f"),
-            _g(a["max_error_after_fixed_time"]),
-            _g(a["convergence_time"], ".3f"),
-            _g(a["rms_steady"]),
-            str(a["messages_received"]),
-            str(a["floats_received"]),
+            str(a.id),
+            _g(acc.first_estimate_time, ".3f"),
+            _g(acc.max_error_after_fixed_time),
+            _g(acc.convergence_time, ".3f"),
+            _g(acc.rms_steady),
+            str(a.record.messages_received),
+            str(a.record.floats_received),
         )
-    if "kalman" in metrics:
-        k = metrics["kalman"]
+    if metrics.kalman is not None:
+        k = metrics.kalman.accuracy
         t.add_row(
             "Kalman (centralised)",
-            _g(k["first_estimate_time"], ".3f"),
-            _g(k["max_error_after_fixed_time"]),
-            _g(k["convergence_time"], ".3f"),
-            _g(k["rms_steady"]),
+            _g(k.first_estimate_time, ".3f"),
+            _g(k.max_error_after_fixed_time),
+            _g(k.convergence_time, ".3f"),
+            _g(k.rms_steady),
             "-",
             "-",
         )
     con.print(t)
-    tot = metrics["totals"]
+    tot = metrics.totals
+    w0, w1 = metrics.steady_window
     con.print(
-        f"traffic: {tot['messages']} messages, {tot['floats_per_active_sample']:.3g} floats per "
-        f"sample once sending ({tot['floats_per_sample']:.3g} averaged over the run), "
-        f"{tot['payload_bytes_per_second'] / 1e3:.1f} kB/s payload"
-        + (f", {tot['lost']} lost" if tot.get("lost") else "")
+        f"traffic: {tot.messages} messages, {tot.floats_per_sending_sample:.3g} floats per "
+        f"sample once sending ({tot.floats_per_sample:.3g} averaged over the run), "
+        f"{tot.payload_bytes_per_second / 1e3:.1f} kB/s payload"
+        + (f", {tot.lost} lost" if tot.lost else "")
+        + f"; steady RMS over [{w0:g}, {w1:g}) s"
     )
     con.print(f"outputs in [bold]{out}[/bold] (metrics.json, trace.npz, states.png, errors.png)")

@@ -146,10 +146,11 @@ def accuracy_table(v: Variant) -> list[str]:
         "|---|---|---|---|---|",
     ]
     for name, r in v.results.items():
-        for a in r.metrics["agents"]:
+        for a in r.metrics.agents:
+            acc = a.accuracy
             lines.append(
-                f"| {name} | {a['id']} | {_g(a['convergence_time'], '.3f')} | "
-                f"{_g(a['max_error_after_fixed_time'])} | {_g(a['rms_steady'])} |"
+                f"| {name} | {a.id} | {_g(acc.convergence_time, '.3f')} | "
+                f"{_g(acc.max_error_after_fixed_time)} | {_g(acc.rms_steady)} |"
             )
     if v.kalman:
         k = v.kalman
@@ -170,14 +171,14 @@ def bandwidth_table(v: Variant, bw: dict[str, Any]) -> list[str]:
     for name, b in bw.items():
         for e in b["edges"]:
             lines.append(
-                f"| {name} | {e['src']} -> {e['dst']} | {e['floats_per_sample']:.3g} | "
+                f"| {name} | {e['src']} -> {e['dst']} | {e['floats_per_sending_sample']:.3g} | "
                 f"{e['messages_per_second']:.0f} | {e['payload_bytes_per_second']:.0f} | "
                 f"{_g(e['wire_bytes_per_second'], '.0f')} |"
             )
         t = b["totals"]
         wire = None if t["wire_bytes"] is None else t["wire_bytes"] / dur
         lines.append(
-            f"| **{name}** | **total** | **{t['floats_per_sample']:.3g}** | "
+            f"| **{name}** | **total** | **{t['floats_per_sending_sample']:.3g}** | "
             f"**{t['messages'] / dur:.0f}** | **{t['payload_bytes'] / dur:.0f}** | "
             f"**{_g(wire, '.0f')}** |"
         )
@@ -189,7 +190,7 @@ def bandwidth_table(v: Variant, bw: dict[str, Any]) -> list[str]:
         ]
         for name, r in rat.items():
             lines.append(
-                f"| {name} / luenberger | {_g(r['floats_per_sample'], '.3f')} | "
+                f"| {name} / luenberger | {_g(r['floats_per_sending_sample'], '.3f')} | "
                 f"{_g(r['messages'], '.3f')} | {_g(r['payload_bytes'], '.3f')} | "
                 f"{_g(r['wire_bytes'], '.3f')} |"
             )
@@ -202,8 +203,9 @@ def findings(variants: list[Variant]) -> list[str]:
     for v in variants:
         ft = v.scenario.t_delta + v.scenario.tau_bar
         for name, r in v.results.items():
-            worst = max((a["max_error_after_fixed_time"] or np.inf) for a in r.metrics["agents"])
-            rms = [a["rms_steady"] for a in r.metrics["agents"]]
+            accs = [a.accuracy for a in r.metrics.agents]
+            worst = max((a.max_error_after_fixed_time or np.inf) for a in accs)
+            rms = [a.rms_steady for a in accs]
             out.append(
                 f"- {v.title}: **{name}**: largest error after {ft:g} s over all agents "
                 f"{worst:.2e}; steady-state RMS per agent " + ", ".join(_g(x) for x in rms) + "."

@@ -46,17 +46,21 @@ def test_bandwidth_kernel_11_luenberger_36(variants: Path) -> None:
             assert {
                 "src",
                 "dst",
-                "floats_per_sample",
+                "floats_per_sending_sample",
                 "messages",
                 "payload_bytes",
                 "wire_bytes",
             } <= set(e)
-        assert {"floats_per_sample", "messages", "payload_bytes", "wire_bytes"} <= set(m["totals"])
+        assert {"floats_per_sending_sample", "messages", "payload_bytes", "wire_bytes"} <= set(
+            m["totals"]
+        )
     k, lu = bw["kernel"]["totals"], bw["luenberger"]["totals"]
-    assert k["floats_per_sample"] == pytest.approx(11)
-    assert lu["floats_per_sample"] == pytest.approx(36)
-    assert k["floats_per_sample"] / lu["floats_per_sample"] == pytest.approx(0.31, abs=0.005)
-    assert bw["finite-time"]["totals"]["floats_per_sample"] == pytest.approx(36)
+    assert k["floats_per_sending_sample"] == pytest.approx(11)
+    assert lu["floats_per_sending_sample"] == pytest.approx(36)
+    assert k["floats_per_sending_sample"] / lu["floats_per_sending_sample"] == pytest.approx(
+        0.31, abs=0.005
+    )
+    assert bw["finite-time"]["totals"]["floats_per_sending_sample"] == pytest.approx(36)
     # Fewer floats also means fewer payload bytes and messages (kernel sends from t_delta).
     assert k["payload_bytes"] < 0.45 * lu["payload_bytes"]
     assert "| kernel / luenberger | 0.306 |" in (variants / "report.md").read_text()

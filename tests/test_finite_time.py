@@ -9,28 +9,28 @@ import pytest
 from scipy.linalg import expm
 
 from fdo.agent.baselines.finite_time import FiniteTimeMethod
-from fdo.cli.simulate import run_in_process
 from fdo.config.scenario import load_scenario
-from fdo.engine.inprocess import RunData
+from fdo.engine.inprocess import run_scenario
+from fdo.engine.record import RunRecord
 from fdo.topology.routes import edges
 from tests.conftest import example
 from tests.test_luenberger import max_error, sample, with_baselines
 
 
 @pytest.fixture(scope="module")
-def free_run() -> RunData:
+def free_run() -> RunRecord:
     sc = load_scenario(example("paper-delay-free"))
     sc.duration = 8.0
-    return run_in_process(sc, "finite-time", False)
+    return run_scenario(sc, "finite-time")
 
 
 @pytest.fixture(scope="module")
-def linear_run(tmp_path_factory: pytest.TempPathFactory) -> RunData:
+def linear_run(tmp_path_factory: pytest.TempPathFactory) -> RunRecord:
     """The same observer with ``alpha = beta = 1``: its linear limit."""
     sc = with_baselines(
         tmp_path_factory.mktemp("lin"), "paper-delay-free", "[baselines.finite_time]\nalpha = 1.0"
     )
-    return run_in_process(sc, "finite-time", False)
+    return run_scenario(sc, "finite-time")
 
 
 def test_chain_gains_place_the_poles() -> None:
@@ -56,7 +56,7 @@ def test_chain_gains_place_the_poles() -> None:
         assert np.min(np.abs(eig - p)) < 1e-6
 
 
-def test_linear_limit_follows_its_error_matrix(linear_run: RunData) -> None:
+def test_linear_limit_follows_its_error_matrix(linear_run: RunRecord) -> None:
     """With alpha = beta = 1 the core integrates exactly the design report's linear system."""
     sc = load_scenario(example("paper-delay-free"))
     m = FiniteTimeMethod(sc.spec())
@@ -115,7 +115,7 @@ def sample_at(t: np.ndarray, value: float) -> int:
     return int(np.argmin(np.abs(t - value)))
 
 
-def test_delay_free_error_reaches_the_floor(free_run: RunData, linear_run: RunData) -> None:
+def test_delay_free_error_reaches_the_floor(free_run: RunRecord, linear_run: RunRecord) -> None:
     """Measured (docs/baselines.md): faster than the linear limit, down to a floor of ~3e-7
     that a fixed step leaves, by t = 6 s; not machine zero."""
     assert max_error(free_run, 5.0) < 1e-4
@@ -125,8 +125,8 @@ def test_delay_free_error_reaches_the_floor(free_run: RunData, linear_run: RunDa
     assert err.max() < 1e-6 and err.min() > 1e-9
 
 
-def test_delay_keeps_the_error_bounded_away_from_zero(free_run: RunData) -> None:
-    run = run_in_process(load_scenario(example("paper")), "finite-time", False)
+def test_delay_keeps_the_error_bounded_away_from_zero(free_run: RunRecord) -> None:
+    run = run_scenario(load_scenario(example("paper")), "finite-time")
     err = np.abs(run.xhat - run.x[None]).max(axis=(0, 2))
     assert np.isfinite(err).all() and err.max() < 5.0
     assert err[run.t >= 3.0].min() > 0.05
@@ -137,8 +137,8 @@ def test_delay_keeps_the_error_bounded_away_from_zero(free_run: RunData) -> None
 def test_traffic_and_determinism(tmp_path: Path) -> None:
     sc = with_baselines(tmp_path, "paper", "[baselines.finite_time]\nx0_range = 2.0")
     sc.duration = 0.3
-    a = run_in_process(sc, "finite-time", False)
-    b = run_in_process(sc, "finite-time", False)
+    a = run_scenario(sc, "finite-time")
+    b = run_scenario(sc, "finite-time")
     assert np.array_equal(a.xhat, b.xhat)
     for e in edges(sc.adjacency):
         assert a.edges[e].messages == sc.K and a.edges[e].floats == sc.n * sc.K

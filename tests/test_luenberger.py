@@ -11,10 +11,10 @@ from scipy.linalg import expm
 from fdo.agent.baselines.luenberger import LuenbergerMethod, NeighbourHold, rk4_linear
 from fdo.agent.core import KIND_X, CoreStats, Message
 from fdo.agent.methods import make_method
-from fdo.cli.simulate import run_in_process
 from fdo.config.design import design
 from fdo.config.scenario import Scenario, load_scenario
-from fdo.engine.inprocess import RunData
+from fdo.engine.inprocess import run_scenario
+from fdo.engine.record import RunRecord
 from fdo.topology.observability import agent_observability
 from fdo.topology.routes import edges, in_neighbours
 from tests.conftest import example
@@ -27,22 +27,22 @@ def with_baselines(tmp_path: Path, name: str, table: str) -> Scenario:
     return load_scenario(path)
 
 
-def sample(run: RunData, t: float) -> int:
+def sample(run: RunRecord, t: float) -> int:
     return int(np.argmin(np.abs(run.t - t)))
 
 
-def max_error(run: RunData, t: float) -> float:
+def max_error(run: RunRecord, t: float) -> float:
     return float(np.abs(run.xhat[:, sample(run, t)] - run.x[sample(run, t)]).max())
 
 
 @pytest.fixture(scope="module")
-def free_run() -> RunData:
-    return run_in_process(load_scenario(example("paper-delay-free")), "luenberger", False)
+def free_run() -> RunRecord:
+    return run_scenario(load_scenario(example("paper-delay-free")), "luenberger")
 
 
 @pytest.fixture(scope="module")
-def delayed_run() -> RunData:
-    return run_in_process(load_scenario(example("paper")), "luenberger", False)
+def delayed_run() -> RunRecord:
+    return run_scenario(load_scenario(example("paper")), "luenberger")
 
 
 def test_gains_place_the_poles_and_weight_by_the_lyapunov_matrix() -> None:
@@ -72,15 +72,14 @@ def test_error_matrix_is_hurwitz_on_the_paper_example() -> None:
     assert (rep["gamma"], rep["k"], rep["n_i"]) == (5.0, 10.0, [2, 5, 1, 5])
 
 
-def test_delay_free_error_follows_the_error_matrix(tmp_path: Path, free_run: RunData) -> None:
+def test_delay_free_error_follows_the_error_matrix(tmp_path: Path, free_run: RunRecord) -> None:
     """Against ``expm(F t) e(0)`` of the continuous-time design: the discretisation is O(dt^2)
     with the neighbours extended along their slope, O(dt) when they are held."""
     sc = load_scenario(example("paper-delay-free"))
     F = LuenbergerMethod(sc.spec()).error_matrix()
-    held = run_in_process(
+    held = run_scenario(
         with_baselines(tmp_path, "paper-delay-free", '[baselines.luenberger]\nhold = "zero"'),
         "luenberger",
-        False,
     )
     e0 = (free_run.xhat[:, 0] - free_run.x[0]).reshape(-1)
     for t in (1.0, 2.0, 3.0, 5.0):
@@ -115,7 +114,7 @@ def test_rk4_linear_is_the_four_stage_rk4() -> None:
     np.testing.assert_allclose(matrix, stagewise, rtol=0, atol=1e-13)
 
 
-def test_every_edge_carries_the_full_state_every_sample(delayed_run: RunData) -> None:
+def test_every_edge_carries_the_full_state_every_sample(delayed_run: RunRecord) -> None:
     sc = load_scenario(example("paper"))
     K, n = sc.K, sc.n
     assert set(delayed_run.edges) == set(edges(sc.adjacency))
@@ -123,14 +122,14 @@ def test_every_edge_carries_the_full_state_every_sample(delayed_run: RunData) ->
         assert delayed_run.edges[e].messages == K and delayed_run.edges[e].floats == n * K
     assert sum(c.floats for c in delayed_run.edges.values()) == 36 * K
     # The last D samples' messages are still in flight when the run ends.
-    got = [a["floats_received"] for a in delayed_run.agent_stats]
+    got = [a.floats_received for a in delayed_run.agents]
     assert got == [n * len(in_neighbours(sc.adjacency, i)) * (K - sc.D) for i in (1, 2, 3, 4)]
-    assert all(a["bad_messages"] == 0 for a in delayed_run.agent_stats)
+    assert all(a.bad_messages == 0 for a in delayed_run.agents)
     m = make_method("luenberger", sc.spec(), design(sc))
     assert all(f.floats == n and f.start == 0 and f.kind == KIND_X for f in m.flows())
 
 
-def test_delay_biases_the_estimate(free_run: RunData, delayed_run: RunData) -> None:
+def test_delay_biases_the_estimate(free_run: RunRecord, delayed_run: RunRecord) -> None:
     """Han et al.'s design ignores delays: 0.27 s on every edge leaves a large error."""
     for t in (3.0, 4.0, 5.0):
         assert max_error(delayed_run, t) > 10 * max_error(free_run, t), t
@@ -147,9 +146,9 @@ def test_initial_estimates_are_seeded_per_agent(tmp_path: Path) -> None:
     assert np.array_equal(x0, np.array([b.initial[i] for i in (1, 2, 3, 4)]))
     assert np.abs(x0).max() <= 5.0 and np.abs(x0).max() > 1.0
     assert len({tuple(v) for v in x0}) == 4
-    run = run_in_process(sc, "luenberger", False)
+    run = run_scenario(sc, "luenberger")
     assert np.array_equal(run.xhat[:, 0], x0)
-    again = run_in_process(sc, "luenberger", False)
+    again = run_scenario(sc, "luenberger")
     assert np.array_equal(run.xhat, again.xhat)  # deterministic to the last bit
 
 

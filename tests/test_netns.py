@@ -22,8 +22,8 @@ import numpy as np
 import psutil
 import pytest
 
-from fdo.cli.simulate import run_in_process
 from fdo.config.scenario import Scenario, load_scenario
+from fdo.engine.inprocess import run_scenario
 from fdo.errors import RunError
 from fdo.net import netns
 from fdo.net.launcher import Swarm, SwarmOptions, swarm_up
@@ -135,9 +135,9 @@ def test_netns_run_is_bit_identical_to_simulate(tmp_path: Path, name: str) -> No
     out = tmp_path / "run"
     probe = _Probe()
     t0 = time.time()
-    m = swarm_up(sc, out, SwarmOptions(netns=True, figures=False), on_status=probe)
+    m = swarm_up(sc, out, SwarmOptions(netns=True, figures=False), on_status=probe).to_dict()
     wall = time.time() - t0
-    ref = run_in_process(sc, "kernel", show_progress=False)
+    ref = run_scenario(sc, "kernel")
     tr = np.load(out / "trace.npz")
     assert np.array_equal(_bits(tr["xhat"]), _bits(ref.xhat))
     assert np.array_equal(tr["x"], ref.x)
@@ -225,7 +225,7 @@ def test_leftovers_of_a_killed_launcher_are_removed_by_the_next_run(
     assert len(left) == len(st["namespaces"]) + 2, left  # namespaces, veth, state file
     capsys.readouterr()
     opts = SwarmOptions(netns=True, figures=False)
-    m = swarm_up(_short(tmp_path, "paper", 1.5), tmp_path / "run2", opts)
+    m = swarm_up(_short(tmp_path, "paper", 1.5), tmp_path / "run2", opts).to_dict()
     assert m["samples"] == 1501
     err = capsys.readouterr().err
     assert f"removed {len(st['namespaces'])} network namespaces left by run {st['run']}" in err

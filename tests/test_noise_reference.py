@@ -15,8 +15,8 @@ import dataclasses
 
 import numpy as np
 
-from fdo.cli.simulate import run_in_process
 from fdo.config.scenario import OutputNoise, ProcessNoise, Scenario, load_scenario
+from fdo.engine.inprocess import run_scenario
 from fdo.study.metrics import evaluate, kalman_reference
 from tests.conftest import example
 
@@ -37,8 +37,8 @@ def _table(rows: list[tuple[str, float]], ref: float) -> str:
 
 
 def _kernel_rms(sc: Scenario) -> list[float]:
-    m = evaluate(sc, run_in_process(sc, "kernel", show_progress=False), kalman=False)
-    return [float(a["rms_steady"]) for a in m["agents"]]
+    m = evaluate(sc, run_scenario(sc, "kernel"), kalman=False)
+    return [float(a.accuracy.rms_steady or np.nan) for a in m.agents]
 
 
 def _kalman_rms(sc: Scenario) -> float:
@@ -50,9 +50,10 @@ def _kalman_rms(sc: Scenario) -> float:
 
 def test_every_agent_against_the_kalman_reference() -> None:
     sc = load_scenario(example("paper-noisy"))
-    m = evaluate(sc, run_in_process(sc, "kernel", show_progress=False))
-    ref = float(m["kalman"]["rms_steady"])
-    rows = [(f"agent {a['id']}", float(a["rms_steady"])) for a in m["agents"]]
+    m = evaluate(sc, run_scenario(sc, "kernel"))
+    assert m.kalman is not None
+    ref = float(m.kalman.accuracy.rms_steady or np.nan)
+    rows = [(f"agent {a.id}", float(a.accuracy.rms_steady or np.nan)) for a in m.agents]
     report = _table(rows, ref)
     print("\n" + report)
     assert all(v / ref <= SEED0_LIMIT for _, v in rows), report
@@ -61,7 +62,7 @@ def test_every_agent_against_the_kalman_reference() -> None:
 def test_the_same_parameters_are_exact_without_noise() -> None:
     sc = load_scenario(example("paper-noisy"))
     clean = dataclasses.replace(sc, output_noise=OutputNoise(), process_noise=ProcessNoise())
-    run = run_in_process(clean, "kernel", show_progress=False)
+    run = run_scenario(clean, "kernel")
     k = round((sc.t_delta + sc.tau_bar) / sc.dt)
     worst = float(np.linalg.norm(run.xhat[:, k:] - run.x[None, k:], axis=2).max())
     print(f"\nnoise-free, omega = {sc.omega[0]}, omega_bar = {sc.omega_bar[0]}: {worst:.2e}")

@@ -10,9 +10,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from fdo.agent.core import KIND_X, KIND_Z, Message
-from fdo.cli.simulate import run_in_process
 from fdo.config.scenario import load_scenario
-from fdo.engine.inprocess import PayloadSizes, route_table
+from fdo.engine.bus import PayloadSizes
+from fdo.engine.inprocess import run_scenario
 from fdo.engine.wire import LinkMessage, encode
 from fdo.netem import EdgeModel, Netem, Uniform
 from tests.conftest import example
@@ -70,13 +70,12 @@ def _check(sc_name: str, netem: Netem | None = None) -> None:
     sc = load_scenario(example(sc_name))
     if netem is not None:
         sc = dataclasses.replace(sc, netem=netem)
-    run = run_in_process(sc, "kernel", show_progress=False)
+    run = run_scenario(sc, "kernel")
     from fdo.agent.methods import make_method
     from fdo.config.design import design
 
     method = make_method("kernel", sc.spec(), design(sc))
-    flows = {key: f.rows for f in method.flows() for key in [(f.origin, f.dest)]}
-    assert set(flows) == set(route_table(method))
+    flows = {(f.origin, f.dest): f.rows for f in method.flows()}
     expected = _expected_bytes(run.netem.rows, flows)
     got = {e: c.payload_bytes for e, c in run.edges.items() if c.messages}
     assert got == expected

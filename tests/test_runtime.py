@@ -16,9 +16,9 @@ import numpy as np
 import pytest
 
 from fdo.agent.methods import make_method
-from fdo.cli.simulate import run_in_process
 from fdo.config.design import design
 from fdo.config.scenario import Scenario, load_scenario
+from fdo.engine.inprocess import run_scenario
 from fdo.engine.runtime import AgentRuntime
 from fdo.engine.wire import decode, encode
 from tests.conftest import example
@@ -83,7 +83,7 @@ def test_random_bus_is_bit_identical_to_simulate(
     tmp_path: Path, name: str, extra: str, method: str
 ) -> None:
     sc = _short(name, tmp_path, extra)
-    ref = run_in_process(sc, method, show_progress=False).xhat
+    ref = run_scenario(sc, method).xhat
     got = run_on_random_bus(sc, method, seed=1)
     assert np.array_equal(ref.view(np.uint64), got.view(np.uint64))
     assert not np.isnan(got[:, -1]).any()

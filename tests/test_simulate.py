@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fdo.cli.simulate import run_in_process
 from fdo.config.scenario import load_scenario
+from fdo.engine.inprocess import run_scenario
 from fdo.study.metrics import evaluate
 from tests.conftest import example, run_fdo
 
@@ -19,7 +19,7 @@ EXACT = ["paper", "paper-delay-free", "ring-multihop", "leader-not-strongly-conn
 @pytest.mark.parametrize("name", EXACT)
 def test_exact_after_the_fixed_time(name: str) -> None:
     sc = load_scenario(example(name))
-    run = run_in_process(sc, "kernel", show_progress=False)
+    run = run_scenario(sc, "kernel")
     k_fixed = round((sc.t_delta + sc.tau_bar) / sc.dt)
     err = np.linalg.norm(run.xhat - run.x[None], axis=2)
     for i in range(sc.N):
@@ -27,15 +27,15 @@ def test_exact_after_the_fixed_time(name: str) -> None:
         assert not np.isnan(run.xhat[i, k_fixed:]).any()
         assert err[i, k_fixed:].max() <= 1e-6, (i + 1, err[i, k_fixed:].max())
     m = evaluate(sc, run, kalman=False)
-    for a in m["agents"]:
-        assert a["first_estimate_time"] == pytest.approx(sc.t_delta + sc.tau_bar)
-        assert a["convergence_time"] == pytest.approx(sc.t_delta + sc.tau_bar)
+    for a in m.agents:
+        assert a.accuracy.first_estimate_time == pytest.approx(sc.t_delta + sc.tau_bar)
+        assert a.accuracy.convergence_time == pytest.approx(sc.t_delta + sc.tau_bar)
 
 
 def test_delay_free_is_exact_from_t_delta() -> None:
     sc = load_scenario(example("paper-delay-free"))
     assert sc.tau_bar == 0.0
-    run = run_in_process(sc, "kernel", show_progress=False)
+    run = run_scenario(sc, "kernel")
     k = sc.k_delta
     assert not np.isnan(run.xhat[:, k]).any() and np.isnan(run.xhat[:, k - 1]).all()
     assert np.linalg.norm(run.xhat[:, k:] - run.x[None, k:], axis=2).max() <= 1e-6
@@ -43,14 +43,14 @@ def test_delay_free_is_exact_from_t_delta() -> None:
 
 def test_messages_carry_only_the_planned_rows() -> None:
     sc = load_scenario(example("paper"))
-    run = run_in_process(sc, "kernel", show_progress=False)
+    run = run_scenario(sc, "kernel")
     sent = sc.K - sc.k_delta  # one message per sample from t_delta on
     assert run.edges[(2, 1)].messages == sent and run.edges[(2, 1)].floats == 4 * sent
     assert run.edges[(2, 3)].floats == 5 * sent
     assert run.edges[(1, 3)].messages == 0 and run.edges[(4, 1)].messages == 0
     # The last D = tau_bar / dt samples' messages are still in flight when the run ends.
     got = sent - sc.D
-    assert [a["floats_received"] for a in run.agent_stats] == [4 * got, got, 5 * got, got]
+    assert [a.floats_received for a in run.agents] == [4 * got, got, 5 * got, got]
 
 
 def test_simulate_cli_writes_the_run_directory(tmp_path: Path) -> None:
@@ -63,7 +63,7 @@ def test_simulate_cli_writes_the_run_directory(tmp_path: Path) -> None:
     assert all(a["max_error_after_fixed_time"] <= 1e-6 for a in m["agents"])
     assert {(e["src"], e["dst"]) for e in m["edges"]} == {(1, 2), (2, 3), (3, 4), (4, 1)}
     # Once sending (from t_delta), the edges carry exactly the plan's load, relays included.
-    assert m["totals"]["floats_per_active_sample"] == pytest.approx(24)
+    assert m["totals"]["floats_per_sending_sample"] == pytest.approx(24)
     assert "rms_steady" in m["kalman"]
     tr = np.load(out / "trace.npz")
     assert tr["xhat"].shape == (4, tr["t"].size, 6) and tr["x"].shape == (tr["t"].size, 6)

@@ -18,8 +18,8 @@ import numpy as np
 import psutil
 import pytest
 
-from fdo.cli.simulate import run_in_process
 from fdo.config.scenario import Scenario, load_scenario
+from fdo.engine.inprocess import run_scenario
 from fdo.errors import RunError
 from fdo.net.launcher import SwarmOptions, swarm_up
 from tests.conftest import example
@@ -43,10 +43,12 @@ def test_virtual_swarm_is_bit_identical_to_simulate(tmp_path: Path, name: str) -
     sc = _short(tmp_path, name, 2.0)
     out = tmp_path / "run"
     seen: set[tuple[str, int]] = set()
-    m = swarm_up(sc, out, SwarmOptions(figures=False), on_status=lambda sw: seen.update(sw.up))
+    m = swarm_up(
+        sc, out, SwarmOptions(figures=False), on_status=lambda sw: seen.update(sw.up)
+    ).to_dict()
     # The launcher saw every node's liveliness token.
     assert seen == {("agent", i) for i in range(1, sc.N + 1)} | {("plant", 0), ("recorder", 0)}
-    ref = run_in_process(sc, "kernel", show_progress=False)
+    ref = run_scenario(sc, "kernel")
     tr = np.load(out / "trace.npz")
     assert np.array_equal(_bits(tr["xhat"]), _bits(ref.xhat))
     assert np.array_equal(tr["x"], ref.x)
@@ -77,7 +79,7 @@ def test_virtual_swarm_is_bit_identical_to_simulate(tmp_path: Path, name: str) -
 
 def test_wall_clock_run_is_exact_with_no_late_message(tmp_path: Path) -> None:
     sc = _short(tmp_path, "paper", 3.0)
-    m = swarm_up(sc, tmp_path / "run", SwarmOptions(clock="wall", figures=False))
+    m = swarm_up(sc, tmp_path / "run", SwarmOptions(clock="wall", figures=False)).to_dict()
     assert m["clock"] == "wall"
     for a in m["agents"]:
         assert a["late_messages"] == 0
@@ -93,7 +95,7 @@ def test_lossy_edges_degrade_but_never_stop(tmp_path: Path) -> None:
         "\n[[network.edge]]\nsrc = 3\ndst = 2\nloss = 0.05\n"
     )
     sc = _short(tmp_path, "paper", 2.0, extra)
-    m = swarm_up(sc, tmp_path / "run", SwarmOptions(figures=False))
+    m = swarm_up(sc, tmp_path / "run", SwarmOptions(figures=False)).to_dict()
     edges = {(e["src"], e["dst"]): e for e in m["edges"]}
     assert edges[(2, 1)]["lost"] > 0.1 * edges[(2, 1)]["messages"]
     assert edges[(3, 2)]["lost"] > 0
@@ -101,17 +103,17 @@ def test_lossy_edges_degrade_but_never_stop(tmp_path: Path) -> None:
     assert a1["stale_estimates"] > 0  # it predicted forward from an older complete set
     # The plant is noise-free, so the prediction from an older exact set is still exact.
     assert a1["max_error_after_fixed_time"] <= 1e-6
-    ref = run_in_process(sc, "kernel", show_progress=False)
+    ref = run_scenario(sc, "kernel")
     tr = np.load(tmp_path / "run" / "trace.npz")
     assert np.array_equal(_bits(tr["xhat"]), _bits(ref.xhat))
 
 
 def test_router_mode_runs_through_one_router(tmp_path: Path) -> None:
     sc = _short(tmp_path, "paper", 1.5)
-    m = swarm_up(sc, tmp_path / "run", SwarmOptions(router=True, figures=False))
+    m = swarm_up(sc, tmp_path / "run", SwarmOptions(router=True, figures=False)).to_dict()
     roles = sorted(p["role"] for p in m["processes"])
     assert roles == ["agent"] * 4 + ["plant", "recorder", "router"]
-    ref = run_in_process(sc, "kernel", show_progress=False)
+    ref = run_scenario(sc, "kernel")
     tr = np.load(tmp_path / "run" / "trace.npz")
     assert np.array_equal(_bits(tr["xhat"]), _bits(ref.xhat))
     # Links do not separate edges here: per-edge wire bytes are estimated, and the estimate is
@@ -252,11 +254,11 @@ def test_bad_messages_are_counted_and_dropped(tmp_path: Path) -> None:
         link.put(encode(LinkMessage(Message(KIND_Z, 3, 1, 5, (0,), np.zeros(1)), 0.0)))
         injected["done"] = True
 
-    m = swarm_up(sc, tmp_path / "run", SwarmOptions(figures=False), on_status=inject)
+    m = swarm_up(sc, tmp_path / "run", SwarmOptions(figures=False), on_status=inject).to_dict()
     assert injected["done"], "the run was over before the junk could be sent"
     a1 = m["agents"][0]
     assert a1["bad_messages"] == 4
     assert all(a["bad_messages"] == 0 for a in m["agents"][1:])
-    ref = run_in_process(sc, "kernel", show_progress=False)
+    ref = run_scenario(sc, "kernel")
     tr = np.load(tmp_path / "run" / "trace.npz")
     assert np.array_equal(_bits(tr["xhat"]), _bits(ref.xhat))

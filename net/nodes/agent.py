@@ -1,23 +1,21 @@
 """The agent process: its output key in, its estimate out, link messages relayed along routes.
 
-The loop only moves bytes between Zenoh and :class:`agent.runtime.AgentRuntime`, which owns
-every decision (what to send, relay, wait for). Virtual clock: a step runs as soon as its
-inputs are in. Wall clock: a step runs when its sample has arrived and its messages are in,
-or a grace period after the sample's time; relays hold messages until their netem delay has
-passed; deadline misses, late messages and plant-to-estimate latency are counted.
+The loop only moves bytes between Zenoh and an :class:`~fdo.engine.driver.AgentDriver`,
+which owns every decision (what to send, relay, wait for, when to step, when a held relay
+leaves): the same code the in-process engine runs, here fed from Zenoh and a real clock.
 """
 
 from __future__ import annotations
 
-import heapq
 import time
-from typing import Any
 
 import numpy as np
 
 from fdo.config.design import load_plan_for, method_for
 from fdo.config.scenario import load_scenario
-from fdo.engine.runtime import AgentRuntime, Forward
+from fdo.engine.driver import AgentDriver, WallPolicy
+from fdo.engine.record import AgentRecord
+from fdo.engine.runtime import AgentRuntime
 from fdo.engine.wire import WireError, decode, encode
 from fdo.net.nodes.common import (
     Events,
@@ -28,17 +26,14 @@ from fdo.net.nodes.common import (
     process_stats,
 )
 from fdo.net.protocol import Keys, ProtocolError, arr, pack, unarr, unpack
-from fdo.net.transport import Transport, ZenohOptions, wait_matched
+from fdo.net.transport import Publisher, Transport, ZenohOptions, wait_matched
+from fdo.topology.observability import Array
 from fdo.topology.routes import out_neighbours
 
 #: Estimates per batch sent to the recorder.
 EST_BATCH = 100
 #: Progress reports to the plant, every so many samples (virtual-clock flow control).
 PROGRESS_EVERY = 25
-#: Wall clock: how long after its sample time a step waits for messages still due.
-GRACE = 0.001
-#: Wall clock: a step processed later than this after its sample time is a deadline miss.
-DEADLINE = 0.002
 
 
 def main(cfg: NodeConfig, i: int, zopts: ZenohOptions) -> int:
@@ -50,11 +45,10 @@ def main(cfg: NodeConfig, i: int, zopts: ZenohOptions) -> int:
     if not 1 <= i <= sc.N:
         raise ValueError(f"--id: expected an agent id in 1..{sc.N}, found {i}")
     method = method_for(sc, plan, cfg.method)
-    flows = method.flows()
-    keys = cfg.keys
     wall = cfg.clock == "wall"
-    rt = AgentRuntime(method.core(i), flows, sc.netem, sc.dt)
-    K = sc.K
+    rt = AgentRuntime(method.core(i), method.flows(), sc.netem, sc.dt)
+    drv = AgentDriver(rt, sc.K, WallPolicy() if wall else None)
+    keys = cfg.keys
     ev = Events()
     ev.install_signals()
     with Transport(zopts) as tr:
@@ -75,92 +69,68 @@ def main(cfg: NodeConfig, i: int, zopts: ZenohOptions) -> int:
         )
         declare_alive(tr, keys.alive("agent", i))
         log(f"agent {i}", f"up: {len(rt.inbound)} inbound flows, relays {sorted(rt.next_hop)}")
-        loop = _Loop(i, rt, K, wall, pubs, est_pub, prog_pub, stats_pub, keys, t_start)
+        loop = _Loop(i, drv, pubs, est_pub, prog_pub, stats_pub, t_start)
         loop.run(ev)
     return 0
 
 
 class _Loop:
+    """Moves bytes between Zenoh and the driver; every decision is the driver's."""
+
     def __init__(
         self,
         i: int,
-        rt: AgentRuntime,
-        K: int,
-        wall: bool,
-        pubs: dict[int, Any],
-        est_pub: Any,
-        prog_pub: Any,
-        stats_pub: Any,
-        keys: Keys,
+        drv: AgentDriver,
+        pubs: dict[int, Publisher],
+        est_pub: Publisher,
+        prog_pub: Publisher,
+        stats_pub: Publisher,
         t_start: float,
     ) -> None:
-        self.i, self.rt, self.K, self.wall = i, rt, K, wall
+        self.i, self.drv, self.rt = i, drv, drv.rt
         self.pubs, self.est_pub, self.prog_pub, self.stats_pub = pubs, est_pub, prog_pub, stats_pub
-        self.keys = keys
         self.t_start = t_start
-        self.t0: float | None = None
-        self.held: list[tuple[float, int, Forward]] = []  # wall clock: forwards not yet due
-        self.n_held = 0
         self.est_k0 = 0
-        self.est_rows: list[np.ndarray[Any, np.dtype[np.float64]]] = []
-        self.deadline_misses = 0
-        self.latency: list[float] = []
+        self.est_rows: list[Array] = []
         self.bad_inputs = 0
         self.expected: dict[int, int] | None = None
         self.reported = False
         self.done_at: float | None = None
 
-    # --- sending ---
-
-    def send(self, fwds: list[Forward]) -> None:
-        for f in fwds:
-            if self.wall:  # held until t0 + release (t0 is known before any output arrives)
-                self.n_held += 1
-                heapq.heappush(self.held, (f.release + (self.t0 or 0.0), self.n_held, f))
-            else:
-                self.pubs[f.dst].put(encode(f.msg))
-
-    def release_held(self) -> float:
-        """Publish held forwards whose time has come; seconds until the next one (or 0.05)."""
-        now = time.time()
-        while self.held and self.held[0][0] <= now:
-            _, _, f = heapq.heappop(self.held)
-            self.pubs[f.dst].put(encode(f.msg))
-        return min(0.05, self.held[0][0] - now) if self.held else 0.05
-
-    # --- the loop ---
-
     def run(self, ev: Events) -> None:
-        rt = self.rt
+        drv = self.drv
         while True:
-            timeout = self.release_held() if self.wall else 0.05
-            if self.wall and rt.k < self.K and self.t0 is not None and rt.observed >= rt.k:
-                timeout = min(timeout, self.t0 + rt.k * rt.dt + GRACE - time.time())
-            item = ev.get(timeout)
+            item = ev.get(drv.timeout(time.time()))
             while item is not None:  # drain what is queued, then step
                 if self.handle(*item):
                     return
                 item = ev.get(0.0)
-            self.advance()
+            now = time.time()
+            self.publish(now)
+            self.advance(now)
             self.maybe_report()
 
+    def publish(self, now: float) -> None:
+        for f in self.drv.sends(now):
+            self.pubs[f.dst].put(encode(f.msg))
+
     def handle(self, kind: str, key: str, data: bytes) -> bool:
-        rt = self.rt
+        drv = self.drv
         try:
             if kind == "y":
                 d = unpack(data, "y")
-                if self.wall and self.t0 is None:
-                    self.t0 = float(d["t0"])
-                self.send(rt.on_y(int(d["k"]), unarr(d["y"], (-1,))))
+                if drv.wall is not None:
+                    drv.start(float(d["t0"]))
+                drv.on_y(int(d["k"]), unarr(d["y"], (-1,)))
             elif kind == "link":
                 src = int(Keys.tail(key, 2)[0])
-                self.send(rt.on_link(src, decode(data), len(data)))
+                drv.on_link(src, decode(data), len(data))
             elif kind == "ctl":
                 d = unpack(data, "ctl")
                 if d.get("cmd") == "stop":
                     return True
-                if d.get("cmd") == "start" and self.wall and self.t0 is None:
-                    self.t0 = float(d["t0"])
+                if d.get("cmd") == "start" and drv.wall is not None:
+                    drv.start(float(d["t0"]))
             elif kind == "signal":
                 return True
         except (WireError, ProtocolError, KeyError, ValueError, TypeError) as e:
@@ -169,31 +139,16 @@ class _Loop:
                 log(f"agent {self.i}", f"dropped a bad {kind} message on {key}: {e}")
         return False
 
-    def advance(self) -> None:
-        rt = self.rt
-        while rt.k < self.K:
-            if self.wall:
-                if rt.observed < rt.k or self.t0 is None:
-                    return
-                due_t = self.t0 + rt.k * rt.dt
-                if rt.missing(rt.k) and time.time() < due_t + GRACE:
-                    return
-            elif not rt.ready():
-                return
-            k, x = rt.step()
-            self.send(rt.observe_ready())
-            if self.wall:
-                assert self.t0 is not None
-                lag = time.time() - (self.t0 + k * rt.dt)
-                self.latency.append(lag)
-                if lag > DEADLINE:
-                    self.deadline_misses += 1
+    def advance(self, now: float) -> None:
+        K = self.drv.K
+        for k, x in self.drv.steps(now):
             self.est_rows.append(x)
-            if len(self.est_rows) >= EST_BATCH or k == self.K - 1:
+            if len(self.est_rows) >= EST_BATCH or k == K - 1:
                 self.flush_est()
-            if k % PROGRESS_EVERY == 0 or k == self.K - 1:
-                edges = {str(s): e.messages for s, e in rt.edges.items()}
+            if k % PROGRESS_EVERY == 0 or k == K - 1:
+                edges = {str(s): e.messages for s, e in self.rt.edges.items()}
                 self.prog_pub.put(pack("progress", i=self.i, k=k, edges=edges))
+        self.publish(now)  # what the steps produced (lock-step cores)
 
     def flush_est(self) -> None:
         block = np.array(self.est_rows)
@@ -203,49 +158,43 @@ class _Loop:
 
     def maybe_report(self) -> None:
         """Once every sample is stepped and every expected message is in, report the counters."""
-        rt = self.rt
-        if self.reported or rt.k < self.K:
+        rt, drv = self.rt, self.drv
+        if self.reported or not drv.done:
             return
         if self.done_at is None:
             self.done_at = time.time()
         if self.expected is None:
-            self.expected = rt.expected_in(self.K)
+            self.expected = rt.expected_in(drv.K)
         got = {s: e.messages for s, e in rt.edges.items()}
         drained = all(got.get(s, 0) >= n for s, n in self.expected.items())
-        # Wall clock: what has not come within tau_bar + 1 s of the end is not coming.
-        if not drained and not (self.wall and time.time() > self.done_at + 1.0):
+        # Wall clock: what has not come within 1 s of the end is not coming.
+        if not drained and not (drv.wall is not None and time.time() > self.done_at + 1.0):
             return
         self.reported = True
         rows = np.array(rt.netem_rows, dtype=np.float64).reshape(-1, 7)
-        lat = np.array(self.latency) if self.latency else np.zeros(1)
-        core = rt.core.stats.as_dict()
         pubs = [*self.pubs.values(), self.est_pub, self.prog_pub, self.stats_pub]
-        stats = {
-            "id": self.i,
-            **core,
-            # What this agent handed to Zenoh (messages, payload bytes), stats message excluded.
-            "published": [sum(p.sent for p in pubs) + 1, sum(p.bytes for p in pubs)],
-            "bad_messages": core["bad_messages"] + rt.bad + self.bad_inputs,
-            "late_messages": rt.late,
-            "relayed": rt.relayed,
-            "deadline_misses": self.deadline_misses,
-            "latency_ms": {
-                "p50": float(np.percentile(lat, 50) * 1e3),
-                "p99": float(np.percentile(lat, 99) * 1e3),
-                "max": float(lat.max() * 1e3),
+        rec = AgentRecord.of(drv)
+        rec.bad_messages += self.bad_inputs
+        # What this agent handed to Zenoh: messages (+1, this stats message) and payload bytes.
+        rec.published = (sum(p.sent for p in pubs) + 1, sum(p.bytes for p in pubs))
+        rec.process = process_stats(self.t_start)
+        edges_in = {
+            str(s): {
+                "messages": e.messages,
+                "floats": e.floats,
+                "payload_bytes": e.payload_bytes,
+                "lost": e.lost,
             }
-            if self.wall
-            else None,
-            "edges_in": {
-                str(s): {
-                    "messages": e.messages,
-                    "floats": e.floats,
-                    "payload_bytes": e.payload_bytes,
-                    "lost": e.lost,
-                }
-                for s, e in rt.edges.items()
-            },
-            "process": process_stats(self.t_start),
+            for s, e in rt.edges.items()
         }
-        self.stats_pub.put(pack("stats", role="agent", id=self.i, stats=stats, netem=arr(rows)))
-        log(f"agent {self.i}", f"done: {self.K} samples, {rt.relayed} relayed, {rt.late} late")
+        self.stats_pub.put(
+            pack(
+                "stats",
+                role="agent",
+                id=self.i,
+                stats=rec.to_dict(),
+                edges_in=edges_in,
+                netem=arr(rows),
+            )
+        )
+        log(f"agent {self.i}", f"done: {drv.K} samples, {rt.relayed} relayed, {rt.late} late")

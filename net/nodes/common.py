@@ -15,6 +15,7 @@ from typing import Any
 
 import psutil
 
+from fdo.engine.record import ProcessStats
 from fdo.net.protocol import Keys
 from fdo.net.transport import Transport
 
@@ -99,15 +100,15 @@ def mark_ready() -> None:
         Path(path).touch()
 
 
-def process_stats(t_start: float) -> dict[str, float]:
-    """CPU seconds, peak RSS and wall seconds of this process so far."""
+def process_stats(t_start: float) -> ProcessStats:
+    """CPU seconds, peak and current RSS and wall seconds of this process so far."""
     ru = resource.getrusage(resource.RUSAGE_SELF)
-    return {
-        "cpu_seconds": ru.ru_utime + ru.ru_stime,
-        "max_rss_mb": ru.ru_maxrss / 1024.0,
-        "rss_mb": psutil.Process().memory_info().rss / 2**20,
-        "wall_seconds": time.time() - t_start,
-    }
+    return ProcessStats(
+        cpu_seconds=ru.ru_utime + ru.ru_stime,
+        max_rss_mb=ru.ru_maxrss / 1024.0,
+        rss_mb=psutil.Process().memory_info().rss / 2**20,
+        wall_seconds=time.time() - t_start,
+    )
 
 
 def log(role: str, msg: str) -> None:

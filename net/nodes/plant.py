@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import time
+from dataclasses import asdict
 
 import numpy as np
 
@@ -103,7 +104,7 @@ def main(cfg: NodeConfig, zopts: ZenohOptions, up_timeout: float = 60.0) -> int:
             }
             if wall
             else None,
-            "process": process_stats(t_start),
+            "process": asdict(process_stats(t_start)),
         }
         stats_pub.put(pack("stats", role="plant", id=0, stats=stats))
         log("plant", "all samples published")

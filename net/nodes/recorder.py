@@ -10,6 +10,7 @@ measurements (per-link wire bytes, the process list), then writes exactly what
 from __future__ import annotations
 
 import time
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
@@ -17,8 +18,8 @@ import numpy as np
 
 from fdo.config.design import load_plan_for
 from fdo.config.scenario import Scenario, load_scenario
-from fdo.engine.inprocess import RunData
-from fdo.engine.traffic import EdgeCount, NetemLog
+from fdo.engine.record import AgentRecord, RunRecord
+from fdo.engine.traffic import EdgeCount, NetemLog, NetemRow
 from fdo.net import wirebytes
 from fdo.net.nodes.common import (
     Events,
@@ -48,8 +49,9 @@ class Collector:
         self.x_have = 0
         self.xhat = np.full((N, K, n), np.nan)
         self.xhat_have = np.zeros(N, dtype=np.int64)
-        self.agent_stats: dict[int, dict[str, Any]] = {}
-        self.netem: dict[int, np.ndarray] = {}
+        self.agents: dict[int, AgentRecord] = {}
+        self.edges_in: dict[int, dict[str, dict[str, int]]] = {}
+        self.netem: dict[int, list[NetemRow]] = {}
         self.plant_stats: dict[str, Any] | None = None
         self.edges_now: dict[tuple[int, int], int] = {}
         self.progress: dict[int, int] = {}
@@ -74,8 +76,12 @@ class Collector:
             d = unpack(data, "stats")
             if d["role"] == "agent":
                 i = int(d["id"])
-                self.agent_stats[i] = d["stats"]
-                self.netem[i] = unarr(d["netem"], (-1, 7))
+                self.agents[i] = AgentRecord.from_dict(d["stats"])
+                self.edges_in[i] = d["edges_in"]
+                self.netem[i] = [
+                    (int(r[0]), int(r[1]), int(r[2]), int(r[3]), int(r[4]), float(r[5]), bool(r[6]))
+                    for r in unarr(d["netem"], (-1, 7))
+                ]
             else:
                 self.plant_stats = d["stats"]
         elif kind == "progress":
@@ -95,7 +101,7 @@ class Collector:
         return (
             self.x_have >= K
             and bool(np.all(self.xhat_have >= K))
-            and len(self.agent_stats) == N
+            and len(self.agents) == N
             and self.plant_stats is not None
         )
 
@@ -117,7 +123,7 @@ class Collector:
             "complete": self.complete,
         }
 
-    def estimate_wire(self, run: RunData, sent: dict[int, int], clock: str) -> dict[str, Any]:
+    def estimate_wire(self, run: RunRecord, sent: dict[int, int], clock: str) -> dict[str, Any]:
         """Per-edge wire bytes where links do not separate edges (all through a router).
 
         Each edge gets its payload plus the framing per message; the check compares, per agent,
@@ -127,12 +133,12 @@ class Collector:
         for (s, _d), ec in run.edges.items():
             ec.wire_bytes = (
                 round(wirebytes.estimate(ec.payload_bytes, ec.messages, clock))
-                if (s in self.agent_stats)
+                if (s in self.agents)
                 else None
             )
         agents = {}
-        for i, st in self.agent_stats.items():
-            msgs, nbytes = st.get("published", [0, 0])
+        for i, rec in self.agents.items():
+            msgs, nbytes = rec.published or (0, 0)
             est = wirebytes.estimate(int(nbytes), int(msgs), clock) + wirebytes.SESSION_BYTES
             meas = sent.get(i)
             agents[str(i)] = {
@@ -145,12 +151,13 @@ class Collector:
         ]
         return {"agents": agents, "max_relative_error": max(errs) if errs else None}
 
-    def run_data(self, wire: dict[str, int] | None, wall: float) -> RunData:
+    def run_record(self, method: str, wire: dict[str, int] | None, wall: float) -> RunRecord:
+        """The run as the in-process engine records it, from what the agents reported."""
         sc = self.sc
         edges = {e: EdgeCount() for e in graph_edges(sc.adjacency)}
-        for i, st in self.agent_stats.items():
-            for s, c in st["edges_in"].items():
-                ec = edges[(int(s), i)]
+        for i, per_src in self.edges_in.items():
+            for src, c in per_src.items():
+                ec = edges[(int(src), i)]
                 ec.messages, ec.floats = int(c["messages"]), int(c["floats"])
                 ec.payload_bytes, ec.lost = int(c["payload_bytes"]), int(c["lost"])
         if wire is not None:
@@ -158,23 +165,15 @@ class Collector:
                 s, d = (int(v) for v in key.split("->"))
                 if (s, d) in edges:
                     edges[(s, d)].wire_bytes = int(b)
-        log_ = NetemLog()
-        rows = np.vstack([self.netem[i] for i in sorted(self.netem)]) if self.netem else None
-        if rows is not None and rows.size:
-            order = np.lexsort((rows[:, 1], rows[:, 0], rows[:, 4]))
-            log_.rows = [
-                (int(r[0]), int(r[1]), int(r[2]), int(r[3]), int(r[4]), float(r[5]), bool(r[6]))
-                for r in rows[order]
-            ]
         X = self.x
-        return RunData(
-            method="?",
+        return RunRecord(
+            method=method,
             t=np.arange(sc.K, dtype=np.float64) * sc.dt,
             x=X,
             xhat=self.xhat,
-            agent_stats=[{"id": i, **self.agent_stats[i]} for i in range(1, sc.N + 1)],
+            agents=[self.agents[i] for i in range(1, sc.N + 1)],
             edges=edges,
-            netem=log_,
+            netem=NetemLog.merged([self.netem[i] for i in sorted(self.netem)]),
             wall_seconds=wall,
             y=sc.sensors().record(X),
         )
@@ -243,19 +242,17 @@ def main(cfg: NodeConfig, out: Path, zopts: ZenohOptions, figures: bool = True) 
                     continue
                 break
         wall = (t_complete or time.time()) - (t_first or t_start)
-        run = col.run_data(info.get("wire") if info else None, wall)
-        run.method = cfg.method
+        run = col.run_record(cfg.method, info.get("wire") if info else None, wall)
         check = None
         if info and info.get("agent_sent"):
             check = col.estimate_wire(
                 run, {int(i): int(b) for i, b in info["agent_sent"].items()}, cfg.clock
             )
         extra: dict[str, Any] = {
-            "engine": "swarm",
             "clock": cfg.clock,
             "run": cfg.run,
             "plant": col.plant_stats,
-            "recorder": {"bad_messages": col.bad, "process": process_stats(t_start)},
+            "recorder": {"bad_messages": col.bad, "process": asdict(process_stats(t_start))},
         }
         if info:
             extra["processes"] = info.get("processes", [])
@@ -264,7 +261,7 @@ def main(cfg: NodeConfig, out: Path, zopts: ZenohOptions, figures: bool = True) 
         if check is not None:
             extra["wire"] = wirebytes.ESTIMATE.format(c=wirebytes.FRAMING[cfg.clock])
             extra["wire_check"] = check
-        write_run(out, sc, run, extra, figures=figures)
+        write_run(out, sc, run, "swarm", extra, figures=figures)
         status_pub.put(pack("status", **col.status(), written=str(out)))
         log("recorder", f"wrote {out}")
         ctl_pub.put(pack("ctl", cmd="stop"))

@@ -1,0 +1,113 @@
+"""What a run produced, typed: the same record from the in-process engine and from a swarm.
+
+A :class:`RunRecord` holds the trajectory, every agent's estimates, what each agent's runtime
+counted (:class:`AgentRecord`), the per-edge traffic counted by each edge's receiver and the
+netem log. :mod:`fdo.study.metrics` turns it into metrics; nothing in it is a string key.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+
+from fdo.engine.driver import AgentDriver
+from fdo.engine.traffic import EdgeCount, NetemLog
+from fdo.topology.observability import Array
+
+__all__ = ["AgentRecord", "Latency", "ProcessStats", "RunRecord"]
+
+
+@dataclass(frozen=True)
+class Latency:
+    """Plant-to-estimate latency of an agent's steps (wall clock), in milliseconds."""
+
+    p50: float
+    p99: float
+    max: float
+
+    @classmethod
+    def of(cls, lags: list[float]) -> Latency:
+        a = np.asarray(lags if lags else [0.0]) * 1e3
+        return cls(float(np.percentile(a, 50)), float(np.percentile(a, 99)), float(a.max()))
+
+
+@dataclass(frozen=True)
+class ProcessStats:
+    """Resources of one OS process: CPU seconds, peak and final RSS (MiB), wall seconds."""
+
+    cpu_seconds: float
+    max_rss_mb: float
+    rss_mb: float
+    wall_seconds: float
+
+
+@dataclass
+class AgentRecord:
+    """What one agent's runtime and core counted during a run."""
+
+    id: int
+    messages_received: int = 0
+    floats_received: int = 0
+    bad_messages: int = 0
+    stale_estimates: int = 0
+    late_messages: int = 0
+    relayed: int = 0
+    deadline_misses: int = 0
+    latency_ms: Latency | None = None
+    #: Messages and payload bytes handed to the transport (a networked agent only).
+    published: tuple[int, int] | None = None
+    process: ProcessStats | None = None
+
+    @classmethod
+    def of(cls, d: AgentDriver) -> AgentRecord:
+        """The counters of a driven agent (the same in every engine)."""
+        rt, st = d.rt, d.rt.core.stats
+        return cls(
+            id=rt.id,
+            messages_received=st.messages,
+            floats_received=st.floats,
+            bad_messages=st.bad_messages + rt.bad,
+            stale_estimates=st.stale_estimates,
+            late_messages=rt.late,
+            relayed=rt.relayed,
+            deadline_misses=d.deadline_misses,
+            latency_ms=Latency.of(d.latency) if d.wall is not None else None,
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> AgentRecord:
+        """Inverse of :meth:`to_dict` (what an agent process sends the recorder)."""
+        lat, proc, pub = d.get("latency_ms"), d.get("process"), d.get("published")
+        return cls(
+            id=int(d["id"]),
+            messages_received=int(d["messages_received"]),
+            floats_received=int(d["floats_received"]),
+            bad_messages=int(d["bad_messages"]),
+            stale_estimates=int(d["stale_estimates"]),
+            late_messages=int(d["late_messages"]),
+            relayed=int(d["relayed"]),
+            deadline_misses=int(d["deadline_misses"]),
+            latency_ms=Latency(**lat) if lat else None,
+            published=(int(pub[0]), int(pub[1])) if pub else None,
+            process=ProcessStats(**proc) if proc else None,
+        )
+
+
+@dataclass
+class RunRecord:
+    """Everything one run produced (the same shape for both engines)."""
+
+    method: str
+    t: Array
+    x: Array  # (K, n) true states
+    xhat: Array  # (N, K, n) estimates, NaN where none
+    agents: list[AgentRecord]
+    edges: dict[tuple[int, int], EdgeCount]
+    netem: NetemLog
+    wall_seconds: float
+    y: list[Array] = field(default_factory=list)  # each agent's outputs (K, m_i)
