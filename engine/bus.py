@@ -8,7 +8,7 @@ receivers count exactly what a networked run counts, without encoding every mess
 from __future__ import annotations
 
 from collections import deque
-from collections.abc import Iterable
+from collections.abc import Sequence
 
 from fdo.agent.core import Message
 from fdo.engine.runtime import Forward
@@ -53,8 +53,10 @@ class Bus:
         self._q: deque[tuple[int, int, LinkMessage, int]] = deque()
         self._size = PayloadSizes()
 
-    def post(self, src: int, fwds: Iterable[Forward]) -> None:
+    def post(self, src: int, fwds: Sequence[Forward]) -> None:
         """Put ``src``'s forwards on their links."""
+        if not fwds:
+            return
         size = self._size
         for f in fwds:
             lm = f.msg

@@ -117,7 +117,9 @@ class AgentDriver:
         """Messages to publish now (virtual: everything produced; wall: what is due)."""
         if self.wall is not None:
             self._out.extend(self._held.pop_due(now))
-        out, self._out = self._out, []
+        out = self._out
+        if out:
+            self._out = []
         return out
 
     def steps(self, now: float = 0.0) -> list[tuple[int, Array]]:
@@ -125,7 +127,8 @@ class AgentDriver:
         rt, out = self.rt, []
         while rt.k < self.K and self._may_step(now):
             k, x = rt.step()
-            self._send(rt.observe_ready())
+            if rt.lockstep:  # a lock-step core observes the next sample only now
+                self._send(rt.observe_ready())
             if self.wall is not None:
                 assert self.t0 is not None
                 lag = now - (self.t0 + k * rt.dt)

@@ -64,19 +64,21 @@ def run_method(
     by_id = {d.rt.id: d for d in drivers}
     bus = Bus()
     est = np.full((N, K, n), np.nan)
+    order = list(enumerate(drivers, 1))
+    post, pop = bus.post, bus.pop
     for k in range(K):
-        for i, d in enumerate(drivers):
-            d.on_y(k, Y[i][k])
-            bus.post(i + 1, d.sends())
-        while (item := bus.pop()) is not None:
+        for i, d in order:
+            d.on_y(k, Y[i - 1][k])
+            post(i, d.sends())
+        while (item := pop()) is not None:
             src, dst, lm, nbytes = item
             d = by_id[dst]
             d.on_link(src, lm, nbytes)
-            bus.post(dst, d.sends())
-        for i, d in enumerate(drivers):
+            post(dst, d.sends())
+        for i, d in order:
             for kk, x in d.steps():
-                est[i, kk] = x
-            bus.post(i + 1, d.sends())
+                est[i - 1, kk] = x
+            post(i, d.sends())
         if progress is not None and (k % 100 == 0 or k == K - 1):
             progress(k)
     stuck = [d.rt.id for d in drivers if not d.done]
