@@ -51,6 +51,7 @@ def plan(
 def _totals(p: Plan) -> dict[str, int]:
     return {
         "proposed_floats_per_sample": p.proposed_floats_per_sample,
+        "unicast_floats_per_sample": p.unicast_floats_per_sample,
         "float_hops_per_sample": p.float_hops,
     }
 
@@ -100,30 +101,29 @@ def _print_tables(name: str, p: Plan, other: Plan) -> None:
             f"{a.cond_M:.3g}",
         )
     con.print(t)
-    e = Table(title="Per-edge load (floats per sample)")
+    e = Table(title="Per-edge load (floats per sample, as the swarm sends them)")
     e.add_column("edge")
-    e.add_column("proposed", justify="right")
+    e.add_column("proposed (shared)", justify="right")
+    e.add_column("unicast", justify="right")
     e.add_column("Luenberger-type", justify="right")
+    uni = p.unicast_edge_loads()
     for (s, d), f in p.edge_loads().items():
-        e.add_row(f"{s} -> {d}", str(f), str(p.n))
+        e.add_row(f"{s} -> {d}", str(f), str(uni[(s, d)]), str(p.n))
     tot, lu = p.proposed_floats_per_sample, p.luenberger_floats_per_sample
-    e.add_row("[bold]total[/bold]", f"[bold]{tot}[/bold]", f"[bold]{lu}[/bold]")
+    e.add_row(
+        "[bold]total[/bold]",
+        f"[bold]{tot}[/bold]",
+        f"[bold]{p.unicast_floats_per_sample}[/bold]",
+        f"[bold]{lu}[/bold]",
+    )
     con.print(e)
     con.print(
-        f"proposed / Luenberger-type = {tot}/{lu} = {tot / max(1, lu):.3f}; "
-        f"floats x hops per sample: {p.float_hops}"
+        f"proposed / Luenberger-type = {tot}/{lu} = {tot / max(1, lu):.3f}; inflow bound "
+        f"sum_i (n - n_i) = {p.inflow_bound} ({tot / max(1, p.inflow_bound):.3f}x of it); "
+        f"each origin's rows cross an edge once (shared relays); "
+        f"unicast relaying would send {p.unicast_floats_per_sample}"
     )
-    saved = other.float_hops - p.float_hops
-    if other.objective == "bandwidth":
-        con.print(
-            f"bandwidth objective (rows, not agents): {other.float_hops} floats x hops "
-            f"per sample, {other.proposed_floats_per_sample} on the edges "
-            f"({-saved} fewer than the paper objective)"
-            if saved <= 0
-            else ""
-        )
-    else:
-        con.print(
-            f"paper objective: {other.float_hops} floats x hops per sample "
-            f"({saved} more than this bandwidth-optimal plan)"
-        )
+    con.print(
+        f"{other.objective} objective: {other.proposed_floats_per_sample} floats per sample on "
+        f"the edges (this plan: {tot})"
+    )

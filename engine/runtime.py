@@ -2,18 +2,24 @@
 
 An :class:`AgentRuntime` wraps one estimator core. Whatever moves the bytes (the in-memory
 bus of the in-process engine, or Zenoh in an agent process) hands over every output sample
-(:meth:`AgentRuntime.on_y`) and every link message (:meth:`AgentRuntime.on_link`), sends
-what they return, and steps the core when :meth:`AgentRuntime.ready` says so. When to step
-and when to release a relayed message is the clock's business (:mod:`fdo.engine.driver`).
+(:meth:`AgentRuntime.on_y`) and every bundle that arrives (:meth:`AgentRuntime.on_link`),
+sends the bundles that :meth:`AgentRuntime.flush` returns, and steps the core when
+:meth:`AgentRuntime.ready` says so. When to flush and step is the clock's business
+(:mod:`fdo.engine.driver`).
 
-Netem is applied by the receiver of each hop: a message crossing ``src -> me`` that was sent
-at plant time ``s dt + acc`` (``acc`` the delay of the earlier hops, carried in the message)
-gets the edge's delay and may be lost, exactly as :meth:`fdo.netem.Netem.transit` computes it.
-Because delay and loss are pure functions of the message, the receiver also knows, for every
-inbound flow and every sample, whether and when (in sample time) the message is due. A step
-``k`` uses exactly the messages due by ``k``, sorted by (origin, sample): the estimates do
-not depend on the order in which messages arrive, which is what makes every engine agree to
-the last bit.
+**Shared delivery.** Each origin's rows travel down one tree (:mod:`fdo.topology.trees`);
+a tree edge carries, once, the union of the rows the destinations behind it need.
+**Bundles.** At sample ``a`` an agent sends at most one bundle per out-edge, holding its own
+rows of sample ``a`` and every relayed block due to leave at ``a``.
+
+**Time, in samples.** A bundle sent at ``a`` on ``u -> v`` gets the edge's netem delay ``d``
+(a pure function of ``(u, v, a)``: the receiver computes it) and arrives at
+``A = a + ceil(d / dt)``. A block that arrives at ``A`` is used by a destination from step
+``A`` on and relayed in ``v``'s bundle of sample ``A`` -- or of ``A + 1`` when it crossed a
+zero-delay hop into a lower id (so that zero-delay relays never wait on each other in a
+cycle). Every agent can therefore compute, for every block it should receive, whether and
+when it comes: a step ``k`` uses exactly the blocks due by ``k``, sorted by (origin, sample),
+whatever order they arrived in. That is what makes every engine agree to the last bit.
 """
 
 from __future__ import annotations
@@ -24,47 +30,69 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from itertools import pairwise
 
+import numpy as np
+
 from fdo.agent.core import EstimatorCore, FlowSpec, Message
 from fdo.engine.traffic import EdgeCount, NetemRow
-from fdo.engine.wire import LinkMessage
+from fdo.engine.wire import Block, Bundle
 from fdo.netem import Constant, Netem, due_sample
 from fdo.topology.observability import Array
 
 __all__ = ["AgentRuntime", "Forward"]
 
+Index = np.ndarray  # integer positions into a block's values
 
-@dataclass
-class _Inbound:
-    """Expected messages of one flow into this agent.
-
-    ``offset`` is the flow's constant due lag in samples when every hop of its route has a
-    constant delay and no loss (then no transit needs computing per sample), else ``None``.
-    """
-
-    flow: FlowSpec
-    offset: int | None
-    next_s: int = 0
-    due: list[tuple[int, int]] = field(default_factory=list)  # heap of (due sample, sample)
-    now: list[int] = field(default_factory=list)  # samples due by the current step
-    arrived: dict[int, Message] = field(default_factory=dict)
-    missed: set[int] = field(default_factory=set)  # needed but not there in time (wall clock)
+#: How far (samples) a sender may be ahead of this agent. Engines keep agents within the
+#: plant's window (200 samples in virtual time, lock step in wall time); a bundle further
+#: ahead is junk, and accepting it would make every later, genuine bundle look old.
+HORIZON = 4096
 
 
 @dataclass(frozen=True, slots=True)
 class Forward:
-    """A message to put on the link ``self -> dst``, not before plant time ``release`` (s).
-
-    ``release = s dt + acc``: its sample's time plus the delay of the hops so far. A virtual
-    clock sends at once; a wall clock holds the message until ``t0 + release``.
-    """
+    """A bundle to put on the link ``self -> dst`` (sent at plant time ``release``, s)."""
 
     dst: int
-    msg: LinkMessage
+    msg: Bundle
     release: float
 
 
+@dataclass
+class _Origin:
+    """What this agent does with one other origin's rows: receive, relay, or both."""
+
+    origin: int
+    kind: str
+    start: int
+    path: tuple[int, ...]  # the tree path origin -> ... -> this agent
+    in_rows: tuple[int, ...]  # the rows its parent sends it
+    #: As a destination: the rows it needs and where they sit in the arriving block.
+    my_rows: tuple[int, ...] | None = None
+    my_pos: Index | None = None
+    #: As a relay: each tree child, the rows it gets and where they sit in the arriving block.
+    children: list[tuple[int, tuple[int, ...], Index]] = field(default_factory=list)
+
+
+@dataclass
+class _Expect:
+    """Blocks of one origin this agent waits for (to use or to relay), sample by sample.
+
+    ``offset`` is the constant lag in samples when every hop of the path is constant and
+    lossless (no netem call per sample), else ``None``.
+    """
+
+    path: tuple[int, ...]
+    offset: tuple[int, int] | None  # (arrival, forward) lags
+    next_s: int
+    due: list[tuple[int, int]] = field(default_factory=list)  # heap of (tick, sample)
+    now: list[int] = field(default_factory=list)  # samples whose tick has come
+    arrived: dict[int, Message] = field(default_factory=dict)  # destination side
+    got: set[int] = field(default_factory=set)  # relay side: samples whose block is in
+    missed: set[int] = field(default_factory=set)  # needed but not there in time (wall clock)
+
+
 def _fixed_edge(netem: Netem, src: int, dst: int) -> float | None:
-    """The edge's delay if it is constant and lossless (the same hop for every message)."""
+    """The edge's delay if it is constant and lossless (the same hop for every bundle)."""
     em = netem.model(src, dst)
     if isinstance(em.profile, Constant) and em.loss == 0.0:
         return em.profile.value
@@ -72,14 +100,14 @@ def _fixed_edge(netem: Netem, src: int, dst: int) -> float | None:
 
 
 class AgentRuntime:
-    """Scheduling, relaying and accounting for agent ``i`` around its estimator ``core``.
+    """Scheduling, shared relaying, bundling and accounting for agent ``i`` around ``core``.
 
     Parameters
     ----------
     core
         The agent's estimator (kernel observer or a baseline).
     flows
-        Every flow of the method (the runtime keeps those that start, cross or end here).
+        Every flow of the method; their routes are the origins' tree paths.
     netem
         The network model; applied by the receiver of every hop.
     dt
@@ -94,34 +122,65 @@ class AgentRuntime:
         dt: float,
     ) -> None:
         self.core = core
-        self.id = i = core.id
+        self.id = me = core.id
         self.lockstep = bool(getattr(core, "lockstep", False))
         self.netem = netem
         self.dt = dt
         self.flows = list(flows)
-        self.first_hop = {f.dest: f.route[1] for f in flows if f.origin == i}
-        self.next_hop: dict[tuple[int, int], int] = {}
-        self.prev_hop: dict[tuple[int, int], int] = {}  # who may hand us a flow's messages
+        self._fixed: dict[tuple[int, int], float | None] = {}
+        # Every origin's tree, as the union of its flows' routes (tree paths).
+        self.tree_rows: dict[int, dict[tuple[int, int], set[int]]] = defaultdict(dict)
+        self.parent: dict[int, dict[int, int]] = defaultdict(dict)
+        kinds: dict[int, tuple[str, int]] = {}
         for f in flows:
-            for a, b, c in zip(f.route[:-1], f.route[1:], (*f.route[2:], 0), strict=True):
-                if b == i:
-                    self.prev_hop[(f.origin, f.dest)] = a
-                    if c:
-                        self.next_hop[(f.origin, f.dest)] = c
+            kinds[f.origin] = (f.kind, f.start)
+            for u, v in pairwise(f.route):
+                self.tree_rows[f.origin].setdefault((u, v), set()).update(f.rows)
+                self.parent[f.origin][v] = u
+        rows = {j: {e: tuple(sorted(r)) for e, r in t.items()} for j, t in self.tree_rows.items()}
+        self.rows = rows
+        # Own rows: the tree edges out of this agent in its own tree.
+        self.own_children = sorted(v for (u, v) in rows.get(me, {}) if u == me)
+        self.own_start = kinds[me][1] if me in kinds else 0
+        # Other origins this agent receives or relays.
+        self.origins: dict[int, _Origin] = {}
+        for j, t in rows.items():
+            if j == me or me not in self.parent[j]:
+                continue
+            p = self.parent[j][me]
+            in_rows = t[(p, me)]
+            pos = {r: n for n, r in enumerate(in_rows)}
+            kind, start = kinds[j]
+            o = _Origin(j, kind, start, self._path(j, me), in_rows)
+            for f in flows:
+                if f.origin == j and f.dest == me:
+                    o.my_rows = f.rows
+                    o.my_pos = self._index(kind, f.rows, pos, in_rows)
+            for (u, v), r in sorted(t.items()):
+                if u == me:
+                    o.children.append((v, r, self._index(kind, r, pos, in_rows)))
+            self.origins[j] = o
         self.inbound = {
-            f.origin: _Inbound(f, self._fixed_offset(f.route), next_s=f.start)
-            for f in flows
-            if f.dest == i
+            j: self._expect(o.path, o.start)
+            for j, o in self.origins.items()
+            if o.my_rows is not None
         }
-        self._fixed_in = {
-            s: d
-            for s in {a for (a, b) in self._in_edges()}
-            if (d := _fixed_edge(netem, s, i)) is not None
+        self.relays = {
+            j: self._expect(o.path, o.start) for j, o in self.origins.items() if o.children
         }
+        self.in_links = sorted({o.path[-2] for o in self.origins.values()})
+        self.out_links = sorted(
+            set(self.own_children) | {v for o in self.origins.values() for v, _, _ in o.children}
+        )
         self.ys: dict[int, Array] = {}
         self.k = 0  # next sample to step
-        self.observed = -1  # newest sample whose messages were produced
+        self.observed = -1  # newest sample whose own rows were produced
+        self.flushed = -1  # newest sample whose bundles were sent
+        self._own: dict[int, dict[int, Block]] = {}  # sample -> child -> own block
+        self._own_index: dict[tuple[tuple[int, tuple[int, ...]], ...], list[Index]] = {}
+        self._queued: dict[int, dict[int, list[Block]]] = {}  # forward tick -> child -> blocks
         self.seq: dict[int, int] = defaultdict(int)
+        self._last: dict[int, int] = {}  # newest sample received on each in-link
         self.edges: dict[int, EdgeCount] = defaultdict(EdgeCount)
         self.netem_rows: list[NetemRow] = []
         self.late = 0
@@ -129,60 +188,164 @@ class AgentRuntime:
         self.relayed = 0
         self.bad = 0
 
-    def _in_edges(self) -> set[tuple[int, int]]:
-        return {(a, b) for f in self.flows for a, b in pairwise(f.route) if b == self.id}
+    # --- the static picture -------------------------------------------------------------------
 
-    def _fixed_offset(self, route: Sequence[int]) -> int | None:
-        delays = [_fixed_edge(self.netem, a, b) for a, b in pairwise(route)]
-        if any(d is None for d in delays):
-            return None
-        return due_sample(0, self.netem.transit(route, 0, self.dt).delay, self.dt)
+    def _path(self, j: int, node: int) -> tuple[int, ...]:
+        p = [node]
+        while p[-1] != j:
+            p.append(self.parent[j][p[-1]])
+        return tuple(reversed(p))
+
+    @staticmethod
+    def _index(
+        kind: str, want: tuple[int, ...], pos: dict[int, int], have: tuple[int, ...]
+    ) -> Index:
+        if not have:  # a full estimate (baselines): every value, as it is
+            return np.empty(0, dtype=np.intp)
+        return np.asarray([pos[r] for r in want], dtype=np.intp)
+
+    def _fixed_hop(self, u: int, v: int) -> float | None:
+        if (u, v) not in self._fixed:
+            self._fixed[(u, v)] = _fixed_edge(self.netem, u, v)
+        return self._fixed[(u, v)]
+
+    def timing(self, path: Sequence[int], s: int) -> tuple[int, int] | None:
+        """When the block of sample ``s`` reaches ``path[-1]`` and when it leaves it again.
+
+        Returns ``(arrival, forward)`` sample indices, or ``None`` if a hop loses it. Each hop
+        is the bundle its sender sends at the block's forward tick (``s`` at the origin).
+        """
+        t = A = s
+        for u, v in pairwise(path):
+            d = self._fixed_hop(u, v)
+            if d is None:
+                h = self.netem.hop(u, v, t * self.dt, (u, v, t))
+                if h.lost:
+                    return None
+                d = h.delay
+            A = due_sample(t, d, self.dt)
+            t = A + 1 if (t == A and u > v) else A
+        return A, t
+
+    def _expect(self, path: tuple[int, ...], start: int) -> _Expect:
+        fixed = all(self._fixed_hop(u, v) is not None for u, v in pairwise(path))
+        offset = None
+        if fixed:
+            tm = self.timing(path, 0)
+            assert tm is not None
+            offset = tm
+        return _Expect(path, offset, start)
 
     # --- inputs -----------------------------------------------------------------------------
 
-    def on_y(self, k: int, y: Array) -> list[Forward]:
-        """An output sample arrived; produce this agent's own messages for what it can."""
+    def on_y(self, k: int, y: Array) -> None:
+        """An output sample arrived; produce this agent's own rows for what it can."""
         self.ys[k] = y
-        return self.observe_ready()
+        self.observe_ready()
 
-    def observe_ready(self) -> list[Forward]:
-        """Observe every sample whose output is in; messages to send.
+    def observe_ready(self) -> None:
+        """Observe every sample whose output is in.
 
-        A kernel core's messages depend on its own outputs only, so it observes as soon as a
+        A kernel core's rows depend on its own outputs only, so it observes as soon as a
         sample arrives. A ``lockstep`` core (the baselines: they send the estimate that the
         previous step's messages produced) observes sample ``k`` only after step ``k - 1``; the
         caller must call this again after every :meth:`step`.
         """
-        out: list[Forward] = []
         while self.observed + 1 in self.ys and (not self.lockstep or self.observed < self.k):
             s = self.observed + 1
-            release = s * self.dt
-            for m in self.core.observe(s, self.ys[s]):
-                out.append(self._forward(self.first_hop[m.dest], m, 0.0, release))
+            msgs = self.core.observe(s, self.ys[s])
+            if msgs and self.own_children:
+                self._own[s] = self._own_blocks(s, msgs)
             self.observed = s
+
+    def _own_blocks(self, s: int, msgs: list[Message]) -> dict[int, Block]:
+        """Each own tree edge's block: the union of the rows behind it, from the core's
+        per-destination messages."""
+        shape = tuple((m.dest, m.rows) for m in msgs)
+        idx = self._own_index.get(shape)
+        m0 = msgs[0]
+        if idx is None:
+            at: dict[int, int] = {}
+            n = 0
+            for m in msgs:
+                for r in m.rows:
+                    at.setdefault(r, n)
+                    n += 1
+            idx = self._own_index[shape] = [
+                np.asarray([at[r] for r in self.rows[self.id][(self.id, v)]], dtype=np.intp)
+                for v in self.own_children
+            ]
+        out = {}
+        if not m0.rows:  # a full estimate: the same vector on every edge
+            for v in self.own_children:
+                out[v] = Block(m0.kind, self.id, s, (), m0.values)
+            return out
+        allv = np.concatenate([m.values for m in msgs]) if len(msgs) > 1 else m0.values
+        for v, ix in zip(self.own_children, idx, strict=True):
+            out[v] = Block(m0.kind, self.id, s, self.rows[self.id][(self.id, v)], allv[ix])
         return out
 
-    def on_link(self, src: int, lm: LinkMessage, nbytes: int) -> list[Forward]:
-        """A link message arrived on ``src -> self``: netem, then deliver or relay."""
-        m = lm.msg
-        if self.prev_hop.get((m.origin, m.dest)) != src:  # not a flow routed through this edge
+    def _valid(self, src: int, b: Bundle) -> bool:
+        """A bundle this edge can carry: every block an origin whose tree crosses ``src ->
+        self``, with that edge's rows, not seen before; samples rising on the link."""
+        if src not in self.in_links or b.sample <= self._last.get(src, -1):
+            return False
+        if b.sample > max(self.observed, self.k) + HORIZON:  # would shut the link for good
+            return False
+        for x in b.blocks:
+            o = self.origins.get(x.origin)
+            if (
+                o is None
+                or o.path[-2] != src
+                or x.kind != o.kind
+                or x.rows != o.in_rows
+                or (x.kind == "z" and x.values.size != len(o.in_rows))
+                or x.sample < o.start
+                or x.sample > b.sample
+            ):
+                return False
+        return True
+
+    def on_link(self, src: int, b: Bundle, nbytes: int) -> None:
+        """A bundle arrived on ``src -> self``: netem, then deliver or queue every block.
+
+        A bundle that this edge cannot carry (foreign blocks, a repeated or older sample) is
+        counted in :attr:`bad` and dropped whole, so it never enters the traffic counts.
+        """
+        me = self.id
+        if not self._valid(src, b):
             self.bad += 1
-            return []
-        fixed = self._fixed_in.get(src)
+            return
+        a = b.sample
+        self._last[src] = a
+        fixed = self._fixed_hop(src, me)
         if fixed is not None:
             delay, lost = fixed, False
         else:
-            h = self.netem.hop(src, self.id, m.sample * self.dt + lm.delay, m.key)
+            h = self.netem.hop(src, me, a * self.dt, (src, me, a))
             delay, lost = h.delay, h.lost
-        self.edges[src].add(m.values.size, nbytes, lost)
-        self.netem_rows.append((src, self.id, m.origin, m.dest, m.sample, delay, lost))
+        self.edges[src].add(b.floats, nbytes, lost)
+        self.netem_rows.append((src, me, a, delay, lost))
         if lost:
-            return []
-        acc = lm.delay + delay
-        if m.dest != self.id:
-            self.relayed += 1
-            nxt = self.next_hop[(m.origin, m.dest)]
-            return [self._forward(nxt, m, acc, m.sample * self.dt + acc)]
+            return
+        A = due_sample(a, delay, self.dt)
+        F = A + 1 if (a == A and src > me) else A
+        for x in b.blocks:
+            o = self.origins[x.origin]
+            if o.my_pos is not None:
+                assert o.my_rows is not None
+                vals = x.values[o.my_pos] if o.my_pos.size else x.values
+                self._deliver(Message(x.kind, x.origin, me, x.sample, o.my_rows, vals))
+            if o.children:
+                if self.flushed < F:  # else (wall clock, late): forwarded with the next bundle
+                    self.relays[x.origin].got.add(x.sample)
+                q = self._queued.setdefault(F, {})
+                for v, rows, pos in o.children:
+                    vals = x.values[pos] if pos.size else x.values
+                    q.setdefault(v, []).append(Block(x.kind, x.origin, x.sample, rows, vals))
+                self.relayed += 1
+
+    def _deliver(self, m: Message) -> None:
         inb = self.inbound[m.origin]
         if m.sample in inb.missed:  # it was needed at a step that has already run
             inb.missed.discard(m.sample)
@@ -190,85 +353,122 @@ class AgentRuntime:
             self._late.append(m)
         else:
             inb.arrived[m.sample] = m
-        return []
 
-    def _forward(self, dst: int, m: Message, acc: float, release: float) -> Forward:
-        seq = self.seq[dst]
-        self.seq[dst] = seq + 1
-        return Forward(dst, LinkMessage(m, acc, seq), release)
+    # --- sending ----------------------------------------------------------------------------
+
+    def _advance(self, e: _Expect, k: int, use_forward: bool) -> None:
+        """Move the samples whose (arrival or forward) tick is ``<= k`` into ``e.now``."""
+        if e.offset is not None:
+            lag = e.offset[1] if use_forward else e.offset[0]
+            while e.next_s <= k - lag:
+                e.now.append(e.next_s)
+                e.next_s += 1
+            return
+        while e.next_s <= k:  # a block never arrives before it is sent
+            s = e.next_s
+            tm = self.timing(e.path, s)
+            if tm is not None:
+                heapq.heappush(e.due, (tm[1] if use_forward else tm[0], s))
+            e.next_s = s + 1
+        while e.due and e.due[0][0] <= k:
+            e.now.append(heapq.heappop(e.due)[1])
+
+    def can_flush(self) -> bool:
+        """Virtual time: the next sample's own rows are made and every block due to be
+        relayed with them is in."""
+        a = self.flushed + 1
+        if self.observed < a:
+            return False
+        for r in self.relays.values():
+            self._advance(r, a, use_forward=True)
+            if any(s not in r.got for s in r.now):
+                return False
+        return True
+
+    def flush(self) -> list[Forward]:
+        """Send the next sample's bundles: own rows plus every queued block due by then."""
+        a = self.flushed + 1
+        self.flushed = a
+        for r in self.relays.values():
+            self._advance(r, a, use_forward=True)
+            for s in r.now:
+                r.got.discard(s)
+            r.now = []
+        own = self._own.pop(a, {})
+        due: dict[int, list[Block]] = {}
+        for F in [F for F in self._queued if a >= F]:
+            for v, blocks in self._queued.pop(F).items():
+                due.setdefault(v, []).extend(blocks)
+        out = []
+        release = a * self.dt
+        for v in self.out_links:
+            blocks = due.get(v, [])
+            ob = own.get(v)
+            if ob is not None:
+                blocks.append(ob)
+            if not blocks:
+                continue
+            if len(blocks) > 1:
+                blocks.sort(key=lambda x: (x.origin, x.sample))
+            seq = self.seq[v]
+            self.seq[v] = seq + 1
+            out.append(Forward(v, Bundle(a, seq, tuple(blocks)), release))
+        return out
 
     def expected_in(self, K: int) -> dict[int, int]:
-        """Messages that will cross each in-edge for samples ``< K``, as the receiver counts them.
+        """Bundles that will cross each in-edge for samples ``< K``, as the receiver counts them.
 
-        A hop is crossed unless the message was lost on an earlier hop; lost on this very hop
-        still counts (it was on the wire). A process waits for these before reporting, so that
-        nothing still in flight is missing from its counts.
+        The sender ``src`` sends a bundle at sample ``a`` when it has a block to send: its
+        own rows (``a >= start``) or a block relayed at ``a``. A process waits for these
+        before reporting, so that nothing still in flight is missing from its counts.
         """
-        out: dict[int, int] = defaultdict(int)
-        for f in self.flows:
-            for src, dst in pairwise(f.route):
-                if dst != self.id:
+        me = self.id
+        out: dict[int, int] = {}
+        for src in self.in_links:
+            ticks: set[int] = set()
+            for j, t in self.rows.items():
+                if (src, me) not in t:
                     continue
-                if self._fixed_offset(f.route) is not None:
-                    out[src] += max(0, K - f.start)
+                start = next(f.start for f in self.flows if f.origin == j)
+                if j == src:
+                    ticks.update(range(start, K))
                     continue
-                for s in range(f.start, K):
-                    tr = self.netem.transit(f.route, s, self.dt, f.dest)
-                    if any(h.src == src for h in tr.hops):
-                        out[src] += 1
-        return dict(out)
+                path = self._path(j, src)
+                for s in range(start, K):
+                    tm = self.timing(path, s)
+                    if tm is not None and tm[1] < K:
+                        ticks.add(tm[1])
+            out[src] = len(ticks)
+        return out
 
     # --- stepping ---------------------------------------------------------------------------
 
-    def _advance(self, k: int) -> None:
-        """For every inbound flow: which samples up to ``k`` arrive (when) or are lost."""
-        for inb in self.inbound.values():
-            if inb.offset is not None:  # due lag constant: sample k - offset is due at k
-                while inb.next_s <= k - inb.offset:
-                    inb.now.append(inb.next_s)
-                    inb.next_s += 1
-                continue
-            f = inb.flow
-            while inb.next_s <= k:  # a message is never due before it is sent
-                s = inb.next_s
-                tr = self.netem.transit(f.route, s, self.dt, f.dest)
-                if not tr.lost:
-                    heapq.heappush(inb.due, (due_sample(s, tr.delay, self.dt), s))
-                inb.next_s = s + 1
-            while inb.due and inb.due[0][0] <= k:
-                inb.now.append(heapq.heappop(inb.due)[1])
-
     def missing(self, k: int) -> int:
-        """Messages due by sample ``k`` that have not arrived (0 means step ``k`` may run)."""
-        self._advance(k)
+        """Blocks due by sample ``k`` that have not arrived (0 means step ``k`` may run)."""
         n = 0
         for inb in self.inbound.values():
+            self._advance(inb, k, use_forward=False)
             arrived = inb.arrived
             for s in inb.now:
                 if s not in arrived:
                     n += 1
         return n
 
-    @property
-    def out_links(self) -> list[int]:
-        """Neighbours this agent ever sends to: first hops of its flows and its relays."""
-        return sorted(set(self.first_hop.values()) | set(self.next_hop.values()))
-
     def ready(self) -> bool:
-        """The next sample's output and every message due by then are here."""
+        """The next sample's output and every block due by then are here."""
         return self.observed >= self.k and self.missing(self.k) == 0
 
     def step(self) -> tuple[int, Array]:
-        """Run the core's estimate for the next sample with the messages due by then.
+        """Run the core's estimate for the next sample with the blocks due by then.
 
-        Messages still missing (only a wall clock steps without them) are remembered: if one
+        Blocks still missing (only a wall clock steps without them) are remembered: if one
         comes later it is counted as late and handed to the core at the next step.
         """
         k = self.k
-        self._advance(k)
         inbox: list[Message] = self._late
         self._late = []
         for inb in self.inbound.values():
+            self._advance(inb, k, use_forward=False)
             if not inb.now:
                 continue
             arrived = inb.arrived

@@ -10,8 +10,8 @@ import numpy as np
 
 __all__ = ["EdgeCount", "NetemLog", "NetemRow"]
 
-#: One hop a message crossed: (src, dst, origin, dest, sample, delay, lost).
-NetemRow = tuple[int, int, int, int, int, float, bool]
+#: One bundle's hop: (src, dst, sample it was sent at, delay, lost).
+NetemRow = tuple[int, int, int, float, bool]
 
 
 @dataclass
@@ -33,27 +33,23 @@ class EdgeCount:
 
 @dataclass
 class NetemLog:
-    """One row per hop a message crossed: what the netem layer did to it."""
+    """One row per bundle hop: what the netem layer did to it (in trace.npz as ``netem_*``)."""
 
     rows: list[NetemRow] = field(default_factory=list)
 
     @classmethod
     def merged(cls, per_agent: list[list[NetemRow]]) -> NetemLog:
-        """The rows every receiver logged, in one canonical order: (sample, src, dst), then
-        by receiver and arrival (a stable sort, so both engines give the same log)."""
+        """The rows every receiver logged, in one canonical order: (sample, src, dst) (one
+        bundle per link and sample, so the order is total and both engines give the same)."""
         rows = [r for rs in per_agent for r in rs]
-        rows.sort(key=lambda r: (r[4], r[0], r[1]))
+        rows.sort(key=lambda r: (r[2], r[0], r[1]))
         return cls(rows)
 
-    def add(
-        self, src: int, dst: int, origin: int, dest: int, sample: int, delay: float, lost: bool
-    ) -> None:
-        self.rows.append((src, dst, origin, dest, sample, delay, lost))
-
     def arrays(self) -> dict[str, Any]:
-        a = np.array(self.rows, dtype=np.float64).reshape(-1, 7)
-        names = ("src", "dst", "origin", "dest", "sample")
-        out: dict[str, Any] = {f"netem_{k}": a[:, i].astype(np.int64) for i, k in enumerate(names)}
-        out["netem_delay"] = a[:, 5]
-        out["netem_lost"] = a[:, 6].astype(bool)
+        a = np.array(self.rows, dtype=np.float64).reshape(-1, 5)
+        out: dict[str, Any] = {
+            f"netem_{k}": a[:, i].astype(np.int64) for i, k in enumerate(("src", "dst", "sample"))
+        }
+        out["netem_delay"] = a[:, 3]
+        out["netem_lost"] = a[:, 4].astype(bool)
         return out

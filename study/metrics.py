@@ -347,7 +347,7 @@ def kalman_reference(sc: Scenario, X: Array, Y: list[Array]) -> tuple[Array, dic
 def _first_samples(run: RunRecord) -> dict[tuple[int, int], int]:
     """The first sample index each edge carried a message for (from the netem log)."""
     out: dict[tuple[int, int], int] = {}
-    for src, dst, _o, _d, k, _dl, _lost in run.netem.rows:
+    for src, dst, k, _delay, _lost in run.netem.rows:
         if k < out.get((src, dst), k + 1):
             out[(src, dst)] = k
     return out

@@ -22,10 +22,19 @@ def test_ring_needs_multihop_routes() -> None:
     assert max(hops) == 3
     # Agent 2 is fed by agent 3 over 3 -> 4 -> 1 -> 2: agents 4 and 1 relay.
     assert p.agent(2).routes == {3: (3, 4, 1, 2)}
-    # Relayed rows are counted on every edge they cross.
+    # Relayed rows cross every edge of their route, and an origin's rows cross an edge once:
+    # the union of what the flows over it need (3 -> 4 carries agent 3's rows for 4, 1, 2).
     loads = p.edge_loads()
-    assert loads[(3, 4)] == sum(len(f.rows) for f in p.flows if (3, 4) in f.links())
-    assert p.float_hops == sum(loads.values())
+    for e, load in loads.items():
+        by_origin: dict[int, set[int]] = {}
+        for f in p.flows:
+            if e in f.links():
+                by_origin.setdefault(f.origin, set()).update(f.rows)
+        assert load == sum(len(r) for r in by_origin.values()), e
+    assert loads[(3, 4)] == len({r for f in p.flows if f.origin == 3 for r in f.rows})
+    unicast = p.unicast_edge_loads()
+    assert unicast[(3, 4)] == sum(len(f.rows) for f in p.flows if (3, 4) in f.links())
+    assert p.float_hops == sum(unicast.values())
 
 
 def test_leader_graph_is_not_strongly_connected() -> None:

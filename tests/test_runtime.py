@@ -1,9 +1,9 @@
-"""The networked agent's logic on an in-memory bus that delivers in a random order.
+"""The agent runtime on an in-memory bus that delivers in a random order.
 
-Whatever the order in which samples and link messages reach the agents (per-link FIFO, as
-Zenoh guarantees, but arbitrary interleaving across links and agents), the runtimes must
-step their cores with exactly the in-process engine's inputs: bit-identical estimates.
-This is the logic proof; the Zenoh swarm tests prove it over real processes.
+Whatever the order in which samples and bundles reach the agents (per-link FIFO, as Zenoh
+guarantees, but arbitrary interleaving across links and agents), the runtimes must step their
+cores with exactly the in-process engine's inputs: bit-identical estimates, identical per-edge
+counts. This is the logic proof; the Zenoh swarm tests prove it over real processes.
 """
 
 from __future__ import annotations
@@ -15,50 +15,65 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from fdo.agent.core import KIND_Z
 from fdo.agent.methods import make_method
 from fdo.config.design import design
 from fdo.config.scenario import Scenario, load_scenario
+from fdo.engine.driver import AgentDriver
 from fdo.engine.inprocess import run_scenario
 from fdo.engine.runtime import AgentRuntime
-from fdo.engine.wire import decode, encode
+from fdo.engine.traffic import EdgeCount
+from fdo.engine.wire import Block, Bundle, decode, encode
 from tests.conftest import example
 
 
-def run_on_random_bus(sc: Scenario, method: str, seed: int) -> np.ndarray:
+def run_on_random_bus(
+    sc: Scenario, method: str, seed: int
+) -> tuple[np.ndarray, dict[tuple[int, int], EdgeCount]]:
     rng = random.Random(seed)
     plan = design(sc)
     m = make_method(method, sc.spec(), plan)
     flows = m.flows()
     X = sc.plant().trajectory(sc.K)
     Y = sc.sensors().record(X)
-    rts = {i: AgentRuntime(m.core(i), flows, sc.netem, sc.dt) for i in range(1, sc.N + 1)}
+    drv = {
+        i: AgentDriver(AgentRuntime(m.core(i), flows, sc.netem, sc.dt), sc.K)
+        for i in range(1, sc.N + 1)
+    }
     links: dict[tuple[int, int], deque[bytes]] = {}
-    ys = dict.fromkeys(rts, 0)
+    ys = dict.fromkeys(drv, 0)
     xhat = np.full((sc.N, sc.K, sc.n), np.nan)
-    done = 0
-    while done < sc.N:
-        choice = rng.random()
+
+    def post(i: int) -> None:
+        for f in drv[i].sends():
+            links.setdefault((i, f.dst), deque()).append(encode(f.msg))
+
+    while not all(d.done for d in drv.values()):
         busy = [e for e, q in links.items() if q]
-        if busy and choice < 0.6:
+        if busy and rng.random() < 0.6:
             src, dst = rng.choice(busy)
             raw = links[(src, dst)].popleft()
-            for f in rts[dst].on_link(src, decode(raw), len(raw)):
-                links.setdefault((dst, f.dst), deque()).append(encode(f.msg))
+            drv[dst].on_link(src, decode(raw), len(raw))
+            post(dst)
         else:
-            i = rng.choice(list(rts))
-            rt = rts[i]
-            if ys[i] < sc.K and (rt.observed < rt.k + 50):  # the plant's window
-                for f in rt.on_y(ys[i], Y[i - 1][ys[i]]):
-                    links.setdefault((i, f.dst), deque()).append(encode(f.msg))
+            i = rng.choice(list(drv))
+            d = drv[i]
+            if ys[i] < sc.K and d.rt.observed < d.rt.k + 50:  # the plant's window
+                d.on_y(ys[i], Y[i - 1][ys[i]])
                 ys[i] += 1
-            while rt.k < sc.K and rt.ready():
-                k, x = rt.step()
-                for f in rt.observe_ready():
-                    links.setdefault((i, f.dst), deque()).append(encode(f.msg))
+                post(i)
+        for i, d in drv.items():
+            for k, x in d.steps():
                 xhat[i - 1, k] = x
-                if k == sc.K - 1:
-                    done += 1
-    return xhat
+            post(i)
+    while busy := [e for e, q in links.items() if q]:  # what is still in flight at the end
+        src, dst = rng.choice(busy)
+        raw = links[(src, dst)].popleft()
+        drv[dst].on_link(src, decode(raw), len(raw))
+    for d in drv.values():  # the counts a process waits for before it reports
+        assert {s: c.messages for s, c in d.rt.edges.items()} == d.rt.expected_in(sc.K)
+    counts = {(s, i): c for i, d in drv.items() for s, c in d.rt.edges.items()}
+    return xhat, counts
 
 
 def _short(name: str, tmp: Path, extra: str = "", duration: float = 1.6) -> Scenario:
@@ -83,23 +98,67 @@ def test_random_bus_is_bit_identical_to_simulate(
     tmp_path: Path, name: str, extra: str, method: str
 ) -> None:
     sc = _short(name, tmp_path, extra)
-    ref = run_scenario(sc, method).xhat
-    got = run_on_random_bus(sc, method, seed=1)
-    assert np.array_equal(ref.view(np.uint64), got.view(np.uint64))
+    ref = run_scenario(sc, method)
+    got, counts = run_on_random_bus(sc, method, seed=1)
+    assert np.array_equal(ref.xhat.view(np.uint64), got.view(np.uint64))
     assert not np.isnan(got[:, -1]).any()
+    for e, c in ref.edges.items():
+        g = counts.get(e)
+        assert (c.messages, c.floats, c.payload_bytes, c.lost) == (
+            (g.messages, g.floats, g.payload_bytes, g.lost) if g else (0, 0, 0, 0)
+        )
 
 
-def test_relays_forward_and_lost_messages_are_not_awaited(tmp_path: Path) -> None:
-    sc = _short("ring-multihop", tmp_path, "\n[[network.edge]]\nsrc = 4\ndst = 1\nloss = 0.3\n")
+def test_one_bundle_per_used_edge_per_sample() -> None:
+    sc = load_scenario(example("ring-multihop"))
+    run = run_scenario(sc, "kernel")
+    for (s, d), c in run.edges.items():
+        assert c.messages <= sc.K, (s, d)
+    # Each sample's bundles on one edge are logged once: (sample, src, dst) never repeats.
+    keys = [(r[2], r[0], r[1]) for r in run.netem.rows]
+    assert len(keys) == len(set(keys))
+
+
+def test_a_shared_relay_carries_the_union_of_rows_once(tmp_path: Path) -> None:
+    # Ring 3 -> 4 -> 1 -> 2: agents 1 and 2 both need rows of agent 3 (from the plan:
+    # 1 takes rows (0, 1), 2 takes (0, 1, 2, 3)); they share the edges 3 -> 4 and 4 -> 1.
+    sc = load_scenario(example("ring-multihop"))
+    plan = design(sc)
+    need = {f.dest: set(f.rows) for f in plan.flows if f.origin == 3}
+    assert {1, 2} <= set(need)
+    union = len(need[1] | need[2] | need.get(4, set()))
+    run = run_scenario(sc, "kernel")
+    sending = sc.K - sc.k_delta
+    # 3 -> 4 carries 3's rows for 4, 1 and 2 once: the union, not the sum.
+    assert run.edges[(3, 4)].floats == union * sending
+    unicast = sum(len(r) for r in need.values())
+    assert union < unicast
+    assert plan.edge_loads()[(3, 4)] == union
+    assert plan.unicast_edge_loads()[(3, 4)] == unicast
+
+
+def test_foreign_bundles_are_counted_and_dropped(tmp_path: Path) -> None:
+    sc = _short("ring-multihop", tmp_path)
     plan = design(sc)
     m = make_method("kernel", sc.spec(), plan)
     rt1 = AgentRuntime(m.core(1), m.flows(), sc.netem, sc.dt)
-    # Agent 1 relays 3 -> 4 -> 1 -> 2 and receives from 3 (via 4) and from 4.
-    assert rt1.next_hop == {(3, 2): 2}
-    assert rt1.prev_hop == {(3, 1): 4, (3, 2): 4, (4, 1): 4}
-    # A message from a sender that is not the route's previous hop is counted and dropped.
-    from fdo.agent.core import KIND_Z, Message
-    from fdo.engine.wire import LinkMessage
-
-    bogus = LinkMessage(Message(KIND_Z, 3, 1, 0, (0, 1), np.zeros(2)), 0.0)
-    assert rt1.on_link(2, bogus, 10) == [] and rt1.bad == 1
+    # Agent 1 relays 3's rows (3 -> 4 -> 1 -> 2) and receives from 3 (via 4) and from 4.
+    assert sorted(rt1.relays) == [3]
+    assert sorted(rt1.inbound) == [3, 4]
+    assert rt1.in_links == [4]
+    block = Block(KIND_Z, 3, sc.k_delta, (0, 1), np.zeros(2))
+    # From a sender that is no tree parent of agent 1: the whole bundle is dropped, uncounted.
+    rt1.on_link(2, Bundle(sc.k_delta, 0, (block,)), 10)
+    assert rt1.bad == 1 and not rt1.edges
+    # From the right parent, but rows that are not the tree's (3 -> 4 -> 1 carries the union
+    # of what 1 and 2 need): dropped too.
+    assert rt1.origins[3].in_rows != (0, 1)
+    rt1.on_link(4, Bundle(sc.k_delta, 0, (block,)), 10)
+    assert rt1.bad == 2 and not rt1.edges
+    # The right rows are taken and counted; the same sample again is a duplicate.
+    rows = rt1.origins[3].in_rows
+    good = Bundle(sc.k_delta, 0, (Block(KIND_Z, 3, sc.k_delta, rows, np.zeros(len(rows))),))
+    rt1.on_link(4, good, 10)
+    assert rt1.bad == 2 and rt1.edges[4].messages == 1
+    rt1.on_link(4, good, 10)
+    assert rt1.bad == 3 and rt1.edges[4].messages == 1

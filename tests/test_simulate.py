@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from fdo.config.design import design
 from fdo.config.scenario import load_scenario
 from fdo.engine.inprocess import run_scenario
 from fdo.study.metrics import evaluate
@@ -62,12 +63,19 @@ def test_simulate_cli_writes_the_run_directory(tmp_path: Path) -> None:
     assert {a["id"] for a in m["agents"]} == {1, 2, 3, 4}
     assert all(a["max_error_after_fixed_time"] <= 1e-6 for a in m["agents"])
     assert {(e["src"], e["dst"]) for e in m["edges"]} == {(1, 2), (2, 3), (3, 4), (4, 1)}
-    # Once sending (from t_delta), the edges carry exactly the plan's load, relays included.
-    assert m["totals"]["floats_per_sending_sample"] == pytest.approx(24)
+    # Once sending, each edge carries the plan's shared load (each origin's rows once, relays
+    # included), less the blocks still in flight at the end: a block of sample s leaves an
+    # edge by s + tau_bar / dt, so all but the last 150 of the 4000 sending samples cross.
+    plan = design(load_scenario(example("ring-multihop")))
+    floor = (5000 - 150 - 1000) / (5000 - 1000)
+    for e in m["edges"]:
+        load = plan.edge_loads()[(e["src"], e["dst"])]
+        assert floor * load <= e["floats_per_sending_sample"] <= load, e
+    assert sum(plan.edge_loads().values()) == 16 < plan.unicast_floats_per_sample == 24
     assert "rms_steady" in m["kalman"]
     tr = np.load(out / "trace.npz")
     assert tr["xhat"].shape == (4, tr["t"].size, 6) and tr["x"].shape == (tr["t"].size, 6)
-    # Relays: each hop of a 3-hop route is logged with its own delay.
+    # Relays: each bundle's hop is logged with its own delay.
     assert (tr["netem_delay"] >= 0.01).all() and (tr["netem_delay"] <= 0.05).all()
     for png in ("states.png", "errors.png"):
         assert (out / png).stat().st_size > 10_000

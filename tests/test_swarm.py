@@ -233,8 +233,8 @@ def test_a_dead_process_is_a_run_error(tmp_path: Path) -> None:
 def test_bad_messages_are_counted_and_dropped(tmp_path: Path) -> None:
     import msgpack
 
-    from fdo.agent.core import KIND_Z, Message
-    from fdo.engine.wire import LinkMessage, encode
+    from fdo.agent.core import KIND_Z
+    from fdo.engine.wire import Block, Bundle, encode
 
     sc = _short(tmp_path, "paper", 2.0)
     injected = {"done": False}
@@ -250,8 +250,8 @@ def test_bad_messages_are_counted_and_dropped(tmp_path: Path) -> None:
         y.put(b"\x00not msgpack")
         link.put(msgpack.packb({"v": 99}))
         link.put(b"\xc1")
-        # Well formed, but a flow that is not routed over 2 -> 1 (agent 3's rows to agent 1).
-        link.put(encode(LinkMessage(Message(KIND_Z, 3, 1, 5, (0,), np.zeros(1)), 0.0)))
+        # Well formed, but rows whose tree does not cross 2 -> 1 (agent 3's rows).
+        link.put(encode(Bundle(5, 0, (Block(KIND_Z, 3, 5, (0,), np.zeros(1)),))))
         injected["done"] = True
 
     m = swarm_up(sc, tmp_path / "run", SwarmOptions(figures=False), on_status=inject).to_dict()

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 from typing import Any
 
@@ -22,6 +23,7 @@ import numpy as np
 from fdo.topology.cnsets import DEFAULT_BUDGET, Objective, choose_cn_sets
 from fdo.topology.observability import Array, Channel, agent_observability
 from fdo.topology.routes import Adjacency, edges
+from fdo.topology.trees import OriginTree, out_tree, shared_loads
 
 PLAN_VERSION = 1
 
@@ -86,8 +88,21 @@ class Plan:
     def N(self) -> int:
         return len(self.agents)
 
+    @cached_property
+    def trees(self) -> dict[int, OriginTree]:
+        """Each origin's delivery tree (shared relays), derived from the graph and the flows."""
+        return _trees(self.adjacency, self.flows)
+
     def edge_loads(self) -> dict[tuple[int, int], int]:
-        """Floats per sample on every graph edge, relayed traffic included (0 if unused)."""
+        """Floats per sample on every graph edge as the swarm sends them: each origin's rows
+        cross an edge once, the union of what the destinations behind it need (0 if unused)."""
+        load = dict.fromkeys(edges(self.adjacency), 0)
+        load.update(shared_loads(list(self.trees.values())))
+        return load
+
+    def unicast_edge_loads(self) -> dict[tuple[int, int], int]:
+        """Floats per sample per edge if every (origin, destination) flow were relayed on its
+        own (the first version's delivery; kept for comparison)."""
         load = dict.fromkeys(edges(self.adjacency), 0)
         for f in self.flows:
             for e in f.links():
@@ -97,6 +112,16 @@ class Plan:
     @property
     def proposed_floats_per_sample(self) -> int:
         return sum(self.edge_loads().values())
+
+    @property
+    def unicast_floats_per_sample(self) -> int:
+        return sum(self.unicast_edge_loads().values())
+
+    @property
+    def inflow_bound(self) -> int:
+        """``sum_i (n - n_i)``: every agent must receive what it cannot see, so no delivery of
+        every sample carries fewer floats per sample."""
+        return sum(self.n - a.n_i for a in self.agents)
 
     @property
     def luenberger_floats_per_sample(self) -> int:
@@ -119,7 +144,14 @@ def build_plan(
     choices = choose_cn_sets(obs, adjacency, objective, budget)
     agents = []
     flows = []
+    needs: dict[int, dict[int, tuple[int, ...]]] = {}
     for o, ch in zip(obs, choices, strict=True):
+        for j in ch.cn:
+            needs.setdefault(j, {})[o.id] = tuple(ch.rows[j])
+    trees = {j: out_tree(adjacency, j, nd) for j, nd in sorted(needs.items())}
+    for o, ch in zip(obs, choices, strict=True):
+        # Routes are the tree paths (shortest paths, like the planner's, but shared).
+        ch.routes = {j: list(trees[j].path(o.id)) for j in ch.cn}
         # M is stacked in the order the agent stacks its vector: own rows, then members by id.
         blocks = [o.T_alpha[list(o.own_rows)]]
         blocks += [obs[j - 1].T_alpha[ch.rows[j]] for j in ch.cn]
@@ -174,6 +206,8 @@ def plan_to_dict(plan: Plan, extra: dict[str, Any] | None = None) -> dict[str, A
         "totals": {
             "proposed_floats_per_sample": plan.proposed_floats_per_sample,
             "luenberger_floats_per_sample": plan.luenberger_floats_per_sample,
+            "inflow_bound_floats_per_sample": plan.inflow_bound,
+            "unicast_floats_per_sample": plan.unicast_floats_per_sample,
             "ratio": plan.proposed_floats_per_sample / max(1, plan.luenberger_floats_per_sample),
             "float_hops_per_sample": plan.float_hops,
         },
@@ -206,8 +240,23 @@ def plan_to_dict(plan: Plan, extra: dict[str, Any] | None = None) -> dict[str, A
                 "M": _floats(ap.M),
             }
         )
+    uni = plan.unicast_edge_loads()
     for (src, dst), floats in loads.items():
-        out["edges"].append({"src": src, "dst": dst, "floats_per_sample": floats})
+        out["edges"].append(
+            {
+                "src": src,
+                "dst": dst,
+                "floats_per_sample": floats,
+                "unicast_floats_per_sample": uni[(src, dst)],
+            }
+        )
+    out["trees"] = [
+        {
+            "origin": j,
+            "edges": [{"src": u, "dst": v, "rows": list(r)} for (u, v), r in tr.rows.items()],
+        }
+        for j, tr in plan.trees.items()
+    ]
     for f in plan.flows:
         out["flows"].append(
             {"origin": f.origin, "dest": f.dest, "rows": list(f.rows), "route": list(f.route)}
@@ -269,3 +318,10 @@ def read_plan(path: Path) -> tuple[Plan, dict[str, Any]]:
     """Read a plan file; returns the plan and the raw dict (for the extra keys)."""
     d = json.loads(path.read_text())
     return plan_from_dict(d), d
+
+
+def _trees(adjacency: Adjacency, flows: tuple[Flow, ...]) -> dict[int, OriginTree]:
+    needs: dict[int, dict[int, tuple[int, ...]]] = {}
+    for f in flows:
+        needs.setdefault(f.origin, {})[f.dest] = f.rows
+    return {j: out_tree(adjacency, j, nd) for j, nd in sorted(needs.items())}

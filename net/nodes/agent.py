@@ -68,7 +68,7 @@ def main(cfg: NodeConfig, i: int, zopts: ZenohOptions) -> int:
             [pubs[j] for j in rt.out_links] + [est_pub, prog_pub, stats_pub], lambda: ev.stopping
         )
         declare_alive(tr, keys.alive("agent", i))
-        log(f"agent {i}", f"up: {len(rt.inbound)} inbound flows, relays {sorted(rt.next_hop)}")
+        log(f"agent {i}", f"up: receives from {sorted(rt.inbound)}, relays {sorted(rt.relays)}")
         loop = _Loop(i, drv, pubs, est_pub, prog_pub, stats_pub, t_start)
         loop.run(ev)
     return 0
@@ -111,7 +111,7 @@ class _Loop:
             self.maybe_report()
 
     def publish(self, now: float) -> None:
-        for f in self.drv.sends(now):
+        for f in self.drv.sends():
             self.pubs[f.dst].put(encode(f.msg))
 
     def handle(self, kind: str, key: str, data: bytes) -> bool:
@@ -171,7 +171,7 @@ class _Loop:
         if not drained and not (drv.wall is not None and time.time() > self.done_at + 1.0):
             return
         self.reported = True
-        rows = np.array(rt.netem_rows, dtype=np.float64).reshape(-1, 7)
+        rows = np.array(rt.netem_rows, dtype=np.float64).reshape(-1, 5)
         pubs = [*self.pubs.values(), self.est_pub, self.prog_pub, self.stats_pub]
         rec = AgentRecord.of(drv)
         rec.bad_messages += self.bad_inputs

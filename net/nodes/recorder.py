@@ -79,8 +79,8 @@ class Collector:
                 self.agents[i] = AgentRecord.from_dict(d["stats"])
                 self.edges_in[i] = d["edges_in"]
                 self.netem[i] = [
-                    (int(r[0]), int(r[1]), int(r[2]), int(r[3]), int(r[4]), float(r[5]), bool(r[6]))
-                    for r in unarr(d["netem"], (-1, 7))
+                    (int(r[0]), int(r[1]), int(r[2]), float(r[3]), bool(r[4]))
+                    for r in unarr(d["netem"], (-1, 5))
                 ]
             else:
                 self.plant_stats = d["stats"]
