@@ -33,17 +33,50 @@ ZConfig = Annotated[
     Path | None,
     typer.Option("--zenoh-config", help="A Zenoh JSON5 config file (flags apply on top)."),
 ]
+TlsCa = Annotated[
+    Path | None, typer.Option("--tls-ca", help="Mutual TLS: the run's CA certificate (PEM).")
+]
+TlsCert = Annotated[
+    Path | None, typer.Option("--tls-cert", help="Mutual TLS: this process's certificate.")
+]
+TlsKey = Annotated[Path | None, typer.Option("--tls-key", help="Mutual TLS: its private key.")]
+Acl = Annotated[
+    Path | None,
+    typer.Option("--acl", help="Access control: a JSON access_control section to enforce."),
+]
 
 
 def _zopts(
-    mode: str, listen: list[str] | None, connect: list[str] | None, zconfig: Path | None
+    mode: str,
+    listen: list[str] | None,
+    connect: list[str] | None,
+    zconfig: Path | None,
+    tls: tuple[Path | None, Path | None, Path | None, Path | None] = (None, None, None, None),
 ) -> ZenohOptions:
     if mode not in MODES:
         raise InputError(f"expected one of {', '.join(MODES)}, found {mode!r}", field="--mode")
     if zconfig is not None and not zconfig.is_file():
         raise InputError("no such file", field="--zenoh-config", source=str(zconfig))
+    ca, cert, key, acl = tls
+    flags = {"--tls-ca": ca, "--tls-cert": cert, "--tls-key": key, "--acl": acl}
+    for flag, path in flags.items():
+        if path is not None and not path.is_file():
+            raise InputError("no such file", field=flag, source=str(path))
+    given = [f for f in ("--tls-ca", "--tls-cert", "--tls-key") if flags[f] is not None]
+    if given and len(given) < 3:
+        missing = sorted({"--tls-ca", "--tls-cert", "--tls-key"} - set(given))
+        raise InputError(
+            f"mutual TLS needs all three; missing {', '.join(missing)}", field=given[0]
+        )
     return ZenohOptions(
-        mode=mode, listen=list(listen or []), connect=list(connect or []), config_file=zconfig
+        mode=mode,
+        listen=list(listen or []),
+        connect=list(connect or []),
+        config_file=zconfig,
+        tls_ca=ca,
+        tls_cert=cert,
+        tls_key=key,
+        acl_file=acl,
     )
 
 
@@ -83,6 +116,10 @@ def agent_cmd(
     listen: Listen = None,
     connect: Connect = None,
     zenoh_config: ZConfig = None,
+    tls_ca: TlsCa = None,
+    tls_cert: TlsCert = None,
+    tls_key: TlsKey = None,
+    acl: Acl = None,
 ) -> None:
     """One agent: its output key in, its reduced estimate out, relaying along CN routes."""
     from fdo.net.nodes import agent
@@ -91,7 +128,7 @@ def agent_cmd(
         agent.main(
             _cfg(scenario, plan, run, clock, method),
             id,
-            _zopts(mode, listen, connect, zenoh_config),
+            _zopts(mode, listen, connect, zenoh_config, (tls_ca, tls_cert, tls_key, acl)),
         )
     )
 
@@ -106,6 +143,10 @@ def plant_cmd(
     listen: Listen = None,
     connect: Connect = None,
     zenoh_config: ZConfig = None,
+    tls_ca: TlsCa = None,
+    tls_cert: TlsCert = None,
+    tls_key: TlsKey = None,
+    acl: Acl = None,
     expect_launcher: ExpectLauncher = False,
 ) -> None:
     """The plant: publishes every agent's output y_i(t_k), and the truth for the recorder."""
@@ -114,7 +155,7 @@ def plant_cmd(
     sys.exit(
         plant.main(
             _cfg(scenario, plan, run, clock, method, expect_launcher),
-            _zopts(mode, listen, connect, zenoh_config),
+            _zopts(mode, listen, connect, zenoh_config, (tls_ca, tls_cert, tls_key, acl)),
         )
     )
 
@@ -130,6 +171,10 @@ def recorder_cmd(
     listen: Listen = None,
     connect: Connect = None,
     zenoh_config: ZConfig = None,
+    tls_ca: TlsCa = None,
+    tls_cert: TlsCert = None,
+    tls_key: TlsKey = None,
+    acl: Acl = None,
     figures: Annotated[bool, typer.Option(help="Write the PNG figures.")] = True,
     expect_launcher: ExpectLauncher = False,
 ) -> None:
@@ -140,7 +185,7 @@ def recorder_cmd(
         recorder.main(
             _cfg(scenario, plan, run, clock, method, expect_launcher),
             out,
-            _zopts(mode, listen, connect, zenoh_config),
+            _zopts(mode, listen, connect, zenoh_config, (tls_ca, tls_cert, tls_key, acl)),
             figures=figures,
         )
     )
@@ -151,13 +196,23 @@ def router_cmd(
     mode: Mode = "router",
     connect: Connect = None,
     zenoh_config: ZConfig = None,
+    tls_ca: TlsCa = None,
+    tls_cert: TlsCert = None,
+    tls_key: TlsKey = None,
+    acl: Acl = None,
 ) -> None:
     """A Zenoh router in this process (no zenohd needed): routes between clients and peers."""
     import signal
 
     from fdo.net.transport import Transport
 
-    opts = _zopts(mode, listen or ["tcp/0.0.0.0:7447"], connect, zenoh_config)
+    opts = _zopts(
+        mode,
+        listen or ["tcp/0.0.0.0:7447"],
+        connect,
+        zenoh_config,
+        (tls_ca, tls_cert, tls_key, acl),
+    )
     stop = {"now": False}
 
     def on_signal(signum: int, frame: object) -> None:

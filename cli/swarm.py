@@ -81,6 +81,14 @@ def up(
             "joined by veth pairs to a bridge, all through the router over TCP.",
         ),
     ] = False,
+    secure: Annotated[
+        bool,
+        typer.Option(
+            "--secure",
+            help="Mutual TLS on every link (a CA and a certificate per process, made for this "
+            "run) and access control per process (docs/security.md).",
+        ),
+    ] = False,
     method: Annotated[str, typer.Option(help=f"Estimator: {', '.join(METHODS)}.")] = "kernel",
     run: Annotated[str | None, typer.Option(help="Run id (default: random).")] = None,
     live: Annotated[bool, typer.Option(help="Show the live view.")] = True,
@@ -98,7 +106,13 @@ def up(
     if netns:
         check_netns()  # before planning: say at once what is missing
     opts = SwarmOptions(
-        clock=clock, method=method, router=router, run=run, figures=figures, netns=netns
+        clock=clock,
+        method=method,
+        router=router,
+        run=run,
+        figures=figures,
+        netns=netns,
+        secure=secure,
     )
     con = Console(stderr=True)
     if live and con.is_terminal:

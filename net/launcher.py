@@ -34,7 +34,7 @@ from typing import Any
 from fdo.config.design import design, save_plan
 from fdo.config.scenario import Scenario
 from fdo.errors import Interrupted, RunError
-from fdo.net import netns, wirebytes
+from fdo.net import netns, security, wirebytes
 from fdo.net.protocol import Keys, ProtocolError, pack, unpack
 from fdo.net.transport import Transport, ZenohOptions
 from fdo.topology.routes import edges as graph_edges
@@ -54,6 +54,7 @@ class SwarmOptions:
     run_timeout: float | None = None  # default: 60 s + 20x the plant time
     python: str = sys.executable
     netns: bool = False  # each process in its own network namespace, all through one router
+    secure: bool = False  # mutual TLS on every link, access control per process (security.py)
 
 
 @dataclass
@@ -63,6 +64,7 @@ class Proc:
     argv: list[str]
     log: Path
     popen: subprocess.Popen[bytes] | None = None
+    endpoints: list[str] = field(default_factory=list)  # where it listens
 
     @property
     def name(self) -> str:
@@ -96,6 +98,11 @@ def endpoint(port: int, host: str = "127.0.0.1") -> str:
     return f"tcp/{host}:{port}"
 
 
+def tls_endpoint(ep: str) -> str:
+    """The same address over TLS: ``tcp/h:p`` -> ``tls/h:p``."""
+    return "tls/" + ep.split("/", 1)[1]
+
+
 @dataclass
 class Wiring:
     """Who listens where and connects to whom (one ZenohOptions per process)."""
@@ -105,6 +112,15 @@ class Wiring:
     recorder: ZenohOptions = field(default_factory=ZenohOptions)
     launcher: ZenohOptions = field(default_factory=ZenohOptions)
     router: ZenohOptions | None = None
+
+    def by_process(self) -> dict[tuple[str, int], ZenohOptions]:
+        """Every process's options, keyed by (role, id); the launcher's own included."""
+        out = {("agent", i): z for i, z in self.agents.items()}
+        out |= {("plant", 0): self.plant, ("recorder", 0): self.recorder}
+        out[("launcher", 0)] = self.launcher
+        if self.router is not None:
+            out[("router", 0)] = self.router
+        return out
 
 
 def peer_wiring(adjacency: Any, ports: list[int], host: str = "127.0.0.1") -> Wiring:
@@ -217,10 +233,29 @@ class Swarm:
         self.plan_path = out / "plan.json"
         save_plan(sc, plan, self.plan_path)
         if self.opts.netns:
-            return self._netns_wiring()
-        if self.opts.router:
-            return router_wiring(sc.N, free_ports(1)[0])
-        return peer_wiring(sc.adjacency, free_ports(sc.N + 2))
+            w = self._netns_wiring()
+        elif self.opts.router:
+            w = router_wiring(sc.N, free_ports(1)[0])
+        else:
+            w = peer_wiring(sc.adjacency, free_ports(sc.N + 2))
+        return self._secure(w) if self.opts.secure else w
+
+    def _secure(self, w: Wiring) -> Wiring:
+        """Certificates for every process, ``tls/`` endpoints, the run's access control."""
+        procs = w.by_process()
+        cn = {p: security.common_name(*p) for p in procs}
+        hosts = {}
+        if self.net is not None:  # a listener's certificate must name the address it is reached at
+            hosts = {cn[p]: [self.net.host(*p).address] for p in procs if p[0] != "launcher"}
+        ids = security.make_pki(self.out / "secure", list(cn.values()), hosts, run=self.run)
+        acl = security.access_control(self.keys, self.sc.adjacency)
+        acl_file = security.write_acl(self.out / "secure" / "acl.json", acl)
+        for p, z in procs.items():
+            ident = ids[cn[p]]
+            z.listen = [tls_endpoint(e) for e in z.listen]
+            z.connect = [tls_endpoint(e) for e in z.connect]
+            z.tls_ca, z.tls_cert, z.tls_key, z.acl_file = ident.ca, ident.cert, ident.key, acl_file
+        return w
 
     def _netns_wiring(self) -> Wiring:
         roles = [("router", 0), ("plant", 0), ("recorder", 0)]
@@ -257,6 +292,9 @@ class Swarm:
                 logs / "recorder.log",
             )
         )
+        listens = w.by_process()
+        for p in self.procs:
+            p.endpoints = list(listens[(p.role, p.id)].listen)
         if self.net is not None:
             for p in self.procs:
                 p.argv = self.net.exec_prefix(p.role, p.id) + p.argv
@@ -352,6 +390,7 @@ class Swarm:
             agent_sent = {str(i): b for i, b in self._netns_sent().items()}
         processes: list[dict[str, Any]] = [
             {"role": p.role, "id": p.id, "pid": p.popen.pid if p.popen else None}
+            | {"endpoints": p.endpoints}
             for p in self.procs
         ]
         if self.net is not None:
@@ -362,6 +401,7 @@ class Swarm:
             pack(
                 "ctl",
                 cmd="info",
+                secure=self.opts.secure,
                 wire=wire,
                 processes=processes,
                 links=links,
@@ -409,6 +449,10 @@ class Swarm:
             self.tr = None
         if self.net is not None:
             self.net.destroy()
+        if self.opts.secure:
+            # The run is over: its private keys are of no further use (the certificates stay).
+            for key in self.out.glob("secure/*.key"):
+                key.unlink(missing_ok=True)
 
 
 def _signal_group(popen: subprocess.Popen[bytes], sig: int) -> None:

@@ -27,6 +27,8 @@ from typing import Any
 
 import zenoh
 
+from fdo.net import security
+
 MODES = ("peer", "client", "router")
 
 
@@ -40,6 +42,12 @@ class ZenohOptions:
     config_file: Path | None = None
     gossip: bool = False
     lease_ms: int = 2000
+    # Mutual TLS (net/security.py): the run's CA, this process's certificate and key, and
+    # the access-control section (a JSON file) every process of a secure run enforces.
+    tls_ca: Path | None = None
+    tls_cert: Path | None = None
+    tls_key: Path | None = None
+    acl_file: Path | None = None
 
     def to_args(self) -> list[str]:
         """The same options as command-line flags (for spawning a process)."""
@@ -50,7 +58,20 @@ class ZenohOptions:
             args += ["--connect", e]
         if self.config_file is not None:
             args += ["--zenoh-config", str(self.config_file)]
+        for flag, path in (
+            ("--tls-ca", self.tls_ca),
+            ("--tls-cert", self.tls_cert),
+            ("--tls-key", self.tls_key),
+            ("--acl", self.acl_file),
+        ):
+            if path is not None:
+                args += [flag, str(path)]
         return args
+
+    @property
+    def secure(self) -> bool:
+        """Whether this process speaks mutual TLS (a CA, a certificate and its key)."""
+        return None not in (self.tls_ca, self.tls_cert, self.tls_key)
 
 
 def make_config(opts: ZenohOptions) -> Any:
@@ -65,7 +86,15 @@ def make_config(opts: ZenohOptions) -> Any:
     # Same-host Zenoh moves messages >= 3 KB through shared memory, around TCP: wire bytes
     # would then count a reference, not the data. Off, so a run measures what hosts would send.
     conf.insert_json5("transport/shared_memory/enabled", "false")
-    if opts.listen:
+    if opts.secure:
+        assert opts.tls_ca and opts.tls_cert and opts.tls_key
+        ident = security.Identity("", opts.tls_cert, opts.tls_key, opts.tls_ca)
+        for path, value in security.tls_config(ident).items():
+            conf.insert_json5(path, json.dumps(value))
+    if opts.acl_file is not None:
+        conf.insert_json5("access_control", opts.acl_file.read_text())
+    if opts.listen or opts.secure:
+        # A peer listens on tcp/[::]:0 unless told otherwise: a secure one listens where told.
         conf.insert_json5("listen/endpoints", json.dumps(opts.listen))
     if opts.connect:
         conf.insert_json5("connect/endpoints", json.dumps(opts.connect))

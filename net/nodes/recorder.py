@@ -256,6 +256,8 @@ def main(cfg: NodeConfig, out: Path, zopts: ZenohOptions, figures: bool = True) 
             "run": cfg.run,
             "plant": col.plant_stats,
             "recorder": {"bad_messages": col.bad, "process": process_stats(t_start)},
+            # Told by the launcher; without one (compose), this node's own links say it.
+            "secure": bool(info.get("secure", zopts.secure)) if info else zopts.secure,
         }
         if info:
             extra["processes"] = info.get("processes", [])
