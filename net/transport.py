@@ -196,6 +196,11 @@ class Transport:
         sub = self._session.liveliness().declare_subscriber(key, cb, history=True)
         self._declared.append(sub)
 
+    def peers(self) -> list[str]:
+        """Zenoh ids of the peers and routers this session has a transport to right now."""
+        info = self._session.info
+        return [str(z) for z in [*info.peers_zid(), *info.routers_zid()]]
+
     def close(self) -> None:
         with self._lock:
             if self.closed:
