@@ -36,10 +36,21 @@ from fdo.net.security import common_name
 from fdo.net.transport import Transport, ZenohOptions
 
 
-def _ident(pki: Path, cn: str, **kw: object) -> ZenohOptions:
+def _ident(
+    pki: Path,
+    cn: str,
+    listen: list[str] | None = None,
+    connect: list[str] | None = None,
+    acl_file: Path | None = None,
+) -> ZenohOptions:
     return ZenohOptions(
-        tls_ca=pki / "ca.pem", tls_cert=pki / f"{cn}.pem", tls_key=pki / f"{cn}.key", **kw
-    )  # type: ignore[arg-type]
+        listen=listen or [],
+        connect=connect or [],
+        tls_ca=pki / "ca.pem",
+        tls_cert=pki / f"{cn}.pem",
+        tls_key=pki / f"{cn}.key",
+        acl_file=acl_file,
+    )
 
 
 def witness(a: argparse.Namespace) -> None:
@@ -66,7 +77,12 @@ def witness(a: argparse.Namespace) -> None:
         truth, y3 = tr.publisher(keys.truth), tr.publisher(keys.y(3))
         print("listening", file=sys.stderr, flush=True)
         done = threading.Event()
-        threading.Thread(target=lambda: (sys.stdin.read(), done.set()), daemon=True).start()
+
+        def wait_stdin() -> None:
+            sys.stdin.read()
+            done.set()
+
+        threading.Thread(target=wait_stdin, daemon=True).start()
         k = 0
         while not done.wait(0.02):
             truth.put(pack("truth", k0=k, x=arr(np.zeros((1, 6))), n=6))

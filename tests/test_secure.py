@@ -78,9 +78,9 @@ def test_pki_one_ca_per_run_one_certificate_per_process(tmp_path: Path) -> None:
         cert = x509.load_pem_x509_certificate(ident.cert.read_bytes())
         assert cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)[0].value == cn
         assert cert.issuer == ca.subject
-        ca_pub.verify(
-            cert.signature, cert.tbs_certificate_bytes, ec.ECDSA(cert.signature_hash_algorithm)
-        )  # type: ignore[arg-type]
+        algo = cert.signature_hash_algorithm
+        assert algo is not None
+        ca_pub.verify(cert.signature, cert.tbs_certificate_bytes, ec.ECDSA(algo))  # or raises
         san = cert.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
         hosts = {str(v) for v in san.get_values_for_type(x509.IPAddress)}
         hosts |= set(san.get_values_for_type(x509.DNSName))
