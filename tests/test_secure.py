@@ -29,6 +29,7 @@ from fdo.net import security
 from fdo.net.launcher import SwarmOptions, free_ports, swarm_up
 from fdo.net.protocol import Keys
 from tests.conftest import ROOT, example
+from tests.test_netns import needs_netns
 
 PAPER_ADJ = np.array([[0, 0, 1, 1], [1, 0, 1, 0], [0, 1, 0, 0], [1, 0, 0, 0]])
 
@@ -236,4 +237,23 @@ def test_secure_router_mode_is_bit_identical(tmp_path: Path) -> None:
     assert all(not v for r, v in eps.items() if r != "router")  # clients listen nowhere
     ref = run_in_process(sc, "kernel", show_progress=False)
     tr = np.load(tmp_path / "run" / "trace.npz")
+    assert np.array_equal(_bits(tr["xhat"]), _bits(ref.xhat))
+
+
+@pytest.mark.slow
+@pytest.mark.netns
+@needs_netns
+def test_secure_netns_mode_is_bit_identical(tmp_path: Path) -> None:
+    """Separate network stacks: the router's certificate names its address on the bridge."""
+    sc = _short(tmp_path, 1.5)
+    out = tmp_path / "run"
+    m = swarm_up(sc, out, SwarmOptions(netns=True, secure=True, figures=False))
+    assert m["secure"] is True
+    router = next(p for p in m["processes"] if p["role"] == "router")
+    assert router["endpoints"] == ["tls/0.0.0.0:7447"]
+    cert = x509.load_pem_x509_certificate((out / "secure" / "router.pem").read_bytes())
+    san = cert.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
+    assert router["address"] in {str(v) for v in san.get_values_for_type(x509.IPAddress)}
+    ref = run_in_process(sc, "kernel", show_progress=False)
+    tr = np.load(out / "trace.npz")
     assert np.array_equal(_bits(tr["xhat"]), _bits(ref.xhat))
