@@ -210,6 +210,8 @@ def tls_config(ident: Identity) -> dict[str, Any]:
         # A certificate that expires closes the link rather than keeping it open.
         f"{base}/close_link_on_expiration": True,
         "transport/link/protocols": ["tls"],
+        # A peer listens on tcp/[::]:0 unless told otherwise: nowhere, unless told where.
+        "listen/endpoints": [],
     }
 
 
@@ -383,9 +385,10 @@ def service_configs(
     Returns
     -------
     dict
-        ``{common name: {zenoh config path: value}}``: the TLS entries and the
-        ``access_control`` section, to be merged into (or written as) the service's Zenoh
-        config file. Endpoints and mode stay on the command line (``--listen tls/...``).
+        ``{common name: Zenoh config}``: a nested mapping (the TLS entries and the
+        ``access_control`` section) to write as JSON and pass with ``--zenoh-config``.
+        Endpoints and mode stay on the command line (``--listen tls/...``), which
+        applies on top of the file.
     """
     ids = make_pki(directory, list(services), services, run=keys.run)
     acl = access_control(keys, adjacency)
@@ -394,5 +397,17 @@ def service_configs(
         if cert_dir is not None:
             base = Path(cert_dir)
             ident = Identity(cn, base / ident.cert.name, base / ident.key.name, base / CA_FILE)
-        out[cn] = {**tls_config(ident), "access_control": acl}
+        out[cn] = nested({**tls_config(ident), "access_control": acl})
     return out
+
+
+def nested(entries: Mapping[str, Any]) -> dict[str, Any]:
+    """``{"a/b/c": v}`` -> ``{"a": {"b": {"c": v}}}``: config paths as a config file's tree."""
+    root: dict[str, Any] = {}
+    for path, value in entries.items():
+        *parents, leaf = path.split("/")
+        node = root
+        for p in parents:
+            node = node.setdefault(p, {})
+        node[leaf] = value
+    return root

@@ -93,8 +93,7 @@ def make_config(opts: ZenohOptions) -> Any:
             conf.insert_json5(path, json.dumps(value))
     if opts.acl_file is not None:
         conf.insert_json5("access_control", opts.acl_file.read_text())
-    if opts.listen or opts.secure:
-        # A peer listens on tcp/[::]:0 unless told otherwise: a secure one listens where told.
+    if opts.listen:
         conf.insert_json5("listen/endpoints", json.dumps(opts.listen))
     if opts.connect:
         conf.insert_json5("connect/endpoints", json.dumps(opts.connect))

@@ -257,3 +257,56 @@ def test_secure_netns_mode_is_bit_identical(tmp_path: Path) -> None:
     ref = run_in_process(sc, "kernel", show_progress=False)
     tr = np.load(out / "trace.npz")
     assert np.array_equal(_bits(tr["xhat"]), _bits(ref.xhat))
+
+
+_COMPOSE_PAIR = """
+import json, sys, time
+from pathlib import Path
+from fdo.net.protocol import Keys
+from fdo.net.transport import Transport, ZenohOptions
+d, ep = Path(sys.argv[1]), sys.argv[2]
+k = Keys("c")
+got = []
+rec = ZenohOptions(listen=[ep], config_file=d / "recorder.json")
+ag = ZenohOptions(connect=[ep], config_file=d / "agent-1.json")
+with Transport(rec) as r, Transport(ag) as a:
+    for sub in (k.est("*"), k.truth):  # the recorder's own subscriptions
+        r.subscribe(sub, lambda key, data: got.append(key))
+    pubs = [a.publisher(key) for key in (k.est(1), k.truth, k.est(2))]
+    t_end = time.time() + 20
+    while not pubs[0].matched() and time.time() < t_end:
+        time.sleep(0.02)
+    for p in pubs:
+        p.put(b"x")
+    time.sleep(0.5)
+    print(json.dumps({"peers": len(r.peers()), "got": got}))
+"""
+
+
+def test_service_configs_are_complete_zenoh_configs(tmp_path: Path) -> None:
+    """What a compose generator gets: certificate files and a config file per service."""
+    d = tmp_path / "deploy"
+    names = ["agent-1", "recorder"]
+    confs = security.service_configs(d, Keys("c"), PAPER_ADJ, {cn: [] for cn in names})
+    assert sorted(confs) == names and _mode(d / "agent-1.key") == 0o600
+    tls = confs["agent-1"]["transport"]["link"]["tls"]
+    assert tls["connect_certificate"] == str(d / "agent-1.pem") and tls["enable_mtls"] is True
+    assert confs["agent-1"]["access_control"]["default_permission"] == "deny"
+    mounted = security.service_configs(
+        tmp_path / "x", Keys("c"), PAPER_ADJ, {"plant": []}, cert_dir="/run/secure"
+    )
+    assert (
+        mounted["plant"]["transport"]["link"]["tls"]["root_ca_certificate"] == "/run/secure/ca.pem"
+    )
+    for cn, conf in confs.items():
+        (d / f"{cn}.json").write_text(json.dumps(conf))
+    ep = f"tls/127.0.0.1:{free_ports(1)[0]}"
+    r = subprocess.run(
+        [sys.executable, "-c", _COMPOSE_PAIR, str(d), ep],
+        capture_output=True, text=True, timeout=60, cwd=ROOT,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    rep = json.loads(r.stdout)
+    # The two services meet over mutual TLS; agent 1's own estimate gets through, and
+    # nothing that is not its own does.
+    assert rep["peers"] == 1 and rep["got"] == [Keys("c").est(1)]
