@@ -14,8 +14,9 @@ from typing import Annotated
 import typer
 
 from fdo.errors import InputError
+from fdo.net import security
 from fdo.net.nodes.common import CLOCKS, NodeConfig
-from fdo.net.transport import MODES, ZenohOptions
+from fdo.net.transport import MODES, ZenohOptions, make_config
 
 Scenario = Annotated[Path, typer.Argument(help="Scenario file (TOML).")]
 PlanFile = Annotated[Path, typer.Option("--plan", help="The plan file (from fdo plan --out).")]
@@ -68,7 +69,7 @@ def _zopts(
         raise InputError(
             f"mutual TLS needs all three; missing {', '.join(missing)}", field=given[0]
         )
-    return ZenohOptions(
+    opts = ZenohOptions(
         mode=mode,
         listen=list(listen or []),
         connect=list(connect or []),
@@ -78,6 +79,17 @@ def _zopts(
         tls_key=key,
         acl_file=acl,
     )
+    if ca is not None and cert is not None and key is not None:
+        why = security.check_identity(security.Identity("", cert, key, ca))
+        if why is not None:
+            flag, msg = why.split(": ", 1)
+            raise InputError(msg, field=flag)
+    if acl is not None:
+        try:
+            make_config(opts)  # builds the configuration only; nothing is opened
+        except ValueError as e:
+            raise InputError(str(e), field="--acl", source=str(acl)) from None
+    return opts
 
 
 ExpectLauncher = Annotated[

@@ -215,6 +215,29 @@ def tls_config(ident: Identity) -> dict[str, Any]:
     }
 
 
+def check_identity(ident: Identity) -> str | None:
+    """Why ``ident``'s files cannot serve for mutual TLS (which file, what is wrong), or None."""
+    try:
+        ca = x509.load_pem_x509_certificate(ident.ca.read_bytes())
+    except (OSError, ValueError) as e:
+        return f"--tls-ca: not a PEM certificate ({e})"
+    try:
+        cert = x509.load_pem_x509_certificate(ident.cert.read_bytes())
+    except (OSError, ValueError) as e:
+        return f"--tls-cert: not a PEM certificate ({e})"
+    try:
+        key = serialization.load_pem_private_key(ident.key.read_bytes(), password=None)
+    except (OSError, ValueError, TypeError) as e:
+        return f"--tls-key: not an unencrypted PEM private key ({e})"
+    if cert.issuer != ca.subject:
+        return "--tls-cert: not issued by the --tls-ca certificate"
+    pub = serialization.PublicFormat.SubjectPublicKeyInfo
+    enc = serialization.Encoding.DER
+    if key.public_key().public_bytes(enc, pub) != cert.public_key().public_bytes(enc, pub):
+        return "--tls-key: not the key of the --tls-cert certificate"
+    return None
+
+
 @dataclass(frozen=True)
 class Rights:
     """What one process may do: publish on, subscribe to, declare liveliness tokens on."""

@@ -92,7 +92,10 @@ def make_config(opts: ZenohOptions) -> Any:
         for path, value in security.tls_config(ident).items():
             conf.insert_json5(path, json.dumps(value))
     if opts.acl_file is not None:
-        conf.insert_json5("access_control", opts.acl_file.read_text())
+        try:
+            conf.insert_json5("access_control", opts.acl_file.read_text())
+        except zenoh.ZError as e:
+            raise ValueError(f"not an access_control section: {_one_line(e)}") from None
     if opts.listen:
         conf.insert_json5("listen/endpoints", json.dumps(opts.listen))
     if opts.connect:
@@ -105,6 +108,12 @@ def make_config(opts: ZenohOptions) -> Any:
             "connect/retry", "{period_init_ms: 50, period_max_ms: 500, period_increase_factor: 1.5}"
         )
     return conf
+
+
+def _one_line(e: Exception) -> str:
+    """Zenoh's message without its source location and line breaks (a one-line error)."""
+    msg = str(e).split(" at /", 1)[0].replace("\\n", " ")
+    return " ".join(msg.split())
 
 
 class Publisher:

@@ -28,7 +28,7 @@ from fdo.config.scenario import Scenario, load_scenario
 from fdo.net import security
 from fdo.net.launcher import SwarmOptions, free_ports, swarm_up
 from fdo.net.protocol import Keys
-from tests.conftest import ROOT, example
+from tests.conftest import ROOT, example, run_fdo
 from tests.test_netns import needs_netns
 
 PAPER_ADJ = np.array([[0, 0, 1, 1], [1, 0, 1, 0], [0, 1, 0, 0], [1, 0, 0, 0]])
@@ -310,3 +310,40 @@ def test_service_configs_are_complete_zenoh_configs(tmp_path: Path) -> None:
     # The two services meet over mutual TLS; agent 1's own estimate gets through, and
     # nothing that is not its own does.
     assert rep["peers"] == 1 and rep["got"] == [Keys("c").est(1)]
+
+
+@pytest.fixture(scope="module")
+def bad_inputs(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A plan, certificates, an access-control file and a broken one (made once)."""
+    root = tmp_path_factory.mktemp("bad")
+    d = root / "secure"
+    security.make_pki(d, ["plant", "agent-3"])
+    security.write_acl(d / "acl.json", security.access_control(Keys("b"), PAPER_ADJ))
+    (d / "broken.json").write_text('{"enabled": true, "rules": [{"id": "x"}]}')
+    assert run_fdo("plan", str(example("paper")), "--out", str(root / "plan.json")).returncode == 0
+    return root
+
+
+def _tls(ca: str, cert: str, key: str) -> list[str]:
+    return ["--tls-ca", f"{{d}}/{ca}", "--tls-cert", f"{{d}}/{cert}", "--tls-key", f"{{d}}/{key}"]
+
+
+@pytest.mark.parametrize(
+    ("flags", "field"),
+    [
+        (["--tls-ca", "{d}/ca.pem"], "--tls-ca"),  # one of three
+        (_tls("ca.pem", "plant.pem", "agent-3.key"), "--tls-key"),  # not the cert's key
+        (_tls("plant.pem", "plant.pem", "plant.key"), "--tls-cert"),  # not issued by that CA
+        (["--acl", "{d}/broken.json"], "--acl"),
+        (["--acl", "{d}/missing.json"], "--acl"),
+    ],
+)
+def test_bad_security_flags_exit_2_naming_the_flag(
+    bad_inputs: Path, flags: list[str], field: str
+) -> None:
+    d, plan = bad_inputs / "secure", bad_inputs / "plan.json"
+    args = [f.format(d=d) for f in flags]
+    r = run_fdo("agent", str(example("paper")), "--plan", str(plan), "--id", "1", *args, timeout=60)
+    assert r.returncode == 2, r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("fdo: error:") and field in lines[0], lines
