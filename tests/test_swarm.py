@@ -50,8 +50,10 @@ def test_virtual_swarm_is_bit_identical_to_simulate(tmp_path: Path, name: str) -
     tr = np.load(out / "trace.npz")
     assert np.array_equal(_bits(tr["xhat"]), _bits(ref.xhat))
     assert np.array_equal(tr["x"], ref.x)
-    # N + 2 distinct processes, all really started.
+    # N + 2 distinct processes, all really started, each listening on plain TCP (no --secure).
     procs = m["processes"]
+    assert m["secure"] is False
+    assert all(p["endpoints"][0].startswith("tcp/127.0.0.1:") for p in procs)
     assert sorted(p["role"] for p in procs) == ["agent"] * sc.N + ["plant", "recorder"]
     assert len({p["pid"] for p in procs}) == sc.N + 2
     # Per-edge traffic is the same as the in-process engine's, message for message.
