@@ -27,6 +27,8 @@ from typing import Any
 
 import zenoh
 
+from fdo.net import security
+
 MODES = ("peer", "client", "router")
 
 
@@ -40,6 +42,12 @@ class ZenohOptions:
     config_file: Path | None = None
     gossip: bool = False
     lease_ms: int = 2000
+    # Mutual TLS (net/security.py): the run's CA, this process's certificate and key, and
+    # the access-control section (a JSON file) every process of a secure run enforces.
+    tls_ca: Path | None = None
+    tls_cert: Path | None = None
+    tls_key: Path | None = None
+    acl_file: Path | None = None
 
     def to_args(self) -> list[str]:
         """The same options as command-line flags (for spawning a process)."""
@@ -50,7 +58,20 @@ class ZenohOptions:
             args += ["--connect", e]
         if self.config_file is not None:
             args += ["--zenoh-config", str(self.config_file)]
+        for flag, path in (
+            ("--tls-ca", self.tls_ca),
+            ("--tls-cert", self.tls_cert),
+            ("--tls-key", self.tls_key),
+            ("--acl", self.acl_file),
+        ):
+            if path is not None:
+                args += [flag, str(path)]
         return args
+
+    @property
+    def secure(self) -> bool:
+        """Whether this process speaks mutual TLS (a CA, a certificate and its key)."""
+        return None not in (self.tls_ca, self.tls_cert, self.tls_key)
 
 
 def make_config(opts: ZenohOptions) -> Any:
@@ -65,6 +86,16 @@ def make_config(opts: ZenohOptions) -> Any:
     # Same-host Zenoh moves messages >= 3 KB through shared memory, around TCP: wire bytes
     # would then count a reference, not the data. Off, so a run measures what hosts would send.
     conf.insert_json5("transport/shared_memory/enabled", "false")
+    if opts.secure:
+        assert opts.tls_ca and opts.tls_cert and opts.tls_key
+        ident = security.Identity("", opts.tls_cert, opts.tls_key, opts.tls_ca)
+        for path, value in security.tls_config(ident).items():
+            conf.insert_json5(path, json.dumps(value))
+    if opts.acl_file is not None:
+        try:
+            conf.insert_json5("access_control", opts.acl_file.read_text())
+        except zenoh.ZError as e:
+            raise ValueError(f"not an access_control section: {_one_line(e)}") from None
     if opts.listen:
         conf.insert_json5("listen/endpoints", json.dumps(opts.listen))
     if opts.connect:
@@ -77,6 +108,12 @@ def make_config(opts: ZenohOptions) -> Any:
             "connect/retry", "{period_init_ms: 50, period_max_ms: 500, period_increase_factor: 1.5}"
         )
     return conf
+
+
+def _one_line(e: Exception) -> str:
+    """Zenoh's message without its source location and line breaks (a one-line error)."""
+    msg = str(e).split(" at /", 1)[0].replace("\\n", " ")
+    return " ".join(msg.split())
 
 
 class Publisher:
@@ -166,6 +203,11 @@ class Transport:
 
         sub = self._session.liveliness().declare_subscriber(key, cb, history=True)
         self._declared.append(sub)
+
+    def peers(self) -> list[str]:
+        """Zenoh ids of the peers and routers this session has a transport to right now."""
+        info = self._session.info
+        return [str(z) for z in [*info.peers_zid(), *info.routers_zid()]]
 
     def close(self) -> None:
         with self._lock:
