@@ -63,7 +63,8 @@ def _run(
     sc: Any, out: Path, clock: str, secure: bool, router: bool
 ) -> tuple[dict[str, Any], float]:
     t0 = time.perf_counter()
-    m = swarm_up(sc, out, SwarmOptions(clock=clock, secure=secure, router=router, figures=False))
+    opts = SwarmOptions(clock=clock, secure=secure, router=router, figures=False)
+    m = swarm_up(sc, out, opts).to_dict()
     return m, time.perf_counter() - t0
 
 

@@ -29,8 +29,8 @@ from pathlib import Path
 
 import numpy as np
 
-from fdo.agent.core import KIND_Z, Message
-from fdo.engine.wire import LinkMessage, encode
+from fdo.agent.core import KIND_Z
+from fdo.engine.wire import Block, Bundle, encode
 from fdo.net.protocol import Keys, arr, pack
 from fdo.net.security import common_name
 from fdo.net.transport import Transport, ZenohOptions
@@ -138,8 +138,8 @@ def intruder(a: argparse.Namespace) -> None:
         for v in a.victim:  # agent 1's link keys: a valid message from 1, wrong values
             src, dst = (int(x) for x in v.split(":"))
             for s in range(0, 2000, 40):
-                m = Message(KIND_Z, src, dst, s, (0,), np.array([1e3]))
-                forged.append((keys.link(src, dst), encode(LinkMessage(m))))
+                b = Bundle(s, 0, (Block(KIND_Z, src, s, (0,), np.array([1e3])),))
+                forged.append((keys.link(src, dst), encode(b)))
         forged += [
             (keys.truth, pack("truth", k0=0, x=arr(np.ones((1, 6))), n=6)),
             (keys.y(1), pack("y", k=0, y=arr(np.ones(2)), t0=0.0)),

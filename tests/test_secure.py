@@ -23,8 +23,8 @@ from cryptography import x509
 from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import NameOID
 
-from fdo.cli.simulate import run_in_process
 from fdo.config.scenario import Scenario, load_scenario
+from fdo.engine.inprocess import run_scenario
 from fdo.net import security
 from fdo.net.launcher import SwarmOptions, free_ports, swarm_up
 from fdo.net.protocol import Keys
@@ -215,7 +215,7 @@ def test_secure_swarm_refuses_an_intruder_and_stays_exact(tmp_path: Path) -> Non
     # Its forged rows on agent 1's links never reached agents 3 and 4: the run is the one
     # `fdo simulate` computes, bit for bit and message for message, and nobody dropped a
     # bad message (a forged row that got in would be counted either way).
-    ref = run_in_process(sc, "kernel", show_progress=False)
+    ref = run_scenario(sc, "kernel")
     tr = np.load(out / "trace.npz")
     assert np.array_equal(_bits(tr["xhat"]), _bits(ref.xhat))
     for e in m["edges"]:
@@ -230,12 +230,14 @@ def test_secure_swarm_refuses_an_intruder_and_stays_exact(tmp_path: Path) -> Non
 @pytest.mark.slow
 def test_secure_router_mode_is_bit_identical(tmp_path: Path) -> None:
     sc = _short(tmp_path, 1.5)
-    m = swarm_up(sc, tmp_path / "run", SwarmOptions(router=True, secure=True, figures=False))
+    m = swarm_up(
+        sc, tmp_path / "run", SwarmOptions(router=True, secure=True, figures=False)
+    ).to_dict()
     assert m["secure"] is True
     eps = {p["role"]: p["endpoints"] for p in m["processes"]}
     assert eps["router"][0].startswith("tls/127.0.0.1:")
     assert all(not v for r, v in eps.items() if r != "router")  # clients listen nowhere
-    ref = run_in_process(sc, "kernel", show_progress=False)
+    ref = run_scenario(sc, "kernel")
     tr = np.load(tmp_path / "run" / "trace.npz")
     assert np.array_equal(_bits(tr["xhat"]), _bits(ref.xhat))
 
@@ -247,14 +249,14 @@ def test_secure_netns_mode_is_bit_identical(tmp_path: Path) -> None:
     """Separate network stacks: the router's certificate names its address on the bridge."""
     sc = _short(tmp_path, 1.5)
     out = tmp_path / "run"
-    m = swarm_up(sc, out, SwarmOptions(netns=True, secure=True, figures=False))
+    m = swarm_up(sc, out, SwarmOptions(netns=True, secure=True, figures=False)).to_dict()
     assert m["secure"] is True
     router = next(p for p in m["processes"] if p["role"] == "router")
     assert router["endpoints"] == ["tls/0.0.0.0:7447"]
     cert = x509.load_pem_x509_certificate((out / "secure" / "router.pem").read_bytes())
     san = cert.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
     assert router["address"] in {str(v) for v in san.get_values_for_type(x509.IPAddress)}
-    ref = run_in_process(sc, "kernel", show_progress=False)
+    ref = run_scenario(sc, "kernel")
     tr = np.load(out / "trace.npz")
     assert np.array_equal(_bits(tr["xhat"]), _bits(ref.xhat))
 
