@@ -12,8 +12,33 @@ from fdo.topology import Plan
 METHODS = ("kernel", "luenberger", "finite-time")
 
 
+def check_method(name: str, field: str = "--method") -> str:
+    """``name`` if it is one of :data:`METHODS`.
+
+    Parameters
+    ----------
+    name : the method name as given (a command-line value or a list entry).
+    field : the option or field it came from, named in the error.
+
+    Returns
+    -------
+    The name, unchanged.
+
+    Raises
+    ------
+    ValueError
+        ``"<field>: expected one of ..., found '<name>'"``, which
+        ``fdo.config.design.checked_method`` turns into the shell's one-line
+        :class:`~fdo.errors.InputError`.
+    """
+    if name not in METHODS:
+        raise ValueError(f"{field}: expected one of {', '.join(METHODS)}, found {name!r}")
+    return name
+
+
 def make_method(name: str, spec: SystemSpec, plan: Plan) -> Method:
     """The method called ``name`` for this system and plan."""
+    check_method(name)
     if name == "kernel":
         from fdo.agent.fixed_time import KernelMethod
 
@@ -26,4 +51,4 @@ def make_method(name: str, spec: SystemSpec, plan: Plan) -> Method:
         from fdo.agent.baselines.finite_time import FiniteTimeMethod
 
         return FiniteTimeMethod(spec, plan)
-    raise ValueError(f"expected one of {', '.join(METHODS)}, found {name!r}")
+    raise AssertionError(f"{name!r} is in METHODS but has no constructor here")

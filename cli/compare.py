@@ -11,9 +11,8 @@ import numpy as np
 import typer
 from rich.console import Console
 
-from fdo.agent.methods import METHODS
+from fdo.config.design import checked_method
 from fdo.config.scenario import Scenario, load_scenario, warn
-from fdo.errors import InputError
 from fdo.study.metrics import RunMetrics
 from fdo.topology.observability import Array
 
@@ -44,10 +43,7 @@ def compare_cmd(
 
     names = [m.strip() for m in methods.split(",") if m.strip()]
     for m in names:
-        if m not in METHODS:
-            raise InputError(
-                f"expected methods among {', '.join(METHODS)}, found {m!r}", field="--methods"
-            )
+        checked_method(m, "--methods")
     sc = load_scenario(scenario)
     warn(sc.warnings)
     con = Console(stderr=True)

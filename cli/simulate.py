@@ -10,10 +10,10 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
 from fdo.agent.methods import METHODS
+from fdo.config.design import checked_method
 from fdo.config.scenario import Scenario, load_scenario, warn
 from fdo.engine.inprocess import run_scenario
 from fdo.engine.record import RunRecord
-from fdo.errors import InputError
 from fdo.study.outputs import print_summary, write_run
 
 #: Runs with more agent-steps than this get a progress bar.
@@ -22,10 +22,7 @@ PROGRESS_ABOVE = 20_000
 
 def run_in_process(sc: Scenario, method: str, show_progress: bool = True) -> RunRecord:
     """Run ``method`` in process, with a progress bar on stderr for long runs."""
-    if method not in METHODS:
-        raise InputError(
-            f"expected one of {', '.join(METHODS)}, found {method!r}", field="--method"
-        )
+    checked_method(method)
     if not show_progress or sc.K * sc.N < PROGRESS_ABOVE:
         return run_scenario(sc, method)
     with Progress(

@@ -12,6 +12,7 @@ from rich.live import Live
 from rich.table import Table
 
 from fdo.agent.methods import METHODS
+from fdo.config.design import checked_method
 from fdo.config.scenario import load_scenario, warn
 from fdo.errors import InputError
 from fdo.net.launcher import Swarm, SwarmOptions, swarm_up
@@ -89,10 +90,7 @@ def up(
     """Plan, start the plant, every agent and the recorder as processes, and collect the run."""
     if clock not in CLOCKS:
         raise InputError(f"expected one of {', '.join(CLOCKS)}, found {clock!r}", field="--clock")
-    if method not in METHODS:
-        raise InputError(
-            f"expected one of {', '.join(METHODS)}, found {method!r}", field="--method"
-        )
+    checked_method(method)
     sc = load_scenario(scenario)
     warn(sc.warnings)
     if netns:

@@ -6,7 +6,7 @@ from pathlib import Path
 from typing import Any
 
 from fdo.agent.core import Method
-from fdo.agent.methods import METHODS, make_method
+from fdo.agent.methods import check_method, make_method
 from fdo.config.scenario import Scenario
 from fdo.errors import InputError
 from fdo.netem import check_routes
@@ -55,14 +55,32 @@ def load_plan_for(sc: Scenario, path: Path) -> Plan:
     return plan
 
 
+def checked_method(name: str, field: str = "--method") -> str:
+    """``name`` if :func:`~fdo.agent.methods.check_method` accepts it, else an :class:`InputError`.
+
+    Parameters
+    ----------
+    name : the method name as given.
+    field : the option it came from (``--method``, ``--methods``), named in the error line.
+
+    Returns
+    -------
+    The name, unchanged.
+    """
+    try:
+        return check_method(name, field)
+    except ValueError as e:
+        fld, _, rest = str(e).partition(": ")
+        raise InputError(rest, field=fld) from None
+
+
 def method_for(sc: Scenario, plan: Plan, name: str) -> Method:
     """The estimation method ``name`` designed for this scenario; bad options are input errors.
 
     The baselines design their gains here (pole placement, Lyapunov equations) and reject
     unusable ``[baselines.*]`` values with the field's name.
     """
-    if name not in METHODS:
-        raise InputError(f"expected one of {', '.join(METHODS)}, found {name!r}", field="--method")
+    checked_method(name)
     try:
         return make_method(name, sc.spec(), plan)
     except ValueError as e:
