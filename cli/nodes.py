@@ -15,6 +15,7 @@ import typer
 
 from fdo.errors import InputError
 from fdo.net.nodes.common import CLOCKS, NodeConfig
+from fdo.net.protocol import ROUTER_PORT
 from fdo.net.transport import MODES, ZenohOptions
 
 Scenario = Annotated[Path, typer.Argument(help="Scenario file (TOML).")]
@@ -157,7 +158,7 @@ def router_cmd(
 
     from fdo.net.transport import Transport
 
-    opts = _zopts(mode, listen or ["tcp/0.0.0.0:7447"], connect, zenoh_config)
+    opts = _zopts(mode, listen or [f"tcp/0.0.0.0:{ROUTER_PORT}"], connect, zenoh_config)
     stop = {"now": False}
 
     def on_signal(signum: int, frame: object) -> None:

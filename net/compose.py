@@ -22,9 +22,9 @@ from typing import Any
 
 from fdo.config.scenario import Scenario
 from fdo.net.launcher import NodeArgs, served_wiring
+from fdo.net.protocol import ROUTER_PORT
 
 IMAGE = "${FDO_IMAGE:-fdo:0.1.0}"
-ROUTER_PORT = 7447
 #: Where the scenario's directory is mounted (read-only) in every container.
 SCENARIO_DIR = "/scenario"
 #: The run volume: the plan file and the recorder's run directory.

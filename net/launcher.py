@@ -35,7 +35,7 @@ from fdo.config.design import design, save_plan
 from fdo.config.scenario import Scenario
 from fdo.errors import Interrupted, RunError
 from fdo.net import netns, wirebytes
-from fdo.net.protocol import Keys, ProtocolError, pack, unpack
+from fdo.net.protocol import ROUTER_PORT, Keys, ProtocolError, pack, unpack
 from fdo.net.transport import Transport, ZenohOptions
 from fdo.study.metrics import RunMetrics
 from fdo.topology.routes import edges as graph_edges
@@ -137,7 +137,7 @@ def router_wiring(N: int, port: int, host: str = "127.0.0.1") -> Wiring:
     return w
 
 
-def served_wiring(N: int, router_host: str, port: int = 7447) -> Wiring:
+def served_wiring(N: int, router_host: str, port: int = ROUTER_PORT) -> Wiring:
     """Every node a client of one router at ``router_host``, which listens on all interfaces.
 
     The wiring of hosts that do not share a loopback: ``--netns`` and ``fdo compose``.
@@ -228,7 +228,7 @@ class Swarm:
         roles += [("agent", i) for i in range(1, self.sc.N + 1)]
         self.net = netns.create(roles, self.run, note=lambda m: print(f"fdo: {m}", file=sys.stderr))
         (self.out / "netns.json").write_text(json.dumps(self.net.describe(), indent=1) + "\n")
-        return served_wiring(self.sc.N, self.net.host("router", 0).address, netns.ROUTER_PORT)
+        return served_wiring(self.sc.N, self.net.host("router", 0).address, ROUTER_PORT)
 
     def start(self, w: Wiring) -> None:
         o, sc = self.opts, self.sc

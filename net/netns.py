@@ -54,7 +54,6 @@ PREFIX = "fdo-"
 POOL = ipaddress.IPv4Network("10.201.0.0/16")
 #: A Linux bridge has at most 1024 ports (BR_MAX_PORTS); one goes to the launcher's uplink.
 MAX_NODES = 1000
-ROUTER_PORT = 7447
 
 _SHORT = {"router": "rt", "plant": "pl", "recorder": "rec", "agent": "a"}
 

@@ -27,6 +27,8 @@ from fdo.topology.observability import Array
 
 VERSION = 1
 PREFIX = "fdo/@v1"
+#: The TCP port a swarm's router listens on (netns, compose and ``fdo node router``).
+ROUTER_PORT = 7447
 
 
 class Keys:
