@@ -18,10 +18,11 @@ from typing import Any
 
 import numpy as np
 
+from fdo.agent.baselines import options as baseline_options
 from fdo.agent.core import SystemSpec, samples
 from fdo.errors import InputError
 from fdo.netem import EdgeModel, Netem, make_profile
-from fdo.netem.profiles import OPTIONAL_FIELDS, PROFILE_FIELDS
+from fdo.netem.profiles import OPTIONAL_FIELDS, PROFILE_FIELDS, TEXT_FIELDS
 from fdo.plant import Disturbance, Plant, Sensors
 from fdo.topology.observability import (
     Array,
@@ -34,17 +35,10 @@ from fdo.topology.observability import (
 # A dict maps allowed keys to sub-schemas; a list means "array of tables of this schema";
 # a string is a leaf kind checked by _leaf. "*" marks required keys.
 
-_PROFILE = {
-    "profile": "str",
-    "value": "num",
-    "low": "num",
-    "high": "num",
-    "mean": "num",
-    "amplitude": "num",
-    "period": "num",
-    "step": "num",
-    "interval": "num",
-    "file": "str",
+# netem owns the profile fields; a profile table accepts any of them here, and _profile checks
+# which belong to the chosen kind.
+_PROFILE = {"profile": "str"} | {
+    f: "str" if f in TEXT_FIELDS else "num" for fs in PROFILE_FIELDS.values() for f in fs
 }
 _NOISE = {"kind": "str", "bound": "num", "amplitude": "num", "omega": "num"}
 SCHEMA: dict[str, Any] = {
@@ -67,30 +61,19 @@ SCHEMA: dict[str, Any] = {
     },
     "plant*": {"dt*": "num", "duration*": "num", "x0": "vector", "seed": "int"},
     "noise": {"output": _NOISE, "process": _NOISE},
-    "baselines": {
-        "luenberger": {
-            "poles": "vector",
-            "k": "num",
-            "gamma": "num",
-            "x0_range": "num",
-            "hold": "str",
-        },
-        "finite_time": {
-            "alpha": "num",
-            "beta": "num",
-            "poles": "vector",
-            "gamma": "num",
-            "x0_range": "num",
-            "hold": "str",
-        },
-        "kalman": {"q": "num", "r": "num"},
-    },
+    # Each method declares its options once (fdo.agent.baselines.options).
+    "baselines": baseline_options.schema(),
 }
 INTERPOLATIONS = ("linear", "cubic")
 
 
 @dataclass(frozen=True)
 class OutputNoise:
+    """The scenario's ``[noise.output]``: ``d_y`` uniform in ``[-bound, bound]`` on every output.
+
+    Settings only; :class:`fdo.plant.OutputNoiseStream` draws the values.
+    """
+
     bound: float = 0.0
 
 
@@ -517,7 +500,9 @@ def _process_noise(ctx: _Ctx, spec: dict[str, Any]) -> ProcessNoise:
         for k in ("amplitude", "omega"):
             if k not in spec:
                 raise ctx.fail(f"noise.process.{k}", "this key for kind 'sine'", "nothing")
-        return ProcessNoise("sine", amplitude=float(spec["amplitude"]), omega=float(spec["omega"]))
+        return ProcessNoise(
+            "sine", amplitude=float(spec["amplitude"]), frequency=float(spec["omega"])
+        )
     if kind == "uniform":
         _only(ctx, "noise.process", spec, ("kind", "bound"))
         b = float(spec.get("bound", math.nan))

@@ -183,6 +183,7 @@ class Trace:
         return self.delays[max(0, idx)]
 
 
+#: Each profile's fields (after ``profile = "<kind>"``): the scenario schema is built from these.
 PROFILE_FIELDS: dict[str, tuple[str, ...]] = {
     "constant": ("value",),
     "uniform": ("low", "high"),
@@ -190,7 +191,10 @@ PROFILE_FIELDS: dict[str, tuple[str, ...]] = {
     "random_walk": ("low", "high", "step", "interval"),
     "trace": ("file",),
 }
+#: Fields a profile may leave out (``make_profile`` supplies the default).
 OPTIONAL_FIELDS = {"interval"}
+#: Fields holding text (a path); every other field is a number.
+TEXT_FIELDS = {"file"}
 
 
 def make_profile(kind: str, params: dict[str, object], base: Path) -> DelayProfile:

@@ -53,7 +53,7 @@ t = 6 s, which the fixed step leaves in the order-5 chains; it is not machine ze
 
 Defaults: ``alpha = 0.95`` (``beta = alpha``), chain poles evenly spread from -2 to -6, and
 ``gamma = 5``; ``[baselines.finite_time]`` overrides ``alpha``, ``beta``, ``poles`` (the rule of
-:func:`.luenberger.pole_set`, per channel of order ``r``), ``gamma``, ``x0_range`` and
+:func:`.options.pole_set`, per channel of order ``r``), ``gamma``, ``x0_range`` and
 ``hold``. Smaller ``alpha`` converges sooner but chatters more: the floor grows quickly as
 ``alpha`` falls (on the paper example about 1e-5 for 0.9 versus 3e-7 for 0.95 at
 ``dt = 1e-3``).
@@ -73,9 +73,8 @@ from typing import Any
 
 import numpy as np
 
+from fdo.agent.baselines import options as opt
 from fdo.agent.baselines.luenberger import (
-    DEFAULT_GAMMA,
-    DEFAULT_POLES,
     STAGES_CUBIC,
     STAGES_LINEAR,
     NeighbourHold,
@@ -83,20 +82,22 @@ from fdo.agent.baselines.luenberger import (
     StepOrder,
     frozen,
     full_state_flows,
-    hold_option,
     initial_estimate,
+    spectrum_report,
+)
+from fdo.agent.baselines.options import (
+    hold_option,
     number_option,
     option_error,
     pole_set,
-    spectrum_report,
+    poles_option,
     x0_range_option,
 )
-from fdo.agent.core import KIND_X, CoreStats, FlowSpec, Message, SystemSpec
+from fdo.agent.core import KIND_X, CoreStats, Message, MethodFlow, SystemSpec
 from fdo.topology import Plan
 from fdo.topology.observability import Array, Channel, agent_observability
 from fdo.topology.routes import in_neighbours, is_strongly_connected, out_neighbours
 
-DEFAULT_ALPHA = 0.95
 SECTION = "finite_time"
 
 
@@ -345,22 +346,25 @@ class FiniteTimeMethod:
     """The finite-time baseline: ``n`` floats on every edge at every sample."""
 
     name = "finite-time"
+    #: The ``[baselines.finite_time]`` options (the scenario schema reads the same table).
+    section = SECTION
+    options = opt.FINITE_TIME
 
     def __init__(self, spec: SystemSpec, plan: Plan | None = None) -> None:
         self.spec = spec
         opts = dict(spec.baselines.get(SECTION, {}))
-        self.alpha = number_option(opts, SECTION, "alpha", DEFAULT_ALPHA, 0.0, 1.0)
-        self.beta = number_option(opts, SECTION, "beta", self.alpha, 0.0, 1.0)
-        self.gamma = number_option(opts, SECTION, "gamma", DEFAULT_GAMMA, 0.0, np.inf)
+        self.alpha = number_option(opts, SECTION, "alpha", 0.0, 1.0)
+        self.beta = number_option(opts, SECTION, "beta", 0.0, 1.0, default=self.alpha)
+        self.gamma = number_option(opts, SECTION, "gamma", 0.0, np.inf)
         self.x0_range = x0_range_option(opts, SECTION)
         self.hold = hold_option(opts, SECTION)
-        poles = opts.get("poles", DEFAULT_POLES)
+        poles = poles_option(opts, SECTION)
         self.designs = [
             design_agent(spec.A, Ci, i, poles, self.alpha) for i, Ci in enumerate(spec.C, 1)
         ]
         self.initial = {i: initial_estimate(spec, i, self.x0_range) for i in range(1, spec.N + 1)}
 
-    def flows(self) -> list[FlowSpec]:
+    def flows(self) -> list[MethodFlow]:
         return full_state_flows(self.spec)
 
     def core(self, i: int) -> FiniteTimeAgent:

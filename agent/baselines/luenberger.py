@@ -76,7 +76,15 @@ import numpy as np
 from scipy.linalg import block_diag, solve_continuous_lyapunov
 from scipy.signal import place_poles
 
-from fdo.agent.core import KIND_X, CoreStats, FlowSpec, Message, SystemSpec
+from fdo.agent.baselines import options as opt
+from fdo.agent.baselines.options import (
+    hold_option,
+    number_option,
+    pole_set,
+    poles_option,
+    x0_range_option,
+)
+from fdo.agent.core import KIND_X, CoreStats, Message, MethodFlow, SystemSpec
 from fdo.topology import Plan
 from fdo.topology.observability import RANK_TOL, Array, obsv, pivot_rows
 from fdo.topology.routes import edges, in_neighbours, is_strongly_connected, out_neighbours
@@ -84,10 +92,6 @@ from fdo.topology.routes import edges, in_neighbours, is_strongly_connected, out
 #: Salt of the initial-estimate draws (shared by both baselines so they start alike).
 X0_SALT = 0x1A
 
-DEFAULT_POLES = (-2.0, -6.0)
-DEFAULT_K = 10.0
-DEFAULT_GAMMA = 5.0
-HOLDS = ("linear", "zero")
 
 #: The output at the RK4 stage times ``t_k, t_k + dt/2, t_{k+1}`` from ``y_{k-2} .. y_{k+1}``:
 #: the interpolating line through the last two, or the cubic through all four.
@@ -95,58 +99,6 @@ STAGES_LINEAR = np.array([[0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.5, 0.5], [0.0, 0.0,
 STAGES_CUBIC = np.array(
     [[0.0, 0.0, 1.0, 0.0], [1 / 16, -5 / 16, 15 / 16, 5 / 16], [0.0, 0.0, 0.0, 1.0]]
 )
-
-
-# --- options --------------------------------------------------------------------------------
-
-
-def option_error(section: str, key: str, expected: str, found: object) -> ValueError:
-    return ValueError(f"baselines.{section}.{key}: expected {expected}, found {found!r}")
-
-
-def number_option(
-    opts: dict[str, Any], section: str, key: str, default: float, low: float, high: float
-) -> float:
-    """A number in ``(low, high]``."""
-    raw = opts.get(key, default)
-    v = float(raw)
-    if not (np.isfinite(v) and low < v <= high):
-        rng = f"a number > {low:g}" if high == np.inf else f"a number in ({low:g}, {high:g}]"
-        raise option_error(section, key, rng, raw)
-    return v
-
-
-def x0_range_option(opts: dict[str, Any], section: str) -> float:
-    raw = opts.get("x0_range", 0.0)
-    r = float(raw)
-    if not (np.isfinite(r) and r >= 0):
-        raise option_error(section, "x0_range", "a number >= 0", raw)
-    return r
-
-
-def hold_option(opts: dict[str, Any], section: str) -> str:
-    h = opts.get("hold", HOLDS[0])
-    if h not in HOLDS:
-        raise option_error(section, "hold", f"one of {', '.join(HOLDS)}", h)
-    return str(h)
-
-
-def pole_set(poles: Sequence[float], count: int, section: str) -> Array:
-    """The ``count`` poles to place (see the module docstring for the rule)."""
-    p = np.asarray(poles, dtype=np.float64)
-    if p.ndim != 1 or p.size == 0 or not np.all(np.isfinite(p)) or np.any(p >= 0):
-        raise option_error(section, "poles", "a list of negative numbers", list(poles))
-    if p.size >= count:
-        out = p[:count]
-    elif p.size == 2:
-        out = np.linspace(p[0], p[1], count)
-    else:
-        raise option_error(
-            section, "poles", f"at least {count} values, or two [first, last]", list(poles)
-        )
-    if np.unique(out).size != out.size:
-        raise option_error(section, "poles", "distinct values", list(poles))
-    return np.asarray(out, dtype=np.float64)
 
 
 # --- helpers shared with agent/finite_time.py -----------------------------------------------
@@ -166,9 +118,9 @@ def laplacian(adjacency: Any) -> Array:
     return np.asarray(np.diag(W.sum(axis=1)) - W, dtype=np.float64)
 
 
-def full_state_flows(spec: SystemSpec) -> list[FlowSpec]:
+def full_state_flows(spec: SystemSpec) -> list[MethodFlow]:
     """``n`` floats on every graph edge at every sample from ``k = 0``."""
-    return [FlowSpec(s, d, (s, d), spec.n, 0, KIND_X) for s, d in edges(spec.adjacency)]
+    return [MethodFlow(s, d, (s, d), spec.n, 0, KIND_X) for s, d in edges(spec.adjacency)]
 
 
 def frozen(x: Array) -> Array:
@@ -464,20 +416,23 @@ class LuenbergerMethod:
     """Han et al.'s distributed observer: ``n`` floats on every edge at every sample."""
 
     name = "luenberger"
+    #: The ``[baselines.luenberger]`` options (the scenario schema reads the same table).
+    section = "luenberger"
+    options = opt.LUENBERGER
 
     def __init__(self, spec: SystemSpec, plan: Plan | None = None) -> None:
         self.spec = spec
-        sec = "luenberger"
+        sec = self.section
         opts = dict(spec.baselines.get(sec, {}))
-        self.k = number_option(opts, sec, "k", DEFAULT_K, 0.0, np.inf)
-        self.gamma = number_option(opts, sec, "gamma", DEFAULT_GAMMA, 0.0, np.inf)
+        self.k = number_option(opts, sec, "k", 0.0, np.inf)
+        self.gamma = number_option(opts, sec, "gamma", 0.0, np.inf)
         self.x0_range = x0_range_option(opts, sec)
         self.hold = hold_option(opts, sec)
-        poles = opts.get("poles", DEFAULT_POLES)
+        poles = poles_option(opts, sec)
         self.gains = [design_agent(spec.A, Ci, poles, self.k) for Ci in spec.C]
         self.initial = {i: initial_estimate(spec, i, self.x0_range) for i in range(1, spec.N + 1)}
 
-    def flows(self) -> list[FlowSpec]:
+    def flows(self) -> list[MethodFlow]:
         return full_state_flows(self.spec)
 
     def core(self, i: int) -> LuenbergerAgent:
