@@ -49,8 +49,15 @@ class Message:
 
 
 @dataclass(frozen=True)
-class FlowSpec:
-    """A stream of messages a method sends: ``floats`` per sample from ``start`` on."""
+class MethodFlow:
+    """A stream of messages a method sends at run time: ``floats`` per sample from ``start`` on.
+
+    What the engines relay and count, for any method. The kernel method derives its flows from
+    the plan's :class:`fdo.topology.plan.Flow` (the offline design: which canonical rows travel
+    from which complementary-set member along which route) and adds what only the method
+    knows: the message kind, the floats per sample and the first sample sent. The baselines
+    have no plan flows; they send ``n`` floats on every graph edge.
+    """
 
     origin: int
     dest: int
@@ -133,9 +140,13 @@ class Method(Protocol):
 
     name: str
 
-    def flows(self) -> list[FlowSpec]: ...
+    def flows(self) -> list[MethodFlow]: ...
 
     def core(self, i: int) -> EstimatorCore: ...
+
+
+#: The former name of :class:`MethodFlow` (``fdo.engine.runtime`` still imports it).
+FlowSpec = MethodFlow
 
 
 def nan_vector(n: int) -> Array:

@@ -23,7 +23,7 @@ from collections.abc import Sequence
 import numpy as np
 from scipy.linalg import expm
 
-from fdo.agent.core import KIND_Z, CoreStats, FlowSpec, Message, SystemSpec, nan_vector
+from fdo.agent.core import KIND_Z, CoreStats, Message, MethodFlow, SystemSpec, nan_vector
 from fdo.agent.kernel import KernelChannel
 from fdo.topology import Plan
 from fdo.topology.observability import Array
@@ -181,9 +181,9 @@ class KernelMethod:
         self.spec = spec
         self.plan = plan
 
-    def flows(self) -> list[FlowSpec]:
+    def flows(self) -> list[MethodFlow]:
         return [
-            FlowSpec(f.origin, f.dest, f.route, len(f.rows), self.spec.k_delta, KIND_Z, f.rows)
+            MethodFlow(f.origin, f.dest, f.route, len(f.rows), self.spec.k_delta, KIND_Z, f.rows)
             for f in self.plan.flows
         ]
 

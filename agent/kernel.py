@@ -56,12 +56,12 @@ _YBUF = 4096
 
 def _lagrange(nodes: Array, s: Array) -> Array:
     """Lagrange basis polynomials through ``nodes`` evaluated at ``s``: (len(nodes), len(s))."""
-    L = np.ones((nodes.size, s.size))
+    ell = np.ones((nodes.size, s.size))  # l_j(s), not the readout matrix L of KernelChannel
     for j, xj in enumerate(nodes):
         for m, xm in enumerate(nodes):
             if m != j:
-                L[j] *= (s - xm) / (xj - xm)
-    return L
+                ell[j] *= (s - xm) / (xj - xm)
+    return ell
 
 
 def interval_weights(omega: Array, kwbar: Array, dt: float, nodes: Array) -> Array:
@@ -74,11 +74,11 @@ def interval_weights(omega: Array, kwbar: Array, dt: float, nodes: Array) -> Arr
     x, w = np.polynomial.legendre.leggauss(_GL_POINTS)
     s = 0.5 * (x + 1.0)  # in units of dt
     w = 0.5 * w * dt
-    L = _lagrange(np.asarray(nodes, dtype=np.float64), s)
+    ell = _lagrange(np.asarray(nodes, dtype=np.float64), s)
     E = np.exp(-omega[:, None, None] * dt * (1.0 - s)[None, None, :]) * np.exp(
         -kwbar[None, :, None] * dt * s[None, None, :]
     )  # (r, r+1, G)
-    return np.asarray(np.einsum("hkg,jg,g->hkj", E, L, w), dtype=np.float64)
+    return np.asarray(np.einsum("hkg,jg,g->hkj", E, ell, w), dtype=np.float64)
 
 
 class KernelChannel:

@@ -1,5 +1,5 @@
 """The LTI plant: exact discretisation, process disturbances, output noise."""
 
-from fdo.plant.dynamics import Disturbance, OutputNoise, Plant, Sensors
+from fdo.plant.dynamics import Disturbance, OutputNoiseStream, Plant, Sensors
 
-__all__ = ["Disturbance", "OutputNoise", "Plant", "Sensors"]
+__all__ = ["Disturbance", "OutputNoiseStream", "Plant", "Sensors"]

@@ -2,8 +2,8 @@
 
 The linear part is discretised exactly, ``x_{k+1} = e^{A dt} x_k + (disturbance term)``:
 
-- ``sine``: ``d_x(t) = a sin(omega t)`` on every state. With ``u = [sin(omega t), cos(omega t)]``,
-  ``u' = [[0, omega], [-omega, 0]] u`` and the pair ``(x, u)`` is linear, so one matrix
+- ``sine``: ``d_x(t) = a sin(nu t)`` on every state. With ``u = [sin(nu t), cos(nu t)]``,
+  ``u' = [[0, nu], [-nu, 0]] u`` and the pair ``(x, u)`` is linear, so one matrix
   exponential of the augmented system gives the exact step.
 - ``uniform``: ``d_x`` constant over each sample interval, each component uniform in
   ``[-b, b]``: ``x_{k+1} = e^{A dt} x_k + (int_0^dt e^{A s} ds) w_k``.
@@ -30,9 +30,15 @@ _PROCESS_STREAM = 0x9D5
 
 @dataclass(frozen=True)
 class Disturbance:
+    """The process disturbance ``d_x``: none, ``a sin(nu t)`` or uniform in ``[-b, b]``.
+
+    ``frequency`` is ``nu`` in rad/s (``omega`` in the scenario's ``[noise.process]``; here
+    the kernel's ``omega_h`` keep that name).
+    """
+
     kind: str = "none"  # none | sine | uniform
     amplitude: float = 0.0
-    omega: float = 0.0
+    frequency: float = 0.0
     bound: float = 0.0
 
 
@@ -53,10 +59,10 @@ class Plant:
         self.dist = disturbance
         self.Phi = expm(A * dt)
         if disturbance.kind == "sine":
-            w = disturbance.omega
+            w = disturbance.frequency
             Aug = np.zeros((n + 2, n + 2))
             Aug[:n, :n] = A
-            Aug[:n, n] = disturbance.amplitude  # a * sin(omega t) on every state
+            Aug[:n, n] = disturbance.amplitude  # a * sin(nu t) on every state
             Aug[n, n + 1] = w
             Aug[n + 1, n] = -w
             E = expm(Aug * dt)
@@ -79,7 +85,7 @@ class Plant:
         k = self.k
         nxt = self.Phi @ x
         if self.dist.kind == "sine":
-            wt = self.dist.omega * (k * self.dt)
+            wt = self.dist.frequency * (k * self.dt)
             nxt = nxt + self.Bu @ np.array([np.sin(wt), np.cos(wt)])
         elif self.dist.kind == "uniform":
             b = self.dist.bound
@@ -88,13 +94,17 @@ class Plant:
         self.k = k + 1
         return x
 
-    def trajectory(self, K: int) -> Array:
-        """``x(t_k)`` for ``k = 0 .. K-1`` (the same numbers :meth:`step` streams)."""
-        return np.array([self.step() for _ in range(K)])
+    def trajectory(self, count: int) -> Array:
+        """``x(t_k)`` for ``k = 0 .. count-1`` (the same numbers :meth:`step` streams)."""
+        return np.array([self.step() for _ in range(count)])
 
 
-class OutputNoise:
-    """Bounded uniform noise for one agent's outputs, reproducible per ``(seed, agent)``."""
+class OutputNoiseStream:
+    """Bounded uniform noise for one agent's outputs, reproducible per ``(seed, agent)``.
+
+    The draws themselves; the scenario's ``[noise.output]`` settings are
+    ``fdo.config.scenario.OutputNoise``.
+    """
 
     def __init__(self, bound: float, m: int, agent: int, seed: int) -> None:
         self.bound = bound
@@ -118,7 +128,9 @@ class Sensors:
 
     def __init__(self, C: list[Array] | tuple[Array, ...], bound: float, seed: int) -> None:
         self.C = [np.atleast_2d(Ci) for Ci in C]
-        self.noise = [OutputNoise(bound, Ci.shape[0], i + 1, seed) for i, Ci in enumerate(self.C)]
+        self.noise = [
+            OutputNoiseStream(bound, Ci.shape[0], i + 1, seed) for i, Ci in enumerate(self.C)
+        ]
 
     def sample(self, k: int, x: Array) -> list[Array]:
         """Every agent's output at sample ``k`` (ask for samples in increasing order)."""

@@ -23,8 +23,8 @@ CASES = [(2, 0), (3, 1), (5, 0), (8, 0), (8, 1), (16, 0), (16, 3), (25, 2), (33,
 def _order(A: np.ndarray, c: np.ndarray) -> int:
     """Observability order of one output row, from the Krylov matrix (independent of topology)."""
     n = A.shape[0]
-    K = np.vstack([c @ np.linalg.matrix_power(A, p) for p in range(n)])
-    return int(np.linalg.matrix_rank(K, tol=1e-9 * max(1.0, float(np.linalg.norm(K, 2)))))
+    O = np.vstack([c @ np.linalg.matrix_power(A, p) for p in range(n)])
+    return int(np.linalg.matrix_rank(O, tol=1e-9 * max(1.0, float(np.linalg.norm(O, 2)))))
 
 
 @pytest.fixture(scope="module")

@@ -7,7 +7,7 @@ from scipy.integrate import solve_ivp
 from scipy.linalg import expm
 
 from fdo.config.scenario import load_scenario
-from fdo.plant import Disturbance, OutputNoise, Plant, Sensors
+from fdo.plant import Disturbance, OutputNoiseStream, Plant, Sensors
 from tests.conftest import example
 
 
@@ -21,7 +21,7 @@ def test_linear_part_is_the_matrix_exponential() -> None:
 def test_sine_disturbance_matches_an_ode_solver() -> None:
     sc = load_scenario(example("paper"))
     a, w = 0.1, 50.0
-    p = Plant(sc.A, sc.dt, sc.x0, Disturbance("sine", amplitude=a, omega=w))
+    p = Plant(sc.A, sc.dt, sc.x0, Disturbance("sine", amplitude=a, frequency=w))
     X = p.trajectory(1001)
     sol = solve_ivp(
         lambda t, x: sc.A @ x + a * np.sin(w * t),
@@ -58,6 +58,6 @@ def test_output_noise_is_bounded_and_independent_of_the_number_of_agents() -> No
     noise = many[2] - X[:, 2:]
     assert np.max(np.abs(noise)) <= 0.2 and np.std(noise) > 0.1  # uniform: std = 0.2/sqrt 3
     # Streaming one sample at a time gives the same draws as recording a trajectory.
-    nz = OutputNoise(0.2, 1, 3, seed=7)
+    nz = OutputNoiseStream(0.2, 1, 3, seed=7)
     streamed = np.array([X[k, 2:] + nz.at(k) for k in range(len(X))])
     assert np.array_equal(streamed, many[2])

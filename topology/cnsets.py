@@ -334,7 +334,7 @@ def _prune(chosen: list[int], W: dict[int, Array], d: int) -> list[int]:
     """Drop, highest id first, every member without which the others still span ``d``.
 
     The test is ``_span_dim(rest) == d``. Most members are needed, and that is certified
-    without a decomposition of the rest: with ``M = Q R`` the stacked unit rows of all
+    without a decomposition of the rest: with ``B = Q R`` the stacked unit rows of all
     members (rank ``d``, so ``R`` is invertible) and ``u`` the unit vector that member
     ``j``'s rows of ``Q`` capture most, the others' rows map ``x = R^-1 u / |R^-1 u|`` to a
     vector whose norm bounds ``sigma_min(rest)`` from above; below ``RANK_TOL / 2`` the rest
@@ -347,15 +347,15 @@ def _prune(chosen: list[int], W: dict[int, Array], d: int) -> list[int]:
         if not rest:
             continue
         if factored is None:
-            M = _unit_rows(np.vstack([W[m] for m in chosen]))
+            B = _unit_rows(np.vstack([W[m] for m in chosen]))
             own = np.repeat(np.asarray(chosen), [W[m].shape[0] for m in chosen])
-            Q, Rq = np.linalg.qr(M)
-            factored = (M, own, Q, Rq)
-        M, own, Q, Rq = factored
+            Q, Rq = np.linalg.qr(B)
+            factored = (B, own, Q, Rq)
+        B, own, Q, Rq = factored
         _, _, vt = np.linalg.svd(Q[own == j], full_matrices=False)
         x = np.linalg.solve(Rq, vt[0])
         x /= np.linalg.norm(x)
-        if np.linalg.norm(M[own != j] @ x) <= 0.5 * RANK_TOL:
+        if np.linalg.norm(B[own != j] @ x) <= 0.5 * RANK_TOL:
             continue  # the others miss x: j is needed
         if _span_dim(rest, W, d) == d:
             chosen = rest
@@ -435,12 +435,12 @@ def choose_cn_sets(
         # same row space, same singular values, at most d rows.
         P, rank = 0, 0
         Rf = np.zeros((0, d))
-        for L in sorted({dist[j] for j in useful}):
-            ring = _unit_rows(np.vstack([W[j] for j in useful if dist[j] == L]))
+        for hop in sorted({dist[j] for j in useful}):
+            ring = _unit_rows(np.vstack([W[j] for j in useful if dist[j] == hop]))
             Rf = cast(Array, np.linalg.qr(np.vstack([Rf, ring]), mode="r"))  # stubs: QRResult
             rank = int(np.count_nonzero(np.linalg.svd(Rf, compute_uv=False) > RANK_TOL))
             if rank == d:
-                P = L
+                P = hop
                 break
         reach_rank = o.n_i + rank
         if reach_rank < n:

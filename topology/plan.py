@@ -28,7 +28,12 @@ PLAN_VERSION = 1
 
 @dataclass(frozen=True)
 class Flow:
-    """A stream of rows from ``origin`` to ``dest`` along ``route`` (ids, both ends included)."""
+    """A stream of rows from ``origin`` to ``dest`` along ``route`` (ids, both ends included).
+
+    The offline design (Algorithm 1): what complementary-set member ``origin`` owes ``dest``
+    and the route it takes; written to the plan file. The run-time stream an engine relays
+    (kind, floats per sample, first sample) is :class:`fdo.agent.core.MethodFlow`.
+    """
 
     origin: int
     dest: int
