@@ -7,6 +7,8 @@ contract of the scenario format (see ``examples/paper.toml`` and ``docs/scenario
 
 from __future__ import annotations
 
+import copy
+import dataclasses
 import difflib
 import hashlib
 import math
@@ -81,9 +83,10 @@ class OutputNoise:
 ProcessNoise = Disturbance
 
 
-@dataclass
+@dataclass(frozen=True)
 class Scenario:
-    """A validated experiment."""
+    """A validated experiment (immutable: variants are made by :meth:`with_duration` or
+    ``dataclasses.replace``, never by editing a loaded one or the file's text)."""
 
     name: str
     path: Path
@@ -115,6 +118,31 @@ class Scenario:
     @property
     def N(self) -> int:
         return len(self.C)
+
+    def with_duration(self, seconds: float) -> Scenario:
+        """This scenario run for ``seconds`` instead, checked as ``plant.duration`` is on loading.
+
+        ``doc`` follows (``dumps(sc.doc)`` writes the shortened file); ``path`` and ``hash``
+        still name the file it was loaded from.
+
+        Parameters
+        ----------
+        seconds : the new ``plant.duration``, a positive multiple of ``dt`` above ``t_delta``.
+
+        Returns
+        -------
+        A new :class:`Scenario`; this one is unchanged.
+        """
+        ctx = _Ctx(str(self.path))
+        _positive(ctx, "plant.duration", seconds)
+        _multiple_of(ctx, "plant.duration", seconds, self.dt)
+        if self.t_delta >= seconds:
+            raise ctx.fail(
+                "plant.duration", f"more than observer.t_delta = {self.t_delta:g}", seconds
+            )
+        doc = copy.deepcopy(self.doc)
+        doc.setdefault("plant", {})["duration"] = float(seconds)
+        return dataclasses.replace(self, duration=float(seconds), doc=doc)
 
     @property
     def K(self) -> int:
