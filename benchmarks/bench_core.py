@@ -14,7 +14,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import time
 from collections.abc import Sequence
 from typing import Any
@@ -96,7 +95,7 @@ class _RecordingMethod:
 
 
 def scenario(duration: float = DURATION) -> Scenario:
-    return dataclasses.replace(load_scenario(EXAMPLE), duration=duration)
+    return load_scenario(EXAMPLE).with_duration(duration)
 
 
 def agent_steps(sc: Scenario) -> list[tuple[int, float]]:

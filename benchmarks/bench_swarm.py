@@ -16,12 +16,14 @@ import argparse
 import json
 import tempfile
 import time
+import tomllib
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from fdo.config.scenario import load_scenario
+from fdo.config.tomlwrite import dumps
 from fdo.engine.inprocess import run_scenario
 from fdo.net.launcher import SwarmOptions, swarm_up
 
@@ -31,7 +33,9 @@ ROOT = Path(__file__).resolve().parent.parent
 def _scenario(tmp: Path, name: str, duration: float, text: str | None = None) -> Any:
     src = text if text is not None else (ROOT / "examples" / f"{name}.toml").read_text()
     p = tmp / f"{name}.toml"
-    p.write_text(src.replace("duration = 5.0", f"duration = {duration}"))
+    doc = tomllib.loads(src)
+    doc["plant"]["duration"] = float(duration)  # a loaded value, not a text edit that may miss
+    p.write_text(dumps(doc))
     return load_scenario(p)
 
 

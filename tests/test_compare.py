@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.conftest import example, run_fdo
+from tests.helpers import example, run_fdo, variant_file
 
 
 @pytest.fixture(scope="module")
@@ -94,9 +94,7 @@ def test_with_delay_and_noise_the_kernel_is_most_accurate(variants: Path) -> Non
 
 @pytest.mark.slow
 def test_compare_as_a_swarm_measures_wire_bytes(tmp_path: Path) -> None:
-    text = example("paper").read_text().replace("duration = 5.0", "duration = 2.0")
-    sc = tmp_path / "paper.toml"
-    sc.write_text(text)
+    sc = variant_file(tmp_path, "paper", 2.0)
     r = run_fdo(
         "compare",
         str(sc),

@@ -16,15 +16,13 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-import typer
 import yaml
 
-from fdo.cli.app import app
 from fdo.config.scenario import load_scenario
 from fdo.net.compose import READY_FILE, compose_dict, listening_check
 from fdo.net.launcher import free_ports
 from fdo.net.nodes import common
-from tests.conftest import ROOT, example, run_fdo
+from tests.helpers import ROOT, example, parse_fdo, run_fdo
 
 try:  # recent typer vendors its own click; older ones use the click package
     from typer._click.exceptions import UsageError
@@ -49,19 +47,6 @@ def _interpolate(s: str) -> str:
     out = re.sub(r"\$\{(\w+):-([^}]*)\}", lambda m: m.group(2), s)
     assert "$" not in out, f"an interpolation compose would not resolve to a default: {s}"
     return out
-
-
-def _parse_fdo(args: list[str]) -> Any:
-    """Parse ``fdo ARGS`` the way the console script would, without running it.
-
-    Returns the subcommand's click context; raises UsageError where fdo would refuse.
-    """
-    root: Any = typer.main.get_command(app)
-    ctx = root.make_context("fdo", list(args), resilient_parsing=False)
-    sub = root.get_command(ctx, args[0])
-    if sub is None:
-        raise UsageError(f"no such command {args[0]!r}")
-    return sub.make_context(args[0], list(args[1:]), parent=ctx, resilient_parsing=False)
 
 
 def _load(path: Path) -> dict[str, Any]:
@@ -100,7 +85,7 @@ def test_every_service_command_is_a_valid_fdo_invocation() -> None:
     roles = set()
     for name, svc in services.items():
         args = [_interpolate(a) for a in svc["command"]]
-        ctx = _parse_fdo(args)  # raises UsageError on anything fdo would refuse
+        ctx = parse_fdo(args)  # raises UsageError on anything fdo would refuse
         roles.add(args[0])
         if args[0] in ("agent", "plant", "recorder"):
             assert ctx.params["mode"] == "client"
@@ -118,7 +103,7 @@ def test_every_service_command_is_a_valid_fdo_invocation() -> None:
     # The checker can fail: an option fdo does not have is a usage error.
     good = [_interpolate(a) for a in services["agent-1"]["command"]]
     with pytest.raises(UsageError, match="--bogus"):
-        _parse_fdo([*good, "--bogus"])
+        parse_fdo([*good, "--bogus"])
 
 
 def test_every_mounted_path_exists_and_the_scenario_is_read_only() -> None:
@@ -156,7 +141,7 @@ def test_a_generated_8_agent_scenario(tmp_path: Path) -> None:
     )
     for i in range(1, 9):
         args = [_interpolate(a) for a in services[f"agent-{i}"]["command"]]
-        assert _parse_fdo(args).params["id"] == i
+        assert parse_fdo(args).params["id"] == i
     # Host paths are relative to the compose file's directory.
     assert services["plan"]["volumes"][0] == "..:/scenario:ro"
 

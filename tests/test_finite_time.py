@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -13,22 +14,19 @@ from fdo.config.scenario import load_scenario
 from fdo.engine.inprocess import run_scenario
 from fdo.engine.record import RunRecord
 from fdo.topology.routes import edges
-from tests.conftest import example
-from tests.test_luenberger import max_error, sample, with_baselines
+from tests.helpers import example, max_error, sample, short, with_baselines
 
 
 @pytest.fixture(scope="module")
 def free_run() -> RunRecord:
-    sc = load_scenario(example("paper-delay-free"))
-    sc.duration = 8.0
-    return run_scenario(sc, "finite-time")
+    return run_scenario(short("paper-delay-free", 8.0), "finite-time")
 
 
 @pytest.fixture(scope="module")
 def linear_run(tmp_path_factory: pytest.TempPathFactory) -> RunRecord:
     """The same observer with ``alpha = beta = 1``: its linear limit."""
     sc = with_baselines(
-        tmp_path_factory.mktemp("lin"), "paper-delay-free", "[baselines.finite_time]\nalpha = 1.0"
+        tmp_path_factory.mktemp("lin"), "paper-delay-free", {"finite_time": {"alpha": 1.0}}
     )
     return run_scenario(sc, "finite-time")
 
@@ -135,28 +133,28 @@ def test_delay_keeps_the_error_bounded_away_from_zero(free_run: RunRecord) -> No
 
 
 def test_traffic_and_determinism(tmp_path: Path) -> None:
-    sc = with_baselines(tmp_path, "paper", "[baselines.finite_time]\nx0_range = 2.0")
-    sc.duration = 0.3
+    sc = with_baselines(tmp_path, "paper", {"finite_time": {"x0_range": 2.0}})
+    sc = dataclasses.replace(sc, duration=0.3)  # below t_delta: see the Luenberger twin
     a = run_scenario(sc, "finite-time")
     b = run_scenario(sc, "finite-time")
     assert np.array_equal(a.xhat, b.xhat)
     for e in edges(sc.adjacency):
         assert a.edges[e].messages == sc.K and a.edges[e].floats == sc.n * sc.K
-    assert sum(c.floats for c in a.edges.values()) == 36 * sc.K
+    assert sum(c.floats for c in a.edges.values()) == sc.n * len(edges(sc.adjacency)) * sc.K
 
 
 @pytest.mark.parametrize(
     ("table", "key"),
     [
-        ("alpha = 0.75", "alpha"),  # the order-5 chains need alpha > 0.8
-        ("alpha = 1.5", "alpha"),
-        ("beta = 0.0", "beta"),
-        ("gamma = -1.0", "gamma"),
-        ("poles = [-1.0, -1.0]", "poles"),
-        ('hold = "none"', "hold"),
+        ({"alpha": 0.75}, "alpha"),  # the order-5 chains need alpha > 0.8
+        ({"alpha": 1.5}, "alpha"),
+        ({"beta": 0.0}, "beta"),
+        ({"gamma": -1.0}, "gamma"),
+        ({"poles": [-1.0, -1.0]}, "poles"),
+        ({"hold": "none"}, "hold"),
     ],
 )
-def test_bad_options_name_the_key(tmp_path: Path, table: str, key: str) -> None:
-    sc = with_baselines(tmp_path, "paper", "[baselines.finite_time]\n" + table)
+def test_bad_options_name_the_key(tmp_path: Path, table: dict[str, object], key: str) -> None:
+    sc = with_baselines(tmp_path, "paper", {"finite_time": table})
     with pytest.raises(ValueError, match=f"baselines.finite_time.{key}"):
         FiniteTimeMethod(sc.spec())

@@ -11,7 +11,7 @@ from scipy.linalg import expm
 from fdo.agent.kernel import KernelChannel
 from fdo.config.design import design
 from fdo.config.scenario import load_scenario
-from tests.conftest import example
+from tests.helpers import example
 
 
 def _sym_kernel_derivatives(r: int, w: float, wbar: float, module: str = "math"):

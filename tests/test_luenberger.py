@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -12,27 +13,12 @@ from fdo.agent.baselines.luenberger import LuenbergerMethod, NeighbourHold, rk4_
 from fdo.agent.core import KIND_X, CoreStats, Message
 from fdo.agent.methods import make_method
 from fdo.config.design import design
-from fdo.config.scenario import Scenario, load_scenario
+from fdo.config.scenario import load_scenario
 from fdo.engine.inprocess import run_scenario
 from fdo.engine.record import RunRecord
 from fdo.topology.observability import agent_observability
 from fdo.topology.routes import edges, in_neighbours
-from tests.conftest import example
-
-
-def with_baselines(tmp_path: Path, name: str, table: str) -> Scenario:
-    """An example scenario with a ``[baselines.*]`` table appended."""
-    path = tmp_path / f"{name}.toml"
-    path.write_text(example(name).read_text() + "\n" + table + "\n")
-    return load_scenario(path)
-
-
-def sample(run: RunRecord, t: float) -> int:
-    return int(np.argmin(np.abs(run.t - t)))
-
-
-def max_error(run: RunRecord, t: float) -> float:
-    return float(np.abs(run.xhat[:, sample(run, t)] - run.x[sample(run, t)]).max())
+from tests.helpers import example, max_error, sample, with_baselines
 
 
 @pytest.fixture(scope="module")
@@ -78,7 +64,7 @@ def test_delay_free_error_follows_the_error_matrix(tmp_path: Path, free_run: Run
     sc = load_scenario(example("paper-delay-free"))
     F = LuenbergerMethod(sc.spec()).error_matrix()
     held = run_scenario(
-        with_baselines(tmp_path, "paper-delay-free", '[baselines.luenberger]\nhold = "zero"'),
+        with_baselines(tmp_path, "paper-delay-free", {"luenberger": {"hold": "zero"}}),
         "luenberger",
     )
     e0 = (free_run.xhat[:, 0] - free_run.x[0]).reshape(-1)
@@ -120,7 +106,7 @@ def test_every_edge_carries_the_full_state_every_sample(delayed_run: RunRecord) 
     assert set(delayed_run.edges) == set(edges(sc.adjacency))
     for e in edges(sc.adjacency):
         assert delayed_run.edges[e].messages == K and delayed_run.edges[e].floats == n * K
-    assert sum(c.floats for c in delayed_run.edges.values()) == 36 * K
+    assert sum(c.floats for c in delayed_run.edges.values()) == n * len(edges(sc.adjacency)) * K
     # The last D samples' messages are still in flight when the run ends.
     got = [a.floats_received for a in delayed_run.agents]
     assert got == [n * len(in_neighbours(sc.adjacency, i)) * (K - sc.D) for i in (1, 2, 3, 4)]
@@ -139,8 +125,10 @@ def test_delay_biases_the_estimate(free_run: RunRecord, delayed_run: RunRecord) 
 
 
 def test_initial_estimates_are_seeded_per_agent(tmp_path: Path) -> None:
-    sc = with_baselines(tmp_path, "paper", "[baselines.luenberger]\nx0_range = 5.0")
-    sc.duration = 0.05
+    sc = with_baselines(tmp_path, "paper", {"luenberger": {"x0_range": 5.0}})
+    # 50 samples: shorter than t_delta, which with_duration refuses (the kernel's fixed time
+    # must fall inside the run); the baseline has no t_delta, so replace the value directly.
+    sc = dataclasses.replace(sc, duration=0.05)
     a, b = LuenbergerMethod(sc.spec()), LuenbergerMethod(sc.spec())
     x0 = np.array([a.initial[i] for i in (1, 2, 3, 4)])
     assert np.array_equal(x0, np.array([b.initial[i] for i in (1, 2, 3, 4)]))
@@ -175,22 +163,22 @@ def test_neighbour_hold_keeps_the_newest_sample() -> None:
 @pytest.mark.parametrize(
     ("table", "key"),
     [
-        ("k = -1.0", "k"),
-        ("gamma = 0.0", "gamma"),
-        ("poles = [-1.0, 2.0]", "poles"),
-        ("poles = [-1.0, -2.0, -3.0]", "poles"),  # three values for n_i = 5
-        ('hold = "cubic"', "hold"),
-        ("x0_range = -1.0", "x0_range"),
+        ({"k": -1.0}, "k"),
+        ({"gamma": 0.0}, "gamma"),
+        ({"poles": [-1.0, 2.0]}, "poles"),
+        ({"poles": [-1.0, -2.0, -3.0]}, "poles"),  # three values for n_i = 5
+        ({"hold": "cubic"}, "hold"),
+        ({"x0_range": -1.0}, "x0_range"),
     ],
 )
-def test_bad_options_name_the_key(tmp_path: Path, table: str, key: str) -> None:
-    sc = with_baselines(tmp_path, "paper", "[baselines.luenberger]\n" + table)
+def test_bad_options_name_the_key(tmp_path: Path, table: dict[str, object], key: str) -> None:
+    sc = with_baselines(tmp_path, "paper", {"luenberger": table})
     with pytest.raises(ValueError, match=f"baselines.luenberger.{key}"):
         LuenbergerMethod(sc.spec())
 
 
 def test_poles_override(tmp_path: Path) -> None:
-    sc = with_baselines(tmp_path, "paper", "[baselines.luenberger]\npoles = [-1.0, -3.0]")
+    sc = with_baselines(tmp_path, "paper", {"luenberger": {"poles": [-1.0, -3.0]}})
     rep = LuenbergerMethod(sc.spec()).design_report()
     assert rep["poles"][1] == [-1.0, -1.5, -2.0, -2.5, -3.0] and rep["poles"][2] == [-1.0]
 

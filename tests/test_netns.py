@@ -22,12 +22,12 @@ import numpy as np
 import psutil
 import pytest
 
-from fdo.config.scenario import Scenario, load_scenario
+from fdo.config.scenario import Scenario
 from fdo.engine.inprocess import run_scenario
 from fdo.errors import RunError
 from fdo.net import netns
 from fdo.net.launcher import Swarm, SwarmOptions, swarm_up
-from tests.conftest import example, run_fdo
+from tests.helpers import example, run_fdo, short_file
 
 
 def _unavailable() -> str | None:
@@ -69,10 +69,7 @@ needs_netns = pytest.mark.skipif(_WHY is not None, reason=f"network namespaces: 
 
 
 def _short(tmp: Path, name: str, duration: float) -> Scenario:
-    text = example(name).read_text().replace("duration = 5.0", f"duration = {duration}")
-    p = tmp / f"{name}.toml"
-    p.write_text(text)
-    return load_scenario(p)
+    return short_file(tmp, name, duration)
 
 
 def _bits(a: np.ndarray) -> np.ndarray:

@@ -18,7 +18,7 @@ import numpy as np
 from fdo.config.scenario import OutputNoise, ProcessNoise, Scenario, load_scenario
 from fdo.engine.inprocess import run_scenario
 from fdo.study.metrics import evaluate, kalman_reference
-from tests.conftest import example
+from tests.helpers import example
 
 #: Worst agent RMS / Kalman RMS allowed on the scenario's own noise (measured: 5.79).
 SEED0_LIMIT = 6.0

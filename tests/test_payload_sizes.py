@@ -15,7 +15,7 @@ from fdo.engine.bus import PayloadSizes
 from fdo.engine.inprocess import run_scenario
 from fdo.engine.wire import LinkMessage, encode
 from fdo.netem import EdgeModel, Netem, Uniform
-from tests.conftest import example
+from tests.helpers import example
 
 # Integers on both sides of every msgpack boundary (fixint, uint8, 16, 32, 64).
 EDGES = [0, 1, 127, 128, 255, 256, 65535, 65536, 2**32 - 1, 2**32, 2**40, 2**63]

@@ -11,7 +11,7 @@ from fdo.config.design import design
 from fdo.config.scenario import load_scenario
 from fdo.errors import InputError
 from fdo.topology.routes import is_strongly_connected
-from tests.conftest import example, run_fdo
+from tests.helpers import example, run_fdo
 
 
 def test_ring_needs_multihop_routes() -> None:

@@ -9,7 +9,7 @@ import numpy as np
 from fdo.config.design import design
 from fdo.config.scenario import load_scenario
 from fdo.topology import obsv, read_plan
-from tests.conftest import example, run_fdo
+from tests.helpers import example, run_fdo
 
 
 def test_paper_numbers_in_process() -> None:

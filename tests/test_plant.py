@@ -8,7 +8,7 @@ from scipy.linalg import expm
 
 from fdo.config.scenario import load_scenario
 from fdo.plant import Disturbance, OutputNoiseStream, Plant, Sensors
-from tests.conftest import example
+from tests.helpers import example
 
 
 def test_linear_part_is_the_matrix_exponential() -> None:

@@ -11,17 +11,18 @@ from __future__ import annotations
 import random
 from collections import deque
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
 
 from fdo.agent.methods import make_method
 from fdo.config.design import design
-from fdo.config.scenario import Scenario, load_scenario
+from fdo.config.scenario import Scenario
 from fdo.engine.inprocess import run_scenario
 from fdo.engine.runtime import AgentRuntime
 from fdo.engine.wire import decode, encode
-from tests.conftest import example
+from tests.helpers import edge, short_file
 
 
 def run_on_random_bus(sc: Scenario, method: str, seed: int) -> np.ndarray:
@@ -61,26 +62,25 @@ def run_on_random_bus(sc: Scenario, method: str, seed: int) -> np.ndarray:
     return xhat
 
 
-def _short(name: str, tmp: Path, extra: str = "", duration: float = 1.6) -> Scenario:
-    text = example(name).read_text().replace("duration = 5.0", f"duration = {duration}")
-    p = tmp / f"{name}.toml"
-    p.write_text(text + extra)
-    return load_scenario(p)
+def _short(
+    name: str, tmp: Path, extra: dict[str, Any] | None = None, duration: float = 1.6
+) -> Scenario:
+    return short_file(tmp, name, duration, extra)
 
 
 @pytest.mark.parametrize(
     ("name", "extra"),
     [
-        ("paper", ""),
-        ("paper-delay-free", ""),
-        ("ring-multihop", ""),
-        ("ring-multihop", "\n[[network.edge]]\nsrc = 4\ndst = 1\nloss = 0.2\n"),
+        ("paper", None),
+        ("paper-delay-free", None),
+        ("ring-multihop", None),
+        ("ring-multihop", {"network": {"edge": [edge(4, 1, loss=0.2)]}}),
     ],
     ids=["paper", "delay-free", "multihop", "multihop-lossy"],
 )
 @pytest.mark.parametrize("method", ["kernel", "luenberger", "finite-time"])
 def test_random_bus_is_bit_identical_to_simulate(
-    tmp_path: Path, name: str, extra: str, method: str
+    tmp_path: Path, name: str, extra: dict[str, Any] | None, method: str
 ) -> None:
     sc = _short(name, tmp_path, extra)
     ref = run_scenario(sc, method).xhat
@@ -90,7 +90,7 @@ def test_random_bus_is_bit_identical_to_simulate(
 
 
 def test_relays_forward_and_lost_messages_are_not_awaited(tmp_path: Path) -> None:
-    sc = _short("ring-multihop", tmp_path, "\n[[network.edge]]\nsrc = 4\ndst = 1\nloss = 0.3\n")
+    sc = _short("ring-multihop", tmp_path, {"network": {"edge": [edge(4, 1, loss=0.3)]}})
     plan = design(sc)
     m = make_method("kernel", sc.spec(), plan)
     rt1 = AgentRuntime(m.core(1), m.flows(), sc.netem, sc.dt)

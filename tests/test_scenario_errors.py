@@ -8,7 +8,7 @@ import pytest
 
 from fdo.config.scenario import load_scenario
 from fdo.errors import InputError
-from tests.conftest import example, run_fdo
+from tests.helpers import example, run_fdo
 
 PAPER = example("paper").read_text()
 A_BLOCK = PAPER[PAPER.index("A = [") : PAPER.index("]\n\n[[agent]]") + 1]

@@ -11,7 +11,7 @@ import pytest
 from fdo.config.scenario import load_scenario
 from fdo.engine.inprocess import run_scenario
 from fdo.study.metrics import evaluate
-from tests.conftest import example, run_fdo
+from tests.helpers import example, run_fdo
 
 EXACT = ["paper", "paper-delay-free", "ring-multihop", "leader-not-strongly-connected"]
 

@@ -13,25 +13,23 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import psutil
 import pytest
 
-from fdo.config.scenario import Scenario, load_scenario
+from fdo.config.scenario import Scenario
 from fdo.engine.inprocess import run_scenario
 from fdo.errors import RunError
 from fdo.net.launcher import SwarmOptions, swarm_up
-from tests.conftest import example
+from tests.helpers import edge, short_file
 
 pytestmark = pytest.mark.slow
 
 
-def _short(tmp: Path, name: str, duration: float, extra: str = "") -> Scenario:
-    text = example(name).read_text().replace("duration = 5.0", f"duration = {duration}")
-    p = tmp / f"{name}.toml"
-    p.write_text(text + extra)
-    return load_scenario(p)
+def _short(tmp: Path, name: str, duration: float, extra: dict[str, Any] | None = None) -> Scenario:
+    return short_file(tmp, name, duration, extra)
 
 
 def _bits(a: np.ndarray) -> np.ndarray:
@@ -90,10 +88,7 @@ def test_wall_clock_run_is_exact_with_no_late_message(tmp_path: Path) -> None:
 
 
 def test_lossy_edges_degrade_but_never_stop(tmp_path: Path) -> None:
-    extra = (
-        "\n[[network.edge]]\nsrc = 2\ndst = 1\nloss = 0.2\n"
-        "\n[[network.edge]]\nsrc = 3\ndst = 2\nloss = 0.05\n"
-    )
+    extra = {"network": {"edge": [edge(2, 1, loss=0.2), edge(3, 2, loss=0.05)]}}
     sc = _short(tmp_path, "paper", 2.0, extra)
     m = swarm_up(sc, tmp_path / "run", SwarmOptions(figures=False)).to_dict()
     edges = {(e["src"], e["dst"]): e for e in m["edges"]}

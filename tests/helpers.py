@@ -1,0 +1,131 @@
+"""Helpers shared by the tests (fixtures live in conftest.py; tests import from here only).
+
+Variants of the shipped examples are made by changing loaded values, never by editing the
+file's text: a text ``.replace`` that no longer matches changes nothing and says nothing,
+whereas a key that does not exist here fails loudly.
+"""
+
+from __future__ import annotations
+
+import copy
+import os
+import subprocess
+import sys
+import tomllib
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from fdo.config.scenario import Scenario, load_scenario
+from fdo.config.tomlwrite import dumps
+from fdo.engine.record import RunRecord
+
+ROOT = Path(__file__).resolve().parent.parent
+EXAMPLES = ROOT / "examples"
+
+
+def example(name: str) -> Path:
+    """The shipped example ``examples/<name>.toml``."""
+    return EXAMPLES / f"{name}.toml"
+
+
+def run_fdo(
+    *args: str, timeout: float = 120, cwd: Path | None = None
+) -> subprocess.CompletedProcess[str]:
+    """Run the real ``fdo`` console script (a fresh process), capturing its output."""
+    exe = Path(sys.executable).parent / "fdo"
+    env = dict(os.environ, COLUMNS="200")
+    return subprocess.run(
+        [str(exe), *args], capture_output=True, text=True, timeout=timeout, cwd=cwd, env=env
+    )
+
+
+def parse_fdo(args: list[str]) -> Any:
+    """Parse ``fdo ARGS`` the way the console script would, without running it.
+
+    Returns the subcommand's click context; raises ``click.UsageError`` where fdo would refuse.
+    """
+    import typer
+    from click import UsageError
+
+    from fdo.cli.app import app
+
+    root: Any = typer.main.get_command(app)
+    ctx = root.make_context("fdo", list(args), resilient_parsing=False)
+    sub = root.get_command(ctx, args[0])
+    if sub is None:
+        raise UsageError(f"no such command {args[0]!r}")
+    return sub.make_context(args[0], list(args[1:]), parent=ctx, resilient_parsing=False)
+
+
+def short(name: str, duration: float, **overrides: Any) -> Scenario:
+    """Example ``name`` run for ``duration`` seconds, with ``Scenario`` fields replaced.
+
+    ``overrides`` go through ``dataclasses.replace`` (an unknown field is a TypeError).
+    """
+    import dataclasses
+
+    sc = load_scenario(example(name)).with_duration(duration)
+    return dataclasses.replace(sc, **overrides) if overrides else sc
+
+
+def _merge(doc: dict[str, Any], extra: dict[str, Any]) -> None:
+    """``extra`` into ``doc``: tables merge key by key, arrays of tables are appended to."""
+    for k, v in extra.items():
+        if isinstance(v, dict) and isinstance(doc.get(k), dict):
+            _merge(doc[k], v)
+        elif isinstance(v, list) and isinstance(doc.get(k), list):
+            doc[k] = doc[k] + copy.deepcopy(v)
+        else:
+            doc[k] = copy.deepcopy(v)
+
+
+def variant_file(
+    tmp: Path,
+    name: str,
+    duration: float | None = None,
+    extra: dict[str, Any] | None = None,
+) -> Path:
+    """A variant of example ``name`` written as ``tmp/<name>.toml`` (for the processes).
+
+    The example's TOML is loaded, ``plant.duration`` set and ``extra`` merged in (tables key by
+    key, ``[[network.edge]]`` and other arrays of tables appended), then written back with
+    ``fdo.config.tomlwrite.dumps``.
+    """
+    doc = tomllib.loads(example(name).read_text())
+    if duration is not None:
+        doc["plant"]["duration"] = float(duration)
+    _merge(doc, extra or {})
+    p = tmp / f"{name}.toml"
+    p.write_text(dumps(doc))
+    return p
+
+
+def short_file(
+    tmp: Path, name: str, duration: float, extra: dict[str, Any] | None = None
+) -> Scenario:
+    """:func:`variant_file`, loaded (so ``sc.path`` is a file the processes can read)."""
+    sc = load_scenario(variant_file(tmp, name, duration, extra))
+    assert sc.duration == duration, (sc.duration, duration)
+    return sc
+
+
+def with_baselines(tmp: Path, name: str, baselines: dict[str, dict[str, Any]]) -> Scenario:
+    """Example ``name`` with ``[baselines.<section>]`` tables, loaded (and so validated)."""
+    return load_scenario(variant_file(tmp, name, extra={"baselines": baselines}))
+
+
+def edge(src: int, dst: int, **fields: Any) -> dict[str, Any]:
+    """One ``[[network.edge]]`` override, for ``extra={"network": {"edge": [...]}}``."""
+    return {"src": src, "dst": dst, **fields}
+
+
+def sample(run: RunRecord, t: float) -> int:
+    """The index of the sample nearest ``t``."""
+    return int(np.argmin(np.abs(run.t - t)))
+
+
+def max_error(run: RunRecord, t: float) -> float:
+    """``max_i |x_hat_i(t) - x(t)|_inf`` at the sample nearest ``t``."""
+    return float(np.abs(run.xhat[:, sample(run, t)] - run.x[sample(run, t)]).max())
