@@ -102,6 +102,8 @@ def arr(a: Array) -> bytes:
 def unarr(b: object, shape: tuple[int, ...]) -> Array:
     if not isinstance(b, bytes):
         raise ProtocolError("expected float64 bytes")
+    if len(b) % 8:
+        raise ProtocolError(f"expected float64 bytes, found {len(b)} bytes")
     a = np.frombuffer(b, dtype="<f8").astype(np.float64)
     try:
         return a.reshape(shape)
