@@ -121,6 +121,23 @@ def edge(src: int, dst: int, **fields: Any) -> dict[str, Any]:
     return {"src": src, "dst": dst, **fields}
 
 
+def cycle_loads(rows: dict[int, dict[int, tuple[int, ...]]], N: int) -> dict[tuple[int, int], int]:
+    """Floats per sample on each edge ``a -> a+1`` of the directed ring ``1 -> 2 -> .. -> N -> 1``.
+
+    ``rows[i][j]`` are the rows member ``j`` owes agent ``i`` (the plan's choice). On a directed
+    cycle the route from ``j`` to ``i`` is forced, ``j, j+1, .., i``, so each edge's load follows
+    from the rows alone, without the plan's routes or ``Plan.edge_loads``: the flow ``j -> i``
+    crosses ``a -> a+1`` iff ``(a - j) mod N < (i - j) mod N``.
+    """
+    load = {(a, a % N + 1): 0 for a in range(1, N + 1)}
+    for i, members in rows.items():
+        for j, r in members.items():
+            for a in range(1, N + 1):
+                if (a - j) % N < (i - j) % N:
+                    load[(a, a % N + 1)] += len(r)
+    return load
+
+
 def sample(run: RunRecord, t: float) -> int:
     """The index of the sample nearest ``t``."""
     return int(np.argmin(np.abs(run.t - t)))

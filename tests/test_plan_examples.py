@@ -10,8 +10,9 @@ import pytest
 from fdo.config.design import design
 from fdo.config.scenario import load_scenario
 from fdo.errors import InputError
+from fdo.topology.observability import agent_observability
 from fdo.topology.routes import is_strongly_connected
-from tests.helpers import example, run_fdo
+from tests.helpers import cycle_loads, example, run_fdo
 
 
 def test_ring_needs_multihop_routes() -> None:
@@ -22,10 +23,16 @@ def test_ring_needs_multihop_routes() -> None:
     assert max(hops) == 3
     # Agent 2 is fed by agent 3 over 3 -> 4 -> 1 -> 2: agents 4 and 1 relay.
     assert p.agent(2).routes == {3: (3, 4, 1, 2)}
-    # Relayed rows are counted on every edge they cross.
-    loads = p.edge_loads()
-    assert loads[(3, 4)] == sum(len(f.rows) for f in p.flows if (3, 4) in f.links())
-    assert p.float_hops == sum(loads.values())
+    # Relayed rows are counted on every edge they cross: on the ring the routes are forced, so
+    # the loads follow from the rows each agent is owed (cycle_loads), and every agent is owed
+    # exactly the n - n_i rows it cannot observe (n_i by Krylov rank, not by the plan).
+    n_i = [agent_observability(sc.A, Ci, i).n_i for i, Ci in enumerate(sc.C, 1)]
+    assert [sum(map(len, p.agent(i).rows.values())) for i in (1, 2, 3, 4)] == [
+        sc.n - m for m in n_i
+    ]
+    rows = {a.id: a.rows for a in p.agents}
+    assert p.edge_loads() == cycle_loads(rows, sc.N)
+    assert p.float_hops == sum(cycle_loads(rows, sc.N).values())
 
 
 def test_leader_graph_is_not_strongly_connected() -> None:

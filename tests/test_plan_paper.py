@@ -37,7 +37,10 @@ def test_paper_every_M_is_square_and_invertible() -> None:
     for a in design(sc).agents:
         assert a.M.shape == (6, 6)
         assert np.linalg.matrix_rank(a.M) == 6
-        assert a.cond_M == np.linalg.cond(a.M)
+        # The definition, ||M||_2 ||M^-1||_2 (not the code's np.linalg.cond); the inverse costs
+        # about cond * eps of relative accuracy.
+        by_def = np.linalg.norm(a.M, 2) * np.linalg.norm(np.linalg.inv(a.M), 2)
+        assert abs(a.cond_M - by_def) <= max(1e-9, 1e-13 * a.cond_M) * a.cond_M
 
 
 def test_canonical_coordinates_follow_the_companion_dynamics() -> None:

@@ -60,7 +60,10 @@ def test_plans_are_sound(sys_: tuple[np.ndarray, list[np.ndarray], np.ndarray]) 
             # [T_i_alpha; T*] is square and invertible, and its condition number is reported.
             assert a.M.shape == (n, n)
             assert np.linalg.matrix_rank(a.M) == n
-            assert a.cond_M == np.linalg.cond(a.M)
+            # The definition, ||M||_2 ||M^-1||_2 (not the code's np.linalg.cond); the inverse costs
+            # about cond * eps of relative accuracy.
+            by_def = np.linalg.norm(a.M, 2) * np.linalg.norm(np.linalg.inv(a.M), 2)
+            assert abs(a.cond_M - by_def) <= max(1e-9, 1e-13 * a.cond_M) * a.cond_M
             assert a.inflow_floats == n - a.n_i
             assert a.n_i == np.linalg.matrix_rank(obsv(A, C[a.id - 1]), tol=1e-8)
             dist = hops_to(adj, a.id)

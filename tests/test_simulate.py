@@ -8,10 +8,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from fdo.config.design import design
 from fdo.config.scenario import load_scenario
 from fdo.engine.inprocess import run_scenario
 from fdo.study.metrics import evaluate
-from tests.helpers import example, run_fdo
+from fdo.topology.observability import agent_observability
+from fdo.topology.routes import edges
+from tests.helpers import cycle_loads, example, run_fdo
 
 EXACT = ["paper", "paper-delay-free", "ring-multihop", "leader-not-strongly-connected"]
 
@@ -44,13 +47,21 @@ def test_delay_free_is_exact_from_t_delta() -> None:
 def test_messages_carry_only_the_planned_rows() -> None:
     sc = load_scenario(example("paper"))
     run = run_scenario(sc, "kernel")
-    sent = sc.K - sc.k_delta  # one message per sample from t_delta on
-    assert run.edges[(2, 1)].messages == sent and run.edges[(2, 1)].floats == 4 * sent
-    assert run.edges[(2, 3)].floats == 5 * sent
-    assert run.edges[(1, 3)].messages == 0 and run.edges[(4, 1)].messages == 0
-    # The last D = tau_bar / dt samples' messages are still in flight when the run ends.
+    plan = design(sc)
+    sent = sc.K - sc.k_delta  # one message per flow and sample from t_delta on
+    # The paper's plan routes every member to its agent directly (no relays), so each edge
+    # carries the rows of the one member-to-agent flow along it, if any.
+    assert all(len(a.routes[j]) == 2 for a in plan.agents for j in a.cn)
+    for src, dst in edges(sc.adjacency):
+        rows = plan.agent(dst).rows.get(src, ())
+        assert run.edges[(src, dst)].messages == (sent if rows else 0), (src, dst)
+        assert run.edges[(src, dst)].floats == len(rows) * sent, (src, dst)
+    # Each agent receives exactly the n - n_i rows it cannot observe (n_i by Krylov rank),
+    # minus the last D = tau_bar / dt samples' messages, still in flight when the run ends.
     got = sent - sc.D
-    assert [a.floats_received for a in run.agents] == [4 * got, got, 5 * got, got]
+    n_i = [agent_observability(sc.A, Ci, i).n_i for i, Ci in enumerate(sc.C, 1)]
+    assert n_i == [2, 5, 1, 5]  # the paper's Table: observable subspaces of C_1 .. C_4
+    assert [a.floats_received for a in run.agents] == [(sc.n - m) * got for m in n_i]
 
 
 def test_simulate_cli_writes_the_run_directory(tmp_path: Path) -> None:
@@ -62,8 +73,12 @@ def test_simulate_cli_writes_the_run_directory(tmp_path: Path) -> None:
     assert {a["id"] for a in m["agents"]} == {1, 2, 3, 4}
     assert all(a["max_error_after_fixed_time"] <= 1e-6 for a in m["agents"])
     assert {(e["src"], e["dst"]) for e in m["edges"]} == {(1, 2), (2, 3), (3, 4), (4, 1)}
-    # Once sending (from t_delta), the edges carry exactly the plan's load, relays included.
-    assert m["totals"]["floats_per_sending_sample"] == pytest.approx(24)
+    # Once sending (from t_delta), the edges carry exactly the plan's load, relays included:
+    # on the ring the routes are forced, so the load follows from the rows each agent is owed.
+    plan = design(load_scenario(example("ring-multihop")))
+    load = sum(cycle_loads({a.id: a.rows for a in plan.agents}, 4).values())
+    assert load == 24
+    assert m["totals"]["floats_per_sending_sample"] == pytest.approx(load)
     assert "rms_steady" in m["kalman"]
     tr = np.load(out / "trace.npz")
     assert tr["xhat"].shape == (4, tr["t"].size, 6) and tr["x"].shape == (tr["t"].size, 6)
