@@ -7,13 +7,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from scipy.linalg import expm
+from scipy.linalg import block_diag, expm
 
 from fdo.agent.baselines.luenberger import LuenbergerMethod, NeighbourHold, rk4_linear
 from fdo.agent.core import KIND_X, CoreStats, Message
 from fdo.agent.methods import make_method
 from fdo.config.design import design
-from fdo.config.scenario import load_scenario
+from fdo.config.scenario import Scenario, load_scenario
 from fdo.engine.inprocess import run_scenario
 from fdo.engine.record import RunRecord
 from fdo.topology.observability import agent_observability
@@ -58,11 +58,37 @@ def test_error_matrix_is_hurwitz_on_the_paper_example() -> None:
     assert (rep["gamma"], rep["k"], rep["n_i"]) == (5.0, 10.0, [2, 5, 1, 5])
 
 
+def _held_deviation(sc: Scenario, m: LuenbergerMethod, e0: np.ndarray, t: float) -> np.ndarray:
+    """The first-order effect of holding the neighbours' estimates over each step.
+
+    Held from ``t_k``, ``x_hat_j`` lags the truth of the step by ``t - t_k``; RK4 samples it
+    at lags ``0, dt/2, dt/2, dt`` with weights ``1, 2, 2, 1 (/6)``, on average ``dt/2``. So
+    agent ``i``'s error gets the input ``-(dt/2) gamma M_i sum_j W_ij x_hat_j'`` with
+    ``x_hat_j' = A x + e_j'`` and ``e' = F e``: the deviation ``d`` from ``expm(F t) e0``
+    solves ``d' = F d + B_x x + B_e e``, one matrix exponential of ``(x, e, d)``.
+    """
+    n, N = sc.n, sc.N
+    Nn = N * n
+    W = np.asarray(sc.adjacency.T, dtype=np.float64)  # W[i, j] = 1 iff j sends to i
+    F = m.error_matrix()
+    gain = -(sc.dt / 2) * m.gamma * block_diag(*[g.M for g in m.gains]) @ np.kron(W, np.eye(n))
+    aug = np.zeros((n + 2 * Nn, n + 2 * Nn))
+    aug[:n, :n] = sc.A
+    aug[n : n + Nn, n : n + Nn] = F
+    aug[n + Nn :, n + Nn :] = F
+    aug[n + Nn :, :n] = gain @ np.kron(np.ones((N, 1)), sc.A)
+    aug[n + Nn :, n : n + Nn] = gain @ F
+    z = expm(aug * t) @ np.concatenate([sc.x0, e0, np.zeros(Nn)])
+    return np.asarray(z[n + Nn :])
+
+
 def test_delay_free_error_follows_the_error_matrix(tmp_path: Path, free_run: RunRecord) -> None:
     """Against ``expm(F t) e(0)`` of the continuous-time design: the discretisation is O(dt^2)
-    with the neighbours extended along their slope, O(dt) when they are held."""
+    with the neighbours extended along their slope; held, they add the O(dt) deviation that
+    :func:`_held_deviation` predicts from the design alone."""
     sc = load_scenario(example("paper-delay-free"))
-    F = LuenbergerMethod(sc.spec()).error_matrix()
+    m = LuenbergerMethod(sc.spec())
+    F = m.error_matrix()
     held = run_scenario(
         with_baselines(tmp_path, "paper-delay-free", {"luenberger": {"hold": "zero"}}),
         "luenberger",
@@ -72,11 +98,18 @@ def test_delay_free_error_follows_the_error_matrix(tmp_path: Path, free_run: Run
         ref = expm(F * t) @ e0
         k = sample(free_run, t)
         dev = np.abs((free_run.xhat[:, k] - free_run.x[k]).reshape(-1) - ref).max()
-        dev_held = np.abs((held.xhat[:, k] - held.x[k]).reshape(-1) - ref).max()
+        d_held = (held.xhat[:, k] - held.x[k]).reshape(-1) - ref
+        predicted = _held_deviation(sc, m, e0, t)
         assert dev < 1e-4, (t, dev)
-        assert 1e-3 < dev_held < 2e-2, (t, dev_held)
-    # The error really decays at the designed rate: from t = 1 to 5 it shrinks like F's modes.
-    assert max_error(free_run, 5.0) < 0.02 < 1.0 < max_error(free_run, 1.0)
+        # Measured: the prediction is within 1 % (t = 1 s) to 0.3 % (t = 5 s) of the deviation.
+        miss = np.abs(d_held - predicted).max() / np.abs(predicted).max()
+        assert miss < 0.03, (t, miss)
+        assert np.abs(predicted).max() > 10 * dev  # the hold's effect, well above the rest
+    # The error really decays at the designed rate: from t = 1 to 5 it shrinks like F's modes
+    # (the design's prediction, not a number read off a run), by more than 30x here.
+    shrink = np.abs(expm(F * 5.0) @ e0).max() / np.abs(expm(F * 1.0) @ e0).max()
+    assert shrink < 1 / 30
+    assert max_error(free_run, 5.0) / max_error(free_run, 1.0) == pytest.approx(shrink, rel=0.01)
 
 
 def test_rk4_linear_is_the_four_stage_rk4() -> None:
