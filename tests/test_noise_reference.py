@@ -87,3 +87,26 @@ def test_pooled_over_noise_seeds() -> None:
     print("\n" + report)
     assert np.all(shipped / ref <= POOLED_LIMIT), report
     assert np.all(shipped <= BETTER_THAN_OLD * old), report
+
+
+def test_expected_noise_part_sits_just_above_the_gauss_markov_bound() -> None:
+    """Without drawing noise: the exact covariance of the code's recursion against the bound.
+
+    Each channel's ``z_hat`` is linear in its samples and exact on noise-free trajectories, so
+    by Gauss-Markov its covariance is at least the least-squares one from the same samples
+    (``unbiased_bound_cov``: a Kalman filter without process noise from a diffuse prior, which
+    never touches the kernel code). Mapped through the same ``e^{A tau_bar} M_i^{-1}``, every
+    agent's expected noise part is bounded below; a biased estimate or a wrong recursion would
+    cross the bound. The shipped parameters were tuned to within 5 % of it (docs/accuracy.md,
+    section D: 3.5-3.8 % above).
+    """
+    from benchmarks.bench_accuracy import noise_var_x
+
+    sc = load_scenario(example("paper-noisy"))
+    h = sc.K // 2  # the steady window of rms_steady
+    bound = [float(np.mean(v[h:])) for v in noise_var_x(sc, bound=True)]
+    exact = [float(np.mean(v[h:])) for v in noise_var_x(sc)]
+    ratio = np.sqrt(np.asarray(exact) / np.asarray(bound))
+    print(f"\nexpected noise RMS / Gauss-Markov bound: {np.round(ratio, 4)}")
+    assert np.all(ratio >= 1.0), ratio
+    assert np.all(ratio <= 1.05), ratio
