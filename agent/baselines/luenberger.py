@@ -296,7 +296,7 @@ class LuenbergerGains:
     M: Array  # (n, n)
 
 
-def design_agent(A: Array, C_i: Array, poles: Sequence[float], k: float) -> LuenbergerGains:
+def design_agent(A: Array, C_i: Array, poles: Sequence[float], k_P: float) -> LuenbergerGains:
     """``L_i`` and ``M_i = P_i^{-1}`` for one agent (see the module docstring)."""
     n = A.shape[0]
     C_i = np.atleast_2d(C_i)
@@ -304,7 +304,7 @@ def design_agent(A: Array, C_i: Array, poles: Sequence[float], k: float) -> Luen
     n_i = dec.n_i
     p = pole_set(poles, n_i, "luenberger")
     A_io, C_io = dec.blocks(A, C_i)
-    # Dual pole placement: A_io^T - C_io^T K has the poles, so L_io = K^T.
+    # Dual pole placement: A_io^T - C_io^T G has the poles, so L_io = G^T.
     L_io = place_poles(A_io.T, C_io.T, p).gain_matrix.T
     F_io = A_io - L_io @ C_io
     P_io = solve_continuous_lyapunov(F_io.T, -np.eye(n_i))
@@ -312,8 +312,9 @@ def design_agent(A: Array, C_i: Array, poles: Sequence[float], k: float) -> Luen
     To = dec.T[:n_i]
     L = np.zeros((n, C_i.shape[0]))
     L[:, list(dec.rows)] = To.T @ L_io
-    # P_i^{-1} = T^T diag((k P_io)^{-1}, I) T because T is orthogonal.
-    M = dec.T.T @ block_diag(np.linalg.inv(k * P_io), np.eye(n - n_i)) @ dec.T
+    # P_i^{-1} = T^T diag((k P_io)^{-1}, I) T because T is orthogonal. (The option ``k`` is
+    # k_P here: in this module a bare k is a sample index.)
+    M = dec.T.T @ block_diag(np.linalg.inv(k_P * P_io), np.eye(n - n_i)) @ dec.T
     return LuenbergerGains(dec, p, np.asarray(L), np.asarray(0.5 * (M + M.T)))
 
 
@@ -424,12 +425,12 @@ class LuenbergerMethod:
         self.spec = spec
         sec = self.section
         opts = dict(spec.baselines.get(sec, {}))
-        self.k = number_option(opts, sec, "k", 0.0, np.inf)
+        self.k_P = number_option(opts, sec, "k", 0.0, np.inf)
         self.gamma = number_option(opts, sec, "gamma", 0.0, np.inf)
         self.x0_range = x0_range_option(opts, sec)
         self.hold = hold_option(opts, sec)
         poles = poles_option(opts, sec)
-        self.gains = [design_agent(spec.A, Ci, poles, self.k) for Ci in spec.C]
+        self.gains = [design_agent(spec.A, Ci, poles, self.k_P) for Ci in spec.C]
         self.initial = {i: initial_estimate(spec, i, self.x0_range) for i in range(1, spec.N + 1)}
 
     def flows(self) -> list[MethodFlow]:
@@ -446,7 +447,7 @@ class LuenbergerMethod:
         return {
             "method": self.name,
             "gamma": self.gamma,
-            "k": self.k,
+            "k": self.k_P,
             "x0_range": self.x0_range,
             "hold": self.hold,
             "interpolation": self.spec.interpolation,
