@@ -16,6 +16,7 @@ import typer
 from fdo.errors import InputError
 from fdo.net import security
 from fdo.net.nodes.common import CLOCKS, NodeConfig
+from fdo.net.protocol import ROUTER_PORT
 from fdo.net.transport import MODES, ZenohOptions, make_config
 
 Scenario = Annotated[Path, typer.Argument(help="Scenario file (TOML).")]
@@ -220,7 +221,7 @@ def router_cmd(
 
     opts = _zopts(
         mode,
-        listen or ["tcp/0.0.0.0:7447"],
+        listen or [f"tcp/0.0.0.0:{ROUTER_PORT}"],
         connect,
         zenoh_config,
         (tls_ca, tls_cert, tls_key, acl),

@@ -32,7 +32,7 @@ from itertools import pairwise
 
 import numpy as np
 
-from fdo.agent.core import EstimatorCore, FlowSpec, Message
+from fdo.agent.core import EstimatorCore, Message, MethodFlow
 from fdo.engine.traffic import EdgeCount, NetemRow
 from fdo.engine.wire import Block, Bundle
 from fdo.netem import Constant, Netem, due_sample
@@ -117,7 +117,7 @@ class AgentRuntime:
     def __init__(
         self,
         core: EstimatorCore,
-        flows: Sequence[FlowSpec],
+        flows: Sequence[MethodFlow],
         netem: Netem,
         dt: float,
     ) -> None:

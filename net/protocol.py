@@ -27,6 +27,8 @@ from fdo.topology.observability import Array
 
 VERSION = 1
 PREFIX = "fdo/@v1"
+#: The TCP port a swarm's router listens on (netns, compose and ``fdo node router``).
+ROUTER_PORT = 7447
 
 
 class Keys:
@@ -100,6 +102,8 @@ def arr(a: Array) -> bytes:
 def unarr(b: object, shape: tuple[int, ...]) -> Array:
     if not isinstance(b, bytes):
         raise ProtocolError("expected float64 bytes")
+    if len(b) % 8:
+        raise ProtocolError(f"expected float64 bytes, found {len(b)} bytes")
     a = np.frombuffer(b, dtype="<f8").astype(np.float64)
     try:
         return a.reshape(shape)

@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
 import pytest
-from scipy.linalg import expm
+from scipy.linalg import block_diag, expm
 
 from fdo.agent.baselines.luenberger import LuenbergerMethod, NeighbourHold, rk4_linear
 from fdo.agent.core import KIND_X, CoreStats, Message
@@ -17,22 +18,7 @@ from fdo.engine.inprocess import run_scenario
 from fdo.engine.record import RunRecord
 from fdo.topology.observability import agent_observability
 from fdo.topology.routes import edges, in_neighbours
-from tests.conftest import example
-
-
-def with_baselines(tmp_path: Path, name: str, table: str) -> Scenario:
-    """An example scenario with a ``[baselines.*]`` table appended."""
-    path = tmp_path / f"{name}.toml"
-    path.write_text(example(name).read_text() + "\n" + table + "\n")
-    return load_scenario(path)
-
-
-def sample(run: RunRecord, t: float) -> int:
-    return int(np.argmin(np.abs(run.t - t)))
-
-
-def max_error(run: RunRecord, t: float) -> float:
-    return float(np.abs(run.xhat[:, sample(run, t)] - run.x[sample(run, t)]).max())
+from tests.helpers import example, max_error, sample, with_baselines
 
 
 @pytest.fixture(scope="module")
@@ -72,13 +58,39 @@ def test_error_matrix_is_hurwitz_on_the_paper_example() -> None:
     assert (rep["gamma"], rep["k"], rep["n_i"]) == (5.0, 10.0, [2, 5, 1, 5])
 
 
+def _held_deviation(sc: Scenario, m: LuenbergerMethod, e0: np.ndarray, t: float) -> np.ndarray:
+    """The first-order effect of holding the neighbours' estimates over each step.
+
+    Held from ``t_k``, ``x_hat_j`` lags the truth of the step by ``t - t_k``; RK4 samples it
+    at lags ``0, dt/2, dt/2, dt`` with weights ``1, 2, 2, 1 (/6)``, on average ``dt/2``. So
+    agent ``i``'s error gets the input ``-(dt/2) gamma M_i sum_j W_ij x_hat_j'`` with
+    ``x_hat_j' = A x + e_j'`` and ``e' = F e``: the deviation ``d`` from ``expm(F t) e0``
+    solves ``d' = F d + B_x x + B_e e``, one matrix exponential of ``(x, e, d)``.
+    """
+    n, N = sc.n, sc.N
+    Nn = N * n
+    W = np.asarray(sc.adjacency.T, dtype=np.float64)  # W[i, j] = 1 iff j sends to i
+    F = m.error_matrix()
+    gain = -(sc.dt / 2) * m.gamma * block_diag(*[g.M for g in m.gains]) @ np.kron(W, np.eye(n))
+    aug = np.zeros((n + 2 * Nn, n + 2 * Nn))
+    aug[:n, :n] = sc.A
+    aug[n : n + Nn, n : n + Nn] = F
+    aug[n + Nn :, n + Nn :] = F
+    aug[n + Nn :, :n] = gain @ np.kron(np.ones((N, 1)), sc.A)
+    aug[n + Nn :, n : n + Nn] = gain @ F
+    z = expm(aug * t) @ np.concatenate([sc.x0, e0, np.zeros(Nn)])
+    return np.asarray(z[n + Nn :])
+
+
 def test_delay_free_error_follows_the_error_matrix(tmp_path: Path, free_run: RunRecord) -> None:
     """Against ``expm(F t) e(0)`` of the continuous-time design: the discretisation is O(dt^2)
-    with the neighbours extended along their slope, O(dt) when they are held."""
+    with the neighbours extended along their slope; held, they add the O(dt) deviation that
+    :func:`_held_deviation` predicts from the design alone."""
     sc = load_scenario(example("paper-delay-free"))
-    F = LuenbergerMethod(sc.spec()).error_matrix()
+    m = LuenbergerMethod(sc.spec())
+    F = m.error_matrix()
     held = run_scenario(
-        with_baselines(tmp_path, "paper-delay-free", '[baselines.luenberger]\nhold = "zero"'),
+        with_baselines(tmp_path, "paper-delay-free", {"luenberger": {"hold": "zero"}}),
         "luenberger",
     )
     e0 = (free_run.xhat[:, 0] - free_run.x[0]).reshape(-1)
@@ -86,11 +98,18 @@ def test_delay_free_error_follows_the_error_matrix(tmp_path: Path, free_run: Run
         ref = expm(F * t) @ e0
         k = sample(free_run, t)
         dev = np.abs((free_run.xhat[:, k] - free_run.x[k]).reshape(-1) - ref).max()
-        dev_held = np.abs((held.xhat[:, k] - held.x[k]).reshape(-1) - ref).max()
+        d_held = (held.xhat[:, k] - held.x[k]).reshape(-1) - ref
+        predicted = _held_deviation(sc, m, e0, t)
         assert dev < 1e-4, (t, dev)
-        assert 1e-3 < dev_held < 2e-2, (t, dev_held)
-    # The error really decays at the designed rate: from t = 1 to 5 it shrinks like F's modes.
-    assert max_error(free_run, 5.0) < 0.02 < 1.0 < max_error(free_run, 1.0)
+        # Measured: the prediction is within 1 % (t = 1 s) to 0.3 % (t = 5 s) of the deviation.
+        miss = np.abs(d_held - predicted).max() / np.abs(predicted).max()
+        assert miss < 0.03, (t, miss)
+        assert np.abs(predicted).max() > 10 * dev  # the hold's effect, well above the rest
+    # The error really decays at the designed rate: from t = 1 to 5 it shrinks like F's modes
+    # (the design's prediction, not a number read off a run), by more than 30x here.
+    shrink = np.abs(expm(F * 5.0) @ e0).max() / np.abs(expm(F * 1.0) @ e0).max()
+    assert shrink < 1 / 30
+    assert max_error(free_run, 5.0) / max_error(free_run, 1.0) == pytest.approx(shrink, rel=0.01)
 
 
 def test_rk4_linear_is_the_four_stage_rk4() -> None:
@@ -120,7 +139,7 @@ def test_every_edge_carries_the_full_state_every_sample(delayed_run: RunRecord) 
     assert set(delayed_run.edges) == set(edges(sc.adjacency))
     for e in edges(sc.adjacency):
         assert delayed_run.edges[e].messages == K and delayed_run.edges[e].floats == n * K
-    assert sum(c.floats for c in delayed_run.edges.values()) == 36 * K
+    assert sum(c.floats for c in delayed_run.edges.values()) == n * len(edges(sc.adjacency)) * K
     # The last D samples' messages are still in flight when the run ends.
     got = [a.floats_received for a in delayed_run.agents]
     assert got == [n * len(in_neighbours(sc.adjacency, i)) * (K - sc.D) for i in (1, 2, 3, 4)]
@@ -139,8 +158,10 @@ def test_delay_biases_the_estimate(free_run: RunRecord, delayed_run: RunRecord) 
 
 
 def test_initial_estimates_are_seeded_per_agent(tmp_path: Path) -> None:
-    sc = with_baselines(tmp_path, "paper", "[baselines.luenberger]\nx0_range = 5.0")
-    sc.duration = 0.05
+    sc = with_baselines(tmp_path, "paper", {"luenberger": {"x0_range": 5.0}})
+    # 50 samples: shorter than t_delta, which with_duration refuses (the kernel's fixed time
+    # must fall inside the run); the baseline has no t_delta, so replace the value directly.
+    sc = dataclasses.replace(sc, duration=0.05)
     a, b = LuenbergerMethod(sc.spec()), LuenbergerMethod(sc.spec())
     x0 = np.array([a.initial[i] for i in (1, 2, 3, 4)])
     assert np.array_equal(x0, np.array([b.initial[i] for i in (1, 2, 3, 4)]))
@@ -175,22 +196,22 @@ def test_neighbour_hold_keeps_the_newest_sample() -> None:
 @pytest.mark.parametrize(
     ("table", "key"),
     [
-        ("k = -1.0", "k"),
-        ("gamma = 0.0", "gamma"),
-        ("poles = [-1.0, 2.0]", "poles"),
-        ("poles = [-1.0, -2.0, -3.0]", "poles"),  # three values for n_i = 5
-        ('hold = "cubic"', "hold"),
-        ("x0_range = -1.0", "x0_range"),
+        ({"k": -1.0}, "k"),
+        ({"gamma": 0.0}, "gamma"),
+        ({"poles": [-1.0, 2.0]}, "poles"),
+        ({"poles": [-1.0, -2.0, -3.0]}, "poles"),  # three values for n_i = 5
+        ({"hold": "cubic"}, "hold"),
+        ({"x0_range": -1.0}, "x0_range"),
     ],
 )
-def test_bad_options_name_the_key(tmp_path: Path, table: str, key: str) -> None:
-    sc = with_baselines(tmp_path, "paper", "[baselines.luenberger]\n" + table)
+def test_bad_options_name_the_key(tmp_path: Path, table: dict[str, object], key: str) -> None:
+    sc = with_baselines(tmp_path, "paper", {"luenberger": table})
     with pytest.raises(ValueError, match=f"baselines.luenberger.{key}"):
         LuenbergerMethod(sc.spec())
 
 
 def test_poles_override(tmp_path: Path) -> None:
-    sc = with_baselines(tmp_path, "paper", "[baselines.luenberger]\npoles = [-1.0, -3.0]")
+    sc = with_baselines(tmp_path, "paper", {"luenberger": {"poles": [-1.0, -3.0]}})
     rep = LuenbergerMethod(sc.spec()).design_report()
     assert rep["poles"][1] == [-1.0, -1.5, -2.0, -2.5, -3.0] and rep["poles"][2] == [-1.0]
 

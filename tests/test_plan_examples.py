@@ -10,8 +10,9 @@ import pytest
 from fdo.config.design import design
 from fdo.config.scenario import load_scenario
 from fdo.errors import InputError
+from fdo.topology.observability import agent_observability
 from fdo.topology.routes import is_strongly_connected
-from tests.conftest import example, run_fdo
+from tests.helpers import cycle_loads, example, run_fdo
 
 
 def test_ring_needs_multihop_routes() -> None:
@@ -22,19 +23,25 @@ def test_ring_needs_multihop_routes() -> None:
     assert max(hops) == 3
     # Agent 2 is fed by agent 3 over 3 -> 4 -> 1 -> 2: agents 4 and 1 relay.
     assert p.agent(2).routes == {3: (3, 4, 1, 2)}
-    # Relayed rows cross every edge of their route, and an origin's rows cross an edge once:
-    # the union of what the flows over it need (3 -> 4 carries agent 3's rows for 4, 1, 2).
-    loads = p.edge_loads()
-    for e, load in loads.items():
+    # Relayed rows cross every edge of their route: on the ring the routes are forced, so
+    # the unicast loads follow from the rows each agent is owed (cycle_loads), and every agent
+    # is owed exactly the n - n_i rows it cannot observe (n_i by Krylov rank, not by the plan).
+    n_i = [agent_observability(sc.A, Ci, i).n_i for i, Ci in enumerate(sc.C, 1)]
+    assert [sum(map(len, p.agent(i).rows.values())) for i in (1, 2, 3, 4)] == [
+        sc.n - m for m in n_i
+    ]
+    rows = {a.id: a.rows for a in p.agents}
+    assert p.unicast_edge_loads() == cycle_loads(rows, sc.N)
+    assert p.float_hops == sum(cycle_loads(rows, sc.N).values())
+    # Shared delivery: an origin's rows cross an edge once, the union of what the flows over
+    # it need (3 -> 4 carries agent 3's rows for 4, 1 and 2).
+    for e, load in p.edge_loads().items():
         by_origin: dict[int, set[int]] = {}
         for f in p.flows:
             if e in f.links():
                 by_origin.setdefault(f.origin, set()).update(f.rows)
         assert load == sum(len(r) for r in by_origin.values()), e
-    assert loads[(3, 4)] == len({r for f in p.flows if f.origin == 3 for r in f.rows})
-    unicast = p.unicast_edge_loads()
-    assert unicast[(3, 4)] == sum(len(f.rows) for f in p.flows if (3, 4) in f.links())
-    assert p.float_hops == sum(unicast.values())
+    assert p.edge_loads()[(3, 4)] == len({r for f in p.flows if f.origin == 3 for r in f.rows})
 
 
 def test_leader_graph_is_not_strongly_connected() -> None:

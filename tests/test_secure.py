@@ -23,22 +23,19 @@ from cryptography import x509
 from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import NameOID
 
-from fdo.config.scenario import Scenario, load_scenario
+from fdo.config.scenario import Scenario
 from fdo.engine.inprocess import run_scenario
 from fdo.net import security
 from fdo.net.launcher import SwarmOptions, free_ports, swarm_up
 from fdo.net.protocol import Keys
-from tests.conftest import ROOT, example, run_fdo
+from tests.helpers import ROOT, example, run_fdo, short_file
 from tests.test_netns import needs_netns
 
 PAPER_ADJ = np.array([[0, 0, 1, 1], [1, 0, 1, 0], [0, 1, 0, 0], [1, 0, 0, 0]])
 
 
 def _short(tmp: Path, duration: float) -> Scenario:
-    text = example("paper").read_text().replace("duration = 5.0", f"duration = {duration}")
-    p = tmp / "paper.toml"
-    p.write_text(text)
-    return load_scenario(p)
+    return short_file(tmp, "paper", duration)
 
 
 def _bits(a: np.ndarray) -> np.ndarray:
