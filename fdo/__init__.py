@@ -1,10 +1,36 @@
 """fdo: fixed-time convergent distributed observers of linear systems, on a real network.
 
-The packages (each also a top-level folder of the source tree):
+In a notebook::
 
-- :mod:`fdo.topology` the offline design: observability, Algorithm 1, rows ``T*``, routes;
+    import fdo
+    run = fdo.simulate("examples/paper.toml")
+    run.metrics.agent(1).accuracy.max_error_after_fixed_time
+    run.plot_errors()
+
+The packages (each also a top-level folder of the source tree; docs/architecture.md):
+
+- :mod:`fdo.topology` the offline design: observability, Algorithm 1, rows ``T*``, trees;
 - :mod:`fdo.agent` the estimator cores (kernel observer, baselines);
 - :mod:`fdo.plant`, :mod:`fdo.netem` the plant and the network's delays and losses;
 - :mod:`fdo.engine` the one delivery engine, :mod:`fdo.study` metrics and reports;
 - :mod:`fdo.config` scenarios, :mod:`fdo.net` the processes on Zenoh, :mod:`fdo.cli` the CLI.
 """
+
+from typing import TYPE_CHECKING, Any
+
+from fdo.errors import InputError, RunError
+
+if TYPE_CHECKING:
+    from fdo.api import Run, design, load_scenario, simulate
+
+__all__ = ["InputError", "Run", "RunError", "design", "load_scenario", "simulate"]
+
+
+def __getattr__(name: str) -> Any:
+    # The API pulls in numpy, scipy and the engine: a node process (python -m fdo) that
+    # never uses it should not pay for it at start-up.
+    if name in ("Run", "design", "load_scenario", "simulate"):
+        from fdo import api
+
+        return getattr(api, name)
+    raise AttributeError(f"module 'fdo' has no attribute {name!r}")

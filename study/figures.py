@@ -10,26 +10,40 @@ import numpy as np
 from fdo.topology.observability import Array
 
 
-def _plt() -> Any:
+def _plt(headless: bool) -> Any:
     import matplotlib
 
-    matplotlib.use("Agg")
+    if headless:  # writing files: no display needed; a notebook keeps its own backend
+        matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     return plt
 
 
+def _done(fig: Any, plt: Any, path: Path | None) -> Any:
+    """Save and close the figure when writing a file; else hand it to the caller."""
+    fig.tight_layout()
+    if path is None:
+        return fig
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return None
+
+
 def plot_states(
-    path: Path,
+    path: Path | None,
     t: Array,
     x: Array,
     xhat: Array,
     fixed_time: float,
     title: str,
     agents: list[int] | None = None,
-) -> None:
-    """One panel per state: the true state and each agent's estimate."""
-    plt = _plt()
+) -> Any:
+    """One panel per state: the true state and each agent's estimate.
+
+    Writes ``path`` (PNG); with ``path=None`` returns the matplotlib Figure instead.
+    """
+    plt = _plt(path is not None)
     n = x.shape[1]
     cols = 2 if n > 1 else 1
     rows = (n + cols - 1) // cols
@@ -51,20 +65,21 @@ def plot_states(
         axes[j // cols][j % cols].axis("off")
     axes[0][0].legend(fontsize=7, ncol=2)
     fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    return _done(fig, plt, path)
 
 
 def plot_errors(
-    path: Path,
+    path: Path | None,
     t: Array,
     curves: dict[str, Array],
     fixed_time: float,
     title: str,
-) -> None:
-    """Error norms (one curve per label) on a log axis, with ``t_delta + tau_bar`` marked."""
-    plt = _plt()
+) -> Any:
+    """Error norms (one curve per label) on a log axis, with ``t_delta + tau_bar`` marked.
+
+    Writes ``path`` (PNG); with ``path=None`` returns the matplotlib Figure instead.
+    """
+    plt = _plt(path is not None)
     fig, ax = plt.subplots(figsize=(10, 4))
     for label, e in curves.items():
         ax.semilogy(t, np.maximum(e, 1e-16), lw=1.0, label=label)
@@ -76,6 +91,4 @@ def plot_errors(
     ax.set_title(title)
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8, ncol=3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    return _done(fig, plt, path)

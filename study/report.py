@@ -40,7 +40,7 @@ def _errors(r: Any) -> np.ndarray:
 
 def fig_agent_states(path: Path, v: Variant, agent: int = 1) -> None:
     """Paper Fig. 1: the states and one agent's estimates, kernel against Luenberger."""
-    plt = _plt()
+    plt = _plt(True)
     sc = v.scenario
     any_r = next(iter(v.results.values()))
     t, x = any_r.t, any_r.x
@@ -79,7 +79,7 @@ def fig_agent_states(path: Path, v: Variant, agent: int = 1) -> None:
 
 def fig_method_errors(path: Path, v: Variant) -> None:
     """Paper Figs. 2-3: every method's error norm (one thin line per agent), Kalman dashed."""
-    plt = _plt()
+    plt = _plt(True)
     sc = v.scenario
     fig, ax = plt.subplots(figsize=(10, 4.2))
     for name, r in v.results.items():

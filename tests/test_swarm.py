@@ -19,6 +19,7 @@ import numpy as np
 import psutil
 import pytest
 
+from fdo.config.design import design
 from fdo.config.scenario import Scenario
 from fdo.engine.inprocess import run_scenario
 from fdo.errors import RunError
@@ -73,8 +74,16 @@ def test_virtual_swarm_is_bit_identical_to_simulate(tmp_path: Path, name: str) -
         {tuple(sorted((i + 1, j + 1))) for i, j in zip(*np.nonzero(sc.adjacency), strict=True)}
     )
     assert [tuple(p) for p in m["agent_links"]] == undirected
+    # One bundle per edge per sample at most, counted from what the receivers got over Zenoh.
+    assert all(e["messages"] <= sc.K for e in m["edges"])
     if name == "ring-multihop":
         assert sum(a["relayed"] for a in m["agents"]) > 0
+        # Agents 4, 1 and 2 all need rows of agent 3, behind the shared edge 3 -> 4: it
+        # carried the union of those rows once per sample, not one stream per destination.
+        need = [set(f.rows) for f in design(sc).flows if f.origin == 3]
+        union, each = len(set().union(*need)), sum(len(r) for r in need)
+        e34 = next(e for e in m["edges"] if (e["src"], e["dst"]) == (3, 4))
+        assert union < each and e34["floats"] == union * (sc.K - sc.k_delta)
 
 
 def test_wall_clock_run_is_exact_with_no_late_message(tmp_path: Path) -> None:

@@ -1,0 +1,75 @@
+"""The notebook API of README: fdo.load_scenario, fdo.design, fdo.simulate and the Run object."""
+
+from __future__ import annotations
+
+import re
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import fdo
+from tests.helpers import ROOT, example
+
+
+def test_readme_example_runs() -> None:
+    # The README's Python block, executed as it is written there (from the repository root).
+    text = (ROOT / "README.md").read_text()
+    block = re.search(r"```python\n(.*?)```", text, re.S)
+    assert block is not None, "README has no python example"
+    env: dict[str, object] = {}
+    import os
+
+    cwd = os.getcwd()
+    os.chdir(ROOT)
+    try:
+        exec(compile(block.group(1), "README.md", "exec"), env)
+    finally:
+        os.chdir(cwd)
+    run = env["run"]
+    assert isinstance(run, fdo.Run)
+
+
+def test_simulate_is_exact_after_the_fixed_time_and_plots() -> None:
+    sc = fdo.load_scenario(example("paper"))
+    plan = fdo.design(sc)
+    assert plan.proposed_floats_per_sample == 11
+    run = fdo.simulate(sc, duration=2.0)
+    k = sc.k_delta + sc.D
+    assert run.xhat.shape == (sc.N, run.t.size, sc.n) and run.t[-1] == pytest.approx(1.999)
+    assert np.isnan(run.xhat[:, :k]).all() and run.errors[:, k:].max() < 1e-6
+    m = run.metrics
+    assert m.agent(2).accuracy.first_estimate_time == pytest.approx(sc.t_delta + sc.tau_bar)
+    assert m.totals.floats_per_sending_sample == pytest.approx(11)
+    fig = run.plot_errors()
+    assert len(fig.axes[0].get_lines()) == sc.N + 2  # agents, Kalman, the fixed time
+    assert len(run.plot_states().axes) >= sc.n
+    w = run.steady(1.5)
+    assert w.steady_window == (1.5, 2.0)
+
+
+def test_bad_method_is_an_input_error() -> None:
+    with pytest.raises(fdo.InputError, match="--method"):
+        fdo.simulate(example("paper"), method="nope", duration=0.5)
+
+
+def test_the_wheel_holds_one_top_level_name(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    r = subprocess.run(
+        [sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(tmp_path), str(ROOT)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert r.returncode == 0, r.stderr
+    (whl,) = tmp_path.glob("fdo-*.whl")
+    names = zipfile.ZipFile(whl).namelist()
+    tops = {n.split("/")[0] for n in names if not n.split("/")[0].endswith(".dist-info")}
+    assert tops == {"fdo"}
+    # Every subpackage of the source tree is in it, under fdo/.
+    for pkg in ("agent", "agent/baselines", "topology", "engine", "net/nodes", "cli", "study"):
+        assert f"fdo/{pkg}/__init__.py" in names, pkg
+    assert "fdo/engine/runtime.py" in names and "fdo/__main__.py" in names
