@@ -1,25 +1,41 @@
-# One image for every fdo process: plan job, router, agents, plant, recorder (docs/deploy.md).
-#   docker build -t fdo:0.1.0 .        docker run --rm fdo:0.1.0 --help
-# Two stages: the build stage's pip caches and build isolation never reach the final image.
-FROM python:3.11-slim-bookworm AS build
-WORKDIR /src
-COPY pyproject.toml README.md ./
-COPY topology topology
-COPY plant plant
-COPY netem netem
-COPY agent agent
-COPY swarm swarm
-# No dev extras. pip and setuptools are not needed at run time, nor are the test suites
-# that numpy, scipy and others ship (about 55 MB together).
-RUN python -m venv /opt/fdo \
- && /opt/fdo/bin/pip install --no-cache-dir . \
- && /opt/fdo/bin/pip uninstall --yes pip setuptools \
- && find /opt/fdo/lib -depth -type d \( -name tests -o -name test \) -exec rm -rf {} +
+# One image for every fdo process: router, agents, plant, recorder (docs/deploy.md).
+#
+# Online (the base image and PyPI reachable):
+#   docker build -t fdo:0.1.0 .
+# Offline (no registry, no index): a local base and a wheelhouse made on the host, then
+#   mmdebstrap --variant=minbase --include=python3,python3-venv,ca-certificates bookworm - \
+#     | docker import - fdo-base:bookworm
+#   pip wheel . -w wheels/
+#   docker build --network none --build-arg BASE=fdo-base:bookworm -t fdo:0.1.0 .
+# or all of it in one command: fdo compose SCENARIO --run --base fdo-base:bookworm --wheels wheels/
+#
+# The base needs python3 (3.11, for the wheels) with its venv module; nothing else.
+ARG BASE=python:3.11-slim-bookworm
 
-FROM python:3.11-slim-bookworm
+# Two stages: pip, its caches and the build never reach the final image.
+FROM ${BASE} AS build
+WORKDIR /src
+COPY . .
+# With a wheelhouse (wheels/*.whl, from `pip wheel .`) nothing is fetched: --no-index.
+# No extras: matplotlib (fdo[figures]) is only needed where figures are drawn, and the
+# recorder skips them with a note in metrics.json when it is absent.
+# Then out go pip and setuptools, which nothing runs, and the test suites that numpy, scipy
+# and others ship.
+RUN set -eu; \
+    python3 -m venv /opt/fdo; \
+    if ls wheels/*.whl >/dev/null 2>&1; then \
+        /opt/fdo/bin/pip install --no-cache-dir --no-index --find-links wheels fdo; \
+    else \
+        /opt/fdo/bin/pip install --no-cache-dir .; \
+    fi; \
+    /opt/fdo/bin/pip uninstall --yes pip setuptools; \
+    find /opt/fdo/lib -depth -type d \( -name tests -o -name test \) -exec rm -rf {} +
+
+FROM ${BASE}
 COPY --from=build /opt/fdo /opt/fdo
 COPY examples /opt/fdo/examples
 # /run/fdo is where compose mounts the run volume: a fresh named volume takes this owner.
+# (groupadd/useradd are in every Debian base, minbase included.)
 RUN groupadd --gid 10001 fdo \
  && useradd --uid 10001 --gid 10001 --create-home fdo \
  && mkdir -p /run/fdo \
@@ -31,9 +47,8 @@ WORKDIR /home/fdo
 ENV PATH=/opt/fdo/bin:$PATH \
     PYTHONUNBUFFERED=1 \
     OPENBLAS_NUM_THREADS=1 \
-    OMP_NUM_THREADS=1 \
-    MPLBACKEND=Agg \
-    MPLCONFIGDIR=/tmp/matplotlib
-EXPOSE 7447
+    OMP_NUM_THREADS=1
+# 7447: the router's Zenoh port; 9464: each node's Prometheus metrics (--metrics-port).
+EXPOSE 7447 9464
 ENTRYPOINT ["fdo"]
 CMD ["--help"]

@@ -18,7 +18,12 @@ from fdo.net.nodes.common import CLOCKS, NodeConfig
 from fdo.net.transport import MODES, ZenohOptions
 
 Scenario = Annotated[Path, typer.Argument(help="Scenario file (TOML).")]
-PlanFile = Annotated[Path, typer.Option("--plan", help="The plan file (from fdo plan --out).")]
+PlanFile = Annotated[
+    Path | None,
+    typer.Option(
+        "--plan", help="The plan file (from fdo plan --out); default: design it from the scenario."
+    ),
+]
 Run = Annotated[str, typer.Option("--run", help="Run id: the key-expression namespace.")]
 Clock = Annotated[str, typer.Option("--clock", help="virtual (as fast as possible) or wall.")]
 MethodOpt = Annotated[str, typer.Option("--method", help="Estimator of the agents.")]
@@ -28,6 +33,10 @@ Listen = Annotated[
 ]
 Connect = Annotated[
     list[str] | None, typer.Option("--connect", "-e", help="Endpoint to connect to (repeat).")
+]
+MetricsPort = Annotated[
+    int | None,
+    typer.Option("--metrics-port", help="Serve Prometheus metrics on this TCP port (/metrics)."),
 ]
 ZConfig = Annotated[
     Path | None,
@@ -58,8 +67,16 @@ ExpectLauncher = Annotated[
 
 
 def _cfg(
-    scenario: Path, plan: Path, run: str, clock: str, method: str, expect_launcher: bool = False
+    scenario: Path,
+    plan: Path | None,
+    run: str,
+    clock: str,
+    method: str,
+    expect_launcher: bool = False,
+    metrics_port: int | None = None,
 ) -> NodeConfig:
+    if metrics_port is not None and not 1 <= metrics_port <= 65535:
+        raise InputError(f"expected a TCP port, found {metrics_port}", field="--metrics-port")
     if clock not in CLOCKS:
         raise InputError(f"expected one of {', '.join(CLOCKS)}, found {clock!r}", field="--clock")
     return NodeConfig(
@@ -69,13 +86,14 @@ def _cfg(
         clock=clock,
         method=method,
         expect_launcher=expect_launcher,
+        metrics_port=metrics_port,
     )
 
 
 def agent_cmd(
     scenario: Scenario,
-    plan: PlanFile,
     id: Annotated[int, typer.Option("--id", help="Agent id (1..N).")],
+    plan: PlanFile = None,
     run: Run = "default",
     clock: Clock = "virtual",
     method: MethodOpt = "kernel",
@@ -83,13 +101,14 @@ def agent_cmd(
     listen: Listen = None,
     connect: Connect = None,
     zenoh_config: ZConfig = None,
+    metrics_port: MetricsPort = None,
 ) -> None:
     """One agent: its output key in, its reduced estimate out, relaying along CN routes."""
     from fdo.net.nodes import agent
 
     sys.exit(
         agent.main(
-            _cfg(scenario, plan, run, clock, method),
+            _cfg(scenario, plan, run, clock, method, metrics_port=metrics_port),
             id,
             _zopts(mode, listen, connect, zenoh_config),
         )
@@ -98,7 +117,7 @@ def agent_cmd(
 
 def plant_cmd(
     scenario: Scenario,
-    plan: PlanFile,
+    plan: PlanFile = None,
     run: Run = "default",
     clock: Clock = "virtual",
     method: MethodOpt = "kernel",
@@ -107,13 +126,14 @@ def plant_cmd(
     connect: Connect = None,
     zenoh_config: ZConfig = None,
     expect_launcher: ExpectLauncher = False,
+    metrics_port: MetricsPort = None,
 ) -> None:
     """The plant: publishes every agent's output y_i(t_k), and the truth for the recorder."""
     from fdo.net.nodes import plant
 
     sys.exit(
         plant.main(
-            _cfg(scenario, plan, run, clock, method, expect_launcher),
+            _cfg(scenario, plan, run, clock, method, expect_launcher, metrics_port),
             _zopts(mode, listen, connect, zenoh_config),
         )
     )
@@ -121,8 +141,8 @@ def plant_cmd(
 
 def recorder_cmd(
     scenario: Scenario,
-    plan: PlanFile,
     out: Annotated[Path, typer.Option("--out", "-o", help="Run directory for the outputs.")],
+    plan: PlanFile = None,
     run: Run = "default",
     clock: Clock = "virtual",
     method: MethodOpt = "kernel",
@@ -132,13 +152,14 @@ def recorder_cmd(
     zenoh_config: ZConfig = None,
     figures: Annotated[bool, typer.Option(help="Write the PNG figures.")] = True,
     expect_launcher: ExpectLauncher = False,
+    metrics_port: MetricsPort = None,
 ) -> None:
     """The recorder: collects truth, estimates and counters; writes the run directory."""
     from fdo.net.nodes import recorder
 
     sys.exit(
         recorder.main(
-            _cfg(scenario, plan, run, clock, method, expect_launcher),
+            _cfg(scenario, plan, run, clock, method, expect_launcher, metrics_port),
             out,
             _zopts(mode, listen, connect, zenoh_config),
             figures=figures,

@@ -39,8 +39,15 @@ def save_plan(sc: Scenario, plan: Plan, path: Path) -> None:
     write_plan(plan, path, plan_extra(sc))
 
 
-def load_plan_for(sc: Scenario, path: Path) -> Plan:
-    """Read a plan file and check that it was made from this very scenario."""
+def load_plan_for(sc: Scenario, path: Path | None) -> Plan:
+    """Read a plan file and check that it was made from this very scenario.
+
+    With no file (``path`` None) the plan is designed here: :func:`design` is deterministic,
+    so every process that designs it from the same scenario gets the same plan (containers
+    then need no one-shot plan job before they start).
+    """
+    if path is None:
+        return design(sc)
     try:
         plan, raw = read_plan(path)
     except (OSError, ValueError, KeyError) as e:

@@ -157,7 +157,7 @@ class NodeArgs:
 
     python: str
     scenario: Path
-    plan: Path
+    plan: Path | None  # None: each node designs the plan from the scenario itself
     run: str
     clock: str
     method: str
@@ -170,10 +170,10 @@ class NodeArgs:
         """``python -m fdo <role> SCENARIO --plan ... <zenoh flags>`` (``fdo <role> ...``)."""
         argv = [self.python, "-m", "fdo", role]
         if role != "router":
+            argv += [str(self.scenario)]
+            if self.plan is not None:
+                argv += ["--plan", str(self.plan)]
             argv += [
-                str(self.scenario),
-                "--plan",
-                str(self.plan),
                 "--run",
                 self.run,
                 "--clock",

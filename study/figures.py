@@ -9,6 +9,16 @@ import numpy as np
 
 from fdo.topology.observability import Array
 
+#: Why a run directory has no figures when matplotlib is absent (the container image).
+NO_MATPLOTLIB = "skipped: matplotlib is not installed (pip install 'fdo[figures]')"
+
+
+def available() -> bool:
+    """Whether figures can be drawn: matplotlib is the optional extra ``fdo[figures]``."""
+    import importlib.util
+
+    return importlib.util.find_spec("matplotlib") is not None
+
 
 def _plt() -> Any:
     import matplotlib

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -12,6 +13,7 @@ from rich.table import Table
 
 from fdo.config.scenario import Scenario
 from fdo.engine.inprocess import RunData
+from fdo.study import figures as figs
 from fdo.study.figures import plot_errors, plot_states
 from fdo.study.metrics import error_norms, evaluate
 from fdo.topology.observability import Array
@@ -34,6 +36,10 @@ def write_run(
     metrics = evaluate(sc, run, reference=reference)
     if extra:
         metrics.update(extra)
+    if figures and not figs.available():  # the slim image: everything but the PNGs
+        figures = False
+        metrics["figures"] = figs.NO_MATPLOTLIB
+        print(f"fdo: figures {figs.NO_MATPLOTLIB}", file=sys.stderr)
     np.savez_compressed(out / "trace.npz", t=run.t, x=run.x, xhat=run.xhat, **run.netem.arrays())
     (out / "metrics.json").write_text(
         json.dumps(metrics, indent=1, allow_nan=False, default=_jsonable) + "\n"

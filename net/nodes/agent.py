@@ -27,6 +27,7 @@ from fdo.net.nodes.common import (
     log,
     process_stats,
 )
+from fdo.net.prom import NodeMetrics
 from fdo.net.protocol import Keys, ProtocolError, arr, pack, unarr, unpack
 from fdo.net.transport import Transport, ZenohOptions, wait_matched
 from fdo.topology.routes import out_neighbours
@@ -76,7 +77,9 @@ def main(cfg: NodeConfig, i: int, zopts: ZenohOptions) -> int:
         declare_alive(tr, keys.alive("agent", i))
         log(f"agent {i}", f"up: {len(rt.inbound)} inbound flows, relays {sorted(rt.next_hop)}")
         loop = _Loop(i, rt, K, wall, pubs, est_pub, prog_pub, stats_pub, keys, t_start)
+        loop.metrics = NodeMetrics(cfg.metrics_port, "agent", i)
         loop.run(ev)
+        loop.metrics.close()
     return 0
 
 
@@ -109,6 +112,7 @@ class _Loop:
         self.expected: dict[int, int] | None = None
         self.reported = False
         self.done_at: float | None = None
+        self.metrics = NodeMetrics(None, "agent")  # main's, with --metrics-port
 
     # --- sending ---
 
@@ -143,6 +147,7 @@ class _Loop:
                 item = ev.get(0.0)
             self.advance()
             self.maybe_report()
+            self.metrics.agent(rt, self.deadline_misses)
 
     def handle(self, kind: str, key: str, data: bytes) -> bool:
         rt = self.rt
@@ -165,6 +170,7 @@ class _Loop:
                 return True
         except (WireError, ProtocolError, KeyError, ValueError, TypeError) as e:
             self.bad_inputs += 1
+            self.metrics.bad(kind)
             if self.bad_inputs <= 5:
                 log(f"agent {self.i}", f"dropped a bad {kind} message on {key}: {e}")
         return False

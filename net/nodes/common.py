@@ -26,11 +26,12 @@ class NodeConfig:
     """The arguments every node takes (besides its Zenoh options)."""
 
     scenario: Path
-    plan: Path
+    plan: Path | None  # None: design the plan from the scenario (config.design.load_plan_for)
     run: str
     clock: str = "virtual"
     method: str = "kernel"
     expect_launcher: bool = False  # started by fdo swarm up: wait for it (status, measurements)
+    metrics_port: int | None = None  # serve Prometheus metrics here (net/prom.py)
 
     @property
     def keys(self) -> Keys:

@@ -24,6 +24,7 @@ from fdo.net.nodes.common import (
     log,
     process_stats,
 )
+from fdo.net.prom import NodeMetrics
 from fdo.net.protocol import ProtocolError, arr, pack, unpack
 from fdo.net.transport import Transport, ZenohOptions
 
@@ -71,6 +72,7 @@ def main(cfg: NodeConfig, zopts: ZenohOptions, up_timeout: float = 60.0) -> int:
         ctl_pub.put(pack("ctl", cmd="start", t0=t0, clock=cfg.clock))
         log("plant", f"all {sc.N} agents up; {sc.K} samples, {cfg.clock} clock")
         plant, sensors = sc.plant(), sc.sensors()
+        metrics = NodeMetrics(cfg.metrics_port, "plant")
         rows: list[np.ndarray] = []
         k0 = 0
         late = []
@@ -87,6 +89,7 @@ def main(cfg: NodeConfig, zopts: ZenohOptions, up_timeout: float = 60.0) -> int:
             for i, y in enumerate(sensors.sample(k, x), 1):
                 ypubs[i].put(pack("y", k=k, y=arr(y), t0=t0))
             rows.append(x)
+            metrics.count(k + 1)
             if len(rows) >= TRUTH_BATCH or k == sc.K - 1:
                 truth_pub.put(pack("truth", k0=k0, x=arr(np.array(rows)), n=sc.n))
                 k0 += len(rows)
@@ -109,6 +112,7 @@ def main(cfg: NodeConfig, zopts: ZenohOptions, up_timeout: float = 60.0) -> int:
         log("plant", "all samples published")
         while not _drain(ev, progress, alive, 0.5):
             pass
+        metrics.close()
     return 0
 
 

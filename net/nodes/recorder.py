@@ -28,6 +28,7 @@ from fdo.net.nodes.common import (
     log,
     process_stats,
 )
+from fdo.net.prom import NodeMetrics
 from fdo.net.protocol import ProtocolError, pack, unarr, unpack
 from fdo.net.transport import Transport, ZenohOptions
 from fdo.study.outputs import write_run
@@ -189,6 +190,7 @@ def main(cfg: NodeConfig, out: Path, zopts: ZenohOptions, figures: bool = True) 
     ev = Events()
     ev.install_signals()
     col = Collector(sc)
+    metrics = NodeMetrics(cfg.metrics_port, "recorder")
     launcher_up = False
     with Transport(zopts) as tr:
         status_pub = tr.publisher(keys.status, express=False)
@@ -228,11 +230,14 @@ def main(cfg: NodeConfig, out: Path, zopts: ZenohOptions, figures: bool = True) 
                             return 0
                     except (ProtocolError, KeyError, ValueError, TypeError) as e:
                         col.bad += 1
+                        metrics.bad(kind)
                         log("recorder", f"dropped a bad {kind} message on {key}: {e}")
                 item = ev.get(0.0)
             now = time.time()
             if now >= next_status:
-                status_pub.put(pack("status", **col.status()))
+                status_pub.put(pack("status", **(st := col.status())))
+                metrics.count(col.x_have)
+                metrics.errors(st)
                 next_status = now + STATUS_EVERY
             if col.complete:
                 if t_complete is None:
@@ -268,5 +273,8 @@ def main(cfg: NodeConfig, out: Path, zopts: ZenohOptions, figures: bool = True) 
         status_pub.put(pack("status", **col.status(), written=str(out)))
         log("recorder", f"wrote {out}")
         ctl_pub.put(pack("ctl", cmd="stop"))
+        metrics.count(col.x_have)
+        metrics.errors(col.status())
         time.sleep(0.2)  # let the stop leave before the session closes
+        metrics.close()
     return 0
