@@ -5,7 +5,7 @@
 # Offline (no registry, no index): a local base and a wheelhouse made on the host, then
 #   mmdebstrap --variant=minbase --include=python3,python3-venv,ca-certificates bookworm - \
 #     | docker import - fdo-base:bookworm
-#   pip wheel . -w wheels/
+#   pip wheel . 'setuptools>=77' -w wheels/
 #   docker build --network none --build-arg BASE=fdo-base:bookworm -t fdo:0.1.0 .
 # or all of it in one command: fdo compose SCENARIO --run --base fdo-base:bookworm --wheels wheels/
 #
@@ -16,7 +16,9 @@ ARG BASE=python:3.11-slim-bookworm
 FROM ${BASE} AS build
 WORKDIR /src
 COPY . .
-# With a wheelhouse (wheels/*.whl, from `pip wheel .`) nothing is fetched: --no-index.
+# With a wheelhouse (wheels/*.whl, from `pip wheel . 'setuptools>=77'`) nothing is fetched
+# (--no-index): the dependencies come from it, and so does the setuptools that builds fdo
+# itself from these sources (never a stale fdo wheel that the wheelhouse may hold).
 # No extras: matplotlib (fdo[figures]) is only needed where figures are drawn, and the
 # recorder skips them with a note in metrics.json when it is absent.
 # Then out go pip and setuptools, which nothing runs, and the test suites that numpy, scipy
@@ -24,7 +26,7 @@ COPY . .
 RUN set -eu; \
     python3 -m venv /opt/fdo; \
     if ls wheels/*.whl >/dev/null 2>&1; then \
-        /opt/fdo/bin/pip install --no-cache-dir --no-index --find-links wheels fdo; \
+        /opt/fdo/bin/pip install --no-cache-dir --no-index --find-links wheels .; \
     else \
         /opt/fdo/bin/pip install --no-cache-dir .; \
     fi; \
