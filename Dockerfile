@@ -22,16 +22,22 @@ COPY . .
 # No extras: matplotlib (fdo[figures]) is only needed where figures are drawn, and the
 # recorder skips them with a note in metrics.json when it is absent.
 # Then out go pip and setuptools, which nothing runs, and the test suites that numpy, scipy
-# and others ship.
+# and others ship. Bytecode is kept only for what a node imports (written by importing it
+# once, as a node would): the rest of numpy's and scipy's would be 33 MB that no node reads,
+# and compiles in memory should anything else import it.
 RUN set -eu; \
     python3 -m venv /opt/fdo; \
     if ls wheels/*.whl >/dev/null 2>&1; then \
-        /opt/fdo/bin/pip install --no-cache-dir --no-index --find-links wheels .; \
+        /opt/fdo/bin/pip install --no-cache-dir --no-compile --no-index --find-links wheels .; \
     else \
-        /opt/fdo/bin/pip install --no-cache-dir .; \
+        /opt/fdo/bin/pip install --no-cache-dir --no-compile .; \
     fi; \
     /opt/fdo/bin/pip uninstall --yes pip setuptools; \
-    find /opt/fdo/lib -depth -type d \( -name tests -o -name test \) -exec rm -rf {} +
+    find /opt/fdo/lib -depth -type d \( -name tests -o -name test -o -name __pycache__ \) \
+        -exec rm -rf {} +; \
+    /opt/fdo/bin/python -c "import fdo.cli.app, fdo.cli.nodes, fdo.net.nodes.agent, \
+fdo.net.nodes.plant, fdo.net.nodes.recorder, fdo.agent.fixed_time, fdo.agent.kalman, \
+fdo.study.outputs, fdo.net.prom"
 
 FROM ${BASE}
 COPY --from=build /opt/fdo /opt/fdo
