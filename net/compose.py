@@ -163,11 +163,13 @@ def stack_dict(sc: Scenario, project_dir: Path) -> dict[str, Any]:
             "image": IMAGE,
             "command": cmds.pop("router"),
             "networks": [NETWORK],
-            "deploy": {"restart_policy": {"condition": "on-failure"}},
+            # DNS gives the task's own address: no virtual IP, so no IPVS load balancer
+            # (which a kernel may lack) between the nodes and their one router.
+            "deploy": {"endpoint_mode": "dnsrr", "restart_policy": {"condition": "on-failure"}},
         }
     }
     for name, command in cmds.items():
-        deploy: dict[str, Any] = {"restart_policy": {"condition": "none"}}
+        deploy: dict[str, Any] = {"endpoint_mode": "dnsrr", "restart_policy": {"condition": "none"}}
         if name == "recorder":
             deploy["placement"] = {"constraints": ["node.role == manager"]}
         services[name] = {

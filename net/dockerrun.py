@@ -247,11 +247,12 @@ def _exit_code(docker: str, cid: str) -> int:
 
 
 def _follow(
-    docker: str, label: str, services: list[str], timeout: float, strip: str = ""
+    docker: str, label: str, services: list[str], timeout: float, out: Path, strip: str = ""
 ) -> dict[str, _Box]:
     """Show each container's state as it changes; return once the recorder has exited.
 
-    A node that exits non-zero before the recorder ends the wait too (the run cannot finish).
+    A node that exits non-zero before the recorder ends the wait too (the run cannot finish);
+    on a timeout every container's log is saved in ``out/logs`` before giving up.
     """
     t_end = time.time() + timeout
     shown: dict[str, str] = {}
@@ -270,6 +271,7 @@ def _follow(
             if done and _exit_code(docker, b.id) != 0:
                 return boxes
         if time.time() > t_end:
+            _save_logs(docker, boxes, out)
             raise RunError(f"the recorder had not finished after {timeout:g} s")
         time.sleep(0.5)
 
@@ -339,7 +341,7 @@ def compose_run(sc: Scenario, out: Path, opts: RunOptions) -> int:
                 raise RunError(f"compose up failed: {_last_line(r.stderr)}")
             services = ["router", *(f"agent-{i}" for i in range(1, sc.N + 1)), "plant", "recorder"]
             label = f"com.docker.compose.project={project}"
-            boxes = _follow(eng.docker, label, services, opts.timeout)
+            boxes = _follow(eng.docker, label, services, opts.timeout, out)
             return _collect(eng.docker, boxes, run, out)
     except KeyboardInterrupt:
         raise Interrupted("the compose run was stopped and torn down") from None
@@ -399,7 +401,7 @@ def stack_run(sc: Scenario, out: Path, opts: RunOptions) -> int:
                 raise RunError(f"docker stack deploy failed: {_last_line(r.stderr)}")
             services = ["router", *(f"agent-{i}" for i in range(1, sc.N + 1)), "plant", "recorder"]
             label = f"com.docker.stack.namespace={name}"
-            boxes = _follow(eng.docker, label, services, opts.timeout, strip=f"{name}_")
+            boxes = _follow(eng.docker, label, services, opts.timeout, out, f"{name}_")
             return _collect(eng.docker, boxes, run, out)
     except KeyboardInterrupt:
         raise Interrupted("the stack was stopped and removed") from None

@@ -1,0 +1,233 @@
+"""The container deployment, run for real on this machine's Docker engine.
+
+The image is built offline exactly as docs/deploy.md says (a local base made with mmdebstrap
+when there is none, the wheelhouse from this checkout, ``--network none``); then
+``fdo compose SCENARIO --run`` and ``fdo compose SCENARIO --stack --run`` (a one-node swarm)
+must give estimates bit-identical to ``fdo simulate``, and an agent's Prometheus endpoint is
+scraped once. Without an engine every test here is skipped, with the reason.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+import threading
+import time
+import urllib.request
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from prometheus_client.parser import text_string_to_metric_families
+
+from fdo.cli.simulate import run_in_process
+from fdo.config.scenario import Scenario, load_scenario
+from fdo.net import dockerrun
+from tests.conftest import ROOT, example, run_fdo
+
+pytestmark = [pytest.mark.docker, pytest.mark.slow]
+
+#: The local base (docs/deploy.md); FDO_DOCKER_BASE may name another.
+BASE = "fdo-base:bookworm-slim"
+MMDEBSTRAP = [
+    "mmdebstrap",
+    "--variant=minbase",
+    "--include=python3,python3-venv,ca-certificates",
+    *(f"--dpkgopt=path-exclude=/usr/share/{d}/*" for d in ("man", "doc", "locale", "info")),
+    "--dpkgopt=path-include=/usr/share/doc/*/copyright",
+    '--customize-hook=chroot "$1" sh -c \'apt-get install -y usr-is-merged'
+    " && apt-get purge -y --auto-remove usrmerge perl perl-modules-5.36 libperl5.36'",
+    "bookworm",
+    "-",
+]
+IMAGE = "fdo:0.1.0"
+
+
+def _docker(*args: str, timeout: float = 120) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(["docker", *args], capture_output=True, text=True, timeout=timeout)
+
+
+def _engine_reason() -> str | None:
+    """Why no engine can be used here (None: there is one)."""
+    if shutil.which("docker") is None:
+        return "no docker command (.ci/run installs docker.io)"
+    try:
+        r = _docker("info", "--format", "{{.ServerVersion}}", timeout=30)
+    except subprocess.TimeoutExpired:
+        return "docker info timed out"
+    if r.returncode != 0:
+        return f"no Docker engine answers: {r.stderr.strip().splitlines()[-1:]}"
+    return None
+
+
+@pytest.fixture(scope="module")
+def image() -> str:
+    """The image, built from this checkout offline (base and wheelhouse made when missing)."""
+    reason = _engine_reason()
+    if reason is not None:
+        print(f"docker tests skipped: {reason}", file=sys.stderr)
+        pytest.skip(reason)
+    base = BASE
+    if _docker("image", "inspect", base).returncode != 0:
+        if shutil.which("mmdebstrap") is None:
+            pytest.skip(f"no base image {base} and no mmdebstrap to make it")
+        mk = subprocess.Popen(MMDEBSTRAP, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL)
+        imp = subprocess.run(
+            ["docker", "import", "-", base], stdin=mk.stdout, capture_output=True, timeout=1200
+        )
+        assert mk.wait(timeout=60) == 0 and imp.returncode == 0, imp.stderr
+    wheels = ROOT / "wheels"
+    r = subprocess.run(
+        [sys.executable, "-m", "pip", "wheel", "-q", ".", "setuptools>=77", "-w", str(wheels)],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
+    assert r.returncode == 0, r.stderr
+    eng = dockerrun.find_engine(compose=False)
+    dockerrun.ensure_image(
+        eng, dockerrun.RunOptions(image=IMAGE, base=base, wheels=wheels, rebuild=True)
+    )
+    return IMAGE
+
+
+def _short(tmp: Path, name: str, duration: float) -> Scenario:
+    text = example(name).read_text().replace("duration = 5.0", f"duration = {duration}")
+    path = tmp / f"{name}.toml"
+    path.write_text(text)
+    return load_scenario(path)
+
+
+def _bits(a: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(a).view(np.uint64)
+
+
+def _assert_same_as_simulate(sc: Scenario, out: Path) -> dict[str, Any]:
+    ref = run_in_process(sc, "kernel", show_progress=False)
+    tr = np.load(out / "trace.npz")
+    assert tr["xhat"].shape == ref.xhat.shape == (sc.N, sc.K, sc.n)
+    assert np.array_equal(_bits(tr["xhat"]), _bits(ref.xhat))
+    assert np.array_equal(tr["x"], ref.x)
+    m: dict[str, Any] = json.loads((out / "metrics.json").read_text())
+    assert m["engine"] == "swarm" and m["clock"] == "virtual"
+    assert m["figures"].startswith("skipped: matplotlib is not installed")
+    return m
+
+
+class _Scraper(threading.Thread):
+    """Scrape agent 1's /metrics once its run is over (its final values, while it lingers)."""
+
+    def __init__(self, prefix: str, K: int) -> None:
+        super().__init__(daemon=True)
+        self.prefix, self.K = prefix, K
+        self.text: str | None = None
+        self.stop = False
+
+    def run(self) -> None:
+        fmt = '{{.ID}} {{.Label "com.docker.compose.project"}}'
+        while not self.stop and self.text is None:
+            time.sleep(0.3)
+            svc = "label=com.docker.compose.service=agent-1"
+            ps = _docker("ps", "--filter", svc, "--format", fmt)
+            ids = [ln.split()[0] for ln in ps.stdout.splitlines() if self.prefix in ln]
+            if not ids:
+                continue
+            ip = _docker(
+                "inspect", "-f", "{{range .NetworkSettings.Networks}}{{.IPAddress}}{{end}}", ids[0]
+            ).stdout.strip()
+            try:
+                with urllib.request.urlopen(f"http://{ip}:9464/metrics", timeout=2) as resp:
+                    text = resp.read().decode()
+            except OSError:
+                continue
+            if f'fdo_samples_total{{node="1",role="agent"}} {float(self.K)}' in text:
+                self.text = text
+
+
+def _samples(text: str) -> dict[tuple[str, tuple[tuple[str, str], ...]], float]:
+    out = {}
+    for fam in text_string_to_metric_families(text):
+        for s in fam.samples:
+            out[(s.name, tuple(sorted(s.labels.items())))] = s.value
+    return out
+
+
+def test_compose_run_of_the_paper_example_is_bit_identical_and_serves_metrics(
+    image: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    sc = _short(tmp_path, "paper", 2.0)
+    out = tmp_path / "run"
+    monkeypatch.setenv("FDO_METRICS_LINGER", "6")  # agent 1 serves its final values 6 s more
+    scraper = _Scraper("fdo-paper-section-v-", sc.K)
+    scraper.start()
+    t0 = time.time()
+    r = run_fdo("compose", str(sc.path), "--run", "--out", str(out), timeout=600)
+    wall = time.time() - t0
+    scraper.stop = True
+    assert r.returncode == 0, r.stderr
+    print(f"compose run (paper, {sc.K} samples): {wall:.1f} s", file=sys.stderr)
+    m = _assert_same_as_simulate(sc, out)
+    # Progress lines, then the teardown; nothing of the project is left.
+    assert "recorder   exited 0" in r.stderr and "tearing down" in r.stderr
+    assert (out / "logs" / "agent-1.log").read_text().count("done:") == 1
+    left = _docker("ps", "-aq", "--filter", "label=com.docker.compose.project").stdout
+    assert not [ln for ln in left.splitlines() if ln], "containers left behind"
+    # The scrape: agent 1's counters equal what it reported in metrics.json.
+    assert scraper.text is not None, "agent 1's metrics were never scraped"
+    got = _samples(scraper.text)
+    lab = (("node", "1"), ("role", "agent"))
+    assert got[("fdo_samples_total", lab)] == sc.K
+    into1 = [e for e in m["edges"] if e["dst"] == 1]
+    assert into1
+    for e in into1:
+        key = tuple(sorted({**dict(lab), "src": str(e["src"]), "dst": "1"}.items()))
+        if e["messages"]:
+            assert got[("fdo_edge_messages_total", key)] == e["messages"]
+            assert got[("fdo_edge_bytes_total", key)] == e["payload_bytes"]
+    a1 = next(a for a in m["agents"] if a["id"] == 1) if isinstance(m["agents"], list) else None
+    if a1 is not None and "late_messages" in a1:
+        assert got.get(("fdo_late_messages_total", lab), 0.0) == a1["late_messages"]
+
+
+def test_compose_run_of_a_multihop_example_is_bit_identical(image: str, tmp_path: Path) -> None:
+    sc = _short(tmp_path, "ring-multihop", 2.0)
+    out = tmp_path / "run"
+    t0 = time.time()
+    r = run_fdo("compose", str(sc.path), "--run", "--out", str(out), timeout=600)
+    assert r.returncode == 0, r.stderr
+    print(f"compose run (ring-multihop): {time.time() - t0:.1f} s", file=sys.stderr)
+    m = _assert_same_as_simulate(sc, out)
+    assert sum(a.get("relayed", 0) for a in m["agent_stats"]) > 0 if "agent_stats" in m else True
+
+
+@pytest.fixture
+def swarm(image: str) -> Any:
+    """A one-node swarm (made here if the engine is in none; left again at the end)."""
+    state = _docker("info", "--format", "{{.Swarm.LocalNodeState}}").stdout.strip()
+    made = False
+    if state != "active":
+        r = _docker("swarm", "init", timeout=120)
+        if r.returncode != 0:
+            pytest.skip(f"docker swarm init failed: {r.stderr.strip()}")
+        made = True
+    yield
+    if made:
+        _docker("swarm", "leave", "--force", timeout=120)
+
+
+def test_stack_run_on_a_one_node_swarm_is_bit_identical(swarm: Any, tmp_path: Path) -> None:
+    sc = _short(tmp_path, "paper", 2.0)
+    out = tmp_path / "run"
+    t0 = time.time()
+    r = run_fdo("compose", str(sc.path), "--stack", "--run", "--out", str(out), timeout=600)
+    assert r.returncode == 0, r.stderr
+    print(f"stack run (paper): {time.time() - t0:.1f} s", file=sys.stderr)
+    _assert_same_as_simulate(sc, out)
+    assert "removing stack" in r.stderr
+    # The stack took its services, network and config with it.
+    assert _docker("stack", "ls", "--format", "{{.Name}}").stdout.strip() == ""
+    assert "-scenario" not in _docker("config", "ls", "--format", "{{.Name}}").stdout
