@@ -1,14 +1,16 @@
-"""``fdo compose`` and the shipped docker-compose.yml.
+"""``fdo compose`` and the shipped docker-compose.yml, without an engine.
 
-There is no Docker engine here, so the files are checked as far as that allows: against the
-Compose specification's JSON schema, every service command parsed by fdo's own command line,
-every mounted path resolved, and the healthchecks run for real against a real router.
+The files are checked against the Compose specification's JSON schema and by Compose v1
+itself (``docker-compose config``, when installed); every service command is parsed by fdo's
+own command line, every mounted path resolved, and the healthchecks run for real against a
+real router. tests/test_docker.py runs them on an engine.
 """
 
 from __future__ import annotations
 
 import os
 import re
+import shutil
 import subprocess
 import sys
 import time
@@ -24,7 +26,7 @@ from fdo.config.scenario import load_scenario
 from fdo.net.compose import READY_FILE, compose_dict, listening_check
 from fdo.net.launcher import free_ports
 from fdo.net.nodes import common
-from tests.conftest import ROOT, example, run_fdo
+from tests.conftest import EXAMPLES, ROOT, example, run_fdo
 
 try:  # recent typer vendors its own click; older ones use the click package
     from typer._click.exceptions import UsageError
@@ -84,9 +86,44 @@ def test_compose_file_validates_against_the_compose_spec(tmp_path: Path) -> None
     assert r.returncode == 0, r.stdout + r.stderr
     # The check does reject what compose would: a misspelt dependency condition.
     bad = tmp_path / "bad.yml"
-    bad.write_text(COMPOSE.read_text().replace("service_completed_successfully", "completed"))
+    bad.write_text(COMPOSE.read_text().replace("service_healthy", "healthy"))
     r = _schema_check(bad)
-    assert r.returncode != 0 and "completed" in r.stdout + r.stderr
+    assert r.returncode != 0 and "healthy" in r.stdout + r.stderr
+
+
+@pytest.mark.skipif(shutil.which("docker-compose") is None, reason="no docker-compose (v1)")
+def test_compose_v1_accepts_the_file(tmp_path: Path) -> None:
+    # Compose v1 (1.29) refuses a top-level `name:`; `config` needs no engine.
+    r = subprocess.run(
+        ["docker-compose", "-f", str(COMPOSE), "config", "-q"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=ROOT,
+    )
+    assert r.returncode == 0, r.stderr
+    bad = tmp_path / "named.yml"
+    bad.write_text("name: fdo-x\n" + COMPOSE.read_text().replace("./examples", str(EXAMPLES)))
+    r = subprocess.run(
+        ["docker-compose", "-f", str(bad), "config", "-q"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert r.returncode != 0 and "name" in r.stderr
+
+
+def test_no_service_is_a_one_shot_job() -> None:
+    # Every service but the router ends only when the run does (after the recorder's stop):
+    # nothing whose exit could stop the stack early, and no plan file to make first.
+    d = _load(COMPOSE)
+    assert "name" not in d
+    assert sorted(d["services"]) == sorted(
+        ["router", "plant", "recorder", *(f"agent-{i}" for i in range(1, 5))]
+    )
+    for svc in d["services"].values():
+        assert "--plan" not in svc["command"]
+        assert set(svc.get("depends_on", {})) <= {"router"}
 
 
 def test_the_emitted_yaml_is_the_intended_mapping() -> None:
@@ -105,14 +142,14 @@ def test_every_service_command_is_a_valid_fdo_invocation() -> None:
         if args[0] in ("agent", "plant", "recorder"):
             assert ctx.params["mode"] == "client"
             assert ctx.params["connect"] == ["tcp/router:7447"]
-            assert svc["depends_on"]["plan"]["condition"] == "service_completed_successfully"
-            assert svc["depends_on"]["router"]["condition"] == "service_healthy"
-            assert str(ctx.params["plan"]) == "/run/fdo/plan.json"
+            assert svc["depends_on"] == {"router": {"condition": "service_healthy"}}
+            assert ctx.params["plan"] is None  # each node designs the plan itself
+            assert ctx.params["metrics_port"] == 9464
         if args[0] == "agent":
             assert name == f"agent-{ctx.params['id']}"
         if args[0] == "router":
             assert ctx.params["listen"] == ["tcp/0.0.0.0:7447"]
-    assert roles == {"plan", "router", "agent", "plant", "recorder"}
+    assert roles == {"router", "agent", "plant", "recorder"}
     agents = sorted(n for n in services if n.startswith("agent-"))
     assert agents == [f"agent-{i}" for i in range(1, 5)]
     # The checker can fail: an option fdo does not have is a usage error.
@@ -152,13 +189,13 @@ def test_a_generated_8_agent_scenario(tmp_path: Path) -> None:
     assert r.returncode == 0, r.stdout + r.stderr
     services = _load(out)["services"]
     assert sorted(services) == sorted(
-        ["plan", "router", "plant", "recorder", *(f"agent-{i}" for i in range(1, 9))]
+        ["router", "plant", "recorder", *(f"agent-{i}" for i in range(1, 9))]
     )
     for i in range(1, 9):
         args = [_interpolate(a) for a in services[f"agent-{i}"]["command"]]
         assert _parse_fdo(args).params["id"] == i
     # Host paths are relative to the compose file's directory.
-    assert services["plan"]["volumes"][0] == "..:/scenario:ro"
+    assert services["agent-1"]["volumes"][0] == "..:/scenario:ro"
 
 
 def test_compose_refuses_a_bad_scenario(tmp_path: Path) -> None:
@@ -224,3 +261,51 @@ def test_node_healthcheck_marker(tmp_path: Path, monkeypatch: pytest.MonkeyPatch
     assert svc["environment"][common.READY_ENV] == READY_FILE
     assert svc["healthcheck"]["test"] == ["CMD", "test", "-e", READY_FILE]
     assert os.path.isabs(READY_FILE)
+
+
+def test_stack_file(tmp_path: Path) -> None:
+    out = tmp_path / "stack.yml"
+    r = run_fdo("compose", str(example("ring-multihop")), "--stack", "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    r = _schema_check(out)
+    assert r.returncode == 0, r.stdout + r.stderr
+    d = _load(out)
+    assert d["networks"]["fdo"] == {"driver": "overlay", "attachable": True}
+    # The scenario is a swarm config: no host path on any node of the swarm.
+    cfg = d["configs"]["scenario"]
+    src = (tmp_path / cfg["file"]).resolve()
+    assert src == example("ring-multihop").resolve()
+    assert cfg["name"] == f"fdo-scenario-{load_scenario(src).hash[:12]}"
+    for name, svc in d["services"].items():
+        assert svc["networks"] == ["fdo"]
+        assert "volumes" not in svc and "build" not in svc
+        assert svc["deploy"]["endpoint_mode"] == "dnsrr"  # no IPVS virtual IP
+        args = [_interpolate(a) for a in svc["command"]]
+        ctx = _parse_fdo(args)
+        if name == "router":
+            assert svc["deploy"]["restart_policy"]["condition"] == "on-failure"
+            continue
+        # A finished node must not be restarted; the recorder runs where it can be copied.
+        assert svc["deploy"]["restart_policy"]["condition"] == "none"
+        assert svc["configs"] == [{"source": "scenario", "target": str(ctx.params["scenario"])}]
+        assert ctx.params["connect"] == ["tcp/router:7447"]
+    assert d["services"]["recorder"]["deploy"]["placement"] == {
+        "constraints": ["node.role == manager"]
+    }
+
+
+def test_run_without_an_engine_is_one_line_and_exit_2(tmp_path: Path) -> None:
+    env = dict(os.environ, DOCKER_HOST="unix:///nonexistent/docker.sock")
+    exe = Path(sys.executable).parent / "fdo"
+    args = [str(exe), "compose", str(example("paper")), "--run", "--out", str(tmp_path / "r")]
+    r = subprocess.run(args, capture_output=True, text=True, timeout=120, env=env)
+    assert r.returncode == 2, r.stderr
+    assert r.stderr.startswith("fdo: error: --run: no ") and r.stderr.count("\n") == 1
+    assert not (tmp_path / "r").exists()
+    # No docker command at all: the same, naming the package to install.
+    env["PATH"] = str(tmp_path)
+    r = subprocess.run(args, capture_output=True, text=True, timeout=120, env=env)
+    assert r.returncode == 2
+    assert r.stderr == "fdo: error: --run: no docker command (Debian: apt-get install docker.io)\n"
+    r = run_fdo("compose", str(example("paper")), "--run")
+    assert r.returncode == 2 and "--out" in r.stderr and r.stderr.count("\n") == 1
