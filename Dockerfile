@@ -15,23 +15,29 @@ ARG BASE=python:3.11-slim-bookworm
 # Two stages: pip, its caches and the build never reach the final image.
 FROM ${BASE} AS build
 WORKDIR /src
-COPY . .
+# The dependencies first, in a layer of their own: editing fdo's sources does not reinstall
+# them. `wheel[s]` copies the wheelhouse when there is one and nothing when there is none
+# (pyproject.toml comes along only so that the instruction always has a source).
+COPY pyproject.toml wheel[s] /src/wheels/
 # With a wheelhouse (wheels/*.whl, from `pip wheel . 'setuptools>=77'`) nothing is fetched
 # (--no-index): the dependencies come from it, and so does the setuptools that builds fdo
 # itself from these sources (never a stale fdo wheel that the wheelhouse may hold).
 # No extras: matplotlib (fdo[figures]) is only needed where figures are drawn, and the
 # recorder skips them with a note in metrics.json when it is absent.
-# Then out go pip and setuptools, which nothing runs, and the test suites that numpy, scipy
-# and others ship. Bytecode is kept only for what a node imports (written by importing it
-# once, as a node would): the rest of numpy's and scipy's would be 33 MB that no node reads,
-# and compiles in memory should anything else import it.
 RUN set -eu; \
     python3 -m venv /opt/fdo; \
-    if ls wheels/*.whl >/dev/null 2>&1; then \
-        /opt/fdo/bin/pip install --no-cache-dir --no-compile --no-index --find-links wheels .; \
-    else \
-        /opt/fdo/bin/pip install --no-cache-dir --no-compile .; \
-    fi; \
+    python3 -c "import tomllib; print(*tomllib.load(open('wheels/pyproject.toml', 'rb'))\
+['project']['dependencies'], sep='\\n')" > /tmp/deps.txt; \
+    if ls wheels/*.whl >/dev/null 2>&1; then set -- --no-index --find-links wheels; fi; \
+    /opt/fdo/bin/pip install --no-cache-dir --no-compile "$@" -r /tmp/deps.txt
+COPY . .
+# Then fdo itself; out go pip and setuptools, which nothing runs, and the test suites that
+# numpy, scipy and others ship. Bytecode is kept only for what a node imports (written by
+# importing it once, as a node would): the rest of numpy's and scipy's would be 33 MB that
+# no node reads, and compiles in memory should anything else import it.
+RUN set -eu; \
+    if ls wheels/*.whl >/dev/null 2>&1; then set -- --no-index --find-links wheels; fi; \
+    /opt/fdo/bin/pip install --no-cache-dir --no-compile --no-deps "$@" .; \
     /opt/fdo/bin/pip uninstall --yes pip setuptools; \
     find /opt/fdo/lib -depth -type d \( -name tests -o -name test -o -name __pycache__ \) \
         -exec rm -rf {} +; \
