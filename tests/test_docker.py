@@ -28,7 +28,8 @@ from fdo.config.scenario import Scenario, load_scenario
 from fdo.net import dockerrun
 from tests.conftest import ROOT, example, run_fdo
 
-pytestmark = [pytest.mark.docker, pytest.mark.slow]
+# The first build (base, wheelhouse, image) takes minutes on a loaded machine.
+pytestmark = [pytest.mark.docker, pytest.mark.slow, pytest.mark.timeout(1500)]
 
 #: The local base (docs/deploy.md); FDO_DOCKER_BASE may name another.
 BASE = "fdo-base:bookworm-slim"
