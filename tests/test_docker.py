@@ -189,9 +189,9 @@ def test_compose_run_of_the_paper_example_is_bit_identical_and_serves_metrics(
         if e["messages"]:
             assert got[("fdo_edge_messages_total", key)] == e["messages"]
             assert got[("fdo_edge_bytes_total", key)] == e["payload_bytes"]
-    a1 = next(a for a in m["agents"] if a["id"] == 1) if isinstance(m["agents"], list) else None
-    if a1 is not None and "late_messages" in a1:
-        assert got.get(("fdo_late_messages_total", lab), 0.0) == a1["late_messages"]
+    a1 = next(a for a in m["agents"] if a["id"] == 1)
+    assert got.get(("fdo_late_messages_total", lab), 0.0) == a1["late_messages"]
+    assert got.get(("fdo_stale_estimates_total", lab), 0.0) == a1["stale_estimates"]
 
 
 def test_compose_run_of_a_multihop_example_is_bit_identical(image: str, tmp_path: Path) -> None:
@@ -202,7 +202,7 @@ def test_compose_run_of_a_multihop_example_is_bit_identical(image: str, tmp_path
     assert r.returncode == 0, r.stderr
     print(f"compose run (ring-multihop): {time.time() - t0:.1f} s", file=sys.stderr)
     m = _assert_same_as_simulate(sc, out)
-    assert sum(a.get("relayed", 0) for a in m["agent_stats"]) > 0 if "agent_stats" in m else True
+    assert sum(a["relayed"] for a in m["agents"]) > 0  # multi-hop routes: relays did happen
 
 
 @pytest.fixture
