@@ -82,7 +82,21 @@ def image() -> str:
         assert mk.wait(timeout=60) == 0 and imp.returncode == 0, imp.stderr
     wheels = ROOT / "wheels"
     r = subprocess.run(
-        [sys.executable, "-m", "pip", "wheel", "-q", ".", "setuptools>=77", "-w", str(wheels)],
+        # The wheelhouse in the clone is the only cache (no pip cache outside it).
+        [
+            sys.executable,
+            "-m",
+            "pip",
+            "wheel",
+            "-q",
+            "--no-cache-dir",
+            "--find-links",
+            str(wheels),
+            ".",
+            "setuptools>=77",
+            "-w",
+            str(wheels),
+        ],
         cwd=ROOT,
         capture_output=True,
         text=True,
