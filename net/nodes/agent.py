@@ -25,6 +25,7 @@ from fdo.net.nodes.common import (
     log,
     process_stats,
 )
+from fdo.net.prom import NodeMetrics
 from fdo.net.protocol import Keys, ProtocolError, arr, pack, unarr, unpack
 from fdo.net.transport import Publisher, Transport, ZenohOptions, wait_matched
 from fdo.topology.observability import Array
@@ -70,7 +71,9 @@ def main(cfg: NodeConfig, i: int, zopts: ZenohOptions) -> int:
         declare_alive(tr, keys.alive("agent", i))
         log(f"agent {i}", f"up: receives from {sorted(rt.inbound)}, relays {sorted(rt.relays)}")
         loop = _Loop(i, drv, pubs, est_pub, prog_pub, stats_pub, t_start)
+        loop.metrics = NodeMetrics(cfg.metrics_port, "agent", i)
         loop.run(ev)
+        loop.metrics.close()
     return 0
 
 
@@ -96,6 +99,7 @@ class _Loop:
         self.expected: dict[int, int] | None = None
         self.reported = False
         self.done_at: float | None = None
+        self.metrics = NodeMetrics(None, "agent")  # main's, with --metrics-port
 
     def run(self, ev: Events) -> None:
         drv = self.drv
@@ -109,6 +113,7 @@ class _Loop:
             self.publish(now)
             self.advance(now)
             self.maybe_report()
+            self.metrics.agent(self.rt, drv.deadline_misses)
 
     def publish(self, now: float) -> None:
         for f in self.drv.sends():
@@ -135,6 +140,7 @@ class _Loop:
                 return True
         except (WireError, ProtocolError, KeyError, ValueError, TypeError) as e:
             self.bad_inputs += 1
+            self.metrics.bad(kind)
             if self.bad_inputs <= 5:
                 log(f"agent {self.i}", f"dropped a bad {kind} message on {key}: {e}")
         return False
