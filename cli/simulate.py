@@ -20,7 +20,7 @@ from fdo.study.outputs import print_summary, write_run
 PROGRESS_ABOVE = 20_000
 
 
-def run_in_process(sc: Scenario, method: str, show_progress: bool = True) -> RunRecord:
+def _run_with_progress(sc: Scenario, method: str, show_progress: bool = True) -> RunRecord:
     """Run ``method`` in process, with a progress bar on stderr for long runs."""
     checked_method(method)
     if not show_progress or sc.K * sc.N < PROGRESS_ABOVE:
@@ -50,6 +50,6 @@ def simulate_cmd(
     """Run every agent in one process (virtual time) and write trace, metrics and figures."""
     sc = load_scenario(scenario)
     warn(sc.warnings)
-    run = run_in_process(sc, method)
+    run = _run_with_progress(sc, method)
     metrics = write_run(out, sc, run, "simulate", figures=figures)
     print_summary(metrics, out)

@@ -23,8 +23,8 @@ import numpy as np
 import pytest
 from prometheus_client.parser import text_string_to_metric_families
 
-from fdo.cli.simulate import run_in_process
 from fdo.config.scenario import Scenario, load_scenario
+from fdo.engine.inprocess import run_scenario
 from fdo.net import dockerrun
 from tests.helpers import ROOT, example, run_fdo
 
@@ -122,7 +122,7 @@ def _bits(a: np.ndarray) -> np.ndarray:
 
 
 def _assert_same_as_simulate(sc: Scenario, out: Path) -> dict[str, Any]:
-    ref = run_in_process(sc, "kernel", show_progress=False)
+    ref = run_scenario(sc, "kernel")
     tr = np.load(out / "trace.npz")
     assert tr["xhat"].shape == ref.xhat.shape == (sc.N, sc.K, sc.n)
     assert np.array_equal(_bits(tr["xhat"]), _bits(ref.xhat))
