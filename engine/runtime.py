@@ -177,7 +177,7 @@ class AgentRuntime:
         self.observed = -1  # newest sample whose own rows were produced
         self.flushed = -1  # newest sample whose bundles were sent
         self._own: dict[int, dict[int, Block]] = {}  # sample -> child -> own block
-        self._own_index: dict[tuple[tuple[int, tuple[int, ...]], ...], list[Index]] = {}
+        self._own_index: dict[tuple[tuple[int, tuple[int, ...]], ...], list[int | Index]] = {}
         self._queued: dict[int, dict[int, list[Block]]] = {}  # forward tick -> child -> blocks
         self.seq: dict[int, int] = defaultdict(int)
         self._last: dict[int, int] = {}  # newest sample received on each in-link
@@ -260,30 +260,45 @@ class AgentRuntime:
 
     def _own_blocks(self, s: int, msgs: list[Message]) -> dict[int, Block]:
         """Each own tree edge's block: the union of the rows behind it, from the core's
-        per-destination messages."""
+        per-destination messages (taken as they are where one message holds exactly those
+        rows, the usual case of a one-hop neighbour)."""
         shape = tuple((m.dest, m.rows) for m in msgs)
-        idx = self._own_index.get(shape)
+        plan = self._own_index.get(shape)
+        if plan is None:
+            plan = self._own_index[shape] = self._own_plan(msgs)
+        me, rows = self.id, self.rows[self.id]
         m0 = msgs[0]
-        if idx is None:
-            at: dict[int, int] = {}
-            n = 0
-            for m in msgs:
-                for r in m.rows:
-                    at.setdefault(r, n)
-                    n += 1
-            idx = self._own_index[shape] = [
-                np.asarray([at[r] for r in self.rows[self.id][(self.id, v)]], dtype=np.intp)
-                for v in self.own_children
-            ]
+        allv: Array | None = None
         out = {}
-        if not m0.rows:  # a full estimate: the same vector on every edge
-            for v in self.own_children:
-                out[v] = Block(m0.kind, self.id, s, (), m0.values)
-            return out
-        allv = np.concatenate([m.values for m in msgs]) if len(msgs) > 1 else m0.values
-        for v, ix in zip(self.own_children, idx, strict=True):
-            out[v] = Block(m0.kind, self.id, s, self.rows[self.id][(self.id, v)], allv[ix])
+        for v, how in zip(self.own_children, plan, strict=True):
+            if isinstance(how, int):  # one message carries exactly these rows
+                vals = msgs[how].values
+            else:
+                if allv is None:
+                    allv = np.concatenate([m.values for m in msgs])
+                vals = allv[how]
+            out[v] = Block(m0.kind, me, s, rows[(me, v)], vals)
         return out
+
+    def _own_plan(self, msgs: list[Message]) -> list[int | Index]:
+        """Where each own tree edge's values come from: a message's index, or positions in
+        the concatenation of all messages' values."""
+        me = self.id
+        at: dict[int, int] = {}
+        n = 0
+        for m in msgs:
+            for r in m.rows:
+                at.setdefault(r, n)
+                n += 1
+        plan: list[int | Index] = []
+        for v in self.own_children:
+            want = self.rows[me][(me, v)]
+            exact = [q for q, m in enumerate(msgs) if m.rows == want]
+            if exact or not want:  # a full estimate (no rows) is the same on every edge
+                plan.append(exact[0] if exact else 0)
+            else:
+                plan.append(np.asarray([at[r] for r in want], dtype=np.intp))
+        return plan
 
     def _valid(self, src: int, b: Bundle) -> bool:
         """A bundle this edge can carry: every block an origin whose tree crosses ``src ->
