@@ -72,6 +72,8 @@ class SystemSpec:
     omega: tuple[tuple[float, ...], ...]
     omega_bar: tuple[float, ...]
     interpolation: str = "cubic"
+    #: "fresh" (own rows at t, received rows at their time stamps) or "fixed-lag" (the paper).
+    reconstruction: str = "fresh"
     baselines: dict[str, dict[str, Any]] = field(default_factory=dict)
     seed: int = 0
 

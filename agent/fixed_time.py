@@ -14,6 +14,24 @@ rows and those received, all taken at the same delayed sample:
 exact for ``t >= t_delta + tau_bar`` when every delay stays within ``tau_bar``. If the set for
 ``t - tau_bar`` is incomplete (a message lost or late) the newest complete set ``s`` is used
 and predicted forward with ``e^{A (t - s)}``; before any complete set exists the estimate is NaN.
+That is ``reconstruction = "fixed-lag"``.
+
+The default, ``reconstruction = "fresh"``, holds nothing back: the agent's own rows are used
+at ``t`` and each member's newest rows at their own time stamp ``s_j``, mapped forward by
+``z*_j(s_j) = T*_j x(s_j) = T*_j e^{-A (t - s_j)} x(t)``:
+
+.. math::
+
+    \\hat x_i(t) = \\arg\\min_x \\left\\| \\begin{bmatrix} T_{i\\alpha} \\\\
+        T^*_j e^{-A (t - s_j)} \\end{bmatrix} x - \\begin{bmatrix} \\hat z_i(t) \\\\
+        \\hat z^*_j(s_j) \\end{bmatrix} \\right\\|_W^2,
+
+an exact solve when ``M_i`` is square (the minimal plan; ``W`` then plays no part), weighted
+least squares with the plan's ``W`` when it is fused. It is exact once the data of
+``t_delta`` have arrived: from ``t_delta`` plus the actual delays, at most ``tau_bar``. The
+solve matrix is cached per pattern of lags ``t - s_j`` (constant delays: one pattern). A member
+whose newest rows are older than ``tau_bar`` counts as a stale estimate, and before every
+member has sent anything the estimate is NaN.
 """
 
 from __future__ import annotations
@@ -30,6 +48,31 @@ from fdo.topology.observability import Array
 
 #: Samples of history kept for the fallback search (a bound on memory, not on results).
 HISTORY = 2000
+#: Lag patterns whose solve matrix is kept (random delays make many; constant ones, one).
+PATTERNS = 4096
+
+
+def wls_solver(M: Array, W: Array | None) -> Array:
+    """``G`` with ``x = G z`` the (weighted) least-squares solution of ``M x = z``.
+
+    ``G = M^{-1}`` when ``M`` is square and ``W`` is None, else
+    ``G = (M^T W M)^{-1} M^T W``, which is exact whenever ``z = M x`` (any weights).
+
+    Parameters
+    ----------
+    M : the stacked row matrix, (m, n) with m >= n and rank n.
+    W : symmetric positive definite weights (m, m), or None for an unweighted solve.
+
+    Returns
+    -------
+    G : (n, m).
+    """
+    if W is None:
+        if M.shape[0] == M.shape[1]:
+            return np.asarray(np.linalg.solve(M, np.eye(M.shape[0])), dtype=np.float64)
+        W = np.eye(M.shape[0])
+    MtW = M.T @ W
+    return np.asarray(np.linalg.solve(MtW @ M, MtW), dtype=np.float64)
 
 
 class KernelAgent:
@@ -46,7 +89,7 @@ class KernelAgent:
         self.A = spec.A
         self.channels = [
             (
-                ch.row,
+                ch.row if not ch.inputs else _Mix(ch.inputs),
                 KernelChannel(
                     ch.a,
                     list(spec.omega[i - 1]),
@@ -66,7 +109,19 @@ class KernelAgent:
         self._out_idx = [(dest, rows, np.asarray(rows, dtype=np.intp)) for dest, rows in self.out]
         self._kernels = [ch for _, ch in self.channels]
         self._scalar = all(ch.r == 1 for ch in self._kernels)
-        self.Minv = np.linalg.solve(ap.M, np.eye(self.n))
+        self.fresh = spec.reconstruction == "fresh"
+        self.M, self.W = ap.M, ap.weights
+        self.Minv = wls_solver(ap.M, ap.weights)
+        # Row blocks of M: the own rows, then each member's (the order of the stacked vector).
+        o = len(self.own_rows)
+        self._blocks: list[tuple[int, int, int]] = []  # (member, first row, last row + 1)
+        for j in self.members:
+            self._blocks.append((j, o, o + self.member_rows[j]))
+            o += self.member_rows[j]
+        self._now: Array | None = None  # own rows at the newest sample (fresh)
+        self.newest: dict[int, tuple[int, Array]] = {}  # member -> (sample, rows) (fresh)
+        self._G: dict[tuple[int, ...], Array] = {}
+        self._back: dict[int, Array] = {}
         self._R: dict[int, Array] = {}
         self._nan = nan_vector(self.n)
         self.own: dict[int, Array] = {}
@@ -80,12 +135,31 @@ class KernelAgent:
             R = self._R[m] = expm(self.A * (m * self.dt)) @ self.Minv
         return R
 
+    def _G_at(self, lags: tuple[int, ...]) -> Array:
+        """The solve matrix of the fresh reconstruction for the members' lags (in samples)."""
+        G = self._G.get(lags)
+        if G is None:
+            Mk = self.M.copy()
+            for (_, a, b), lag in zip(self._blocks, lags, strict=True):
+                back = self._back.get(lag)
+                if back is None:
+                    back = self._back[lag] = expm(self.A * (-lag * self.dt))
+                Mk[a:b] = self.M[a:b] @ back
+            if len(self._G) >= PATTERNS:
+                self._G.clear()
+            G = self._G[lags] = wls_solver(Mk, self.W)
+        return G
+
     def observe(self, k: int, y: Array) -> list[Message]:
         for row, ch in self.channels:
-            ch.update(y[row])
+            ch.update(y[row] if isinstance(row, int) else row(y))
         if k < self.k_delta:
             return []
         z = self._z_hat()
+        if self.fresh:
+            self._now = z[self._own_idx]
+            i = self.id
+            return [Message(KIND_Z, i, dest, k, rows, z[idx]) for dest, rows, idx in self._out_idx]
         self.own[k] = z[self._own_idx]
         i = self.id
         return [Message(KIND_Z, i, dest, k, rows, z[idx]) for dest, rows, idx in self._out_idx]
@@ -129,6 +203,8 @@ class KernelAgent:
         return np.concatenate(parts)
 
     def estimate(self, k: int, inbox: Sequence[Message]) -> Array:
+        if self.fresh:
+            return self._estimate_fresh(k, inbox)
         if inbox:
             got, stats = self.got, self.stats
             for m in inbox:
@@ -159,6 +235,29 @@ class KernelAgent:
             R = self._R_at(k - s)
         return R.dot(v)  # type: ignore[no-any-return]
 
+    def _estimate_fresh(self, k: int, inbox: Sequence[Message]) -> Array:
+        newest, stats = self.newest, self.stats
+        for m in inbox:
+            if self._accept(m):
+                stats.messages += 1
+                stats.floats += m.values.size
+                old = newest.get(m.origin)
+                if old is None or m.sample > old[0]:
+                    newest[m.origin] = (m.sample, m.values)
+        own = self._now
+        if k < self.k_delta or own is None or len(newest) < len(self.members):
+            return self._nan.copy()
+        if not self.members:
+            return self.Minv.dot(own)  # type: ignore[no-any-return]
+        lags = tuple(k - newest[j][0] for j in self.members)
+        if max(lags) > self.D:
+            stats.stale_estimates += 1
+        G = self._G.get(lags)
+        if G is None:
+            G = self._G_at(lags)
+        v = np.concatenate([own] + [newest[j][1] for j in self.members])
+        return G.dot(v)  # type: ignore[no-any-return]
+
     def _prune(self, below: int) -> None:
         # own is filled in sample order, so its old entries are at the front.
         old = []
@@ -170,6 +269,17 @@ class KernelAgent:
             del self.own[s]
         for key in [key for key in self.got if key[1] < below]:
             del self.got[key]
+
+
+class _Mix:
+    """A channel input that is a weighted sum of output rows (redundant rows averaged in)."""
+
+    def __init__(self, inputs: tuple[tuple[int, float], ...]) -> None:
+        self.rows = [r for r, _ in inputs]
+        self.w = [w for _, w in inputs]
+
+    def __call__(self, y: Array) -> float:
+        return float(sum(w * float(y[r]) for r, w in zip(self.rows, self.w, strict=True)))
 
 
 class KernelMethod:

@@ -58,7 +58,9 @@ SCHEMA: dict[str, Any] = {
         "omega*": "vector",
         "omega_bar*": "num",
         "interpolation": "str",
+        "reconstruction": "str",
     },
+    "plan": {"fuse": "bool"},
     "network": {
         "tau_bar*": "num",
         "delay": _PROFILE,
@@ -87,6 +89,7 @@ SCHEMA: dict[str, Any] = {
     },
 }
 INTERPOLATIONS = ("linear", "cubic")
+RECONSTRUCTIONS = ("fresh", "fixed-lag")
 
 
 @dataclass(frozen=True)
@@ -124,6 +127,8 @@ class Scenario:
     description: str = ""
     warnings: list[str] = field(default_factory=list)
     doc: dict[str, Any] = field(default_factory=dict)  # the file as parsed (to derive variants)
+    reconstruction: str = "fresh"  # [observer] reconstruction: "fresh" | "fixed-lag"
+    fuse: bool = False  # [plan] fuse: more rows than the minimum, weighted least squares
 
     @property
     def n(self) -> int:
@@ -163,6 +168,7 @@ class Scenario:
             omega=tuple(tuple(w) for w in self.omega),
             omega_bar=tuple(self.omega_bar),
             interpolation=self.interpolation,
+            reconstruction=self.reconstruction,
             baselines=self.baselines,
             seed=self.seed,
         )
@@ -217,6 +223,8 @@ def _leaf(ctx: _Ctx, kind: str, v: object, fld: str) -> None:
         raise ctx.fail(fld, "a string", _describe(v))
     if kind == "num" and not _is_num(v):
         raise ctx.fail(fld, "a number", _describe(v))
+    if kind == "bool" and not isinstance(v, bool):
+        raise ctx.fail(fld, "true or false", _describe(v))
     if kind == "int" and not (isinstance(v, int) and not isinstance(v, bool)):
         raise ctx.fail(fld, "an integer", _describe(v))
     if kind == "vector" and (not isinstance(v, list) or not v or not all(_is_num(x) for x in v)):
@@ -412,6 +420,13 @@ def load_scenario(path: Path | str) -> Scenario:
             f"one of {', '.join(INTERPOLATIONS)}",
             _describe(interpolation),
         )
+    reconstruction = str(ob.get("reconstruction", "fresh"))
+    if reconstruction not in RECONSTRUCTIONS:
+        raise ctx.fail(
+            "observer.reconstruction",
+            f"one of {', '.join(RECONSTRUCTIONS)}",
+            _describe(reconstruction),
+        )
     omegas: list[list[float]] = []
     omega_bars: list[float] = []
     for i, (ag, Ci) in enumerate(zip(agents, C, strict=True), 1):
@@ -488,6 +503,8 @@ def load_scenario(path: Path | str) -> Scenario:
         description=str(doc.get("description", "")),
         warnings=warnings,
         doc=doc,
+        reconstruction=reconstruction,
+        fuse=bool(doc.get("plan", {}).get("fuse", False)),
     )
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -18,7 +19,8 @@ EXACT = ["paper", "paper-delay-free", "ring-multihop", "leader-not-strongly-conn
 
 @pytest.mark.parametrize("name", EXACT)
 def test_exact_after_the_fixed_time(name: str) -> None:
-    sc = load_scenario(example(name))
+    """The paper's fixed-lag form: nothing before t_delta + tau_bar, exact from then on."""
+    sc = dataclasses.replace(load_scenario(example(name)), reconstruction="fixed-lag")
     run = run_in_process(sc, "kernel", show_progress=False)
     k_fixed = round((sc.t_delta + sc.tau_bar) / sc.dt)
     err = np.linalg.norm(run.xhat - run.x[None], axis=2)
@@ -30,6 +32,31 @@ def test_exact_after_the_fixed_time(name: str) -> None:
     for a in m["agents"]:
         assert a["first_estimate_time"] == pytest.approx(sc.t_delta + sc.tau_bar)
         assert a["convergence_time"] == pytest.approx(sc.t_delta + sc.tau_bar)
+
+
+@pytest.mark.parametrize("name", EXACT)
+def test_fresh_is_exact_as_soon_as_the_data_are_in(name: str) -> None:
+    """The default: own rows at t, received rows at their time stamps (exact, no hold-back).
+
+    The first estimate comes once every member's first rows have arrived: at t_delta plus
+    the actual delay, never later than t_delta + tau_bar. From then on the estimate is exact.
+    """
+    sc = load_scenario(example(name))
+    assert sc.reconstruction == "fresh"
+    run = run_in_process(sc, "kernel", show_progress=False)
+    err = np.linalg.norm(run.xhat - run.x[None], axis=2)
+    k_fixed = sc.k_delta + sc.D
+    for i in range(sc.N):
+        has = ~np.isnan(run.xhat[i]).any(axis=1)
+        k0 = int(np.argmax(has))
+        assert sc.k_delta <= k0 <= k_fixed, (i + 1, k0)
+        assert has[k0:].all() and not has[:k0].any()
+        assert err[i, k0:].max() <= 1e-6, (i + 1, err[i, k0:].max())
+    firsts = [int(np.argmax(~np.isnan(run.xhat[i, :, 0]))) for i in range(sc.N)]
+    if name == "paper":  # constant 0.27 s = tau_bar: the data are in exactly at the bound
+        assert firsts == [k_fixed, k_fixed, k_fixed, k_fixed]
+    if name == "ring-multihop":  # 10-50 ms per hop, tau_bar = 0.15 s: earlier than the bound
+        assert max(firsts) < k_fixed, firsts
 
 
 def test_delay_free_is_exact_from_t_delta() -> None:

@@ -107,12 +107,23 @@ class Channel:
     c : the output row, shape ``(n,)``.
     a : characteristic coefficients ``a_0 .. a_{r-1}`` with ``y^(r) = sum_p a_p y^(p)``.
     T_alpha : canonical coordinates ``z = T_alpha x``, shape ``(r, n)``.
+    inputs : the channel's input as weights on the agent's output rows, ``((row, w), ...)``;
+        empty means ``y[row]`` alone. Redundant rows ``c_d = lambda_d c`` (they add no rank
+        but carry their own noise) are averaged in: ``y = (y_row + sum_d lambda_d y_d) /
+        (1 + sum_d lambda_d^2)``, still ``c x`` without noise and, for rows of equal noise,
+        the minimum-variance combination (variance ``1 / (1 + sum_d lambda_d^2)`` of one row's).
     """
 
     row: int
     c: Array
     a: Array
     T_alpha: Array
+    inputs: tuple[tuple[int, float], ...] = ()
+
+    @property
+    def noise_gain(self) -> float:
+        """Variance of the channel's input noise relative to one output row's: ``sum w^2``."""
+        return sum(w * w for _, w in self.inputs) if self.inputs else 1.0
 
     @property
     def order(self) -> int:
@@ -160,6 +171,8 @@ class AgentObservability:
 
     ``T_alpha`` stacks the channels' coordinates; its rank is ``n_i``. ``own_rows`` selects
     ``n_i`` independent rows of it (all of them unless channels overlap) for reconstruction.
+    ``dropped_rows`` are the output rows that add no rank (no channel of their own); those
+    that are multiples of a channel's row still feed that channel (``Channel.inputs``).
     """
 
     id: int
@@ -212,21 +225,44 @@ def pivot_rows(
     return chosen, (np.vstack(basis) if basis else np.zeros((0, n)))
 
 
+def _multiple_of(c: Array, channels: list[Channel]) -> tuple[int, float] | None:
+    """``(row, lambda)`` of the first channel whose output row ``c_k`` has ``c = lambda c_k``."""
+    for ch in channels:
+        lam = float(c @ ch.c) / float(ch.c @ ch.c)
+        if np.linalg.norm(c - lam * ch.c) <= RANK_TOL * np.linalg.norm(c):
+            return ch.row, lam
+    return None
+
+
+def _merge(ch: Channel, extra: list[tuple[int, float]]) -> Channel:
+    """The channel fed by the noise-weighted mean of its row and its multiples ``lambda_d c``."""
+    if not extra:
+        return ch
+    s = 1.0 + sum(lam * lam for _, lam in extra)
+    inputs = ((ch.row, 1.0 / s),) + tuple((d, lam / s) for d, lam in extra)
+    return Channel(row=ch.row, c=ch.c, a=ch.a, T_alpha=ch.T_alpha, inputs=inputs)
+
+
 def agent_observability(A: Array, C_i: Array, agent_id: int) -> AgentObservability:
     """Channels, ``n_i`` and an independent set of own rows for one agent."""
     n = A.shape[0]
     C_i = np.atleast_2d(np.asarray(C_i, dtype=np.float64))
     channels: list[Channel] = []
     dropped: list[int] = []
+    multiples: dict[int, list[tuple[int, float]]] = {}
     Q = np.zeros((0, n))
     for row, c in enumerate(C_i):
         Qc = observable_basis(A, c[None, :])
         new = extend_basis(Q, Qc)
         if new.shape[0] == 0:
             dropped.append(row)
+            hit = _multiple_of(c, channels)
+            if hit is not None:
+                multiples.setdefault(hit[0], []).append((row, hit[1]))
             continue
         channels.append(canonical_channel(A, c, row, order=Qc.shape[0]))
         Q = np.vstack([Q, new])
+    channels = [_merge(ch, multiples.get(ch.row, [])) for ch in channels]
     T = np.vstack([ch.T_alpha for ch in channels])
     own, _ = pivot_rows(np.zeros((0, n)), T, limit=Q.shape[0])
     return AgentObservability(

@@ -57,6 +57,9 @@ class AgentPlan:
     routes: dict[int, tuple[int, ...]]
     M: Array
     cond_M: float
+    #: Weights ``W`` of the weighted least-squares reconstruction over the rows of ``M``
+    #: (a fused plan, where ``M`` has more rows than ``n``); ``None``: ``M`` is square.
+    weights: Array | None = None
 
     @property
     def full_state(self) -> bool:
@@ -78,6 +81,8 @@ class Plan:
     adjacency: Adjacency
     agents: tuple[AgentPlan, ...]
     flows: tuple[Flow, ...]
+    #: More rows than the minimum, combined by weighted least squares (topology/fuse.py).
+    fuse: bool = False
 
     def agent(self, i: int) -> AgentPlan:
         return self.agents[i - 1]
@@ -167,6 +172,7 @@ def plan_to_dict(plan: Plan, extra: dict[str, Any] | None = None) -> dict[str, A
         "n": plan.n,
         "N": plan.N,
         "objective": plan.objective,
+        "fuse": plan.fuse,
         "adjacency": plan.adjacency.tolist(),
         "agents": [],
         "edges": [],
@@ -200,12 +206,15 @@ def plan_to_dict(plan: Plan, extra: dict[str, Any] | None = None) -> dict[str, A
                         "c": _floats(ch.c),
                         "a": _floats(ch.a),
                         "T_alpha": _floats(ch.T_alpha),
+                        "inputs": [[r, w] for r, w in ch.inputs],
                     }
                     for ch in ap.channels
                 ],
                 "M": _floats(ap.M),
             }
         )
+        if ap.weights is not None:
+            out["agents"][-1]["weights"] = _floats(ap.weights)
     for (src, dst), floats in loads.items():
         out["edges"].append({"src": src, "dst": dst, "floats_per_sample": floats})
     for f in plan.flows:
@@ -229,6 +238,7 @@ def plan_from_dict(d: dict[str, Any]) -> Plan:
                 c=np.asarray(c["c"], dtype=np.float64),
                 a=np.asarray(c["a"], dtype=np.float64).reshape(-1),
                 T_alpha=np.asarray(c["T_alpha"], dtype=np.float64).reshape(int(c["order"]), -1),
+                inputs=tuple((int(r), float(w)) for r, w in c.get("inputs", [])),
             )
             for c in a["channels"]
         )
@@ -246,6 +256,7 @@ def plan_from_dict(d: dict[str, Any]) -> Plan:
                 routes={int(j): tuple(r) for j, r in a["routes"].items()},
                 M=np.asarray(a["M"], dtype=np.float64),
                 cond_M=float(a["cond_M"]),
+                weights=np.asarray(a["weights"], dtype=np.float64) if "weights" in a else None,
             )
         )
     flows = tuple(
@@ -258,6 +269,7 @@ def plan_from_dict(d: dict[str, Any]) -> Plan:
         adjacency=np.asarray(d["adjacency"], dtype=np.int64),
         agents=tuple(agents),
         flows=flows,
+        fuse=bool(d.get("fuse", False)),
     )
 
 
