@@ -23,6 +23,10 @@ def design(sc: Scenario, objective: Objective = "paper", budget: int = DEFAULT_B
     bad = check_routes(sc.netem, [f.route for f in plan.flows], sc.tau_bar)
     if bad:
         raise InputError("; ".join(bad), source=str(sc.path), field="network.tau_bar")
+    if sc.fuse:  # [plan] fuse: extra rows by the exact noise map (config/noise.py)
+        from fdo.config.noise import fuse_for
+
+        plan = fuse_for(sc, plan)
     return plan
 
 

@@ -239,7 +239,7 @@ def _merge(ch: Channel, extra: list[tuple[int, float]]) -> Channel:
     if not extra:
         return ch
     s = 1.0 + sum(lam * lam for _, lam in extra)
-    inputs = ((ch.row, 1.0 / s),) + tuple((d, lam / s) for d, lam in extra)
+    inputs = ((ch.row, 1.0 / s), *((d, lam / s) for d, lam in extra))
     return Channel(row=ch.row, c=ch.c, a=ch.a, T_alpha=ch.T_alpha, inputs=inputs)
 
 

@@ -1,0 +1,77 @@
+"""A scenario's exact noise map: steady covariances, fused plans, expected noise RMS.
+
+Everything here is computed from the scenario's kernel parameters and the plan, without a
+noise seed (agent/noise_map.py). "Steady" is the window ``STEADY = [10, 20] s`` of a 20 s
+run, whatever the scenario's own duration: the weights of a fused plan and the expected RMS
+that ``fdo plan`` and ``fdo tune`` report refer to it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.linalg import expm
+
+from fdo.agent import noise_map as nm
+from fdo.config.scenario import Scenario
+from fdo.netem import check_routes
+from fdo.topology import Plan
+from fdo.topology.fuse import fuse_plan
+from fdo.topology.observability import Array
+from fdo.topology.routes import hops_to, shortest_route
+
+
+def output_var(sc: Scenario) -> float:
+    """Variance of one output row's noise: ``b^2 / 3`` for uniform noise on ``[-b, b]``."""
+    return sc.output_noise.bound**2 / 3.0
+
+
+def _horizon(sc: Scenario) -> int:
+    return round(nm.STEADY[1] / sc.dt) + 1
+
+
+def z_cov(sc: Scenario, plan: Plan, var: float = 1.0) -> dict[int, Array]:
+    """Per agent, the covariance series of its stacked ``z_hat`` up to the window's end."""
+    return nm.z_cov(
+        plan, sc.omega, sc.omega_bar, sc.dt, sc.interpolation, _horizon(sc), sc.k_delta, var
+    )
+
+
+def steady_z_cov(sc: Scenario, plan: Plan) -> dict[int, Array]:
+    """Per agent, the mean over the steady window of its stacked ``z_hat``'s covariance."""
+    a, b = (round(t / sc.dt) for t in nm.STEADY)
+    return {i: np.nanmean(c[a : b + 1], axis=0) for i, c in z_cov(sc, plan).items()}
+
+
+def fuse_for(sc: Scenario, plan: Plan) -> Plan:
+    """The fused plan of ``sc``: extra rows along routes within ``tau_bar``, WLS weights."""
+    T = {ap.id: ap.T_alpha for ap in plan.agents}
+    Sigma = steady_z_cov(sc, plan)
+    routes: dict[int, dict[int, tuple[int, ...]]] = {}
+    for ap in plan.agents:
+        ok: dict[int, tuple[int, ...]] = {}
+        dist = hops_to(sc.adjacency, ap.id)
+        for j in dist:
+            r = tuple(ap.routes.get(j) or shortest_route(sc.adjacency, j, ap.id, dist))
+            if not check_routes(sc.netem, [r], sc.tau_bar):
+                ok[j] = r
+        routes[ap.id] = ok
+    lag = expm(sc.A * sc.tau_bar)
+    if sc.reconstruction == "fresh":
+        B, E = np.linalg.inv(lag), np.eye(sc.n)
+    else:
+        B, E = np.eye(sc.n), lag
+    return fuse_plan(plan, T, Sigma, routes, B, E)
+
+
+def expected_noise_rms(sc: Scenario, plan: Plan, var: float | None = None) -> list[float]:
+    """Per agent, the expected RMS of the output-noise part of the error over the window.
+
+    Lags are taken as ``tau_bar`` on every route (the paper's constant-delay case; the bound
+    otherwise). ``var`` defaults to the scenario's output noise (1.0 if it has none: the RMS
+    per unit noise standard deviation).
+    """
+    v = output_var(sc) if var is None else var
+    zc = z_cov(sc, plan, v if v > 0 else 1.0)
+    lags = {ap.id: dict.fromkeys(ap.cn, sc.D) for ap in plan.agents}
+    series = nm.agent_noise_var(sc.A, plan, zc, sc.dt, lags, sc.reconstruction)
+    return [float(np.sqrt(nm.window_mean(s, sc.dt))) for s in series]
