@@ -32,9 +32,7 @@ STEADY = (10.0, 20.0)
 EVERY = 10
 
 
-def channel_cov(
-    ch: KernelChannel, K: int, first: int, var: float = 1.0, every: int = 1
-) -> Array:
+def channel_cov(ch: KernelChannel, K: int, first: int, var: float = 1.0, every: int = 1) -> Array:
     """Covariance of ``z_hat(t_m)`` for white noise of variance ``var`` on the channel's input.
 
     .. math::
@@ -165,13 +163,11 @@ def stacked_cov(ap: AgentPlan, zc: dict[int, Array], at: dict[int, int | slice])
         rows = list(ap.rows[j])
         parts.append(zc[j][at[j]][..., rows, :][..., :, rows])
     if parts[0].ndim == 2:
-        return block_diag_series([p[None] for p in parts])[0]
+        return np.asarray(block_diag_series([p[None] for p in parts])[0], dtype=np.float64)
     return block_diag_series(parts)
 
 
-def solver(
-    A: Array, ap: AgentPlan, dt: float, lags: dict[int, int], reconstruction: str
-) -> Array:
+def solver(A: Array, ap: AgentPlan, dt: float, lags: dict[int, int], reconstruction: str) -> Array:
     """The map ``x_hat_i = G v`` of the core (agent/fixed_time.py) for constant lags (samples).
 
     Fresh: members' rows mapped back by ``e^{-A lag_j dt}``; fixed-lag: ``e^{A D dt} M^{-1}``
@@ -228,7 +224,8 @@ def agent_noise_var(
         else:
             sh = {j: every * round(lg[j] / every) for j in ap.cn}
             L = max(sh.values(), default=0)
-            at = {ap.id: slice(L, K)} | {j: slice(L - sh[j], K - sh[j]) for j in ap.cn}
+            at = {ap.id: slice(L, K)}
+            at.update({j: slice(L - sh[j], K - sh[j]) for j in ap.cn})
             B = stacked_cov(ap, zc, at)
             v[L:] = np.einsum("ij,kjl,il->k", G, B, G) / n
         out.append(v)

@@ -31,7 +31,7 @@ import dataclasses
 import numpy as np
 
 from fdo.topology.observability import Array
-from fdo.topology.plan import AgentPlan, Flow, Plan
+from fdo.topology.plan import Flow, Plan
 
 #: An extra float must cut the agent's expected noise RMS by at least this fraction.
 MIN_GAIN = 0.05
@@ -93,9 +93,9 @@ def fuse_plan(
         rows = {j: list(r) for j, r in ap.rows.items()}
         So = Sigma[i][np.ix_(own, own)]
 
-        def f(rs: dict[int, list[int]], own: tuple[int, ...] = own, So: Array = So) -> float:
+        def f(rs: dict[int, list[int]], To: Array = T[i][list(own)], So: Array = So) -> float:
             mem = [(T[j][r], Sigma[j][np.ix_(r, r)]) for j, r in sorted(rs.items()) if r]
-            return noise_trace(T[ap.id][list(own)], mem, So, B, E)
+            return noise_trace(To, mem, So, B, E)
 
         cur = f(rows)
         while True:
