@@ -38,7 +38,7 @@ def _root(
 
 
 def _register() -> None:
-    from fdo.cli import compare, compose, generate, nodes, plan, simulate, swarm
+    from fdo.cli import compare, compose, generate, nodes, plan, simulate, swarm, tune
 
     app.command("plan")(plan.plan)
     app.command("simulate")(simulate.simulate_cmd)
@@ -50,6 +50,7 @@ def _register() -> None:
     app.command("recorder")(nodes.recorder_cmd)
     app.command("router")(nodes.router_cmd)
     app.command("compose")(compose.compose_cmd)
+    app.command("tune")(tune.tune_cmd)
 
 
 _register()
