@@ -55,24 +55,26 @@ PATTERNS = 4096
 def wls_solver(M: Array, W: Array | None) -> Array:
     """``G`` with ``x = G z`` the (weighted) least-squares solution of ``M x = z``.
 
-    ``G = M^{-1}`` when ``M`` is square and ``W`` is None, else
-    ``G = (M^T W M)^{-1} M^T W``, which is exact whenever ``z = M x`` (any weights).
+    ``G = M^{-1}`` when ``M`` is square (the weights play no part then), else
+    ``G = (M^T W M)^{-1} M^T W``, exact whenever ``z = M x`` (any weights). It is computed
+    without normal equations, by an SVD least-squares solve of the whitened system
+    ``U M G = U`` with ``W = U^T U``: ``W`` of a fused plan has a condition number near 1e13
+    (the high derivatives of an order-5 channel are that much noisier than its output).
 
     Parameters
     ----------
     M : the stacked row matrix, (m, n) with m >= n and rank n.
-    W : symmetric positive definite weights (m, m), or None for an unweighted solve.
+    W : symmetric positive definite weights (m, m), or None for unit weights.
 
     Returns
     -------
     G : (n, m).
     """
-    if W is None:
-        if M.shape[0] == M.shape[1]:
-            return np.asarray(np.linalg.solve(M, np.eye(M.shape[0])), dtype=np.float64)
-        W = np.eye(M.shape[0])
-    MtW = M.T @ W
-    return np.asarray(np.linalg.solve(MtW @ M, MtW), dtype=np.float64)
+    if M.shape[0] == M.shape[1]:
+        return np.asarray(np.linalg.solve(M, np.eye(M.shape[0])), dtype=np.float64)
+    U = np.eye(M.shape[0]) if W is None else np.linalg.cholesky(W).T
+    G, *_ = np.linalg.lstsq(U @ M, U, rcond=None)
+    return np.asarray(G, dtype=np.float64)
 
 
 class KernelAgent:

@@ -2,16 +2,18 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
+import numpy as np
 import typer
 from rich.console import Console
 from rich.table import Table
 
 from fdo.config.design import design, plan_extra, save_plan
-from fdo.config.scenario import load_scenario, warn
+from fdo.config.scenario import Scenario, load_scenario, warn
 from fdo.topology import Plan, plan_to_dict
 from fdo.topology.cnsets import Objective
 
@@ -26,6 +28,12 @@ def plan(
     out: Annotated[
         Path | None, typer.Option("--out", "-o", help="Write the plan file every process loads.")
     ] = None,
+    fuse: Annotated[
+        bool,
+        typer.Option(
+            "--fuse", help="More rows than the minimum, weighted least squares ([plan] fuse)."
+        ),
+    ] = False,
 ) -> None:
     """Design the data-exchange scheme: CN sets, rows T*, routes and per-edge load."""
     from fdo.errors import InputError
@@ -34,18 +42,71 @@ def plan(
         raise InputError(f"expected paper or bandwidth, found {objective!r}", field="--objective")
     sc = load_scenario(scenario)
     warn(sc.warnings)
+    if fuse:
+        sc = dataclasses.replace(sc, fuse=True)
     obj: Objective = "paper" if objective == "paper" else "bandwidth"
     p = design(sc, obj)
-    other = design(sc, "bandwidth" if obj == "paper" else "paper")
+    other = design(dataclasses.replace(sc, fuse=False), "bandwidth" if obj == "paper" else "paper")
     extra = plan_extra(sc) | {"comparison": {other.objective: _totals(other)}}
+    acc = accuracy(sc, obj) if sc.output_noise.bound > 0 or sc.fuse else None
+    if acc is not None:
+        extra["accuracy"] = acc
     if out is not None:
         save_plan(sc, p, out)
     if json_out:
         typer.echo(json.dumps(plan_to_dict(p, extra), indent=1))
         return
     _print_tables(sc.name, p, other)
+    if acc is not None:
+        _print_accuracy(acc)
     if out is not None:
         Console(stderr=True).print(f"plan written to [bold]{out}[/bold]")
+
+
+def accuracy(sc: Scenario, obj: Objective) -> dict[str, Any]:
+    """Expected noise RMS (exact noise map, steady window) and inflow, minimal and fused."""
+    from fdo.agent.noise_map import STEADY
+    from fdo.config.noise import expected_noise_rms, output_var
+
+    out: dict[str, Any] = {
+        "window": list(STEADY),
+        "reconstruction": sc.reconstruction,
+        "noise_std": float(np.sqrt(output_var(sc))) if sc.output_noise.bound > 0 else 1.0,
+    }
+    for name, f in (("minimal", False), ("fused", True)):
+        p = design(dataclasses.replace(sc, fuse=f), obj)
+        rms = expected_noise_rms(sc, p)
+        out[name] = {
+            "agents": [
+                {"id": a.id, "inflow_floats": a.inflow_floats, "noise_rms": v}
+                for a, v in zip(p.agents, rms, strict=True)
+            ],
+            "proposed_floats_per_sample": p.proposed_floats_per_sample,
+        }
+    return out
+
+
+def _print_accuracy(acc: dict[str, Any]) -> None:
+    w = acc["window"]
+    t = Table(
+        title=(
+            f"Expected noise RMS over {w[0]:g}-{w[1]:g} s (exact noise map, {acc['reconstruction']}"
+            f" reconstruction, output noise std {acc['noise_std']:.3g})"
+        )
+    )
+    for col in ("agent", "minimal: inflow", "noise RMS", "fused: inflow", "noise RMS "):
+        t.add_column(col, justify="right")
+    for a, b in zip(acc["minimal"]["agents"], acc["fused"]["agents"], strict=True):
+        t.add_row(
+            str(a["id"]),
+            str(a["inflow_floats"]),
+            f"{a['noise_rms']:.3g}",
+            str(b["inflow_floats"]),
+            f"{b['noise_rms']:.3g}",
+        )
+    m, f = acc["minimal"]["proposed_floats_per_sample"], acc["fused"]["proposed_floats_per_sample"]
+    t.add_row("[bold]edges[/bold]", f"[bold]{m}[/bold]", "", f"[bold]{f}[/bold]", "")
+    Console().print(t)
 
 
 def _totals(p: Plan) -> dict[str, int]:

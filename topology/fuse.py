@@ -125,7 +125,7 @@ def fuse_plan(
                 routes={j: ap.routes.get(j, routes[i].get(j, ())) for j in cn},
                 M=M,
                 cond_M=float(np.linalg.cond(M)),
-                weights=0.5 * (W + W.T),
+                weights=0.5 * (W + W.T) if M.shape[0] > M.shape[1] else None,
             )
         )
     flows = sorted(

@@ -1,0 +1,95 @@
+"""Issue 14: fresh and fused reconstructions stay exact; the noise map predicts the noise.
+
+Run with ``-s`` to see the numbers. The expected RMS is computed without any seed from the
+exact linear noise map (agent/noise_map.py) and checked against Monte Carlo runs of the real
+in-process engine over several noise seeds.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from fdo.cli.simulate import run_in_process
+from fdo.config.design import design
+from fdo.config.noise import expected_noise_rms
+from fdo.config.scenario import OutputNoise, ProcessNoise, Scenario, load_scenario
+from fdo.config.tuning import tune
+from tests.conftest import EXAMPLES, example
+
+ALL = sorted(p.stem for p in EXAMPLES.glob("*.toml"))
+#: Monte Carlo seeds (each a 20 s run; the window [10, 20] s holds ~10 correlation times).
+SEEDS = [11, 12, 13, 14]
+
+
+def _clean(sc: Scenario) -> Scenario:
+    return dataclasses.replace(sc, output_noise=OutputNoise(), process_noise=ProcessNoise())
+
+
+@pytest.mark.parametrize("reconstruction", ["fresh", "fixed-lag"])
+@pytest.mark.parametrize("name", ALL)
+def test_fused_plans_are_exact_without_noise(name: str, reconstruction: str) -> None:
+    sc = dataclasses.replace(
+        _clean(load_scenario(example(name))), fuse=True, reconstruction=reconstruction
+    )
+    plan = design(sc)
+    assert plan.fuse and all(a.M.shape[0] >= sc.n for a in plan.agents)
+    run = run_in_process(sc, "kernel", show_progress=False)
+    k_fixed = sc.k_delta + sc.D
+    err = np.linalg.norm(run.xhat[:, k_fixed:] - run.x[None, k_fixed:], axis=2)
+    assert not np.isnan(err).any()
+    print(f"\n{name} ({reconstruction}, fused): {err.max():.2e}")
+    assert err.max() <= 1e-6
+
+
+def test_the_fused_paper_plan_takes_agent_4s_row_for_agent_1() -> None:
+    """Agent 1 gets one float more (agent 4's second row); its noise drops by over 3x."""
+    sc = dataclasses.replace(load_scenario(example("paper-noisy")), fuse=True)
+    fused, minimal = design(sc), design(dataclasses.replace(sc, fuse=False))
+    assert [a.inflow_floats for a in minimal.agents] == [4, 1, 5, 1]
+    assert [a.inflow_floats for a in fused.agents] == [5, 1, 5, 1]
+    assert fused.agent(1).rows == {2: (0, 1, 2, 3), 4: (1,)}
+    a, b = expected_noise_rms(sc, minimal), expected_noise_rms(sc, fused)
+    print("\nexpected noise RMS, minimal:", a, "fused:", b)
+    assert b[0] < a[0] / 3
+    assert b[1:] == pytest.approx(a[1:], rel=1e-12)  # the others keep their rows
+
+
+def test_redundant_rows_are_averaged_not_dropped() -> None:
+    """Agent 4's second row is twice its first: (y_1 + 2 y_2) / 5 feeds its channel."""
+    plan = design(load_scenario(example("paper")))
+    ch = plan.agent(4).channels[0]
+    assert plan.agent(4).dropped_rows == (1,)
+    assert ch.inputs == pytest.approx(((0, 0.2), (1, 0.4)))
+    assert ch.noise_gain == pytest.approx(0.2)
+
+
+def _mc_noise_rms(sc: Scenario) -> list[float]:
+    """RMS over the last half of 20 s runs, pooled over SEEDS (output noise only)."""
+    h = sc.K // 2
+    per = []
+    for s in SEEDS:
+        run = run_in_process(dataclasses.replace(sc, seed=s), "kernel", show_progress=False)
+        per.append([np.mean((run.xhat[i, h:] - run.x[h:]) ** 2) for i in range(sc.N)])
+    return [float(v) for v in np.sqrt(np.mean(per, axis=0))]
+
+
+def test_noise_map_against_monte_carlo_and_tuning_helps() -> None:
+    """Predicted noise RMS within 10 % of Monte Carlo; the tuned scenario is better in both."""
+    base = load_scenario(example("paper-noisy"))
+    sc = dataclasses.replace(base, duration=20.0, process_noise=ProcessNoise())
+    res = tune(sc, grid=((0.25, 1.0), (0.5,), (0.25, 1.0)))
+    tuned = dataclasses.replace(sc, omega=res.omega, omega_bar=res.omega_bar)
+    lines = []
+    mc = {}
+    for label, s in (("shipped", sc), ("tuned", tuned)):
+        pred = expected_noise_rms(s, design(s))
+        mc[label] = got = _mc_noise_rms(s)
+        lines.append(f"{label}: predicted {pred}, Monte Carlo {got}")
+        for p, g in zip(pred, got, strict=True):
+            assert abs(g / p - 1) <= 0.10, "\n".join(lines)
+    print("\n" + "\n".join(lines))
+    assert max(res.after) < 0.8 * max(res.before)
+    assert max(mc["tuned"]) < 0.8 * max(mc["shipped"]), "\n".join(lines)
