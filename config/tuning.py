@@ -3,8 +3,9 @@
 Per agent the kernel frequencies are an arithmetic sequence ``omega_h = omega_0 + h d`` with
 a common ``omega_bar``. The search is coordinate descent over the agents (in id order), each
 over the grid :data:`GRID`, minimising the worst agent's expected noise RMS over the steady
-window (config/noise.py: the exact linear noise map, no trial runs). An agent's parameters
-change its own estimate and every estimate built from its rows, hence the worst agent.
+window (config/noise.py: the exact linear noise map, no trial runs), plus a tenth of the
+mean as a tie-break. An agent's parameters change its own estimate and every estimate built
+from its rows, hence the worst agent.
 
 Exactness without noise is kept by a bound on the conditioning of ``Gamma(t_delta)`` of the
 agent's highest-order channel: rounding and the interpolation error are amplified by it, and
@@ -58,9 +59,13 @@ def _with(sc: Scenario, i: int, omega: list[float], omega_bar: float) -> Scenari
 
 
 def worst(sc: Scenario) -> tuple[float, list[float]]:
-    """The worst agent's expected noise RMS, and every agent's, for the scenario's plan."""
+    """The score ``max_i rms_i + 0.1 mean_i rms_i`` and every agent's expected noise RMS.
+
+    The worst agent decides; the mean breaks ties, so an agent that is not the worst still
+    gets its own best parameters.
+    """
     r = expected_noise_rms(sc, design(sc))
-    return max(r), r
+    return max(r) + 0.1 * float(np.mean(r)), r
 
 
 def tune(sc: Scenario, grid: tuple[tuple[float, ...], ...] = GRID, sweeps: int = 1) -> Tuned:

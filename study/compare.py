@@ -24,6 +24,9 @@ from fdo.study.metrics import kalman_reference
 from fdo.study.outputs import write_run
 from fdo.topology.observability import Array
 
+#: The noisy variant runs at least this long, so that every method has settled in the window
+#: the steady-state RMS is taken over (the last half: 10-20 s; issue 14).
+NOISY_DURATION = 20.0
 #: The paper's noise (Section V), used by the noisy variant when the scenario has none.
 PAPER_NOISE = {
     "output": {"kind": "uniform", "bound": 0.2},
@@ -55,11 +58,14 @@ class Variant:
 
 
 def variants_of(sc: Scenario, out: Path) -> list[tuple[str, str, Scenario]]:
-    """The paper's three cases built from one scenario: delay-free, delayed, delayed and noisy.
+    """The paper's cases built from one scenario: delay-free, delayed, delayed and noisy, and
+    the other reading of "uniform delay with upper bound tau_bar": a random delay uniform in
+    ``[0, tau_bar]`` (noise-free).
 
     Each is written as ``out/<key>/scenario.toml`` (the processes of a swarm load it from there).
     The noisy case keeps the scenario's noise, or adds the paper's (outputs uniform in
-    [-0.2, 0.2], 0.1 sin(50 t) on every state) when it has none.
+    [-0.2, 0.2], 0.1 sin(50 t) on every state) when it has none, and runs for at least
+    ``NOISY_DURATION``.
     """
     base = copy.deepcopy(sc.doc)
     base.pop("noise", None)
@@ -67,11 +73,21 @@ def variants_of(sc: Scenario, out: Path) -> list[tuple[str, str, Scenario]]:
     free["network"] = {"tau_bar": 0.0, "delay": {"profile": "constant", "value": 0.0}}
     noisy = copy.deepcopy(base)
     noisy["noise"] = copy.deepcopy(sc.doc["noise"]) if sc.noisy else copy.deepcopy(PAPER_NOISE)
+    noisy["plant"]["duration"] = max(sc.duration, NOISY_DURATION)
+    uniform = copy.deepcopy(base)
+    uniform["network"] = {
+        "tau_bar": sc.tau_bar,
+        "delay": {"profile": "uniform", "low": 0.0, "high": sc.tau_bar},
+    }
     cases = [
         ("delay-free", "delay-free and noise-free", free),
         ("delayed", f"delayed (tau_bar = {sc.tau_bar:g} s), noise-free", base),
         ("noisy", f"delayed (tau_bar = {sc.tau_bar:g} s) and noisy", noisy),
     ]
+    if sc.tau_bar > 0:
+        cases.append(
+            ("uniform-delay", f"random delay uniform in [0, {sc.tau_bar:g}] s, noise-free", uniform)
+        )
     res = []
     for key, title, doc in cases:
         doc["name"] = f"{sc.name}-{key}"

@@ -141,7 +141,10 @@ def _g(x: float | None, fmt: str = ".2e") -> str:
 
 def accuracy_table(v: Variant) -> list[str]:
     ft = v.scenario.t_delta + v.scenario.tau_bar
+    dur = v.scenario.duration
     lines = [
+        f"Steady-state RMS over the last half of the run, [{dur / 2:g}, {dur:g}] s.",
+        "",
         f"| method | agent | converged at (s) | max error after {ft:g} s | steady-state RMS |",
         "|---|---|---|---|---|",
     ]

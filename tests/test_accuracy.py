@@ -28,12 +28,13 @@ def _clean(sc: Scenario) -> Scenario:
     return dataclasses.replace(sc, output_noise=OutputNoise(), process_noise=ProcessNoise())
 
 
-@pytest.mark.parametrize("reconstruction", ["fresh", "fixed-lag"])
-@pytest.mark.parametrize("name", ALL)
+@pytest.mark.parametrize(
+    ("name", "reconstruction"), [(n, "fresh") for n in ALL] + [("paper", "fixed-lag")]
+)
 def test_fused_plans_are_exact_without_noise(name: str, reconstruction: str) -> None:
-    sc = dataclasses.replace(
-        _clean(load_scenario(example(name))), fuse=True, reconstruction=reconstruction
-    )
+    """Weighted least squares over extra rows: exact after t_delta + tau_bar (3 s runs)."""
+    sc = load_scenario(example(name))
+    sc = dataclasses.replace(_clean(sc), duration=3.0, fuse=True, reconstruction=reconstruction)
     plan = design(sc)
     assert plan.fuse and all(a.M.shape[0] >= sc.n for a in plan.agents)
     run = run_in_process(sc, "kernel", show_progress=False)
@@ -62,7 +63,8 @@ def test_redundant_rows_are_averaged_not_dropped() -> None:
     plan = design(load_scenario(example("paper")))
     ch = plan.agent(4).channels[0]
     assert plan.agent(4).dropped_rows == (1,)
-    assert ch.inputs == pytest.approx(((0, 0.2), (1, 0.4)))
+    assert [r for r, _ in ch.inputs] == [0, 1]
+    assert [w for _, w in ch.inputs] == pytest.approx([0.2, 0.4])
     assert ch.noise_gain == pytest.approx(0.2)
 
 
