@@ -46,9 +46,11 @@ import numpy as np
 from scipy.linalg import expm
 
 from fdo.agent.kernel import KernelChannel
+from fdo.agent.noise_map import channel_cov
 from fdo.cli.simulate import run_in_process
 from fdo.config.design import design
-from fdo.config.scenario import OutputNoise, Scenario, load_scenario
+from fdo.config.scenario import OutputNoise, Scenario
+from fdo.config.scenario import load_scenario as _load
 from fdo.study.metrics import evaluate, kalman_reference
 from fdo.topology.observability import Array
 
@@ -62,6 +64,11 @@ OMEGA_SETS = {
 OMEGA_BARS = [1.0, 1.5, 2.0, 3.0, 5.0]
 #: The parameters the examples had before the noise study (still those of paper.toml).
 OLD = ([1.0, 2.0, 3.0, 4.0, 5.0], 2.0)
+
+
+def load_scenario(path: str) -> Scenario:
+    """The scenario in the paper's fixed-lag form: these tables predate issue 14 (bench_beyond)."""
+    return dataclasses.replace(_load(path), reconstruction="fixed-lag")
 
 
 def with_params(sc: Scenario, omega: list[list[float]], omega_bar: list[float]) -> Scenario:
@@ -107,34 +114,8 @@ def cond_gamma(omega: list[float], omega_bar: float, t: float, dt: float, r: int
 
 
 def channel_noise_cov(ch: KernelChannel, K: int, var: float, first: int) -> Array:
-    """Covariance of ``z_hat(t_m)`` (K, r, r) for white noise of variance ``var`` on ``y``.
-
-    NaN before ``first``; the recursion mirrors :meth:`KernelChannel.update` (cubic or linear).
-    """
-    r, d, dt = ch.r, ch.deg, ch.dt
-    R = r * (r + 1)
-    S = np.zeros((R, d + 1))  # I_d as a linear map of n_0 .. n_d (the start-up)
-    for j in range(d):
-        S = ch.decay[:, None] * S + ch.W[j] * np.tile(np.exp(-ch.kwbar * (j * dt)), r)[:, None]
-    T = np.vstack([S, np.eye(d + 1)[1:]])  # [I_d; n_1 .. n_d]
-    P = var * T @ T.T
-    nx = R + d
-    F = np.zeros((nx, nx))
-    F[:R, :R] = np.diag(ch.decay)
-    F[R : nx - 1, R + 1 :] = np.eye(d - 1)
-    g = np.zeros(nx)
-    g[-1] = 1.0
-    out = np.full((K, r, r), np.nan)
-    for m in range(d + 1, K):
-        We = ch.W[d - 1] * np.tile(np.exp(-ch.kwbar * ((m - 1) * dt)), r)[:, None]
-        F[:R, R:] = We[:, :d]
-        g[:R] = We[:, d]
-        P = F @ P @ F.T + var * np.outer(g, g)
-        if m >= first:
-            G = np.einsum("hqk,k->hq", ch.G, np.exp(-ch.kwbar * (m * dt)))
-            X = np.linalg.solve(G, ch.L @ P[:R, :R])  # Gamma^{-1} L P
-            out[m] = np.linalg.solve(G, (X @ ch.L.T).T).T  # ... L^T Gamma^{-T}
-    return out
+    """Covariance of ``z_hat(t_m)`` (K, r, r): :func:`fdo.agent.noise_map.channel_cov`."""
+    return channel_cov(ch, K, first, var)
 
 
 def unbiased_bound_cov(a: Array, K: int, var: float, dt: float, first: int) -> Array:
@@ -186,11 +167,11 @@ def noise_var_x(sc: Scenario, bound: bool = False) -> list[Array]:
         blocks = []
         for chp in ap.channels:
             if bound:
-                blocks.append(unbiased_bound_cov(chp.a, K, var, sc.dt, first))
+                blocks.append(unbiased_bound_cov(chp.a, K, var * chp.noise_gain, sc.dt, first))
             else:
                 om, wb = list(sc.omega[ap.id - 1]), sc.omega_bar[ap.id - 1]
                 ch = KernelChannel(chp.a, om, wb, sc.dt, sc.interpolation)
-                blocks.append(channel_noise_cov(ch, K, var, first))
+                blocks.append(channel_noise_cov(ch, K, var * chp.noise_gain, first))
         zc[ap.id] = _stack(blocks)
     out = []
     for ap in plan.agents:
