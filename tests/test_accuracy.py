@@ -8,6 +8,8 @@ in-process engine over several noise seeds.
 from __future__ import annotations
 
 import dataclasses
+import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -17,7 +19,8 @@ from fdo.config.design import design
 from fdo.config.noise import expected_noise_rms
 from fdo.config.scenario import OutputNoise, ProcessNoise, Scenario, load_scenario
 from fdo.config.tuning import tune
-from tests.conftest import EXAMPLES, example
+from fdo.topology import read_plan
+from tests.conftest import EXAMPLES, example, run_fdo
 
 ALL = sorted(p.stem for p in EXAMPLES.glob("*.toml"))
 #: Monte Carlo seeds (each a 20 s run; the window [10, 20] s holds ~10 correlation times).
@@ -95,3 +98,33 @@ def test_noise_map_against_monte_carlo_and_tuning_helps() -> None:
     print("\n" + "\n".join(lines))
     assert max(res.after) < 0.8 * max(res.before)
     assert max(mc["tuned"]) < 0.8 * max(mc["shipped"]), "\n".join(lines)
+
+
+def test_plan_reports_minimal_and_fused_accuracy(tmp_path: Path) -> None:
+    r = run_fdo("plan", str(example("paper-noisy")), "--json", timeout=600)
+    assert r.returncode == 0, r.stderr
+    acc = json.loads(r.stdout)["accuracy"]
+    assert acc["window"] == [10.0, 20.0] and acc["reconstruction"] == "fresh"
+    assert [a["inflow_floats"] for a in acc["minimal"]["agents"]] == [4, 1, 5, 1]
+    assert [a["inflow_floats"] for a in acc["fused"]["agents"]] == [5, 1, 5, 1]
+    assert acc["minimal"]["proposed_floats_per_sample"] == 11
+    assert acc["fused"]["proposed_floats_per_sample"] == 12
+    m = [a["noise_rms"] for a in acc["minimal"]["agents"]]
+    f = [a["noise_rms"] for a in acc["fused"]["agents"]]
+    assert f[0] < m[0] / 3 and f[1:] == pytest.approx(m[1:])
+    # The plan file of a fused plan carries the weights and is read back unchanged.
+    out = tmp_path / "plan.json"
+    r = run_fdo("plan", str(example("paper-noisy")), "--fuse", "--out", str(out), timeout=600)
+    assert r.returncode == 0, r.stderr
+    plan, _ = read_plan(out)
+    assert plan.fuse and plan.agent(1).weights is not None and plan.agent(2).weights is None
+    assert plan.agent(1).M.shape == (7, 6)
+
+
+def test_tune_needs_output_noise(tmp_path: Path) -> None:
+    r = run_fdo("tune", str(example("paper")), "--out", str(tmp_path / "t.toml"))
+    assert r.returncode == 2
+    assert r.stderr.strip().splitlines() == [
+        "fdo: error: noise.output: expected output noise to tune against, found none"
+    ]
+    assert not (tmp_path / "t.toml").exists()

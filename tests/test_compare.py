@@ -113,3 +113,15 @@ def test_compare_as_a_swarm_measures_wire_bytes(tmp_path: Path) -> None:
     report = (tmp_path / "c" / "report.md").read_text()
     assert "measured below Zenoh" in report
     assert f"| {ratio:.3f} |" in report
+
+
+def test_uniform_random_delay_and_the_20_s_noisy_window(variants: Path) -> None:
+    """The other reading of the paper's delay (uniform in [0, 0.27] s); noisy runs last 20 s."""
+    k = _metrics(variants, "uniform-delay", "kernel")
+    assert all(a["max_error_after_fixed_time"] <= 1e-6 for a in k["agents"])
+    # Fresh reconstruction: the first data arrive before the bound, so do the estimates.
+    assert all(a["first_estimate_time"] < k["fixed_time"] for a in k["agents"])
+    assert _metrics(variants, "noisy", "kernel")["duration"] == pytest.approx(20.0)
+    report = (variants / "report.md").read_text()
+    assert "over the last half of the run, [10, 20] s" in report
+    assert "random delay uniform in [0, 0.27] s" in report

@@ -17,6 +17,12 @@ A_BLOCK = PAPER[PAPER.index("A = [") : PAPER.index("]\n\n[[agent]]") + 1]
 CASES = [
     ("A = [", "A = [[", "malformed TOML"),
     (
+        "t_delta = 1.0",
+        't_delta = 1.0\nreconstruction = "fixed"',
+        "observer.reconstruction: expected one of fresh, fixed-lag, found string 'fixed'",
+    ),
+    ("[plant]\ndt", "[plan]\nfuse = 1\n\n[plant]\ndt", "plan.fuse: expected true or false"),
+    (
         "omega_bar = 2.0",
         "omega_barr = 2.0",
         "observer.omega_barr: unknown key (did you mean 'omega_bar'?)",
