@@ -31,9 +31,16 @@ def compare_cmd(
         bool,
         typer.Option(
             "--variants",
-            help="Run the paper's three cases: delay-free, delayed, delayed and noisy.",
+            help=(
+                "Run the paper's cases: delay-free, delayed, delayed and noisy, and a random "
+                "delay uniform in [0, tau_bar]."
+            ),
         ),
     ] = False,
+    noisy_duration: Annotated[
+        float,
+        typer.Option(help="Least duration (s) of the noisy case; RMS over its last half."),
+    ] = 20.0,
 ) -> None:
     """Compare methods side by side: report.md with the paper's figures, bandwidth.json."""
     from fdo.study.compare import run_variant, variants_of
@@ -49,7 +56,11 @@ def compare_cmd(
     warn(sc.warnings)
     con = Console(stderr=True)
     t0 = time.perf_counter()
-    cases = variants_of(sc, out) if variants else [("scenario", sc.name, sc)]
+    if not noisy_duration > 0:
+        raise InputError(
+            f"expected a number > 0, found {noisy_duration:g}", field="--noisy-duration"
+        )
+    cases = variants_of(sc, out, noisy_duration) if variants else [("scenario", sc.name, sc)]
     runs = []
     for key, title, vsc in cases:
         runs.append(

@@ -57,7 +57,9 @@ class Variant:
     kalman_xhat: Array | None = None
 
 
-def variants_of(sc: Scenario, out: Path) -> list[tuple[str, str, Scenario]]:
+def variants_of(
+    sc: Scenario, out: Path, noisy_duration: float = NOISY_DURATION
+) -> list[tuple[str, str, Scenario]]:
     """The paper's cases built from one scenario: delay-free, delayed, delayed and noisy, and
     the other reading of "uniform delay with upper bound tau_bar": a random delay uniform in
     ``[0, tau_bar]`` (noise-free).
@@ -65,7 +67,7 @@ def variants_of(sc: Scenario, out: Path) -> list[tuple[str, str, Scenario]]:
     Each is written as ``out/<key>/scenario.toml`` (the processes of a swarm load it from there).
     The noisy case keeps the scenario's noise, or adds the paper's (outputs uniform in
     [-0.2, 0.2], 0.1 sin(50 t) on every state) when it has none, and runs for at least
-    ``NOISY_DURATION``.
+    ``noisy_duration``.
     """
     base = copy.deepcopy(sc.doc)
     base.pop("noise", None)
@@ -73,7 +75,7 @@ def variants_of(sc: Scenario, out: Path) -> list[tuple[str, str, Scenario]]:
     free["network"] = {"tau_bar": 0.0, "delay": {"profile": "constant", "value": 0.0}}
     noisy = copy.deepcopy(base)
     noisy["noise"] = copy.deepcopy(sc.doc["noise"]) if sc.noisy else copy.deepcopy(PAPER_NOISE)
-    noisy["plant"]["duration"] = max(sc.duration, NOISY_DURATION)
+    noisy["plant"]["duration"] = max(sc.duration, noisy_duration)
     uniform = copy.deepcopy(base)
     uniform["network"] = {
         "tau_bar": sc.tau_bar,

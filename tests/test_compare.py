@@ -13,7 +13,17 @@ from tests.conftest import example, run_fdo
 @pytest.fixture(scope="module")
 def variants(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("compare")
-    r = run_fdo("compare", str(example("paper")), "--variants", "--out", str(out), timeout=600)
+    # The noisy case runs 10 s here (20 s by default) to keep the suite short.
+    r = run_fdo(
+        "compare",
+        str(example("paper")),
+        "--variants",
+        "--noisy-duration",
+        "10",
+        "--out",
+        str(out),
+        timeout=600,
+    )
     assert r.returncode == 0, r.stderr
     assert "report in" in r.stdout
     return out
@@ -121,7 +131,7 @@ def test_uniform_random_delay_and_the_20_s_noisy_window(variants: Path) -> None:
     assert all(a["max_error_after_fixed_time"] <= 1e-6 for a in k["agents"])
     # Fresh reconstruction: the first data arrive before the bound, so do the estimates.
     assert all(a["first_estimate_time"] < k["fixed_time"] for a in k["agents"])
-    assert _metrics(variants, "noisy", "kernel")["duration"] == pytest.approx(20.0)
+    assert _metrics(variants, "noisy", "kernel")["duration"] == pytest.approx(10.0)
     report = (variants / "report.md").read_text()
-    assert "over the last half of the run, [10, 20] s" in report
+    assert "over the last half of the run, [5, 10] s" in report
     assert "random delay uniform in [0, 0.27] s" in report
