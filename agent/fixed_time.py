@@ -145,6 +145,8 @@ class KernelAgent:
             for (_, a, b), lag in zip(self._blocks, lags, strict=True):
                 back = self._back.get(lag)
                 if back is None:
+                    if len(self._back) >= PATTERNS:  # a link down for long: lags keep growing
+                        self._back.clear()
                     back = self._back[lag] = expm(self.A * (-lag * self.dt))
                 Mk[a:b] = self.M[a:b] @ back
             if len(self._G) >= PATTERNS:
