@@ -29,16 +29,22 @@ SWEEP: dict[str, list[dict[str, Any]]] = {
         {"poles": [-1.0, -3.0]},
         {"poles": [-4.0, -12.0]},
         {"gamma": 1.0},
+        {"gamma": 0.2},
         {"gamma": 20.0},
         {"k": 2.0},
+        {"gamma": 1.0, "poles": [-1.0, -3.0]},
+        {"gamma": 0.2, "poles": [-1.0, -3.0]},
     ],
     "finite-time": [
         {},
         {"poles": [-1.0, -3.0]},
         {"poles": [-4.0, -12.0]},
-        {"alpha": 0.8},
+        {"alpha": 0.9},
         {"gamma": 1.0},
+        {"gamma": 0.2},
         {"gamma": 20.0},
+        {"gamma": 1.0, "poles": [-1.0, -3.0]},
+        {"gamma": 0.2, "poles": [-1.0, -3.0]},
     ],
 }
 SECTION = {"luenberger": "luenberger", "finite-time": "finite_time"}
