@@ -120,7 +120,6 @@ class KernelAgent:
         for j in self.members:
             self._blocks.append((j, o, o + self.member_rows[j]))
             o += self.member_rows[j]
-        self._now: Array | None = None  # own rows at the newest sample (fresh)
         self.newest: dict[int, tuple[int, Array]] = {}  # member -> (sample, rows) (fresh)
         self._G: dict[tuple[int, ...], Array] = {}
         self._back: dict[int, Array] = {}
@@ -160,10 +159,7 @@ class KernelAgent:
         if k < self.k_delta:
             return []
         z = self._z_hat()
-        if self.fresh:
-            self._now = z[self._own_idx]
-            i = self.id
-            return [Message(KIND_Z, i, dest, k, rows, z[idx]) for dest, rows, idx in self._out_idx]
+        # By sample, also when fresh: a networked driver may observe ahead of estimate(k).
         self.own[k] = z[self._own_idx]
         i = self.id
         return [Message(KIND_Z, i, dest, k, rows, z[idx]) for dest, rows, idx in self._out_idx]
@@ -248,7 +244,7 @@ class KernelAgent:
                 old = newest.get(m.origin)
                 if old is None or m.sample > old[0]:
                     newest[m.origin] = (m.sample, m.values)
-        own = self._now
+        own = self.own.pop(k, None)
         if k < self.k_delta or own is None or len(newest) < len(self.members):
             return self._nan.copy()
         if not self.members:
