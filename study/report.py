@@ -215,7 +215,29 @@ def findings(variants: list[Variant]) -> list[str]:
             out.append(
                 f"- {v.title}: centralised Kalman reference RMS {_g(v.kalman.get('rms_steady'))}."
             )
+        out += _advantage(v)
     return out
+
+
+def _advantage(v: Variant) -> list[str]:
+    """The kernel method's worst steady-state RMS against each other method's, as measured."""
+    worst = {
+        name: max((a["rms_steady"] or np.inf) for a in r.metrics["agents"])
+        for name, r in v.results.items()
+    }
+    if "kernel" not in worst or len(worst) < 2 or not v.scenario.noisy:
+        return []
+    dur = v.scenario.duration
+    parts = [
+        f"{name} {w:.2e} ({w / worst['kernel']:.1f}x)"
+        for name, w in worst.items()
+        if name != "kernel"
+    ]
+    return [
+        f"- {v.title}: worst agent's steady-state RMS over [{dur / 2:g}, {dur:g}] s: kernel "
+        f"{worst['kernel']:.2e}; " + ", ".join(parts) + " with the scenario's baseline settings "
+        "(their tuning sweep: docs/baselines.md)."
+    ]
 
 
 def write_report(out: Path, variants: list[Variant], swarm: bool) -> dict[str, Any]:
