@@ -83,7 +83,7 @@ class AgentDriver:
 
     def on_link(self, src: int, b: Bundle, nbytes: int) -> None:
         self.rt.on_link(src, b, nbytes)
-        if self.wall is None:  # a relayed block may complete the next bundle
+        if self.wall is None and self.rt.relays:  # a relayed block may complete a bundle
             self._flush()
 
     def _flush(self) -> None:

@@ -294,14 +294,19 @@ def write_report(out: Path, variants: list[Variant], swarm: bool) -> dict[str, A
     ]
     for name in variants[0].results:
         lines.append(f"- **{LABELS.get(name, name)}**: {ABOUT.get(name, '')}.")
+    om = sorted({(tuple(w), wb) for w, wb in zip(sc.omega, sc.omega_bar, strict=True)})
+    params = "; ".join(f"omega = {list(w)}, omega_bar = {wb:g}" for w, wb in om)
     lines += [
         "",
-        "Cases (all with the scenario's kernel parameters; examples/paper-noisy.toml "
-        "tunes them for noise, see docs/accuracy.md):",
+        f"Cases (kernel parameters from the scenario: {params}; `fdo tune` chooses them for "
+        "noise, docs/accuracy.md):",
         "",
     ]
     for v in variants:
-        lines.append(f"- **{v.title}** (`{v.scenario.path}`)")
+        lines.append(
+            f"- **{v.title}** (`{v.scenario.path}`, {v.scenario.duration:g} s, "
+            f"{v.scenario.reconstruction} reconstruction)"
+        )
     lines += ["", "## Figures", ""]
     for f, cap in figs:
         lines += [f"![{cap}]({f})", "", f"*{cap}.*", ""]
