@@ -15,19 +15,36 @@ virtual time a step ``k`` waits for exactly the messages due by ``k``; they are 
 core in the same order as the in-process engine does, so the estimates are bit-identical.
 In wall time a step waits at most a grace period; what comes later is counted as late and
 handed over at the next step.
+
+Nothing that arrives can crash the runtime or grow its memory without bound: a sample or
+link message that is not exactly what the plan says is dropped and counted by kind
+(:mod:`engine.badmsg`) before it touches netem or any state. Per flow the runtime keeps the
+samples of a window of ``horizon`` samples either side of its own progress, so a far-future
+sample is refused rather than stored, and a duplicate is recognised rather than counted twice.
 """
 
 from __future__ import annotations
 
 import heapq
+import math
 from collections import defaultdict
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
-from fdo.agent.core import EstimatorCore, FlowSpec, Message
+import numpy as np
+
+from fdo.agent.core import KIND_Z, EstimatorCore, FlowSpec, Message
+from fdo.engine.badmsg import BadMessages
 from fdo.engine.wire import LinkMessage
 from fdo.netem import Netem, due_sample
 from fdo.topology.observability import Array
+
+#: Samples either side of an agent's progress within which messages are taken (plus the
+#: longest route's delay bound): well beyond the plant's virtual-clock window (200 samples)
+#: and a wall-clock agent's lag, yet a bound on what a hostile sender can make it store.
+HORIZON = 4096
+#: Every so many steps the per-flow windows are pruned below ``k - horizon``.
+PRUNE_EVERY = 256
 
 
 @dataclass
@@ -81,7 +98,12 @@ class AgentRuntime:
         flows: Sequence[FlowSpec],
         netem: Netem,
         dt: float,
+        outputs: int | None = None,
+        horizon: int | None = None,
     ) -> None:
+        """``outputs``: the length of ``y_i`` (checked when given); ``horizon``: the window of
+        samples taken either side of the agent's progress (default :data:`HORIZON` plus the
+        longest route's delay bound)."""
         self.core = core
         self.id = i = core.id
         self.lockstep = bool(getattr(core, "lockstep", False))
@@ -107,14 +129,46 @@ class AgentRuntime:
         self.late = 0
         self._late: list[Message] = []  # arrived after the step that needed them
         self.relayed = 0
-        self.bad = 0
+        self.outputs = outputs
+        self.bad_messages = BadMessages()
+        bound = max((netem.route_bound(f.route) for f in flows), default=0.0)
+        self.horizon = HORIZON + math.ceil(bound / dt) if horizon is None else horizon
+        self._flow = {(f.origin, f.dest): f for f in flows if (f.origin, f.dest) in self.prev_hop}
+        self._in_edges = set(self.prev_hop.values())
+        self._seen: dict[tuple[int, int], set[int]] = {key: set() for key in self._flow}
+
+    @property
+    def bad(self) -> int:
+        """Messages dropped by the runtime (all kinds)."""
+        return self.bad_messages.total
 
     # --- inputs -----------------------------------------------------------------------------
 
     def on_y(self, k: int, y: Array) -> list[Forward]:
-        """An output sample arrived; produce this agent's own messages for what it can."""
+        """An output sample arrived; produce this agent's own messages for what it can.
+
+        A sample that is not one ``y_i(t_k)`` the agent still needs (a repeat, one beyond the
+        window, the wrong length, non-finite) is counted by kind and dropped.
+        """
+        fault = self._check_y(k, y)
+        if fault is not None:
+            self.bad_messages.add("y", fault)
+            return []
         self.ys[k] = y
         return self.observe_ready()
+
+    def _check_y(self, k: int, y: Array) -> str | None:
+        if type(k) is not int or k < 0 or not isinstance(y, np.ndarray):
+            return "schema"
+        if k <= self.observed or k in self.ys:
+            return "duplicate"
+        if k > max(self.k, self.observed) + self.horizon:
+            return "future"
+        if y.shape != (self.outputs,) if self.outputs is not None else y.ndim != 1:
+            return "shape"
+        if not np.isfinite(y).all():
+            return "non_finite"
+        return None
 
     def observe_ready(self) -> list[Forward]:
         """Observe every sample whose output is in; messages to send.
@@ -133,10 +187,15 @@ class AgentRuntime:
         return out
 
     def on_link(self, src: int, lm: LinkMessage, nbytes: int) -> list[Forward]:
-        """A link message arrived on ``src -> self``: netem, then deliver or relay."""
+        """A link message arrived on ``src -> self``: netem, then deliver or relay.
+
+        Checked first, against the plan and the netem model, and dropped with its kind counted
+        if it is not a message this edge can carry now (:meth:`_check_link`).
+        """
         m = lm.msg
-        if self.prev_hop.get((m.origin, m.dest)) != src:  # not a flow routed through this edge
-            self.bad += 1
+        fault = self._check_link(src, lm)
+        if fault is not None:
+            self.bad_messages.add("link", fault)
             return []
         sent = m.sample * self.dt + lm.delay
         h = self.netem.hop(src, self.id, sent, (m.origin, m.dest, m.sample))
@@ -157,6 +216,59 @@ class AgentRuntime:
         else:
             inb.arrived[m.sample] = m
         return []
+
+    def _check_link(self, src: int, lm: LinkMessage) -> str | None:
+        """The kind of fault of a link message, or None if it is one this edge carries now."""
+        m = lm.msg
+        if src not in self._in_edges:
+            return "unknown_edge"
+        key = (m.origin, m.dest)
+        if self.prev_hop.get(key) != src:  # not a flow routed through this edge
+            return "unknown_flow"
+        f = self._flow[key]
+        if (
+            m.kind != f.kind
+            or m.values.shape != (f.floats,)
+            or (f.kind == KIND_Z and m.rows != f.rows)
+        ):
+            return "shape"
+        s = m.sample
+        if s < f.start or s < self.k - self.horizon:
+            return "stale"
+        if s > max(self.k, self.observed) + self.horizon:
+            return "future"  # refused before netem: a profile may grow state up to its time
+        if lm.delay != self._upstream_delay(f, s):
+            return "delay"
+        seen = self._seen[key]
+        if s in seen:
+            return "duplicate"
+        seen.add(s)
+        return None
+
+    def _upstream_delay(self, f: FlowSpec, s: int) -> float:
+        """The delay accumulated before the hop into this agent, as the relays computed it.
+
+        NaN if netem lost the message on an earlier hop (no real message then reaches us).
+        """
+        acc = 0.0
+        for a, b in zip(f.route, f.route[1:], strict=False):
+            if b == self.id:
+                break
+            h = self.netem.hop(a, b, s * self.dt + acc, (f.origin, f.dest, s))
+            if h.lost:
+                return math.nan
+            acc = acc + h.delay
+        return acc
+
+    def _prune(self) -> None:
+        """Forget every sample below the window: the bound on the runtime's memory."""
+        floor = self.k - self.horizon
+        for key, seen in self._seen.items():
+            self._seen[key] = {s for s in seen if s >= floor}
+        for inb in self.inbound.values():
+            for s in [s for s in inb.arrived if s < floor]:
+                del inb.arrived[s]
+            inb.missed = {s for s in inb.missed if s >= floor}
 
     def _forward(self, dst: int, lm: LinkMessage, sample: int, acc: float) -> Forward:
         seq = self.seq[dst]
@@ -229,4 +341,6 @@ class AgentRuntime:
         xhat = self.core.estimate(k, inbox)
         self.ys.pop(k, None)
         self.k = k + 1
+        if not self.k % PRUNE_EVERY:
+            self._prune()
         return k, xhat

@@ -18,6 +18,7 @@ Every payload is a msgpack map with ``"v": 1``; arrays travel as raw little-endi
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import msgpack
@@ -74,7 +75,12 @@ class Keys:
 
 
 class ProtocolError(ValueError):
-    """A node-level message that does not decode into the expected shape."""
+    """A node-level message that does not decode into the expected shape; ``kind`` says how
+    (see :mod:`engine.badmsg`)."""
+
+    def __init__(self, message: str, kind: str = "schema") -> None:
+        super().__init__(message)
+        self.kind = kind
 
 
 def pack(kind: str, **fields: Any) -> bytes:
@@ -86,11 +92,32 @@ def unpack(data: bytes, kind: str) -> dict[str, Any]:
     try:
         d = msgpack.unpackb(data, raw=False, strict_map_key=False)
     except Exception as e:  # msgpack raises several unrelated types
-        raise ProtocolError(f"not msgpack: {e}") from None
-    if not isinstance(d, dict) or d.get("v") != VERSION or d.get("m") != kind:
-        got = (d.get("v"), d.get("m")) if isinstance(d, dict) else type(d).__name__
-        raise ProtocolError(f"expected a v{VERSION} {kind!r} message, found {got}")
+        raise ProtocolError(f"not msgpack: {e}", "malformed") from None
+    if not isinstance(d, dict):
+        raise ProtocolError(f"expected a map, found {type(d).__name__}", "malformed")
+    if type(d.get("v")) is not int or d.get("v") != VERSION:
+        raise ProtocolError(f"expected a v{VERSION} message, found v = {d.get('v')!r}", "version")
+    if d.get("m") != kind:
+        raise ProtocolError(f"expected a {kind!r} message, found {d.get('m')!r}")
     return d
+
+
+def uint(d: dict[str, Any], key: str) -> int:
+    """Field ``key`` of a node message as a non-negative integer (a sample index)."""
+    v = d.get(key)
+    if type(v) is not int or v < 0:
+        raise ProtocolError(f"field {key!r}: expected a non-negative integer, found {v!r}")
+    return v
+
+
+def finite(d: dict[str, Any], key: str) -> float:
+    """Field ``key`` of a node message as a finite number (a time)."""
+    v = d.get(key)
+    if not isinstance(v, int | float) or isinstance(v, bool):
+        raise ProtocolError(f"field {key!r}: expected a number, found {v!r}")
+    if not math.isfinite(v):
+        raise ProtocolError(f"field {key!r}: expected a finite number, found {v!r}", "non_finite")
+    return float(v)
 
 
 def arr(a: Array) -> bytes:
@@ -104,4 +131,4 @@ def unarr(b: object, shape: tuple[int, ...]) -> Array:
     try:
         return a.reshape(shape)
     except ValueError:
-        raise ProtocolError(f"expected {shape} values, found {a.size}") from None
+        raise ProtocolError(f"expected {shape} values, found {a.size}", "shape") from None

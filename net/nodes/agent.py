@@ -17,6 +17,7 @@ import numpy as np
 
 from fdo.config.design import load_plan_for, method_for
 from fdo.config.scenario import load_scenario
+from fdo.engine.badmsg import kind_of
 from fdo.engine.runtime import AgentRuntime, Forward
 from fdo.engine.wire import WireError, decode, encode
 from fdo.net.nodes.common import (
@@ -27,7 +28,7 @@ from fdo.net.nodes.common import (
     log,
     process_stats,
 )
-from fdo.net.protocol import Keys, ProtocolError, arr, pack, unarr, unpack
+from fdo.net.protocol import Keys, ProtocolError, arr, finite, pack, uint, unarr, unpack
 from fdo.net.transport import Transport, ZenohOptions, wait_matched
 from fdo.topology.routes import out_neighbours
 
@@ -53,7 +54,7 @@ def main(cfg: NodeConfig, i: int, zopts: ZenohOptions) -> int:
     flows = method.flows()
     keys = cfg.keys
     wall = cfg.clock == "wall"
-    rt = AgentRuntime(method.core(i), flows, sc.netem, sc.dt)
+    rt = AgentRuntime(method.core(i), flows, sc.netem, sc.dt, outputs=sc.C[i - 1].shape[0])
     K = sc.K
     ev = Events()
     ev.install_signals()
@@ -150,8 +151,8 @@ class _Loop:
             if kind == "y":
                 d = unpack(data, "y")
                 if self.wall and self.t0 is None:
-                    self.t0 = float(d["t0"])
-                self.send(rt.on_y(int(d["k"]), unarr(d["y"], (-1,))))
+                    self.t0 = finite(d, "t0")
+                self.send(rt.on_y(uint(d, "k"), unarr(d["y"], (-1,))))
             elif kind == "link":
                 src = int(Keys.tail(key, 2)[0])
                 self.send(rt.on_link(src, decode(data), len(data)))
@@ -160,11 +161,12 @@ class _Loop:
                 if d.get("cmd") == "stop":
                     return True
                 if d.get("cmd") == "start" and self.wall and self.t0 is None:
-                    self.t0 = float(d["t0"])
+                    self.t0 = finite(d, "t0")
             elif kind == "signal":
                 return True
         except (WireError, ProtocolError, KeyError, ValueError, TypeError) as e:
             self.bad_inputs += 1
+            rt.bad_messages.add(kind, kind_of(e))
             if self.bad_inputs <= 5:
                 log(f"agent {self.i}", f"dropped a bad {kind} message on {key}: {e}")
         return False
@@ -225,7 +227,8 @@ class _Loop:
             **core,
             # What this agent handed to Zenoh (messages, payload bytes), stats message excluded.
             "published": [sum(p.sent for p in pubs) + 1, sum(p.bytes for p in pubs)],
-            "bad_messages": core["bad_messages"] + rt.bad + self.bad_inputs,
+            "bad_messages": core["bad_messages"] + rt.bad,  # rt.bad: the node's drops too
+            "bad_messages_by_kind": rt.bad_messages.as_dict(),
             "late_messages": rt.late,
             "relayed": rt.relayed,
             "deadline_misses": self.deadline_misses,
