@@ -160,14 +160,14 @@ class AgentRuntime:
     def _check_y(self, k: int, y: Array) -> str | None:
         if type(k) is not int or k < 0 or not isinstance(y, np.ndarray):
             return "schema"
-        if k <= self.observed or k in self.ys:
-            return "duplicate"
-        if k > max(self.k, self.observed) + self.horizon:
-            return "future"
         if y.shape != (self.outputs,) if self.outputs is not None else y.ndim != 1:
             return "shape"
         if not np.isfinite(y).all():
             return "non_finite"
+        if k <= self.observed or k in self.ys:
+            return "duplicate"
+        if k > max(self.k, self.observed) + self.horizon:
+            return "future"
         return None
 
     def observe_ready(self) -> list[Forward]:

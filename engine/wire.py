@@ -109,9 +109,8 @@ def decode(data: bytes) -> LinkMessage:
     values = np.frombuffer(x, dtype="<f8")  # read-only view: nobody writes received values
     if kind == KIND_Z and len(rows) != values.size:
         raise WireError(f"{len(rows)} rows but {values.size} values", "shape")
-    # NaN and Inf propagate through the sum; a finite sum proves every value finite, and
-    # only an overflowing one needs the elementwise test.
-    if not math.isfinite(float(values.sum())) and not np.isfinite(values).all():
+    # Elementwise: a sum would also catch NaN and Inf, but overflows on large finite values.
+    if not np.isfinite(values).all():
         raise WireError("field 'x': non-finite values", "non_finite")
     dl = d["dl"]
     if not isinstance(dl, float):
