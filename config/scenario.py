@@ -24,6 +24,7 @@ from fdo.netem import EdgeModel, Netem, make_profile
 from fdo.netem.profiles import OPTIONAL_FIELDS, PROFILE_FIELDS
 from fdo.plant import Disturbance, Plant, Sensors
 from fdo.topology.observability import (
+    AgentObservability,
     Array,
     agent_observability,
     observable_basis,
@@ -87,6 +88,16 @@ SCHEMA: dict[str, Any] = {
     },
 }
 INTERPOLATIONS = ("linear", "cubic")
+#: The longest run (plant.duration / plant.dt): its trajectory alone is n floats per sample.
+MAX_SAMPLES = 10**7
+#: Largest magnitude of any number in a scenario (and 1 / it the smallest non-zero one): the
+#: squares and products the observers form must stay within float64 (1e308).
+MAX_MAGNITUDE = 1e100
+#: Largest growth of the plant's state over a run, ``max Re eig(A) * duration``: e^100 on
+#: top of a state of MAX_MAGNITUDE keeps the squares of its norm within float64.
+MAX_GROWTH = 100.0
+#: Largest condition number of the kernel's Gamma(t_delta) (float64 has 16 digits).
+MAX_COND_GAMMA = 1e13
 
 
 @dataclass(frozen=True)
@@ -202,8 +213,11 @@ def _is_num(v: object) -> bool:
 
 
 def _walk_finite(ctx: _Ctx, v: object, fld: str) -> None:
+    """Every number of the file finite, and zero or within ``[1/MAX_MAGNITUDE, MAX_MAGNITUDE]``."""
     if isinstance(v, float) and not math.isfinite(v):
         raise ctx.fail(fld, "a finite number", v)
+    if isinstance(v, int | float) and v != 0 and not 1 / MAX_MAGNITUDE <= abs(v) <= MAX_MAGNITUDE:
+        raise ctx.fail(fld, f"0 or a magnitude in [{1 / MAX_MAGNITUDE:g}, {MAX_MAGNITUDE:g}]", v)
     if isinstance(v, dict):
         for k, x in v.items():
             _walk_finite(ctx, x, f"{fld}.{k}" if fld else k)
@@ -268,6 +282,8 @@ def _positive(ctx: _Ctx, fld: str, v: float, allow_zero: bool = False) -> None:
 
 def _multiple_of(ctx: _Ctx, fld: str, v: float, dt: float) -> None:
     q = v / dt
+    if not q <= MAX_SAMPLES:  # also catches the inf of 1 / 5e-324
+        raise ctx.fail(fld, f"at most {MAX_SAMPLES:.0e} samples of plant.dt = {dt:g}", f"{q:.3g}")
     if abs(q - round(q)) > 1e-6 * max(1.0, abs(q)):
         raise ctx.fail(fld, f"a whole multiple of plant.dt = {dt:g}", f"{v:g} = {q:.6g} dt")
 
@@ -367,7 +383,13 @@ def load_scenario(path: Path | str) -> Scenario:
         raise ctx.fail(f"graph.adjacency[{k}][{k}]", "0 on the diagonal (no self-loops)", 1)
 
     Ctot = np.vstack(C)
-    if observable_basis(A, Ctot).shape[0] < n:
+    try:
+        with np.errstate(over="raise", invalid="raise"):
+            rank = observable_basis(A, Ctot).shape[0]
+    except (FloatingPointError, np.linalg.LinAlgError):
+        big = float(np.max(np.abs(A)))
+        raise ctx.fail("system.A", "entries whose products float64 can hold", big) from None
+    if rank < n:
         direction = unobservable_direction(A, Ctot)
         vs = "[" + ", ".join(f"{x:.3g}" for x in direction) + "]"
         raise InputError(
@@ -415,7 +437,7 @@ def load_scenario(path: Path | str) -> Scenario:
     omegas: list[list[float]] = []
     omega_bars: list[float] = []
     for i, (ag, Ci) in enumerate(zip(agents, C, strict=True), 1):
-        order = agent_observability(A, Ci, i).max_order
+        order = _representable(ctx, A, Ci, i).max_order
         if "omega" in ag:
             om, fld = [float(w) for w in ag["omega"]], f"agent[{i}].omega"
         else:
@@ -425,6 +447,12 @@ def load_scenario(path: Path | str) -> Scenario:
         _positive(ctx, f"agent[{i}].omega_bar", wb)
         omegas.append(om)
         omega_bars.append(wb)
+
+    _growth(ctx, A, duration)
+    for i, (ag, Ci, om, wb) in enumerate(zip(agents, C, omegas, omega_bars, strict=True), 1):
+        own = "omega" in ag or "omega_bar" in ag
+        fld = f"agent[{i}].omega_bar" if own else "observer.omega_bar"
+        _gamma_conditioned(ctx, fld, A, Ci, i, om, wb, t_delta, dt, interpolation)
 
     net = doc.get("network", {"tau_bar": 0.0})
     tau_bar = float(net["tau_bar"])
@@ -489,6 +517,83 @@ def load_scenario(path: Path | str) -> Scenario:
         warnings=warnings,
         doc=doc,
     )
+
+
+def _representable(ctx: _Ctx, A: Array, Ci: Array, i: int) -> AgentObservability:
+    """Agent ``i``'s channels, provided float64 can hold them.
+
+    The canonical coordinates are ``c A^q`` (``q`` up to the channel's order): with entries of
+    A near 1e300 or 1e-300 they overflow or underflow, and every number after that is
+    meaningless. Rank decisions themselves are scale-free (topology.observability.unit_rows).
+    """
+    try:
+        with np.errstate(over="raise", under="raise", invalid="raise", divide="raise"):
+            ob = agent_observability(A, Ci, i)
+            ok = all(np.isfinite(c.T_alpha).all() and np.isfinite(c.a).all() for c in ob.channels)
+    except FloatingPointError as e:
+        ok, why = False, str(e).split(" encountered")[0]
+    else:
+        why = "non-finite values"
+    if not ok:
+        big = float(np.max(np.abs(A)))
+        raise ctx.fail(
+            f"agent[{i}].C",
+            "canonical coordinates C_i A^q that float64 can hold (rescale the states)",
+            f"{why} with max |A| = {big:.3g}",
+        )
+    return ob
+
+
+def _growth(ctx: _Ctx, A: Array, duration: float) -> None:
+    """The plant's state must stay within float64 over the run: ``alpha(A) T <= MAX_GROWTH``."""
+    try:
+        alpha = float(np.max(np.linalg.eigvals(A).real))
+    except np.linalg.LinAlgError:
+        alpha = math.inf
+    if not alpha * duration <= MAX_GROWTH:
+        raise ctx.fail(
+            "system.A",
+            f"a plant that float64 can simulate for plant.duration = {duration:g} s "
+            f"(max Re eig(A) * duration <= {MAX_GROWTH:g})",
+            f"max Re eig(A) = {alpha:.3g}",
+        )
+
+
+def _gamma_conditioned(
+    ctx: _Ctx,
+    fld: str,
+    A: Array,
+    Ci: Array,
+    i: int,
+    omega: list[float],
+    omega_bar: float,
+    t_delta: float,
+    dt: float,
+    interpolation: str,
+) -> None:
+    """Each channel's ``Gamma(t_delta)`` must be invertible in float64 (the kernel solves it).
+
+    ``Gamma`` is a sum of ``(1 - e^{-omega_bar t})^r``-type terms: for ``omega_bar t_delta``
+    tiny (or ``omega`` huge) it is singular to working precision and ``z_hat`` cannot be had.
+    """
+    from fdo.agent.kernel import KernelChannel
+
+    for ch in agent_observability(A, Ci, i).channels:
+        try:
+            with np.errstate(over="raise", invalid="raise", divide="raise", under="ignore"):
+                kc = KernelChannel(ch.a, omega, omega_bar, dt, interpolation)
+                # Gamma[h, q](t) = sum_k G[h, q, k] e^{-k omega_bar t} (agent.kernel).
+                gamma = np.einsum("hqk,k->hq", kc.G, np.exp(-kc.kwbar * t_delta))
+                cond = float(np.linalg.cond(gamma))
+        except (FloatingPointError, np.linalg.LinAlgError):
+            cond = math.inf
+        if not cond <= MAX_COND_GAMMA:
+            raise ctx.fail(
+                fld,
+                f"omega, omega_bar and t_delta for which Gamma(t_delta) is invertible in float64 "
+                f"(cond <= {MAX_COND_GAMMA:.0e})",
+                f"cond = {cond:.3g} for agent {i}'s channel of order {ch.order}",
+            )
 
 
 def interpolation_raw(ob: dict[str, Any]) -> str:

@@ -23,6 +23,7 @@ import math
 import os
 import random
 from collections import Counter, deque
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from functools import cache
 from pathlib import Path
@@ -48,7 +49,7 @@ from tests.conftest import example
 SCALE = float(os.environ.get("FDO_FUZZ_EXAMPLES", "1"))
 
 
-def examples(n: int, shrink: bool = True) -> Any:
+def examples(n: int, shrink: bool = True) -> Callable[[Callable[..., None]], Callable[..., None]]:
     phases = [Phase.explicit, Phase.reuse, Phase.generate, *([Phase.shrink] if shrink else [])]
     return settings(
         max_examples=max(1, int(n * SCALE)),
@@ -151,8 +152,10 @@ msgpack_values = st.recursive(
     | st.floats()
     | st.text(max_size=8)
     | st.binary(max_size=40),
-    lambda inner: st.lists(inner, max_size=5)
-    | st.dictionaries(st.sampled_from([*"vtodkrxq", "dl", "m", "y", "t0"]), inner, max_size=9),
+    lambda inner: (
+        st.lists(inner, max_size=5)
+        | st.dictionaries(st.sampled_from([*"vtodkrxq", "dl", "m", "y", "t0"]), inner, max_size=9)
+    ),
     max_leaves=8,
 )
 
@@ -476,7 +479,7 @@ def _check(name: str, method: str, root: str, seed: int, junk: list[str], rate: 
     # A far-future sample never made netem grow a random walk beyond the run's own times.
     prof = sc.netem.default.profile
     for walk in getattr(prof, "_walks", {}).values():
-        assert len(walk) <= (sc.duration + 2 * sc.tau_bar) / prof.interval + 2
+        assert len(walk) <= (sc.duration + 2 * sc.tau_bar) / getattr(prof, "interval", 1) + 2
 
 
 junk_lists = st.lists(st.sampled_from(JUNK), min_size=1, max_size=40)

@@ -41,6 +41,7 @@ from fdo.topology.observability import (
     Array,
     extend_basis,
     pivot_rows,
+    unit_rows,
 )
 from fdo.topology.routes import Adjacency, hops_to, shortest_route
 
@@ -131,8 +132,7 @@ class _Bases:
 
 
 def _unit_rows(W: Array) -> Array:
-    norms = np.sqrt(np.add.reduce(W * W, axis=1))
-    return np.asarray(W / norms[:, None], dtype=np.float64)
+    return unit_rows(W)
 
 
 def _new_rows(R: Array) -> Array:

@@ -32,6 +32,8 @@ Array = NDArray[np.float64]
 
 #: Relative tolerance below which a residual counts as "adds no rank".
 RANK_TOL = 1e-9
+#: Relative difference below which two residuals count as a tie in row pivoting.
+TIE_TOL = 1e-10
 
 
 def obsv(A: Array, C: Array) -> Array:
@@ -41,6 +43,24 @@ def obsv(A: Array, C: Array) -> Array:
     for _ in range(n - 1):
         blocks.append(blocks[-1] @ A)
     return np.vstack(blocks)
+
+
+def unit_rows(W: Array) -> Array:
+    """Every row of ``W`` divided by its 2-norm (zero rows stay zero), overflow-free.
+
+    ``w_hat = v / |v|_2`` with ``v = w / max_j |w_j|``.
+
+    The row is first divided by its largest magnitude, so a row of 1e300s (whose squares
+    overflow) or of 1e-300s (whose squares underflow to 0) is the same direction as a row of
+    ones. That makes every rank decision independent of the scale of a row: a sensor reporting
+    in millivolts instead of volts is the same sensor.
+    """
+    W = np.atleast_2d(np.asarray(W, dtype=np.float64))
+    peak = np.max(np.abs(W), axis=1) if W.shape[1] else np.zeros(W.shape[0])
+    safe = np.where(peak > 0, peak, 1.0)
+    V = W / safe[:, None]
+    norms = np.sqrt(np.einsum("ij,ij->i", V, V))
+    return np.asarray(V / np.where(norms > 0, norms, 1.0)[:, None], dtype=np.float64)
 
 
 def orthonormal_rows(M: Array, tol: float = RANK_TOL) -> Array:
@@ -60,9 +80,8 @@ def extend_basis(Q: Array, W: Array, tol: float = RANK_TOL) -> Array:
 
     Rows of ``W`` are normalised first, so ``tol`` is a relative angle-like threshold.
     """
-    W = np.atleast_2d(W).astype(np.float64)
-    norms = np.linalg.norm(W, axis=1)
-    W = W[norms > 0] / norms[norms > 0, None]
+    W = unit_rows(W)
+    W = W[np.any(W != 0, axis=1)]
     if W.shape[0] == 0:
         return np.zeros((0, Q.shape[1] if Q.size else W.shape[1]))
     if Q.shape[0]:
@@ -184,14 +203,12 @@ def pivot_rows(
     """Greedy QR with column pivoting on row candidates, outside ``span(Q)``.
 
     Picks, one at a time, the candidate whose normalised residual against the current span
-    is largest (ties to the lowest index), until no candidate adds rank or ``limit`` rows
-    are taken. Returns the chosen indices (in choice order) and the extended basis.
+    is largest (ties, within ``TIE_TOL``, to the lowest index), until no candidate adds rank
+    or ``limit`` rows are taken. Returns the chosen indices (in choice order) and the extended
+    basis.
     """
     cand = np.atleast_2d(candidates).astype(np.float64)
-    norms = np.linalg.norm(cand, axis=1)
-    safe = np.where(norms > 0, norms, 1.0)
-    R = cand / safe[:, None]
-    R[norms == 0] = 0.0
+    R = unit_rows(cand)
     if Q.shape[0]:
         for _ in range(2):
             R = R - (R @ Q.T) @ Q
@@ -201,9 +218,12 @@ def pivot_rows(
         res = np.linalg.norm(R, axis=1)
         if chosen:
             res[chosen] = -1.0
-        k = int(np.argmax(res))
-        if res[k] <= tol:
+        best = float(np.max(res))
+        if best <= tol:
             break
+        # Ties to the lowest index, within round-off: residuals of equal size in exact
+        # arithmetic (symmetric rows, a row given in other units) must pick the same row.
+        k = int(np.flatnonzero(res >= best * (1.0 - TIE_TOL))[0])
         v = R[k] / res[k]
         chosen.append(k)
         basis.append(v)
