@@ -5,6 +5,8 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from fdo.agent.core import Method
 from fdo.agent.methods import METHODS, make_method
 from fdo.config.scenario import Scenario
@@ -12,6 +14,10 @@ from fdo.errors import InputError
 from fdo.netem import check_routes
 from fdo.topology import NoComplementarySet, Plan, build_plan, read_plan, write_plan
 from fdo.topology.cnsets import DEFAULT_BUDGET, Objective
+from fdo.topology.observability import unit_rows
+
+#: Largest condition number of an agent's M_i (1 / float64's epsilon is 4.5e15).
+MAX_COND_M = 1e14
 
 
 def design(sc: Scenario, objective: Objective = "paper", budget: int = DEFAULT_BUDGET) -> Plan:
@@ -20,6 +26,16 @@ def design(sc: Scenario, objective: Objective = "paper", budget: int = DEFAULT_B
         plan = build_plan(sc.A, sc.C, sc.adjacency, objective, budget)
     except NoComplementarySet as e:
         raise InputError(str(e), source=str(sc.path), field="graph.adjacency") from None
+    for a in plan.agents:  # the cores invert M_i: it must be invertible in float64
+        # Row by row: a row's scale (a sensor's units) costs the solve no accuracy.
+        cond = float(np.linalg.cond(unit_rows(a.M)))
+        if not cond <= MAX_COND_M:
+            raise InputError(
+                f"expected M_{a.id} = [T_{a.id}; T*] invertible in float64 (cond of its unit "
+                f"rows <= {MAX_COND_M:.0e}), found cond = {cond:.3g} (rescale the states)",
+                source=str(sc.path),
+                field="system.A",
+            )
     bad = check_routes(sc.netem, [f.route for f in plan.flows], sc.tau_bar)
     if bad:
         raise InputError("; ".join(bad), source=str(sc.path), field="network.tau_bar")

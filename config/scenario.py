@@ -222,8 +222,8 @@ def _walk_finite(ctx: _Ctx, v: object, fld: str) -> None:
         for k, x in v.items():
             _walk_finite(ctx, x, f"{fld}.{k}" if fld else k)
     elif isinstance(v, list):
-        for i, x in enumerate(v):
-            _walk_finite(ctx, x, f"{fld}[{i}]")
+        for i, x in enumerate(v):  # [[tables]] count from 1 (as _check does), arrays from 0
+            _walk_finite(ctx, x, f"{fld}[{i + 1 if isinstance(x, dict) else i}]")
 
 
 def _leaf(ctx: _Ctx, kind: str, v: object, fld: str) -> None:
@@ -527,7 +527,8 @@ def _representable(ctx: _Ctx, A: Array, Ci: Array, i: int) -> AgentObservability
     meaningless. Rank decisions themselves are scale-free (topology.observability.unit_rows).
     """
     try:
-        with np.errstate(over="raise", under="raise", invalid="raise", divide="raise"):
+        # Underflow is harmless (a term below 1e-308 of an O(1) row); overflow is not.
+        with np.errstate(over="raise", invalid="raise", divide="raise", under="ignore"):
             ob = agent_observability(A, Ci, i)
             ok = all(np.isfinite(c.T_alpha).all() and np.isfinite(c.a).all() for c in ob.channels)
     except FloatingPointError as e:

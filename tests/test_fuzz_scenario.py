@@ -15,6 +15,7 @@ CN sets, rows and routes of a plan are the same when any one row is scaled by 1e
 
 from __future__ import annotations
 
+import json
 import os
 import re
 from pathlib import Path
@@ -71,6 +72,11 @@ SPECIALS = [
 FACTORS = ["1e300", "1e-300", "1e150", "1e-150", "1e3", "1e-3", "-1"]
 
 
+def _scaled(line: str, f: float) -> str:
+    """Every number on the line times ``f``."""
+    return NUMBER.sub(lambda m: repr(float(m.group(0)) * f), line)
+
+
 @st.composite
 def mutations(draw: Any) -> tuple[str, str, list[str]]:
     """(example name, mutated text, a description of each mutation)."""
@@ -96,7 +102,7 @@ def mutations(draw: Any) -> tuple[str, str, list[str]]:
                 lines[i] = lines[i][: m.start()] + new + lines[i][m.end() :]
             else:
                 f = float(draw(st.sampled_from(FACTORS)))
-                lines[i] = NUMBER.sub(lambda m, f=f: repr(float(m.group(0)) * f), lines[i])
+                lines[i] = _scaled(lines[i], f)
             what.append(f"{op} line {i + 1}: {lines[i]!r}")
     return name, "\n".join(lines) + "\n", what
 
@@ -151,32 +157,47 @@ def test_mutated_scenarios_exit_0_or_2_with_one_line(
         raise
 
 
-# The crashes the fuzzer found (each a traceback before its fix), and the field now named.
+# The crashes the fuzzer found (each a traceback before its fix), as the field now named. The
+# originals had 5e-324, 1e300 or 1e308 where these have 1e+-100: those are now stopped by the
+# magnitude rule, these go through the deeper checks.
 FOUND = [
     (
         "paper",
         "C = [[0.0, 0.0, 0.0, 2.0, 0.0, 0.0]]",
         "C = [[0.0, 0.0, 0.0, 5e-324, 0.0, 0.0]]",
+        "agent[3].C[0][3]",
+    ),
+    (
+        "paper",
+        "C = [[0.0, 0.0, 0.0, 2.0, 0.0, 0.0]]",
+        "C = [[0.0, 0.0, 0.0, 1e-100, 0.0, 0.0]]",
         "",
     ),
     (
         "paper",
         "[ 0.0,  0.0,  0.0, -1.0,  0.0,  0.0]",
-        "[ 1e308, 0.0, 0.0, -1.0, 0.0, 0.0]",
-        "agent[1].C",
+        "[ 1e100, 0.0, 0.0, -1.0, 0.0, 0.0]",
+        "agent[*].C",
     ),
-    ("ring-multihop", "dt = 0.01", "dt = 5e-324", "plant.duration: expected at most 1e+07 samples"),
-    ("ring-multihop", "omega_bar = 2.0", "omega_bar = 1e-300", "observer.omega_bar"),
+    ("ring-multihop", "dt = 0.01", "dt = 1e-100", "plant.duration: expected at most 1e+07 samples"),
+    ("ring-multihop", "omega_bar = 2.0", "omega_bar = 1e-100", "observer.omega_bar"),
     (
         "leader-not-strongly-connected",
         "[-1.0, -0.1,  0.0,  0.0,  0.0,   0.0]",
-        "[-1.0, -0.1,  1e308,  0.0,  0.0,   0.0]",
-        "agent[1].C",
+        "[-1.0, -0.1,  1e100,  0.0,  0.0,   0.0]",
+        "system.A",
     ),
     (
         "paper",
         "[-1.0,  0.0,  0.0,  0.0,  0.0,  0.0]",
         "[1e3,  0.0,  0.0,  0.0,  0.0,  0.0]",
+        "observer.omega",
+    ),
+    ("paper-noisy", "x0 = [1.0,", "x0 = [1e300,", "plant.x0[0]"),
+    (
+        "paper",
+        "[ 4.0, -0.5,  0.5,  0.0,  0.0, -4.0]",
+        "[ 4.0, -0.5,  0.5,  0.0,  0.0, 90.0]",
         "system.A",
     ),
 ]
@@ -191,8 +212,11 @@ def test_found_crashes_through_the_console_script(
     path.write_text(BASE[name].replace(old, new, 1))
     r = run_fdo("plan", str(path))
     assert "Traceback" not in r.stderr
-    if not field:  # a valid scenario after all: a 5e-324 sensor row is still a sensor
+    if not field:  # a valid scenario after all: a sensor in 1e-100 units is still a sensor
         assert r.returncode == 0, r.stderr
+        assert check_commands(path, "kernel", tmp_path / "run") == ""
+        m = json.loads((tmp_path / "run" / "metrics.json").read_text())
+        assert all(a["max_error_after_fixed_time"] < 1e-6 for a in m["agents"])
         return
     assert r.returncode == 2
     assert r.stderr.startswith(f"fdo: error: {path}: {field}") and r.stderr.count("\n") == 1
