@@ -37,6 +37,7 @@ from fdo.agent.core import KIND_Z, EstimatorCore, FlowSpec, Message
 from fdo.engine.badmsg import BadMessages
 from fdo.engine.wire import LinkMessage
 from fdo.netem import Netem, due_sample
+from fdo.netem.profiles import Constant
 from fdo.topology.observability import Array
 
 #: Samples either side of an agent's progress within which messages are taken (plus the
@@ -136,6 +137,10 @@ class AgentRuntime:
         self._flow = {(f.origin, f.dest): f for f in flows if (f.origin, f.dest) in self.prev_hop}
         self._in_edges = set(self.prev_hop.values())
         self._seen: dict[tuple[int, int], set[int]] = {key: set() for key in self._flow}
+        # Routes whose hops before this agent are constant and lossless carry one known delay.
+        self._fixed_up = {
+            key: self._upstream_delay(f, 0) for key, f in self._flow.items() if self._fixed(f)
+        }
 
     @property
     def bad(self) -> int:
@@ -237,13 +242,24 @@ class AgentRuntime:
             return "stale"
         if s > max(self.k, self.observed) + self.horizon:
             return "future"  # refused before netem: a profile may grow state up to its time
-        if lm.delay != self._upstream_delay(f, s):
+        up = self._fixed_up.get(key)
+        if lm.delay != (self._upstream_delay(f, s) if up is None else up):
             return "delay"
         seen = self._seen[key]
         if s in seen:
             return "duplicate"
         seen.add(s)
         return None
+
+    def _fixed(self, f: FlowSpec) -> bool:
+        """Every hop of ``f`` before this agent has a constant delay and no loss."""
+        for a, b in zip(f.route, f.route[1:], strict=False):
+            if b == self.id:
+                return True
+            em = self.netem.model(a, b)
+            if not (isinstance(em.profile, Constant) and em.loss == 0.0):
+                return False
+        return True
 
     def _upstream_delay(self, f: FlowSpec, s: int) -> float:
         """The delay accumulated before the hop into this agent, as the relays computed it.
