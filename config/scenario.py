@@ -448,7 +448,7 @@ def load_scenario(path: Path | str) -> Scenario:
         omegas.append(om)
         omega_bars.append(wb)
 
-    _growth(ctx, A, duration)
+    _growth(ctx, A, duration, dt)
     for i, (ag, Ci, om, wb) in enumerate(zip(agents, C, omegas, omega_bars, strict=True), 1):
         own = "omega" in ag or "omega_bar" in ag
         fld = f"agent[{i}].omega_bar" if own else "observer.omega_bar"
@@ -545,12 +545,23 @@ def _representable(ctx: _Ctx, A: Array, Ci: Array, i: int) -> AgentObservability
     return ob
 
 
-def _growth(ctx: _Ctx, A: Array, duration: float) -> None:
-    """The plant's state must stay within float64 over the run: ``alpha(A) T <= MAX_GROWTH``."""
+def _growth(ctx: _Ctx, A: Array, duration: float, dt: float) -> None:
+    """The plant's state must stay within float64 over the run, ``alpha(A) T <= MAX_GROWTH``,
+    and the samples must resolve its fastest mode, ``max |lambda(A)| dt <= pi`` (Nyquist: the
+    observers interpolate ``y`` between samples)."""
     try:
-        alpha = float(np.max(np.linalg.eigvals(A).real))
+        lam = np.linalg.eigvals(A)
     except np.linalg.LinAlgError:
-        alpha = math.inf
+        lam = np.array([math.inf])
+    alpha = float(np.max(lam.real))
+    rho = float(np.max(np.abs(lam)))
+    if not rho * dt <= math.pi:
+        raise ctx.fail(
+            "plant.dt",
+            f"a sample period that resolves A's fastest mode (max |eig(A)| dt <= pi, here "
+            f"dt <= {math.pi / rho:.3g})",
+            f"dt = {dt:g} with max |eig(A)| = {rho:.3g}",
+        )
     if not alpha * duration <= MAX_GROWTH:
         raise ctx.fail(
             "system.A",

@@ -27,7 +27,8 @@ CONVERGED = 1e-6
 
 def error_norms(xhat: Array, x: Array) -> Array:
     """``|x_hat_i(t_k) - x(t_k)|`` for every agent and sample (N, K); NaN where no estimate."""
-    return np.asarray(np.linalg.norm(xhat - x[None], axis=-1), dtype=np.float64)
+    with np.errstate(over="ignore"):  # a diverged estimate's error is inf, not a crash
+        return np.asarray(np.linalg.norm(xhat - x[None], axis=-1), dtype=np.float64)
 
 
 def _accuracy(
@@ -111,8 +112,13 @@ def evaluate(
     if all(r.get("wire_bytes") is not None for r in table) and table:
         out["totals"]["wire_bytes"] = sum(r["wire_bytes"] for r in table)
     if kalman and (run.y or reference is not None):
-        xk, cov = reference if reference is not None else kalman_reference(sc, x, run.y)
-        ek = np.linalg.norm(xk - x, axis=1)
+        try:
+            xk, cov = reference if reference is not None else kalman_reference(sc, x, run.y)
+        except (ValueError, np.linalg.LinAlgError) as e:  # the Riccati solver gave up
+            out["kalman_unavailable"] = str(e).split(";")[0]
+            out.update(run.extra.get("metrics", {}))
+            return out
+        ek = error_norms(xk[None], x)[0]
         acc = _accuracy(ek, xk, x, t, k_fixed, thr)
         out["kalman"] = {**cov, **acc}
         run.extra["kalman_xhat"] = xk
