@@ -197,7 +197,7 @@ def test_node_messages_raise_only_protocol_errors(value: Any) -> None:
         except ProtocolError as e:
             assert e.kind in ("malformed", "version", "schema")
             continue
-        assert got == d
+        assert msgpack.packb(got) == msgpack.packb(d)  # bytes: NaN != NaN as a value
         for f, key in ((uint, "k"), (finite, "t0")):
             try:
                 f(got, key)
