@@ -52,8 +52,13 @@ def _accuracy(
         "missing_after_fixed_time": int(np.isnan(after).sum()),
         "convergence_time": conv,
         "first_estimate_time": float(t[first]) if first is not None else None,
-        "rms_steady": float(np.sqrt(np.mean(half**2))) if not np.isnan(half).any() else None,
+        "rms_steady": _rms(half) if not np.isnan(half).any() else None,
     }
+
+
+def _rms(v: Array) -> float:
+    with np.errstate(over="ignore"):  # a diverged estimate's rms is inf, not a crash
+        return float(np.sqrt(np.mean(v**2)))
 
 
 def kalman_reference(sc: Scenario, X: Array, Y: list[Array]) -> tuple[Array, dict[str, Any]]:
