@@ -185,7 +185,7 @@ FOUND = [
         "leader-not-strongly-connected",
         "[-1.0, -0.1,  0.0,  0.0,  0.0,   0.0]",
         "[-1.0, -0.1,  1e100,  0.0,  0.0,   0.0]",
-        "system.A",
+        "plant.dt",
     ),
     (
         "paper",
