@@ -46,7 +46,8 @@ CONVERGED = 1e-6
 
 def error_norms(xhat: Array, x: Array) -> Array:
     """``|x_hat_i(t_k) - x(t_k)|`` for every agent and sample (N, K); NaN where no estimate."""
-    return np.asarray(np.linalg.norm(xhat - x[None], axis=-1), dtype=np.float64)
+    with np.errstate(over="ignore"):  # a diverged estimate's error is inf, not a crash
+        return np.asarray(np.linalg.norm(xhat - x[None], axis=-1), dtype=np.float64)
 
 
 @dataclass(frozen=True)
@@ -64,7 +65,7 @@ class Accuracy:
         cls, xhat_i: Array, x: Array, t: Array, k_fixed: int, thr: float, steady: slice
     ) -> Accuracy:
         """The accuracy of estimates ``xhat_i`` (K, n) of ``x`` (K, n)."""
-        e = np.linalg.norm(xhat_i - x, axis=-1)
+        e = error_norms(xhat_i[None], x)[0]
         K = t.size
         has = ~np.isnan(e)
         first = int(np.argmax(has)) if has.any() else None
@@ -83,7 +84,7 @@ class Accuracy:
             missing_after_fixed_time=int(np.isnan(after).sum()),
             convergence_time=conv,
             first_estimate_time=float(t[first]) if first is not None else None,
-            rms_steady=float(np.sqrt(np.mean(win**2))) if not np.isnan(win).any() else None,
+            rms_steady=_rms(win) if not np.isnan(win).any() else None,
         )
 
 
@@ -332,6 +333,11 @@ class RunMetrics:
         )
 
 
+def _rms(v: Array) -> float:
+    with np.errstate(over="ignore"):  # a diverged estimate's rms is inf, not a crash
+        return float(np.sqrt(np.mean(v**2)))
+
+
 def kalman_reference(sc: Scenario, X: Array, Y: list[Array]) -> tuple[Array, dict[str, float]]:
     """The centralised Kalman filter on all outputs, no delay: estimates and ``(q, r)``."""
     kal = sc.baselines.get("kalman", {})
@@ -393,9 +399,13 @@ def evaluate(
         EdgeMetrics.of(e, c, K, sc.duration, first.get(e)) for e, c in sorted(run.edges.items())
     ]
     km = None
+    extra: dict[str, Any] = {}
     if kalman and (run.y or reference is not None):
-        xk, cov = reference if reference is not None else kalman_reference(sc, x, run.y)
-        km = KalmanMetrics(cov["q"], cov["r"], Accuracy.of(xk, x, t, k_fixed, thr, win), xk)
+        try:
+            xk, cov = reference if reference is not None else kalman_reference(sc, x, run.y)
+            km = KalmanMetrics(cov["q"], cov["r"], Accuracy.of(xk, x, t, k_fixed, thr, win), xk)
+        except (ValueError, np.linalg.LinAlgError) as e:  # the Riccati solver gave up
+            extra["kalman_unavailable"] = str(e).split(";")[0]
     return RunMetrics(
         scenario={"name": sc.name, "hash": sc.hash, "path": str(sc.path)},
         method=run.method,
@@ -414,4 +424,5 @@ def evaluate(
         totals=Totals.of(edges),
         wall_seconds=run.wall_seconds,
         kalman=km,
+        extra=extra,
     )
