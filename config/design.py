@@ -36,7 +36,7 @@ def design(sc: Scenario, objective: Objective = "paper", budget: int = DEFAULT_B
                 source=str(sc.path),
                 field="system.A",
             )
-    bad = check_routes(sc.netem, [f.route for f in plan.flows], sc.tau_bar)
+    bad = check_routes(sc.netem, [f.route for f in plan.flows], sc.tau_bar, sc.dt)
     if bad:
         raise InputError("; ".join(bad), source=str(sc.path), field="network.tau_bar")
     if sc.fuse:  # [plan] fuse: extra rows by the exact noise map (config/noise.py)

@@ -17,7 +17,8 @@ from fdo.netem import check_routes
 from fdo.topology import Plan
 from fdo.topology.fuse import fuse_plan
 from fdo.topology.observability import Array
-from fdo.topology.routes import hops_to, shortest_route
+from fdo.topology.routes import hops_to
+from fdo.topology.trees import out_tree
 
 
 def output_var(sc: Scenario) -> float:
@@ -49,10 +50,10 @@ def fuse_for(sc: Scenario, plan: Plan) -> Plan:
     routes: dict[int, dict[int, tuple[int, ...]]] = {}
     for ap in plan.agents:
         ok: dict[int, tuple[int, ...]] = {}
-        dist = hops_to(sc.adjacency, ap.id)
-        for j in dist:
-            r = tuple(ap.routes.get(j) or shortest_route(sc.adjacency, j, ap.id, dist))
-            if not check_routes(sc.netem, [r], sc.tau_bar):
+        for j in hops_to(sc.adjacency, ap.id):
+            # The origin's delivery tree decides the route (every process derives the same).
+            r = tuple(ap.routes.get(j) or out_tree(sc.adjacency, j, {ap.id: ()}).path(ap.id))
+            if not check_routes(sc.netem, [r], sc.tau_bar, sc.dt):
                 ok[j] = r
         routes[ap.id] = ok
     lag = expm(sc.A * sc.tau_bar)

@@ -65,10 +65,10 @@ def simulate(
     Run
         The record of the run, its metrics and its figures.
     """
+    checked_method(method)
     sc = scenario if isinstance(scenario, Scenario) else _load(scenario)
     if duration is not None:
         sc = sc.with_duration(duration)
-    checked_method(method)
     return Run(sc, run_scenario(sc, method))
 
 

@@ -113,14 +113,40 @@ def due_sample(sample: int, delay: float, dt: float) -> int:
     return sample + max(0, math.ceil(delay / dt - _TICK_TOL))
 
 
-def check_routes(netem: Netem, routes: Iterable[Sequence[int]], tau_bar: float) -> list[str]:
-    """One line per route whose worst accumulated delay exceeds ``tau_bar``."""
+def route_ticks(netem: Netem, route: Sequence[int], dt: float) -> int:
+    """Worst samples from a block's sample to its arrival at ``route[-1]``, relayed per sample.
+
+    Each hop takes its delay bound rounded up to whole samples (a relay forwards with its
+    bundle of the sample a block arrives at); a relay that got the block over a zero-delay hop
+    from a higher id forwards it one sample later (engine/runtime.py), so such a hop costs at
+    least one sample.
+    """
+    hops = list(pairwise(route))
+    ticks = 0
+    for m, (u, v) in enumerate(hops):
+        b = netem.model(u, v).profile.bound
+        t = max(0, math.ceil(b / dt - _TICK_TOL))
+        if m < len(hops) - 1 and u > v:
+            t = max(t, 1)
+        ticks += t
+    return ticks
+
+
+def check_routes(
+    netem: Netem, routes: Iterable[Sequence[int]], tau_bar: float, dt: float | None = None
+) -> list[str]:
+    """One line per route whose worst accumulated delay exceeds ``tau_bar``.
+
+    With ``dt``, the delay is counted as the swarm relays: per hop in whole samples
+    (:func:`route_ticks`).
+    """
     bad = []
     for r in routes:
-        b = netem.route_bound(r)
+        b = netem.route_bound(r) if dt is None else route_ticks(netem, r, dt) * dt
         if b > tau_bar * (1 + 1e-12) + 1e-15:
             path = " -> ".join(str(v) for v in r)
+            how = "" if dt is None else ", relayed sample by sample"
             bad.append(
-                f"route {path}: worst accumulated delay {b:.6g} s > tau_bar = {tau_bar:.6g} s"
+                f"route {path}: worst accumulated delay {b:.6g} s{how} > tau_bar = {tau_bar:.6g} s"
             )
     return bad

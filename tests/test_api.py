@@ -37,7 +37,7 @@ def test_simulate_is_exact_after_the_fixed_time_and_plots() -> None:
     assert plan.proposed_floats_per_sample == 11
     run = fdo.simulate(sc, duration=2.0)
     k = sc.k_delta + sc.D
-    assert run.xhat.shape == (sc.N, run.t.size, sc.n) and run.t[-1] == pytest.approx(1.999)
+    assert run.xhat.shape == (sc.N, run.t.size, sc.n) and run.t[-1] == pytest.approx(2.0)
     assert np.isnan(run.xhat[:, :k]).all() and run.errors[:, k:].max() < 1e-6
     m = run.metrics
     assert m.agent(2).accuracy.first_estimate_time == pytest.approx(sc.t_delta + sc.tau_bar)
