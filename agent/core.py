@@ -23,6 +23,19 @@ import numpy as np
 
 from fdo.topology.observability import Array
 
+__all__ = [
+    "KIND_X",
+    "KIND_Z",
+    "CoreStats",
+    "EstimatorCore",
+    "Message",
+    "Method",
+    "MethodFlow",
+    "SystemSpec",
+    "nan_vector",
+    "samples",
+]
+
 #: Message kinds: reduced-dimension canonical rows (kernel), or a full estimate (baselines).
 KIND_Z = "z"
 KIND_X = "x"

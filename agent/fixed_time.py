@@ -46,6 +46,14 @@ from fdo.agent.kernel import KernelChannel
 from fdo.topology import Plan
 from fdo.topology.observability import Array
 
+__all__ = [
+    "HISTORY",
+    "PATTERNS",
+    "KernelAgent",
+    "KernelMethod",
+    "wls_solver",
+]
+
 #: Samples of history kept for the fallback search (a bound on memory, not on results).
 HISTORY = 2000
 #: Lag patterns whose solve matrix is kept (random delays make many; constant ones, one).

@@ -30,6 +30,12 @@ from scipy.linalg import expm, solve_discrete_are
 
 from fdo.topology.observability import Array
 
+__all__ = [
+    "default_covariances",
+    "kalman_filter",
+    "kalman_gain",
+]
+
 
 def kalman_gain(A: Array, C: Array, dt: float, q: float, r: float) -> tuple[Array, Array]:
     """Discrete transition ``Phi = e^{A dt}`` and the steady-state gain ``L``."""

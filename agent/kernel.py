@@ -46,6 +46,11 @@ from scipy.linalg.lapack import dgesv
 
 from fdo.topology.observability import Array
 
+__all__ = [
+    "KernelChannel",
+    "interval_weights",
+]
+
 #: Nodes used for the interpolation weights (Gauss-Legendre on one sample interval).
 _GL_POINTS = 16
 #: Steps of e^{-k omega_bar t} and Gamma(t) tabulated at a time.

@@ -9,6 +9,12 @@ from __future__ import annotations
 from fdo.agent.core import Method, SystemSpec
 from fdo.topology import Plan
 
+__all__ = [
+    "METHODS",
+    "check_method",
+    "make_method",
+]
+
 METHODS = ("kernel", "luenberger", "finite-time")
 
 

@@ -25,6 +25,18 @@ from fdo.agent.kernel import KernelChannel
 from fdo.topology.observability import Array
 from fdo.topology.plan import AgentPlan, Plan
 
+__all__ = [
+    "EVERY",
+    "STEADY",
+    "agent_noise_var",
+    "block_diag_series",
+    "channel_cov",
+    "solver",
+    "stacked_cov",
+    "window_mean",
+    "z_cov",
+]
+
 #: The steady-state window (s) the weights and the expected RMS refer to (issue 14's [10, 20]).
 STEADY = (10.0, 20.0)
 #: Covariances are mapped to ``z_hat`` on every 10th sample: they vary slowly, and the

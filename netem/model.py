@@ -22,6 +22,15 @@ from itertools import pairwise
 from fdo.netem.profiles import Constant, DelayProfile
 from fdo.netem.rng import uniform01
 
+__all__ = [
+    "EdgeModel",
+    "Hop",
+    "Netem",
+    "Transit",
+    "check_routes",
+    "due_sample",
+]
+
 _LOSS_SALT = 0x1055
 _DELAY_SALT = 0xDE1A
 #: Tolerance on delay / dt so that float noise (0.27 / 0.001 = 270.00000000000006) is not a sample.

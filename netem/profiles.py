@@ -17,6 +17,19 @@ import numpy as np
 
 from fdo.netem.rng import uniform01
 
+__all__ = [
+    "OPTIONAL_FIELDS",
+    "PROFILE_FIELDS",
+    "TEXT_FIELDS",
+    "Constant",
+    "DelayProfile",
+    "RandomWalk",
+    "Sine",
+    "Trace",
+    "Uniform",
+    "make_profile",
+]
+
 
 class DelayProfile(Protocol):
     """A bounded per-hop delay."""

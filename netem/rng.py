@@ -7,6 +7,11 @@ makes a virtual-time swarm bit-identical to ``fdo simulate``.
 
 from __future__ import annotations
 
+__all__ = [
+    "hash_key",
+    "uniform01",
+]
+
 _MASK = (1 << 64) - 1
 
 

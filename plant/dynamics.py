@@ -22,6 +22,14 @@ from scipy.linalg import expm
 
 from fdo.topology.observability import Array
 
+__all__ = [
+    "NOISE_BLOCK",
+    "Disturbance",
+    "OutputNoiseStream",
+    "Plant",
+    "Sensors",
+]
+
 #: Samples of output noise drawn at a time (part of the reproducibility contract).
 NOISE_BLOCK = 4096
 _OUTPUT_STREAM = 0x0A7

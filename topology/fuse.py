@@ -33,6 +33,12 @@ import numpy as np
 from fdo.topology.observability import Array
 from fdo.topology.plan import Flow, Plan
 
+__all__ = [
+    "MIN_GAIN",
+    "fuse_plan",
+    "noise_trace",
+]
+
 #: An extra float must cut the agent's expected noise RMS by at least this fraction.
 MIN_GAIN = 0.05
 

@@ -28,6 +28,22 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+__all__ = [
+    "RANK_TOL",
+    "AgentObservability",
+    "Array",
+    "Channel",
+    "agent_observability",
+    "canonical_channel",
+    "channel_order",
+    "extend_basis",
+    "observable_basis",
+    "obsv",
+    "orthonormal_rows",
+    "pivot_rows",
+    "unobservable_direction",
+]
+
 Array = NDArray[np.float64]
 
 #: Relative tolerance below which a residual counts as "adds no rank".

@@ -25,6 +25,18 @@ from fdo.topology.observability import Array, Channel, agent_observability
 from fdo.topology.routes import Adjacency, edges
 from fdo.topology.trees import OriginTree, out_tree, shared_loads
 
+__all__ = [
+    "PLAN_VERSION",
+    "AgentPlan",
+    "Flow",
+    "Plan",
+    "build_plan",
+    "plan_from_dict",
+    "plan_to_dict",
+    "read_plan",
+    "write_plan",
+]
+
 PLAN_VERSION = 1
 
 

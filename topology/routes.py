@@ -9,6 +9,16 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
+__all__ = [
+    "Adjacency",
+    "edges",
+    "hops_to",
+    "in_neighbours",
+    "is_strongly_connected",
+    "out_neighbours",
+    "shortest_route",
+]
+
 Adjacency = NDArray[np.int64]
 
 

@@ -98,6 +98,17 @@ from fdo.topology import Plan
 from fdo.topology.observability import Array, Channel, agent_observability
 from fdo.topology.routes import in_neighbours, is_strongly_connected, out_neighbours
 
+__all__ = [
+    "SECTION",
+    "FiniteTimeAgent",
+    "FiniteTimeDesign",
+    "FiniteTimeMethod",
+    "chain_exponents",
+    "chain_gains",
+    "design_agent",
+    "linear_error_matrix",
+]
+
 SECTION = "finite_time"
 
 

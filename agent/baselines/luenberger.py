@@ -89,6 +89,29 @@ from fdo.topology import Plan
 from fdo.topology.observability import RANK_TOL, Array, obsv, pivot_rows
 from fdo.topology.routes import edges, in_neighbours, is_strongly_connected, out_neighbours
 
+__all__ = [
+    "STAGES_CUBIC",
+    "STAGES_LINEAR",
+    "X0_SALT",
+    "Decomposition",
+    "LuenbergerAgent",
+    "LuenbergerGains",
+    "LuenbergerMethod",
+    "NeighbourHold",
+    "OutputTrack",
+    "StepOrder",
+    "decompose",
+    "design_agent",
+    "error_matrix",
+    "frozen",
+    "full_state_flows",
+    "initial_estimate",
+    "laplacian",
+    "rk4_amplification",
+    "rk4_linear",
+    "spectrum_report",
+]
+
 #: Salt of the initial-estimate draws (shared by both baselines so they start alike).
 X0_SALT = 0x1A
 

@@ -17,6 +17,22 @@ import numpy as np
 
 from fdo.topology.observability import Array
 
+__all__ = [
+    "FINITE_TIME",
+    "HOLDS",
+    "KALMAN",
+    "LUENBERGER",
+    "SECTIONS",
+    "Option",
+    "hold_option",
+    "number_option",
+    "option_error",
+    "pole_set",
+    "poles_option",
+    "schema",
+    "x0_range_option",
+]
+
 #: How a neighbour's newest estimate is carried over a step: along its slope, or held.
 HOLDS = ("linear", "zero")
 
