@@ -51,7 +51,19 @@ RANK_TOL = 1e-9
 
 
 def obsv(A: Array, C: Array) -> Array:
-    """Observability matrix ``[C; CA; ...; CA^{n-1}]``."""
+    """Observability matrix of ``(A, C)``.
+
+    .. math:: O = [C; C A; C A^2; \\dots; C A^{n-1}]
+
+    Parameters
+    ----------
+    A : state matrix, shape ``(n, n)``.
+    C : output matrix (or one output row), shape ``(p, n)`` or ``(n,)``.
+
+    Returns
+    -------
+    ``O``, shape ``(n p, n)``.
+    """
     n = A.shape[0]
     blocks = [np.atleast_2d(C)]
     for _ in range(n - 1):
@@ -60,7 +72,21 @@ def obsv(A: Array, C: Array) -> Array:
 
 
 def orthonormal_rows(M: Array, tol: float = RANK_TOL) -> Array:
-    """Orthonormal basis (as rows) of the row space of ``M``, rank decided relative to ``tol``."""
+    """Orthonormal basis (as rows) of the row space of ``M``, rank decided relative to ``tol``.
+
+    The right singular vectors ``V^T`` of ``M = U S V^T`` whose singular values exceed
+    ``tol * max(1, s_max)``.
+
+    Parameters
+    ----------
+    M : any matrix, shape ``(m, n)`` (a vector counts as one row).
+    tol : relative rank tolerance.
+
+    Returns
+    -------
+    Rows ``Q`` with ``Q Q^T = I`` and ``rowspace(Q) = rowspace(M)``, shape ``(rank, n)``;
+    ``(0, n)`` if ``M`` is empty or zero.
+    """
     M = np.atleast_2d(M)
     if M.size == 0:
         return np.zeros((0, M.shape[1]))
@@ -75,6 +101,19 @@ def extend_basis(Q: Array, W: Array, tol: float = RANK_TOL) -> Array:
     """Orthonormal rows spanning ``W``'s rows outside ``span(Q)`` (``Q`` has orthonormal rows).
 
     Rows of ``W`` are normalised first, so ``tol`` is a relative angle-like threshold.
+    The residual ``W - W Q^T Q`` is formed twice (classical Gram-Schmidt with
+    reorthogonalisation) and its row space kept via an SVD.
+
+    Parameters
+    ----------
+    Q : orthonormal rows, shape ``(k, n)`` (``k`` may be 0).
+    W : candidate rows, shape ``(m, n)``; zero rows are ignored.
+    tol : singular-value threshold on the normalised residual.
+
+    Returns
+    -------
+    Orthonormal rows, also orthogonal to ``Q``, spanning the new directions; shape
+    ``(k_new, n)`` with ``k_new = 0`` when ``W`` adds no rank.
     """
     W = np.atleast_2d(W).astype(np.float64)
     norms = np.linalg.norm(W, axis=1)
@@ -90,7 +129,22 @@ def extend_basis(Q: Array, W: Array, tol: float = RANK_TOL) -> Array:
 
 
 def observable_basis(A: Array, C: Array, tol: float = RANK_TOL) -> Array:
-    """Orthonormal rows spanning the observable subspace of ``(A, C)`` (block Krylov)."""
+    """Orthonormal rows spanning the observable subspace of ``(A, C)`` (block Krylov).
+
+    The row space of ``obsv(A, C)``, built without powers of ``A``: start from the rows of
+    ``C`` and extend by ``new A`` (``new`` = the last directions added) until nothing new
+    appears or the basis has ``n`` rows.
+
+    Parameters
+    ----------
+    A : state matrix, shape ``(n, n)``.
+    C : output rows, shape ``(p, n)``.
+    tol : rank tolerance passed to :func:`extend_basis`.
+
+    Returns
+    -------
+    Orthonormal rows ``Q``, shape ``(n_i, n)``, ``n_i = rank obsv(A, C)``.
+    """
     n = A.shape[0]
     Q = np.zeros((0, n))
     new = extend_basis(Q, np.atleast_2d(C), tol)
@@ -103,7 +157,22 @@ def observable_basis(A: Array, C: Array, tol: float = RANK_TOL) -> Array:
 
 
 def unobservable_direction(A: Array, C: Array) -> Array:
-    """A unit vector orthogonal to the observable subspace (only meaningful if one exists)."""
+    """A unit vector orthogonal to the observable subspace (only meaningful if one exists).
+
+    The leading right singular vector of the projector ``P = I - Q^T Q`` onto the complement
+    of ``Q = observable_basis(A, C)``, signed so its largest-magnitude entry is positive.
+    Then ``obsv(A, C) v = 0``: no output of this agent ever sees the direction ``v``.
+
+    Parameters
+    ----------
+    A : state matrix, shape ``(n, n)``.
+    C : output rows, shape ``(p, n)``.
+
+    Returns
+    -------
+    ``v``, shape ``(n,)``, ``|v| = 1``. If ``(A, C)`` is observable ``P = 0`` and ``v`` is
+    an arbitrary unit vector.
+    """
     Q = observable_basis(A, C)
     n = A.shape[0]
     P = np.eye(n) - Q.T @ Q
@@ -143,11 +212,16 @@ class Channel:
 
     @property
     def order(self) -> int:
+        """Observability order ``r`` of the channel (the number of coefficients ``a_p``)."""
         return int(self.a.shape[0])
 
     @property
     def A_z(self) -> Array:
-        """Observer companion matrix of the channel (``z' = A_z z``)."""
+        """Observer companion matrix of the channel, ``z' = A_z z``.
+
+        First column ``(a_{r-1}, ..., a_0)``, ones on the superdiagonal, zeros elsewhere;
+        it satisfies ``T_alpha A = A_z T_alpha``. Shape ``(r, r)``.
+        """
         r = self.order
         Az = np.zeros((r, r))
         Az[:, 0] = self.a[::-1]
@@ -156,7 +230,20 @@ class Channel:
 
 
 def channel_order(A: Array, c: Array, tol: float = RANK_TOL) -> int:
-    """Observability order of a single output row."""
+    """Observability order ``r`` of a single output row.
+
+    .. math:: r = \\operatorname{rank} [c; c A; \\dots; c A^{n-1}]
+
+    Parameters
+    ----------
+    A : state matrix, shape ``(n, n)``.
+    c : one output row, shape ``(n,)``.
+    tol : rank tolerance.
+
+    Returns
+    -------
+    ``r`` (0 for a zero row).
+    """
     return int(observable_basis(A, np.atleast_2d(c), tol).shape[0])
 
 
@@ -165,7 +252,25 @@ def canonical_channel(
 ) -> Channel:
     """Build the channel of output row ``c``: order, coefficients ``a_p`` and ``T_alpha``.
 
-    ``order`` may pass ``channel_order(A, c, tol)`` when the caller already has it.
+    ``c A^r`` lies in the span of ``c, c A, ..., c A^{r-1}``; the coefficients solve
+    ``c A^r = sum_{p<r} a_p c A^p`` (least squares), and row ``q`` of ``T_alpha`` is
+
+    .. math:: T_{\\alpha, q} = c A^q - \\sum_{p<q} a_{r-q+p}\\, c A^p,
+
+    so ``z = T_alpha x`` are the observer-canonical coordinates (module docstring).
+
+    Parameters
+    ----------
+    A : state matrix, shape ``(n, n)``.
+    c : the output row, shape ``(n,)``.
+    row : its index among the agent's output rows (kept in :attr:`Channel.row`).
+    tol : rank tolerance for the order.
+    order : ``channel_order(A, c, tol)`` when the caller already has it (skips recomputing).
+
+    Returns
+    -------
+    The :class:`Channel` with ``a`` of shape ``(r,)`` and ``T_alpha`` of shape ``(r, n)``;
+    ``inputs`` is empty (``y[row]`` alone).
     """
     c = np.asarray(c, dtype=np.float64).reshape(-1)
     r = channel_order(A, c, tol) if order is None else order
@@ -200,10 +305,12 @@ class AgentObservability:
 
     @property
     def T_alpha(self) -> Array:
+        """All channels' rows stacked, ``[T_alpha^1; T_alpha^2; ...]``, shape ``(sum r, n)``."""
         return np.vstack([ch.T_alpha for ch in self.channels])
 
     @property
     def max_order(self) -> int:
+        """Largest channel order ``max r`` (how many derivatives the agent's kernels need)."""
         return max(ch.order for ch in self.channels)
 
 
@@ -214,7 +321,20 @@ def pivot_rows(
 
     Picks, one at a time, the candidate whose normalised residual against the current span
     is largest (ties to the lowest index), until no candidate adds rank or ``limit`` rows
-    are taken. Returns the chosen indices (in choice order) and the extended basis.
+    are taken.
+
+    Parameters
+    ----------
+    Q : orthonormal rows already spanned, shape ``(k, n)`` (``k`` may be 0).
+    candidates : candidate rows, shape ``(m, n)``; zero rows are never chosen.
+    limit : most rows to choose (``None``: as many as add rank).
+    tol : a normalised residual at or below ``tol`` adds no rank.
+
+    Returns
+    -------
+    chosen : indices into ``candidates``, in choice order.
+    basis : ``Q`` extended by the chosen rows' orthonormalised residuals, shape
+        ``(k + len(chosen), n)``.
     """
     cand = np.atleast_2d(candidates).astype(np.float64)
     norms = np.linalg.norm(cand, axis=1)
@@ -260,7 +380,26 @@ def _merge(ch: Channel, extra: list[tuple[int, float]]) -> Channel:
 
 
 def agent_observability(A: Array, C_i: Array, agent_id: int) -> AgentObservability:
-    """Channels, ``n_i`` and an independent set of own rows for one agent."""
+    """Channels, ``n_i`` and an independent set of own rows for one agent.
+
+    Output rows are taken in order; a row ``c`` becomes a channel (of its own order ``r``,
+    :func:`canonical_channel`) when its observable subspace adds rank to the agent's so
+    far. Other rows are dropped; a dropped row ``c_d = lambda_d c`` that is a multiple of a
+    channel's row is averaged into that channel's input (:class:`Channel`). Then
+    ``n_i = rank obsv(A, C_i)`` and ``own_rows`` are ``n_i`` independent rows of the stacked
+    ``T_alpha`` chosen by :func:`pivot_rows`.
+
+    Parameters
+    ----------
+    A : state matrix, shape ``(n, n)``.
+    C_i : the agent's output matrix, shape ``(p_i, n)`` (a vector counts as one row).
+    agent_id : the agent's index ``i``, kept in :attr:`AgentObservability.id`.
+
+    Returns
+    -------
+    The :class:`AgentObservability` of agent ``i``.
+    """
+
     n = A.shape[0]
     C_i = np.atleast_2d(np.asarray(C_i, dtype=np.float64))
     channels: list[Channel] = []
