@@ -56,7 +56,16 @@ DEFAULT_BUDGET = 1_000
 
 
 class NoComplementarySet(ValueError):
-    """Assumption 2 fails for at least one agent (one line per agent in ``lines``)."""
+    """Assumption 2 fails for at least one agent (one line per agent in ``lines``).
+
+    Assumption 2: the agents that can reach ``i`` give
+    ``rank [T_i_alpha; col_{j -> i} T_j_alpha] = n``. The message is the lines joined by
+    ``"; "``.
+
+    Parameters
+    ----------
+    lines : one ``"agent i: no complementary set: ..."`` line per failing agent.
+    """
 
     def __init__(self, lines: list[str]) -> None:
         super().__init__("; ".join(lines))
@@ -65,7 +74,20 @@ class NoComplementarySet(ValueError):
 
 @dataclass
 class CNChoice:
-    """The design for one consumer agent ``i``."""
+    """The design for one consumer agent ``i``: its CN set, the rows ``T*`` and their routes.
+
+    Attributes
+    ----------
+    id : the consumer ``i``.
+    P : the hop radius of Algorithm 1 (``N_i^P`` completes the rank); 0 if ``n_i = n``.
+        Under the bandwidth objective, the largest hop count of a chosen member.
+    cn : ``CN_i``, sorted ids (empty if ``n_i = n``).
+    exact : the CN set is proven minimum-size (always true for the bandwidth objective).
+    rows : ``{j: row indices into T_j_alpha}`` forming ``T*``; ``n - n_i`` rows in total.
+    hops : ``{j: hops j -> i}`` for every member.
+    routes : ``{j: shortest_route(adj, j, i)}`` (ids, inclusive) for every member.
+    visited : rank evaluations the exhaustive search spent (0 if none ran).
+    """
 
     id: int
     P: int
@@ -78,10 +100,12 @@ class CNChoice:
 
     @property
     def inflow_floats(self) -> int:
+        """Floats ``i`` receives per sample: ``sum_j |rows_j|`` (``= n - n_i``)."""
         return sum(len(r) for r in self.rows.values())
 
     @property
     def float_hops(self) -> int:
+        """Network load of ``i``'s inflow per sample: ``sum_j |rows_j| * hops_j``."""
         return sum(len(r) * self.hops[j] for j, r in self.rows.items())
 
 
@@ -413,8 +437,31 @@ def choose_cn_sets(
 ) -> list[CNChoice]:
     """Run Algorithm 1 (or the bandwidth objective) for every agent.
 
-    Raises :class:`NoComplementarySet` naming every agent for which Assumption 2 fails.
+    For each agent ``i`` with ``n_i < n``: the radius ``P`` (smallest hop count with
+    ``rank [T_i_alpha; col_{j in N_i^P} T_j_alpha] = n``), a minimum-size ``CN_i``
+    within ``N_i^P``, and ``T*``: ``n - n_i`` rows of the members' ``T_j_alpha`` with
+    ``M_i = [T_i_alpha; T*]`` invertible (module docstring for the tie-breaks and the
+    bandwidth objective). Agents with ``n_i = n`` get an empty choice.
+
+    Parameters
+    ----------
+    obs : every agent's :class:`~fdo.topology.observability.AgentObservability`, in id order.
+    adj : adjacency, ``adj[i-1][j-1] = 1`` iff ``i`` sends to ``j``.
+    objective : ``"paper"`` (Algorithm 1, minimum ``|CN_i|``) or ``"bandwidth"`` (minimum
+        ``sum rows x hops``, exact).
+    budget : rank evaluations the exhaustive search may spend per agent before the greedy
+        cover (:data:`DEFAULT_BUDGET`).
+
+    Returns
+    -------
+    One :class:`CNChoice` per agent, in the order of ``obs``.
+
+    Raises
+    ------
+    NoComplementarySet
+        Naming every agent for which Assumption 2 fails.
     """
+
     n = obs[0].basis.shape[1]
     T = {o.id: o.T_alpha for o in obs}
     bases = _Bases(obs)
