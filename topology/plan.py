@@ -56,14 +56,36 @@ class Flow:
 
     @property
     def hops(self) -> int:
+        """Edges on the route: ``len(route) - 1``."""
         return len(self.route) - 1
 
     def links(self) -> list[tuple[int, int]]:
+        """The route's directed edges ``(src, dst)``, from ``origin`` to ``dest``."""
         return list(zip(self.route[:-1], self.route[1:], strict=True))
 
 
 @dataclass(frozen=True)
 class AgentPlan:
+    """Agent ``i``'s part of the plan: its channels, its CN set and ``M_i``.
+
+    Attributes
+    ----------
+    id : the agent ``i``.
+    n_i : dimension of its observable subspace.
+    channels : its single-output channels (``c``, ``a_p``, ``T_alpha``).
+    dropped_rows : output rows that add no rank (no channel of their own).
+    own_rows : ``n_i`` independent rows of its stacked ``T_i_alpha`` used for reconstruction.
+    P : Algorithm 1's hop radius (0 if ``n_i = n``).
+    cn : ``CN_i``, sorted ids (empty: the agent sees the full state).
+    exact : ``CN_i`` is proven minimum-size.
+    rows : ``{j: row indices into T_j_alpha}`` that member ``j`` sends (``T*``).
+    routes : ``{j: route j -> i}`` (ids, inclusive), the paths of ``j``'s delivery tree.
+    M : ``M_i = [T_i_alpha(own_rows); T_j_alpha(rows_j) for j in cn]``, shape ``(n, n)``
+        (more rows in a fused plan), stacked in the order the agent stacks its vector.
+    cond_M : 2-norm condition number of ``M``.
+    weights : WLS weights over the rows of ``M`` in a fused plan; ``None`` if ``M`` is square.
+    """
+
     id: int
     n_i: int
     channels: tuple[Channel, ...]
@@ -82,19 +104,34 @@ class AgentPlan:
 
     @property
     def full_state(self) -> bool:
+        """The agent observes everything on its own (``CN_i`` empty, ``n_i = n``)."""
         return not self.cn
 
     @property
     def T_alpha(self) -> Array:
+        """All its channels' rows stacked, ``T_i_alpha``, shape ``(sum r, n)``."""
         return np.vstack([ch.T_alpha for ch in self.channels])
 
     @property
     def inflow_floats(self) -> int:
+        """Floats it receives per sample: ``sum_j |rows_j|``."""
         return sum(len(r) for r in self.rows.values())
 
 
 @dataclass(frozen=True)
 class Plan:
+    """The whole offline design, as every process loads it from the plan file.
+
+    Attributes
+    ----------
+    n : state dimension.
+    objective : ``"paper"`` or ``"bandwidth"`` (:func:`~fdo.topology.cnsets.choose_cn_sets`).
+    adjacency : ``adj[i-1][j-1] = 1`` iff agent ``i`` sends to ``j``, shape ``(N, N)``.
+    agents : one :class:`AgentPlan` per agent, in id order.
+    flows : one :class:`Flow` per (member ``j``, consumer ``i``), sorted by ``(j, i)``.
+    fuse : more rows than the minimum, combined by weighted least squares (topology/fuse.py).
+    """
+
     n: int
     objective: Objective
     adjacency: Adjacency
@@ -104,10 +141,12 @@ class Plan:
     fuse: bool = False
 
     def agent(self, i: int) -> AgentPlan:
+        """The plan of agent ``i`` (1-based id)."""
         return self.agents[i - 1]
 
     @property
     def N(self) -> int:
+        """Number of agents."""
         return len(self.agents)
 
     @cached_property
@@ -133,10 +172,12 @@ class Plan:
 
     @property
     def proposed_floats_per_sample(self) -> int:
+        """Floats per sample over all edges with shared relays: ``sum_e load_e``."""
         return sum(self.edge_loads().values())
 
     @property
     def unicast_floats_per_sample(self) -> int:
+        """Floats per sample over all edges if each flow were relayed on its own."""
         return sum(self.unicast_edge_loads().values())
 
     @property
@@ -147,10 +188,12 @@ class Plan:
 
     @property
     def luenberger_floats_per_sample(self) -> int:
+        """What a Luenberger-type observer sends: ``n`` floats on every edge, ``n |E|``."""
         return self.n * len(edges(self.adjacency))
 
     @property
     def float_hops(self) -> int:
+        """Unicast network load: ``sum_flows |rows| * hops``."""
         return sum(len(f.rows) * f.hops for f in self.flows)
 
 
@@ -161,7 +204,34 @@ def build_plan(
     objective: Objective = "paper",
     budget: int = DEFAULT_BUDGET,
 ) -> Plan:
-    """Design the whole scheme: observability per agent, Algorithm 1, rows, routes, ``M_i``."""
+    """Design the whole scheme: observability per agent, Algorithm 1, rows, routes, ``M_i``.
+
+    Per agent :func:`~fdo.topology.observability.agent_observability`, then
+    :func:`~fdo.topology.cnsets.choose_cn_sets`; each member ``j``'s rows go out on one
+    delivery tree (:func:`~fdo.topology.trees.out_tree`, shared relays) whose paths are the
+    routes; and
+
+    .. math:: M_i = [T_i^\\alpha(\\mathrm{own}); T_{j_1}^\\alpha(\\mathrm{rows}_{j_1}); \\dots],
+
+    members in id order, with ``cond_M = cond_2(M_i)``.
+
+    Parameters
+    ----------
+    A : state matrix, shape ``(n, n)``.
+    C : the agents' output matrices ``C_1 .. C_N``, each ``(p_i, n)``.
+    adjacency : ``adj[i-1][j-1] = 1`` iff agent ``i`` sends to ``j``, shape ``(N, N)``.
+    objective : ``"paper"`` (Algorithm 1) or ``"bandwidth"``.
+    budget : rank evaluations for the exhaustive CN search per agent.
+
+    Returns
+    -------
+    The :class:`Plan` (not fused).
+
+    Raises
+    ------
+    NoComplementarySet
+        If Assumption 2 fails for some agent.
+    """
     obs = [agent_observability(A, Ci, i + 1) for i, Ci in enumerate(C)]
     choices = choose_cn_sets(obs, adjacency, objective, budget)
     agents = []
@@ -214,7 +284,19 @@ def _floats(a: Array) -> list[Any]:
 
 
 def plan_to_dict(plan: Plan, extra: dict[str, Any] | None = None) -> dict[str, Any]:
-    """The plan as JSON-ready data (the ``fdo plan --json`` schema, plus design detail)."""
+    """The plan as JSON-ready data (the ``fdo plan --json`` schema, plus design detail).
+
+    Parameters
+    ----------
+    plan : the plan.
+    extra : keys merged into the top level (e.g. the scenario); they override.
+
+    Returns
+    -------
+    ``version``, ``n``, ``N``, ``objective``, ``fuse``, ``adjacency``, ``agents`` (with
+    channels and ``M``), ``edges`` (loads), ``trees``, ``flows`` and ``totals``; floats as
+    Python floats, so JSON keeps ``repr`` precision.
+    """
     loads = plan.edge_loads()
     out: dict[str, Any] = {
         "version": PLAN_VERSION,
@@ -293,7 +375,21 @@ def plan_to_dict(plan: Plan, extra: dict[str, Any] | None = None) -> dict[str, A
 
 
 def plan_from_dict(d: dict[str, Any]) -> Plan:
-    """Inverse of :func:`plan_to_dict` (extra keys are ignored)."""
+    """Inverse of :func:`plan_to_dict` (extra keys are ignored).
+
+    Parameters
+    ----------
+    d : the dict read from a plan file.
+
+    Returns
+    -------
+    The :class:`Plan`, bit-identical to the one written.
+
+    Raises
+    ------
+    ValueError
+        If ``d["version"]`` is not :data:`PLAN_VERSION`.
+    """
     if d.get("version") != PLAN_VERSION:
         raise ValueError(f"plan version {d.get('version')!r} is not {PLAN_VERSION}")
     agents = []
@@ -340,11 +436,30 @@ def plan_from_dict(d: dict[str, Any]) -> Plan:
 
 
 def write_plan(plan: Plan, path: Path, extra: dict[str, Any] | None = None) -> None:
+    """Write :func:`plan_to_dict` of ``plan`` (plus ``extra``) to ``path`` as JSON.
+
+    Parameters
+    ----------
+    plan : the plan.
+    path : the file to (over)write.
+    extra : top-level keys added to the file.
+    """
     path.write_text(json.dumps(plan_to_dict(plan, extra), indent=1) + "\n")
 
 
 def read_plan(path: Path) -> tuple[Plan, dict[str, Any]]:
-    """Read a plan file; returns the plan and the raw dict (for the extra keys)."""
+    """Read a plan file written by :func:`write_plan`.
+
+    Parameters
+    ----------
+    path : the plan file.
+
+    Returns
+    -------
+    plan : the :class:`Plan`.
+    raw : the file's dict, for the extra keys.
+    """
+
     d = json.loads(path.read_text())
     return plan_from_dict(d), d
 
