@@ -75,6 +75,18 @@ def interval_weights(omega: Array, kwbar: Array, dt: float, nodes: Array) -> Arr
     ``l_j`` are the Lagrange polynomials through ``nodes`` (in units of ``dt``, relative to the
     start of the interval, oldest first). Gauss-Legendre with 16 points integrates these
     entire functions to machine precision for any ``(omega + kwbar) dt`` of practical size.
+    Then over one interval ``I_hk <- e^{-omega_h dt} I_hk + e_k(t_start) sum_j W[h, k, j] y_j``.
+
+    Parameters
+    ----------
+    omega : ``omega_h``, shape ``(r,)``.
+    kwbar : ``k omega_bar`` for ``k = 0 .. r``, shape ``(r + 1,)``.
+    dt : the interval's length (the sampling period).
+    nodes : interpolation nodes in units of ``dt`` (e.g. ``-2, -1, 0, 1`` for the steady cubic).
+
+    Returns
+    -------
+    ``W``, shape ``(r, r + 1, len(nodes))``.
     """
     x, w = np.polynomial.legendre.leggauss(_GL_POINTS)
     s = 0.5 * (x + 1.0)  # in units of dt
@@ -173,7 +185,11 @@ class KernelChannel:
 
     @property
     def state(self) -> Array:
-        """The basis integrals ``I_hk(t_m)``, flattened h-major (r (r + 1),)."""
+        """The basis integrals ``I_hk(t_m)``, flattened h-major, shape ``(r (r + 1),)``.
+
+        ``I_hk(t) = int_0^t e^{-omega_h (t - tau)} e^{-k omega_bar tau} y(tau) dtau``; zeros
+        until the start-up window is full.
+        """
         if self._scalar:
             return np.array([self._I0, self._I1])
         return self._s
@@ -200,7 +216,19 @@ class KernelChannel:
         return j
 
     def update(self, y: float) -> None:
-        """Consume sample ``y(t_m)``, ``m = 0, 1, ...``: integrate over ``[t_{m-1}, t_m]``."""
+        """Consume sample ``y(t_m)``, ``m = 0, 1, ...``: integrate over ``[t_{m-1}, t_m]``.
+
+        .. math:: I_{hk}(t_m) = e^{-\\omega_h \\Delta t} I_{hk}(t_{m-1})
+            + e^{-k \\bar\\omega t_{m-1}} \\sum_j W_{hkj}\\, y_{m-d+j}
+
+        with ``y`` interpolated through the newest ``d + 1`` samples (``d`` = 3 cubic, 1
+        linear). The first ``d`` samples are only stored; the ``(d+1)``-th integrates the
+        first ``d`` intervals at once.
+
+        Parameters
+        ----------
+        y : the channel's output at ``t_m = m dt`` (samples must be fed without gaps).
+        """
         self.m = m = self.m + 1
         d = self.deg
         if m > d:
@@ -256,7 +284,14 @@ class KernelChannel:
         self._I1 = self._dec1 * self._I1 + a1 * e1
 
     def images(self) -> Array:
-        """The Volterra images ``xi[h, p] = [V_{K_h^(p)} y](t_m)``, ``p = 0 .. r`` (r, r+1)."""
+        """The Volterra images ``xi[h, p] = [V_{K_h^(p)} y](t_m)``, ``p = 0 .. r``.
+
+        .. math:: \\xi_{hp} = \\sum_k c_k \\beta_{hk}^p I_{hk}(t_m)
+
+        Returns
+        -------
+        ``xi``, shape ``(r, r + 1)`` (diagnostics; the step itself uses :meth:`lam`).
+        """
         Ik = self.state.reshape(self.r, self.r + 1)
         p = np.arange(self.r + 1)
         return np.asarray(
@@ -265,15 +300,43 @@ class KernelChannel:
         )
 
     def lam(self) -> Array:
-        """``Lambda(t_m)`` (r,)."""
+        """``Lambda(t_m)``, the right-hand side of ``Gamma z = Lambda``.
+
+        .. math:: \\lambda_h = -\\sum_k c_k \\chi(k \\bar\\omega - \\omega_h) I_{hk}(t_m),
+            \\qquad \\chi(s) = s^r - \\sum_p a_p s^p
+
+        Returns
+        -------
+        ``Lambda``, shape ``(r,)``.
+        """
         return np.asarray(self.L @ self.state, dtype=np.float64)
 
     def gamma(self) -> Array:
-        """``Gamma(t_m)`` (r x r)."""
+        """``Gamma(t_m)``, the matrix of ``Gamma z = Lambda``.
+
+        .. math:: \\Gamma_{hq}(t) = (-1)^{r-1-q} \\sum_k c_k \\beta_{hk}^{r-1-q}
+            e^{-k \\bar\\omega t} = (-1)^{r-1-q} K_h^{(r-1-q)}(t, t)
+
+        Returns
+        -------
+        ``Gamma``, shape ``(r, r)``; singular at ``t = 0``, invertible for ``t > 0``.
+        """
         return np.asarray(self._gamma[self._row(self.m)], dtype=np.float64)
 
     def z_scalar(self) -> float:
-        """``z_hat(t_m)`` of an order-1 channel as a float: ``Lambda / Gamma``."""
+        """``z_hat(t_m)`` of an order-1 channel as a float: ``Lambda / Gamma``.
+
+        Returns
+        -------
+        ``z_hat = lambda_0(t_m) / Gamma_00(t_m)``.
+
+        Raises
+        ------
+        RuntimeError
+            Before ``deg + 1`` samples were fed.
+        ValueError
+            If the channel's order is not 1.
+        """
         if self.m < self.deg:
             raise RuntimeError("z_hat needs at least deg + 1 samples")
         if not self._scalar:
@@ -281,7 +344,22 @@ class KernelChannel:
         return (self._l0 * self._I0 + self._l1 * self._I1) / self._g[self._j]
 
     def z_hat(self) -> Array:
-        """``z_hat(t_m)``: the solution of ``Gamma(t_m) z = Lambda(t_m)`` (LU, never an inverse)."""
+        """``z_hat(t_m)``: the solution of ``Gamma(t_m) z = Lambda(t_m)`` (LU, never an inverse).
+
+        Exact (up to the interpolation of ``y``) for ``t_m >= t_delta``: ``z_hat = z = T_alpha x``.
+
+        Returns
+        -------
+        ``z_hat``, shape ``(r,)``.
+
+        Raises
+        ------
+        RuntimeError
+            Before ``deg + 1`` samples were fed.
+        numpy.linalg.LinAlgError
+            If ``Gamma(t_m)`` is exactly singular.
+        """
+
         if self.m < self.deg:
             raise RuntimeError("z_hat needs at least deg + 1 samples")
         if self._scalar:
