@@ -319,7 +319,8 @@ class KernelChannel:
 
         Returns
         -------
-        ``Gamma``, shape ``(r, r)``; singular at ``t = 0``, invertible for ``t > 0``.
+        ``Gamma``, shape ``(r, r)``; zero at ``t = 0`` (the kernels vanish there), ill-conditioned
+        near it.
         """
         return np.asarray(self._gamma[self._row(self.m)], dtype=np.float64)
 
