@@ -1,6 +1,6 @@
 """The seed paper's distributed fixed-time observer (Theorem 2) for one agent.
 
-Agent ``i`` runs a :class:`~agent.kernel.KernelChannel` per output channel, stacks their
+Agent ``i`` runs a :class:`~fdo.agent.kernel.KernelChannel` per output channel, stacks their
 ``z_hat`` into its canonical coordinates ``z_hat_i = T_i_alpha x`` (exact for ``t >= t_delta``),
 sends each consumer only the rows ``T*`` it needs, and rebuilds the full state from its own
 rows and those received, all taken at the same delayed sample:
@@ -86,7 +86,29 @@ def wls_solver(M: Array, W: Array | None) -> Array:
 
 
 class KernelAgent:
-    """One agent of the fixed-time distributed observer."""
+    """One agent ``i`` of the fixed-time distributed observer (Theorem 2).
+
+    A :class:`~fdo.agent.kernel.KernelChannel` per channel gives ``z_hat_i = T_i_alpha x``
+    from ``t_delta`` on; the agent sends each consumer its rows ``T*`` and rebuilds
+
+    .. math:: \\hat x_i(t) = e^{A \\bar\\tau} M_i^{-1} [\\hat z_i; \\hat z^*_j](t - \\bar\\tau)
+
+    (``"fixed-lag"``) or solves the fresh least-squares problem of the module docstring
+    (``"fresh"``, the default).
+
+    Parameters
+    ----------
+    spec : the system, sampling and kernel parameters (``omega``, ``omega_bar``,
+        ``k_delta``, ``D`` = ``tau_bar`` in samples, ``reconstruction``).
+    plan : the offline design; the agent uses ``plan.agent(i)`` and the flows from ``i``.
+    i : the agent's id (1-based).
+
+    Attributes
+    ----------
+    stats : :class:`~fdo.agent.core.CoreStats`, messages and floats received, bad messages
+        dropped, stale estimates.
+    Minv : ``M_i^{-1}`` (or the WLS solve matrix of a fused plan), shape ``(n, n_rows)``.
+    """
 
     def __init__(self, spec: SystemSpec, plan: Plan, i: int) -> None:
         self.id = i
@@ -162,6 +184,22 @@ class KernelAgent:
         return G
 
     def observe(self, k: int, y: Array) -> list[Message]:
+        """Feed sample ``k`` of the agent's outputs; the messages it sends for that sample.
+
+        Every channel consumes its input (``y[row]``, or the weighted mean of its redundant
+        rows). From ``k_delta`` on the stacked ``z_hat_i(t_k)`` is kept (own rows) and each
+        consumer ``dest`` gets the rows ``T*`` it needs.
+
+        Parameters
+        ----------
+        k : the sample index (``t_k = k dt``), consecutive from 0.
+        y : the agent's output vector ``y_i(t_k)``, shape ``(p_i,)``.
+
+        Returns
+        -------
+        One :class:`~fdo.agent.core.Message` of kind ``"z"`` per consumer (none before
+        ``k_delta``).
+        """
         for row, ch in self.channels:
             ch.update(y[row] if isinstance(row, int) else row(y))
         if k < self.k_delta:
@@ -211,6 +249,26 @@ class KernelAgent:
         return np.concatenate(parts)
 
     def estimate(self, k: int, inbox: Sequence[Message]) -> Array:
+        """The state estimate ``x_hat_i(t_k)`` after taking in the messages due at ``k``.
+
+        Messages not of kind ``"z"``, not for this agent, from a non-member or of the
+        wrong size are counted in ``stats.bad_messages`` and dropped.
+
+        ``"fixed-lag"``: ``x_hat_i = e^{A (t_k - t_s)} M_i^{-1} v(s)`` with ``v(s)`` the
+        newest complete stacked vector at or before ``s = k - D`` (``s < k - D`` counts a
+        stale estimate). ``"fresh"``: ``x_hat_i = G(lags) [z_hat_i(t_k); z*_j(s_j)]``
+        with each member's newest rows (a lag above ``D`` counts a stale estimate).
+
+        Parameters
+        ----------
+        k : the sample index; :meth:`observe` must have been called for ``k``.
+        inbox : the messages delivered at ``k`` (any order).
+
+        Returns
+        -------
+        ``x_hat_i(t_k)``, shape ``(n,)``; all NaN before ``k_delta`` or while a needed part
+        has never arrived.
+        """
         if self.fresh:
             return self._estimate_fresh(k, inbox)
         if inbox:
@@ -291,7 +349,13 @@ class _Mix:
 
 
 class KernelMethod:
-    """The fixed-time kernel method: rows along CN routes from ``t_delta`` on."""
+    """The fixed-time kernel method: rows along CN routes from ``t_delta`` on.
+
+    Parameters
+    ----------
+    spec : the system and kernel parameters.
+    plan : the offline design.
+    """
 
     name = "kernel"
 
@@ -300,10 +364,17 @@ class KernelMethod:
         self.plan = plan
 
     def flows(self) -> list[MethodFlow]:
+        """One ``"z"`` stream per plan flow: ``|rows|`` floats per sample from ``k_delta`` on.
+
+        Returns
+        -------
+        The :class:`~fdo.agent.core.MethodFlow` list, in the plan's flow order.
+        """
         return [
             MethodFlow(f.origin, f.dest, f.route, len(f.rows), self.spec.k_delta, KIND_Z, f.rows)
             for f in self.plan.flows
         ]
 
     def core(self, i: int) -> KernelAgent:
+        """A fresh :class:`KernelAgent` for agent ``i`` (1-based)."""
         return KernelAgent(self.spec, self.plan, i)
