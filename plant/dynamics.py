@@ -51,7 +51,23 @@ class Disturbance:
 
 
 class Plant:
-    """Exact sampled-data model of the plant, stepped one sample at a time."""
+    """Exact sampled-data model of the plant, stepped one sample at a time.
+
+    .. math:: x_{k+1} = \\Phi x_k + B_u [\\sin \\nu t_k; \\cos \\nu t_k] \\ \\text{(sine)}
+        \\quad\\text{or}\\quad \\Phi x_k + B_w w_k \\ \\text{(uniform)},
+
+    with ``Phi = e^{A dt}``, ``B_u`` from the exponential of the system augmented by the
+    oscillator ``u' = [[0, nu], [-nu, 0]] u`` and ``B_w = int_0^dt e^{A s} ds``.
+
+    Parameters
+    ----------
+    A : state matrix, shape ``(n, n)``.
+    dt : sampling period.
+    x0 : initial state ``x(0)``, shape ``(n,)`` (copied).
+    disturbance : the process disturbance ``d_x``.
+    seed : seeds the uniform disturbance's generator (its own stream, independent of the
+        output noise).
+    """
 
     def __init__(
         self,
@@ -88,7 +104,12 @@ class Plant:
         self.k = 0
 
     def step(self) -> Array:
-        """Return ``x(t_k)`` and advance to ``k + 1``."""
+        """Return ``x(t_k)`` and advance to ``k + 1``.
+
+        Returns
+        -------
+        ``x(t_k)``, shape ``(n,)``, for the current ``k`` (0 on the first call).
+        """
         x = self.x
         k = self.k
         nxt = self.Phi @ x
@@ -103,7 +124,16 @@ class Plant:
         return x
 
     def trajectory(self, count: int) -> Array:
-        """``x(t_k)`` for ``k = 0 .. count-1`` (the same numbers :meth:`step` streams)."""
+        """``x(t_k)`` for ``k = 0 .. count-1`` (the same numbers :meth:`step` streams).
+
+        Parameters
+        ----------
+        count : number of samples ``K``; the plant advances by ``K`` steps.
+
+        Returns
+        -------
+        ``X``, shape ``(K, n)``, row ``k`` = ``x(t_{k0 + k})`` from the current ``k0``.
+        """
         return np.array([self.step() for _ in range(count)])
 
 
@@ -111,7 +141,15 @@ class OutputNoiseStream:
     """Bounded uniform noise for one agent's outputs, reproducible per ``(seed, agent)``.
 
     The draws themselves; the scenario's ``[noise.output]`` settings are
-    ``fdo.config.scenario.OutputNoise``.
+    ``fdo.config.scenario.OutputNoise``. Noise is drawn in blocks of :data:`NOISE_BLOCK`
+    samples, so the numbers do not depend on how the samples are asked for.
+
+    Parameters
+    ----------
+    bound : ``b``: each component uniform in ``[-b, b]`` (0: no noise, nothing drawn).
+    m : number of output rows of the agent.
+    agent : the agent's id (part of the seed).
+    seed : the scenario seed.
     """
 
     def __init__(self, bound: float, m: int, agent: int, seed: int) -> None:
@@ -122,7 +160,16 @@ class OutputNoiseStream:
         self._k0 = 0
 
     def at(self, k: int) -> Array:
-        """Noise of sample ``k``; samples must be asked for in increasing order."""
+        """Noise of sample ``k``; samples must be asked for in increasing order.
+
+        Parameters
+        ----------
+        k : sample index, not below the current block's first sample.
+
+        Returns
+        -------
+        ``d_y,i(t_k)``, shape ``(m,)``.
+        """
         if self.bound == 0.0:
             return np.zeros(self.m)
         while k >= self._k0 + self._block.shape[0]:
@@ -132,7 +179,14 @@ class OutputNoiseStream:
 
 
 class Sensors:
-    """All agents' outputs: ``y_i(t_k) = C_i x(t_k) + d_y,i(t_k)``, one noise stream per agent."""
+    """All agents' outputs: ``y_i(t_k) = C_i x(t_k) + d_y,i(t_k)``, one noise stream per agent.
+
+    Parameters
+    ----------
+    C : the agents' output matrices ``C_1 .. C_N``, each ``(m_i, n)`` (a vector is one row).
+    bound : output noise bound ``b`` of every row.
+    seed : the scenario seed; agent ``i``'s stream is seeded by ``(seed, i)``.
+    """
 
     def __init__(self, C: list[Array] | tuple[Array, ...], bound: float, seed: int) -> None:
         self.C = [np.atleast_2d(Ci) for Ci in C]
@@ -141,10 +195,30 @@ class Sensors:
         ]
 
     def sample(self, k: int, x: Array) -> list[Array]:
-        """Every agent's output at sample ``k`` (ask for samples in increasing order)."""
+        """Every agent's output at sample ``k`` (ask for samples in increasing order).
+
+        Parameters
+        ----------
+        k : sample index.
+        x : ``x(t_k)``, shape ``(n,)``.
+
+        Returns
+        -------
+        ``[y_1(t_k), ..., y_N(t_k)]``, each of shape ``(m_i,)``.
+        """
         return [Ci @ x + nz.at(k) for Ci, nz in zip(self.C, self.noise, strict=True)]
 
     def record(self, X: Array) -> list[Array]:
-        """Every agent's outputs over a trajectory: a list of (K, m_i) arrays."""
+        """Every agent's outputs over a trajectory, samples ``k = 0 .. K-1``.
+
+        Parameters
+        ----------
+        X : ``x(t_k)`` by row, shape ``(K, n)`` (e.g. :meth:`Plant.trajectory`).
+
+        Returns
+        -------
+        One ``(K, m_i)`` array ``Y_i`` per agent, row ``k`` = ``y_i(t_k)``.
+        """
+
         ys = [self.sample(k, x) for k, x in enumerate(X)]
         return [np.array([y[i] for y in ys]) for i in range(len(self.C))]
