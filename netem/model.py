@@ -39,6 +39,19 @@ _TICK_TOL = 1e-9
 
 @dataclass(frozen=True)
 class EdgeModel:
+    """What one edge does: a delay profile and an independent loss probability.
+
+    Parameters
+    ----------
+    profile : the edge's delay ``tau(t, key)``, bounded by ``profile.bound``.
+    loss : probability that a message is lost on this edge, in ``[0, 1)``.
+
+    Raises
+    ------
+    ValueError
+        ``"loss: expected a probability in [0, 1), ..."``.
+    """
+
     profile: DelayProfile
     loss: float = 0.0
 
@@ -49,6 +62,16 @@ class EdgeModel:
 
 @dataclass(frozen=True)
 class Hop:
+    """One message crossing one edge ``src -> dst``.
+
+    Attributes
+    ----------
+    src, dst : the edge.
+    sent : plant time the hop starts (the origin's sample time plus the delay so far).
+    delay : the edge's delay for this message at ``sent``.
+    lost : the message is lost on this edge.
+    """
+
     src: int
     dst: int
     sent: float  # plant time the hop starts
@@ -58,17 +81,25 @@ class Hop:
 
 @dataclass(frozen=True)
 class Transit:
-    """What happens to one message along its route (``delay``: accumulated over the hops)."""
+    """What happens to one message along its route.
+
+    Attributes
+    ----------
+    hops : the hops taken, up to and including the one that lost it.
+    delay : accumulated delay ``sum_h delay_h`` of the hops crossed (a lost hop adds nothing).
+    """
 
     hops: tuple[Hop, ...]
     delay: float
 
     @property
     def lost(self) -> bool:
+        """The message never arrives (some hop lost it)."""
         return any(h.lost for h in self.hops)
 
     @property
     def lost_on(self) -> tuple[int, int] | None:
+        """The edge ``(src, dst)`` that lost the message, ``None`` if it arrives."""
         for h in self.hops:
             if h.lost:
                 return (h.src, h.dst)
@@ -77,17 +108,42 @@ class Transit:
 
 @dataclass
 class Netem:
-    """Per-edge delay and loss; ``default`` applies to edges without an override."""
+    """Per-edge delay and loss; ``default`` applies to edges without an override.
+
+    Every draw is a hash of ``(seed, src, dst, origin, dest, sample)``, so any process
+    computes the same delay and loss for the same message.
+
+    Parameters
+    ----------
+    default : the model of every edge not in ``edges`` (no delay, no loss).
+    edges : per-edge overrides ``{(src, dst): EdgeModel}``.
+    seed : the scenario seed.
+    """
 
     default: EdgeModel = field(default_factory=lambda: EdgeModel(Constant(0.0)))
     edges: dict[tuple[int, int], EdgeModel] = field(default_factory=dict)
     seed: int = 0
 
     def model(self, src: int, dst: int) -> EdgeModel:
+        """The :class:`EdgeModel` of edge ``src -> dst`` (its override, else ``default``)."""
         return self.edges.get((src, dst), self.default)
 
     def hop(self, src: int, dst: int, sent: float, msg: tuple[int, int, int]) -> Hop:
-        """Delay and loss of message ``msg = (origin, dest, sample)`` on edge ``src -> dst``."""
+        """Delay and loss of message ``msg = (origin, dest, sample)`` on edge ``src -> dst``.
+
+        Lost iff ``u < loss`` with ``u`` uniform in ``[0, 1)`` hashed from the message and
+        edge; the delay is ``profile.delay(sent, key)``.
+
+        Parameters
+        ----------
+        src, dst : the edge.
+        sent : plant time the hop starts.
+        msg : ``(origin, dest, sample)``, the message's name.
+
+        Returns
+        -------
+        The :class:`Hop`.
+        """
         m = self.model(src, dst)
         key = (self.seed, src, dst, *msg)
         lost = m.loss > 0.0 and uniform01(*key, _LOSS_SALT) < m.loss
@@ -99,7 +155,19 @@ class Netem:
         """Apply every hop of ``route`` to the message sent by ``route[0]`` at ``sample``.
 
         Hop ``h`` leaves at ``sample * dt + acc`` with ``acc`` the delay of the hops before it:
-        exactly what a relay computes from the accumulated delay a message carries.
+        exactly what a relay computes from the accumulated delay a message carries. Hops stop
+        at the first loss.
+
+        Parameters
+        ----------
+        route : the agents from origin to last receiver (ids, inclusive).
+        sample : the origin's sample index.
+        dt : sampling period.
+        dest : the message's destination if not ``route[-1]`` (a relay's partial route).
+
+        Returns
+        -------
+        The :class:`Transit`.
         """
         msg = (route[0], route[-1] if dest is None else dest, sample)
         acc = 0.0
@@ -113,17 +181,56 @@ class Netem:
         return Transit(tuple(hops), acc)
 
     def route_bound(self, route: Sequence[int]) -> float:
-        """Worst accumulated delay of a route: the sum of its hops' bounds."""
+        """Worst accumulated delay of a route: the sum of its hops' bounds.
+
+        .. math:: \\bar d(\\mathrm{route}) = \\sum_{(s, d) \\in \\mathrm{route}} \\bar\\tau_{sd}
+
+        Parameters
+        ----------
+        route : ids, inclusive.
+
+        Returns
+        -------
+        The bound in seconds (0 for a one-agent route).
+        """
         return sum(self.model(s, d).profile.bound for s, d in pairwise(route))
 
 
 def due_sample(sample: int, delay: float, dt: float) -> int:
-    """First sample index at which a message sent at ``sample`` with ``delay`` has arrived."""
+    """First sample index at which a message sent at ``sample`` with ``delay`` has arrived.
+
+    .. math:: k_{due} = s + \\max(0, \\lceil d / \\Delta t \\rceil)
+
+    with ``d / dt`` within ``1e-9`` of an integer counted as that integer.
+
+    Parameters
+    ----------
+    sample : the send sample ``s``.
+    delay : the accumulated delay ``d`` in seconds.
+    dt : sampling period.
+
+    Returns
+    -------
+    ``k_due``.
+    """
     return sample + max(0, math.ceil(delay / dt - _TICK_TOL))
 
 
 def check_routes(netem: Netem, routes: Iterable[Sequence[int]], tau_bar: float) -> list[str]:
-    """One line per route whose worst accumulated delay exceeds ``tau_bar``."""
+    """One line per route whose worst accumulated delay exceeds ``tau_bar``.
+
+    Parameters
+    ----------
+    netem : the network model.
+    routes : the routes to check (ids, inclusive).
+    tau_bar : the delay bound the design assumes, in seconds (a relative slack of 1e-12).
+
+    Returns
+    -------
+    ``"route 1 -> 2 -> 3: worst accumulated delay ... s > tau_bar = ... s"`` lines, empty if
+    every route is within the bound.
+    """
+
     bad = []
     for r in routes:
         b = netem.route_bound(r)
