@@ -32,12 +32,27 @@ __all__ = [
 
 
 class DelayProfile(Protocol):
-    """A bounded per-hop delay."""
+    """A bounded per-hop delay: ``0 <= delay(t, key) <= bound`` for every ``t`` and ``key``."""
 
     @property
-    def bound(self) -> float: ...
+    def bound(self) -> float:
+        """The largest delay the profile can ever return, in seconds."""
+        ...
 
-    def delay(self, t: float, key: tuple[int, ...]) -> float: ...
+    def delay(self, t: float, key: tuple[int, ...]) -> float:
+        """The delay of a hop sent at plant time ``t``.
+
+        Parameters
+        ----------
+        t : send time in seconds of plant time.
+        key : integers naming the edge and the message (``key[0:2]`` the edge for
+            :class:`RandomWalk`); only the random profiles use it.
+
+        Returns
+        -------
+        The delay in seconds, in ``[0, bound]``.
+        """
+        ...
 
 
 def _nonneg(name: str, value: float) -> None:
@@ -47,7 +62,12 @@ def _nonneg(name: str, value: float) -> None:
 
 @dataclass(frozen=True)
 class Constant:
-    """``delay = value``."""
+    """``delay = value``.
+
+    Parameters
+    ----------
+    value : the delay in seconds, finite and ``>= 0``; also the bound.
+    """
 
     value: float
 
@@ -56,15 +76,24 @@ class Constant:
 
     @property
     def bound(self) -> float:
+        """``value``."""
         return self.value
 
     def delay(self, t: float, key: tuple[int, ...]) -> float:
+        """``value`` for every ``t`` and ``key``."""
         return self.value
 
 
 @dataclass(frozen=True)
 class Uniform:
-    """Independent draws, uniform in ``[low, high]``, one per message."""
+    """Independent draws, uniform in ``[low, high]``, one per message.
+
+    ``delay = low + (high - low) u`` with ``u`` in ``[0, 1)`` hashed from ``key``.
+
+    Parameters
+    ----------
+    low, high : the range in seconds, ``0 <= low <= high``; ``high`` is the bound.
+    """
 
     low: float
     high: float
@@ -77,15 +106,24 @@ class Uniform:
 
     @property
     def bound(self) -> float:
+        """``high``."""
         return self.high
 
     def delay(self, t: float, key: tuple[int, ...]) -> float:
+        """``low + (high - low) u(key)``, independent of ``t``."""
         return self.low + (self.high - self.low) * uniform01(*key)
 
 
 @dataclass(frozen=True)
 class Sine:
-    """``delay(t) = mean + amplitude sin(2 pi t / period)``."""
+    """``delay(t) = mean + amplitude sin(2 pi t / period)``.
+
+    Parameters
+    ----------
+    mean : mean delay in seconds, ``>= amplitude`` so the delay stays ``>= 0``.
+    amplitude : ``>= 0``; the bound is ``mean + amplitude``.
+    period : in seconds, ``> 0``.
+    """
 
     mean: float
     amplitude: float
@@ -103,9 +141,11 @@ class Sine:
 
     @property
     def bound(self) -> float:
+        """``mean + amplitude``."""
         return self.mean + self.amplitude
 
     def delay(self, t: float, key: tuple[int, ...]) -> float:
+        """``mean + amplitude sin(2 pi t / period)``, the same for every message."""
         return self.mean + self.amplitude * math.sin(2.0 * math.pi * t / self.period)
 
 
@@ -114,7 +154,15 @@ class RandomWalk:
     """A random walk on a grid of ``interval`` seconds, reflected into ``[low, high]``.
 
     Each increment is uniform in ``[-step, step]``; the walk of an edge depends only on the
-    edge (``key[0:2]``) and is grown on demand, so any process reproduces it.
+    edge (``key[0:2]``) and is grown on demand, so any process reproduces it. It starts at
+    ``(low + high) / 2`` and the delay at ``t`` is the walk's value at grid point
+    ``floor(t / interval)``.
+
+    Parameters
+    ----------
+    low, high : the walls in seconds, ``0 <= low <= high``; ``high`` is the bound.
+    step : largest increment per grid point, ``>= 0``.
+    interval : grid spacing in seconds, ``> 0``.
     """
 
     low: float
@@ -133,9 +181,11 @@ class RandomWalk:
 
     @property
     def bound(self) -> float:
+        """``high``."""
         return self.high
 
     def delay(self, t: float, key: tuple[int, ...]) -> float:
+        """The walk of edge ``key[0:2]`` at grid point ``floor(t / interval)``."""
         edge = key[:2]
         walk = self._walks.setdefault(edge, [0.5 * (self.low + self.high)])
         m = max(0, int(t / self.interval))
@@ -157,6 +207,11 @@ class Trace:
     """A recorded delay trace: ``(time, delay)`` rows, held constant between rows.
 
     Before the first row the first delay holds, after the last row the last one.
+
+    Parameters
+    ----------
+    times : strictly increasing row times in seconds (at least one).
+    delays : the delay from each row's time on, each ``>= 0``; the bound is their maximum.
     """
 
     times: tuple[float, ...]
@@ -172,6 +227,25 @@ class Trace:
 
     @classmethod
     def from_file(cls, path: Path) -> Trace:
+        """Read a trace file: one ``time, delay`` row a line (comma or blanks).
+
+        ``#`` starts a comment; blank lines and a header line starting with ``time`` are
+        skipped.
+
+        Parameters
+        ----------
+        path : the trace file.
+
+        Returns
+        -------
+        The :class:`Trace`.
+
+        Raises
+        ------
+        ValueError
+            ``"file: expected 'time, delay' on line ..."`` for a malformed line, or the
+            checks of the constructor.
+        """
         rows = []
         for lineno, line in enumerate(path.read_text().splitlines(), 1):
             line = line.split("#", 1)[0].strip()
@@ -189,9 +263,11 @@ class Trace:
 
     @property
     def bound(self) -> float:
+        """``max(delays)``."""
         return max(self.delays)
 
     def delay(self, t: float, key: tuple[int, ...]) -> float:
+        """The delay of the last row with ``time <= t`` (the first row's before it)."""
         idx = int(np.searchsorted(self.times, t, side="right")) - 1
         return self.delays[max(0, idx)]
 
@@ -211,7 +287,26 @@ TEXT_FIELDS = {"file"}
 
 
 def make_profile(kind: str, params: dict[str, object], base: Path) -> DelayProfile:
-    """Build a profile from validated scenario fields (``base`` resolves trace files)."""
+    """Build a profile from validated scenario fields (``base`` resolves trace files).
+
+    Parameters
+    ----------
+    kind : one of :data:`PROFILE_FIELDS` (``"constant"``, ``"uniform"``, ``"sine"``,
+        ``"random_walk"``, ``"trace"``).
+    params : the profile's fields (a ``"profile"`` key is ignored); ``interval`` of a
+        random walk defaults to 0.01 s.
+    base : directory a relative trace ``file`` is resolved against (the scenario's).
+
+    Returns
+    -------
+    The :class:`DelayProfile`.
+
+    Raises
+    ------
+    ValueError
+        For an unknown ``kind`` or a field out of range (the message names the field).
+    """
+
     p = {k: v for k, v in params.items() if k != "profile"}
     if kind == "constant":
         return Constant(float(p["value"]))  # type: ignore[arg-type]
