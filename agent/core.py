@@ -43,7 +43,17 @@ KIND_X = "x"
 
 @dataclass(frozen=True, slots=True)
 class Message:
-    """One message on the wire: who sent which rows of what, for which sample."""
+    """One message on the wire: who sent which rows of what, for which sample.
+
+    Attributes
+    ----------
+    kind : :data:`KIND_Z` (canonical rows ``z*_j``) or :data:`KIND_X` (a full estimate).
+    origin : the sending agent ``j``.
+    dest : the consumer ``i``.
+    sample : the sample ``k`` the values belong to.
+    rows : which rows of ``T_j_alpha`` (kernel) or of the state (baselines) ``values`` holds.
+    values : the numbers, shape ``(len(rows),)`` (``(n,)`` for a full estimate).
+    """
 
     kind: str
     origin: int
@@ -53,6 +63,7 @@ class Message:
     values: Array
 
     def sort_key(self) -> tuple[int, int]:
+        """``(origin, sample)``: the order an inbox is handed to ``estimate``."""
         return (self.origin, self.sample)
 
     @property
@@ -81,12 +92,30 @@ class MethodFlow:
     rows: tuple[int, ...] = ()
 
     def links(self) -> list[tuple[int, int]]:
+        """The route's directed edges ``(src, dst)``, from ``origin`` to ``dest``."""
         return list(zip(self.route[:-1], self.route[1:], strict=True))
 
 
 @dataclass(frozen=True)
 class SystemSpec:
-    """Everything the cores need of a scenario (the shell builds it; the cores never read files)."""
+    """Everything the cores need of a scenario (the shell builds it; the cores never read files).
+
+    Attributes
+    ----------
+    A : state matrix, shape ``(n, n)``.
+    C : the agents' output matrices ``C_1 .. C_N``.
+    adjacency : ``adj[i-1][j-1] = 1`` iff agent ``i`` sends to ``j``.
+    dt : sampling period.
+    t_delta : the kernels' fixed time ``t_delta`` (a multiple of ``dt``).
+    tau_bar : the delay bound ``tau_bar`` (a multiple of ``dt``).
+    omega : per agent, the kernels' ``omega_h``.
+    omega_bar : per agent, ``omega_bar``.
+    interpolation : ``"cubic"`` or ``"linear"`` between samples
+        (:class:`~fdo.agent.kernel.KernelChannel`).
+    reconstruction : ``"fresh"`` or ``"fixed-lag"`` (:mod:`fdo.agent.fixed_time`).
+    baselines : the baselines' option sections.
+    seed : the scenario seed.
+    """
 
     A: Array
     C: tuple[Array, ...]
@@ -104,14 +133,17 @@ class SystemSpec:
 
     @property
     def n(self) -> int:
+        """State dimension."""
         return int(self.A.shape[0])
 
     @property
     def N(self) -> int:
+        """Number of agents."""
         return len(self.C)
 
     @property
     def k_delta(self) -> int:
+        """``t_delta`` in samples."""
         return samples(self.t_delta, self.dt)
 
     @property
@@ -121,18 +153,31 @@ class SystemSpec:
 
 
 def samples(seconds: float, dt: float) -> int:
-    """A duration in whole samples (scenarios make every duration a multiple of dt)."""
+    """A duration in whole samples (scenarios make every duration a multiple of dt).
+
+    Parameters
+    ----------
+    seconds : the duration.
+    dt : sampling period.
+
+    Returns
+    -------
+    ``round(seconds / dt)``.
+    """
     return round(seconds / dt)
 
 
 @dataclass
 class CoreStats:
+    """What a core counted: messages and floats accepted, bad messages dropped, stale estimates."""
+
     messages: int = 0
     floats: int = 0
     bad_messages: int = 0
     stale_estimates: int = 0  # estimates that predicted forward from an older complete set
 
     def as_dict(self) -> dict[str, int]:
+        """The counts under their run-directory names (``messages_received``, ...)."""
         return {
             "messages_received": self.messages,
             "floats_received": self.floats,
@@ -142,12 +187,18 @@ class CoreStats:
 
 
 class EstimatorCore(Protocol):
+    """One agent's estimator as the engines drive it (module docstring for the call order)."""
+
     id: int
     stats: CoreStats
 
-    def observe(self, k: int, y: Array) -> list[Message]: ...
+    def observe(self, k: int, y: Array) -> list[Message]:
+        """Consume ``y_i(t_k)``; the messages to send for it."""
+        ...
 
-    def estimate(self, k: int, inbox: Sequence[Message]) -> Array: ...
+    def estimate(self, k: int, inbox: Sequence[Message]) -> Array:
+        """``x_hat_i(t_k)`` from the messages due at ``k`` (NaN where not yet possible)."""
+        ...
 
 
 class Method(Protocol):
@@ -155,10 +206,16 @@ class Method(Protocol):
 
     name: str
 
-    def flows(self) -> list[MethodFlow]: ...
+    def flows(self) -> list[MethodFlow]:
+        """Every stream the method sends at run time."""
+        ...
 
-    def core(self, i: int) -> EstimatorCore: ...
+    def core(self, i: int) -> EstimatorCore:
+        """A fresh core for agent ``i`` (1-based)."""
+        ...
 
 
 def nan_vector(n: int) -> Array:
+    """``n`` NaNs, the estimate where the data do not allow one yet."""
+
     return np.full(n, np.nan)
