@@ -38,7 +38,24 @@ __all__ = [
 
 
 def kalman_gain(A: Array, C: Array, dt: float, q: float, r: float) -> tuple[Array, Array]:
-    """Discrete transition ``Phi = e^{A dt}`` and the steady-state gain ``L``."""
+    """Discrete transition ``Phi = e^{A dt}`` and the steady-state gain ``L``.
+
+    ``P`` solves the discrete algebraic Riccati equation of the module docstring with
+    ``Q = q I``, ``R = r I`` (each floored at 1e-12), and ``L = P C^T (C P C^T + R)^{-1}``.
+
+    Parameters
+    ----------
+    A : state matrix, shape ``(n, n)``.
+    C : all agents' outputs stacked, shape ``(m, n)``.
+    dt : sampling period.
+    q : process noise variance per state and sample.
+    r : output noise variance per row.
+
+    Returns
+    -------
+    Phi : shape ``(n, n)``.
+    L : shape ``(n, m)``.
+    """
     Phi = expm(A * dt)
     n, m = A.shape[0], C.shape[0]
     Q = max(q, 1e-12) * np.eye(n)
@@ -51,7 +68,26 @@ def kalman_gain(A: Array, C: Array, dt: float, q: float, r: float) -> tuple[Arra
 def kalman_filter(
     A: Array, C: Array, Y: Array, dt: float, q: float, r: float, p0: float = 10.0
 ) -> Array:
-    """Filtered estimates ``x_hat_k`` (K, n) of the stacked outputs ``Y`` (K, m)."""
+    """Filtered estimates ``x_hat_k`` (K, n) of the stacked outputs ``Y`` (K, m).
+
+    .. math:: \\hat x_k = x^-_k + L_k (y_k - C x^-_k), \\qquad x^-_{k+1} = \\Phi \\hat x_k,
+
+    from ``x^-_0 = 0``, ``P_0 = p0 I``; ``L_k`` follows the Riccati recursion until it agrees
+    with the steady-state gain to 1e-12, then stays there.
+
+    Parameters
+    ----------
+    A : state matrix, shape ``(n, n)``.
+    C : all outputs stacked, shape ``(m, n)``.
+    Y : the outputs by sample, shape ``(K, m)``.
+    dt : sampling period.
+    q, r : process and output noise variances (:func:`default_covariances`).
+    p0 : prior variance per state.
+
+    Returns
+    -------
+    ``X_hat``, shape ``(K, n)``, row ``k`` = ``x_hat(t_k)``.
+    """
     Phi, L_ss = kalman_gain(A, C, dt, q, r)
     n, m = A.shape[0], C.shape[0]
     Q = max(q, 1e-12) * np.eye(n)
@@ -78,7 +114,23 @@ def kalman_filter(
 def default_covariances(
     dt: float, output_bound: float, process_kind: str, amplitude: float, bound: float
 ) -> tuple[float, float]:
-    """``(q, r)`` matched to the scenario's disturbance and noise (see the module docstring)."""
+    """``(q, r)`` matched to the scenario's disturbance and noise (see the module docstring).
+
+    ``r = b_y^2 / 3``; ``q = (a^2 / 2) dt^2`` (sine), ``(b^2 / 3) dt^2`` (uniform) or 0.
+
+    Parameters
+    ----------
+    dt : sampling period.
+    output_bound : ``b_y`` of the uniform output noise.
+    process_kind : ``"none"``, ``"sine"`` or ``"uniform"``.
+    amplitude : ``a`` of the sine disturbance.
+    bound : ``b`` of the uniform disturbance.
+
+    Returns
+    -------
+    ``(q, r)`` (:func:`kalman_gain` floors both at 1e-12).
+    """
+
     r = output_bound**2 / 3.0
     if process_kind == "sine":
         q = 0.5 * amplitude**2 * dt**2

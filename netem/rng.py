@@ -23,7 +23,19 @@ def _splitmix64(x: int) -> int:
 
 
 def hash_key(*key: int) -> int:
-    """Mix non-negative integers into one 64-bit value."""
+    """Mix non-negative integers into one 64-bit value.
+
+    ``h <- splitmix64(h xor k)`` for each ``k`` in turn (each taken mod ``2^64``), from a
+    fixed start value.
+
+    Parameters
+    ----------
+    *key : the integers, in order (order matters).
+
+    Returns
+    -------
+    An integer in ``[0, 2^64)``.
+    """
     h = 0x6A09E667F3BCC909
     for k in key:
         h = _splitmix64(h ^ (k & _MASK))
@@ -31,5 +43,17 @@ def hash_key(*key: int) -> int:
 
 
 def uniform01(*key: int) -> float:
-    """A uniform draw in ``[0, 1)`` determined by ``key`` (53 random bits)."""
+    """A uniform draw in ``[0, 1)`` determined by ``key`` (53 random bits).
+
+    .. math:: u = \\lfloor h / 2^{11} \\rfloor \\, 2^{-53}, \\qquad h = \\mathrm{hash\\_key}(key)
+
+    Parameters
+    ----------
+    *key : the integers naming the draw.
+
+    Returns
+    -------
+    ``u`` in ``[0, 1)``.
+    """
+
     return (hash_key(*key) >> 11) * (1.0 / (1 << 53))

@@ -23,12 +23,32 @@ Adjacency = NDArray[np.int64]
 
 
 def out_neighbours(adj: Adjacency, i: int) -> list[int]:
-    """Agents that ``i`` sends to (sorted ids)."""
+    """Agents that ``i`` sends to (sorted ids): ``{j : adj[i-1][j-1] = 1}``.
+
+    Parameters
+    ----------
+    adj : adjacency, shape ``(N, N)``.
+    i : the agent (1-based).
+
+    Returns
+    -------
+    Sorted 1-based ids.
+    """
     return [int(j) + 1 for j in np.flatnonzero(adj[i - 1])]
 
 
 def in_neighbours(adj: Adjacency, i: int) -> list[int]:
-    """Agents that send to ``i`` (sorted ids): the paper's ``N_i``."""
+    """Agents that send to ``i`` (sorted ids): the paper's ``N_i = {j : adj[j-1][i-1] = 1}``.
+
+    Parameters
+    ----------
+    adj : adjacency, shape ``(N, N)``.
+    i : the agent (1-based).
+
+    Returns
+    -------
+    Sorted 1-based ids.
+    """
     return [int(j) + 1 for j in np.flatnonzero(adj[:, i - 1])]
 
 
@@ -36,7 +56,16 @@ def hops_to(adj: Adjacency, i: int) -> dict[int, int]:
     """``{j: length of the shortest path j -> i}`` for every ``j != i`` that can reach ``i``.
 
     Breadth-first backwards from ``i``, one whole frontier per step; keys in order of
-    (hops, id).
+    (hops, id). ``N_i^P = {j : hops_to(adj, i)[j] <= P}``.
+
+    Parameters
+    ----------
+    adj : adjacency, shape ``(N, N)``.
+    i : the destination (1-based).
+
+    Returns
+    -------
+    ``{j: hops}``, ``i`` itself excluded.
     """
     N = adj.shape[0]
     dist = np.full(N, -1, dtype=np.int64)
@@ -60,6 +89,21 @@ def shortest_route(
     Walks forward from ``src``, always to the smallest-id out-neighbour that is one hop
     closer to ``dst``; that is the deterministic tie-break every process reproduces.
     ``dist_to_dst`` may pass ``hops_to(adj, dst)`` when the caller already has it.
+
+    Parameters
+    ----------
+    adj : adjacency, shape ``(N, N)``.
+    src, dst : the ends (1-based).
+    dist_to_dst : ``hops_to(adj, dst)``, optional.
+
+    Returns
+    -------
+    ``[src, ..., dst]`` (``[src]`` if ``src == dst``).
+
+    Raises
+    ------
+    ValueError
+        If ``dst`` cannot be reached from ``src``.
     """
     if src == dst:
         return [src]
@@ -76,10 +120,12 @@ def shortest_route(
 
 
 def edges(adj: Adjacency) -> list[tuple[int, int]]:
-    """All directed edges ``(src, dst)``, sorted."""
+    """All directed edges ``(src, dst)``, sorted (1-based ids, ``adj[src-1][dst-1] = 1``)."""
     return [(int(i) + 1, int(j) + 1) for i, j in zip(*np.nonzero(adj), strict=True)]
 
 
 def is_strongly_connected(adj: Adjacency) -> bool:
+    """Every agent can reach every other: ``|hops_to(adj, i)| = N - 1`` for every ``i``."""
+
     N = adj.shape[0]
     return all(len(hops_to(adj, i)) == N - 1 for i in range(1, N + 1))

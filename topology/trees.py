@@ -72,7 +72,21 @@ def bfs_parents(adj: Adjacency, origin: int) -> dict[int, int]:
 def out_tree(adj: Adjacency, origin: int, needs: Mapping[int, Sequence[int]]) -> OriginTree:
     """The tree of ``origin`` for destinations ``needs = {dest: rows it needs}``.
 
+    The :func:`bfs_parents` tree pruned to the paths to the destinations; edge ``(u, v)``
+    carries ``U_j(u, v)``, the union of the rows of the destinations behind ``v``.
+
+    Parameters
+    ----------
+    adj : adjacency, shape ``(N, N)``.
+    origin : the sending agent ``j``.
+    needs : ``{dest: row indices into T_j_alpha}``.
+
+    Returns
+    -------
+    The :class:`OriginTree`.
+
     Raises
+
     ------
     ValueError
         If a destination cannot be reached from ``origin``.
@@ -100,7 +114,18 @@ def out_tree(adj: Adjacency, origin: int, needs: Mapping[int, Sequence[int]]) ->
 
 
 def shared_loads(trees: Sequence[OriginTree]) -> dict[tuple[int, int], int]:
-    """Floats per sample on every edge that some tree uses (each origin's union counted once)."""
+    """Floats per sample on every edge that some tree uses (each origin's union counted once).
+
+    .. math:: \\mathrm{load}(u, v) = \\sum_j |U_j(u, v)|
+
+    Parameters
+    ----------
+    trees : one :class:`OriginTree` per origin.
+
+    Returns
+    -------
+    ``{(u, v): floats per sample}`` for the used edges only.
+    """
     load: dict[tuple[int, int], int] = {}
     for t in trees:
         for e, r in t.rows.items():
