@@ -43,7 +43,26 @@ def check_method(name: str, field: str = "--method") -> str:
 
 
 def make_method(name: str, spec: SystemSpec, plan: Plan) -> Method:
-    """The method called ``name`` for this system and plan."""
+    """The method called ``name`` for this system and plan.
+
+    Its module is imported here, on demand (see the module docstring).
+
+    Parameters
+    ----------
+    name : one of :data:`METHODS`.
+    spec : the system the cores run on.
+    plan : the offline design.
+
+    Returns
+    -------
+    The :class:`~fdo.agent.core.Method`.
+
+    Raises
+    ------
+    ValueError
+        If ``name`` is not in :data:`METHODS` (:func:`check_method`).
+    """
+
     check_method(name)
     if name == "kernel":
         from fdo.agent.fixed_time import KernelMethod

@@ -3,7 +3,7 @@
 Every channel's ``z_hat`` is linear in its samples, so white output noise of variance
 ``sigma^2`` on each output row gives a covariance that can be propagated exactly. The basis
 integrals follow ``I_m = decay o I_{m-1} + (W o e(t_{m-1})) [n_{m-3} .. n_m]``
-(:meth:`~agent.kernel.KernelChannel.update`), so the covariance of
+(:meth:`~fdo.agent.kernel.KernelChannel.update`), so the covariance of
 ``[I; n_{m-2}; n_{m-1}; n_m]`` is advanced step by step and mapped through
 ``Gamma(t_m)^{-1} L`` to ``z_hat(t_m)``. Agents' sensor noises are independent, so the stacked
 vector an agent reconstructs from has a block-diagonal covariance, and ``x_hat_i = G [..]``
@@ -131,6 +131,23 @@ def z_cov(
     Block diagonal over the agent's channels (each one has its own sensor rows), each block
     :func:`channel_cov` for input variance ``var * noise_gain`` (on every ``every``-th sample).
     Cached per channel.
+
+    Parameters
+    ----------
+    plan : the plan (its agents' channels).
+    omega : per agent, the kernels' ``omega_h``.
+    omega_bar : per agent, ``omega_bar``.
+    dt : sampling period.
+    interpolation : ``"cubic"`` or ``"linear"``.
+    K : number of samples ``t_0 .. t_{K-1}``.
+    first : first sample for which covariances are returned.
+    var : output noise variance ``sigma^2`` of one row.
+    every : covariances only on multiples of ``every``.
+
+    Returns
+    -------
+    ``{i: Cov(z_hat_i)}``, each ``(K, m_i, m_i)`` with ``m_i = sum r`` over agent ``i``'s
+    channels, NaN where not computed.
     """
     out: dict[int, Array] = {}
     for ap in plan.agents:
@@ -154,7 +171,16 @@ def z_cov(
 
 
 def block_diag_series(blocks: list[Array]) -> Array:
-    """``blockdiag`` of (K, m_b, m_b) series: (K, sum m_b, sum m_b)."""
+    """``blockdiag`` of (K, m_b, m_b) series: (K, sum m_b, sum m_b).
+
+    Parameters
+    ----------
+    blocks : the series, all with the same ``K``.
+
+    Returns
+    -------
+    ``out[k] = blockdiag(blocks[0][k], blocks[1][k], ...)``.
+    """
     w = sum(b.shape[1] for b in blocks)
     out = np.zeros((blocks[0].shape[0], w, w))
     o = 0
@@ -168,6 +194,19 @@ def stacked_cov(ap: AgentPlan, zc: dict[int, Array], at: dict[int, int | slice])
     """Covariance of agent ``ap``'s stacked vector ``[z_i(own); z*_j(rows_j) ...]``.
 
     ``at[j]`` picks the sample (or samples) of agent ``j``'s series (``j = ap.id``: its own).
+    Agents' noises are independent, so it is block diagonal:
+    ``blockdiag(Sigma_i[own, own], Sigma_j[rows_j, rows_j], ...)``.
+
+    Parameters
+    ----------
+    ap : the agent's plan.
+    zc : :func:`z_cov` of the plan.
+    at : per agent (``ap.id`` and its members), a sample index or a slice of samples.
+
+    Returns
+    -------
+    ``(m, m)`` for indices, ``(len, m, m)`` for slices (all slices of one length), with
+    ``m`` the rows of ``M_i``.
     """
     own = list(ap.own_rows)
     parts = [zc[ap.id][at[ap.id]][..., own, :][..., :, own]]
@@ -184,6 +223,18 @@ def solver(A: Array, ap: AgentPlan, dt: float, lags: dict[int, int], reconstruct
 
     Fresh: members' rows mapped back by ``e^{-A lag_j dt}``; fixed-lag: ``e^{A D dt} M^{-1}``
     with ``D = lags`` (all equal to ``tau_bar`` there).
+
+    Parameters
+    ----------
+    A : state matrix, shape ``(n, n)``.
+    ap : the agent's plan (``M``, ``weights``, the member row blocks).
+    dt : sampling period.
+    lags : ``{j: lag in samples}`` per member (fixed-lag uses the largest).
+    reconstruction : ``"fresh"`` or ``"fixed-lag"``.
+
+    Returns
+    -------
+    ``G``, shape ``(n, m)``, the map from the stacked vector to ``x_hat_i``.
     """
     if reconstruction == "fixed-lag":
         D = max(lags.values(), default=0)
@@ -245,6 +296,18 @@ def agent_noise_var(
 
 
 def window_mean(v: Array, dt: float, window: tuple[float, float] = STEADY) -> float:
-    """Mean of a per-sample series over ``[t0, t1]`` (samples ``round(t / dt)``, both ends)."""
+    """Mean of a per-sample series over ``[t0, t1]`` (samples ``round(t / dt)``, both ends).
+
+    Parameters
+    ----------
+    v : the series, one value per sample.
+    dt : sampling period.
+    window : ``(t0, t1)`` in seconds (:data:`STEADY`).
+
+    Returns
+    -------
+    The mean, NaN entries ignored.
+    """
+
     a, b = round(window[0] / dt), round(window[1] / dt)
     return float(np.nanmean(v[a : b + 1]))
