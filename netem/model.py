@@ -249,8 +249,8 @@ def check_routes(
         b = netem.route_bound(r) if dt is None else route_ticks(netem, r, dt) * dt
         if b > tau_bar * (1 + 1e-12) + 1e-15:
             path = " -> ".join(str(v) for v in r)
-            how = "" if dt is None else ", relayed sample by sample"
+            how = "" if dt is None else " (hops counted in whole samples)"
             bad.append(
-                f"route {path}: worst accumulated delay {b:.6g} s{how} > tau_bar = {tau_bar:.6g} s"
+                f"route {path}: worst accumulated delay {b:.6g} s > tau_bar = {tau_bar:.6g} s{how}"
             )
     return bad

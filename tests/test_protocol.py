@@ -48,10 +48,10 @@ def test_pack_unpack_round_trip_and_envelope() -> None:
     ("data", "match"),
     [
         (b"\xc1", "not msgpack"),  # 0xc1 is never used by msgpack
-        (msgpack.packb([1, 2]), "expected a v1 'stats' message, found list"),
-        (msgpack.packb({"v": 2, "m": "stats"}), r"found \(2, 'stats'\)"),
-        (msgpack.packb({"v": 1, "m": "ctl"}), r"found \(1, 'ctl'\)"),
-        (msgpack.packb({"m": "stats"}), r"found \(None, 'stats'\)"),
+        (msgpack.packb([1, 2]), "expected a map, found list"),
+        (msgpack.packb({"v": 2, "m": "stats"}), "expected a v1 message, found v = 2"),
+        (msgpack.packb({"v": 1, "m": "ctl"}), "expected a 'stats' message, found 'ctl'"),
+        (msgpack.packb({"m": "stats"}), "found v = None"),
     ],
 )
 def test_unpack_refuses_what_is_not_the_expected_message(data: bytes, match: str) -> None:
