@@ -46,7 +46,7 @@ import numpy as np
 from scipy.linalg import expm
 
 from fdo.agent.kernel import KernelChannel
-from fdo.agent.noise_map import channel_cov
+from fdo.agent.noise_map import block_diag_series, channel_cov
 from fdo.config.design import design
 from fdo.config.scenario import OutputNoise, Scenario
 from fdo.config.scenario import load_scenario as _load
@@ -146,16 +146,6 @@ def unbiased_bound_cov(a: Array, K: int, var: float, dt: float, first: int) -> A
     return out
 
 
-def _stack(blocks: list[Array]) -> Array:
-    w = sum(b.shape[1] for b in blocks)
-    out = np.zeros((blocks[0].shape[0], w, w))
-    o = 0
-    for b in blocks:
-        out[:, o : o + b.shape[1], o : o + b.shape[1]] = b
-        o += b.shape[1]
-    return out
-
-
 def noise_var_x(sc: Scenario, bound: bool = False) -> list[Array]:
     """Per agent, ``tr Cov(x_hat_i(t_k)) / n`` for every sample (NaN where undefined)."""
     plan = design(sc)
@@ -172,13 +162,13 @@ def noise_var_x(sc: Scenario, bound: bool = False) -> list[Array]:
                 om, wb = list(sc.omega[ap.id - 1]), sc.omega_bar[ap.id - 1]
                 ch = KernelChannel(chp.a, om, wb, sc.dt, sc.interpolation)
                 blocks.append(channel_noise_cov(ch, K, var * chp.noise_gain, first))
-        zc[ap.id] = _stack(blocks)
+        zc[ap.id] = block_diag_series(blocks)
     out = []
     for ap in plan.agents:
         Rm = expm(sc.A * (D * sc.dt)) @ np.linalg.inv(ap.M)
         parts = [zc[ap.id][:, list(ap.own_rows)][:, :, list(ap.own_rows)]]
         parts += [zc[j][:, list(ap.rows[j])][:, :, list(ap.rows[j])] for j in ap.cn]
-        B = _stack(parts)  # Cov of [z_i(own); z*_j ...] at each sample
+        B = block_diag_series(parts)  # Cov of [z_i(own); z*_j ...] at each sample
         v = np.full(K, np.nan)
         v[D:] = np.einsum("ij,kjl,il->k", Rm, B[: K - D], Rm) / n
         out.append(v)
