@@ -146,3 +146,33 @@ def sample(run: RunRecord, t: float) -> int:
 def max_error(run: RunRecord, t: float) -> float:
     """``max_i |x_hat_i(t) - x(t)|_inf`` at the sample nearest ``t``."""
     return float(np.abs(run.xhat[:, sample(run, t)] - run.x[sample(run, t)]).max())
+
+
+class CpuSteal:
+    """The share of CPU time the hypervisor took from this VM while a block ran (Linux).
+
+    A wall-clock run needs the CPU time it was sized for: on this 2-core VM six processes at
+    1 kHz use most of both cores, so when the host steals a large share (seen at 50 %), no
+    code keeps real time and a real-time assertion would measure the host, not fdo.
+    """
+
+    def __init__(self) -> None:
+        self.share: float | None = None
+
+    @staticmethod
+    def _read() -> tuple[int, int] | None:
+        try:
+            f = Path("/proc/stat").read_text().split("\n")[0].split()
+        except OSError:
+            return None
+        v = [int(x) for x in f[1:]]
+        return (v[7] if len(v) > 7 else 0), sum(v[:8])
+
+    def __enter__(self) -> CpuSteal:
+        self._start = self._read()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        end = self._read()
+        if self._start is not None and end is not None and end[1] > self._start[1]:
+            self.share = (end[0] - self._start[0]) / (end[1] - self._start[1])
