@@ -39,6 +39,7 @@ from fdo.net.compose import (
     run_id_default,
     stack_dict,
 )
+from fdo.net.launcher import sigterm_interrupts
 
 IMAGE = "fdo:0.1.0"
 #: Folders and files of a checkout that make the image (the build context).
@@ -184,20 +185,6 @@ def _stage(sc: Scenario, tmp: Path) -> Scenario:
 
 
 @contextlib.contextmanager
-def _signals_as_interrupt() -> Iterator[None]:
-    """SIGTERM is Ctrl-C here: both end in the same teardown."""
-
-    def on_term(signum: int, frame: object) -> None:
-        raise KeyboardInterrupt
-
-    old = signal.signal(signal.SIGTERM, on_term)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, old)
-
-
-@contextlib.contextmanager
 def _no_signals() -> Iterator[None]:
     """Hold Ctrl-C and SIGTERM off while tearing down (a second Ctrl-C must not leave debris)."""
     old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
@@ -329,7 +316,7 @@ def compose_run(sc: Scenario, out: Path, opts: RunOptions) -> int:
     tmp = Path(tempfile.mkdtemp(prefix="fdo-compose-"))
     boxes: dict[str, _Box] = {}
     try:
-        with _signals_as_interrupt():
+        with sigterm_interrupts():
             staged = _stage(sc, tmp)
             file = tmp / "docker-compose.yml"
             file.write_text(compose_yaml(staged, tmp))
@@ -385,7 +372,7 @@ def stack_run(sc: Scenario, out: Path, opts: RunOptions) -> int:
     tmp = Path(tempfile.mkdtemp(prefix="fdo-stack-"))
     boxes: dict[str, _Box] = {}
     try:
-        with _signals_as_interrupt():
+        with sigterm_interrupts():
             staged = _stage(sc, tmp)
             d = stack_dict(staged, tmp)
             d["configs"]["scenario"]["name"] = f"{name}-scenario"  # one config per run

@@ -487,7 +487,7 @@ def swarm_up(
     fails."""
     if opts.netns:
         # Kernel objects outlive a killed launcher: make SIGTERM unwind (and tear down) too.
-        with _sigterm_interrupts():
+        with sigterm_interrupts():
             return _swarm_up(sc, out, opts, on_status)
     return _swarm_up(sc, out, opts, on_status)
 
@@ -526,7 +526,8 @@ def _swarm_up(
 
 
 @contextlib.contextmanager
-def _sigterm_interrupts() -> Iterator[None]:
+def sigterm_interrupts() -> Iterator[None]:
+    """SIGTERM raises KeyboardInterrupt here (main thread only): both end in one teardown."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
