@@ -62,7 +62,8 @@ SCHEMA: dict[str, Any] = {
         "tau_bar*": "num",
         "delay": _PROFILE,
         "loss": "num",
-        "edge": [{"src*": "int", "dst*": "int", "delay": _PROFILE, "loss": "num"}],
+        "burst": "int",
+        "edge": [{"src*": "int", "dst*": "int", "delay": _PROFILE, "loss": "num", "burst": "int"}],
     },
     "plant*": {"dt*": "num", "duration*": "num", "x0": "vector", "seed": "int"},
     "noise": {"output": _NOISE, "process": _NOISE},
@@ -493,7 +494,10 @@ def load_scenario(path: Path | str) -> Scenario:
         if "delay" in net
         else make_profile("constant", {"value": 0.0}, base)
     )
-    default = EdgeModel(default_delay, loss)
+    burst = int(net.get("burst", 1))
+    if not 1 <= burst <= MAX_SAMPLES:
+        raise ctx.fail("network.burst", f"a whole number of samples in 1..{MAX_SAMPLES}", burst)
+    default = EdgeModel(default_delay, loss, burst)
     overrides: dict[tuple[int, int], EdgeModel] = {}
     for e_i, edge in enumerate(net.get("edge", []), 1):
         fld = f"network.edge[{e_i}]"
@@ -508,10 +512,13 @@ def load_scenario(path: Path | str) -> Scenario:
         el = float(edge.get("loss", loss))
         if not 0 <= el < 1:
             raise ctx.fail(f"{fld}.loss", "a probability in [0, 1)", el)
+        eb = int(edge.get("burst", burst))
+        if not 1 <= eb <= MAX_SAMPLES:
+            raise ctx.fail(f"{fld}.burst", f"a whole number of samples in 1..{MAX_SAMPLES}", eb)
         prof = (
             _profile(ctx, f"{fld}.delay", edge["delay"], base) if "delay" in edge else default_delay
         )
-        overrides[(s, d)] = EdgeModel(prof, el)
+        overrides[(s, d)] = EdgeModel(prof, el, eb)
     netem = Netem(default=default, edges=overrides, seed=seed)
 
     noise = doc.get("noise", {})

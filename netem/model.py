@@ -40,25 +40,31 @@ _TICK_TOL = 1e-9
 
 @dataclass(frozen=True)
 class EdgeModel:
-    """What one edge does: a delay profile and an independent loss probability.
+    """What one edge does: a delay profile and a loss probability, independent or in bursts.
 
     Parameters
     ----------
     profile : the edge's delay ``tau(t, key)``, bounded by ``profile.bound``.
     loss : probability that a message is lost on this edge, in ``[0, 1)``.
+    burst : losses come in runs of this many consecutive samples: the samples
+        ``b * burst, ..., (b + 1) * burst - 1`` of a flow are lost together, window ``b`` with
+        probability ``loss`` (so the long-run rate is still ``loss``). 1: independent losses.
 
     Raises
     ------
     ValueError
-        ``"loss: expected a probability in [0, 1), ..."``.
+        ``"loss: expected a probability in [0, 1), ..."``, ``"burst: expected ..."``.
     """
 
     profile: DelayProfile
     loss: float = 0.0
+    burst: int = 1
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.loss < 1.0:
             raise ValueError(f"loss: expected a probability in [0, 1), found {self.loss!r}")
+        if self.burst < 1:
+            raise ValueError(f"burst: expected a whole number >= 1, found {self.burst!r}")
 
 
 @dataclass(frozen=True)
@@ -132,8 +138,9 @@ class Netem:
     def hop(self, src: int, dst: int, sent: float, msg: tuple[int, int, int]) -> Hop:
         """Delay and loss of message ``msg = (origin, dest, sample)`` on edge ``src -> dst``.
 
-        Lost iff ``u < loss`` with ``u`` uniform in ``[0, 1)`` hashed from the message and
-        edge; the delay is ``profile.delay(sent, key)``.
+        Lost iff ``u < loss`` with ``u`` uniform in ``[0, 1)`` hashed from the edge and the
+        message, its sample index taken in windows of ``burst`` (a burst shares one draw); the
+        delay is ``profile.delay(sent, key)``.
 
         Parameters
         ----------
@@ -147,7 +154,8 @@ class Netem:
         """
         m = self.model(src, dst)
         key = (self.seed, src, dst, *msg)
-        lost = m.loss > 0.0 and uniform01(*key, _LOSS_SALT) < m.loss
+        lossy = key if m.burst == 1 else (*key[:-1], key[-1] // m.burst)
+        lost = m.loss > 0.0 and uniform01(*lossy, _LOSS_SALT) < m.loss
         return Hop(src, dst, sent, m.profile.delay(sent, (src, dst, *key, _DELAY_SALT)), lost)
 
     def transit(

@@ -59,6 +59,28 @@ def test_draws_are_pure_functions_of_the_message() -> None:
     assert all(len(t.hops) == 1 for t in a if t.lost_on == (1, 2))
 
 
+def test_bursty_loss_loses_whole_windows_at_the_same_rate() -> None:
+    """burst = L: a flow's samples are lost in aligned windows of L, one draw per window, so
+    the long-run rate is still ``loss``; burst = 1 is the independent model, draw for draw."""
+    L, p, K = 50, 0.1, 200_000
+    burst = Netem(EdgeModel(Constant(0.0), loss=p, burst=L), seed=3)
+    lost = np.array([burst.hop(1, 2, 0.0, (1, 2, k)).lost for k in range(K)])
+    windows = lost.reshape(-1, L)
+    assert (windows.all(axis=1) | ~windows.any(axis=1)).all()  # all or nothing per window
+    # K / L = 4000 windows, each lost w.p. 0.1: the rate is within 4 standard errors.
+    assert abs(lost.mean() - p) < 4 * np.sqrt(p * (1 - p) / (K / L))
+    # One window per draw: the losses start where a window starts, and only there.
+    starts = np.flatnonzero(np.diff(lost.astype(int)) == 1) + 1
+    assert starts.size > 100 and (starts % L == 0).all()
+    single = Netem(EdgeModel(Constant(0.0), loss=p), seed=3)
+    same = Netem(EdgeModel(Constant(0.0), loss=p, burst=1), seed=3)
+    assert [single.hop(1, 2, 0.0, (1, 2, k)) for k in range(500)] == [
+        same.hop(1, 2, 0.0, (1, 2, k)) for k in range(500)
+    ]
+    with pytest.raises(ValueError, match="burst"):
+        EdgeModel(Constant(0.0), burst=0)
+
+
 def test_due_sample_treats_exact_multiples_exactly() -> None:
     assert due_sample(100, 0.27, 1e-3) == 370  # 0.27 / 0.001 = 270.00000000000006
     assert due_sample(100, 0.2701, 1e-3) == 371

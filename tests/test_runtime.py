@@ -90,8 +90,9 @@ def _short(
         ("paper-delay-free", None),
         ("ring-multihop", None),
         ("ring-multihop", {"network": {"edge": [edge(4, 1, loss=0.2)]}}),
+        ("ring-multihop", {"network": {"edge": [edge(4, 1, loss=0.2, burst=40)]}}),
     ],
-    ids=["paper", "delay-free", "multihop", "multihop-lossy"],
+    ids=["paper", "delay-free", "multihop", "multihop-lossy", "multihop-bursty"],
 )
 @pytest.mark.parametrize("method", ["kernel", "luenberger", "finite-time"])
 def test_random_bus_is_bit_identical_to_simulate(
@@ -107,6 +108,25 @@ def test_random_bus_is_bit_identical_to_simulate(
         assert (c.messages, c.floats, c.payload_bytes, c.lost) == (
             (g.messages, g.floats, g.payload_bytes, g.lost) if g else (0, 0, 0, 0)
         )
+
+
+def test_bursty_loss_is_counted_in_whole_windows(tmp_path: Path) -> None:
+    """Every bundle of a lost window is counted lost, and the estimate rides it out: the
+    prediction from the newest complete set is exact without noise."""
+    L = 40
+    sc = _short("ring-multihop", tmp_path, {"network": {"edge": [edge(4, 1, loss=0.3, burst=L)]}})
+    run = run_scenario(sc, "kernel")
+    rows = np.array([r for r in run.netem.rows if (r[0], r[1]) == (4, 1)])
+    lost = rows[np.argsort(rows[:, 2])]
+    by_window: dict[int, set[bool]] = {}
+    for r in lost:
+        by_window.setdefault(int(r[2]) // L, set()).add(bool(r[4]))
+    assert all(len(v) == 1 for v in by_window.values())  # a window is lost whole or not at all
+    assert any(v == {True} for v in by_window.values())
+    assert run.edges[(4, 1)].lost == int(lost[:, 4].sum()) > L
+    k_fixed = sc.k_delta + sc.D
+    err = np.linalg.norm(run.xhat[:, k_fixed:] - run.x[None, k_fixed:], axis=2)
+    assert err.max() <= 1e-6
 
 
 def test_one_bundle_per_used_edge_per_sample() -> None:

@@ -113,6 +113,16 @@ CASES = [
         "[[network.edge]]\nsrc = 1\ndst = 3\nloss = 1.5\n\n[plant]",
         "network.edge[1].loss: expected a probability in [0, 1), found 1.5",
     ),
+    (
+        'delay = { profile = "constant", value = 0.27 }',
+        'delay = { profile = "constant", value = 0.27 }\nburst = 0',
+        "network.burst: expected a whole number of samples in 1..10000000, found 0",
+    ),
+    (
+        "[plant]",
+        "[[network.edge]]\nsrc = 1\ndst = 3\nburst = -3\n\n[plant]",
+        "network.edge[1].burst: expected a whole number of samples in 1..10000000, found -3",
+    ),
 ]
 
 
