@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 
+from fdo.engine.badmsg import by_kind
 from fdo.engine.driver import AgentDriver
 from fdo.engine.traffic import EdgeCount, NetemLog
 from fdo.topology.observability import Array
@@ -59,6 +60,8 @@ class AgentRecord:
     #: Messages and payload bytes handed to the transport (a networked agent only).
     published: tuple[int, int] | None = None
     process: ProcessStats | None = None
+    #: ``bad_messages`` by ``channel.kind`` (:mod:`fdo.engine.badmsg`); the values sum to it.
+    bad_messages_by_kind: dict[str, int] = field(default_factory=dict)
 
     @classmethod
     def of(cls, d: AgentDriver) -> AgentRecord:
@@ -74,6 +77,7 @@ class AgentRecord:
             relayed=rt.relayed,
             deadline_misses=d.deadline_misses,
             latency_ms=Latency.of(d.latency) if d.wall is not None else None,
+            bad_messages_by_kind=by_kind(rt),
         )
 
     def to_dict(self) -> dict[str, Any]:
@@ -95,6 +99,9 @@ class AgentRecord:
             latency_ms=Latency(**lat) if lat else None,
             published=(int(pub[0]), int(pub[1])) if pub else None,
             process=ProcessStats(**proc) if proc else None,
+            bad_messages_by_kind={
+                str(k): int(n) for k, n in d.get("bad_messages_by_kind", {}).items()
+            },
         )
 
 

@@ -25,7 +25,7 @@ whatever order they arrived in. That is what makes every engine agree to the las
 from __future__ import annotations
 
 import heapq
-from collections import defaultdict
+from collections import Counter, defaultdict
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from itertools import pairwise
@@ -187,6 +187,8 @@ class AgentRuntime:
         self._late: list[Message] = []  # arrived after the step that needed them
         self.relayed = 0
         self.bad = 0
+        self.bad_kinds: Counter[str] = Counter()  # drops by kind (fdo.engine.badmsg)
+        self._floats = {f.origin: f.floats for f in flows}  # a full estimate's size
 
     # --- the static picture -------------------------------------------------------------------
 
@@ -300,36 +302,58 @@ class AgentRuntime:
                 plan.append(np.asarray([at[r] for r in want], dtype=np.intp))
         return plan
 
-    def _valid(self, src: int, b: Bundle) -> bool:
-        """A bundle this edge can carry: every block an origin whose tree crosses ``src ->
-        self``, with that edge's rows, not seen before; samples rising on the link."""
-        if src not in self.in_links or b.sample <= self._last.get(src, -1):
-            return False
+    def _valid(self, src: int, b: Bundle) -> str | None:
+        """Why this edge cannot carry ``b`` (a kind of :mod:`fdo.engine.badmsg`), or None.
+
+        A bundle is carried when every block is of an origin whose tree crosses ``src ->
+        self``, with that edge's rows, in (origin, sample) order without repeats, no newer than
+        the bundle and not one this agent has used already; samples rising on the link.
+        """
+        if src not in self.in_links:
+            return "unknown_edge"
+        last = self._last.get(src, -1)
+        if b.sample <= last:
+            return "duplicate" if b.sample == last else "reordered"
         if b.sample > max(self.observed, self.k) + HORIZON:  # would shut the link for good
-            return False
+            return "future"
+        prev = (-1, -1)
         for x in b.blocks:
             o = self.origins.get(x.origin)
+            if o is None or o.path[-2] != src:
+                return "unknown_origin"
+            size = len(o.in_rows) if x.kind == "z" else self._floats[x.origin]
+            if x.kind != o.kind or x.rows != o.in_rows or x.values.size != size:
+                return "shape"
+            if x.sample > b.sample:
+                return "future"
+            if x.sample < o.start or x.sample < b.sample - HORIZON:
+                return "stale"
+            if (x.origin, x.sample) <= prev:  # senders sort their blocks
+                return "duplicate" if (x.origin, x.sample) == prev else "reordered"
+            prev = (x.origin, x.sample)
+            inb = self.inbound.get(x.origin)
+            # Already used at its (fixed) arrival step, and not awaited as late: stored, it
+            # would never leave.
             if (
-                o is None
-                or o.path[-2] != src
-                or x.kind != o.kind
-                or x.rows != o.in_rows
-                or (x.kind == "z" and x.values.size != len(o.in_rows))
-                or x.sample < o.start
-                or x.sample > b.sample
+                inb is not None
+                and inb.offset is not None
+                and x.sample + inb.offset[0] < self.k
+                and x.sample not in inb.missed
             ):
-                return False
-        return True
+                return "stale"
+        return None
 
     def on_link(self, src: int, b: Bundle, nbytes: int) -> None:
         """A bundle arrived on ``src -> self``: netem, then deliver or queue every block.
 
-        A bundle that this edge cannot carry (foreign blocks, a repeated or older sample) is
-        counted in :attr:`bad` and dropped whole, so it never enters the traffic counts.
+        A bundle that this edge cannot carry (:meth:`_valid`) is counted in :attr:`bad` and by
+        kind in :attr:`bad_kinds`, and dropped whole, so it never enters the traffic counts.
         """
         me = self.id
-        if not self._valid(src, b):
+        fault = self._valid(src, b)
+        if fault is not None:
             self.bad += 1
+            self.bad_kinds["link." + fault] += 1
             return
         a = b.sample
         self._last[src] = a

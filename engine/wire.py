@@ -8,8 +8,9 @@ sample it belongs to::
      "b": [[kind ("z" | "x"), origin, sample, [row indices], <float64 little-endian bytes>], ...]}
 
 Values travel as raw IEEE-754 doubles, so they cross the network bit for bit. Anything that
-does not decode into exactly this shape (another version included) raises
-:class:`WireError`; receivers count such messages and drop them.
+does not decode into exactly this shape (another version included) raises :class:`WireError`
+with the kind of fault (:mod:`fdo.engine.badmsg`); receivers count such messages by kind and
+drop them.
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ import msgpack
 import numpy as np
 
 from fdo.agent.core import KIND_X, KIND_Z
+from fdo.engine.badmsg import MAX_BUNDLE_BYTES
 from fdo.topology.observability import Array
 
 __all__ = ["WIRE_VERSION", "Block", "Bundle", "WireError", "decode", "encode"]
@@ -30,7 +32,11 @@ WIRE_VERSION = 2
 
 
 class WireError(ValueError):
-    """A message that is not a valid fdo message."""
+    """A message that is not a valid fdo message; ``kind`` says how (:mod:`fdo.engine.badmsg`)."""
+
+    def __init__(self, message: str, kind: str = "schema") -> None:
+        super().__init__(message)
+        self.kind = kind
 
 
 @dataclass(frozen=True, slots=True)
@@ -68,8 +74,12 @@ def encode(b: Bundle) -> bytes:
     return out
 
 
+#: The fields of a bundle, exactly (anything else is a schema error).
+FIELDS = frozenset({"v", "k", "q", "b"})
+
+
 def _nonneg(v: object, what: str) -> int:
-    if not isinstance(v, int) or isinstance(v, bool) or v < 0:
+    if type(v) is not int or v < 0:  # bool is an int subclass, and not an index
         raise WireError(f"{what}: expected a non-negative integer, found {v!r}")
     return v
 
@@ -80,17 +90,17 @@ def _block(x: object, i: int) -> Block:
     kind, origin, sample, rows, raw = x
     if kind not in (KIND_Z, KIND_X):
         raise WireError(f"block {i}: kind: expected 'z' or 'x', found {kind!r}")
-    if not isinstance(rows, list) or not all(
-        isinstance(r, int) and not isinstance(r, bool) and r >= 0 for r in rows
-    ):
+    if not isinstance(rows, list) or not all(type(r) is int and r >= 0 for r in rows):
         raise WireError(f"block {i}: rows: expected a list of row indices, found {rows!r}")
     if not isinstance(raw, bytes) or len(raw) % 8:
         raise WireError(f"block {i}: values: expected float64 bytes")
     values = np.frombuffer(raw, dtype="<f8")  # read-only view: nobody writes received values
     if kind == KIND_Z and len(rows) != values.size:
-        raise WireError(f"block {i}: {len(rows)} rows but {values.size} values")
-    if not math.isfinite(float(values.sum())):  # NaN and Inf propagate through the sum
-        raise WireError(f"block {i}: values: non-finite")
+        raise WireError(f"block {i}: {len(rows)} rows but {values.size} values", "shape")
+    # NaN and Inf propagate through the sum: a finite sum proves every value finite, and only
+    # a sum that overflows needs the elementwise test.
+    if not math.isfinite(float(values.sum())) and not np.isfinite(values).all():
+        raise WireError(f"block {i}: values: non-finite", "non_finite")
     return Block(
         kind,
         _nonneg(origin, f"block {i}: origin"),
@@ -101,20 +111,42 @@ def _block(x: object, i: int) -> Block:
 
 
 def decode(data: bytes) -> Bundle:
-    """The bundle in ``data``; raises :class:`WireError` for anything else."""
+    """The bundle in ``data``, decoded strictly.
+
+    Parameters
+    ----------
+    data
+        The payload as it came off the link.
+
+    Returns
+    -------
+    The bundle; its values are read-only views of ``data``, checked finite.
+
+    Raises
+    ------
+    WireError
+        For anything else, with its kind: ``oversized`` (more than :data:`MAX_BUNDLE_BYTES`,
+        refused before msgpack allocates anything), ``malformed``, ``version``, ``schema``,
+        ``shape`` (a ``z`` block whose rows and values differ in number), ``non_finite``.
+    """
+    if len(data) > MAX_BUNDLE_BYTES:
+        raise WireError(f"{len(data)} bytes > {MAX_BUNDLE_BYTES}", "oversized")
     try:
         d: Any = msgpack.unpackb(data, raw=False, strict_map_key=True)
     except Exception as e:  # msgpack raises several unrelated types
-        raise WireError(f"not msgpack: {e}") from None
+        raise WireError(f"not msgpack: {e}", "malformed") from None
     if not isinstance(d, dict):
-        raise WireError(f"expected a map, found {type(d).__name__}")
-    if d.get("v") != WIRE_VERSION:
-        raise WireError(f"field 'v': expected {WIRE_VERSION}, found {d.get('v')!r}")
-    blocks = d.get("b")
+        raise WireError(f"expected a map, found {type(d).__name__}", "malformed")
+    v = d.get("v")
+    if type(v) is not int or v != WIRE_VERSION:
+        raise WireError(f"field 'v': expected {WIRE_VERSION}, found {v!r}", "version")
+    if d.keys() != FIELDS:
+        raise WireError(f"expected the fields {sorted(FIELDS)}, found {sorted(map(str, d))}")
+    blocks = d["b"]
     if not isinstance(blocks, list):
         raise WireError("field 'b': expected a list of blocks")
     return Bundle(
-        _nonneg(d.get("k"), "field 'k'"),
-        _nonneg(d.get("q"), "field 'q'"),
+        _nonneg(d["k"], "field 'k'"),
+        _nonneg(d["q"], "field 'q'"),
         tuple(_block(x, i) for i, x in enumerate(blocks)),
     )

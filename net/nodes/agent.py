@@ -13,6 +13,7 @@ import numpy as np
 
 from fdo.config.design import load_plan_for, method_for
 from fdo.config.scenario import load_scenario
+from fdo.engine.badmsg import y_fault
 from fdo.engine.driver import AgentDriver, WallPolicy
 from fdo.engine.record import AgentRecord
 from fdo.engine.runtime import AgentRuntime
@@ -26,7 +27,7 @@ from fdo.net.nodes.common import (
     process_stats,
 )
 from fdo.net.prom import NodeMetrics
-from fdo.net.protocol import Keys, ProtocolError, arr, pack, unarr, unpack
+from fdo.net.protocol import Keys, ProtocolError, arr, finite, pack, uint, unarr, unpack
 from fdo.net.transport import Publisher, Transport, ZenohOptions, wait_matched
 from fdo.topology.observability import Array
 from fdo.topology.routes import out_neighbours
@@ -71,6 +72,7 @@ def main(cfg: NodeConfig, i: int, zopts: ZenohOptions) -> int:
         declare_alive(tr, keys.alive("agent", i))
         log(f"agent {i}", f"up: receives from {sorted(rt.inbound)}, relays {sorted(rt.relays)}")
         loop = _Loop(i, drv, pubs, est_pub, prog_pub, stats_pub, t_start)
+        loop.outputs = sc.C[i - 1].shape[0]
         loop.metrics = NodeMetrics(cfg.metrics_port, "agent", i)
         loop.run(ev)
         loop.metrics.close()
@@ -96,6 +98,7 @@ class _Loop:
         self.est_k0 = 0
         self.est_rows: list[Array] = []
         self.bad_inputs = 0
+        self.outputs = -1  # m_i, the length of y_i (main's)
         self.expected: dict[int, int] | None = None
         self.reported = False
         self.done_at: float | None = None
@@ -125,8 +128,13 @@ class _Loop:
             if kind == "y":
                 d = unpack(data, "y")
                 if drv.wall is not None:
-                    drv.start(float(d["t0"]))
-                drv.on_y(int(d["k"]), unarr(d["y"], (-1,)))
+                    drv.start(finite(d, "t0"))
+                k, y = d.get("k"), unarr(d.get("y"), (-1,))
+                fault = y_fault(self.rt, k, y, self.outputs)
+                if fault is not None:
+                    self.drop(kind, key, fault, f"sample {k!r}")
+                    return False
+                drv.on_y(uint(d, "k"), y)
             elif kind == "link":
                 src = int(Keys.tail(key, 2)[0])
                 drv.on_link(src, decode(data), len(data))
@@ -135,15 +143,22 @@ class _Loop:
                 if d.get("cmd") == "stop":
                     return True
                 if d.get("cmd") == "start" and drv.wall is not None:
-                    drv.start(float(d["t0"]))
+                    drv.start(finite(d, "t0"))
             elif kind == "signal":
                 return True
-        except (WireError, ProtocolError, KeyError, ValueError, TypeError) as e:
-            self.bad_inputs += 1
-            self.metrics.bad(kind)
-            if self.bad_inputs <= 5:
-                log(f"agent {self.i}", f"dropped a bad {kind} message on {key}: {e}")
+        except (WireError, ProtocolError) as e:
+            self.drop(kind, key, e.kind, str(e))
+        except (KeyError, ValueError, TypeError) as e:
+            self.drop(kind, key, "schema", str(e))
         return False
+
+    def drop(self, channel: str, key: str, fault: str, why: str) -> None:
+        """Count a message dropped before the runtime (by ``channel.fault``) and say so."""
+        self.bad_inputs += 1
+        self.rt.bad_kinds[f"{channel}.{fault}"] += 1
+        self.metrics.bad(channel)
+        if self.bad_inputs <= 5:
+            log(f"agent {self.i}", f"dropped a bad {channel} message ({fault}) on {key}: {why}")
 
     def advance(self, now: float) -> None:
         K = self.drv.K
