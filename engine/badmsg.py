@@ -86,7 +86,8 @@ def y_fault(rt: AgentRuntime, k: object, y: object, outputs: int) -> str | None:
         return "future"
     if y.shape != (outputs,):
         return "shape"
-    if not math.isfinite(float(y.sum())) and not np.isfinite(y).all():
+    vals = y.tolist()  # a finite sum proves every value finite (engine/wire.py)
+    if not math.isfinite(sum(vals)) and not all(map(math.isfinite, vals)):
         return "non_finite"
     return None
 

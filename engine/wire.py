@@ -98,8 +98,10 @@ def _block(x: object, i: int) -> Block:
     if kind == KIND_Z and len(rows) != values.size:
         raise WireError(f"block {i}: {len(rows)} rows but {values.size} values", "shape")
     # NaN and Inf propagate through the sum: a finite sum proves every value finite, and only
-    # a sum that overflows needs the elementwise test.
-    if not math.isfinite(float(values.sum())) and not np.isfinite(values).all():
+    # a sum that overflows needs the elementwise test. (Python's float sum: faster than numpy's
+    # on a few values, and it overflows without a warning.)
+    vals = values.tolist()
+    if not math.isfinite(sum(vals)) and not all(map(math.isfinite, vals)):
         raise WireError(f"block {i}: values: non-finite", "non_finite")
     return Block(
         kind,
