@@ -15,7 +15,7 @@ from rich.table import Table
 from fdo.config.design import design, plan_extra, save_plan
 from fdo.config.scenario import Scenario, load_scenario, warn
 from fdo.topology import Plan, plan_to_dict
-from fdo.topology.cnsets import Objective
+from fdo.topology.cnsets import OBJECTIVES, Objective
 
 
 def plan(
@@ -23,7 +23,13 @@ def plan(
     json_out: Annotated[bool, typer.Option("--json", help="Print only the plan as JSON.")] = False,
     objective: Annotated[
         str,
-        typer.Option(help="paper: minimal CN sets (Algorithm 1); bandwidth: fewest floats x hops."),
+        typer.Option(
+            help=(
+                "paper: minimal CN sets (Algorithm 1); bandwidth: fewest floats on the edges "
+                "as the swarm sends them (shared relays, rows chosen jointly); float-hops: "
+                "per agent, fewest rows x hops."
+            )
+        ),
     ] = "paper",
     out: Annotated[
         Path | None, typer.Option("--out", "-o", help="Write the plan file every process loads.")
@@ -38,15 +44,19 @@ def plan(
     """Design the data-exchange scheme: CN sets, rows T*, routes and per-edge load."""
     from fdo.errors import InputError
 
-    if objective not in ("paper", "bandwidth"):
-        raise InputError(f"expected paper or bandwidth, found {objective!r}", field="--objective")
+    obj = next((o for o in OBJECTIVES if o == objective), None)
+    if obj is None:
+        raise InputError(
+            f"expected one of {', '.join(OBJECTIVES)}, found {objective!r}", field="--objective"
+        )
     sc = load_scenario(scenario)
     warn(sc.warnings)
     if fuse:
         sc = dataclasses.replace(sc, fuse=True)
-    obj: Objective = "paper" if objective == "paper" else "bandwidth"
     p = design(sc, obj)
-    other = design(dataclasses.replace(sc, fuse=False), "bandwidth" if obj == "paper" else "paper")
+    # One comparison line: the paper rule against the bandwidth objective, and back.
+    other_obj: Objective = "paper" if obj == "bandwidth" else "bandwidth"
+    other = design(dataclasses.replace(sc, fuse=False), other_obj)
     extra = plan_extra(sc) | {"comparison": {other.objective: _totals(other)}}
     acc = accuracy(sc, obj) if sc.output_noise.bound > 0 or sc.fuse else None
     if acc is not None:
@@ -112,8 +122,10 @@ def _print_accuracy(acc: dict[str, Any]) -> None:
 def _totals(p: Plan) -> dict[str, int]:
     return {
         "proposed_floats_per_sample": p.proposed_floats_per_sample,
+        "inflow_bound_floats_per_sample": p.inflow_bound,
         "unicast_floats_per_sample": p.unicast_floats_per_sample,
         "float_hops_per_sample": p.float_hops,
+        "edges_used": p.edges_used,
     }
 
 
@@ -155,7 +167,7 @@ def _print_tables(name: str, p: Plan, other: Plan) -> None:
             str(a.n_i),
             str(a.P),
             "{" + ", ".join(map(str, a.cn)) + "}",
-            "yes" if a.exact else "greedy",
+            "yes" if a.exact else ("local optimum" if p.objective == "bandwidth" else "greedy"),
             rows,
             routes,
             str(a.inflow_floats),
@@ -170,20 +182,28 @@ def _print_tables(name: str, p: Plan, other: Plan) -> None:
     uni = p.unicast_edge_loads()
     for (s, d), f in p.edge_loads().items():
         e.add_row(f"{s} -> {d}", str(f), str(uni[(s, d)]), str(p.n))
-    tot, lu = p.proposed_floats_per_sample, p.luenberger_floats_per_sample
+    tot, lu, lb = p.proposed_floats_per_sample, p.luenberger_floats_per_sample, p.inflow_bound
     e.add_row(
         "[bold]total[/bold]",
         f"[bold]{tot}[/bold]",
         f"[bold]{p.unicast_floats_per_sample}[/bold]",
         f"[bold]{lu}[/bold]",
     )
+    e.add_row("inflow bound sum_i (n - n_i)", str(lb), "", "")
     con.print(e)
     con.print(
-        f"proposed / Luenberger-type = {tot}/{lu} = {tot / max(1, lu):.3f}; inflow bound "
-        f"sum_i (n - n_i) = {p.inflow_bound} ({tot / max(1, p.inflow_bound):.3f}x of it); "
-        f"each origin's rows cross an edge once (shared relays); "
-        f"unicast relaying would send {p.unicast_floats_per_sample}"
+        f"proposed / Luenberger-type = {tot}/{lu} = {tot / max(1, lu):.3f}; total {tot} beside "
+        f"the inflow bound {lb} ({tot / max(1, lb):.3f}x of it); each origin's rows cross an "
+        f"edge once (shared relays), one bundle per used edge per sample: {p.edges_used} "
+        f"messages per sample; unicast relaying would send {p.unicast_floats_per_sample}"
     )
+    if p.objective == "bandwidth":
+        proof = (
+            "proven optimal"
+            if all(a.exact for a in p.agents)
+            else "a local optimum (no agent alone can do better; not proven optimal)"
+        )
+        con.print(f"bandwidth objective, rows chosen jointly: {proof}")
     con.print(
         f"{other.objective} objective: {other.proposed_floats_per_sample} floats per sample on "
         f"the edges (this plan: {tot})"

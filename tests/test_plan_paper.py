@@ -93,5 +93,11 @@ def test_bandwidth_objective_cli() -> None:
     assert r.returncode == 0, r.stderr
     d = json.loads(r.stdout)
     paper = d["comparison"]["paper"]
-    assert d["totals"]["float_hops_per_sample"] < paper["float_hops_per_sample"]
-    assert all(a["exact"] for a in d["agents"])
+    # The paper rule sends agent 3's four rows to agent 2 over 3->4->1->2 (1 and 4 relay rows
+    # they do not use). Jointly, 2 takes the two of 3's rows that 1 uses anyway plus two of
+    # 1's own: every relay uses what it forwards, so the total is the inflow bound
+    # sum_i (n - n_i) = 4 + 4 + 2 + 4 = 14.
+    assert d["totals"]["proposed_floats_per_sample"] == 14
+    assert d["totals"]["inflow_bound_floats_per_sample"] == 14
+    assert paper["proposed_floats_per_sample"] == 16
+    assert all(a["exact"] for a in d["agents"])  # bound met: proven optimal

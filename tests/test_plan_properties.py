@@ -55,7 +55,8 @@ def test_plans_are_sound(sys_: tuple[np.ndarray, list[np.ndarray], np.ndarray]) 
         return
     n = A.shape[0]
     bw = build_plan(A, C, adj, "bandwidth")
-    for plan in (paper, bw):
+    fh = build_plan(A, C, adj, "float-hops")
+    for plan in (paper, bw, fh):
         for a in plan.agents:
             # [T_i_alpha; T*] is square and invertible, and its condition number is reported.
             assert a.M.shape == (n, n)
@@ -76,4 +77,6 @@ def test_plans_are_sound(sys_: tuple[np.ndarray, list[np.ndarray], np.ndarray]) 
     for a in paper.agents:
         # Paper objective: members come from the P-step reachable set, and P is minimal.
         assert all(hops_to(adj, a.id)[j] <= a.P for j in a.cn)
-    assert bw.float_hops <= paper.float_hops
+    assert fh.float_hops <= min(paper.float_hops, bw.float_hops)  # float-hops is exact
+    # Joint planning starts from the float-hops plan and never makes it worse.
+    assert bw.proposed_floats_per_sample <= fh.proposed_floats_per_sample

@@ -17,10 +17,17 @@ Paper objective (default), per agent ``i`` with ``n_i < n``:
    ``(agent, row)``). That keeps ``M_i = [T_i_alpha; T*]`` as well conditioned as the greedy
    can make it.
 
-Bandwidth objective: choose *rows* from every agent that can reach ``i``, minimising
-``sum(rows x hops)``. Rows are an element set of a linear matroid (independence = linear
+Float-hops objective (per agent): choose *rows* from every agent that can reach ``i``,
+minimising ``sum(rows x hops)``, the floats per sample if every (origin, destination) flow
+were relayed on its own. Rows are an element set of a linear matroid (independence = linear
 independence modulo ``span(T_i_alpha)``) and the cost is additive, so the greedy in order of
-hop count (pivoting within a hop class) returns a minimum-weight basis: it is exact.
+hop count (pivoting within a hop class) returns a minimum-weight basis: it is exact. It
+completes the rank at Algorithm 1's radius ``P``, so its routes are no longer than the
+paper objective's.
+
+Bandwidth objective: the floats the network really carries, with shared delivery, chosen
+jointly across agents (:mod:`fdo.topology.joint`; exact where the search is small, a local
+search beyond).
 
 Rank decisions are made on orthonormal bases of the agents' observable subspaces in the
 coordinates complementary to ``span(T_i_alpha)`` (Proposition 1 makes this equivalent to the
@@ -45,7 +52,10 @@ from fdo.topology.observability import (
 )
 from fdo.topology.routes import Adjacency, hops_to, shortest_route
 
-Objective = Literal["paper", "bandwidth"]
+#: ``paper``: Algorithm 1 (fewest CN members); ``float-hops``: per agent, fewest rows x hops;
+#: ``bandwidth``: fewest floats on the edges with shared delivery, jointly (topology/joint.py).
+Objective = Literal["paper", "bandwidth", "float-hops"]
+OBJECTIVES: tuple[Objective, ...] = ("paper", "bandwidth", "float-hops")
 
 #: Rank evaluations the exhaustive minimum-size search may spend before it falls back to
 #: greedy. On generated systems (config/generate.py, 20 seeds each) an exact search needed at
@@ -81,9 +91,10 @@ class CNChoice:
     ----------
     id : the consumer ``i``.
     P : the hop radius of Algorithm 1 (``N_i^P`` completes the rank); 0 if ``n_i = n``.
-        Under the bandwidth objective, the largest hop count of a chosen member.
+        Under the float-hops and bandwidth objectives, the largest hop count of a member.
     cn : ``CN_i``, sorted ids (empty if ``n_i = n``).
-    exact : the CN set is proven minimum-size (always true for the bandwidth objective).
+    exact : the CN set is proven minimum-size (paper objective); always true for the
+        float-hops objective; for the bandwidth objective, the whole plan is proven optimal.
     rows : ``{j: row indices into T_j_alpha}`` forming ``T*``; ``n - n_i`` rows in total.
     hops : ``{j: hops j -> i}`` for every member.
     routes : ``{j: shortest_route(adj, j, i)}`` (ids, inclusive) for every member.
@@ -447,10 +458,11 @@ def choose_cn_sets(
     ----------
     obs : every agent's :class:`~fdo.topology.observability.AgentObservability`, in id order.
     adj : adjacency, ``adj[i-1][j-1] = 1`` iff ``i`` sends to ``j``.
-    objective : ``"paper"`` (Algorithm 1, minimum ``|CN_i|``) or ``"bandwidth"`` (minimum
-        ``sum rows x hops``, exact).
+    objective : ``"paper"`` (Algorithm 1, minimum ``|CN_i|``), ``"float-hops"`` (minimum
+        ``sum rows x hops`` per agent, exact) or ``"bandwidth"`` (minimum floats on the
+        edges with shared delivery, jointly: :func:`fdo.topology.joint.joint_cn_sets`).
     budget : rank evaluations the exhaustive search may spend per agent before the greedy
-        cover (:data:`DEFAULT_BUDGET`).
+        cover (:data:`DEFAULT_BUDGET`; paper objective only).
 
     Returns
     -------
@@ -461,7 +473,10 @@ def choose_cn_sets(
     NoComplementarySet
         Naming every agent for which Assumption 2 fails.
     """
+    if objective == "bandwidth":
+        from fdo.topology.joint import joint_cn_sets  # it starts from the float-hops plan
 
+        return joint_cn_sets(obs, adj).choices
     n = obs[0].basis.shape[1]
     T = {o.id: o.T_alpha for o in obs}
     bases = _Bases(obs)
@@ -497,7 +512,7 @@ def choose_cn_sets(
             )
             continue
         own = T[i][list(o.own_rows)]
-        if objective == "bandwidth":
+        if objective == "float-hops":
             members = [(dist[j], j) for j in useful]
             rows = _choose_rows(own, members, T, d)
             choice = CNChoice(
@@ -536,6 +551,7 @@ def choose_cn_sets(
 
 __all__ = [
     "DEFAULT_BUDGET",
+    "OBJECTIVES",
     "RANK_TOL",
     "CNChoice",
     "NoComplementarySet",

@@ -125,7 +125,8 @@ class Plan:
     Attributes
     ----------
     n : state dimension.
-    objective : ``"paper"`` or ``"bandwidth"`` (:func:`~fdo.topology.cnsets.choose_cn_sets`).
+    objective : ``"paper"``, ``"bandwidth"`` or ``"float-hops"``
+        (:func:`~fdo.topology.cnsets.choose_cn_sets`).
     adjacency : ``adj[i-1][j-1] = 1`` iff agent ``i`` sends to ``j``, shape ``(N, N)``.
     agents : one :class:`AgentPlan` per agent, in id order.
     flows : one :class:`Flow` per (member ``j``, consumer ``i``), sorted by ``(j, i)``.
@@ -176,6 +177,11 @@ class Plan:
         return sum(self.edge_loads().values())
 
     @property
+    def edges_used(self) -> int:
+        """Edges that carry something: at most one bundle each per sample is sent."""
+        return sum(1 for v in self.edge_loads().values() if v)
+
+    @property
     def unicast_floats_per_sample(self) -> int:
         """Floats per sample over all edges if each flow were relayed on its own."""
         return sum(self.unicast_edge_loads().values())
@@ -220,8 +226,10 @@ def build_plan(
     A : state matrix, shape ``(n, n)``.
     C : the agents' output matrices ``C_1 .. C_N``, each ``(p_i, n)``.
     adjacency : ``adj[i-1][j-1] = 1`` iff agent ``i`` sends to ``j``, shape ``(N, N)``.
-    objective : ``"paper"`` (Algorithm 1) or ``"bandwidth"``.
-    budget : rank evaluations for the exhaustive CN search per agent.
+    objective : ``"paper"`` (Algorithm 1), ``"bandwidth"`` (fewest floats on the edges with
+        shared delivery, rows chosen jointly: :mod:`fdo.topology.joint`) or ``"float-hops"``
+        (per agent, fewest rows x hops).
+    budget : rank evaluations for the exhaustive CN search per agent (paper objective).
 
     Returns
     -------
@@ -295,7 +303,12 @@ def plan_to_dict(plan: Plan, extra: dict[str, Any] | None = None) -> dict[str, A
     -------
     ``version``, ``n``, ``N``, ``objective``, ``fuse``, ``adjacency``, ``agents`` (with
     channels and ``M``), ``edges`` (loads), ``trees``, ``flows`` and ``totals``; floats as
-    Python floats, so JSON keeps ``repr`` precision.
+    Python floats, so JSON keeps ``repr`` precision. ``totals`` counts the way the swarm
+    sends: ``proposed_floats_per_sample`` is ``sum_e load_e`` with shared relays (each
+    origin's rows cross an edge once), ``luenberger_floats_per_sample`` is ``n |E|``,
+    ``inflow_bound_floats_per_sample`` is ``sum_i (n - n_i)``, ``edges_used`` the bundles
+    per sample; ``unicast_floats_per_sample`` and ``float_hops_per_sample`` are the
+    first version's relaying of every flow on its own, for comparison.
     """
     loads = plan.edge_loads()
     out: dict[str, Any] = {
@@ -314,7 +327,9 @@ def plan_to_dict(plan: Plan, extra: dict[str, Any] | None = None) -> dict[str, A
             "inflow_bound_floats_per_sample": plan.inflow_bound,
             "unicast_floats_per_sample": plan.unicast_floats_per_sample,
             "ratio": plan.proposed_floats_per_sample / max(1, plan.luenberger_floats_per_sample),
+            "bound_ratio": plan.proposed_floats_per_sample / max(1, plan.inflow_bound),
             "float_hops_per_sample": plan.float_hops,
+            "edges_used": plan.edges_used,
         },
     }
     for ap in plan.agents:

@@ -49,9 +49,15 @@ class OriginTree:
         return tuple(reversed(p))
 
 
-def bfs_parents(adj: Adjacency, origin: int) -> dict[int, int]:
+def bfs_parents(
+    adj: Adjacency, origin: int, out: Sequence[Sequence[int]] | None = None
+) -> dict[int, int]:
     """Parent of every agent reachable from ``origin``: the smallest-id in-neighbour one hop
-    closer to ``origin`` (a breadth-first search, one whole frontier per step)."""
+    closer to ``origin`` (a breadth-first search, one whole frontier per step).
+
+    ``out[u - 1]`` may pass ``out_neighbours(adj, u)`` for every ``u`` when the caller
+    already has them (planning all origins at once).
+    """
     N = adj.shape[0]
     dist = np.full(N, -1, dtype=np.int64)
     dist[origin - 1] = 0
@@ -60,7 +66,7 @@ def bfs_parents(adj: Adjacency, origin: int) -> dict[int, int]:
     while frontier:
         nxt: list[int] = []
         for u in frontier:  # ascending ids: the first to reach v is its smallest parent
-            for v in out_neighbours(adj, u):
+            for v in out_neighbours(adj, u) if out is None else out[u - 1]:
                 if dist[v - 1] < 0:
                     dist[v - 1] = dist[u - 1] + 1
                     parent[v] = u
