@@ -21,6 +21,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from fdo.agent.rate import RatePolicy
 from fdo.topology.observability import Array
 
 __all__ = [
@@ -90,6 +91,10 @@ class MethodFlow:
     start: int
     kind: str
     rows: tuple[int, ...] = ()
+    #: Samples between the origin's sends known in advance (``send_every``; 1 for the paper).
+    period: int = 1
+    #: Event-triggered origin: its heartbeat ``H`` (any sample may carry rows); 0: not.
+    heartbeat: int = 0
 
     def links(self) -> list[tuple[int, int]]:
         """The route's directed edges ``(src, dst)``, from ``origin`` to ``dest``."""
@@ -115,6 +120,8 @@ class SystemSpec:
     reconstruction : ``"fresh"`` or ``"fixed-lag"`` (:mod:`fdo.agent.fixed_time`).
     baselines : the baselines' option sections.
     seed : the scenario seed.
+    rate : per agent, how often it sends its own rows (:mod:`fdo.agent.rate`); empty:
+        every sample.
     """
 
     A: Array
@@ -130,6 +137,11 @@ class SystemSpec:
     reconstruction: str = "fresh"
     baselines: dict[str, dict[str, Any]] = field(default_factory=dict)
     seed: int = 0
+    rate: tuple[RatePolicy, ...] = ()
+
+    def rate_of(self, i: int) -> RatePolicy:
+        """Agent ``i``'s sending policy (every sample unless the scenario says otherwise)."""
+        return self.rate[i - 1] if self.rate else RatePolicy()
 
     @property
     def n(self) -> int:

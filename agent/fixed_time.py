@@ -43,6 +43,7 @@ from scipy.linalg import expm
 
 from fdo.agent.core import KIND_Z, CoreStats, Message, MethodFlow, SystemSpec, nan_vector
 from fdo.agent.kernel import KernelChannel
+from fdo.agent.rate import Trigger
 from fdo.topology import Plan
 from fdo.topology.observability import Array
 
@@ -136,6 +137,15 @@ class KernelAgent:
         self.members = list(ap.cn)
         self.member_rows = {j: len(ap.rows[j]) for j in ap.cn}
         self.out = [(f.dest, f.rows) for f in plan.flows if f.origin == i]
+        # Reduced-rate / event-triggered sending (agent/rate.py): which samples go out.
+        policy = spec.rate_of(i)
+        sent = sorted({r for _, rows in self.out for r in rows})
+        self.trigger = Trigger(
+            policy, self.k_delta, [ch.A_z for ch in ap.channels], np.asarray(sent), spec.dt
+        )
+        self._every = policy.every_sample
+        # A member's newest rows may be up to tau_bar + (gap - 1) dt old before it is stale.
+        self.stale_lag = self.D + max((spec.rate_of(j).max_gap for j in ap.cn), default=1) - 1
         # Index arrays built once: a fancy index from a list costs more than the step itself.
         self._own_idx = np.asarray(self.own_rows, dtype=np.intp)
         self._out_idx = [(dest, rows, np.asarray(rows, dtype=np.intp)) for dest, rows in self.out]
@@ -207,6 +217,8 @@ class KernelAgent:
         z = self._z_hat()
         # By sample, also when fresh: a networked driver may observe ahead of estimate(k).
         self.own[k] = z[self._own_idx]
+        if not self._every and not self.trigger.due(k, z):
+            return []
         i = self.id
         return [Message(KIND_Z, i, dest, k, rows, z[idx]) for dest, rows, idx in self._out_idx]
 
@@ -316,7 +328,7 @@ class KernelAgent:
         if not self.members:
             return self.Minv.dot(own)  # type: ignore[no-any-return]
         lags = tuple(k - newest[j][0] for j in self.members)
-        if max(lags) > self.D:
+        if max(lags) > self.stale_lag:
             stats.stale_estimates += 1
         G = self._G.get(lags)
         if G is None:
@@ -370,8 +382,19 @@ class KernelMethod:
         -------
         The :class:`~fdo.agent.core.MethodFlow` list, in the plan's flow order.
         """
+        rate = self.spec.rate_of
         return [
-            MethodFlow(f.origin, f.dest, f.route, len(f.rows), self.spec.k_delta, KIND_Z, f.rows)
+            MethodFlow(
+                f.origin,
+                f.dest,
+                f.route,
+                len(f.rows),
+                self.spec.k_delta,
+                KIND_Z,
+                f.rows,
+                rate(f.origin).period,
+                rate(f.origin).heartbeat if rate(f.origin).event else 0,
+            )
             for f in self.plan.flows
         ]
 

@@ -51,7 +51,7 @@ def plan_extra(sc: Scenario) -> dict[str, Any]:
         "scenario": {"name": sc.name, "hash": sc.hash, "path": str(sc.path)},
         "tau_bar": sc.tau_bar,
         "t_delta": sc.t_delta,
-        "fixed_time": sc.t_delta + sc.tau_bar,
+        "fixed_time": sc.fixed_time,
     }
 
 

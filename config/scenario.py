@@ -22,6 +22,8 @@ import numpy as np
 
 from fdo.agent.baselines import options as baseline_options
 from fdo.agent.core import SystemSpec, samples
+from fdo.agent.rate import RatePolicy
+from fdo.config.rate import RATE_SCHEMA, rate_policies
 from fdo.errors import InputError
 from fdo.netem import EdgeModel, Netem, make_profile
 from fdo.netem.profiles import OPTIONAL_FIELDS, PROFILE_FIELDS, TEXT_FIELDS
@@ -48,7 +50,9 @@ SCHEMA: dict[str, Any] = {
     "name*": "str",
     "description": "str",
     "system*": {"A*": "matrix"},
-    "agent*": [{"C*": "matrix", "omega": "vector", "omega_bar": "num", "name": "str"}],
+    "agent*": [
+        {"C*": "matrix", "omega": "vector", "omega_bar": "num", "name": "str", "send_every": "int"}
+    ],
     "graph*": {"adjacency*": "matrix"},
     "observer*": {
         "t_delta*": "num",
@@ -58,6 +62,7 @@ SCHEMA: dict[str, Any] = {
         "reconstruction": "str",
     },
     "plan": {"fuse": "bool"},
+    "rate": RATE_SCHEMA,  # reduced-rate / event-triggered sending (config/rate.py)
     "network": {
         "tau_bar*": "num",
         "delay": _PROFILE,
@@ -126,6 +131,8 @@ class Scenario:
     doc: dict[str, Any] = field(default_factory=dict)  # the file as parsed (to derive variants)
     reconstruction: str = "fresh"  # [observer] reconstruction: "fresh" | "fixed-lag"
     fuse: bool = False  # [plan] fuse: more rows than the minimum, weighted least squares
+    #: [rate] / [[agent]] send_every: each agent's sending policy; () = every sample.
+    rate: tuple[RatePolicy, ...] = ()
 
     @property
     def n(self) -> int:
@@ -175,6 +182,13 @@ class Scenario:
         return samples(self.tau_bar, self.dt)
 
     @property
+    def fixed_time(self) -> float:
+        """The fixed-time bound: ``t_delta + tau_bar + (m - 1) dt`` with ``m`` the largest gap
+        between an agent's sends (``send_every``, or the heartbeat when event-triggered)."""
+        gap = max((p.max_gap for p in self.rate), default=1)
+        return self.t_delta + self.tau_bar + (gap - 1) * self.dt
+
+    @property
     def noisy(self) -> bool:
         return self.output_noise.bound > 0 or self.process_noise.kind != "none"
 
@@ -193,6 +207,7 @@ class Scenario:
             reconstruction=self.reconstruction,
             baselines=self.baselines,
             seed=self.seed,
+            rate=self.rate,
         )
 
     def plant(self) -> Plant:
@@ -544,6 +559,7 @@ def load_scenario(path: Path | str) -> Scenario:
         doc=doc,
         reconstruction=reconstruction,
         fuse=bool(doc.get("plan", {}).get("fuse", False)),
+        rate=rate_policies(doc, src),
     )
 
 

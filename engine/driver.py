@@ -12,6 +12,12 @@ An :class:`AgentDriver` owns one :class:`~fdo.engine.runtime.AgentRuntime` and a
   later is counted late and used at the next step). A step later than ``deadline`` after its
   sample time is a deadline miss; the lag of every step is the plant-to-estimate latency.
 
+Event-triggered rows (``[rate] trigger = "event"``): a receiver cannot know which samples
+come, so it waits for the in-link's watermark (:mod:`fdo.engine.runtime`): in virtual time
+always, on the wall clock until the grace period ends (a block that comes later is used at
+the next step). The driver tells the runtime the last sample, at which every such link
+carries a bundle, so the last step never waits on a sample nobody sends.
+
 The netem delay needs no holding in either clock: a receiver uses a block from the sample
 its delay makes it due, and relays it from then on.
 
@@ -60,6 +66,7 @@ class AgentDriver:
     def __init__(self, rt: AgentRuntime, K: int, wall: WallPolicy | None = None) -> None:
         self.rt = rt
         self.K = K
+        rt.end = K - 1  # links of event-triggered rows carry a last bundle then (watermarks)
         self.wall = wall
         self.t0: float | None = None
         self._out: list[Forward] = []

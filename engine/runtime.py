@@ -20,6 +20,26 @@ zero-delay hop into a lower id (so that zero-delay relays never wait on each oth
 cycle). Every agent can therefore compute, for every block it should receive, whether and
 when it comes: a step ``k`` uses exactly the blocks due by ``k``, sorted by (origin, sample),
 whatever order they arrived in. That is what makes every engine agree to the last bit.
+
+**Reduced rate** (``send_every = m``, :mod:`fdo.agent.rate`). An origin's rows exist for the
+samples ``start + q m`` only (the flow's ``period``); expectations, relaying and
+:meth:`AgentRuntime.expected_in` step through those, so nothing else changes.
+
+**Event-triggered rows and watermarks.** When an origin sends only when its rows drift, no
+receiver can know in advance which samples exist. Links are FIFO (Zenoh per publisher, the
+bus as one queue) and a link carries at most one bundle per sample, in rising order, so a
+bundle of sample ``a`` on ``u -> v`` is a *watermark*: nothing ``u`` sends at ``a`` or before
+is still coming. A step ``k`` waits for a watermark ``>= k`` on every in-link that carries
+event-triggered rows it uses (a block sent at ``a`` is due at ``A >= a``); a relay's bundle of
+``a`` waits for ``>= a`` on such an in-link from a lower id and ``>= a - 1`` from a higher one
+(a block across a zero-delay hop into a lower id leaves one sample later), so waits run from
+lower to higher ids within a sample, never in a cycle. Every such link carries a bundle at
+every sample ``a = 0 mod H`` from its first possible block on (``H`` its origins' smallest
+heartbeat) and at the run's last sample -- an empty *marker* bundle when nothing else is due --
+so a wait is at most ``H`` samples of the sender's clock, silence lasts at most ``H`` and a
+link that stays silent longer is down, not idle. Which blocks a step uses is still a pure
+function of the senders' data and netem (the due sample of what has come), so the engines
+stay bit-identical; the wall clock waits for watermarks only until its grace period ends.
 """
 
 from __future__ import annotations
@@ -71,6 +91,8 @@ class _Origin:
     my_pos: Index | None = None
     #: As a relay: each tree child, the rows it gets and where they sit in the arriving block.
     children: list[tuple[int, tuple[int, ...], Index]] = field(default_factory=list)
+    period: int = 1  # samples between the origin's sends (send_every)
+    event: bool = False  # event-triggered: which samples come is not known in advance
 
 
 @dataclass
@@ -89,6 +111,10 @@ class _Expect:
     arrived: dict[int, Message] = field(default_factory=dict)  # destination side
     got: set[int] = field(default_factory=set)  # relay side: samples whose block is in
     missed: set[int] = field(default_factory=set)  # needed but not there in time (wall clock)
+    period: int = 1  # the origin sends the samples next_s, next_s + period, ...
+    #: Event-triggered origin: ``due`` holds what has arrived (by due tick), and the in-link's
+    #: watermark says whether more may come (module docstring).
+    event: bool = False
 
 
 def _fixed_edge(netem: Netem, src: int, dst: int) -> float | None:
@@ -132,8 +158,10 @@ class AgentRuntime:
         self.tree_rows: dict[int, dict[tuple[int, int], set[int]]] = defaultdict(dict)
         self.parent: dict[int, dict[int, int]] = defaultdict(dict)
         kinds: dict[int, tuple[str, int]] = {}
+        rate: dict[int, tuple[int, int]] = {}  # origin -> (period, heartbeat or 0)
         for f in flows:
             kinds[f.origin] = (f.kind, f.start)
+            rate[f.origin] = (f.period, f.heartbeat)
             for u, v in pairwise(f.route):
                 self.tree_rows[f.origin].setdefault((u, v), set()).update(f.rows)
                 self.parent[f.origin][v] = u
@@ -152,6 +180,7 @@ class AgentRuntime:
             pos = {r: n for n, r in enumerate(in_rows)}
             kind, start = kinds[j]
             o = _Origin(j, kind, start, self._path(j, me), in_rows)
+            o.period, o.event = rate[j][0], rate[j][1] > 0
             for f in flows:
                 if f.origin == j and f.dest == me:
                     o.my_rows = f.rows
@@ -161,13 +190,30 @@ class AgentRuntime:
                     o.children.append((v, r, self._index(kind, r, pos, in_rows)))
             self.origins[j] = o
         self.inbound = {
-            j: self._expect(o.path, o.start)
+            j: self._expect(o.path, o.start, o.period, o.event)
             for j, o in self.origins.items()
             if o.my_rows is not None
         }
         self.relays = {
-            j: self._expect(o.path, o.start) for j, o in self.origins.items() if o.children
+            j: self._expect(o.path, o.start, o.period, o.event)
+            for j, o in self.origins.items()
+            if o.children
         }
+        # Links that carry event-triggered rows: (heartbeat H, first sample) of each, out and in.
+        self.marks: dict[int, tuple[int, int]] = {}
+        self.watch: dict[int, tuple[int, int]] = {}
+        for j, t in rows.items():
+            H = rate[j][1]
+            if H <= 0:
+                continue
+            for u, v in t:
+                side = self.marks if u == me else self.watch if v == me else None
+                if side is not None:
+                    peer = v if u == me else u
+                    h0, s0 = side.get(peer, (H, kinds[j][1]))
+                    side[peer] = (min(h0, H), min(s0, kinds[j][1]))
+        #: The run's last sample (set by the driver): every marked link carries a bundle then.
+        self.end: int | None = None
         self.in_links = sorted({o.path[-2] for o in self.origins.values()})
         self.out_links = sorted(
             set(self.own_children) | {v for o in self.origins.values() for v, _, _ in o.children}
@@ -227,14 +273,20 @@ class AgentRuntime:
             t = A + 1 if (t == A and u > v) else A
         return A, t
 
-    def _expect(self, path: tuple[int, ...], start: int) -> _Expect:
+    def _expect(
+        self, path: tuple[int, ...], start: int, period: int = 1, event: bool = False
+    ) -> _Expect:
         fixed = all(self._fixed_hop(u, v) is not None for u, v in pairwise(path))
         offset = None
         if fixed:
             tm = self.timing(path, 0)
             assert tm is not None
             offset = tm
-        return _Expect(path, offset, start)
+        return _Expect(path, offset, start, period=period, event=event)
+
+    def _watermark_ok(self, src: int, a: int) -> bool:
+        """Whether nothing sent at ``a`` or before on ``src -> self`` is still coming."""
+        return self._last.get(src, -1) >= a
 
     # --- inputs -----------------------------------------------------------------------------
 
@@ -350,9 +402,11 @@ class AgentRuntime:
             if o.my_pos is not None:
                 assert o.my_rows is not None
                 vals = x.values[o.my_pos] if o.my_pos.size else x.values
-                self._deliver(Message(x.kind, x.origin, me, x.sample, o.my_rows, vals))
+                self._deliver(Message(x.kind, x.origin, me, x.sample, o.my_rows, vals), A)
             if o.children:
-                if self.flushed < F:  # else (wall clock, late): forwarded with the next bundle
+                if o.event:  # nothing to tick off: the watermark says when all is in
+                    pass
+                elif self.flushed < F:  # else (wall clock, late): forwarded with the next bundle
                     self.relays[x.origin].got.add(x.sample)
                 q = self._queued.setdefault(F, {})
                 for v, rows, pos in o.children:
@@ -360,9 +414,12 @@ class AgentRuntime:
                     q.setdefault(v, []).append(Block(x.kind, x.origin, x.sample, rows, vals))
                 self.relayed += 1
 
-    def _deliver(self, m: Message) -> None:
+    def _deliver(self, m: Message, A: int) -> None:
         inb = self.inbound[m.origin]
-        if m.sample in inb.missed:  # it was needed at a step that has already run
+        if inb.event:  # used from its due sample A on (at the next step if that has passed)
+            heapq.heappush(inb.due, (A, m.sample))
+            inb.arrived[m.sample] = m
+        elif m.sample in inb.missed:  # it was needed at a step that has already run
             inb.missed.discard(m.sample)
             self.late += 1
             self._late.append(m)
@@ -373,18 +430,21 @@ class AgentRuntime:
 
     def _advance(self, e: _Expect, k: int, use_forward: bool) -> None:
         """Move the samples whose (arrival or forward) tick is ``<= k`` into ``e.now``."""
-        if e.offset is not None:
+        if e.event:  # only what has arrived is in e.due
+            pass
+        elif e.offset is not None:
             lag = e.offset[1] if use_forward else e.offset[0]
             while e.next_s <= k - lag:
                 e.now.append(e.next_s)
-                e.next_s += 1
+                e.next_s += e.period
             return
-        while e.next_s <= k:  # a block never arrives before it is sent
-            s = e.next_s
-            tm = self.timing(e.path, s)
-            if tm is not None:
-                heapq.heappush(e.due, (tm[1] if use_forward else tm[0], s))
-            e.next_s = s + 1
+        else:
+            while e.next_s <= k:  # a block never arrives before it is sent
+                s = e.next_s
+                tm = self.timing(e.path, s)
+                if tm is not None:
+                    heapq.heappush(e.due, (tm[1] if use_forward else tm[0], s))
+                e.next_s = s + e.period
         while e.due and e.due[0][0] <= k:
             e.now.append(heapq.heappop(e.due)[1])
 
@@ -394,7 +454,13 @@ class AgentRuntime:
         a = self.flushed + 1
         if self.observed < a:
             return False
+        me = self.id
         for r in self.relays.values():
+            if r.event:
+                src = r.path[-2]
+                if a >= self.watch[src][1] and not self._watermark_ok(src, a - (src > me)):
+                    return False
+                continue
             self._advance(r, a, use_forward=True)
             if any(s not in r.got for s in r.now):
                 return False
@@ -421,7 +487,7 @@ class AgentRuntime:
             ob = own.get(v)
             if ob is not None:
                 blocks.append(ob)
-            if not blocks:
+            if not blocks and not self._marker_due(v, a):
                 continue
             if len(blocks) > 1:
                 blocks.sort(key=lambda x: (x.origin, x.sample))
@@ -430,12 +496,24 @@ class AgentRuntime:
             out.append(Forward(v, Bundle(a, seq, tuple(blocks)), release))
         return out
 
+    def _marker_due(self, v: int, a: int) -> bool:
+        """Whether the link ``self -> v`` carries a bundle at ``a`` even with nothing due: a
+        link of event-triggered rows, at ``a = 0 mod H`` or the run's last sample."""
+        mk = self.marks.get(v)
+        return mk is not None and a >= mk[1] and (a % mk[0] == 0 or a == self.end)
+
+    def complete(self, K: int) -> bool:
+        """Every bundle of samples ``< K`` on the links of event-triggered rows is in (their
+        count is not known in advance; the bundle of the last sample ``K - 1`` always comes)."""
+        return all(self._watermark_ok(src, K - 1) for src in self.watch)
+
     def expected_in(self, K: int) -> dict[int, int]:
         """Bundles that will cross each in-edge for samples ``< K``, as the receiver counts them.
 
         The sender ``src`` sends a bundle at sample ``a`` when it has a block to send: its
-        own rows (``a >= start``) or a block relayed at ``a``. A process waits for these
-        before reporting, so that nothing still in flight is missing from its counts.
+        own rows (``a >= start``, every ``period``-th sample) or a block relayed at ``a``. A
+        process waits for these before reporting, so that nothing still in flight is missing
+        from its counts. Event-triggered origins are not counted here (:meth:`complete`).
         """
         me = self.id
         out: dict[int, int] = {}
@@ -444,12 +522,15 @@ class AgentRuntime:
             for j, t in self.rows.items():
                 if (src, me) not in t:
                     continue
-                start = next(f.start for f in self.flows if f.origin == j)
+                f0 = next(f for f in self.flows if f.origin == j)
+                start, period = f0.start, f0.period
+                if f0.heartbeat:
+                    continue
                 if j == src:
-                    ticks.update(range(start, K))
+                    ticks.update(range(start, K, period))
                     continue
                 path = self._path(j, src)
-                for s in range(start, K):
+                for s in range(start, K, period):
                     tm = self.timing(path, s)
                     if tm is not None and tm[1] < K:
                         ticks.add(tm[1])
@@ -462,6 +543,10 @@ class AgentRuntime:
         """Blocks due by sample ``k`` that have not arrived (0 means step ``k`` may run)."""
         n = 0
         for inb in self.inbound.values():
+            if inb.event:
+                src = inb.path[-2]
+                n += k >= self.watch[src][1] and not self._watermark_ok(src, k)
+                continue
             self._advance(inb, k, use_forward=False)
             arrived = inb.arrived
             for s in inb.now:

@@ -383,7 +383,7 @@ def evaluate(
     """
     t, x = run.t, run.x
     K = t.size
-    k_fixed = sc.k_delta + sc.D
+    k_fixed = round(sc.fixed_time / sc.dt)  # t_delta + tau_bar (+ (m - 1) dt at a reduced rate)
     thr = CONVERGED * float(np.max(np.linalg.norm(x, axis=1)))
     if steady is None:
         win = slice(K // 2, K)
@@ -409,7 +409,7 @@ def evaluate(
     return RunMetrics(
         scenario={"name": sc.name, "hash": sc.hash, "path": str(sc.path)},
         method=run.method,
-        fixed_time=sc.t_delta + sc.tau_bar,
+        fixed_time=sc.fixed_time,
         t_delta=sc.t_delta,
         tau_bar=sc.tau_bar,
         dt=sc.dt,

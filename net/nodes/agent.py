@@ -173,6 +173,7 @@ class _Loop:
             self.expected = rt.expected_in(drv.K)
         got = {s: e.messages for s, e in rt.edges.items()}
         drained = all(got.get(s, 0) >= n for s, n in self.expected.items())
+        drained = drained and rt.complete(drv.K)  # event-triggered links: the last watermark
         # Wall clock: what has not come within 1 s of the end is not coming.
         if not drained and not (drv.wall is not None and time.time() > self.done_at + 1.0):
             return
