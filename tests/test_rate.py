@@ -1,0 +1,164 @@
+"""Reduced-rate (``send_every = m``) and event-triggered sending (issue 10 item 4).
+
+Without noise the received rows predicted forward by ``e^{A (t - s)}`` are exact, so every
+estimate must be exact after the fixed time ``t_delta + tau_bar + (m - 1) dt`` -- here even
+from ``t_delta + tau_bar``, as the grid starts at ``t_delta`` -- and cannot be before the
+first rows of ``t_delta`` have crossed the delay. The traffic is derived independently from
+the delivery trees; the swarm must agree with the in-process engine bit for bit.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from scipy.linalg import expm
+
+from fdo.agent.rate import RatePolicy, Trigger
+from fdo.config.design import design
+from fdo.config.scenario import Scenario
+from fdo.engine.inprocess import run_scenario
+from fdo.engine.record import RunRecord
+from fdo.net.launcher import SwarmOptions, swarm_up
+from fdo.topology.observability import canonical_channel
+from tests.helpers import run_fdo, short_file, variant_file
+
+EVENT = {"trigger": "event", "threshold": 1e-6, "heartbeat": 40}
+
+
+def _err(run: RunRecord) -> np.ndarray:
+    return np.asarray(np.linalg.norm(run.xhat - run.x[None], axis=-1))
+
+
+def _dir(tmp: Path, name: str) -> Path:
+    d = tmp / name
+    d.mkdir(exist_ok=True)
+    return d
+
+
+def _rate(tmp: Path, name: str, duration: float, rate: dict[str, Any]) -> Scenario:
+    return short_file(tmp, name, duration, {"rate": rate})
+
+
+def test_send_every_10_is_exact_after_the_fixed_time_and_sends_every_tenth_sample(
+    tmp_path: Path,
+) -> None:
+    sc = _rate(tmp_path, "paper", 1.6, {"send_every": 10})
+    assert sc.fixed_time == pytest.approx(1.0 + 0.27 + 9 * 0.001)
+    run = run_scenario(sc)
+    e = _err(run)
+    k_first = sc.k_delta + sc.D  # the rows of t_delta arrive after the 0.27 s delay
+    # Every agent here needs its CN members' rows: nothing to estimate before they arrive.
+    assert np.isnan(e[:, :k_first]).all()
+    scale = float(np.abs(run.x).max())
+    assert float(np.nanmax(e[:, round(sc.fixed_time / sc.dt) :])) < 1e-8 * scale
+    assert float(np.nanmax(e[:, k_first:])) < 1e-8 * scale  # and already from t_delta + tau_bar
+    # Each origin sends the samples k_delta, k_delta + 10, ...; a relay forwards them 270
+    # samples later (the constant delay). Floats per edge follow from the trees alone.
+    plan, K = design(sc), sc.K
+    for (u, v), c in run.edges.items():
+        want = 0
+        for tree in plan.trees.values():
+            if (u, v) not in tree.rows:
+                continue
+            lag = (len(tree.path(u)) - 1) * sc.D  # hops before u, 0.27 s each
+            sends = [s for s in range(sc.k_delta, K, 10) if s + lag < K]
+            want += len(tree.rows[(u, v)]) * len(sends)
+        assert c.floats == want, (u, v)
+    m1 = run_scenario(short_file(_dir(tmp_path, "m1"), "paper", 1.6))
+    tot = sum(c.floats for c in run.edges.values())
+    assert tot * 10 == pytest.approx(sum(c.floats for c in m1.edges.values()), rel=0.02)
+
+
+def test_event_trigger_sends_heartbeats_only_without_noise_and_stays_exact(
+    tmp_path: Path,
+) -> None:
+    sc = _rate(tmp_path, "ring-multihop", 1.6, EVENT)
+    run = run_scenario(sc)
+    ref = run_scenario(short_file(_dir(tmp_path, "m1"), "ring-multihop", 1.6))
+    e = _err(run)
+    scale = float(np.abs(run.x).max())
+    assert float(np.nanmax(e[:, round(sc.fixed_time / sc.dt) :])) < 1e-8 * scale
+    # Same estimates as sending every sample, to rounding: the prediction is exact.
+    k0 = sc.k_delta + sc.D
+    assert np.allclose(run.xhat[:, k0:], ref.xhat[:, k0:], atol=1e-8 * scale)
+    msgs = sum(c.messages for c in run.edges.values())
+    floats = sum(c.floats for c in run.edges.values())
+    nbytes = sum(c.payload_bytes for c in run.edges.values())
+    assert msgs < sum(c.messages for c in ref.edges.values()) / 10
+    assert nbytes < sum(c.payload_bytes for c in ref.edges.values()) / 10
+    # Rows of the heartbeats only: ceil((K - k_delta) / H) sends per origin at most.
+    sends = -(-(sc.K - sc.k_delta) // 40)
+    assert floats <= sends * sum(len(r) for t in design(sc).trees.values() for r in t.rows.values())
+    assert floats > 0
+
+
+def test_event_trigger_fires_on_drift() -> None:
+    """The rule itself: a channel of order 2 evolving freely is never re-sent before the
+    heartbeat; a kick of 1e-3 in its state is, at the sample it happens."""
+    A = np.array([[0.0, 1.0], [-4.0, -0.2]])
+    ch = canonical_channel(A, np.array([1.0, 0.0]), 0)
+    dt, H = 0.01, 30
+    pol = RatePolicy(1, "event", 1e-4, False, H)
+    trig = Trigger(pol, 0, [ch.A_z], np.array([0, 1]), dt)
+    x = np.array([1.0, 0.0])
+    step = expm(A * dt)
+    sent = []
+    for k in range(100):
+        if k == 47:
+            x = x + np.array([0.0, 1e-3])
+        sent.append(trig.due(k, ch.T_alpha @ x))
+        x = step @ x
+    assert [k for k, s in enumerate(sent) if s] == [0, 30, 47, 77]
+    rel = Trigger(RatePolicy(1, "event", 0.5, True, H), 0, [ch.A_z], np.array([0]), dt)
+    assert rel.due(0, np.array([1.0, 0.0]))
+    assert not rel.due(1, expm(ch.A_z * dt) @ np.array([1.0, 0.0]) + 0.4)
+    assert rel.due(2, np.array([10.0, 0.0]))
+
+
+def test_noise_makes_the_trigger_send_more_than_heartbeats(tmp_path: Path) -> None:
+    quiet = _rate(_dir(tmp_path, "a"), "paper-noisy", 1.3, {**EVENT, "threshold": 1e9})
+    busy = _rate(_dir(tmp_path, "b"), "paper-noisy", 1.3, {**EVENT, "threshold": 1e-3})
+    mq = sum(c.messages for c in run_scenario(quiet).edges.values())
+    mb = sum(c.messages for c in run_scenario(busy).edges.values())
+    assert mq < mb
+
+
+@pytest.mark.parametrize(
+    ("rate", "field"),
+    [
+        ({"send_every": 0}, "rate.send_every"),
+        ({"trigger": "sometimes"}, "rate.trigger"),
+        ({"trigger": "event", "heartbeat": 500}, "rate.heartbeat"),
+        ({"threshold": -1.0}, "rate.threshold"),
+        ({"send_evry": 2}, "rate.send_evry"),
+    ],
+)
+def test_bad_rate_options_are_one_line_errors(
+    tmp_path: Path, rate: dict[str, Any], field: str
+) -> None:
+    p = variant_file(tmp_path, "paper", 1.5, {"rate": rate})
+    r = run_fdo("plan", str(p))
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and field in lines[0] and lines[0].startswith("fdo: error:")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("rate", [{"send_every": 10}, EVENT], ids=["m10", "event"])
+def test_virtual_swarm_is_bit_identical_to_simulate_at_a_reduced_rate(
+    tmp_path: Path, rate: dict[str, Any]
+) -> None:
+    sc = _rate(tmp_path, "ring-multihop", 1.5, rate)
+    m = swarm_up(sc, tmp_path / "run", SwarmOptions(figures=False)).to_dict()
+    ref = run_scenario(sc)
+    tr = np.load(tmp_path / "run" / "trace.npz")
+    assert np.array_equal(tr["xhat"].view(np.uint64), ref.xhat.view(np.uint64))
+    got = {
+        (e["src"], e["dst"]): (e["messages"], e["floats"], e["payload_bytes"]) for e in m["edges"]
+    }
+    want = {e: (c.messages, c.floats, c.payload_bytes) for e, c in ref.edges.items()}
+    assert got == want
+    assert sum(a["relayed"] for a in m["agents"]) > 0  # multi-hop: relays at work
