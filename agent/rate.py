@@ -141,10 +141,12 @@ class Trigger:
             go = (k - self.start) % p.send_every == 0
         elif self.last is None or k - self.last[0] >= p.heartbeat:
             go = True
+        elif not self.sent.size:  # nobody receives this agent's rows
+            go = False
         else:
             s, zs = self.last
             zt = z[self.sent]
-            drift = float(np.max(np.abs(zt - self._Phi(k - s) @ zs))) if zt.size else 0.0
+            drift = float(np.max(np.abs(zt - self._Phi(k - s) @ zs)))
             bound = p.threshold * float(np.max(np.abs(zt))) if p.relative else p.threshold
             go = drift > bound
         if go:

@@ -44,6 +44,17 @@ def compare_cmd(
         float,
         typer.Option(help="Least duration (s) of the noisy case; RMS over its last half."),
     ] = 20.0,
+    rates: Annotated[
+        bool,
+        typer.Option(
+            "--rates",
+            help=(
+                "Also run the rate study: the kernel method at send_every = 1, 2, 5, 10, 20, "
+                "50 and event-triggered, payload bytes against steady-state RMS on the noisy "
+                "case (--noisy-duration)."
+            ),
+        ),
+    ] = False,
 ) -> None:
     """Compare methods side by side: report.md with the paper's figures, bandwidth.json."""
     from fdo.study.compare import Engine, in_process, run_variant, variants_of
@@ -77,7 +88,20 @@ def compare_cmd(
                 ),
             )
         )
-    bw = write_report(out, runs, swarm)
+    study = None
+    if rates:
+        from fdo.study.rates import run_rates
+
+        study = run_rates(
+            sc,
+            out,
+            engine,
+            noisy_duration,
+            progress=lambda s: con.print(
+                f"[dim]running {s}" + (" (swarm)" if swarm else "") + "[/dim]"
+            ),
+        )
+    bw = write_report(out, runs, swarm, study)
     (out / "bandwidth.json").write_text(json.dumps(bw, indent=1) + "\n")
     con.print(
         f"compared {', '.join(names)} on {len(runs)} case(s) in {time.perf_counter() - t0:.1f} s"

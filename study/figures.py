@@ -102,3 +102,49 @@ def plot_errors(
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8, ncol=3)
     return _done(fig, plt, path)
+
+
+def plot_rate_tradeoff(
+    path: Path | None,
+    points: list[tuple[str, int, float, bool]],
+    base: tuple[int, float],
+    title: str = "",
+    headless: bool = True,
+) -> Any:
+    """Payload bytes against the worst agent's steady-state RMS, one point per rate setting.
+
+    Parameters
+    ----------
+    path : the PNG to write, or ``None`` to return the figure.
+    points : ``(label, payload bytes, RMS, event-triggered)`` per setting.
+    base : ``(bytes, RMS)`` of sending every sample; the target region (10x fewer bytes at
+        no more than 1.5x the RMS) is shaded from it.
+    title : the figure's title.
+    headless : draw without a display.
+    """
+    plt = _plt(headless)
+    fig, ax = plt.subplots(figsize=(7.5, 4.5))
+    b0, r0 = base
+    ax.axvspan(1, b0 / 10, ymax=1, color="tab:green", alpha=0.08, lw=0)
+    ax.axhline(1.5 * r0, color="tab:green", ls=":", lw=1, label="1.5x the RMS of m = 1")
+    ax.axvline(b0 / 10, color="tab:green", ls="--", lw=1, label="10x fewer bytes than m = 1")
+    for event, marker, color, name in (
+        (False, "o-", "tab:blue", "send_every = m"),
+        (True, "s", "tab:orange", "event-triggered"),
+    ):
+        sel = [p for p in points if p[3] == event]
+        if not sel:
+            continue
+        ax.plot([p[1] for p in sel], [p[2] for p in sel], marker, color=color, label=name)
+        for lab, b, r, _ in sel:
+            ax.annotate(lab, (b, r), textcoords="offset points", xytext=(4, 4), fontsize=7)
+    xs = [p[1] for p in points if p[1] > 0]
+    ax.set_xscale("log")
+    ax.set_xlim(min(xs) / 2, max(xs) * 2)
+    ys = [p[2] for p in points]
+    ax.set_ylim(0, max(max(ys), 1.5 * r0) * 1.15)
+    ax.set_xlabel("payload bytes over the run (all edges)")
+    ax.set_ylabel("worst agent's steady-state RMS")
+    ax.set_title(title, fontsize=9)
+    ax.legend(fontsize=7, loc="lower left")
+    return _done(fig, plt, path)

@@ -8,7 +8,8 @@ from typing import Any
 import numpy as np
 
 from fdo.study.compare import Variant, bandwidth, ratios
-from fdo.study.figures import _plt, plot_states
+from fdo.study.figures import _plt, plot_rate_tradeoff, plot_states
+from fdo.study.rates import RateStudy, rate_table
 
 HOW = {
     True: "every agent a separate process over Eclipse Zenoh",
@@ -242,8 +243,61 @@ def _advantage(v: Variant) -> list[str]:
     ]
 
 
-def write_report(out: Path, variants: list[Variant], swarm: bool) -> dict[str, Any]:
-    """report.md, the figures and bandwidth.json; returns bandwidth.json's content."""
+def rate_section(out: Path, study: RateStudy) -> list[str]:
+    """report.md's rate study: the figure ``fig_rates.png``, the table and the verdict on the
+    target (10x fewer payload bytes than m = 1 at no more than 1.5x its steady-state RMS)."""
+    b = study.base
+    plot_rate_tradeoff(
+        out / "fig_rates.png",
+        [
+            (
+                r.label.split(",")[0] if r.rate.get("trigger") != "event" else r.key,
+                r.payload_bytes,
+                r.rms_worst,
+                r.rate.get("trigger") == "event",
+            )
+            for r in study.rows
+        ],
+        (b.payload_bytes, b.rms_worst),
+        f"kernel method, {study.title}, RMS over [{study.window[0]:g}, {study.window[1]:g}] s",
+    )
+    best = study.best()
+    if best is None:
+        verdict = (
+            "No setting reaches the target (10x fewer payload bytes than m = 1 at no more "
+            "than 1.5x its steady-state RMS) on this case."
+        )
+    else:
+        verdict = (
+            f"Target (10x fewer payload bytes than m = 1 at no more than 1.5x its RMS): met; "
+            f"the fewest bytes within 1.5x is **{best.label}**: "
+            f"{b.payload_bytes / best.payload_bytes:.1f}x fewer bytes at "
+            f"{best.rms_worst / b.rms_worst:.2f}x the RMS."
+        )
+    return [
+        "## Bandwidth against accuracy (reduced-rate and event-triggered sending)",
+        "",
+        f"The kernel method on the {study.title} case, {study.duration:g} s, steady-state RMS "
+        f"of the worst agent over [{study.window[0]:g}, {study.window[1]:g}] s; receivers "
+        "predict the newest rows forward with e^{A (t - s)} (docs/scenario.md, `[rate]`). "
+        "Payload bytes are every edge's bundles over the whole run, markers included.",
+        "",
+        "![payload bytes against steady-state RMS](fig_rates.png)",
+        "",
+        *rate_table(study),
+        "",
+        verdict,
+        "",
+    ]
+
+
+def write_report(
+    out: Path, variants: list[Variant], swarm: bool, rates: RateStudy | None = None
+) -> dict[str, Any]:
+    """report.md, the figures and bandwidth.json; returns bandwidth.json's content.
+
+    With ``rates`` (``fdo compare --rates``) the report gains the rate study's section.
+    """
     out.mkdir(parents=True, exist_ok=True)
     by = {v.key: v for v in variants}
     figs: list[tuple[str, str]] = []
@@ -331,6 +385,8 @@ def write_report(out: Path, variants: list[Variant], swarm: bool) -> dict[str, A
         *findings(variants),
         "",
     ]
+    if rates is not None:
+        lines += rate_section(out, rates)
     design = [(n, r.design) for n, r in variants[0].results.items() if r.design]
     if design:
         lines += ["## Baseline designs", ""]
@@ -339,4 +395,6 @@ def write_report(out: Path, variants: list[Variant], swarm: bool) -> dict[str, A
         lines.append("")
     (out / "report.md").write_text("\n".join(lines))
     doc = {"methods": bw, "case": bw_variant.key, "duration": sc.duration, "swarm": swarm}
+    if rates is not None:
+        doc["rates"] = rates.to_dict()
     return doc

@@ -162,3 +162,30 @@ def test_virtual_swarm_is_bit_identical_to_simulate_at_a_reduced_rate(
     want = {e: (c.messages, c.floats, c.payload_bytes) for e, c in ref.edges.items()}
     assert got == want
     assert sum(a["relayed"] for a in m["agents"]) > 0  # multi-hop: relays at work
+
+
+def test_rate_study_reports_bytes_against_rms_with_table_and_figure(tmp_path: Path) -> None:
+    from fdo.study.compare import run_variant
+    from fdo.study.rates import rate_settings, run_rates
+    from fdo.study.report import write_report
+
+    sc = short_file(tmp_path, "paper-noisy", 2.6)  # the last half starts after the fixed time
+    settings = rate_settings((1, 10), ((0.01, True),))
+    study = run_rates(sc, tmp_path / "out", duration=2.6, settings=settings)
+    assert [r.key for r in study.rows] == ["m1", "m10", "event-0.01r"]
+    assert study.window == pytest.approx((1.3, 2.601))  # the last half: samples K // 2 .. K - 1
+    m1, m10, ev = study.rows
+    # Ten times fewer bundles of the same shape: ten times fewer bytes, to the sample at the
+    # grid's ends (the sequence numbers' msgpack width aside).
+    assert m10.messages * 10 == pytest.approx(m1.messages, rel=0.02)
+    assert m10.payload_bytes * 10 == pytest.approx(m1.payload_bytes, rel=0.03)
+    assert ev.messages < m1.messages
+    assert all(np.isfinite(r.rms).all() for r in study.rows)
+    assert m10.fixed_time == pytest.approx(sc.t_delta + sc.tau_bar + 9 * sc.dt)
+    v = run_variant("scenario", sc.name, sc, ["kernel"], tmp_path / "out")
+    doc = write_report(tmp_path / "out", [v], False, study)
+    text = (tmp_path / "out" / "report.md").read_text()
+    assert "## Bandwidth against accuracy" in text and "| send_every = 10 |" in text
+    assert (tmp_path / "out" / "fig_rates.png").stat().st_size > 1000
+    assert [r["key"] for r in doc["rates"]["rows"]] == ["m1", "m10", "event-0.01r"]
+    assert doc["rates"]["rows"][1]["bytes_ratio"] == pytest.approx(10, rel=0.03)
