@@ -35,6 +35,7 @@ from fdo.config.design import design, save_plan
 from fdo.config.scenario import Scenario
 from fdo.errors import Interrupted, RunError
 from fdo.net import netns, security, wirebytes
+from fdo.net.nodes.common import REALTIME_ENV
 from fdo.net.protocol import ROUTER_PORT, Keys, ProtocolError, pack, unpack
 from fdo.net.transport import Transport, ZenohOptions
 from fdo.study.metrics import RunMetrics
@@ -56,6 +57,7 @@ class SwarmOptions:
     python: str = sys.executable
     netns: bool = False  # each process in its own network namespace, all through one router
     secure: bool = False  # mutual TLS on every link, access control per process (security.py)
+    rt_priority: int = 10  # wall clock: SCHED_FIFO priority the nodes ask for (0: none)
 
 
 @dataclass
@@ -306,6 +308,8 @@ class Swarm:
             OMP_NUM_THREADS="1",
             PYTHONUNBUFFERED="1",
         )
+        if o.clock == "wall" and o.rt_priority > 0:  # each node asks, and notes a refusal
+            env[REALTIME_ENV] = str(o.rt_priority)
         for p in self.procs:
             with p.log.open("wb") as fh:
                 p.popen = subprocess.Popen(

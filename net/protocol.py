@@ -6,6 +6,7 @@ matches a v1 subscriber)::
     fdo/@v1/<run>/y/<i>              plant -> agent i: y_i(t_k)
     fdo/@v1/<run>/link/<src>/<dst>   agent src -> agent dst, one hop of a route (agent.wire)
     fdo/@v1/<run>/est/<i>            agent i -> recorder: x_hat_i, in batches
+    fdo/@v1/<run>/xhat/<i>           agent i -> any consumer: x_hat_i(t_k), every sample (wall)
     fdo/@v1/<run>/truth              plant -> recorder: x(t_k), in batches
     fdo/@v1/<run>/progress/<i>       agent i -> plant: samples done (flow control)
     fdo/@v1/<run>/stats/<role>/<id>  any node -> recorder: final counters
@@ -49,6 +50,10 @@ class Keys:
 
     def est(self, i: int | str) -> str:
         return f"{self.base}/est/{i}"
+
+    def xhat(self, i: int | str) -> str:
+        """Agent ``i``'s estimate, one message per sample (wall clock; docs/network.md)."""
+        return f"{self.base}/xhat/{i}"
 
     @property
     def truth(self) -> str:

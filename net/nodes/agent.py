@@ -17,6 +17,7 @@ from fdo.engine.driver import AgentDriver, WallPolicy
 from fdo.engine.record import AgentRecord
 from fdo.engine.runtime import AgentRuntime
 from fdo.engine.wire import WireError, decode, encode
+from fdo.net.lookahead import Holder, decode_frame, lookahead
 from fdo.net.nodes.common import (
     Events,
     NodeConfig,
@@ -24,9 +25,11 @@ from fdo.net.nodes.common import (
     die_with_parent,
     log,
     process_stats,
+    realtime_start,
+    settle,
 )
 from fdo.net.prom import NodeMetrics
-from fdo.net.protocol import Keys, ProtocolError, arr, pack, unarr, unpack
+from fdo.net.protocol import Keys, ProtocolError, arr, pack, uint, unarr, unpack
 from fdo.net.transport import Publisher, Transport, ZenohOptions, wait_matched
 from fdo.topology.observability import Array
 from fdo.topology.routes import out_neighbours
@@ -52,6 +55,8 @@ def main(cfg: NodeConfig, i: int, zopts: ZenohOptions) -> int:
     keys = cfg.keys
     ev = Events()
     ev.install_signals()
+    if wall:
+        realtime_start(f"agent {i}")
     with Transport(zopts) as tr:
         # Wall clock: every message leaves at once. Virtual: let Zenoh batch (throughput).
         pubs = {
@@ -59,6 +64,8 @@ def main(cfg: NodeConfig, i: int, zopts: ZenohOptions) -> int:
             for j in out_neighbours(plan.adjacency, i)
         }
         est_pub = tr.publisher(keys.est(i), express=False)
+        # Wall clock: the estimate of every sample for consumers (nobody listening costs a put).
+        xhat_pub = tr.publisher(keys.xhat(i), express=True) if wall else None
         prog_pub = tr.publisher(keys.progress(i), express=wall)
         stats_pub = tr.publisher(keys.stats("agent", i), express=False)
         tr.subscribe(keys.y(i), ev.handler("y"))
@@ -71,7 +78,12 @@ def main(cfg: NodeConfig, i: int, zopts: ZenohOptions) -> int:
         declare_alive(tr, keys.alive("agent", i))
         log(f"agent {i}", f"up: receives from {sorted(rt.inbound)}, relays {sorted(rt.relays)}")
         loop = _Loop(i, drv, pubs, est_pub, prog_pub, stats_pub, t_start)
+        loop.xhat_pub = xhat_pub
+        if not wall:  # virtual clock: each link's bundles leave in frames (net/lookahead.py)
+            caps = {j: lookahead(sc.netem, i, j, sc.dt) for j in rt.out_links}
+            loop.holder = Holder(caps, sc.K - 1)
         loop.metrics = NodeMetrics(cfg.metrics_port, "agent", i)
+        settle()
         loop.run(ev)
         loop.metrics.close()
     return 0
@@ -100,6 +112,8 @@ class _Loop:
         self.reported = False
         self.done_at: float | None = None
         self.metrics = NodeMetrics(None, "agent")  # main's, with --metrics-port
+        self.xhat_pub: Publisher | None = None  # main's, in wall clock
+        self.holder: Holder | None = None  # main's, in virtual clock
 
     def run(self, ev: Events) -> None:
         drv = self.drv
@@ -116,8 +130,15 @@ class _Loop:
             self.metrics.agent(self.rt, drv.deadline_misses)
 
     def publish(self, now: float) -> None:
+        holder = self.holder
+        if holder is None:
+            for f in self.drv.sends():
+                self.pubs[f.dst].put(encode(f.msg))
+            return
         for f in self.drv.sends():
-            self.pubs[f.dst].put(encode(f.msg))
+            holder.add(f.dst, f.msg.sample, encode(f.msg))
+        for dst, frame in holder.due(self.rt.flushed):
+            self.pubs[dst].put(frame)
 
     def handle(self, kind: str, key: str, data: bytes) -> bool:
         drv = self.drv
@@ -126,10 +147,16 @@ class _Loop:
                 d = unpack(data, "y")
                 if drv.wall is not None:
                     drv.start(float(d["t0"]))
-                drv.on_y(int(d["k"]), unarr(d["y"], (-1,)))
+                k0, rows = uint(d, "k"), d.get("rows", 1)
+                if type(rows) is not int or rows < 1:
+                    raise ProtocolError(f"field 'rows': expected a positive count, found {rows!r}")
+                y = unarr(d["y"], (rows, -1))
+                for r in range(rows):  # the plant batches outputs in virtual time
+                    drv.on_y(k0 + r, y[r])
             elif kind == "link":
                 src = int(Keys.tail(key, 2)[0])
-                drv.on_link(src, decode(data), len(data))
+                for b in decode_frame(data) or (data,):  # a frame of bundles, or one
+                    drv.on_link(src, decode(b), len(b))
             elif kind == "ctl":
                 d = unpack(data, "ctl")
                 if d.get("cmd") == "stop":
@@ -147,7 +174,10 @@ class _Loop:
 
     def advance(self, now: float) -> None:
         K = self.drv.K
+        xhat_pub, t0, dt = self.xhat_pub, self.drv.t0 or 0.0, self.rt.dt
         for k, x in self.drv.steps(now):
+            if xhat_pub is not None:
+                xhat_pub.put(pack("xhat", i=self.i, k=k, t=t0 + k * dt, x=arr(x)))
             self.est_rows.append(x)
             if len(self.est_rows) >= EST_BATCH or k == K - 1:
                 self.flush_est()
@@ -178,6 +208,7 @@ class _Loop:
             return
         self.reported = True
         rows = np.array(rt.netem_rows, dtype=np.float64).reshape(-1, 5)
+        # (Not the per-sample estimates: they reach the wire only if a consumer listens.)
         pubs = [*self.pubs.values(), self.est_pub, self.prog_pub, self.stats_pub]
         rec = AgentRecord.of(drv)
         rec.bad_messages += self.bad_inputs

@@ -1,8 +1,18 @@
-"""What every node process shares: its configuration, an event queue, process hygiene."""
+"""What every node process shares: its configuration, an event queue, process hygiene.
+
+Real time (wall clock): :func:`realtime_start` runs before the node opens its Zenoh session,
+so that every thread Zenoh starts inherits the process's scheduling: SCHED_FIFO at the
+priority the launcher asks for in ``$FDO_RT_PRIORITY`` (root or CAP_SYS_NICE; refused, the
+node says so in its log and runs as before), and a 1 us timer slack (the default 50 us blurs
+every sleep). :func:`settle` freezes what start-up allocated out of the garbage collector's
+reach, so a collection in the run never walks the modules and the plan.
+"""
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
+import gc
 import os
 import queue
 import resource
@@ -20,6 +30,8 @@ from fdo.net.protocol import Keys
 from fdo.net.transport import Transport
 
 CLOCKS = ("virtual", "wall")
+#: The SCHED_FIFO priority a node asks for (set by the launcher in wall clock; unset: none).
+REALTIME_ENV = "FDO_RT_PRIORITY"
 
 
 @dataclass
@@ -68,6 +80,34 @@ class Events:
 
         signal.signal(signal.SIGINT, on_signal)
         signal.signal(signal.SIGTERM, on_signal)
+
+
+def realtime_start(role: str) -> str:
+    """Ask for real-time scheduling and tight timers; returns the policy this process got.
+
+    SCHED_FIFO at priority ``$FDO_RT_PRIORITY`` if it is set: a runnable node then preempts
+    every ordinary process, so other load on the host cannot delay a sample (the kernel still
+    keeps 5 % of each second for ordinary processes, ``sched_rt_runtime_us``). Call it before
+    opening the Zenoh session: threads inherit the policy of the thread that starts them.
+    """
+    with contextlib.suppress(OSError, AttributeError):  # 1 us timer slack (PR_SET_TIMERSLACK)
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(29, 1000)
+    want = os.environ.get(REALTIME_ENV, "")
+    if not want:
+        return "other"
+    try:
+        prio = int(want)
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
+    except (ValueError, OSError, AttributeError) as e:
+        log(role, f"note: real-time scheduling (SCHED_FIFO {want}) refused ({e}); running as usual")
+        return "other"
+    return f"fifo:{prio}"
+
+
+def settle() -> None:
+    """After start-up: collect once, then keep everything alive now out of later collections."""
+    gc.collect()
+    gc.freeze()
 
 
 def die_with_parent() -> None:

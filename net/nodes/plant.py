@@ -4,12 +4,14 @@ It waits until every agent and the recorder are up (liveliness) and subscribed, 
 start time ``t0`` on the control key, then publishes ``y_i(t_k)`` for ``k = 0 .. K-1``:
 in virtual time as fast as the agents keep up (at most ``WINDOW`` samples ahead of the
 slowest), in wall time at ``t0 + k dt``. The true state goes to the recorder alone.
+
+In virtual time the outputs leave in batches of ``Y_BATCH`` samples per agent (one message
+``{"k": first sample, "rows": m, "y": m outputs}``), and every partial batch leaves before the
+plant waits for progress (the lookahead argument of :mod:`fdo.net.lookahead`).
 """
 
 from __future__ import annotations
 
-import contextlib
-import ctypes
 import time
 from dataclasses import asdict
 
@@ -17,6 +19,7 @@ import numpy as np
 
 from fdo.config.design import load_plan_for
 from fdo.config.scenario import load_scenario
+from fdo.net.lookahead import Y_BATCH
 from fdo.net.nodes.common import (
     Events,
     NodeConfig,
@@ -24,13 +27,16 @@ from fdo.net.nodes.common import (
     die_with_parent,
     log,
     process_stats,
+    realtime_start,
+    settle,
 )
 from fdo.net.prom import NodeMetrics
 from fdo.net.protocol import ProtocolError, arr, pack, unpack
 from fdo.net.transport import Transport, ZenohOptions
 
-#: Virtual clock: how many samples the plant may run ahead of the slowest agent.
-WINDOW = 200
+#: Virtual clock: how many samples the plant may run ahead of the slowest agent (more than a
+#: link's lookahead, 270 samples on the paper example, so that frames can fill).
+WINDOW = 1000
 #: True states per batch to the recorder.
 TRUTH_BATCH = 250
 #: Wall clock: the first sample is this far in the future when the start is announced.
@@ -47,7 +53,7 @@ def main(cfg: NodeConfig, zopts: ZenohOptions, up_timeout: float = 60.0) -> int:
     ev.install_signals()
     wall = cfg.clock == "wall"
     if wall:
-        _tight_timers()
+        realtime_start("plant")
     with Transport(zopts) as tr:
         ypubs = {i: tr.publisher(keys.y(i), express=wall) for i in range(1, sc.N + 1)}
         truth_pub = tr.publisher(keys.truth, express=False)
@@ -74,13 +80,27 @@ def main(cfg: NodeConfig, zopts: ZenohOptions, up_timeout: float = 60.0) -> int:
         log("plant", f"all {sc.N} agents up; {sc.K} samples, {cfg.clock} clock")
         plant, sensors = sc.plant(), sc.sensors()
         metrics = NodeMetrics(cfg.metrics_port, "plant")
+        settle()
         rows: list[np.ndarray] = []
         k0 = 0
         late = []
+        held: list[list[np.ndarray]] = [[] for _ in range(sc.N)]  # virtual: outputs in batches
+        yk0 = 0
+
+        def ship_y() -> None:
+            nonlocal yk0
+            if held[0]:
+                for i, ys in enumerate(held, 1):
+                    ypubs[i].put(pack("y", k=yk0, rows=len(ys), y=arr(np.array(ys)), t0=t0))
+                yk0 += len(held[0])
+                for ys in held:
+                    ys.clear()
+
         for k in range(sc.K):
             if wall:
                 late.append(_sleep_until(t0 + k * sc.dt))
-            else:
+            elif k > min(progress.values()) + WINDOW:
+                ship_y()  # never wait holding outputs
                 while k > min(progress.values()) + WINDOW:
                     if _drain(ev, progress, alive, 0.5):
                         return 0
@@ -88,7 +108,12 @@ def main(cfg: NodeConfig, zopts: ZenohOptions, up_timeout: float = 60.0) -> int:
                 return 0
             x = plant.step()
             for i, y in enumerate(sensors.sample(k, x), 1):
-                ypubs[i].put(pack("y", k=k, y=arr(y), t0=t0))
+                if wall:
+                    ypubs[i].put(pack("y", k=k, y=arr(y), t0=t0))
+                else:
+                    held[i - 1].append(y)
+            if not wall and (len(held[0]) >= Y_BATCH or k == sc.K - 1):
+                ship_y()
             rows.append(x)
             metrics.count(k + 1)
             if len(rows) >= TRUTH_BATCH or k == sc.K - 1:
@@ -121,18 +146,13 @@ def _sleep_until(t: float) -> float:
     """Sleep, then spin the last ~0.1 ms, until wall time ``t``; returns how late we woke (s).
 
     Spinning costs a core's time, so it is kept short; with a 1 us timer slack (see
-    :func:`_tight_timers`) a sleep wakes within tens of microseconds of its target.
+    :func:`~fdo.net.nodes.common.realtime_start`) a sleep wakes within tens of microseconds
+    of its target.
     """
     while (rem := t - time.time()) > 0:
         if rem > 0.00015:
             time.sleep(rem - 0.0001)
     return time.time() - t
-
-
-def _tight_timers() -> None:
-    """Linux: 1 us timer slack for this process (the default 50 us blurs every sleep)."""
-    with contextlib.suppress(OSError, AttributeError):
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(29, 1000)  # PR_SET_TIMERSLACK, ns
 
 
 def _drain(ev: Events, progress: dict[int, int], alive: set[str], timeout: float) -> bool:

@@ -1,0 +1,146 @@
+"""Conservative lookahead for the virtual clock: many samples' bundles in one wire message.
+
+A bundle sent at sample ``a`` on a link ``u -> v`` whose delay is at least ``d_min`` arrives
+at sample ``A = a + ceil(d / dt) >= a + D`` with ``D = ceil(d_min / dt)`` (the netem rule,
+:func:`fdo.netem.due_sample`): nothing at ``v`` can use it, nor relay it, before sample
+``a + D``. So ``u`` may hold it until it has made its bundles up to ``a + D - 1`` and send them
+all in one *frame*. With the paper's constant 0.27 s at 1 kHz, ``D = 270``: one wire message
+per 270 samples on every link. A delay-free link (``D = 0``) is lock-step: every bundle leaves
+as soon as it is made. The plant's outputs travel the same way, ``Y_BATCH`` samples per
+message, but without a delay to lean on (see the argument below for why that is safe).
+
+The frame is a wrapper, not a new bundle format: ``{"v": 2, "f": [<bundle>, ...]}`` where
+each ``<bundle>`` is the exact bytes :func:`fdo.engine.wire.encode` made. The receiver hands
+each one to its driver with its own length, so the logical per-edge counts (bundles, floats,
+payload bytes) are those of ``fdo simulate`` to the byte; only the wire messages get fewer.
+The virtual-time estimates do not depend on when bytes arrive at all (every step uses exactly
+the blocks due by then), so they stay bit-identical.
+
+**Why this cannot deadlock.** Write ``s`` for the smallest next step over all agents and
+``P >= s - 1 - PROGRESS_EVERY`` for what the plant knows of it (agents report progress every
+``PROGRESS_EVERY`` samples). The plant sends every output sample up to ``P + WINDOW`` before
+it waits: it holds outputs only while it has more to make and ships its partial batch before
+every wait for progress. A link sender ships bundle ``a`` at the latest once it has made its
+bundles up to ``a + max(D, 1) - 1`` (and everything once it has made sample ``K - 1``). Making
+the bundles of sample ``t`` needs the agent's output of ``t`` and the relayed blocks that
+leave at ``t``; those came in bundles sent at ``t - D`` or earlier, shipped once their sender
+made ``t - 1`` -- for ``D = 0`` at once, as without frames. By induction on ``t``, every agent
+makes its bundles of every ``t <= P + WINDOW``. (A lock-step baseline also needs its step
+``t - 1`` first, whose blocks were shipped once their senders made ``t - 2``: the induction
+still goes down.) The agent that is at step ``s`` needs its output of ``s`` (sent, since
+``s <= P + WINDOW`` when ``WINDOW > PROGRESS_EVERY + 1``) and bundles sent at ``s - D`` or
+earlier on each in-link, shipped once their senders made ``s - 1 <= P + WINDOW``: it steps.
+So some agent can always move, and the run ends. What bounds how long a sender holds: its link's
+minimum delay ``D`` (and the plant's window, through which it makes samples). A receiver on a
+constant-delay link therefore never waits for a held bundle; on a variable one it may, at most
+until the sender makes ``a + D - 1``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import msgpack
+
+from fdo.engine.wire import WIRE_VERSION, WireError
+from fdo.netem import Constant, Netem, due_sample
+from fdo.netem.profiles import RandomWalk, Sine, Trace, Uniform
+
+__all__ = ["Y_BATCH", "Holder", "decode_frame", "encode_frame", "lookahead", "min_delay"]
+
+#: Virtual clock: output samples per plant message.
+Y_BATCH = 100
+
+
+def min_delay(netem: Netem, src: int, dst: int) -> float:
+    """The smallest delay the edge ``src -> dst`` can ever give a bundle (s).
+
+    A profile's lower bound: a constant's value, a uniform's or random walk's ``low``, a sine's
+    ``mean - amplitude``, a trace's smallest entry; 0 for any other profile (no lookahead).
+    """
+    p = netem.model(src, dst).profile
+    if isinstance(p, Constant):
+        return float(p.value)
+    if isinstance(p, Uniform | RandomWalk):
+        return float(p.low)
+    if isinstance(p, Sine):
+        return max(0.0, float(p.mean - p.amplitude))
+    if isinstance(p, Trace):
+        return float(min(p.delays))
+    return 0.0
+
+
+def lookahead(netem: Netem, src: int, dst: int, dt: float) -> int:
+    """``D = ceil(d_min / dt)``: samples before anything sent on ``src -> dst`` can be used."""
+    d = min_delay(netem, src, dst)
+    return due_sample(0, d, dt) if math.isfinite(d) else 0
+
+
+def encode_frame(bundles: list[bytes]) -> bytes:
+    """One wire message holding ``bundles`` (each as :func:`fdo.engine.wire.encode` made it)."""
+    out: bytes = msgpack.packb({"v": WIRE_VERSION, "f": bundles}, use_bin_type=True)
+    return out
+
+
+def decode_frame(data: bytes) -> list[bytes] | None:
+    """The bundles in a frame, or ``None`` if ``data`` is not a frame (a lone bundle).
+
+    Raises :class:`~fdo.engine.wire.WireError` for a frame that does not hold a list of byte
+    strings (the receiver counts it and drops it). A frame is a two-entry map and a bundle a
+    four-entry one, so the first byte tells them apart without decoding a lone bundle twice.
+    """
+    if data[:1] != b"\x82":  # msgpack fixmap of 2 entries
+        return None
+    try:
+        d: Any = msgpack.unpackb(data, raw=False, strict_map_key=True)
+    except Exception as e:  # msgpack raises several unrelated types
+        raise WireError(f"not msgpack: {e}") from None
+    if not isinstance(d, dict) or "f" not in d:
+        return None
+    if d.get("v") != WIRE_VERSION:
+        raise WireError(f"field 'v': expected {WIRE_VERSION}, found {d.get('v')!r}")
+    f = d["f"]
+    if not isinstance(f, list) or not all(isinstance(b, bytes) for b in f):
+        raise WireError("field 'f': expected a list of bundles")
+    return f
+
+
+@dataclass
+class _Held:
+    cap: int  # max(D, 1): ship once the sender has made sample first + cap - 1
+    first: int = -1
+    bundles: list[bytes] = field(default_factory=list)
+
+
+class Holder:
+    """Per out-link bundles held back under the lookahead rule (virtual clock).
+
+    Parameters
+    ----------
+    caps
+        Per destination, ``max(D, 1)`` with ``D`` the link's :func:`lookahead`.
+    last
+        The run's last sample ``K - 1``: once it is made, everything leaves.
+    """
+
+    def __init__(self, caps: dict[int, int], last: int) -> None:
+        self.links = {dst: _Held(max(1, c)) for dst, c in caps.items()}
+        self.last = last
+
+    def add(self, dst: int, sample: int, data: bytes) -> None:
+        """Hold the encoded bundle of ``sample`` for ``dst``."""
+        h = self.links[dst]
+        if not h.bundles:
+            h.first = sample
+        h.bundles.append(data)
+
+    def due(self, made: int) -> list[tuple[int, bytes]]:
+        """Frames to send now that the bundles of samples ``<= made`` are made."""
+        out = []
+        for dst, h in self.links.items():
+            if h.bundles and (made >= h.first + h.cap - 1 or made >= self.last):
+                out.append((dst, encode_frame(h.bundles)))
+                h.bundles = []
+        return out
