@@ -43,7 +43,7 @@ from scipy.linalg import expm
 
 from fdo.agent.core import KIND_Z, CoreStats, Message, MethodFlow, SystemSpec, nan_vector
 from fdo.agent.kernel import KernelChannel
-from fdo.topology import Plan
+from fdo.topology import AgentPlan, Flow, Plan
 from fdo.topology.observability import Array
 
 __all__ = [
@@ -112,6 +112,7 @@ class KernelAgent:
 
     def __init__(self, spec: SystemSpec, plan: Plan, i: int) -> None:
         self.id = i
+        self.spec, self.plan = spec, plan  # a restarted process starts from them again
         self.stats = CoreStats()
         ap = plan.agent(i)
         self.n = spec.n
@@ -145,14 +146,16 @@ class KernelAgent:
         self.M, self.W = ap.M, ap.weights
         self.Minv = wls_solver(ap.M, ap.weights)
         # Row blocks of M: the own rows, then each member's (the order of the stacked vector).
-        o = len(self.own_rows)
-        self._blocks: list[tuple[int, int, int]] = []  # (member, first row, last row + 1)
-        for j in self.members:
-            self._blocks.append((j, o, o + self.member_rows[j]))
-            o += self.member_rows[j]
+        self._blocks = _row_blocks(len(self.own_rows), self.members, self.member_rows)
         self.newest: dict[int, tuple[int, Array]] = {}  # member -> (sample, rows) (fresh)
         self._G: dict[tuple[int, ...], Array] = {}
         self._back: dict[int, Array] = {}
+        #: Re-planning (engine/faults.py): the next CN set and its first sample, the lag bound
+        #: per member (routes longer than tau_bar), the directions this agent cannot see.
+        self._pending: _Next | None = None
+        self._send_next: tuple[int, list[tuple[int, tuple[int, ...], np.ndarray]]] | None = None
+        self._bound: tuple[int, ...] | None = None
+        self.unseen: Array | None = None
         self._R: dict[int, Array] = {}
         self._nan = nan_vector(self.n)
         self.own: dict[int, Array] = {}
@@ -180,7 +183,10 @@ class KernelAgent:
                 Mk[a:b] = self.M[a:b] @ back
             if len(self._G) >= PATTERNS:
                 self._G.clear()
-            G = self._G[lags] = wls_solver(Mk, self.W)
+            G = wls_solver(Mk, self.W)
+            if self.unseen is not None:
+                G = _blind(G, Mk)
+            self._G[lags] = G
         return G
 
     def observe(self, k: int, y: Array) -> list[Message]:
@@ -202,6 +208,10 @@ class KernelAgent:
         """
         for row, ch in self.channels:
             ch.update(y[row] if isinstance(row, int) else row(y))
+        if self._send_next is not None and k >= self._send_next[0]:
+            self._out_idx = self._send_next[1]
+            self.out = [(dest, rows) for dest, rows, _ in self._out_idx]
+            self._send_next = None
         if k < self.k_delta:
             return []
         z = self._z_hat()
@@ -302,6 +312,8 @@ class KernelAgent:
         return R.dot(v)  # type: ignore[no-any-return]
 
     def _estimate_fresh(self, k: int, inbox: Sequence[Message]) -> Array:
+        if self._pending is not None:
+            return self._estimate_switching(k, inbox)
         newest, stats = self.newest, self.stats
         for m in inbox:
             if self._accept(m):
@@ -316,13 +328,94 @@ class KernelAgent:
         if not self.members:
             return self.Minv.dot(own)  # type: ignore[no-any-return]
         lags = tuple(k - newest[j][0] for j in self.members)
-        if max(lags) > self.D:
+        if self._bound is None:
+            if max(lags) > self.D:
+                stats.stale_estimates += 1
+        elif any(lag > b for lag, b in zip(lags, self._bound, strict=True)):
             stats.stale_estimates += 1
         G = self._G.get(lags)
         if G is None:
             G = self._G_at(lags)
         v = np.concatenate([own] + [newest[j][1] for j in self.members])
         return G.dot(v)  # type: ignore[no-any-return]
+
+    # --- re-planning (engine/faults.py) ---------------------------------------------------
+
+    def retarget(
+        self,
+        ap: AgentPlan,
+        flows: Sequence[Flow],
+        start: int,
+        unseen: Array | None = None,
+        bound: dict[int, int] | None = None,
+    ) -> None:
+        """Re-plan from sample ``start`` on: send by ``flows``, rebuild with ``ap``'s CN set.
+
+        The kernel channels do not depend on the plan and keep running. Sending switches at
+        sample ``start`` (:meth:`observe`); the reconstruction switches at the first step
+        ``k >= start`` at which every new member's rows (of a sample ``>= start``) are in.
+        Until then the old members' newest rows keep being used, mapped forward by
+        ``e^{-A (t - s_j)}``: exact without noise, however old they grow.
+
+        Parameters
+        ----------
+        ap : this agent's part of the new plan (a partial agent's ``M`` has fewer rows than
+            ``n``).
+        flows : the new plan's flows (those from this agent are sent from ``start`` on).
+        start : the first sample of the new plan.
+        unseen : orthonormal rows spanning the directions this agent cannot see, or ``None``.
+        bound : lag bound in samples per member (its route's delay; default ``D``).
+        """
+        out = [(f.dest, f.rows) for f in flows if f.origin == self.id]
+        self._send_next = (
+            start,
+            [(dest, rows, np.asarray(rows, dtype=np.intp)) for dest, rows in out],
+        )
+        members = list(ap.cn)
+        member_rows = {j: len(ap.rows[j]) for j in ap.cn}
+        b = tuple((bound or {}).get(j, self.D) for j in members)
+        self._pending = _Next(start, ap, members, member_rows, unseen, b)
+
+    def _estimate_switching(self, k: int, inbox: Sequence[Message]) -> Array:
+        """A fresh step while a re-plan is pending: rows of samples ``>= start`` belong to the
+        new CN set, older ones to the old; switch once every new member has sent."""
+        nx = self._pending
+        assert nx is not None
+        old: list[Message] = []
+        for m in inbox:
+            if m.sample < nx.start:
+                old.append(m)
+                continue
+            size = nx.member_rows.get(m.origin)
+            if m.kind == KIND_Z and m.dest == self.id and m.values.shape == (size,):
+                self.stats.messages += 1
+                self.stats.floats += m.values.size
+                prev = nx.newest.get(m.origin)
+                if prev is None or m.sample > prev[0]:
+                    nx.newest[m.origin] = (m.sample, m.values)
+            else:
+                self.stats.bad_messages += 1
+        if k >= nx.start and len(nx.newest) == len(nx.members):
+            self._switch(nx)
+            return self._estimate_fresh(k, old)
+        self._pending = None  # the old reconstruction, for this step
+        try:
+            return self._estimate_fresh(k, old)
+        finally:
+            self._pending = nx
+
+    def _switch(self, nx: _Next) -> None:
+        ap = nx.ap
+        self._pending = None
+        self.members, self.member_rows = nx.members, nx.member_rows
+        self.M, self.W = ap.M, ap.weights
+        self.unseen = nx.unseen if nx.unseen is not None and nx.unseen.shape[0] else None
+        Minv = wls_solver(ap.M, ap.weights)
+        self.Minv = _blind(Minv, ap.M) if self.unseen is not None else Minv
+        self._blocks = _row_blocks(len(self.own_rows), self.members, self.member_rows)
+        self.newest = nx.newest
+        self._G = {}
+        self._bound = nx.bound if any(b != self.D for b in nx.bound) else None
 
     def _prune(self, below: int) -> None:
         # own is filled in sample order, so its old entries are at the front.
@@ -335,6 +428,54 @@ class KernelAgent:
             del self.own[s]
         for key in [key for key in self.got if key[1] < below]:
             del self.got[key]
+
+
+class _Next:
+    """A pending re-plan of one agent (:meth:`KernelAgent.retarget`)."""
+
+    def __init__(
+        self,
+        start: int,
+        ap: AgentPlan,
+        members: list[int],
+        member_rows: dict[int, int],
+        unseen: Array | None,
+        bound: tuple[int, ...],
+    ) -> None:
+        self.start = start
+        self.ap = ap
+        self.members = members
+        self.member_rows = member_rows
+        self.unseen = unseen
+        self.bound = bound
+        self.newest: dict[int, tuple[int, Array]] = {}
+
+
+def _row_blocks(
+    o: int, members: list[int], member_rows: dict[int, int]
+) -> list[tuple[int, int, int]]:
+    """``(member, first row, last row + 1)`` of each member's block in ``M`` (own rows first)."""
+    blocks = []
+    for j in members:
+        blocks.append((j, o, o + member_rows[j]))
+        o += member_rows[j]
+    return blocks
+
+
+def _blind(G: Array, M: Array) -> Array:
+    """``G`` with NaN in the rows of the state coordinates that ``M x = z`` leaves open.
+
+    Coordinate ``x_c`` is determined iff ``e_c`` lies in the row space of ``M``, i.e. iff
+    every null-space direction ``v`` of ``M`` has ``v_c = 0``; the others are published as
+    NaN (a partial agent: the survivors cannot complete its state).
+    """
+    _, s, Vt = np.linalg.svd(M, full_matrices=True)
+    rank = int(np.count_nonzero(s > 1e-10 * max(1.0, float(s[0]) if s.size else 1.0)))
+    null = Vt[rank:]
+    open_ = np.any(np.abs(null) > 1e-9, axis=0) if null.size else np.zeros(M.shape[1], bool)
+    out = np.array(G, dtype=np.float64, copy=True)
+    out[open_] = np.nan
+    return out
 
 
 class _Mix:

@@ -22,6 +22,7 @@ import numpy as np
 
 from fdo.agent.baselines import options as baseline_options
 from fdo.agent.core import SystemSpec, samples
+from fdo.config.faults import FAULT_SCHEMA, Fault, parse_faults
 from fdo.errors import InputError
 from fdo.netem import EdgeModel, Netem, make_profile
 from fdo.netem.profiles import OPTIONAL_FIELDS, PROFILE_FIELDS, TEXT_FIELDS
@@ -68,6 +69,7 @@ SCHEMA: dict[str, Any] = {
     "noise": {"output": _NOISE, "process": _NOISE},
     # Each method declares its options once (fdo.agent.baselines.options).
     "baselines": baseline_options.schema(),
+    "fault": FAULT_SCHEMA,  # the fault schedule (config/faults.py)
 }
 INTERPOLATIONS = ("linear", "cubic")
 RECONSTRUCTIONS = ("fresh", "fixed-lag")
@@ -126,6 +128,7 @@ class Scenario:
     doc: dict[str, Any] = field(default_factory=dict)  # the file as parsed (to derive variants)
     reconstruction: str = "fresh"  # [observer] reconstruction: "fresh" | "fixed-lag"
     fuse: bool = False  # [plan] fuse: more rows than the minimum, weighted least squares
+    faults: tuple[Fault, ...] = ()  # [[fault]]: the fault schedule, by time (config/faults.py)
 
     @property
     def n(self) -> int:
@@ -544,6 +547,7 @@ def load_scenario(path: Path | str) -> Scenario:
         doc=doc,
         reconstruction=reconstruction,
         fuse=bool(doc.get("plan", {}).get("fuse", False)),
+        faults=parse_faults(doc.get("fault", []), N, duration, dt, src),
     )
 
 

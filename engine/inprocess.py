@@ -106,6 +106,10 @@ def run_scenario(
 ) -> RunRecord:
     """Design the plan, record the plant and its outputs, and run ``method`` in process."""
     m = method_for(sc, design(sc), method)
+    if sc.faults:  # epochs and re-planning (engine/faults.py)
+        from fdo.engine.faults import run_faults
+
+        return run_faults(sc, m, progress)
     X = sc.plant().trajectory(sc.K)
     Y = sc.sensors().record(X)
     return run_method(m, X, Y, sc.netem, sc.dt, sc.adjacency, progress)

@@ -111,3 +111,5 @@ class RunRecord:
     netem: NetemLog
     wall_seconds: float
     y: list[Array] = field(default_factory=list)  # each agent's outputs (K, m_i)
+    #: The fault schedule as it happened (engine/faults.py FaultEvent), in time order.
+    faults: list[Any] = field(default_factory=list)

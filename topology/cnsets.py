@@ -434,6 +434,7 @@ def choose_cn_sets(
     adj: Adjacency,
     objective: Objective = "paper",
     budget: int = DEFAULT_BUDGET,
+    only: frozenset[int] | None = None,
 ) -> list[CNChoice]:
     """Run Algorithm 1 (or the bandwidth objective) for every agent.
 
@@ -451,6 +452,8 @@ def choose_cn_sets(
         ``sum rows x hops``, exact).
     budget : rank evaluations the exhaustive search may spend per agent before the greedy
         cover (:data:`DEFAULT_BUDGET`).
+    only : plan these agents only (the others get an empty choice but still send and relay:
+        on-line re-planning over the agents still alive, topology/replan.py).
 
     Returns
     -------
@@ -469,7 +472,7 @@ def choose_cn_sets(
     failures: list[str] = []
     for o in obs:
         i = o.id
-        if o.n_i == n:
+        if o.n_i == n or (only is not None and i not in only):
             results.append(CNChoice(id=i, P=0, cn=[], exact=True))
             continue
         dist = hops_to(adj, i)

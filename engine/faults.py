@@ -1,0 +1,494 @@
+"""Faults in the one delivery engine: membership views, epochs and online re-planning.
+
+**Views and epochs.** A membership view is the set of agents taken to be alive. Each view
+change starts an *epoch* at an agreed sample ``k_e``; the plan of the view is
+:meth:`fdo.topology.replan.Replanner.view`, a pure function of the view, so every agent that
+holds the same view runs the same plan. An agent keeps one
+:class:`~fdo.engine.runtime.AgentRuntime` per epoch around its one core: the runtime of the
+epoch ``[k_e, k_{e+1})`` makes, relays and expects the bundles of exactly those samples (a
+bundle belongs to the epoch of its sample), so the delivery logic of
+:mod:`fdo.engine.runtime` is untouched and every engine still agrees to the last bit.
+Blocks of an old epoch still in flight when it ends are not used: the new flows start at
+``k_e`` and, until every new member's rows are in, the core keeps predicting from the old
+members' newest rows (:meth:`fdo.agent.fixed_time.KernelAgent.retarget`).
+
+**The schedule** (``[[fault]]``, config/faults.py) gives the views in virtual time: agent
+``j`` killed (or stopped) at sample ``k_f`` sends its bundles of samples ``< k_f`` and none
+after; the survivors' view drops it at ``k_f`` (detection at the scheduled sample). A
+restarted (or continued) agent starts fresh kernel filters at ``k_r``; they are exact from
+``k_r + k_delta``, and it rejoins the view there: the others return to its plan only then.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from fdo.agent.core import CoreStats, Method, MethodFlow
+from fdo.agent.fixed_time import KernelAgent, KernelMethod
+from fdo.config.faults import Fault
+from fdo.config.scenario import Scenario
+from fdo.engine.bus import Bus
+from fdo.engine.driver import AgentDriver, WallPolicy
+from fdo.engine.record import AgentRecord, Latency, RunRecord
+from fdo.engine.runtime import AgentRuntime, Forward
+from fdo.engine.traffic import EdgeCount, NetemLog, NetemRow
+from fdo.engine.wire import Bundle
+from fdo.errors import InputError
+from fdo.netem import Netem
+from fdo.netem.model import route_ticks
+from fdo.topology.observability import Array
+from fdo.topology.replan import Replanner, ViewPlan
+from fdo.topology.routes import edges as graph_edges
+
+Progress = Callable[[int], None]
+
+__all__ = [
+    "Epoch",
+    "EpochDriver",
+    "FaultEvent",
+    "Schedule",
+    "drivers_for",
+    "run_faults",
+    "schedule_for",
+]
+
+
+@dataclass(frozen=True)
+class Epoch:
+    """Samples ``[start, next epoch's start)`` run the plan of the view ``vp.alive``."""
+
+    start: int
+    vp: ViewPlan
+    flows: tuple[MethodFlow, ...]
+    #: Lag bound (samples) of every (destination, member) whose route exceeds tau_bar.
+    bounds: dict[tuple[int, int], int] = field(default_factory=dict)
+
+
+@dataclass
+class FaultEvent:
+    """One scheduled fault as it happened (plant time, s; ``None``: never).
+
+    ``survivors``: the agents that must be exact again for the fault to count as recovered
+    (alive after it and able to complete their state in the new view).
+    """
+
+    at: float
+    action: str
+    target: str
+    detected_at: float | None
+    survivors: tuple[int, ...] = ()
+    #: Agents that cannot complete their state in the new view, and what they cannot see.
+    partial: dict[int, list[list[float]]] = field(default_factory=dict)
+    #: Routes of the new view longer than tau_bar: ``"j -> .. -> i": bound (s)``.
+    long_routes: dict[str, float] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+class Schedule:
+    """The epochs a fault schedule makes, for every agent of one scenario (virtual time).
+
+    Parameters
+    ----------
+    method : the kernel method of the offline plan.
+    faults : the scenario's schedule (agent faults; the plant's and others' are the
+        engines' business).
+    replanner : plans each view.
+    netem, tau_bar, dt : for each route's delay bound.
+    """
+
+    def __init__(
+        self,
+        method: KernelMethod,
+        faults: Sequence[Fault],
+        replanner: Replanner,
+        netem: Netem,
+        tau_bar: float,
+        dt: float,
+    ) -> None:
+        self.method = method
+        self.spec = method.spec
+        self.replanner = replanner
+        self.netem = netem
+        self.tau_bar = tau_bar
+        self.dt = dt
+        N = replanner.N
+        alive = set(range(1, N + 1))
+        changes: dict[int, set[int]] = {}
+        self.deaths: dict[int, list[int]] = {}  # agent -> samples it stops at
+        self.births: dict[int, list[int]] = {}  # agent -> samples it restarts at
+        self.events: list[tuple[Fault, int]] = []  # (fault, sample its view change starts)
+        k_delta = self.spec.k_delta
+        for f in faults:
+            if f.agent is None:
+                continue
+            if f.leaves:
+                self.deaths.setdefault(f.agent, []).append(f.k)
+                self.events.append((f, f.k))
+            else:  # restart / cont: fresh filters, back in the view once exact
+                self.births.setdefault(f.agent, []).append(f.k)
+                self.events.append((f, f.k + k_delta))
+        timeline: list[tuple[int, int, bool]] = sorted(
+            (k, f.agent, f.leaves) for f, k in self.events if f.agent is not None
+        )
+        for k, j, leaves in timeline:
+            if leaves:
+                alive.discard(j)
+            else:
+                alive.add(j)
+            changes[k] = set(alive)
+        self.epochs = [self._epoch(0, frozenset(range(1, N + 1)))]
+        for k in sorted(changes):
+            self.epochs.append(self._epoch(k, frozenset(changes[k])))
+
+    def _epoch(self, start: int, alive: frozenset[int]) -> Epoch:
+        # The first epoch is the offline plan itself (a run without faults is unchanged).
+        vp = ViewPlan(alive, self.method.plan, {}) if start == 0 else self.replanner.view(alive)
+        k_delta = self.spec.k_delta
+        flows = tuple(
+            dataclasses.replace(f, start=max(k_delta, start))
+            for f in KernelMethod(self.spec, vp.plan).flows()
+        )
+        D = self.spec.D
+        bounds = {}
+        for f in vp.plan.flows:
+            ticks = route_ticks(self.netem, f.route, self.dt)
+            if ticks > D:
+                bounds[(f.dest, f.origin)] = ticks
+        return Epoch(start, vp, flows, bounds)
+
+    def event(self, f: Fault, k: int) -> FaultEvent:
+        """The record of fault ``f`` whose view change starts at sample ``k`` (virtual)."""
+        ep = next(e for e in reversed(self.epochs) if e.start <= k)
+        dt = self.dt
+        long_routes = {
+            " -> ".join(map(str, fl.route)): route_ticks(self.netem, fl.route, dt) * dt
+            for fl in ep.vp.plan.flows
+            if (fl.dest, fl.origin) in ep.bounds
+        }
+        return FaultEvent(
+            at=f.at,
+            action=f.action,
+            target=f.target,
+            detected_at=f.k * dt if f.agent is not None else None,
+            survivors=tuple(sorted(ep.vp.complete)),
+            partial={i: u.tolist() for i, u in sorted(ep.vp.unseen.items())},
+            long_routes=long_routes,
+        )
+
+
+class EpochDriver:
+    """One agent across epochs: an :class:`AgentDriver` per epoch around one core.
+
+    The driver interface (``on_y``, ``on_link``, ``sends``, ``steps``, ``done``, ``start``,
+    ``timeout``) is :class:`AgentDriver`'s, so an engine drives either the same way.
+
+    Parameters
+    ----------
+    core : the agent's kernel core (kept across epochs).
+    netem, dt, K : as for :class:`AgentRuntime` and :class:`AgentDriver`.
+    epochs : the epochs known in advance (virtual time: the whole schedule).
+    wall : the wall-clock policy, or ``None``.
+    dead : samples at which this agent's process stops (it sends nothing from there on).
+    births : samples at which its process restarts with fresh kernel filters.
+    """
+
+    def __init__(
+        self,
+        core: KernelAgent,
+        netem: Netem,
+        dt: float,
+        K: int,
+        epochs: Sequence[Epoch],
+        wall: WallPolicy | None = None,
+        dead: Sequence[int] = (),
+        births: Sequence[int] = (),
+    ) -> None:
+        self.core = core
+        self.id = core.id
+        self.netem = netem
+        self.dt = dt
+        self.K = K
+        self.wall = wall
+        self.epochs: list[tuple[Epoch, AgentDriver]] = []
+        self.ignored = 0  # bundles of a sender outside the view of their epoch
+        self._cur = 0  # the epoch that steps next
+        self._retargeted = 0
+        self.t0: float | None = None
+        self._gone = sorted(dead)
+        self._births = sorted(births)
+        self._retired: list[CoreStats] = []  # the cores of earlier lives of the process
+        for ep in epochs:
+            self.add_epoch(ep)
+
+    # --- epochs ---
+
+    def add_epoch(self, ep: Epoch) -> None:
+        """Run ``ep``'s plan from ``ep.start`` on (the last epoch ends there)."""
+        if self.epochs:
+            self.epochs[-1][1].K = ep.start
+        rt = AgentRuntime(self.core, ep.flows, self.netem, self.dt)
+        if ep.start > 0:
+            rt.observed = rt.flushed = ep.start - 1
+            rt.k = ep.start
+        d = AgentDriver(rt, self.K, self.wall)
+        if self.t0 is not None:
+            d.start(self.t0)
+        self.epochs.append((ep, d))
+
+    def _epoch_of(self, k: int) -> int:
+        e = len(self.epochs) - 1
+        while e > 0 and self.epochs[e][0].start > k:
+            e -= 1
+        return e
+
+    def alive_at(self, k: int) -> bool:
+        """This agent's process runs at sample ``k`` (by its own schedule)."""
+        last_death = max((g for g in self._gone if g <= k), default=-1)
+        last_birth = max((b for b in self._births if b <= k), default=-1)
+        return last_death < 0 or last_birth > last_death
+
+    @property
+    def done(self) -> bool:
+        return all(d.done for _, d in self.epochs) or not self.alive_at(self.K - 1)
+
+    @property
+    def rt(self) -> AgentRuntime:
+        """The runtime of the epoch that steps next."""
+        return self.epochs[self._cur][1].rt
+
+    def start(self, t0: float) -> None:
+        if self.t0 is None:
+            self.t0 = t0
+        for _, d in self.epochs:
+            d.start(t0)
+
+    # --- inputs ---
+
+    def on_y(self, k: int, y: Array) -> None:
+        if not self.alive_at(k):
+            return
+        e = self._epoch_of(k)
+        if k in self._births:
+            self._reborn(k, e)
+        while self._retargeted < e:  # the core learns each new plan before its first sample
+            self._retargeted += 1
+            ep = self.epochs[self._retargeted][0]
+            self._retarget(ep)
+        self.epochs[e][1].on_y(k, y)
+
+    def _reborn(self, k: int, e: int) -> None:
+        """A fresh process at sample ``k``: fresh kernel filters (exact ``k_delta`` later), the
+        offline plan until the epoch that has it back in the view re-targets it."""
+        old = self.core
+        self._retired.append(old.stats)
+        self.core = KernelAgent(old.spec, old.plan, self.id)
+        self.core.k_delta = k + old.spec.k_delta
+        for n, (_, d) in enumerate(self.epochs):
+            d.rt.core = self.core
+            if n < e:  # epochs it missed: nothing more to step there
+                d.rt.k = max(d.rt.k, d.K)
+        rt = self.epochs[e][1].rt
+        rt.observed = rt.flushed = k - 1
+        rt.k = k
+        self._cur = max(self._cur, e)
+        self._retargeted = e
+
+    def _retarget(self, ep: Epoch) -> None:
+        me = self.id
+        bound = {j: b for (i, j), b in ep.bounds.items() if i == me}
+        self.core.retarget(
+            ep.vp.plan.agent(me),
+            ep.vp.plan.flows,
+            max(ep.start, self.core.k_delta),
+            ep.vp.unseen.get(me),
+            bound,
+        )
+
+    def on_link(self, src: int, b: Bundle, nbytes: int) -> None:
+        e = self._epoch_of(b.sample)
+        ep, d = self.epochs[e]
+        if src not in ep.vp.alive:  # sent by an agent gone from this epoch's view
+            self.ignored += 1
+            return
+        d.on_link(src, b, nbytes)
+
+    # --- polling ---
+
+    def sends(self) -> list[Forward]:
+        out: list[Forward] = []
+        for _, d in self.epochs:
+            out.extend(d.sends())
+        return out
+
+    def steps(self, now: float = 0.0) -> list[tuple[int, Array]]:
+        out: list[tuple[int, Array]] = []
+        while True:
+            d = self.epochs[self._cur][1]
+            out.extend(d.steps(now))
+            if d.done and self._cur + 1 < len(self.epochs):
+                self._cur += 1
+                continue
+            return out
+
+    def timeout(self, now: float, idle: float = 0.05) -> float:
+        return self.epochs[self._cur][1].timeout(now, idle)
+
+    # --- the record ---
+
+    def record(self) -> AgentRecord:
+        """The counters of every epoch, summed (the core's once)."""
+        st = self.core.stats
+        for old in self._retired:
+            st = dataclasses.replace(
+                st,
+                messages=st.messages + old.messages,
+                floats=st.floats + old.floats,
+                bad_messages=st.bad_messages + old.bad_messages,
+                stale_estimates=st.stale_estimates + old.stale_estimates,
+            )
+        rts = [d.rt for _, d in self.epochs]
+        lat = [x for _, d in self.epochs for x in d.latency]
+        return AgentRecord(
+            id=self.id,
+            messages_received=st.messages,
+            floats_received=st.floats,
+            bad_messages=st.bad_messages + sum(rt.bad for rt in rts),
+            stale_estimates=st.stale_estimates,
+            late_messages=sum(rt.late for rt in rts),
+            relayed=sum(rt.relayed for rt in rts),
+            deadline_misses=sum(d.deadline_misses for _, d in self.epochs),
+            latency_ms=Latency.of(lat) if self.wall is not None else None,
+        )
+
+    def edges(self) -> dict[int, EdgeCount]:
+        """Per in-link traffic over all epochs."""
+        out: dict[int, EdgeCount] = {}
+        for _, d in self.epochs:
+            for src, c in d.rt.edges.items():
+                t = out.setdefault(src, EdgeCount())
+                t.messages += c.messages
+                t.floats += c.floats
+                t.payload_bytes += c.payload_bytes
+                t.lost += c.lost
+        return out
+
+    def netem_rows(self) -> list[NetemRow]:
+        return [r for _, d in self.epochs for r in d.rt.netem_rows]
+
+
+def schedule_for(sc: Scenario, method: Method) -> Schedule:
+    """The epochs of ``sc``'s fault schedule for the kernel method ``method``.
+
+    Raises
+    ------
+    InputError
+        If the method is not the kernel method, the reconstruction is not ``fresh`` or the
+        plan is fused (re-planning designs minimal plans).
+    """
+    src = str(sc.path)
+    if not isinstance(method, KernelMethod):
+        raise InputError(
+            f"expected --method kernel with a [[fault]] schedule, found {method.name}",
+            source=src,
+            field="fault",
+        )
+    if sc.reconstruction != "fresh":
+        raise InputError(
+            'expected reconstruction = "fresh" with a [[fault]] schedule (a re-plan swaps the '
+            f"rows each agent stacks), found {sc.reconstruction!r}",
+            source=src,
+            field="observer.reconstruction",
+        )
+    if sc.fuse:
+        raise InputError(
+            "expected no [plan] fuse with a [[fault]] schedule (re-planning designs minimal plans)",
+            source=src,
+            field="plan.fuse",
+        )
+    rp = Replanner(sc.A, sc.C, sc.adjacency, method.plan.objective)
+    return Schedule(method, sc.faults, rp, sc.netem, sc.tau_bar, sc.dt)
+
+
+def drivers_for(sched: Schedule, K: int, wall: WallPolicy | None = None) -> list[EpochDriver]:
+    """One :class:`EpochDriver` per agent, every epoch of the schedule known in advance."""
+    m = sched.method
+    return [
+        EpochDriver(
+            m.core(i),
+            sched.netem,
+            sched.dt,
+            K,
+            sched.epochs,
+            wall,
+            dead=sched.deaths.get(i, ()),
+            births=sched.births.get(i, ()),
+        )
+        for i in range(1, sched.replanner.N + 1)
+    ]
+
+
+def run_faults(sc: Scenario, method: Method, progress: Progress | None = None) -> RunRecord:
+    """``fdo simulate`` of a scenario with a fault schedule (virtual time, in process).
+
+    As :func:`fdo.engine.inprocess.run_method`, over :class:`EpochDriver`: an agent that is
+    gone gets no outputs and sends nothing; the plant's end (``kill`` of the plant) ends
+    every estimate there.
+    """
+    t_start = time.perf_counter()
+    sched = schedule_for(sc, method)
+    X = sc.plant().trajectory(sc.K)
+    Y = sc.sensors().record(X)
+    K, n = X.shape
+    N = len(Y)
+    end = min([f.k for f in sc.faults if f.target == "plant" and f.action == "kill"], default=K)
+    drivers = drivers_for(sched, K)
+    by_id = {d.id: d for d in drivers}
+    bus = Bus()
+    est = np.full((N, K, n), np.nan)
+    post, pop = bus.post, bus.pop
+    for k in range(end):
+        for d in drivers:
+            d.on_y(k, Y[d.id - 1][k])
+            post(d.id, d.sends())
+        while (item := pop()) is not None:
+            src, dst, b, nbytes = item
+            r = by_id[dst]
+            r.on_link(src, b, nbytes)
+            post(dst, r.sends())
+        for d in drivers:
+            for kk, x in d.steps():
+                est[d.id - 1, kk] = x
+            post(d.id, d.sends())
+        if progress is not None and (k % 100 == 0 or k == end - 1):
+            progress(k)
+    edges = {e: EdgeCount() for e in graph_edges(sc.adjacency)}
+    for d in drivers:
+        for src, c in d.edges().items():
+            edges[(src, d.id)] = c
+    events = [sched.event(f, k) for f, k in sched.events]
+    events += [
+        FaultEvent(f.at, f.action, f.target, f.at if f.target == "plant" else None)
+        for f in sc.faults
+        if f.agent is None
+    ]
+    events.sort(key=lambda e: e.at)
+    return RunRecord(
+        method=method.name,
+        t=np.arange(K, dtype=np.float64) * sc.dt,
+        x=X,
+        xhat=est,
+        agents=[d.record() for d in drivers],
+        edges=edges,
+        netem=NetemLog.merged([d.netem_rows() for d in drivers]),
+        wall_seconds=time.perf_counter() - t_start,
+        y=Y,
+        faults=events,
+    )
