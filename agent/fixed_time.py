@@ -341,6 +341,11 @@ class KernelAgent:
 
     # --- re-planning (engine/faults.py) ---------------------------------------------------
 
+    @property
+    def replanning(self) -> int | None:
+        """The first sample of a re-plan not in use yet (``None``: none pending)."""
+        return None if self._pending is None else self._pending.start
+
     def retarget(
         self,
         ap: AgentPlan,

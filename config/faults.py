@@ -131,7 +131,7 @@ def _check_sequence(faults: list[tuple[Fault, int]], src: str) -> None:
     for f, i in faults:
         fld = f"fault[{i}].action"
         s = state.get(f.target, "up")
-        if s == "ended":
+        if state.get("plant") == "ended":
             raise InputError(
                 "expected no fault after the plant is gone (the run ends there)",
                 source=src,

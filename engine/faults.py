@@ -87,9 +87,17 @@ class FaultEvent:
     partial: dict[int, list[list[float]]] = field(default_factory=dict)
     #: Routes of the new view longer than tau_bar: ``"j -> .. -> i": bound (s)``.
     long_routes: dict[str, float] = field(default_factory=dict)
+    #: When every survivor rebuilds with the new plan (its new members' rows are in), s.
+    replanned_at: float | None = None
+    #: The sample the view change starts at (the new plan's first sample).
+    k_view: int = 0
 
     def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
+        """As metrics.json holds it (lists, string keys)."""
+        d = dataclasses.asdict(self)
+        d["survivors"] = list(self.survivors)
+        d["partial"] = {str(i): u for i, u in self.partial.items()}
+        return d
 
 
 class Schedule:
@@ -181,6 +189,7 @@ class Schedule:
             survivors=tuple(sorted(ep.vp.complete)),
             partial={i: u.tolist() for i, u in sorted(ep.vp.unseen.items())},
             long_routes=long_routes,
+            k_view=k,
         )
 
 
@@ -219,6 +228,8 @@ class EpochDriver:
         self.wall = wall
         self.epochs: list[tuple[Epoch, AgentDriver]] = []
         self.ignored = 0  # bundles of a sender outside the view of their epoch
+        #: ``(first sample of a new plan, the step that first rebuilt with it)``.
+        self.switched: list[tuple[int, int]] = []
         self._cur = 0  # the epoch that steps next
         self._retargeted = 0
         self.t0: float | None = None
@@ -332,7 +343,12 @@ class EpochDriver:
         out: list[tuple[int, Array]] = []
         while True:
             d = self.epochs[self._cur][1]
-            out.extend(d.steps(now))
+            pending = self.core.replanning
+            got = d.steps(now)
+            if pending is not None and self.core.replanning is None:
+                # The step that switched: the first whose rebuild used the new plan.
+                self.switched.append((pending, next(k for k, _ in got if k >= pending)))
+            out.extend(got)
             if d.done and self._cur + 1 < len(self.epochs):
                 self._cur += 1
                 continue
@@ -366,6 +382,7 @@ class EpochDriver:
             relayed=sum(rt.relayed for rt in rts),
             deadline_misses=sum(d.deadline_misses for _, d in self.epochs),
             latency_ms=Latency.of(lat) if self.wall is not None else None,
+            switched=list(self.switched),
         )
 
     def edges(self) -> dict[int, EdgeCount]:
@@ -474,6 +491,8 @@ def run_faults(sc: Scenario, method: Method, progress: Progress | None = None) -
         for src, c in d.edges().items():
             edges[(src, d.id)] = c
     events = [sched.event(f, k) for f, k in sched.events]
+    for ev in events:
+        ev.replanned_at = replanned_at(ev, [d.record() for d in drivers], sc.dt)
     events += [
         FaultEvent(f.at, f.action, f.target, f.at if f.target == "plant" else None)
         for f in sc.faults
@@ -492,3 +511,16 @@ def run_faults(sc: Scenario, method: Method, progress: Progress | None = None) -
         y=Y,
         faults=events,
     )
+
+
+def replanned_at(ev: FaultEvent, agents: Sequence[AgentRecord], dt: float) -> float | None:
+    """When the last survivor of ``ev`` first rebuilt with the plan of its view (s)."""
+    ks = []
+    for a in agents:
+        if a.id not in ev.survivors:
+            continue
+        k = next((k for start, k in a.switched if start >= ev.k_view), None)
+        if k is None:
+            return None
+        ks.append(k)
+    return max(ks) * dt if ks else None

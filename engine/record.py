@@ -59,6 +59,8 @@ class AgentRecord:
     #: Messages and payload bytes handed to the transport (a networked agent only).
     published: tuple[int, int] | None = None
     process: ProcessStats | None = None
+    #: Re-plans (engine/faults.py): ``(first sample of the plan, first step rebuilt with it)``.
+    switched: list[tuple[int, int]] = field(default_factory=list)
 
     @classmethod
     def of(cls, d: AgentDriver) -> AgentRecord:
@@ -77,7 +79,12 @@ class AgentRecord:
         )
 
     def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        d = asdict(self)
+        if self.switched:  # only a run with faults re-plans
+            d["switched"] = [list(p) for p in self.switched]
+        else:
+            del d["switched"]
+        return d
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> AgentRecord:
@@ -95,6 +102,7 @@ class AgentRecord:
             latency_ms=Latency(**lat) if lat else None,
             published=(int(pub[0]), int(pub[1])) if pub else None,
             process=ProcessStats(**proc) if proc else None,
+            switched=[(int(a), int(b)) for a, b in d.get("switched", [])],
         )
 
 

@@ -84,9 +84,11 @@ def plot_errors(
     curves: dict[str, Array],
     fixed_time: float,
     title: str,
+    faults: list[tuple[float, str]] | None = None,
 ) -> Any:
     """Error norms (one curve per label) on a log axis, with ``t_delta + tau_bar`` marked.
 
+    ``faults``: ``(time, label)`` of each scheduled fault, marked by a red line.
     Writes ``path`` (PNG); with ``path=None`` returns the matplotlib Figure instead.
     """
     plt = _plt(path is not None)
@@ -96,6 +98,18 @@ def plot_errors(
     ax.axvline(
         fixed_time, color="grey", ls=":", lw=1.2, label=f"$t_\\delta+\\bar\\tau$ = {fixed_time:g} s"
     )
+    for at, label in faults or []:
+        ax.axvline(at, color="red", ls="--", lw=1.0, alpha=0.7)
+        ax.annotate(
+            label,
+            (at, 1.0),
+            xycoords=("data", "axes fraction"),
+            rotation=90,
+            va="top",
+            ha="right",
+            fontsize=7,
+            color="red",
+        )
     ax.set_xlabel("t (s)")
     ax.set_ylabel("$|\\hat x_i - x|$")
     ax.set_title(title)

@@ -94,18 +94,31 @@ class AgentMetrics:
 
     record: AgentRecord
     accuracy: Accuracy
+    #: A run with faults: ``max e_k`` after the last fault's recovery (``None``: gone or never).
+    max_error_after_recovery: float | None = None
+    faulted: bool = False
 
     @property
     def id(self) -> int:
         return self.record.id
 
     def to_dict(self) -> dict[str, Any]:
-        return {**self.record.to_dict(), **asdict(self.accuracy)}
+        out = {**self.record.to_dict(), **asdict(self.accuracy)}
+        if self.faulted:
+            out["max_error_after_recovery"] = self.max_error_after_recovery
+        return out
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> AgentMetrics:
         acc = {k: d[k] for k in Accuracy.__dataclass_fields__}
-        return cls(AgentRecord.from_dict(d), Accuracy(**acc))
+        faulted = "max_error_after_recovery" in d
+        after = d.get("max_error_after_recovery")
+        return cls(
+            AgentRecord.from_dict(d),
+            Accuracy(**acc),
+            float(after) if after is not None else None,
+            faulted,
+        )
 
 
 @dataclass(frozen=True)
@@ -394,12 +407,16 @@ def evaluate(
         AgentMetrics(rec, Accuracy.of(run.xhat[i], x, t, k_fixed, thr, win))
         for i, rec in enumerate(run.agents)
     ]
+    extra: dict[str, Any] = {}
+    if run.faults:
+        faults, after = fault_metrics(run, thr)
+        extra["faults"] = faults
+        agents = [AgentMetrics(a.record, a.accuracy, after.get(a.id), faulted=True) for a in agents]
     first = _first_samples(run)
     edges = [
         EdgeMetrics.of(e, c, K, sc.duration, first.get(e)) for e, c in sorted(run.edges.items())
     ]
     km = None
-    extra: dict[str, Any] = {}
     if kalman and (run.y or reference is not None):
         try:
             xk, cov = reference if reference is not None else kalman_reference(sc, x, run.y)
@@ -426,3 +443,48 @@ def evaluate(
         kalman=km,
         extra=extra,
     )
+
+
+def fault_metrics(run: RunRecord, thr: float) -> tuple[list[dict[str, Any]], dict[int, float]]:
+    """metrics.json's ``faults`` and each agent's ``max_error_after_recovery``.
+
+    A fault's ``recovered_at`` is the first ``t_k >= at`` from which every survivor's error
+    (``survivors``: alive after it and able to complete the state) stays below the
+    convergence threshold ``thr`` until the next fault (or the end of the run); ``None`` if
+    that never holds (a noisy run is never exact: read ``max_error_after_recovery``).
+    ``max_error_after_recovery`` of an agent that runs at the end is ``max e_k`` from the last
+    agent fault's ``recovered_at`` on (its ``replanned_at`` if it never recovers).
+    """
+    e = error_norms(run.xhat, run.x)
+    t = run.t
+    K = t.size
+    dt = float(t[1] - t[0]) if K > 1 else 1.0
+    ks = [round(ev.at / dt) for ev in run.faults]
+    out: list[dict[str, Any]] = []
+    settle: int | None = None
+    for n, ev in enumerate(run.faults):
+        d = ev.to_dict()
+        d.pop("k_view", None)
+        k0 = ks[n]
+        k1 = next((k for k in ks[n + 1 :] if k > k0), K)
+        rec: float | None = None
+        surv = [i - 1 for i in ev.survivors]
+        if surv and k1 > k0:
+            ok = np.where(np.isnan(e[surv, k0:k1]), False, e[surv, k0:k1] < thr).all(axis=0)
+            bad = np.flatnonzero(~ok)
+            if bad.size == 0:
+                rec = float(t[k0])
+            elif bad[-1] < k1 - k0 - 1:
+                rec = float(t[k0 + bad[-1] + 1])
+        d["recovered_at"] = rec
+        out.append(d)
+        if surv:
+            when = rec if rec is not None else ev.replanned_at
+            settle = round(when / dt) if when is not None else None
+    after: dict[int, float] = {}
+    if settle is not None:
+        for i in range(e.shape[0]):
+            tail = e[i, settle:]
+            if tail.size and not np.isnan(tail[-1]):
+                after[i + 1] = float(np.nanmax(tail))
+    return out, after

@@ -67,6 +67,7 @@ def write_run(
             curves,
             fixed,
             f"{sc.name} ({run.method}): estimation error norms",
+            [(f.at, f"{f.action} {f.target}") for f in sc.faults] or None,
         )
     return metrics
 
@@ -132,4 +133,16 @@ def print_summary(metrics: RunMetrics, out: Path, console: Console | None = None
         + (f", {tot.lost} lost" if tot.lost else "")
         + f"; steady RMS over [{w0:g}, {w1:g}) s"
     )
+    for f in metrics.extra.get("faults", []):
+        con.print(
+            f"fault: {f['action']} {f['target']} at {f['at']:g} s, detected at "
+            f"{_g(f['detected_at'], 'g')} s, re-planned by {_g(f.get('replanned_at'), '.3f')} s, "
+            f"recovered at {_g(f['recovered_at'], '.3f')} s"
+            + (
+                f"; cannot complete the state: agents {sorted(f['partial'])}"
+                if f.get("partial")
+                else ""
+            )
+            + (f"; routes beyond tau_bar: {f['long_routes']}" if f.get("long_routes") else "")
+        )
     con.print(f"outputs in [bold]{out}[/bold] (metrics.json, trace.npz, states.png, errors.png)")

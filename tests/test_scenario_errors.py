@@ -113,6 +113,53 @@ CASES = [
         "[[network.edge]]\nsrc = 1\ndst = 3\nloss = 1.5\n\n[plant]",
         "network.edge[1].loss: expected a probability in [0, 1), found 1.5",
     ),
+    # [[fault]] tables (config/faults.py)
+    (
+        "[plant]",
+        '[[fault]]\nat = 1.0\naction = "explode"\ntarget = "agent 2"\n\n[plant]',
+        "fault[1].action: expected one of kill, stop, cont, restart, found 'explode'",
+    ),
+    (
+        "[plant]",
+        '[[fault]]\nat = 1.0\naction = "kill"\ntarget = "agent 9"\n\n[plant]',
+        'fault[1].target: expected "agent N" with N in 1..4, or one of plant, recorder, router',
+    ),
+    (
+        "[plant]",
+        '[[fault]]\nat = 9.0\naction = "kill"\ntarget = "agent 2"\n\n[plant]',
+        "fault[1].at: expected a time in (0, plant.duration = 5), found 9",
+    ),
+    (
+        "[plant]",
+        '[[fault]]\nat = 1.0005\naction = "kill"\ntarget = "agent 2"\n\n[plant]',
+        "fault[1].at: expected a whole multiple of plant.dt = 0.001",
+    ),
+    (
+        "[plant]",
+        '[[fault]]\nat = 1.0\naction = "cont"\ntarget = "agent 2"\n\n[plant]',
+        "fault[1].action: expected an action that fits agent 2 being up at 1 s, found 'cont'",
+    ),
+    (
+        "[plant]",
+        '[[fault]]\nat = 2.0\naction = "kill"\ntarget = "agent 2"\n\n'
+        '[[fault]]\nat = 1.0\naction = "kill"\ntarget = "plant"\n\n[plant]',
+        "fault[1].action: expected no fault after the plant is gone",
+    ),
+    (
+        "[plant]",
+        '[[fault]]\nat = 1.0\naction = "kill"\n\n[plant]',
+        "fault[1].target: expected this key to be present, found nothing",
+    ),
+    (
+        "[plant]",
+        '[[fault]]\nwhen = 1.0\nat = 1.0\naction = "kill"\ntarget = "plant"\n\n[plant]',
+        "fault[1].when: unknown key",
+    ),
+    (
+        "[plant]",
+        '[[fault]]\nat = "soon"\naction = "kill"\ntarget = "plant"\n\n[plant]',
+        "fault[1].at: expected a number, found string 'soon'",
+    ),
 ]
 
 

@@ -155,7 +155,7 @@ class Replanner:
             mrows = rows.get(i, {})
             routes = {j: trees[j].path(i) for j in members}
             M = np.vstack([T[i][list(o.own_rows)]] + [T[j][list(mrows[j])] for j in members])
-            c = choices.get(i)
+            ch = choices.get(i)
             agents.append(
                 AgentPlan(
                     id=i,
@@ -163,9 +163,9 @@ class Replanner:
                     channels=o.channels,
                     dropped_rows=o.dropped_rows,
                     own_rows=o.own_rows,
-                    P=c.P if c is not None else 0,
+                    P=ch.P if ch is not None else 0,
                     cn=members,
-                    exact=c.exact if c is not None else True,
+                    exact=ch.exact if ch is not None else True,
                     rows=mrows,
                     routes=routes,
                     M=M,

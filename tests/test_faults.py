@@ -1,0 +1,198 @@
+"""Faults: the schedule, re-planning per membership view, epochs, rejoin (issue 12, items 1-5).
+
+Expected values are derived from the system itself (ranks of observability matrices, route
+delays as sums of the per-edge constants), not from the planner under test.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from fdo.config.design import design
+from fdo.config.scenario import Scenario
+from fdo.engine.inprocess import run_scenario
+from fdo.engine.record import RunRecord
+from fdo.study.metrics import CONVERGED, error_norms, evaluate
+from fdo.topology import obsv
+from fdo.topology.replan import Replanner
+from tests.helpers import run_fdo, short_file
+
+PAPER_DELAY = 0.27  # every edge of examples/paper.toml
+
+
+def kill_at(tmp: Path, duration: float, *faults: tuple[float, str, str]) -> Scenario:
+    extra: dict[str, Any] = {"fault": [{"at": at, "action": a, "target": t} for at, a, t in faults]}
+    return short_file(tmp, "paper", duration, extra)
+
+
+def rank(M: np.ndarray) -> int:
+    return int(np.linalg.matrix_rank(M, tol=1e-9 * max(1.0, float(np.abs(M).max()))))
+
+
+def threshold(run: RunRecord) -> float:
+    return CONVERGED * float(np.max(np.linalg.norm(run.x, axis=1)))
+
+
+# --- the plan of a view -----------------------------------------------------------------
+
+
+def test_the_full_view_is_the_offline_plan(tmp_path: Path) -> None:
+    sc = kill_at(tmp_path, 2.0)
+    plan = design(sc)
+    vp = Replanner(sc.A, sc.C, sc.adjacency).view({1, 2, 3, 4})
+    assert vp.plan.flows == plan.flows
+    for a, b in zip(vp.plan.agents, plan.agents, strict=True):
+        assert a.cn == b.cn and a.rows == b.rows and a.routes == b.routes
+        np.testing.assert_array_equal(a.M, b.M)
+    assert vp.unseen == {}
+
+
+def test_without_agent_2_the_others_complete_the_state(tmp_path: Path) -> None:
+    sc = kill_at(tmp_path, 2.0)
+    O = {i: obsv(sc.A, sc.C[i - 1]) for i in range(1, 5)}
+    assert rank(np.vstack([O[1], O[4]])) == 6  # the issue's claim, from the system itself
+    rp = Replanner(sc.A, sc.C, sc.adjacency)
+    vp = rp.view({1, 3, 4})
+    assert vp is rp.view([4, 3, 1])  # one plan per view, whatever order it is given in
+    assert vp.complete == {1, 3, 4} and vp.unseen == {}
+    used = {(u, v) for f in vp.plan.flows for u, v in f.links()}
+    assert not any(2 in e for e in used)  # nothing to, from or through the dead agent
+    for i in (1, 3, 4):
+        ap = vp.plan.agent(i)
+        assert 2 not in ap.cn
+        assert np.linalg.matrix_rank(ap.M) == 6 and ap.M.shape == (6, 6)
+    # Agent 3's only in-neighbours were 1 and 2: what 4 owes it now goes 4 -> 1 -> 3.
+    assert vp.plan.agent(3).routes.get(4) == (4, 1, 3)
+
+
+def test_without_agent_1_agent_4_names_what_it_cannot_see(tmp_path: Path) -> None:
+    sc = kill_at(tmp_path, 2.0)
+    vp = Replanner(sc.A, sc.C, sc.adjacency).view({2, 3, 4})
+    # Agent 4's only in-neighbour is 1: alone it sees the row space of its own obsv matrix.
+    O4 = obsv(sc.A, sc.C[3])
+    r4 = rank(O4)
+    assert 4 in vp.unseen and vp.unseen[4].shape == (6 - r4, 6)
+    U = vp.unseen[4]
+    np.testing.assert_allclose(U @ U.T, np.eye(6 - r4), atol=1e-12)
+    np.testing.assert_allclose(O4 @ U.T, 0.0, atol=1e-9 * np.abs(O4).max())
+    # Agents 2 and 3 reach each other only: they complete the state iff their pair does.
+    pair = rank(np.vstack([obsv(sc.A, sc.C[1]), obsv(sc.A, sc.C[2])]))
+    assert (2 in vp.complete) == (pair == 6) and (3 in vp.complete) == (pair == 6)
+
+
+# --- fdo simulate with a schedule -------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def killed(tmp_path_factory: pytest.TempPathFactory) -> tuple[Scenario, RunRecord]:
+    sc = kill_at(tmp_path_factory.mktemp("kill"), 3.0, (1.5, "kill", "agent 2"))
+    return sc, run_scenario(sc)
+
+
+def test_kill_survivors_stay_exact_and_replan(killed: tuple[Scenario, RunRecord]) -> None:
+    sc, run = killed
+    e = error_norms(run.xhat, run.x)
+    thr = threshold(run)
+    k_fix, k_kill = sc.k_delta + sc.D, round(1.5 / sc.dt)
+    for i in (1, 3, 4):  # no gap: the old members' newest rows, mapped forward, stay exact
+        assert np.all(e[i - 1, k_fix:] < thr), i
+    assert np.all(np.isnan(run.xhat[1, k_kill:]))  # the dead agent publishes nothing
+    assert np.all(e[1, k_fix:k_kill] < thr)
+    m = evaluate(sc, run, kalman=False).to_dict()
+    (f,) = m["faults"]
+    assert (f["at"], f["action"], f["target"]) == (1.5, "kill", "agent 2")
+    assert f["detected_at"] == 1.5 and f["recovered_at"] == 1.5
+    assert f["survivors"] == [1, 3, 4] and f["partial"] == {}
+    # Agent 3's new route 4 -> 1 -> 3 has two constant hops: it re-plans that much later.
+    assert f["long_routes"] == {"4 -> 1 -> 3": pytest.approx(2 * PAPER_DELAY)}
+    assert f["replanned_at"] == pytest.approx(1.5 + 2 * PAPER_DELAY)
+    sw = {a["id"]: a.get("switched") for a in m["agents"]}
+    assert sw[3] == [[k_kill, k_kill + round(2 * PAPER_DELAY / sc.dt)]]
+    assert sw[1] == [[k_kill, k_kill + round(PAPER_DELAY / sc.dt)]]  # 4 -> 1, one hop
+    for a in m["agents"]:
+        if a["id"] == 2:
+            assert a["max_error_after_recovery"] is None
+        else:
+            assert a["max_error_after_recovery"] < thr
+        assert a["bad_messages"] == 0
+
+
+def test_kill_with_noise_stays_bounded(tmp_path: Path) -> None:
+    extra = {
+        "noise": {"output": {"kind": "uniform", "bound": 0.01}},
+        "fault": [{"at": 1.5, "action": "kill", "target": "agent 2"}],
+    }
+    sc = short_file(tmp_path, "paper", 2.2, extra)
+    run = run_scenario(sc)
+    e = error_norms(run.xhat, run.x)
+    k_fix, k_kill = sc.k_delta + sc.D, round(1.5 / sc.dt)
+    for i in (1, 3, 4):
+        before = float(e[i - 1, k_fix:k_kill].max())
+        after = float(e[i - 1, k_kill:].max())
+        assert np.isfinite(after) and after < 20 * before, (i, before, after)
+
+
+def test_kill_agent_1_publishes_the_observable_part(tmp_path: Path) -> None:
+    sc = kill_at(tmp_path, 2.5, (1.5, "kill", "agent 1"))
+    run = run_scenario(sc)
+    k = round(1.5 / sc.dt) + 10
+    O4 = obsv(sc.A, sc.C[3])
+    r4 = rank(O4)
+    # Coordinate c is determined by agent 4 alone iff e_c lies in the row space of O_4.
+    seen = [c for c in range(6) if rank(np.vstack([O4, np.eye(6)[c]])) == r4]
+    x4 = run.xhat[3, k:]
+    for c in range(6):
+        if c in seen:
+            np.testing.assert_allclose(x4[:, c], run.x[k:, c], atol=1e-6)
+        else:
+            assert np.all(np.isnan(x4[:, c])), c
+    m = evaluate(sc, run, kalman=False).to_dict()
+    (f,) = m["faults"]
+    assert "4" in f["partial"] and 4 not in f["survivors"]
+    assert len(f["partial"]["4"]) == 6 - r4
+
+
+def test_restart_rejoins_without_a_gap(tmp_path: Path) -> None:
+    sc = kill_at(tmp_path, 3.4, (1.3, "kill", "agent 2"), (1.6, "restart", "agent 2"))
+    run = run_scenario(sc)
+    e = error_norms(run.xhat, run.x)
+    thr = threshold(run)
+    k_fix = sc.k_delta + sc.D
+    k_back = round(1.6 / sc.dt) + sc.k_delta  # fresh filters are exact t_delta later
+    for i in (1, 3, 4):
+        assert np.all(e[i - 1, k_fix:] < thr), i
+    # Agent 2's newest member rows cross one 0.27 s hop (3 -> 2; 1 -> 3 -> 2 is two).
+    assert np.all(np.isnan(run.xhat[1, round(1.3 / sc.dt) : k_back]))
+    m = evaluate(sc, run, kalman=False).to_dict()
+    kill, back = m["faults"]
+    assert kill["recovered_at"] == 1.3 and kill["survivors"] == [1, 3, 4]
+    assert back["action"] == "restart" and back["survivors"] == [1, 2, 3, 4]
+    assert back["recovered_at"] is not None
+    assert 2.6 <= back["recovered_at"] <= 2.6 + 2 * PAPER_DELAY + 1e-9
+    assert np.all(e[1, round(back["recovered_at"] / sc.dt) :] < thr)
+    sw = {a["id"]: a.get("switched") for a in m["agents"]}
+    for i in (1, 3, 4):  # each survivor went to the reduced plan and back to the original
+        assert [s for s, _ in sw[i]] == [round(1.3 / sc.dt), k_back], sw[i]
+
+
+def test_simulate_cli_reports_the_fault(tmp_path: Path) -> None:
+    sc = kill_at(tmp_path, 2.0, (1.5, "kill", "agent 2"))
+    out = tmp_path / "run"
+    r = run_fdo("simulate", str(sc.path), "-o", str(out), "--no-figures")
+    assert r.returncode == 0, r.stderr
+    assert "fault: kill agent 2 at 1.5 s" in r.stdout
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["faults"][0]["recovered_at"] == 1.5
+
+
+def test_faults_need_the_kernel_method(tmp_path: Path) -> None:
+    sc = kill_at(tmp_path, 2.0, (1.5, "kill", "agent 2"))
+    r = run_fdo("simulate", str(sc.path), "-o", str(tmp_path / "r"), "--method", "luenberger")
+    assert r.returncode == 2
+    assert r.stderr.startswith("fdo: error: ") and r.stderr.count("\n") == 1
+    assert "fault: expected --method kernel" in r.stderr
