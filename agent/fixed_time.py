@@ -156,6 +156,8 @@ class KernelAgent:
         self._send_next: tuple[int, list[tuple[int, tuple[int, ...], np.ndarray]]] | None = None
         self._bound: tuple[int, ...] | None = None
         self.unseen: Array | None = None
+        #: ``(first sample of a re-plan, the step that first rebuilt with it)``, in order.
+        self.switched: list[tuple[int, int]] = []
         self._R: dict[int, Array] = {}
         self._nan = nan_vector(self.n)
         self.own: dict[int, Array] = {}
@@ -402,6 +404,7 @@ class KernelAgent:
                 self.stats.bad_messages += 1
         if k >= nx.start and len(nx.newest) == len(nx.members):
             self._switch(nx)
+            self.switched.append((nx.start, k))
             return self._estimate_fresh(k, old)
         self._pending = None  # the old reconstruction, for this step
         try:

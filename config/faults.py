@@ -15,12 +15,13 @@ the file's order), so every process reading the same file acts on the same sched
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
 from fdo.errors import InputError
 
-__all__ = ["ACTIONS", "FAULT_SCHEMA", "PROCESSES", "Fault", "parse_faults"]
+__all__ = ["ACTIONS", "FAULT_SCHEMA", "PROCESSES", "Fault", "alive_at", "lifetimes", "parse_faults"]
 
 ACTIONS = ("kill", "stop", "cont", "restart")
 #: Targets other than an agent.
@@ -146,3 +147,29 @@ def _check_sequence(faults: list[tuple[Fault, int]], src: str) -> None:
             )
         ends = f.target == "plant" and f.action == "kill"
         state[f.target] = "ended" if ends else _AFTER[f.action]
+
+
+def lifetimes(faults: Sequence[Fault], agent: int, K: int) -> list[tuple[int, int]]:
+    """The sample ranges ``[a, b)`` in which ``agent``'s process runs (by the schedule).
+
+    A ``kill`` or ``stop`` at ``k`` ends a life at ``k``; a ``restart`` or ``cont`` at ``k``
+    starts one (with fresh kernel filters: a frozen process's filters missed samples too).
+    """
+    out: list[tuple[int, int]] = []
+    start: int | None = 0
+    for f in faults:
+        if f.agent != agent:
+            continue
+        if f.leaves and start is not None:
+            out.append((start, f.k))
+            start = None
+        elif not f.leaves and start is None:
+            start = f.k
+    if start is not None and start < K:
+        out.append((start, K))
+    return [(a, b) for a, b in out if b > a]
+
+
+def alive_at(faults: Sequence[Fault], agent: int, k: int) -> bool:
+    """Whether ``agent``'s process runs at sample ``k`` by the schedule."""
+    return any(a <= k < b for a, b in lifetimes(faults, agent, k + 1))

@@ -49,11 +49,14 @@ from fdo.topology.routes import edges as graph_edges
 Progress = Callable[[int], None]
 
 __all__ = [
+    "Driver",
     "Epoch",
     "EpochDriver",
     "FaultEvent",
     "Schedule",
+    "driver_for",
     "drivers_for",
+    "fault_events",
     "run_faults",
     "schedule_for",
 ]
@@ -228,14 +231,14 @@ class EpochDriver:
         self.wall = wall
         self.epochs: list[tuple[Epoch, AgentDriver]] = []
         self.ignored = 0  # bundles of a sender outside the view of their epoch
-        #: ``(first sample of a new plan, the step that first rebuilt with it)``.
-        self.switched: list[tuple[int, int]] = []
+        self._switched: list[tuple[int, int]] = []  # earlier lives' re-plans
         self._cur = 0  # the epoch that steps next
         self._retargeted = 0
         self.t0: float | None = None
         self._gone = sorted(dead)
         self._births = sorted(births)
         self._retired: list[CoreStats] = []  # the cores of earlier lives of the process
+        self._life = 0  # the first sample of the process's current life
         for ep in epochs:
             self.add_epoch(ep)
 
@@ -265,6 +268,28 @@ class EpochDriver:
         last_death = max((g for g in self._gone if g <= k), default=-1)
         last_birth = max((b for b in self._births if b <= k), default=-1)
         return last_death < 0 or last_birth > last_death
+
+    def parked_at(self) -> int | None:
+        """The sample ``g`` at which this process is to leave, once it has stepped and sent
+        every sample before ``g`` (virtual time: only then may the launcher kill it, so that
+        what it sent is a function of the schedule alone); ``None`` otherwise."""
+        g = next((g for g in self._gone if g > self._life), None)
+        if g is None:
+            return None
+        for ep, d in self.epochs:
+            if ep.start < g == d.K:
+                rt = d.rt
+                return g if rt.k >= g and rt.flushed >= g - 1 and not d._out else None
+        return None
+
+    def expected_in(self, K: int) -> dict[int, int]:
+        """Bundles every in-edge brings over all epochs (as :meth:`AgentRuntime.expected_in`)."""
+        out: dict[int, int] = {}
+        for _, d in self.epochs:
+            end = min(d.K, K)
+            for src, n in d.rt.expected_in(end).items():
+                out[src] = out.get(src, 0) + n
+        return out
 
     @property
     def done(self) -> bool:
@@ -299,7 +324,9 @@ class EpochDriver:
         """A fresh process at sample ``k``: fresh kernel filters (exact ``k_delta`` later), the
         offline plan until the epoch that has it back in the view re-targets it."""
         old = self.core
+        self._life = k
         self._retired.append(old.stats)
+        self._switched += old.switched
         self.core = KernelAgent(old.spec, old.plan, self.id)
         self.core.k_delta = k + old.spec.k_delta
         for n, (_, d) in enumerate(self.epochs):
@@ -343,12 +370,7 @@ class EpochDriver:
         out: list[tuple[int, Array]] = []
         while True:
             d = self.epochs[self._cur][1]
-            pending = self.core.replanning
-            got = d.steps(now)
-            if pending is not None and self.core.replanning is None:
-                # The step that switched: the first whose rebuild used the new plan.
-                self.switched.append((pending, next(k for k, _ in got if k >= pending)))
-            out.extend(got)
+            out.extend(d.steps(now))
             if d.done and self._cur + 1 < len(self.epochs):
                 self._cur += 1
                 continue
@@ -382,7 +404,7 @@ class EpochDriver:
             relayed=sum(rt.relayed for rt in rts),
             deadline_misses=sum(d.deadline_misses for _, d in self.epochs),
             latency_ms=Latency.of(lat) if self.wall is not None else None,
-            switched=list(self.switched),
+            switched=self._switched + self.core.switched,
         )
 
     def edges(self) -> dict[int, EdgeCount]:
@@ -395,6 +417,14 @@ class EpochDriver:
                 t.floats += c.floats
                 t.payload_bytes += c.payload_bytes
                 t.lost += c.lost
+        return out
+
+    def sent(self) -> dict[int, int]:
+        """Bundles sent on each out-link over all epochs."""
+        out: dict[int, int] = {}
+        for _, d in self.epochs:
+            for v, n in d.rt.seq.items():
+                out[v] = out.get(v, 0) + n
         return out
 
     def netem_rows(self) -> list[NetemRow]:
@@ -434,22 +464,38 @@ def schedule_for(sc: Scenario, method: Method) -> Schedule:
     return Schedule(method, sc.faults, rp, sc.netem, sc.tau_bar, sc.dt)
 
 
+def driver_for(sched: Schedule, i: int, K: int, wall: WallPolicy | None = None) -> EpochDriver:
+    """Agent ``i``'s :class:`EpochDriver`, every epoch of the schedule known in advance."""
+    return EpochDriver(
+        sched.method.core(i),
+        sched.netem,
+        sched.dt,
+        K,
+        sched.epochs,
+        wall,
+        dead=sched.deaths.get(i, ()),
+        births=sched.births.get(i, ()),
+    )
+
+
 def drivers_for(sched: Schedule, K: int, wall: WallPolicy | None = None) -> list[EpochDriver]:
-    """One :class:`EpochDriver` per agent, every epoch of the schedule known in advance."""
-    m = sched.method
-    return [
-        EpochDriver(
-            m.core(i),
-            sched.netem,
-            sched.dt,
-            K,
-            sched.epochs,
-            wall,
-            dead=sched.deaths.get(i, ()),
-            births=sched.births.get(i, ()),
-        )
-        for i in range(1, sched.replanner.N + 1)
+    """One :class:`EpochDriver` per agent."""
+    return [driver_for(sched, i, K, wall) for i in range(1, sched.replanner.N + 1)]
+
+
+def fault_events(sc: Scenario, sched: Schedule, agents: Sequence[AgentRecord]) -> list[FaultEvent]:
+    """The run's faults as they happened in virtual time (``replanned_at`` from the agents'
+    records), in time order; the plant's and other processes' faults included."""
+    events = [sched.event(f, k) for f, k in sched.events]
+    for ev in events:
+        ev.replanned_at = replanned_at(ev, agents, sc.dt)
+    events += [
+        FaultEvent(f.at, f.action, f.target, f.at if f.target == "plant" else None)
+        for f in sc.faults
+        if f.agent is None
     ]
+    events.sort(key=lambda e: e.at)
+    return events
 
 
 def run_faults(sc: Scenario, method: Method, progress: Progress | None = None) -> RunRecord:
@@ -490,26 +536,18 @@ def run_faults(sc: Scenario, method: Method, progress: Progress | None = None) -
     for d in drivers:
         for src, c in d.edges().items():
             edges[(src, d.id)] = c
-    events = [sched.event(f, k) for f, k in sched.events]
-    for ev in events:
-        ev.replanned_at = replanned_at(ev, [d.record() for d in drivers], sc.dt)
-    events += [
-        FaultEvent(f.at, f.action, f.target, f.at if f.target == "plant" else None)
-        for f in sc.faults
-        if f.agent is None
-    ]
-    events.sort(key=lambda e: e.at)
+    records = [d.record() for d in drivers]
     return RunRecord(
         method=method.name,
         t=np.arange(K, dtype=np.float64) * sc.dt,
         x=X,
         xhat=est,
-        agents=[d.record() for d in drivers],
+        agents=records,
         edges=edges,
         netem=NetemLog.merged([d.netem_rows() for d in drivers]),
         wall_seconds=time.perf_counter() - t_start,
         y=Y,
-        faults=events,
+        faults=fault_events(sc, sched, records),
     )
 
 
@@ -524,3 +562,7 @@ def replanned_at(ev: FaultEvent, agents: Sequence[AgentRecord], dt: float) -> fl
             return None
         ks.append(k)
     return max(ks) * dt if ks else None
+
+
+#: Either driver (an agent process drives one or the other the same way).
+Driver = AgentDriver | EpochDriver

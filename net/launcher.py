@@ -32,6 +32,7 @@ from pathlib import Path
 from typing import Any
 
 from fdo.config.design import design, save_plan
+from fdo.config.faults import Fault
 from fdo.config.scenario import Scenario
 from fdo.errors import Interrupted, RunError
 from fdo.net import netns, security, wirebytes
@@ -66,6 +67,8 @@ class Proc:
     log: Path
     popen: subprocess.Popen[bytes] | None = None
     endpoints: list[str] = field(default_factory=list)  # where it listens
+    #: A scheduled fault ended (``"killed"``) or froze (``"stopped"``) it: not a failure.
+    fault: str | None = None
 
     @property
     def name(self) -> str:
@@ -225,6 +228,7 @@ class Swarm:
         self.info_sent = False
         self.tr: Transport | None = None
         self.net: netns.Net | None = None
+        self.faults = FaultRunner(self)
 
     def plan_and_wire(self) -> Wiring:
         sc, out = self.sc, self.out
@@ -324,6 +328,8 @@ class Swarm:
         self.tr.token(self.keys.alive("launcher", 0))
         self.tr.subscribe(self.keys.status, self._on_status)
         self.tr.watch(self.keys.base + "/alive/**", self._on_alive)
+        if self.sc.faults:
+            self.faults.subscribe(self.tr)
 
     def _on_alive(self, key: str, up: bool) -> None:  # on a Zenoh thread: no Zenoh calls
         role, ident = Keys.tail(key, 2)
@@ -359,6 +365,8 @@ class Swarm:
         for p in self.procs:
             assert p.popen is not None
             code = p.popen.poll()
+            if p.fault is not None:  # the schedule's doing
+                continue
             if code is not None and (code != 0 or self.written is None):
                 return p
         return None
@@ -368,7 +376,7 @@ class Swarm:
         return all(
             p.popen is not None and p.popen.poll() is not None
             for p in self.procs
-            if include_router or p.role != "router"
+            if (include_router or p.role != "router") and p.fault != "stopped"
         )
 
     def send_info(self) -> None:
@@ -456,6 +464,75 @@ class Swarm:
                 key.unlink(missing_ok=True)
 
 
+class FaultRunner:
+    """Carries out the scenario's ``[[fault]]`` schedule on the swarm's processes.
+
+    Virtual clock: an agent to be killed or stopped at sample ``k`` first hands over every
+    sample before ``k`` and says so (a ``parked`` progress message with the bundles it sent
+    per out-link); once its out-neighbours report (progress) that they hold every one, it
+    gets SIGKILL (SIGSTOP), so what it sent is a function of the schedule alone and the run
+    stays bit-identical to ``fdo simulate``. Wall clock: the signal goes at plant time ``at``
+    (``t0 + at``, from the plant's start message).
+    """
+
+    def __init__(self, sw: Swarm) -> None:
+        self.sw = sw
+        self.pending = list(sw.sc.faults)
+        self.parked: dict[int, int] = {}  # agent -> the sample it is parked at
+        self.sent: dict[int, dict[int, int]] = {}  # parked agent -> bundles sent per out-link
+        self.got: dict[tuple[int, int], int] = {}  # (src, dst) -> bundles dst has received
+        self.t0: float | None = None
+        self.done: list[dict[str, Any]] = []  # what was carried out, when (wall time)
+
+    def subscribe(self, tr: Transport) -> None:
+        tr.subscribe(self.sw.keys.progress("*"), self._on_progress)
+        tr.subscribe(self.sw.keys.ctl, self._on_ctl)
+
+    def _on_progress(self, key: str, data: bytes) -> None:  # Zenoh thread: no Zenoh calls
+        try:
+            d = unpack(data, "progress")
+            i = int(d["i"])
+            for src, n in d["edges"].items():
+                self.got[(int(src), i)] = int(n)
+            if "parked" in d:
+                self.sent[i] = {int(v): int(n) for v, n in d["sent"].items()}
+                self.parked[i] = int(d["parked"])
+        except (ProtocolError, KeyError, ValueError, TypeError):
+            return
+
+    def _on_ctl(self, key: str, data: bytes) -> None:  # Zenoh thread: no Zenoh calls
+        try:
+            d = unpack(data, "ctl")
+            if d.get("cmd") == "start" and self.t0 is None:
+                self.t0 = float(d["t0"])
+        except (ProtocolError, KeyError, ValueError, TypeError):
+            return
+
+    def poll(self) -> None:
+        """Carry out every fault that is due now."""
+        while self.pending and self._due(self.pending[0]):
+            self._apply(self.pending.pop(0))
+
+    def _due(self, f: Fault) -> bool:
+        if self.sw.opts.clock == "virtual" and f.agent is not None and f.leaves:
+            # Parked, and every bundle it sent is in: killing it now loses nothing it sent.
+            j = f.agent
+            return self.parked.get(j) == f.k and all(
+                self.got.get((j, v), 0) >= n for v, n in self.sent[j].items()
+            )
+        return self.t0 is not None and time.time() >= self.t0 + f.at
+
+    def _apply(self, f: Fault) -> None:
+        p = next((p for p in self.sw.procs if p.name == f.target), None)
+        if p is None or p.popen is None:
+            return
+        sig = {"kill": signal.SIGKILL, "stop": signal.SIGSTOP, "cont": signal.SIGCONT}.get(f.action)
+        if sig is not None:
+            _signal_group(p.popen, sig)
+            p.fault = {"kill": "killed", "stop": "stopped", "cont": None}[f.action]
+        self.done.append({"at": f.at, "action": f.action, "target": f.target, "t": time.time()})
+
+
 def _signal_group(popen: subprocess.Popen[bytes], sig: int) -> None:
     with contextlib.suppress(ProcessLookupError):
         os.killpg(popen.pid, sig)
@@ -510,6 +587,7 @@ def _swarm_up(
                 on_status(sw)
             if sw.status.get("complete") and not sw.info_sent:
                 sw.send_info()
+            sw.faults.poll()
             bad = sw.dead()
             if bad is not None:
                 raise RunError(describe_exit(bad))

@@ -7,6 +7,7 @@ delays as sums of the per-edge constants), not from the planner under test.
 from __future__ import annotations
 
 import json
+import signal
 from pathlib import Path
 from typing import Any
 
@@ -17,6 +18,7 @@ from fdo.config.design import design
 from fdo.config.scenario import Scenario
 from fdo.engine.inprocess import run_scenario
 from fdo.engine.record import RunRecord
+from fdo.net.launcher import SwarmOptions, swarm_up
 from fdo.study.metrics import CONVERGED, error_norms, evaluate
 from fdo.topology import obsv
 from fdo.topology.replan import Replanner
@@ -196,3 +198,32 @@ def test_faults_need_the_kernel_method(tmp_path: Path) -> None:
     assert r.returncode == 2
     assert r.stderr.startswith("fdo: error: ") and r.stderr.count("\n") == 1
     assert "fault: expected --method kernel" in r.stderr
+
+
+# --- the swarm: real processes, real Zenoh traffic --------------------------------------
+
+
+def test_virtual_swarm_kill_is_bit_identical_to_simulate(tmp_path: Path) -> None:
+    sc = kill_at(tmp_path, 2.2, (1.5, "kill", "agent 2"))
+    out = tmp_path / "run"
+    procs: dict[str, Any] = {}
+
+    def watch(sw: Any) -> None:
+        procs.update({p.name: p for p in sw.procs})
+
+    m = swarm_up(sc, out, SwarmOptions(figures=False), on_status=watch).to_dict()
+    # Agent 2 really died of the scheduled SIGKILL, and that did not end the run.
+    assert procs["agent 2"].popen.returncode == -signal.SIGKILL
+    assert "parked at sample 1500" in procs["agent 2"].last_line()
+    ref = run_scenario(sc)
+    tr = np.load(out / "trace.npz")
+    assert np.array_equal(tr["xhat"].view(np.uint64), ref.xhat.view(np.uint64))
+    want = evaluate(sc, ref, kalman=False).to_dict()
+    assert m["faults"] == json.loads(json.dumps(want["faults"]))
+    assert m["faults"][0]["replanned_at"] == pytest.approx(1.5 + 2 * PAPER_DELAY)
+    for a, b in zip(m["agents"], want["agents"], strict=True):
+        if a["id"] == 2:  # it reported before it was killed; in-flight bundles may differ
+            continue
+        for key in ("messages_received", "floats_received", "stale_estimates", "switched"):
+            assert a[key] == b[key], (a["id"], key)
+        assert a["bad_messages"] == 0

@@ -14,8 +14,10 @@ import numpy as np
 from fdo.config.design import load_plan_for, method_for
 from fdo.config.scenario import load_scenario
 from fdo.engine.driver import AgentDriver, WallPolicy
+from fdo.engine.faults import Driver, EpochDriver, driver_for, schedule_for
 from fdo.engine.record import AgentRecord
 from fdo.engine.runtime import AgentRuntime
+from fdo.engine.traffic import EdgeCount
 from fdo.engine.wire import WireError, decode, encode
 from fdo.net.nodes.common import (
     Events,
@@ -47,8 +49,13 @@ def main(cfg: NodeConfig, i: int, zopts: ZenohOptions) -> int:
         raise ValueError(f"--id: expected an agent id in 1..{sc.N}, found {i}")
     method = method_for(sc, plan, cfg.method)
     wall = cfg.clock == "wall"
-    rt = AgentRuntime(method.core(i), method.flows(), sc.netem, sc.dt)
-    drv = AgentDriver(rt, sc.K, WallPolicy() if wall else None)
+    drv: Driver
+    if sc.faults:  # one runtime per epoch of the schedule (engine/faults.py)
+        drv = driver_for(schedule_for(sc, method), i, sc.K, WallPolicy() if wall else None)
+    else:
+        rt0 = AgentRuntime(method.core(i), method.flows(), sc.netem, sc.dt)
+        drv = AgentDriver(rt0, sc.K, WallPolicy() if wall else None)
+    rt = drv.rt
     keys = cfg.keys
     ev = Events()
     ev.install_signals()
@@ -83,14 +90,14 @@ class _Loop:
     def __init__(
         self,
         i: int,
-        drv: AgentDriver,
+        drv: Driver,
         pubs: dict[int, Publisher],
         est_pub: Publisher,
         prog_pub: Publisher,
         stats_pub: Publisher,
         t_start: float,
     ) -> None:
-        self.i, self.drv, self.rt = i, drv, drv.rt
+        self.i, self.drv = i, drv
         self.pubs, self.est_pub, self.prog_pub, self.stats_pub = pubs, est_pub, prog_pub, stats_pub
         self.t_start = t_start
         self.est_k0 = 0
@@ -98,6 +105,7 @@ class _Loop:
         self.bad_inputs = 0
         self.expected: dict[int, int] | None = None
         self.reported = False
+        self.parked = False  # a scheduled death: everything before it is sent and reported
         self.done_at: float | None = None
         self.metrics = NodeMetrics(None, "agent")  # main's, with --metrics-port
 
@@ -113,7 +121,7 @@ class _Loop:
             self.publish(now)
             self.advance(now)
             self.maybe_report()
-            self.metrics.agent(self.rt, drv.deadline_misses)
+            self.metrics.agent(drv.rt, self.misses())
 
     def publish(self, now: float) -> None:
         for f in self.drv.sends():
@@ -145,16 +153,42 @@ class _Loop:
                 log(f"agent {self.i}", f"dropped a bad {kind} message on {key}: {e}")
         return False
 
+    def misses(self) -> int:
+        drv = self.drv
+        if isinstance(drv, EpochDriver):
+            return sum(d.deadline_misses for _, d in drv.epochs)
+        return drv.deadline_misses
+
+    def edges(self) -> dict[int, EdgeCount]:
+        drv = self.drv
+        return drv.edges() if isinstance(drv, EpochDriver) else drv.rt.edges
+
     def advance(self, now: float) -> None:
         K = self.drv.K
         for k, x in self.drv.steps(now):
+            if not self.est_rows:  # a restarted process's first estimate is not sample 0
+                self.est_k0 = k
             self.est_rows.append(x)
             if len(self.est_rows) >= EST_BATCH or k == K - 1:
                 self.flush_est()
             if k % PROGRESS_EVERY == 0 or k == K - 1:
-                edges = {str(s): e.messages for s, e in self.rt.edges.items()}
+                edges = {str(s): e.messages for s, e in self.edges().items()}
                 self.prog_pub.put(pack("progress", i=self.i, k=k, edges=edges))
         self.publish(now)  # what the steps produced (lock-step cores)
+        drv = self.drv
+        if isinstance(drv, EpochDriver) and not self.parked:
+            g = drv.parked_at()
+            if g is not None:  # all of this life is sent: report, then wait to be killed
+                self.parked = True
+                if self.est_rows:
+                    self.flush_est()
+                self.report()
+                edges = {str(s): e.messages for s, e in self.edges().items()}
+                sent = {str(v): n for v, n in drv.sent().items()}
+                self.prog_pub.put(
+                    pack("progress", i=self.i, k=g - 1, edges=edges, parked=g, sent=sent)
+                )
+                log(f"agent {self.i}", f"parked at sample {g}: its scheduled end")
 
     def flush_est(self) -> None:
         block = np.array(self.est_rows)
@@ -164,22 +198,34 @@ class _Loop:
 
     def maybe_report(self) -> None:
         """Once every sample is stepped and every expected message is in, report the counters."""
-        rt, drv = self.rt, self.drv
-        if self.reported or not drv.done:
+        drv = self.drv
+        if self.reported or self.parked or not drv.done:
             return
         if self.done_at is None:
             self.done_at = time.time()
         if self.expected is None:
-            self.expected = rt.expected_in(drv.K)
-        got = {s: e.messages for s, e in rt.edges.items()}
+            self.expected = (
+                drv.expected_in(drv.K)
+                if isinstance(drv, EpochDriver)
+                else (drv.rt.expected_in(drv.K))
+            )
+        got = {s: e.messages for s, e in self.edges().items()}
         drained = all(got.get(s, 0) >= n for s, n in self.expected.items())
         # Wall clock: what has not come within 1 s of the end is not coming.
         if not drained and not (drv.wall is not None and time.time() > self.done_at + 1.0):
             return
+        self.report()
+
+    def report(self) -> None:
+        """Send this agent's counters to the recorder (once)."""
+        drv = self.drv
         self.reported = True
-        rows = np.array(rt.netem_rows, dtype=np.float64).reshape(-1, 5)
+        if isinstance(drv, EpochDriver):
+            rec, netem = drv.record(), drv.netem_rows()
+        else:
+            rec, netem = AgentRecord.of(drv), drv.rt.netem_rows
+        rows = np.array(netem, dtype=np.float64).reshape(-1, 5)
         pubs = [*self.pubs.values(), self.est_pub, self.prog_pub, self.stats_pub]
-        rec = AgentRecord.of(drv)
         rec.bad_messages += self.bad_inputs
         # What this agent handed to Zenoh: messages (+1, this stats message) and payload bytes.
         rec.published = (sum(p.sent for p in pubs) + 1, sum(p.bytes for p in pubs))
@@ -191,7 +237,7 @@ class _Loop:
                 "payload_bytes": e.payload_bytes,
                 "lost": e.lost,
             }
-            for s, e in rt.edges.items()
+            for s, e in self.edges().items()
         }
         self.stats_pub.put(
             pack(
@@ -203,4 +249,7 @@ class _Loop:
                 netem=arr(rows),
             )
         )
-        log(f"agent {self.i}", f"done: {drv.K} samples, {rt.relayed} relayed, {rt.late} late")
+        log(
+            f"agent {self.i}",
+            f"done: {drv.rt.k} samples, {rec.relayed} relayed, {rec.late_messages} late",
+        )

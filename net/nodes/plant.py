@@ -16,6 +16,7 @@ from dataclasses import asdict
 import numpy as np
 
 from fdo.config.design import load_plan_for
+from fdo.config.faults import alive_at
 from fdo.config.scenario import load_scenario
 from fdo.net.nodes.common import (
     Events,
@@ -81,7 +82,9 @@ def main(cfg: NodeConfig, zopts: ZenohOptions, up_timeout: float = 60.0) -> int:
             if wall:
                 late.append(_sleep_until(t0 + k * sc.dt))
             else:
-                while k > min(progress.values()) + WINDOW:
+                # Only the agents the schedule runs at k hold the plant back.
+                live = [i for i in progress if alive_at(sc.faults, i, k)] if sc.faults else None
+                while k > min(progress[i] for i in live or progress) + WINDOW:
                     if _drain(ev, progress, alive, 0.5):
                         return 0
             if ev.stopping:

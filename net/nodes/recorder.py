@@ -16,8 +16,10 @@ from typing import Any
 
 import numpy as np
 
-from fdo.config.design import load_plan_for
+from fdo.config.design import load_plan_for, method_for
+from fdo.config.faults import lifetimes
 from fdo.config.scenario import Scenario, load_scenario
+from fdo.engine.faults import fault_events, schedule_for
 from fdo.engine.record import AgentRecord, RunRecord
 from fdo.engine.traffic import EdgeCount, NetemLog, NetemRow
 from fdo.net import wirebytes
@@ -57,6 +59,12 @@ class Collector:
         self.edges_now: dict[tuple[int, int], int] = {}
         self.progress: dict[int, int] = {}
         self.bad = 0
+        #: Estimates each agent publishes: every sample of the run, bar those of the
+        #: scheduled faults in which its process is gone.
+        self.steps = np.array(
+            [sum(b - a for a, b in lifetimes(sc.faults, i, K)) for i in range(1, N + 1)]
+        )
+        self.faults: list[Any] = []  # the run's fault events (engine/faults.py)
 
     def on(self, kind: str, key: str, data: bytes) -> dict[str, Any] | None:
         """Take one message; returns a control message when it is one."""
@@ -77,12 +85,21 @@ class Collector:
             d = unpack(data, "stats")
             if d["role"] == "agent":
                 i = int(d["id"])
-                self.agents[i] = AgentRecord.from_dict(d["stats"])
-                self.edges_in[i] = d["edges_in"]
-                self.netem[i] = [
+                rec = AgentRecord.from_dict(d["stats"])
+                rows = [
                     (int(r[0]), int(r[1]), int(r[2]), float(r[3]), bool(r[4]))
                     for r in unarr(d["netem"], (-1, 5))
                 ]
+                if i in self.agents and self.sc.faults:  # a restarted process: one more life
+                    rec = _lives(self.agents[i], rec)
+                    for src, c in self.edges_in[i].items():
+                        now = d["edges_in"].setdefault(src, dict.fromkeys(c, 0))
+                        for f, v in c.items():
+                            now[f] = int(now[f]) + int(v)
+                    rows = self.netem[i] + rows
+                self.agents[i] = rec
+                self.edges_in[i] = d["edges_in"]
+                self.netem[i] = rows
             else:
                 self.plant_stats = d["stats"]
         elif kind == "progress":
@@ -101,7 +118,7 @@ class Collector:
         K, N = self.sc.K, self.sc.N
         return (
             self.x_have >= K
-            and bool(np.all(self.xhat_have >= K))
+            and bool(np.all(self.xhat_have >= self.steps))
             and len(self.agents) == N
             and self.plant_stats is not None
         )
@@ -177,6 +194,7 @@ class Collector:
             netem=NetemLog.merged([self.netem[i] for i in sorted(self.netem)]),
             wall_seconds=wall,
             y=sc.sensors().record(X),
+            faults=self.faults,
         )
 
 
@@ -184,7 +202,7 @@ def main(cfg: NodeConfig, out: Path, zopts: ZenohOptions, figures: bool = True) 
     die_with_parent()
     t_start = time.time()
     sc = load_scenario(cfg.scenario)
-    load_plan_for(sc, cfg.plan)
+    plan = load_plan_for(sc, cfg.plan)
     keys = cfg.keys
     ev = Events()
     ev.install_signals()
@@ -247,6 +265,9 @@ def main(cfg: NodeConfig, out: Path, zopts: ZenohOptions, figures: bool = True) 
                     continue
                 break
         wall = (t_complete or time.time()) - (t_first or t_start)
+        if sc.faults:  # the schedule in virtual time; the agents' records say when they re-planned
+            sched = schedule_for(sc, method_for(sc, plan, cfg.method))
+            col.faults = fault_events(sc, sched, [col.agents[i] for i in sorted(col.agents)])
         run = col.run_record(cfg.method, info.get("wire") if info else None, wall)
         check = None
         if info and info.get("agent_sent"):
@@ -277,3 +298,21 @@ def main(cfg: NodeConfig, out: Path, zopts: ZenohOptions, figures: bool = True) 
         time.sleep(0.2)  # let the stop leave before the session closes
         metrics.close()
     return 0
+
+
+def _lives(a: AgentRecord, b: AgentRecord) -> AgentRecord:
+    """The counters of two lives of one agent (a restarted process reports its own), summed."""
+    return AgentRecord(
+        id=a.id,
+        messages_received=a.messages_received + b.messages_received,
+        floats_received=a.floats_received + b.floats_received,
+        bad_messages=a.bad_messages + b.bad_messages,
+        stale_estimates=a.stale_estimates + b.stale_estimates,
+        late_messages=a.late_messages + b.late_messages,
+        relayed=a.relayed + b.relayed,
+        deadline_misses=a.deadline_misses + b.deadline_misses,
+        latency_ms=b.latency_ms,
+        published=b.published,
+        process=b.process,
+        switched=a.switched + b.switched,
+    )
