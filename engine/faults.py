@@ -94,6 +94,8 @@ class FaultEvent:
     replanned_at: float | None = None
     #: The sample the view change starts at (the new plan's first sample).
     k_view: int = 0
+    #: A swarm: when the launcher sent the signal (plant time, s); ``None`` in process.
+    signalled_at: float | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """As metrics.json holds it (lists, string keys)."""
@@ -155,11 +157,12 @@ class Schedule:
             else:
                 alive.add(j)
             changes[k] = set(alive)
-        self.epochs = [self._epoch(0, frozenset(range(1, N + 1)))]
+        self.epochs = [self.epoch(0, frozenset(range(1, N + 1)))]
         for k in sorted(changes):
-            self.epochs.append(self._epoch(k, frozenset(changes[k])))
+            self.epochs.append(self.epoch(k, frozenset(changes[k])))
 
-    def _epoch(self, start: int, alive: frozenset[int]) -> Epoch:
+    def epoch(self, start: int, alive: frozenset[int]) -> Epoch:
+        """The epoch that runs the plan of the view ``alive`` from sample ``start`` on."""
         # The first epoch is the offline plan itself (a run without faults is unchanged).
         vp = ViewPlan(alive, self.method.plan, {}) if start == 0 else self.replanner.view(alive)
         k_delta = self.spec.k_delta
@@ -232,6 +235,8 @@ class EpochDriver:
         self.epochs: list[tuple[Epoch, AgentDriver]] = []
         self.ignored = 0  # bundles of a sender outside the view of their epoch
         self._switched: list[tuple[int, int]] = []  # earlier lives' re-plans
+        #: Wall clock: the membership changes this agent saw (:class:`Views`).
+        self.views: list[tuple[int, bool, float, int]] = []
         self._cur = 0  # the epoch that steps next
         self._retargeted = 0
         self.t0: float | None = None
@@ -256,6 +261,12 @@ class EpochDriver:
         if self.t0 is not None:
             d.start(self.t0)
         self.epochs.append((ep, d))
+
+    def replace_last_ok(self) -> bool:
+        """The newest epoch has not begun yet (its plan may still be replaced)."""
+        return self._retargeted < len(self.epochs) - 1 and self.epochs[-1][1].rt.observed < (
+            self.epochs[-1][0].start
+        )
 
     def _epoch_of(self, k: int) -> int:
         e = len(self.epochs) - 1
@@ -405,6 +416,7 @@ class EpochDriver:
             deadline_misses=sum(d.deadline_misses for _, d in self.epochs),
             latency_ms=Latency.of(lat) if self.wall is not None else None,
             switched=self._switched + self.core.switched,
+            views=list(self.views),
         )
 
     def edges(self) -> dict[int, EdgeCount]:
@@ -431,8 +443,8 @@ class EpochDriver:
         return [r for _, d in self.epochs for r in d.rt.netem_rows]
 
 
-def schedule_for(sc: Scenario, method: Method) -> Schedule:
-    """The epochs of ``sc``'s fault schedule for the kernel method ``method``.
+def schedule_for(sc: Scenario, method: Method, faults: Sequence[Fault] | None = None) -> Schedule:
+    """The epochs of ``sc``'s fault schedule (or of ``faults``) for the kernel method.
 
     Raises
     ------
@@ -461,7 +473,89 @@ def schedule_for(sc: Scenario, method: Method) -> Schedule:
             field="plan.fuse",
         )
     rp = Replanner(sc.A, sc.C, sc.adjacency, method.plan.objective)
-    return Schedule(method, sc.faults, rp, sc.netem, sc.tau_bar, sc.dt)
+    fs = sc.faults if faults is None else faults
+    return Schedule(method, fs, rp, sc.netem, sc.tau_bar, sc.dt)
+
+
+#: Wall clock: a view change starts at a multiple of this much plant time (s), so that
+#: agents that see a loss within a few milliseconds of each other pick the same sample.
+EPOCH_QUANTUM = 0.25
+#: Wall clock: and at least this far (s) after the sample being processed at detection.
+EPOCH_GUARD = 0.05
+
+
+class Views:
+    """One agent's membership view in wall time, from liveliness, and the epochs it starts.
+
+    A loss seen at plant time ``t`` starts the epoch of the new view at the first multiple
+    of :data:`EPOCH_QUANTUM` at least :data:`EPOCH_GUARD` after ``t``. Every agent applies
+    the same rule to its own detection time, so agents that see the loss within the same
+    quantum (liveliness goes within milliseconds of a SIGKILL) run the same plan from the
+    same sample; where two straddle a boundary, the bundles of the one quantum between
+    their epochs do not fit the receiver's plan and are counted as bad and dropped, while
+    both keep predicting from the newest rows they hold.
+
+    Parameters
+    ----------
+    sched : the schedule of the scenario without faults (epoch 0: the offline plan); its
+        :meth:`Schedule.epoch` plans each new view.
+    drv : the agent's driver, to which each new epoch is added.
+    """
+
+    def __init__(self, sched: Schedule, drv: EpochDriver) -> None:
+        self.sched = sched
+        self.drv = drv
+        self.alive = set(range(1, sched.replanner.N + 1))
+        #: ``(agent, up, plant time seen, first sample of the new epoch)`` per change.
+        self.log: list[tuple[int, bool, float, int]] = []
+
+    def _start(self, t: float) -> int:
+        """The first sample of the epoch of a change seen at plant time ``t``."""
+        dt = self.sched.dt
+        q = max(1, round(EPOCH_QUANTUM / dt))
+        k_now = max(int(t / dt), self.drv.epochs[-1][1].rt.flushed + 1)
+        k = -(-(k_now + round(EPOCH_GUARD / dt)) // q) * q
+        last = self.drv.epochs[-1][0].start
+        if k < last or (k == last and not self.drv.replace_last_ok()):
+            k = -(-(last + 1) // q) * q  # an epoch has begun there: the next quantum
+        return k
+
+    def change(self, j: int, up: bool, t: float) -> Epoch | None:
+        """Agent ``j``'s token appeared (``up``) or went, first seen at plant time ``t`` (by
+        this agent, or by another that says so); the new epoch, or ``None`` if the view
+        already holds it.
+
+        Told of an earlier sighting of a change it already made, the agent moves its epoch
+        to that sighting's quantum while that epoch has not begun: the first detector's
+        time decides, so the views agree wherever the news travels within a quantum.
+        """
+        if j == self.drv.id:
+            return None
+        if up == (j in self.alive):
+            mine = next((e for e in reversed(self.log) if e[0] == j and e[1] == up), None)
+            last = self.drv.epochs[-1][0]
+            if mine is None or t >= mine[2] or last.start != mine[3]:
+                return None
+            k = self._start(t)
+            if k >= last.start or not self.drv.replace_last_ok():
+                return None
+            self.drv.epochs.pop()
+            self.drv.epochs[-1][1].K = self.drv.K
+            ep = self.sched.epoch(k, last.vp.alive)
+            self.drv.add_epoch(ep)
+            self.log[self.log.index(mine)] = (j, up, t, k)
+            self.drv.views = list(self.log)
+            return ep
+        (self.alive.add if up else self.alive.discard)(j)
+        k = self._start(t)
+        if k == self.drv.epochs[-1][0].start:  # two changes in one quantum: the later wins
+            self.drv.epochs.pop()
+            self.drv.epochs[-1][1].K = self.drv.K
+        ep = self.sched.epoch(k, frozenset(self.alive))
+        self.drv.add_epoch(ep)
+        self.log.append((j, up, t, k))
+        self.drv.views = list(self.log)
+        return ep
 
 
 def driver_for(sched: Schedule, i: int, K: int, wall: WallPolicy | None = None) -> EpochDriver:
@@ -483,12 +577,30 @@ def drivers_for(sched: Schedule, K: int, wall: WallPolicy | None = None) -> list
     return [driver_for(sched, i, K, wall) for i in range(1, sched.replanner.N + 1)]
 
 
-def fault_events(sc: Scenario, sched: Schedule, agents: Sequence[AgentRecord]) -> list[FaultEvent]:
-    """The run's faults as they happened in virtual time (``replanned_at`` from the agents'
-    records), in time order; the plant's and other processes' faults included."""
-    events = [sched.event(f, k) for f, k in sched.events]
-    for ev in events:
+def fault_events(
+    sc: Scenario, sched: Schedule, agents: Sequence[AgentRecord], wall: bool = False
+) -> list[FaultEvent]:
+    """The run's faults as they happened, in time order (other processes' included).
+
+    Virtual time: detection at the scheduled sample. Wall clock (``wall``): ``detected_at``
+    is the plant time at which the first survivor saw the target's liveliness token go (or
+    come back), and the view change starts at the earliest epoch an agent started for it
+    (:class:`Views`). ``replanned_at`` comes from the agents' records in both.
+    """
+    events = []
+    for f, k in sched.events:
+        ev = sched.event(f, k)
+        if wall:
+            seen = [
+                (t, kk)
+                for a in agents
+                for j, up, t, kk in a.views
+                if j == f.agent and up != f.leaves and t >= f.at - 0.01
+            ]
+            ev.detected_at = min(t for t, _ in seen) if seen else None
+            ev.k_view = min(kk for _, kk in seen) if seen else k
         ev.replanned_at = replanned_at(ev, agents, sc.dt)
+        events.append(ev)
     events += [
         FaultEvent(f.at, f.action, f.target, f.at if f.target == "plant" else None)
         for f in sc.faults

@@ -61,6 +61,8 @@ class AgentRecord:
     process: ProcessStats | None = None
     #: Re-plans (engine/faults.py): ``(first sample of the plan, first step rebuilt with it)``.
     switched: list[tuple[int, int]] = field(default_factory=list)
+    #: Wall clock: membership changes seen, ``(agent, up, plant time, first epoch sample)``.
+    views: list[tuple[int, bool, float, int]] = field(default_factory=list)
 
     @classmethod
     def of(cls, d: AgentDriver) -> AgentRecord:
@@ -84,6 +86,10 @@ class AgentRecord:
             d["switched"] = [list(p) for p in self.switched]
         else:
             del d["switched"]
+        if self.views:
+            d["views"] = [list(v) for v in self.views]
+        else:
+            del d["views"]
         return d
 
     @classmethod
@@ -103,6 +109,7 @@ class AgentRecord:
             published=(int(pub[0]), int(pub[1])) if pub else None,
             process=ProcessStats(**proc) if proc else None,
             switched=[(int(a), int(b)) for a, b in d.get("switched", [])],
+            views=[(int(j), bool(u), float(t), int(k)) for j, u, t, k in d.get("views", [])],
         )
 
 

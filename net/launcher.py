@@ -36,6 +36,7 @@ from fdo.config.faults import Fault
 from fdo.config.scenario import Scenario
 from fdo.errors import Interrupted, RunError
 from fdo.net import netns, security, wirebytes
+from fdo.net.nodes.common import FAULT_LEASE_MS
 from fdo.net.protocol import ROUTER_PORT, Keys, ProtocolError, pack, unpack
 from fdo.net.transport import Transport, ZenohOptions
 from fdo.study.metrics import RunMetrics
@@ -323,6 +324,8 @@ class Swarm:
             if self.net is not None and p.role == "router":
                 self._wait_listening(p)
         # Only now, with every child started, may this process hold a session.
+        if self.sc.faults:
+            w.launcher.lease_ms = min(w.launcher.lease_ms, FAULT_LEASE_MS)
         self.tr = Transport(w.launcher)
         self.ctl = self.tr.publisher(self.keys.ctl)
         self.tr.token(self.keys.alive("launcher", 0))
@@ -415,6 +418,7 @@ class Swarm:
                 processes=processes,
                 links=links,
                 agent_sent=agent_sent,
+                faults=self.faults.carried_out(),
                 wire_method=wirebytes.METHOD
                 if wire is not None
                 else "not measured (all traffic through one router: links do not separate edges)",
@@ -508,6 +512,21 @@ class FaultRunner:
         except (ProtocolError, KeyError, ValueError, TypeError):
             return
 
+    def carried_out(self) -> list[dict[str, Any]]:
+        """What was done and when, in plant time (``signalled_at``; ``None`` before t0)."""
+        t0 = self.t0
+        return [
+            {k: v for k, v in d.items() if k != "t"}
+            | {"signalled_at": d["t"] - t0 if t0 is not None else None}
+            for d in self.done
+        ]
+
+    def nap(self, idle: float) -> float:
+        """How long the launcher may sleep: up to the next wall-clock fault (1 ms early)."""
+        if self.pending and self.t0 is not None and self.sw.opts.clock == "wall":
+            return max(0.0005, min(idle, self.t0 + self.pending[0].at - time.time()))
+        return idle
+
     def poll(self) -> None:
         """Carry out every fault that is due now."""
         while self.pending and self._due(self.pending[0]):
@@ -582,7 +601,7 @@ def _swarm_up(
     try:
         sw.start(wiring)
         while sw.written is None or not sw.all_exited():
-            time.sleep(0.05)
+            time.sleep(sw.faults.nap(0.05))
             if on_status is not None:
                 on_status(sw)
             if sw.status.get("complete") and not sw.info_sent:

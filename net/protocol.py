@@ -12,6 +12,7 @@ matches a v1 subscriber)::
     fdo/@v1/<run>/status             recorder -> launcher: live summary, and "written"
     fdo/@v1/<run>/ctl                launcher -> all: start (with t0) / stop
     fdo/@v1/<run>/alive/<role>/<id>  liveliness tokens
+    fdo/@v1/<run>/view/<i>           agent i -> agents: a membership change it saw (faults)
 
 Every payload is a msgpack map with ``"v": 1``; arrays travel as raw little-endian float64.
 """
@@ -67,6 +68,9 @@ class Keys:
     @property
     def ctl(self) -> str:
         return f"{self.base}/ctl"
+
+    def view(self, i: int | str) -> str:
+        return f"{self.base}/view/{i}"
 
     def alive(self, role: str, ident: int | str) -> str:
         return f"{self.base}/alive/{role}/{ident}"

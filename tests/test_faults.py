@@ -227,3 +227,21 @@ def test_virtual_swarm_kill_is_bit_identical_to_simulate(tmp_path: Path) -> None
         for key in ("messages_received", "floats_received", "stale_estimates", "switched"):
             assert a[key] == b[key], (a["id"], key)
         assert a["bad_messages"] == 0
+
+
+def test_wall_clock_kill_is_seen_within_100_ms_and_replanned(tmp_path: Path) -> None:
+    sc = kill_at(tmp_path, 2.6, (1.6, "kill", "agent 2"))
+    m = swarm_up(sc, tmp_path / "run", SwarmOptions(clock="wall", figures=False)).to_dict()
+    (f,) = m["faults"]
+    assert f["signalled_at"] is not None and f["detected_at"] is not None
+    # Liveliness: the killed process's connections close; a survivor sees its token go.
+    assert f["detected_at"] - f["signalled_at"] < 0.1, f
+    # Every survivor holds the same view from the same sample (the first detector's quantum).
+    views = {a["id"]: a.get("views") for a in m["agents"] if a["id"] != 2}
+    starts = {v[0][3] for v in views.values() if v}
+    assert len(starts) == 1 and all(views.values()), views
+    assert f["replanned_at"] is not None and f["recovered_at"] is not None
+    thr = m["convergence_threshold"]
+    for a in m["agents"]:
+        if a["id"] != 2:
+            assert a["max_error_after_recovery"] < thr, a

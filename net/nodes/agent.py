@@ -14,7 +14,7 @@ import numpy as np
 from fdo.config.design import load_plan_for, method_for
 from fdo.config.scenario import load_scenario
 from fdo.engine.driver import AgentDriver, WallPolicy
-from fdo.engine.faults import Driver, EpochDriver, driver_for, schedule_for
+from fdo.engine.faults import Driver, EpochDriver, Views, driver_for, schedule_for
 from fdo.engine.record import AgentRecord
 from fdo.engine.runtime import AgentRuntime
 from fdo.engine.traffic import EdgeCount
@@ -24,6 +24,7 @@ from fdo.net.nodes.common import (
     NodeConfig,
     declare_alive,
     die_with_parent,
+    fault_lease,
     log,
     process_stats,
 )
@@ -50,8 +51,13 @@ def main(cfg: NodeConfig, i: int, zopts: ZenohOptions) -> int:
     method = method_for(sc, plan, cfg.method)
     wall = cfg.clock == "wall"
     drv: Driver
-    if sc.faults:  # one runtime per epoch of the schedule (engine/faults.py)
-        drv = driver_for(schedule_for(sc, method), i, sc.K, WallPolicy() if wall else None)
+    views: Views | None = None
+    if sc.faults and wall:  # the view from liveliness; an epoch per change (engine/faults.py)
+        sched = schedule_for(sc, method, faults=())
+        drv = EpochDriver(sched.method.core(i), sc.netem, sc.dt, sc.K, sched.epochs, WallPolicy())
+        views = Views(sched, drv)
+    elif sc.faults:  # virtual time: one runtime per epoch of the schedule
+        drv = driver_for(schedule_for(sc, method), i, sc.K)
     else:
         rt0 = AgentRuntime(method.core(i), method.flows(), sc.netem, sc.dt)
         drv = AgentDriver(rt0, sc.K, WallPolicy() if wall else None)
@@ -59,7 +65,7 @@ def main(cfg: NodeConfig, i: int, zopts: ZenohOptions) -> int:
     keys = cfg.keys
     ev = Events()
     ev.install_signals()
-    with Transport(zopts) as tr:
+    with Transport(fault_lease(sc, zopts)) as tr:
         # Wall clock: every message leaves at once. Virtual: let Zenoh batch (throughput).
         pubs = {
             j: tr.publisher(keys.link(i, j), express=wall)
@@ -71,6 +77,15 @@ def main(cfg: NodeConfig, i: int, zopts: ZenohOptions) -> int:
         tr.subscribe(keys.y(i), ev.handler("y"))
         tr.subscribe(keys.link("*", i), ev.handler("link"))
         tr.subscribe(keys.ctl, ev.handler("ctl"))
+        view_pub = None
+        if views is not None:
+            tr.watch(
+                keys.base + "/alive/agent/*",
+                lambda k, up: ev.put("alive", k, b"1" if up else b""),
+            )
+            # What one agent sees, it tells the others (not every agent hears every token).
+            tr.subscribe(keys.view("*"), ev.handler("view"))
+            view_pub = tr.publisher(keys.view(i), express=True)
         # Up only once everyone this agent publishes to listens: the first message counts.
         wait_matched(
             [pubs[j] for j in rt.out_links] + [est_pub, prog_pub, stats_pub], lambda: ev.stopping
@@ -78,6 +93,7 @@ def main(cfg: NodeConfig, i: int, zopts: ZenohOptions) -> int:
         declare_alive(tr, keys.alive("agent", i))
         log(f"agent {i}", f"up: receives from {sorted(rt.inbound)}, relays {sorted(rt.relays)}")
         loop = _Loop(i, drv, pubs, est_pub, prog_pub, stats_pub, t_start)
+        loop.views, loop.view_pub = views, view_pub
         loop.metrics = NodeMetrics(cfg.metrics_port, "agent", i)
         loop.run(ev)
         loop.metrics.close()
@@ -108,6 +124,8 @@ class _Loop:
         self.parked = False  # a scheduled death: everything before it is sent and reported
         self.done_at: float | None = None
         self.metrics = NodeMetrics(None, "agent")  # main's, with --metrics-port
+        self.views: Views | None = None  # wall clock with faults: the view from liveliness
+        self.view_pub: Publisher | None = None
 
     def run(self, ev: Events) -> None:
         drv = self.drv
@@ -144,6 +162,14 @@ class _Loop:
                     return True
                 if d.get("cmd") == "start" and drv.wall is not None:
                     drv.start(float(d["t0"]))
+            elif kind == "alive" and self.views is not None:
+                role, j = Keys.tail(key, 2)
+                if role == "agent" and drv.t0 is not None:
+                    self.seen(int(j), bool(data), time.time() - drv.t0, "seen")
+            elif kind == "view" and self.views is not None:
+                d = unpack(data, "view")
+                if int(d["i"]) != self.i:
+                    self.seen(int(d["agent"]), bool(d["up"]), float(d["t"]), f"told by {d['i']}")
             elif kind == "signal":
                 return True
         except (WireError, ProtocolError, KeyError, ValueError, TypeError) as e:
@@ -152,6 +178,20 @@ class _Loop:
             if self.bad_inputs <= 5:
                 log(f"agent {self.i}", f"dropped a bad {kind} message on {key}: {e}")
         return False
+
+    def seen(self, j: int, up: bool, t: float, how: str) -> None:
+        """A membership change (``how``: seen in liveliness, or told by another agent)."""
+        assert self.views is not None
+        ep = self.views.change(j, up, t)
+        if ep is None:
+            return
+        if self.view_pub is not None:
+            self.view_pub.put(pack("view", i=self.i, agent=j, up=up, t=t))
+        log(
+            f"agent {self.i}",
+            f"agent {j} {'back' if up else 'gone'} ({how}, plant time {t:.4f} s): "
+            f"view {sorted(ep.vp.alive)} from sample {ep.start}",
+        )
 
     def misses(self) -> int:
         drv = self.drv

@@ -11,13 +11,16 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import psutil
 
 from fdo.engine.record import ProcessStats
 from fdo.net.protocol import Keys
-from fdo.net.transport import Transport
+from fdo.net.transport import Transport, ZenohOptions
+
+if TYPE_CHECKING:
+    from fdo.config.scenario import Scenario
 
 CLOCKS = ("virtual", "wall")
 
@@ -116,3 +119,17 @@ def log(role: str, msg: str) -> None:
     t = time.time()
     stamp = time.strftime("%H:%M:%S", time.localtime(t)) + f".{int(t * 1000) % 1000:03d}"
     print(f"{stamp} [{role}] {msg}", file=sys.stderr, flush=True)
+
+
+#: The Zenoh lease (ms) of every process of a run with a fault schedule. A peer that stops
+#: answering (SIGSTOP, a partition) is dropped, and its liveliness token with it, within
+#: about 0.8 lease (0.79 s measured at 1 s, docs/network.md); a killed one as soon as its
+#: connection closes. Keep-alives go every lease / 4: 4 tiny messages per second per link.
+FAULT_LEASE_MS = 1000
+
+
+def fault_lease(sc: Scenario, zopts: ZenohOptions) -> ZenohOptions:
+    """``zopts`` with the fault lease when the scenario schedules faults (else unchanged)."""
+    if sc.faults:
+        zopts.lease_ms = min(zopts.lease_ms, FAULT_LEASE_MS)
+    return zopts

@@ -23,6 +23,7 @@ from fdo.net.nodes.common import (
     NodeConfig,
     declare_alive,
     die_with_parent,
+    fault_lease,
     log,
     process_stats,
 )
@@ -49,7 +50,7 @@ def main(cfg: NodeConfig, zopts: ZenohOptions, up_timeout: float = 60.0) -> int:
     wall = cfg.clock == "wall"
     if wall:
         _tight_timers()
-    with Transport(zopts) as tr:
+    with Transport(fault_lease(sc, zopts)) as tr:
         ypubs = {i: tr.publisher(keys.y(i), express=wall) for i in range(1, sc.N + 1)}
         truth_pub = tr.publisher(keys.truth, express=False)
         ctl_pub = tr.publisher(keys.ctl)

@@ -28,6 +28,7 @@ from fdo.net.nodes.common import (
     NodeConfig,
     declare_alive,
     die_with_parent,
+    fault_lease,
     log,
     process_stats,
 )
@@ -65,6 +66,11 @@ class Collector:
             [sum(b - a for a, b in lifetimes(sc.faults, i, K)) for i in range(1, N + 1)]
         )
         self.faults: list[Any] = []  # the run's fault events (engine/faults.py)
+        self.wall = False
+        # The sample each agent's process runs to: K unless the schedule ends it for good.
+        self.ends = np.array(
+            [max((b for _, b in lifetimes(sc.faults, i, K)), default=0) for i in range(1, N + 1)]
+        )
 
     def on(self, kind: str, key: str, data: bytes) -> dict[str, Any] | None:
         """Take one message; returns a control message when it is one."""
@@ -115,13 +121,26 @@ class Collector:
 
     @property
     def complete(self) -> bool:
-        K, N = self.sc.K, self.sc.N
+        need = self.needed
         return (
-            self.x_have >= K
-            and bool(np.all(self.xhat_have >= self.steps))
-            and len(self.agents) == N
+            self.x_have >= self.sc.K
+            and bool(np.all(self.xhat_have[need - 1] >= self.steps[need - 1]))
+            and all(int(i) in self.agents for i in need)
             and self.plant_stats is not None
         )
+
+    @property
+    def needed(self) -> np.ndarray:
+        """The agents whose every estimate and final counters must come (1-based ids).
+
+        Wall clock: an agent the schedule kills is killed wherever it is, so what it had not
+        sent is lost; the others all. Virtual time: every agent (a dying one hands over
+        everything before its end first).
+        """
+        N, K = self.sc.N, self.sc.K
+        if not self.wall:
+            return np.arange(1, N + 1)
+        return np.array([i for i in range(1, N + 1) if self.ends[i - 1] == K], dtype=np.int64)
 
     def status(self) -> dict[str, Any]:
         """A compact live summary (what the launcher shows)."""
@@ -189,7 +208,8 @@ class Collector:
             t=np.arange(sc.K, dtype=np.float64) * sc.dt,
             x=X,
             xhat=self.xhat,
-            agents=[self.agents[i] for i in range(1, sc.N + 1)],
+            # An agent killed in wall time sends no final counters: only its estimates count.
+            agents=[self.agents.get(i, AgentRecord(i)) for i in range(1, sc.N + 1)],
             edges=edges,
             netem=NetemLog.merged([self.netem[i] for i in sorted(self.netem)]),
             wall_seconds=wall,
@@ -207,9 +227,10 @@ def main(cfg: NodeConfig, out: Path, zopts: ZenohOptions, figures: bool = True) 
     ev = Events()
     ev.install_signals()
     col = Collector(sc)
+    col.wall = cfg.clock == "wall"
     metrics = NodeMetrics(cfg.metrics_port, "recorder")
     launcher_up = False
-    with Transport(zopts) as tr:
+    with Transport(fault_lease(sc, zopts)) as tr:
         status_pub = tr.publisher(keys.status, express=False)
         ctl_pub = tr.publisher(keys.ctl)
         for kind, key in (
@@ -267,7 +288,16 @@ def main(cfg: NodeConfig, out: Path, zopts: ZenohOptions, figures: bool = True) 
         wall = (t_complete or time.time()) - (t_first or t_start)
         if sc.faults:  # the schedule in virtual time; the agents' records say when they re-planned
             sched = schedule_for(sc, method_for(sc, plan, cfg.method))
-            col.faults = fault_events(sc, sched, [col.agents[i] for i in sorted(col.agents)])
+            col.faults = fault_events(
+                sc, sched, [col.agents[i] for i in sorted(col.agents)], wall=col.wall
+            )
+            done = list(info.get("faults") or []) if info else []
+            for fe in col.faults:  # when the launcher really sent each signal
+                what = (fe.target, fe.action)
+                d = next((d for d in done if (d["target"], d["action"]) == what), None)
+                if d is not None:
+                    done.remove(d)
+                    fe.signalled_at = d.get("signalled_at")
         run = col.run_record(cfg.method, info.get("wire") if info else None, wall)
         check = None
         if info and info.get("agent_sent"):
@@ -315,4 +345,5 @@ def _lives(a: AgentRecord, b: AgentRecord) -> AgentRecord:
         published=b.published,
         process=b.process,
         switched=a.switched + b.switched,
+        views=a.views + b.views,
     )
