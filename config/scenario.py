@@ -23,6 +23,7 @@ import numpy as np
 from fdo.agent.baselines import options as baseline_options
 from fdo.agent.core import SystemSpec, samples
 from fdo.agent.rate import RatePolicy
+from fdo.config.faults import FAULT_SCHEMA, Fault, parse_faults
 from fdo.config.rate import RATE_SCHEMA, rate_policies
 from fdo.errors import InputError
 from fdo.netem import EdgeModel, Netem, make_profile
@@ -74,6 +75,7 @@ SCHEMA: dict[str, Any] = {
     "noise": {"output": _NOISE, "process": _NOISE},
     # Each method declares its options once (fdo.agent.baselines.options).
     "baselines": baseline_options.schema(),
+    "fault": FAULT_SCHEMA,  # the fault schedule (config/faults.py)
 }
 INTERPOLATIONS = ("linear", "cubic")
 RECONSTRUCTIONS = ("fresh", "fixed-lag")
@@ -134,6 +136,7 @@ class Scenario:
     fuse: bool = False  # [plan] fuse: more rows than the minimum, weighted least squares
     #: [rate] / [[agent]] send_every: each agent's sending policy; () = every sample.
     rate: tuple[RatePolicy, ...] = ()
+    faults: tuple[Fault, ...] = ()  # [[fault]]: the fault schedule, by time (config/faults.py)
 
     @property
     def n(self) -> int:
@@ -567,6 +570,7 @@ def load_scenario(path: Path | str) -> Scenario:
         reconstruction=reconstruction,
         fuse=bool(doc.get("plan", {}).get("fuse", False)),
         rate=rate_policies(doc, src),
+        faults=parse_faults(doc.get("fault", []), N, duration, dt, src),
     )
 
 

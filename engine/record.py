@@ -62,6 +62,10 @@ class AgentRecord:
     process: ProcessStats | None = None
     #: ``bad_messages`` by ``channel.kind`` (:mod:`fdo.engine.badmsg`); the values sum to it.
     bad_messages_by_kind: dict[str, int] = field(default_factory=dict)
+    #: Re-plans (engine/faults.py): ``(first sample of the plan, first step rebuilt with it)``.
+    switched: list[tuple[int, int]] = field(default_factory=list)
+    #: Wall clock: membership changes seen, ``(agent, up, plant time, first epoch sample)``.
+    views: list[tuple[int, bool, float, int]] = field(default_factory=list)
 
     @classmethod
     def of(cls, d: AgentDriver) -> AgentRecord:
@@ -81,7 +85,16 @@ class AgentRecord:
         )
 
     def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        d = asdict(self)
+        if self.switched:  # only a run with faults re-plans
+            d["switched"] = [list(p) for p in self.switched]
+        else:
+            del d["switched"]
+        if self.views:
+            d["views"] = [list(v) for v in self.views]
+        else:
+            del d["views"]
+        return d
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> AgentRecord:
@@ -102,6 +115,8 @@ class AgentRecord:
             bad_messages_by_kind={
                 str(k): int(n) for k, n in d.get("bad_messages_by_kind", {}).items()
             },
+            switched=[(int(a), int(b)) for a, b in d.get("switched", [])],
+            views=[(int(j), bool(u), float(t), int(k)) for j, u, t, k in d.get("views", [])],
         )
 
 
@@ -118,3 +133,5 @@ class RunRecord:
     netem: NetemLog
     wall_seconds: float
     y: list[Array] = field(default_factory=list)  # each agent's outputs (K, m_i)
+    #: The fault schedule as it happened (engine/faults.py FaultEvent), in time order.
+    faults: list[Any] = field(default_factory=list)

@@ -32,10 +32,11 @@ from pathlib import Path
 from typing import Any
 
 from fdo.config.design import design, save_plan
+from fdo.config.faults import Fault
 from fdo.config.scenario import Scenario
 from fdo.errors import Interrupted, RunError
 from fdo.net import netns, security, wirebytes
-from fdo.net.nodes.common import REALTIME_ENV
+from fdo.net.nodes.common import FAULT_LEASE_MS, REALTIME_ENV
 from fdo.net.protocol import ROUTER_PORT, Keys, ProtocolError, pack, unpack
 from fdo.net.transport import Transport, ZenohOptions
 from fdo.study.metrics import RunMetrics
@@ -68,6 +69,8 @@ class Proc:
     log: Path
     popen: subprocess.Popen[bytes] | None = None
     endpoints: list[str] = field(default_factory=list)  # where it listens
+    #: A scheduled fault ended (``"killed"``) or froze (``"stopped"``) it: not a failure.
+    fault: str | None = None
 
     @property
     def name(self) -> str:
@@ -227,6 +230,7 @@ class Swarm:
         self.info_sent = False
         self.tr: Transport | None = None
         self.net: netns.Net | None = None
+        self.faults = FaultRunner(self)
 
     def plan_and_wire(self) -> Wiring:
         sc, out = self.sc, self.out
@@ -323,11 +327,15 @@ class Swarm:
             if self.net is not None and p.role == "router":
                 self._wait_listening(p)
         # Only now, with every child started, may this process hold a session.
+        if self.sc.faults:
+            w.launcher.lease_ms = min(w.launcher.lease_ms, FAULT_LEASE_MS)
         self.tr = Transport(w.launcher)
         self.ctl = self.tr.publisher(self.keys.ctl)
         self.tr.token(self.keys.alive("launcher", 0))
         self.tr.subscribe(self.keys.status, self._on_status)
         self.tr.watch(self.keys.base + "/alive/**", self._on_alive)
+        if self.sc.faults:
+            self.faults.subscribe(self.tr)
 
     def _on_alive(self, key: str, up: bool) -> None:  # on a Zenoh thread: no Zenoh calls
         role, ident = Keys.tail(key, 2)
@@ -363,6 +371,8 @@ class Swarm:
         for p in self.procs:
             assert p.popen is not None
             code = p.popen.poll()
+            if p.fault is not None:  # the schedule's doing
+                continue
             if code is not None and (code != 0 or self.written is None):
                 return p
         return None
@@ -372,7 +382,7 @@ class Swarm:
         return all(
             p.popen is not None and p.popen.poll() is not None
             for p in self.procs
-            if include_router or p.role != "router"
+            if (include_router or p.role != "router") and p.fault != "stopped"
         )
 
     def send_info(self) -> None:
@@ -411,6 +421,7 @@ class Swarm:
                 processes=processes,
                 links=links,
                 agent_sent=agent_sent,
+                faults=self.faults.carried_out(),
                 wire_method=wirebytes.METHOD
                 if wire is not None
                 else "not measured (all traffic through one router: links do not separate edges)",
@@ -458,6 +469,90 @@ class Swarm:
             # The run is over: its private keys are of no further use (the certificates stay).
             for key in self.out.glob("secure/*.key"):
                 key.unlink(missing_ok=True)
+
+
+class FaultRunner:
+    """Carries out the scenario's ``[[fault]]`` schedule on the swarm's processes.
+
+    Virtual clock: an agent to be killed or stopped at sample ``k`` first hands over every
+    sample before ``k`` and says so (a ``parked`` progress message with the bundles it sent
+    per out-link); once its out-neighbours report (progress) that they hold every one, it
+    gets SIGKILL (SIGSTOP), so what it sent is a function of the schedule alone and the run
+    stays bit-identical to ``fdo simulate``. Wall clock: the signal goes at plant time ``at``
+    (``t0 + at``, from the plant's start message).
+    """
+
+    def __init__(self, sw: Swarm) -> None:
+        self.sw = sw
+        self.pending = list(sw.sc.faults)
+        self.parked: dict[int, int] = {}  # agent -> the sample it is parked at
+        self.sent: dict[int, dict[int, int]] = {}  # parked agent -> bundles sent per out-link
+        self.got: dict[tuple[int, int], int] = {}  # (src, dst) -> bundles dst has received
+        self.t0: float | None = None
+        self.done: list[dict[str, Any]] = []  # what was carried out, when (wall time)
+
+    def subscribe(self, tr: Transport) -> None:
+        tr.subscribe(self.sw.keys.progress("*"), self._on_progress)
+        tr.subscribe(self.sw.keys.ctl, self._on_ctl)
+
+    def _on_progress(self, key: str, data: bytes) -> None:  # Zenoh thread: no Zenoh calls
+        try:
+            d = unpack(data, "progress")
+            i = int(d["i"])
+            for src, n in d["edges"].items():
+                self.got[(int(src), i)] = int(n)
+            if "parked" in d:
+                self.sent[i] = {int(v): int(n) for v, n in d["sent"].items()}
+                self.parked[i] = int(d["parked"])
+        except (ProtocolError, KeyError, ValueError, TypeError):
+            return
+
+    def _on_ctl(self, key: str, data: bytes) -> None:  # Zenoh thread: no Zenoh calls
+        try:
+            d = unpack(data, "ctl")
+            if d.get("cmd") == "start" and self.t0 is None:
+                self.t0 = float(d["t0"])
+        except (ProtocolError, KeyError, ValueError, TypeError):
+            return
+
+    def carried_out(self) -> list[dict[str, Any]]:
+        """What was done and when, in plant time (``signalled_at``; ``None`` before t0)."""
+        t0 = self.t0
+        return [
+            {k: v for k, v in d.items() if k != "t"}
+            | {"signalled_at": d["t"] - t0 if t0 is not None else None}
+            for d in self.done
+        ]
+
+    def nap(self, idle: float) -> float:
+        """How long the launcher may sleep: up to the next wall-clock fault (1 ms early)."""
+        if self.pending and self.t0 is not None and self.sw.opts.clock == "wall":
+            return max(0.0005, min(idle, self.t0 + self.pending[0].at - time.time()))
+        return idle
+
+    def poll(self) -> None:
+        """Carry out every fault that is due now."""
+        while self.pending and self._due(self.pending[0]):
+            self._apply(self.pending.pop(0))
+
+    def _due(self, f: Fault) -> bool:
+        if self.sw.opts.clock == "virtual" and f.agent is not None and f.leaves:
+            # Parked, and every bundle it sent is in: killing it now loses nothing it sent.
+            j = f.agent
+            return self.parked.get(j) == f.k and all(
+                self.got.get((j, v), 0) >= n for v, n in self.sent[j].items()
+            )
+        return self.t0 is not None and time.time() >= self.t0 + f.at
+
+    def _apply(self, f: Fault) -> None:
+        p = next((p for p in self.sw.procs if p.name == f.target), None)
+        if p is None or p.popen is None:
+            return
+        sig = {"kill": signal.SIGKILL, "stop": signal.SIGSTOP, "cont": signal.SIGCONT}.get(f.action)
+        if sig is not None:
+            _signal_group(p.popen, sig)
+            p.fault = {"kill": "killed", "stop": "stopped", "cont": None}[f.action]
+        self.done.append({"at": f.at, "action": f.action, "target": f.target, "t": time.time()})
 
 
 def _signal_group(popen: subprocess.Popen[bytes], sig: int) -> None:
@@ -509,11 +604,12 @@ def _swarm_up(
     try:
         sw.start(wiring)
         while sw.written is None or not sw.all_exited():
-            time.sleep(0.05)
+            time.sleep(sw.faults.nap(0.05))
             if on_status is not None:
                 on_status(sw)
             if sw.status.get("complete") and not sw.info_sent:
                 sw.send_info()
+            sw.faults.poll()
             bad = sw.dead()
             if bad is not None:
                 raise RunError(describe_exit(bad))

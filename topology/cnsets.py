@@ -445,6 +445,7 @@ def choose_cn_sets(
     adj: Adjacency,
     objective: Objective = "paper",
     budget: int = DEFAULT_BUDGET,
+    only: frozenset[int] | None = None,
 ) -> list[CNChoice]:
     """Run Algorithm 1 (or the bandwidth objective) for every agent.
 
@@ -463,6 +464,8 @@ def choose_cn_sets(
         edges with shared delivery, jointly: :func:`fdo.topology.joint.joint_cn_sets`).
     budget : rank evaluations the exhaustive search may spend per agent before the greedy
         cover (:data:`DEFAULT_BUDGET`; paper objective only).
+    only : plan these agents only (the others get an empty choice but still send and relay:
+        on-line re-planning over the agents still alive, topology/replan.py).
 
     Returns
     -------
@@ -473,6 +476,10 @@ def choose_cn_sets(
     NoComplementarySet
         Naming every agent for which Assumption 2 fails.
     """
+    if objective == "bandwidth" and only is not None:
+        # A re-plan over survivors (some agents left out): the per-agent objective, whose
+        # choices do not depend on the agents left out.
+        objective = "float-hops"
     if objective == "bandwidth":
         from fdo.topology.joint import joint_cn_sets  # it starts from the float-hops plan
 
@@ -484,7 +491,7 @@ def choose_cn_sets(
     failures: list[str] = []
     for o in obs:
         i = o.id
-        if o.n_i == n:
+        if o.n_i == n or (only is not None and i not in only):
             results.append(CNChoice(id=i, P=0, cn=[], exact=True))
             continue
         dist = hops_to(adj, i)

@@ -15,8 +15,10 @@ from fdo.config.design import load_plan_for, method_for
 from fdo.config.scenario import load_scenario
 from fdo.engine.badmsg import y_fault
 from fdo.engine.driver import AgentDriver, WallPolicy
+from fdo.engine.faults import Driver, EpochDriver, Views, driver_for, schedule_for
 from fdo.engine.record import AgentRecord
 from fdo.engine.runtime import AgentRuntime
+from fdo.engine.traffic import EdgeCount
 from fdo.engine.wire import WireError, decode, encode
 from fdo.net.lookahead import Holder, decode_frame, lookahead
 from fdo.net.nodes.common import (
@@ -24,6 +26,7 @@ from fdo.net.nodes.common import (
     NodeConfig,
     declare_alive,
     die_with_parent,
+    fault_lease,
     log,
     process_stats,
     realtime_start,
@@ -51,14 +54,24 @@ def main(cfg: NodeConfig, i: int, zopts: ZenohOptions) -> int:
         raise ValueError(f"--id: expected an agent id in 1..{sc.N}, found {i}")
     method = method_for(sc, plan, cfg.method)
     wall = cfg.clock == "wall"
-    rt = AgentRuntime(method.core(i), method.flows(), sc.netem, sc.dt)
-    drv = AgentDriver(rt, sc.K, WallPolicy() if wall else None)
+    drv: Driver
+    views: Views | None = None
+    if sc.faults and wall:  # the view from liveliness; an epoch per change (engine/faults.py)
+        sched = schedule_for(sc, method, faults=())
+        drv = EpochDriver(sched.method.core(i), sc.netem, sc.dt, sc.K, sched.epochs, WallPolicy())
+        views = Views(sched, drv)
+    elif sc.faults:  # virtual time: one runtime per epoch of the schedule
+        drv = driver_for(schedule_for(sc, method), i, sc.K)
+    else:
+        rt0 = AgentRuntime(method.core(i), method.flows(), sc.netem, sc.dt)
+        drv = AgentDriver(rt0, sc.K, WallPolicy() if wall else None)
+    rt = drv.rt
     keys = cfg.keys
     ev = Events()
     ev.install_signals()
     if wall:
         realtime_start(f"agent {i}")
-    with Transport(zopts) as tr:
+    with Transport(fault_lease(sc, zopts)) as tr:
         # Wall clock: every message leaves at once. Virtual: let Zenoh batch (throughput).
         pubs = {
             j: tr.publisher(keys.link(i, j), express=wall)
@@ -72,6 +85,15 @@ def main(cfg: NodeConfig, i: int, zopts: ZenohOptions) -> int:
         tr.subscribe(keys.y(i), ev.handler("y"))
         tr.subscribe(keys.link("*", i), ev.handler("link"))
         tr.subscribe(keys.ctl, ev.handler("ctl"))
+        view_pub = None
+        if views is not None:
+            tr.watch(
+                keys.base + "/alive/agent/*",
+                lambda k, up: ev.put("alive", k, b"1" if up else b""),
+            )
+            # What one agent sees, it tells the others (not every agent hears every token).
+            tr.subscribe(keys.view("*"), ev.handler("view"))
+            view_pub = tr.publisher(keys.view(i), express=True)
         # Up only once everyone this agent publishes to listens: the first message counts.
         wait_matched(
             [pubs[j] for j in rt.out_links] + [est_pub, prog_pub, stats_pub], lambda: ev.stopping
@@ -82,8 +104,10 @@ def main(cfg: NodeConfig, i: int, zopts: ZenohOptions) -> int:
         loop.outputs = sc.C[i - 1].shape[0]
         loop.xhat_pub = xhat_pub
         if not wall:  # virtual clock: each link's bundles leave in frames (net/lookahead.py)
-            caps = {j: lookahead(sc.netem, i, j, sc.dt) for j in rt.out_links}
+            # Every out-link of the graph: a re-plan (faults) may route over new ones.
+            caps = {j: lookahead(sc.netem, i, j, sc.dt) for j in pubs}
             loop.holder = Holder(caps, sc.K - 1)
+        loop.views, loop.view_pub = views, view_pub
         loop.metrics = NodeMetrics(cfg.metrics_port, "agent", i)
         settle()
         loop.run(ev)
@@ -97,14 +121,14 @@ class _Loop:
     def __init__(
         self,
         i: int,
-        drv: AgentDriver,
+        drv: Driver,
         pubs: dict[int, Publisher],
         est_pub: Publisher,
         prog_pub: Publisher,
         stats_pub: Publisher,
         t_start: float,
     ) -> None:
-        self.i, self.drv, self.rt = i, drv, drv.rt
+        self.i, self.drv = i, drv
         self.pubs, self.est_pub, self.prog_pub, self.stats_pub = pubs, est_pub, prog_pub, stats_pub
         self.t_start = t_start
         self.est_k0 = 0
@@ -113,10 +137,25 @@ class _Loop:
         self.outputs = -1  # m_i, the length of y_i (main's)
         self.expected: dict[int, int] | None = None
         self.reported = False
+        self.parked = False  # a scheduled death: everything before it is sent and reported
         self.done_at: float | None = None
         self.metrics = NodeMetrics(None, "agent")  # main's, with --metrics-port
         self.xhat_pub: Publisher | None = None  # main's, in wall clock
         self.holder: Holder | None = None  # main's, in virtual clock
+        self.views: Views | None = None  # wall clock with faults: the view from liveliness
+        self.view_pub: Publisher | None = None
+
+    @property
+    def rt(self) -> AgentRuntime:
+        """The runtime that steps next (the current epoch's, with a fault schedule)."""
+        return self.drv.rt
+
+    def made(self) -> int:
+        """The newest sample whose bundles are made, over every epoch's runtime."""
+        drv = self.drv
+        if isinstance(drv, EpochDriver):
+            return max(d.rt.flushed for _, d in drv.epochs)
+        return drv.rt.flushed
 
     def run(self, ev: Events) -> None:
         drv = self.drv
@@ -130,7 +169,7 @@ class _Loop:
             self.publish(now)
             self.advance(now)
             self.maybe_report()
-            self.metrics.agent(self.rt, drv.deadline_misses)
+            self.metrics.agent(drv.rt, self.misses())
 
     def publish(self, now: float) -> None:
         holder = self.holder
@@ -140,7 +179,7 @@ class _Loop:
             return
         for f in self.drv.sends():
             holder.add(f.dst, f.msg.sample, encode(f.msg))
-        for dst, frame in holder.due(self.rt.flushed):
+        for dst, frame in holder.due(self.made()):
             self.pubs[dst].put(frame)
 
     def handle(self, kind: str, key: str, data: bytes) -> bool:
@@ -170,6 +209,14 @@ class _Loop:
                     return True
                 if d.get("cmd") == "start" and drv.wall is not None:
                     drv.start(finite(d, "t0"))
+            elif kind == "alive" and self.views is not None:
+                role, j = Keys.tail(key, 2)
+                if role == "agent" and drv.t0 is not None:
+                    self.seen(int(j), bool(data), time.time() - drv.t0, "seen")
+            elif kind == "view" and self.views is not None:
+                d = unpack(data, "view")
+                if int(d["i"]) != self.i:
+                    self.seen(int(d["agent"]), bool(d["up"]), float(d["t"]), f"told by {d['i']}")
             elif kind == "signal":
                 return True
         except (WireError, ProtocolError) as e:
@@ -186,19 +233,62 @@ class _Loop:
         if self.bad_inputs <= 5:
             log(f"agent {self.i}", f"dropped a bad {channel} message ({fault}) on {key}: {why}")
 
+    def seen(self, j: int, up: bool, t: float, how: str) -> None:
+        """A membership change (``how``: seen in liveliness, or told by another agent)."""
+        assert self.views is not None
+        ep = self.views.change(j, up, t)
+        if ep is None:
+            return
+        if self.view_pub is not None:
+            self.view_pub.put(pack("view", i=self.i, agent=j, up=up, t=t))
+        log(
+            f"agent {self.i}",
+            f"agent {j} {'back' if up else 'gone'} ({how}, plant time {t:.4f} s): "
+            f"view {sorted(ep.vp.alive)} from sample {ep.start}",
+        )
+
+    def misses(self) -> int:
+        drv = self.drv
+        if isinstance(drv, EpochDriver):
+            return sum(d.deadline_misses for _, d in drv.epochs)
+        return drv.deadline_misses
+
+    def edges(self) -> dict[int, EdgeCount]:
+        drv = self.drv
+        return drv.edges() if isinstance(drv, EpochDriver) else drv.rt.edges
+
     def advance(self, now: float) -> None:
         K = self.drv.K
         xhat_pub, t0, dt = self.xhat_pub, self.drv.t0 or 0.0, self.rt.dt
         for k, x in self.drv.steps(now):
             if xhat_pub is not None:
                 xhat_pub.put(pack("xhat", i=self.i, k=k, t=t0 + k * dt, x=arr(x)))
+            if not self.est_rows:  # a restarted process's first estimate is not sample 0
+                self.est_k0 = k
             self.est_rows.append(x)
             if len(self.est_rows) >= EST_BATCH or k == K - 1:
                 self.flush_est()
             if k % PROGRESS_EVERY == 0 or k == K - 1:
-                edges = {str(s): e.messages for s, e in self.rt.edges.items()}
+                edges = {str(s): e.messages for s, e in self.edges().items()}
                 self.prog_pub.put(pack("progress", i=self.i, k=k, edges=edges))
         self.publish(now)  # what the steps produced (lock-step cores)
+        drv = self.drv
+        if isinstance(drv, EpochDriver) and not self.parked:
+            g = drv.parked_at()
+            if g is not None:  # all of this life is sent: report, then wait to be killed
+                self.parked = True
+                if self.holder is not None:  # nothing of this life may stay held back
+                    for dst, frame in self.holder.due(self.holder.last):
+                        self.pubs[dst].put(frame)
+                if self.est_rows:
+                    self.flush_est()
+                self.report()
+                edges = {str(s): e.messages for s, e in self.edges().items()}
+                sent = {str(v): n for v, n in drv.sent().items()}
+                self.prog_pub.put(
+                    pack("progress", i=self.i, k=g - 1, edges=edges, parked=g, sent=sent)
+                )
+                log(f"agent {self.i}", f"parked at sample {g}: its scheduled end")
 
     def flush_est(self) -> None:
         block = np.array(self.est_rows)
@@ -208,24 +298,38 @@ class _Loop:
 
     def maybe_report(self) -> None:
         """Once every sample is stepped and every expected message is in, report the counters."""
-        rt, drv = self.rt, self.drv
-        if self.reported or not drv.done:
+        drv = self.drv
+        if self.reported or self.parked or not drv.done:
             return
         if self.done_at is None:
             self.done_at = time.time()
         if self.expected is None:
-            self.expected = rt.expected_in(drv.K)
-        got = {s: e.messages for s, e in rt.edges.items()}
+            self.expected = (
+                drv.expected_in(drv.K)
+                if isinstance(drv, EpochDriver)
+                else (drv.rt.expected_in(drv.K))
+            )
+        got = {s: e.messages for s, e in self.edges().items()}
         drained = all(got.get(s, 0) >= n for s, n in self.expected.items())
-        drained = drained and rt.complete(drv.K)  # event-triggered links: the last watermark
+        # Event-triggered links: the last watermark is in.
+        rts = [d.rt for _, d in drv.epochs] if isinstance(drv, EpochDriver) else [drv.rt]
+        drained = drained and all(rt.complete(drv.K) for rt in rts)
         # Wall clock: what has not come within 1 s of the end is not coming.
         if not drained and not (drv.wall is not None and time.time() > self.done_at + 1.0):
             return
+        self.report()
+
+    def report(self) -> None:
+        """Send this agent's counters to the recorder (once)."""
+        drv = self.drv
         self.reported = True
-        rows = np.array(rt.netem_rows, dtype=np.float64).reshape(-1, 5)
+        if isinstance(drv, EpochDriver):
+            rec, netem = drv.record(), drv.netem_rows()
+        else:
+            rec, netem = AgentRecord.of(drv), drv.rt.netem_rows
+        rows = np.array(netem, dtype=np.float64).reshape(-1, 5)
         # (Not the per-sample estimates: they reach the wire only if a consumer listens.)
         pubs = [*self.pubs.values(), self.est_pub, self.prog_pub, self.stats_pub]
-        rec = AgentRecord.of(drv)
         rec.bad_messages += self.bad_inputs
         # What this agent handed to Zenoh: messages (+1, this stats message) and payload bytes.
         rec.published = (sum(p.sent for p in pubs) + 1, sum(p.bytes for p in pubs))
@@ -237,7 +341,7 @@ class _Loop:
                 "payload_bytes": e.payload_bytes,
                 "lost": e.lost,
             }
-            for s, e in rt.edges.items()
+            for s, e in self.edges().items()
         }
         self.stats_pub.put(
             pack(
@@ -249,4 +353,7 @@ class _Loop:
                 netem=arr(rows),
             )
         )
-        log(f"agent {self.i}", f"done: {drv.K} samples, {rt.relayed} relayed, {rt.late} late")
+        log(
+            f"agent {self.i}",
+            f"done: {drv.rt.k} samples, {rec.relayed} relayed, {rec.late_messages} late",
+        )

@@ -18,6 +18,7 @@ from dataclasses import asdict
 import numpy as np
 
 from fdo.config.design import load_plan_for
+from fdo.config.faults import alive_at
 from fdo.config.scenario import load_scenario
 from fdo.net.lookahead import Y_BATCH
 from fdo.net.nodes.common import (
@@ -25,6 +26,7 @@ from fdo.net.nodes.common import (
     NodeConfig,
     declare_alive,
     die_with_parent,
+    fault_lease,
     log,
     process_stats,
     realtime_start,
@@ -54,7 +56,7 @@ def main(cfg: NodeConfig, zopts: ZenohOptions, up_timeout: float = 60.0) -> int:
     wall = cfg.clock == "wall"
     if wall:
         realtime_start("plant")
-    with Transport(zopts) as tr:
+    with Transport(fault_lease(sc, zopts)) as tr:
         ypubs = {i: tr.publisher(keys.y(i), express=wall) for i in range(1, sc.N + 1)}
         truth_pub = tr.publisher(keys.truth, express=False)
         ctl_pub = tr.publisher(keys.ctl)
@@ -99,9 +101,12 @@ def main(cfg: NodeConfig, zopts: ZenohOptions, up_timeout: float = 60.0) -> int:
         for k in range(sc.K):
             if wall:
                 late.append(_sleep_until(t0 + k * sc.dt))
-            elif k > min(progress.values()) + WINDOW:
-                ship_y()  # never wait holding outputs
-                while k > min(progress.values()) + WINDOW:
+            else:
+                # Only the agents the schedule runs at k hold the plant back.
+                live = [i for i in progress if alive_at(sc.faults, i, k)] if sc.faults else None
+                if k > min(progress[i] for i in live or progress) + WINDOW:
+                    ship_y()  # never wait holding outputs
+                while k > min(progress[i] for i in live or progress) + WINDOW:
                     if _drain(ev, progress, alive, 0.5):
                         return 0
             if ev.stopping:
