@@ -37,7 +37,8 @@ class Received:
 
     samples: list[int] = field(default_factory=list)
     latency: list[float] = field(default_factory=list)  # receipt - sample time (s)
-    newest: np.ndarray | None = None  # the newest estimate x_hat_i(t_k)
+    newest: np.ndarray | None = None  # the newest estimate x_hat_i(t_k) ...
+    newest_k: int = -1  # ... and its k
     bad: int = 0
 
 
@@ -67,7 +68,8 @@ def main(
     -------
     dict
         Per agent (keys ``"1" ..``): ``received``, ``first``, ``last``, ``missing`` (samples
-        between first and last that never came) and ``latency_ms`` (``p50``, ``p99``, ``max``).
+        between first and last that never came), ``in_order``, ``newest`` (the estimate of
+        sample ``last``) and ``latency_ms`` (``p50``, ``p99``, ``max``).
     """
     got = {i: Received() for i in range(1, agents + 1)}
     lock = threading.Lock()
@@ -85,10 +87,11 @@ def main(
             r = got.get(i)
             if r is None or d.get("v") != 1 or d.get("m") != "xhat":
                 return
+            if k > r.newest_k:
+                r.newest_k, r.newest = k, x
             r.samples.append(k)
             r.latency.append(t_rx - t)
-            r.newest = x
-            if all(g.samples and g.samples[-1] >= samples - 1 for g in got.values()):
+            if all(g.newest_k >= samples - 1 for g in got.values()):
                 finished.set()
 
     with zenoh.open(conf) as session:
@@ -111,6 +114,7 @@ def _summary(r: Received) -> dict[str, Any]:
         "last": last,
         "missing": (last - first + 1) - len(np.unique(ks)),
         "in_order": bool(np.all(np.diff(ks) > 0)),
+        "newest": None if r.newest is None else [float(v) for v in r.newest],
         "latency_ms": {
             "p50": float(np.percentile(lat, 50)),
             "p99": float(np.percentile(lat, 99)),

@@ -57,7 +57,7 @@ class SwarmOptions:
     python: str = sys.executable
     netns: bool = False  # each process in its own network namespace, all through one router
     secure: bool = False  # mutual TLS on every link, access control per process (security.py)
-    rt_priority: int = 10  # wall clock: SCHED_FIFO priority the nodes ask for (0: none)
+    rt_priority: int = 0  # wall clock: SCHED_FIFO priority the nodes ask for (0: none)
 
 
 @dataclass

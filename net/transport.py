@@ -8,8 +8,10 @@ Choices that matter (see docs/network.md):
   told to connect to, so when the launcher wires agents along the graph's edges the TCP
   links *are* the edges (peers do not broker for each other), and a message cannot travel
   between two agents that are not joined by an edge;
-- callbacks run on Zenoh's threads and must not call Zenoh: handlers given here only put the
-  payload on the caller's queue, and the caller's own thread does the rest;
+- callbacks run on Zenoh's threads and must not declare, undeclare, close or wait for a
+  reply; a wall-clock agent handles its inputs in the callback and puts on its declared
+  publishers from there (as zenoh-python's own ``z_pong`` example does), every other handler
+  only puts the payload on the caller's queue;
 - close undeclares everything first (an undrained subscriber can make close hang for 10 s).
 """
 
@@ -183,13 +185,22 @@ class Transport:
         self._declared.append(pub)
         return Publisher(pub, key)
 
-    def subscribe(self, key: str, handler: Handler) -> None:
-        """Call ``handler(key, payload)`` for every sample on ``key`` (on a Zenoh thread)."""
+    def subscribe(self, key: str, handler: Handler, network_thread: bool = False) -> None:
+        """Call ``handler(key, payload)`` for every sample on ``key``.
+
+        By default zenoh-python runs the handler on a Python thread of its own per subscriber,
+        fed through a FIFO from the network thread. ``network_thread=True`` runs it on the
+        Zenoh network thread that received the sample (zenoh-python's ``indirect=False``,
+        marked unstable): one wake-up fewer per message; the handler must then be short and
+        must not declare, undeclare, close or wait for a reply (putting on a declared
+        publisher is what it may do).
+        """
 
         def cb(sample: Any) -> None:
             handler(str(sample.key_expr), sample.payload.to_bytes())
 
-        self._declared.append(self._session.declare_subscriber(key, cb))
+        hd = zenoh.handlers.Callback(cb, indirect=False) if network_thread else cb
+        self._declared.append(self._session.declare_subscriber(key, hd))
 
     def token(self, key: str) -> None:
         """Declare this process alive under ``key`` for as long as the session lives."""

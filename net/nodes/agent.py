@@ -7,6 +7,8 @@ leaves): the same code the in-process engine runs, here fed from Zenoh and a rea
 
 from __future__ import annotations
 
+import os
+import threading
 import time
 
 import numpy as np
@@ -30,7 +32,7 @@ from fdo.net.nodes.common import (
 )
 from fdo.net.prom import NodeMetrics
 from fdo.net.protocol import Keys, ProtocolError, arr, pack, uint, unarr, unpack
-from fdo.net.transport import Publisher, Transport, ZenohOptions, wait_matched
+from fdo.net.transport import Handler, Publisher, Transport, ZenohOptions, wait_matched
 from fdo.topology.observability import Array
 from fdo.topology.routes import out_neighbours
 
@@ -38,6 +40,17 @@ from fdo.topology.routes import out_neighbours
 EST_BATCH = 100
 #: Progress reports to the plant, every so many samples (virtual-clock flow control).
 PROGRESS_EVERY = 25
+#: Wall clock: progress only feeds the live status, so a report every so many samples.
+PROGRESS_EVERY_WALL = 250
+#: Wall clock, dt <= grace: the main thread's watchdog period (s). A sample's overdue step runs
+#: when the next output lands (dt later, when the grace period is over); only when outputs
+#: stop (the run's end) does the watchdog step it.
+WATCHDOG = 0.005
+#: Wall clock: "1" (default) handles inputs on the Zenoh network thread, "0" on zenoh-python's
+#: per-subscriber thread (docs/benchmarks.md compares the two).
+NETWORK_THREAD_ENV = "FDO_NETWORK_THREAD"
+#: Wall clock: how often (samples) to ask whether anybody listens to the per-sample estimates.
+XHAT_RECHECK = 256
 
 
 def main(cfg: NodeConfig, i: int, zopts: ZenohOptions) -> int:
@@ -68,8 +81,16 @@ def main(cfg: NodeConfig, i: int, zopts: ZenohOptions) -> int:
         xhat_pub = tr.publisher(keys.xhat(i), express=True) if wall else None
         prog_pub = tr.publisher(keys.progress(i), express=wall)
         stats_pub = tr.publisher(keys.stats("agent", i), express=False)
-        tr.subscribe(keys.y(i), ev.handler("y"))
-        tr.subscribe(keys.link("*", i), ev.handler("link"))
+        loop = _Loop(i, drv, pubs, est_pub, prog_pub, stats_pub, t_start)
+        loop.xhat_pub = xhat_pub
+        if not wall:  # virtual clock: each link's bundles leave in frames (net/lookahead.py)
+            caps = {j: lookahead(sc.netem, i, j, sc.dt) for j in rt.out_links}
+            loop.holder = Holder(caps, sc.K - 1)
+        # Wall clock: inputs are handled on the Zenoh thread they land on (no hand-over).
+        inputs = loop.direct if wall else ev.handler
+        net_thread = wall and os.environ.get(NETWORK_THREAD_ENV, "1") == "1"
+        tr.subscribe(keys.y(i), inputs("y"), net_thread)
+        tr.subscribe(keys.link("*", i), inputs("link"), net_thread)
         tr.subscribe(keys.ctl, ev.handler("ctl"))
         # Up only once everyone this agent publishes to listens: the first message counts.
         wait_matched(
@@ -77,11 +98,6 @@ def main(cfg: NodeConfig, i: int, zopts: ZenohOptions) -> int:
         )
         declare_alive(tr, keys.alive("agent", i))
         log(f"agent {i}", f"up: receives from {sorted(rt.inbound)}, relays {sorted(rt.relays)}")
-        loop = _Loop(i, drv, pubs, est_pub, prog_pub, stats_pub, t_start)
-        loop.xhat_pub = xhat_pub
-        if not wall:  # virtual clock: each link's bundles leave in frames (net/lookahead.py)
-            caps = {j: lookahead(sc.netem, i, j, sc.dt) for j in rt.out_links}
-            loop.holder = Holder(caps, sc.K - 1)
         loop.metrics = NodeMetrics(cfg.metrics_port, "agent", i)
         settle()
         loop.run(ev)
@@ -113,21 +129,53 @@ class _Loop:
         self.done_at: float | None = None
         self.metrics = NodeMetrics(None, "agent")  # main's, with --metrics-port
         self.xhat_pub: Publisher | None = None  # main's, in wall clock
+        self.xhat_on = False  # whether a consumer listens to xhat_pub (asked every so often)
         self.holder: Holder | None = None  # main's, in virtual clock
+        self.lock = threading.Lock()  # the driver's state: Zenoh threads and the main thread
+        self.stop = threading.Event()
+        self.progress_every = PROGRESS_EVERY if drv.wall is None else PROGRESS_EVERY_WALL
+
+    def direct(self, kind: str) -> Handler:
+        """A subscriber callback that handles ``kind`` where it lands, on the Zenoh thread.
+
+        This saves a wake-up per message: no hand-over to the main thread through a queue.
+        Publishing from a callback on an already declared publisher is what zenoh-python's
+        own ``z_pong`` example does; what a callback must not do is declare, undeclare, close
+        or wait for a reply, and it does none of these. The lock keeps two Zenoh threads (two
+        links) from driving the runtime at once.
+        """
+
+        def on(key: str, data: bytes) -> None:
+            with self.lock:
+                if self.stop.is_set():
+                    return
+                if self.handle(kind, key, data):
+                    self.stop.set()
+                    return
+                self.tick(time.time())
+
+        return on
+
+    def tick(self, now: float) -> None:
+        self.publish(now)
+        self.advance(now)
+        self.maybe_report()
+        self.metrics.agent(self.rt, self.drv.deadline_misses)
 
     def run(self, ev: Events) -> None:
-        drv = self.drv
-        while True:
-            item = ev.get(drv.timeout(time.time()))
-            while item is not None:  # drain what is queued, then step
-                if self.handle(*item):
-                    return
-                item = ev.get(0.0)
-            now = time.time()
-            self.publish(now)
-            self.advance(now)
-            self.maybe_report()
-            self.metrics.agent(self.rt, drv.deadline_misses)
+        drv, dt = self.drv, self.rt.dt
+        # Inputs handled in callbacks: wake only for steps that no input will trigger.
+        watchdog = drv.wall is not None and dt <= drv.wall.grace
+        while not self.stop.is_set():
+            timeout = drv.timeout(time.time())
+            item = ev.get(max(timeout, WATCHDOG) if watchdog and drv.t0 is not None else timeout)
+            with self.lock:
+                while item is not None:  # drain what is queued, then step
+                    if self.handle(*item):
+                        self.stop.set()
+                        return
+                    item = ev.get(0.0)
+                self.tick(time.time())
 
     def publish(self, now: float) -> None:
         holder = self.holder
@@ -176,12 +224,14 @@ class _Loop:
         K = self.drv.K
         xhat_pub, t0, dt = self.xhat_pub, self.drv.t0 or 0.0, self.rt.dt
         for k, x in self.drv.steps(now):
-            if xhat_pub is not None:
+            if xhat_pub is not None and k % XHAT_RECHECK == 0:
+                self.xhat_on = xhat_pub.matched()  # no consumer: skip the put (a wake-up)
+            if xhat_pub is not None and self.xhat_on:
                 xhat_pub.put(pack("xhat", i=self.i, k=k, t=t0 + k * dt, x=arr(x)))
             self.est_rows.append(x)
             if len(self.est_rows) >= EST_BATCH or k == K - 1:
                 self.flush_est()
-            if k % PROGRESS_EVERY == 0 or k == K - 1:
+            if k % self.progress_every == 0 or k == K - 1:
                 edges = {str(s): e.messages for s, e in self.rt.edges.items()}
                 self.prog_pub.put(pack("progress", i=self.i, k=k, edges=edges))
         self.publish(now)  # what the steps produced (lock-step cores)

@@ -143,15 +143,15 @@ def main(cfg: NodeConfig, zopts: ZenohOptions, up_timeout: float = 60.0) -> int:
 
 
 def _sleep_until(t: float) -> float:
-    """Sleep, then spin the last ~0.1 ms, until wall time ``t``; returns how late we woke (s).
+    """Sleep until wall time ``t``; returns how late we woke (s).
 
-    Spinning costs a core's time, so it is kept short; with a 1 us timer slack (see
-    :func:`~fdo.net.nodes.common.realtime_start`) a sleep wakes within tens of microseconds
-    of its target.
+    No spinning (it would cost the plant a tenth of a core at 1 kHz): with a 1 us timer slack
+    and real-time scheduling (:func:`~fdo.net.nodes.common.realtime_start`) a sleep wakes
+    within tens of microseconds of its target.
     """
-    while (rem := t - time.time()) > 0:
-        if rem > 0.00015:
-            time.sleep(rem - 0.0001)
+    rem = t - time.time()
+    if rem > 0:
+        time.sleep(rem)
     return time.time() - t
 
 

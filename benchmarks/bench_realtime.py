@@ -1,0 +1,284 @@
+"""Real-time benchmark: the wall-clock swarm at 1 kHz, and the highest rate each size keeps.
+
+Run (as root, so the nodes get SCHED_FIFO; say the load, ``uptime``, with every number)::
+
+    .venv/bin/python -m benchmarks.bench_realtime [--quick] [--only paper,ring,gen,consumer]
+
+1. The paper example and examples/ring-multihop.toml at 1 kHz, wall clock: per agent the
+   deadline misses (a step more than 2 ms after its sample time), the plant-to-estimate
+   latency p50/p99/max and the late messages; per process the CPU share of a core and the
+   wake-ups per sample (voluntary context switches of all its threads, /proc), both measured
+   by this script from outside over the run's middle (start-up excluded).
+2. Generated N = 4, 8, 16 (``fdo generate``): the sample rates 1000, 500, 250, 100 Hz tried
+   from the top; the first that meets the criteria (0 late messages, at most 1 % deadline
+   misses per agent, latency p99 at most 2 ms) is the row of the table.
+3. The per-sample estimate key: examples/consumer.py, a separate process beside a 1 kHz run
+   of the paper example, its latency from the plant's sample time to its own receipt.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import psutil
+
+from fdo.config.scenario import Scenario, load_scenario
+from fdo.config.tomlwrite import dumps
+from fdo.net.launcher import Swarm, SwarmOptions, swarm_up
+
+ROOT = Path(__file__).resolve().parent.parent
+RATES = (1000, 500, 250, 100)
+#: SCHED_FIFO priority for the nodes (--rt-priority; 0: none).
+RT = {"priority": 10}
+
+
+def scenario(tmp: Path, name: str, doc: dict[str, Any], duration: float, rate: float) -> Scenario:
+    """``doc`` (a scenario's TOML) with its duration and sample period replaced, loaded."""
+    doc = dict(doc)
+    doc["plant"] = dict(doc["plant"], duration=float(duration), dt=1.0 / rate)
+    p = tmp / f"{name}-{rate:g}.toml"
+    p.write_text(dumps(doc))
+    return load_scenario(p)
+
+
+def example(name: str) -> dict[str, Any]:
+    return tomllib.loads((ROOT / "examples" / f"{name}.toml").read_text())
+
+
+def _switches(pid: int) -> int:
+    """Voluntary context switches of every thread of ``pid``: one per sleep, so per wake-up."""
+    n = 0
+    try:
+        for task in os.listdir(f"/proc/{pid}/task"):
+            with open(f"/proc/{pid}/task/{task}/status") as fh:
+                for line in fh:
+                    if line.startswith("voluntary_ctxt_switches"):
+                        n += int(line.split()[1])
+    except OSError:
+        pass
+    return n
+
+
+@dataclass
+class Sampler:
+    """CPU time and wake-ups of every node process, between two instants of the run.
+
+    The first snapshot is taken ``skip`` seconds (wall) after the recorder first reports plant
+    time, the second ``span`` seconds after it: start-up and the end are left out.
+    """
+
+    skip: float
+    span: float
+    t_live: float | None = None
+    snaps: list[tuple[float, dict[str, tuple[float, int]]]] = field(default_factory=list)
+
+    def __call__(self, sw: Swarm) -> None:
+        now = time.time()
+        if self.t_live is None:
+            if float(sw.status.get("t", 0.0) or 0.0) > 0.0:
+                self.t_live = now
+            return
+        due = self.t_live + self.skip + (self.span if self.snaps else 0.0)
+        if len(self.snaps) >= 2 or now < due:
+            return
+        snap = {}
+        for p in sw.procs:
+            if p.popen is None or p.role == "router":
+                continue
+            try:
+                ct = psutil.Process(p.popen.pid).cpu_times()
+            except psutil.Error:
+                continue
+            snap[p.name] = (ct.user + ct.system, _switches(p.popen.pid))
+        self.snaps.append((time.time(), snap))
+
+    def per_process(self, rate: float) -> dict[str, tuple[float, float]]:
+        """Per process: (CPU share of one core, wake-ups per sample)."""
+        if len(self.snaps) < 2:
+            return {}
+        (w0, a), (w1, b) = self.snaps
+        dw = w1 - w0
+        return {
+            k: ((b[k][0] - a[k][0]) / dw, (b[k][1] - a[k][1]) / (dw * rate)) for k in a if k in b
+        }
+
+
+@dataclass
+class Result:
+    rate: float
+    samples: int
+    misses: list[int]
+    late: list[int]
+    p50: float
+    p99: float
+    worst_max: float
+    max_error: float
+    procs: dict[str, tuple[float, float]]
+
+    @property
+    def ok(self) -> bool:
+        return sum(self.late) == 0 and max(self.misses) <= 0.01 * self.samples and self.p99 <= 2.0
+
+
+def run_wall(sc: Scenario, out: Path, rate: float) -> tuple[Result, dict[str, Any]]:
+    """One wall-clock swarm run, measured."""
+    smp = Sampler(0.2 * sc.duration, 0.5 * sc.duration)
+    m = swarm_up(
+        sc,
+        out,
+        SwarmOptions(clock="wall", figures=False, rt_priority=RT["priority"]),
+        on_status=smp,
+    ).to_dict()
+    ag = m["agents"]
+    res = Result(
+        rate=rate,
+        samples=m["samples"],
+        misses=[a["deadline_misses"] for a in ag],
+        late=[a["late_messages"] for a in ag],
+        p50=max(a["latency_ms"]["p50"] for a in ag),
+        p99=max(a["latency_ms"]["p99"] for a in ag),
+        worst_max=max(a["latency_ms"]["max"] for a in ag),
+        max_error=max(a["max_error_after_fixed_time"] for a in ag),
+        procs=smp.per_process(rate),
+    )
+    return res, m
+
+
+def _load() -> str:
+    return "load average " + ", ".join(f"{v:.2f}" for v in os.getloadavg())
+
+
+def _procs_line(r: Result) -> str:
+    return "; ".join(
+        f"{name} {cpu:.0%} CPU, {wk:.1f} wake-ups/sample" for name, (cpu, wk) in r.procs.items()
+    )
+
+
+def examples_at_1khz(tmp: Path, duration: float) -> None:
+    print(f"\n1. wall clock at 1 kHz, {duration:g} s")
+    for name in ("paper", "ring-multihop"):
+        before = _load()
+        sc = scenario(tmp, name, example(name), duration, 1000)
+        r, m = run_wall(sc, tmp / f"wall-{name}", 1000)
+        print(f"\n{name}: N = {sc.N}, {r.samples} samples ({before} before, {_load()} after)")
+        print("| agent | deadline misses | latency p50 (ms) | p99 (ms) | max (ms) | late |")
+        print("|---|---|---|---|---|---|")
+        for a in m["agents"]:
+            lat = a["latency_ms"]
+            print(
+                f"| {a['id']} | {a['deadline_misses']} ({a['deadline_misses'] / r.samples:.2%}) "
+                f"| {lat['p50']:.3f} | {lat['p99']:.3f} | {lat['max']:.1f} | "
+                f"{a['late_messages']} |"
+            )
+        tl = m["plant"]["tick_late_ms"]
+        print(f"plant tick lateness p50 {tl['p50']:.3f} ms, p99 {tl['p99']:.3f} ms")
+        print(f"max error after the fixed time {r.max_error:.1e}; meets the criteria: {r.ok}")
+        print("| process | CPU (share of a core) | wake-ups per sample |")
+        print("|---|---|---|")
+        for pname, (cpu, wk) in r.procs.items():
+            print(f"| {pname} | {cpu:.1%} | {wk:.1f} |")
+
+
+def highest_rates(tmp: Path, sizes: list[int], duration: float) -> None:
+    from fdo.config.generate import generate_scenario
+
+    print(f"\n2. generated scenarios, wall clock, {duration:g} s per try, rates {RATES}")
+    print(
+        "| N | highest rate meeting the criteria (Hz) | max misses per agent | latency p50 / "
+        "p99 (ms) | CPU per agent (max) | CPU plant | load |"
+    )
+    print("|---|---|---|---|---|---|---|")
+    for N in sizes:
+        doc = tomllib.loads(generate_scenario(N, seed=1, duration=duration))
+        best: Result | None = None
+        for rate in RATES:
+            sc = scenario(tmp, f"gen{N}", doc, duration, rate)
+            r, _ = run_wall(sc, tmp / f"gen{N}-{rate}", rate)
+            print(
+                f"  (N = {N} at {rate} Hz: misses {max(r.misses)}/{r.samples}, late {sum(r.late)}"
+                f", p99 {r.p99:.2f} ms, ok {r.ok})",
+                file=sys.stderr,
+            )
+            if r.ok:
+                best = r
+                break
+        if best is None:
+            print(f"| {N} | none of {RATES} | | | | | {_load()} |")
+            continue
+        agents = [c for k, (c, _) in best.procs.items() if k.startswith("agent")]
+        plant = best.procs.get("plant", (float("nan"), 0.0))[0]
+        print(
+            f"| {N} | {best.rate:g} | {max(best.misses)} / {best.samples} | {best.p50:.2f} / "
+            f"{best.p99:.2f} | {max(agents, default=float('nan')):.0%} | {plant:.0%} | "
+            f"{_load()} |"
+        )
+
+
+def consumer_latency(tmp: Path, duration: float) -> dict[str, Any]:
+    """examples/consumer.py beside a 1 kHz paper run; its own latency measurement."""
+    sc = scenario(tmp, "paper", example("paper"), duration, 1000)
+    run = f"consumer{os.getpid()}"
+    proc: list[subprocess.Popen[str]] = []
+
+    def start(sw: Swarm) -> None:
+        if proc:
+            return
+        eps = [e for p in sw.procs if p.role == "agent" for e in p.endpoints]
+        argv = [sys.executable, str(ROOT / "examples" / "consumer.py"), "--run", run]
+        argv += ["--agents", str(sc.N), "--samples", str(sc.K), "--timeout", str(duration + 60)]
+        for e in eps:
+            argv += ["--connect", e]
+        proc.append(subprocess.Popen(argv, stdout=subprocess.PIPE, text=True))
+
+    swarm_up(
+        sc,
+        tmp / "consumer",
+        SwarmOptions(clock="wall", figures=False, run=run, rt_priority=RT["priority"]),
+        start,
+    )
+    out, _ = proc[0].communicate(timeout=60)
+    res: dict[str, Any] = json.loads(out)
+    print(f"\n3. examples/consumer.py beside the paper example at 1 kHz ({_load()})")
+    print("| agent | received | first | missing | latency p50 (ms) | p99 (ms) | max (ms) |")
+    print("|---|---|---|---|---|---|---|")
+    for i, v in res.items():
+        lat = v["latency_ms"]
+        print(
+            f"| {i} | {v['received']} / {sc.K} | {v['first']} | {v['missing']} | "
+            f"{lat['p50']:.3f} | {lat['p99']:.3f} | {lat['max']:.1f} |"
+        )
+    return res
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--quick", action="store_true", help="shorter runs")
+    ap.add_argument("--only", default="paper,gen,consumer", help="parts: paper, gen, consumer")
+    ap.add_argument("--sizes", default="4,8,16")
+    ap.add_argument("--rt-priority", type=int, default=10, help="SCHED_FIFO of the nodes; 0: none")
+    args = ap.parse_args()
+    RT["priority"] = args.rt_priority
+    parts = set(args.only.split(","))
+    print(f"start: {_load()}; pid {os.getpid()}; nice {os.nice(0)}")
+    with tempfile.TemporaryDirectory() as d:
+        tmp = Path(d)
+        if "paper" in parts:
+            examples_at_1khz(tmp, 3.0 if args.quick else 10.0)
+        if "gen" in parts:
+            highest_rates(tmp, [int(s) for s in args.sizes.split(",")], 2.0 if args.quick else 5.0)
+        if "consumer" in parts:
+            consumer_latency(tmp, 3.0 if args.quick else 5.0)
+
+
+if __name__ == "__main__":
+    main()

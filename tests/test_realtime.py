@@ -1,0 +1,130 @@
+"""Issue 11, the networked part: lookahead frames in virtual time, per-sample estimates in wall time.
+
+Both tests run the real processes and count what really crossed Zenoh: the lookahead test
+subscribes (through the launcher's own session) to every link and output key of the run and
+decodes every wire message; the consumer test runs examples/consumer.py as its own process.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+import threading
+from collections import defaultdict
+from pathlib import Path
+
+import msgpack
+import numpy as np
+import pytest
+
+from fdo.engine.inprocess import run_scenario
+from fdo.engine.wire import decode
+from fdo.net.launcher import Swarm, SwarmOptions, swarm_up
+from fdo.net.lookahead import decode_frame, lookahead
+from tests.helpers import ROOT, short_file
+
+pytestmark = pytest.mark.slow
+
+
+class _Tap:
+    """Every wire message on the run's link and output keys, as the launcher's session saw it."""
+
+    def __init__(self) -> None:
+        self.lock = threading.Lock()
+        self.msgs: dict[str, list[bytes]] = defaultdict(list)
+        self.armed = False
+
+    def __call__(self, sw: Swarm) -> None:
+        if self.armed or sw.tr is None:
+            return
+        self.armed = True  # before the plant starts: nodes take seconds to come up
+        for key in (sw.keys.link("*", "*"), sw.keys.y("*")):
+            sw.tr.subscribe(key, self.on)
+
+    def on(self, key: str, data: bytes) -> None:  # a Zenoh thread: no Zenoh calls
+        with self.lock:
+            self.msgs[key].append(data)
+
+
+def test_virtual_lookahead_sends_frames_and_stays_bit_identical(tmp_path: Path) -> None:
+    # The paper example: every edge has the constant delay 0.27 s, so D = 270 samples.
+    sc = short_file(tmp_path, "paper", 3.0)
+    tap = _Tap()
+    m = swarm_up(sc, tmp_path / "run", SwarmOptions(figures=False), on_status=tap).to_dict()
+    ref = run_scenario(sc, "kernel")
+    xhat = np.load(tmp_path / "run" / "trace.npz")["xhat"]
+    assert np.array_equal(xhat.view(np.uint64), ref.xhat.view(np.uint64))
+    sim = ref.edges
+    used = 0
+    for e in m["edges"]:
+        s, d = e["src"], e["dst"]
+        c = sim[(s, d)]
+        # Logical counts: exactly the in-process engine's (bundles, floats, payload bytes).
+        assert (e["messages"], e["floats"], e["payload_bytes"]) == (
+            c.messages,
+            c.floats,
+            c.payload_bytes,
+        )
+        wire = tap.msgs.get(f"fdo/@v1/{m['run']}/link/{s}/{d}", [])
+        if not c.messages:
+            assert wire == []
+            continue
+        used += 1
+        # Every bundle of the edge came inside the frames we saw, byte for byte ...
+        inner = [b for f in wire for b in (decode_frame(f) or [f])]
+        assert len(inner) == c.messages
+        assert sum(len(b) for b in inner) == c.payload_bytes
+        assert [decode(b).sample for b in inner] == sorted(decode(b).sample for b in inner)
+        # ... in far fewer wire messages: every frame but the last holds D samples' bundles.
+        D = lookahead(sc.netem, s, d, sc.dt)
+        assert D == 270
+        assert len(wire) <= math.ceil(c.messages / D), (s, d, len(wire), c.messages)
+        assert len(wire) * 50 < sc.K
+    assert used >= 3
+    # The plant's outputs: batches, every sample exactly once per agent.
+    for i in range(1, sc.N + 1):
+        ys = tap.msgs[f"fdo/@v1/{m['run']}/y/{i}"]
+        ks = []
+        for data in ys:
+            d = msgpack.unpackb(data, raw=False)
+            ks += range(d["k"], d["k"] + d.get("rows", 1))
+        assert ks == list(range(sc.K))
+        assert len(ys) * 20 <= sc.K
+
+
+def test_consumer_receives_every_agents_estimate_every_sample(tmp_path: Path) -> None:
+    sc = short_file(tmp_path, "paper", 3.0)
+    run = "consumertest"
+    proc: list[subprocess.Popen[str]] = []
+
+    def start(sw: Swarm) -> None:
+        eps = [e for p in sw.procs if p.role == "agent" for e in p.endpoints]
+        if proc or not eps:
+            return
+        argv = [sys.executable, str(ROOT / "examples" / "consumer.py"), "--run", run]
+        argv += ["--agents", str(sc.N), "--samples", str(sc.K), "--timeout", "90"]
+        for e in eps:
+            argv += ["--connect", e]
+        proc.append(subprocess.Popen(argv, stdout=subprocess.PIPE, text=True))
+
+    try:
+        swarm_up(sc, tmp_path / "run", SwarmOptions(clock="wall", figures=False, run=run), start)
+        out, _ = proc[0].communicate(timeout=90)
+    finally:
+        for p in proc:
+            p.kill()
+    assert proc[0].returncode == 0, out
+    res = json.loads(out)
+    xhat = np.load(tmp_path / "run" / "trace.npz")["xhat"]
+    print("\nconsumer:", {i: (v["first"], v["latency_ms"]) for i, v in res.items()})
+    for i in range(1, sc.N + 1):
+        v = res[str(i)]
+        # From its subscription on (it starts beside the run), every sample, once, in order.
+        assert v["last"] == sc.K - 1 and v["missing"] == 0 and v["in_order"]
+        assert v["first"] < sc.K // 2
+        assert v["received"] == sc.K - v["first"]
+        # The very estimate the recorder wrote, bit for bit.
+        assert np.array_equal(np.array(v["newest"]), xhat[i - 1, sc.K - 1])
+        assert v["latency_ms"]["p50"] > 0
