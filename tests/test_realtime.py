@@ -1,4 +1,4 @@
-"""Issue 11, the networked part: lookahead frames in virtual time, per-sample estimates in wall time.
+"""Issue 11 over the network: lookahead frames in virtual time, estimates per sample in wall time.
 
 Both tests run the real processes and count what really crossed Zenoh: the lookahead test
 subscribes (through the launcher's own session) to every link and output key of the run and
@@ -40,7 +40,7 @@ class _Tap:
         if self.armed or sw.tr is None:
             return
         self.armed = True  # before the plant starts: nodes take seconds to come up
-        for key in (sw.keys.link("*", "*"), sw.keys.y("*")):
+        for key in (sw.keys.link("*", "*"), f"{sw.keys.base}/y/*"):
             sw.tr.subscribe(key, self.on)
 
     def on(self, key: str, data: bytes) -> None:  # a Zenoh thread: no Zenoh calls
@@ -86,7 +86,7 @@ def test_virtual_lookahead_sends_frames_and_stays_bit_identical(tmp_path: Path) 
     # The plant's outputs: batches, every sample exactly once per agent.
     for i in range(1, sc.N + 1):
         ys = tap.msgs[f"fdo/@v1/{m['run']}/y/{i}"]
-        ks = []
+        ks: list[int] = []
         for data in ys:
             d = msgpack.unpackb(data, raw=False)
             ks += range(d["k"], d["k"] + d.get("rows", 1))
