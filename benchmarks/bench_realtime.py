@@ -19,11 +19,13 @@ Run (as root, so the nodes get SCHED_FIFO; say the load, ``uptime``, with every 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 import tomllib
 from dataclasses import dataclass, field
@@ -74,33 +76,35 @@ class Sampler:
     """CPU time and wake-ups of every node process, between two instants of the run.
 
     The first snapshot is taken ``skip`` seconds (wall) after the recorder first reports plant
-    time, the second ``span`` seconds after it: start-up and the end are left out.
+    time, the second ``span`` seconds after it (start-up and the end left out), by a thread of
+    its own at real-time priority when permitted, so that busy nodes cannot delay its reads.
     """
 
     skip: float
     span: float
-    t_live: float | None = None
+    started: bool = False
     snaps: list[tuple[float, dict[str, tuple[float, int]]]] = field(default_factory=list)
 
     def __call__(self, sw: Swarm) -> None:
-        now = time.time()
-        if self.t_live is None:
-            if float(sw.status.get("t", 0.0) or 0.0) > 0.0:
-                self.t_live = now
+        if self.started or not float(sw.status.get("t", 0.0) or 0.0) > 0.0:
             return
-        due = self.t_live + self.skip + (self.span if self.snaps else 0.0)
-        if len(self.snaps) >= 2 or now < due:
-            return
-        snap = {}
-        for p in sw.procs:
-            if p.popen is None or p.role == "router":
-                continue
-            try:
-                ct = psutil.Process(p.popen.pid).cpu_times()
-            except psutil.Error:
-                continue
-            snap[p.name] = (ct.user + ct.system, _switches(p.popen.pid))
-        self.snaps.append((time.time(), snap))
+        self.started = True
+        pids = {p.name: p.popen.pid for p in sw.procs if p.popen is not None and p.role != "router"}
+        threading.Thread(target=self._run, args=(pids,), daemon=True).start()
+
+    def _run(self, pids: dict[str, int]) -> None:
+        with contextlib.suppress(OSError):  # this thread only: the nodes keep their own policy
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(RT["priority"] + 10))
+        for wait in (self.skip, self.span):
+            time.sleep(wait)
+            snap = {}
+            for name, pid in pids.items():
+                try:
+                    ct = psutil.Process(pid).cpu_times()
+                except psutil.Error:
+                    continue
+                snap[name] = (ct.user + ct.system, _switches(pid))
+            self.snaps.append((time.time(), snap))
 
     def per_process(self, rate: float) -> dict[str, tuple[float, float]]:
         """Per process: (CPU share of one core, wake-ups per sample)."""

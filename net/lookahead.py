@@ -34,6 +34,15 @@ So some agent can always move, and the run ends. What bounds how long a sender h
 minimum delay ``D`` (and the plant's window, through which it makes samples). A receiver on a
 constant-delay link therefore never waits for a held bundle; on a variable one it may, at most
 until the sender makes ``a + D - 1``.
+
+**The wall clock leans on the same delay.** There a bundle of sample ``a`` is used at step
+``a + D`` at the earliest, which runs at wall time ``t0 + (a + D) dt``. A sender may hold it
+until it has made sample ``a + D - M`` with ``M = ceil(WALL_MARGIN / dt)`` samples of margin
+for the transit and the receiver's own lag: the frame leaves at about ``t0 + (a + D - M) dt``
+and is in well before it is due, so no block becomes late by being held (a link with
+``D <= M`` sends every bundle at once, as before). On the paper example that turns one
+message per edge per sample into one per 265 samples: the per-message cost of zenoh-python
+(about 0.1 ms of CPU per side, docs/benchmarks.md) is what kept 1 kHz out of reach.
 """
 
 from __future__ import annotations
@@ -48,10 +57,21 @@ from fdo.engine.wire import WIRE_VERSION, WireError
 from fdo.netem import Constant, Netem, due_sample
 from fdo.netem.profiles import RandomWalk, Sine, Trace, Uniform
 
-__all__ = ["Y_BATCH", "Holder", "decode_frame", "encode_frame", "lookahead", "min_delay"]
+__all__ = [
+    "WALL_MARGIN",
+    "Y_BATCH",
+    "Holder",
+    "decode_frame",
+    "encode_frame",
+    "lookahead",
+    "min_delay",
+    "wall_cap",
+]
 
 #: Virtual clock: output samples per plant message.
 Y_BATCH = 100
+#: Wall clock: how long before it is due a held bundle must leave (s).
+WALL_MARGIN = 0.005
 
 
 def min_delay(netem: Netem, src: int, dst: int) -> float:
@@ -76,6 +96,11 @@ def lookahead(netem: Netem, src: int, dst: int, dt: float) -> int:
     """``D = ceil(d_min / dt)``: samples before anything sent on ``src -> dst`` can be used."""
     d = min_delay(netem, src, dst)
     return due_sample(0, d, dt) if math.isfinite(d) else 0
+
+
+def wall_cap(D: int, dt: float) -> int:
+    """Wall clock: the samples a link may hold, ``D - ceil(WALL_MARGIN / dt)`` (at least 1)."""
+    return max(1, D - math.ceil(WALL_MARGIN / dt - 1e-9))
 
 
 def encode_frame(bundles: list[bytes]) -> bytes:

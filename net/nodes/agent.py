@@ -19,7 +19,7 @@ from fdo.engine.driver import AgentDriver, WallPolicy
 from fdo.engine.record import AgentRecord
 from fdo.engine.runtime import AgentRuntime
 from fdo.engine.wire import WireError, decode, encode
-from fdo.net.lookahead import Holder, decode_frame, lookahead
+from fdo.net.lookahead import Holder, decode_frame, lookahead, wall_cap
 from fdo.net.nodes.common import (
     Events,
     NodeConfig,
@@ -46,9 +46,11 @@ PROGRESS_EVERY_WALL = 250
 #: when the next output lands (dt later, when the grace period is over); only when outputs
 #: stop (the run's end) does the watchdog step it.
 WATCHDOG = 0.005
-#: Wall clock: "1" (default) handles inputs on the Zenoh network thread, "0" on zenoh-python's
-#: per-subscriber thread (docs/benchmarks.md compares the two).
-NETWORK_THREAD_ENV = "FDO_NETWORK_THREAD"
+#: Wall clock: where inputs are handled: "callback" (default) on zenoh-python's per-subscriber
+#: thread, "network" on the Zenoh network thread (measured worse: a put that waits holds the
+#: receiving thread, and the links back up), "queue" handed to the main thread
+#: (docs/benchmarks.md compares the three).
+INPUTS_ENV = "FDO_INPUTS"
 #: Wall clock: how often (samples) to ask whether anybody listens to the per-sample estimates.
 XHAT_RECHECK = 256
 
@@ -83,12 +85,16 @@ def main(cfg: NodeConfig, i: int, zopts: ZenohOptions) -> int:
         stats_pub = tr.publisher(keys.stats("agent", i), express=False)
         loop = _Loop(i, drv, pubs, est_pub, prog_pub, stats_pub, t_start)
         loop.xhat_pub = xhat_pub
-        if not wall:  # virtual clock: each link's bundles leave in frames (net/lookahead.py)
-            caps = {j: lookahead(sc.netem, i, j, sc.dt) for j in rt.out_links}
-            loop.holder = Holder(caps, sc.K - 1)
+        # Each link's bundles leave in frames, held within the link's delay (net/lookahead.py).
+        caps = {j: lookahead(sc.netem, i, j, sc.dt) for j in rt.out_links}
+        if wall:
+            caps = {j: wall_cap(D, sc.dt) for j, D in caps.items()}
+        loop.holder = Holder(caps, sc.K - 1)
         # Wall clock: inputs are handled on the Zenoh thread they land on (no hand-over).
-        inputs = loop.direct if wall else ev.handler
-        net_thread = wall and os.environ.get(NETWORK_THREAD_ENV, "1") == "1"
+        mode = os.environ.get(INPUTS_ENV, "callback") if wall else "queue"
+        inputs = ev.handler if mode == "queue" else loop.direct
+        net_thread = mode == "network"
+        loop.direct_inputs = mode != "queue"
         tr.subscribe(keys.y(i), inputs("y"), net_thread)
         tr.subscribe(keys.link("*", i), inputs("link"), net_thread)
         tr.subscribe(keys.ctl, ev.handler("ctl"))
@@ -130,9 +136,10 @@ class _Loop:
         self.metrics = NodeMetrics(None, "agent")  # main's, with --metrics-port
         self.xhat_pub: Publisher | None = None  # main's, in wall clock
         self.xhat_on = False  # whether a consumer listens to xhat_pub (asked every so often)
-        self.holder: Holder | None = None  # main's, in virtual clock
+        self.holder: Holder | None = None  # main's: frames per link (net/lookahead.py)
         self.lock = threading.Lock()  # the driver's state: Zenoh threads and the main thread
         self.stop = threading.Event()
+        self.direct_inputs = False  # main's: inputs handled in their callbacks (wall clock)
         self.progress_every = PROGRESS_EVERY if drv.wall is None else PROGRESS_EVERY_WALL
 
     def direct(self, kind: str) -> Handler:
@@ -165,7 +172,7 @@ class _Loop:
     def run(self, ev: Events) -> None:
         drv, dt = self.drv, self.rt.dt
         # Inputs handled in callbacks: wake only for steps that no input will trigger.
-        watchdog = drv.wall is not None and dt <= drv.wall.grace
+        watchdog = self.direct_inputs and drv.wall is not None and dt <= drv.wall.grace
         while not self.stop.is_set():
             timeout = drv.timeout(time.time())
             item = ev.get(max(timeout, WATCHDOG) if watchdog and drv.t0 is not None else timeout)

@@ -104,6 +104,13 @@ def realtime_start(role: str) -> str:
     return f"fifo:{prio}"
 
 
+def realtime_stop() -> None:
+    """This thread back to ordinary scheduling (before long CPU-bound work, e.g. the figures)."""
+    with contextlib.suppress(OSError, AttributeError):
+        if os.sched_getscheduler(0) == os.SCHED_FIFO:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+
+
 def settle() -> None:
     """After start-up: collect once, then keep everything alive now out of later collections."""
     gc.collect()

@@ -28,6 +28,8 @@ from fdo.net.nodes.common import (
     die_with_parent,
     log,
     process_stats,
+    realtime_start,
+    realtime_stop,
 )
 from fdo.net.prom import NodeMetrics
 from fdo.net.protocol import ProtocolError, pack, unarr, unpack
@@ -190,6 +192,8 @@ def main(cfg: NodeConfig, out: Path, zopts: ZenohOptions, figures: bool = True) 
     ev.install_signals()
     col = Collector(sc)
     metrics = NodeMetrics(cfg.metrics_port, "recorder")
+    if cfg.clock == "wall":  # a starved recorder would back-pressure every agent's estimates
+        realtime_start("recorder")
     launcher_up = False
     with Transport(zopts) as tr:
         status_pub = tr.publisher(keys.status, express=False)
@@ -246,6 +250,7 @@ def main(cfg: NodeConfig, out: Path, zopts: ZenohOptions, figures: bool = True) 
                 if waiting and info is None and now < t_complete + INFO_TIMEOUT:
                     continue
                 break
+        realtime_stop()  # writing the outputs is long work: not at real-time priority
         wall = (t_complete or time.time()) - (t_first or t_start)
         run = col.run_record(cfg.method, info.get("wire") if info else None, wall)
         check = None
