@@ -205,6 +205,7 @@ def highest_rates(tmp: Path, sizes: list[int], duration: float) -> None:
     for N in sizes:
         doc = tomllib.loads(generate_scenario(N, seed=1, duration=duration))
         best: Result | None = None
+        last: Result | None = None
         for rate in RATES:
             sc = scenario(tmp, f"gen{N}", doc, duration, rate)
             r, _ = run_wall(sc, tmp / f"gen{N}-{rate}", rate)
@@ -213,11 +214,16 @@ def highest_rates(tmp: Path, sizes: list[int], duration: float) -> None:
                 f", p99 {r.p99:.2f} ms, ok {r.ok})",
                 file=sys.stderr,
             )
+            last = r
             if r.ok:
                 best = r
                 break
         if best is None:
-            print(f"| {N} | none of {RATES} | | | | | {_load()} |")
+            assert last is not None
+            print(
+                f"| {N} | none of {RATES}; at {last.rate:g} Hz: | {max(last.misses)} / "
+                f"{last.samples} | {last.p50:.2f} / {last.p99:.2f} | | | {_load()} |"
+            )
             continue
         agents = [c for k, (c, _) in best.procs.items() if k.startswith("agent")]
         plant = best.procs.get("plant", (float("nan"), 0.0))[0]

@@ -100,9 +100,11 @@ def test_wall_clock_run_is_exact_with_no_late_message(tmp_path: Path) -> None:
     print("\nwall clock:", [(a["id"], a["deadline_misses"], a["latency_ms"]) for a in m["agents"]])
     late = [a["late_messages"] for a in m["agents"]]
     if any(late):
-        # Keeping 1 kHz with six Python processes on two cores is issue 11's work: on
-        # 2026-12-16 this host gave late messages to the previously landed code too (813-1029
-        # on 2fab737), so a late message here is reported, not yet a failure.
+        # Keeping 1 kHz with six Python processes on two cores is issue 11's work. With its
+        # levers in (frames within the link's delay, inputs handled where they land, opt-in
+        # SCHED_FIFO) the paper example still saw 2-6 late messages per agent in 10 s at
+        # FIFO under load 13-15 on 2026-12-16 (docs/benchmarks.md, "Real time"), so a late
+        # message here is reported, not yet a failure.
         st = "unknown" if steal.share is None else f"{steal.share:.0%}"
         pytest.xfail(f"late messages per agent {late} (CPU stolen by the host: {st}); issue 11")
 
