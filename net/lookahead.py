@@ -37,12 +37,15 @@ until the sender makes ``a + D - 1``.
 
 **The wall clock leans on the same delay.** There a bundle of sample ``a`` is used at step
 ``a + D`` at the earliest, which runs at wall time ``t0 + (a + D) dt``. A sender may hold it
-until it has made sample ``a + D - M`` with ``M = ceil(WALL_MARGIN / dt)`` samples of margin
-for the transit and the receiver's own lag: the frame leaves at about ``t0 + (a + D - M) dt``
-and is in well before it is due, so no block becomes late by being held (a link with
-``D <= M`` sends every bundle at once, as before). On the paper example that turns one
-message per edge per sample into one per 265 samples: the per-message cost of zenoh-python
-(about 0.1 ms of CPU per side, docs/benchmarks.md) is what kept 1 kHz out of reach.
+until it has made sample ``a + H - 1`` with ``H = min(D - M, D // 2)`` and
+``M = ceil(WALL_MARGIN / dt)``: the frame leaves at about ``t0 + (a + H) dt``, at least half
+the delay and ``WALL_MARGIN`` before its first block is due, so a block becomes late by being
+held only if the sender lags by that much (then the run is lost anyway). A link with
+``H <= 1`` sends every bundle at once, as before. On the paper example that turns one message
+per edge per sample into one per 135 samples, with 135 ms to spare: the per-message cost of
+zenoh-python (about 0.1 ms of CPU per side, docs/benchmarks.md) is what the frames save.
+(A margin of 5 ms, tried first, made blocks late whenever a loaded host delayed a sender
+by more: the late blocks then left estimates undefined until the next frame.)
 """
 
 from __future__ import annotations
@@ -70,8 +73,8 @@ __all__ = [
 
 #: Virtual clock: output samples per plant message.
 Y_BATCH = 100
-#: Wall clock: how long before it is due a held bundle must leave (s).
-WALL_MARGIN = 0.005
+#: Wall clock: how long before it is due a held bundle must leave, at least (s).
+WALL_MARGIN = 0.02
 
 
 def min_delay(netem: Netem, src: int, dst: int) -> float:
@@ -99,8 +102,9 @@ def lookahead(netem: Netem, src: int, dst: int, dt: float) -> int:
 
 
 def wall_cap(D: int, dt: float) -> int:
-    """Wall clock: the samples a link may hold, ``D - ceil(WALL_MARGIN / dt)`` (at least 1)."""
-    return max(1, D - math.ceil(WALL_MARGIN / dt - 1e-9))
+    """Wall clock: the samples a link may hold, ``min(D - ceil(WALL_MARGIN / dt), D // 2)``
+    (at least 1)."""
+    return max(1, min(D - math.ceil(WALL_MARGIN / dt - 1e-9), D // 2))
 
 
 def encode_frame(bundles: list[bytes]) -> bytes:
