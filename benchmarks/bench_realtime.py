@@ -36,6 +36,7 @@ import psutil
 
 from fdo.config.scenario import Scenario, load_scenario
 from fdo.config.tomlwrite import dumps
+from fdo.errors import RunError
 from fdo.net.launcher import Swarm, SwarmOptions, swarm_up
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -208,7 +209,11 @@ def highest_rates(tmp: Path, sizes: list[int], duration: float) -> None:
         last: Result | None = None
         for rate in RATES:
             sc = scenario(tmp, f"gen{N}", doc, duration, rate)
-            r, _ = run_wall(sc, tmp / f"gen{N}-{rate}", rate)
+            try:
+                r, _ = run_wall(sc, tmp / f"gen{N}-{rate}", rate)
+            except RunError as e:  # a run that falls far behind does not finish in time
+                print(f"  (N = {N} at {rate} Hz: {e})", file=sys.stderr)
+                continue
             print(
                 f"  (N = {N} at {rate} Hz: misses {max(r.misses)}/{r.samples}, late {sum(r.late)}"
                 f", p99 {r.p99:.2f} ms, ok {r.ok})",
@@ -218,6 +223,9 @@ def highest_rates(tmp: Path, sizes: list[int], duration: float) -> None:
             if r.ok:
                 best = r
                 break
+        if best is None and last is None:
+            print(f"| {N} | none of {RATES} | | | | | {_load()} |")
+            continue
         if best is None:
             assert last is not None
             print(

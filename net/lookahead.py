@@ -152,11 +152,16 @@ class Holder:
         Per destination, ``max(D, 1)`` with ``D`` the link's :func:`lookahead`.
     last
         The run's last sample ``K - 1``: once it is made, everything leaves.
+    first_alone
+        Send each link's first bundle at once (wall clock): until a member's first rows are
+        in, the receiver has no estimate at all, whereas a later block that is late only
+        makes an estimate a prediction.
     """
 
-    def __init__(self, caps: dict[int, int], last: int) -> None:
+    def __init__(self, caps: dict[int, int], last: int, first_alone: bool = False) -> None:
         self.links = {dst: _Held(max(1, c)) for dst, c in caps.items()}
         self.last = last
+        self.first_alone = set(caps) if first_alone else set()
 
     def add(self, dst: int, sample: int, data: bytes) -> None:
         """Hold the encoded bundle of ``sample`` for ``dst``."""
@@ -164,6 +169,9 @@ class Holder:
         if not h.bundles:
             h.first = sample
         h.bundles.append(data)
+        if dst in self.first_alone:
+            self.first_alone.discard(dst)
+            h.first = -(h.cap + 1)  # due at once
 
     def due(self, made: int) -> list[tuple[int, bytes]]:
         """Frames to send now that the bundles of samples ``<= made`` are made."""

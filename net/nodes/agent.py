@@ -89,7 +89,7 @@ def main(cfg: NodeConfig, i: int, zopts: ZenohOptions) -> int:
         caps = {j: lookahead(sc.netem, i, j, sc.dt) for j in rt.out_links}
         if wall:
             caps = {j: wall_cap(D, sc.dt) for j, D in caps.items()}
-        loop.holder = Holder(caps, sc.K - 1)
+        loop.holder = Holder(caps, sc.K - 1, first_alone=wall)
         # Wall clock: inputs are handled on the Zenoh thread they land on (no hand-over).
         mode = os.environ.get(INPUTS_ENV, "callback") if wall else "queue"
         inputs = ev.handler if mode == "queue" else loop.direct
