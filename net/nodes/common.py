@@ -82,13 +82,15 @@ class Events:
         signal.signal(signal.SIGTERM, on_signal)
 
 
-def realtime_start(role: str) -> str:
+def realtime_start(role: str, offset: int = 0) -> str:
     """Ask for real-time scheduling and tight timers; returns the policy this process got.
 
-    SCHED_FIFO at priority ``$FDO_RT_PRIORITY`` if it is set: a runnable node then preempts
-    every ordinary process, so other load on the host cannot delay a sample (the kernel still
-    keeps 5 % of each second for ordinary processes, ``sched_rt_runtime_us``). Call it before
-    opening the Zenoh session: threads inherit the policy of the thread that starts them.
+    SCHED_FIFO at priority ``$FDO_RT_PRIORITY + offset`` if it is set: a runnable node then
+    preempts every ordinary process, so other load on the host cannot delay a sample (the
+    kernel still keeps 5 % of each second for ordinary processes, ``sched_rt_runtime_us``).
+    Equal FIFO priorities never preempt each other, so the plant asks one above the agents
+    (its tick is the clock) and the recorder one below. Call it before opening the Zenoh
+    session: threads inherit the policy of the thread that starts them.
     """
     with contextlib.suppress(OSError, AttributeError):  # 1 us timer slack (PR_SET_TIMERSLACK)
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(29, 1000)
@@ -96,7 +98,7 @@ def realtime_start(role: str) -> str:
     if not want:
         return "other"
     try:
-        prio = int(want)
+        prio = max(1, int(want) + offset)
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
     except (ValueError, OSError, AttributeError) as e:
         log(role, f"note: real-time scheduling (SCHED_FIFO {want}) refused ({e}); running as usual")

@@ -53,7 +53,7 @@ def main(cfg: NodeConfig, zopts: ZenohOptions, up_timeout: float = 60.0) -> int:
     ev.install_signals()
     wall = cfg.clock == "wall"
     if wall:
-        realtime_start("plant")
+        realtime_start("plant", +1)
     with Transport(zopts) as tr:
         ypubs = {i: tr.publisher(keys.y(i), express=wall) for i in range(1, sc.N + 1)}
         truth_pub = tr.publisher(keys.truth, express=False)
