@@ -95,7 +95,7 @@ def test_virtual_lookahead_sends_frames_and_stays_bit_identical(tmp_path: Path) 
 
 
 def test_consumer_receives_every_agents_estimate_every_sample(tmp_path: Path) -> None:
-    sc = short_file(tmp_path, "paper", 3.0)
+    sc = short_file(tmp_path, "paper", 4.0)
     run = "consumertest"
     proc: list[subprocess.Popen[str]] = []
 
@@ -123,7 +123,8 @@ def test_consumer_receives_every_agents_estimate_every_sample(tmp_path: Path) ->
         v = res[str(i)]
         # From its subscription on (it starts beside the run), every sample, once, in order.
         assert v["last"] == sc.K - 1 and v["missing"] == 0 and v["in_order"]
-        assert v["first"] < sc.K // 2
+        # (It joins while the run starts: under load its start-up may take a second or two.)
+        assert v["first"] < sc.K - 1000
         assert v["received"] == sc.K - v["first"]
         # The very estimate the recorder wrote, bit for bit.
         assert np.array_equal(np.array(v["newest"]), xhat[i - 1, sc.K - 1])
