@@ -89,8 +89,9 @@ def realtime_start(role: str, offset: int = 0) -> str:
     preempts every ordinary process, so other load on the host cannot delay a sample (the
     kernel still keeps 5 % of each second for ordinary processes, ``sched_rt_runtime_us``).
     Equal FIFO priorities never preempt each other, so the plant asks one above the agents
-    (its tick is the clock) and the recorder one below. Call it before opening the Zenoh
-    session: threads inherit the policy of the thread that starts them.
+    (its tick is the clock); the recorder asks the agents' priority (one below, it was seen to
+    never complete a run). Call it before opening the Zenoh session: threads inherit the
+    policy of the thread that starts them.
     """
     with contextlib.suppress(OSError, AttributeError):  # 1 us timer slack (PR_SET_TIMERSLACK)
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(29, 1000)

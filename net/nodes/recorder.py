@@ -193,7 +193,7 @@ def main(cfg: NodeConfig, out: Path, zopts: ZenohOptions, figures: bool = True) 
     col = Collector(sc)
     metrics = NodeMetrics(cfg.metrics_port, "recorder")
     if cfg.clock == "wall":  # a starved recorder would back-pressure every agent's estimates
-        realtime_start("recorder", -1)
+        realtime_start("recorder")
     launcher_up = False
     with Transport(zopts) as tr:
         status_pub = tr.publisher(keys.status, express=False)
