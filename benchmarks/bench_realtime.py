@@ -253,6 +253,8 @@ def consumer_latency(tmp: Path, duration: float) -> dict[str, Any]:
             return
         eps = [e for p in sw.procs if p.role == "agent" for e in p.endpoints]
         argv = [sys.executable, str(ROOT / "examples" / "consumer.py"), "--run", run]
+        if RT["priority"] > 0 and os.geteuid() == 0:  # a consumer is a real-time process too
+            argv = ["chrt", "-f", str(RT["priority"]), *argv]
         argv += ["--agents", str(sc.N), "--samples", str(sc.K), "--timeout", str(duration + 60)]
         for e in eps:
             argv += ["--connect", e]
