@@ -90,7 +90,7 @@ def main(cfg: NodeConfig, i: int, zopts: ZenohOptions) -> int:
         if wall:
             caps = {j: wall_cap(D, sc.dt) for j, D in caps.items()}
         loop.holder = Holder(caps, sc.K - 1, first_alone=wall)
-        # Wall clock: inputs are handled on the Zenoh thread they land on (no hand-over).
+        # Wall clock: inputs are handled in their subscriber callbacks (no hand-over to main).
         mode = os.environ.get(INPUTS_ENV, "callback") if wall else "queue"
         inputs = ev.handler if mode == "queue" else loop.direct
         net_thread = mode == "network"
