@@ -34,6 +34,18 @@ So some agent can always move, and the run ends. What bounds how long a sender h
 minimum delay ``D`` (and the plant's window, through which it makes samples). A receiver on a
 constant-delay link therefore never waits for a held bundle; on a variable one it may, at most
 until the sender makes ``a + D - 1``.
+
+**The wall clock leans on the same delay.** There a bundle of sample ``a`` is used at step
+``a + D`` at the earliest, which runs at wall time ``t0 + (a + D) dt``. A sender may hold it
+until it has made sample ``a + H - 1`` with ``H = min(D - M, D // 2)`` and
+``M = ceil(WALL_MARGIN / dt)``: the frame leaves at about ``t0 + (a + H) dt``, at least half
+the delay and ``WALL_MARGIN`` before its first block is due, so a block becomes late by being
+held only if the sender lags by that much (then the run is lost anyway). A link with
+``H <= 1`` sends every bundle at once, as before. On the paper example that turns one message
+per edge per sample into one per 135 samples, with 135 ms to spare: the per-message cost of
+zenoh-python (about 0.1 ms of CPU per side, docs/benchmarks.md) is what the frames save.
+(A margin of 5 ms, tried first, made blocks late whenever a loaded host delayed a sender
+by more: the late blocks then left estimates undefined until the next frame.)
 """
 
 from __future__ import annotations
@@ -48,10 +60,21 @@ from fdo.engine.wire import WIRE_VERSION, WireError
 from fdo.netem import Constant, Netem, due_sample
 from fdo.netem.profiles import RandomWalk, Sine, Trace, Uniform
 
-__all__ = ["Y_BATCH", "Holder", "decode_frame", "encode_frame", "lookahead", "min_delay"]
+__all__ = [
+    "WALL_MARGIN",
+    "Y_BATCH",
+    "Holder",
+    "decode_frame",
+    "encode_frame",
+    "lookahead",
+    "min_delay",
+    "wall_cap",
+]
 
 #: Virtual clock: output samples per plant message.
 Y_BATCH = 100
+#: Wall clock: how long before it is due a held bundle must leave, at least (s).
+WALL_MARGIN = 0.02
 
 
 def min_delay(netem: Netem, src: int, dst: int) -> float:
@@ -76,6 +99,12 @@ def lookahead(netem: Netem, src: int, dst: int, dt: float) -> int:
     """``D = ceil(d_min / dt)``: samples before anything sent on ``src -> dst`` can be used."""
     d = min_delay(netem, src, dst)
     return due_sample(0, d, dt) if math.isfinite(d) else 0
+
+
+def wall_cap(D: int, dt: float) -> int:
+    """Wall clock: the samples a link may hold, ``min(D - ceil(WALL_MARGIN / dt), D // 2)``
+    (at least 1)."""
+    return max(1, min(D - math.ceil(WALL_MARGIN / dt - 1e-9), D // 2))
 
 
 def encode_frame(bundles: list[bytes]) -> bytes:
@@ -123,11 +152,16 @@ class Holder:
         Per destination, ``max(D, 1)`` with ``D`` the link's :func:`lookahead`.
     last
         The run's last sample ``K - 1``: once it is made, everything leaves.
+    first_alone
+        Send each link's first bundle at once (wall clock): until a member's first rows are
+        in, the receiver has no estimate at all, whereas a later block that is late only
+        makes an estimate a prediction.
     """
 
-    def __init__(self, caps: dict[int, int], last: int) -> None:
+    def __init__(self, caps: dict[int, int], last: int, first_alone: bool = False) -> None:
         self.links = {dst: _Held(max(1, c)) for dst, c in caps.items()}
         self.last = last
+        self.first_alone = set(caps) if first_alone else set()
 
     def add(self, dst: int, sample: int, data: bytes) -> None:
         """Hold the encoded bundle of ``sample`` for ``dst``."""
@@ -135,6 +169,9 @@ class Holder:
         if not h.bundles:
             h.first = sample
         h.bundles.append(data)
+        if dst in self.first_alone:
+            self.first_alone.discard(dst)
+            h.first = -(h.cap + 1)  # due at once
 
     def due(self, made: int) -> list[tuple[int, bytes]]:
         """Frames to send now that the bundles of samples ``<= made`` are made."""

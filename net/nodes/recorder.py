@@ -31,6 +31,8 @@ from fdo.net.nodes.common import (
     fault_lease,
     log,
     process_stats,
+    realtime_start,
+    realtime_stop,
 )
 from fdo.net.prom import NodeMetrics
 from fdo.net.protocol import ProtocolError, pack, unarr, unpack
@@ -229,6 +231,8 @@ def main(cfg: NodeConfig, out: Path, zopts: ZenohOptions, figures: bool = True) 
     col = Collector(sc)
     col.wall = cfg.clock == "wall"
     metrics = NodeMetrics(cfg.metrics_port, "recorder")
+    if cfg.clock == "wall":  # a starved recorder would back-pressure every agent's estimates
+        realtime_start("recorder")
     launcher_up = False
     with Transport(fault_lease(sc, zopts)) as tr:
         status_pub = tr.publisher(keys.status, express=False)
@@ -285,6 +289,7 @@ def main(cfg: NodeConfig, out: Path, zopts: ZenohOptions, figures: bool = True) 
                 if waiting and info is None and now < t_complete + INFO_TIMEOUT:
                     continue
                 break
+        realtime_stop()  # writing the outputs is long work: not at real-time priority
         wall = (t_complete or time.time()) - (t_first or t_start)
         if sc.faults:  # the schedule in virtual time; the agents' records say when they re-planned
             sched = schedule_for(sc, method_for(sc, plan, cfg.method))
