@@ -47,7 +47,7 @@ def plan(
     obj: Objective = "paper" if objective == "paper" else "bandwidth"
     p = design(sc, obj)
     other = design(dataclasses.replace(sc, fuse=False), "bandwidth" if obj == "paper" else "paper")
-    extra = plan_extra(sc) | {"comparison": {other.objective: _totals(other)}}
+    extra = plan_extra(sc, p) | {"comparison": {other.objective: _totals(other)}}
     acc = accuracy(sc, obj) if sc.output_noise.bound > 0 or sc.fuse else None
     if acc is not None:
         extra["accuracy"] = acc
@@ -57,6 +57,14 @@ def plan(
         typer.echo(json.dumps(plan_to_dict(p, extra), indent=1))
         return
     _print_tables(sc.name, p, other)
+    if "rate" in extra:  # [rate]: rows go out less often (docs/scenario.md)
+        r = extra["rate"]
+        how = "at least (heartbeats; the trigger adds)" if r["event_floor"] else "on average"
+        Console().print(
+            f"\\[rate]: {r['floats_per_sample']:.4g} floats per sample {how} over the edges "
+            f"(this plan sends {p.proposed_floats_per_sample} every sample); fixed time "
+            f"t_delta + tau_bar + (m - 1) dt = {extra['fixed_time']:g} s"
+        )
     if acc is not None:
         _print_accuracy(acc)
     if out is not None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from typing import Any
 
@@ -46,17 +47,60 @@ def design(sc: Scenario, objective: Objective = "paper", budget: int = DEFAULT_B
     return plan
 
 
-def plan_extra(sc: Scenario) -> dict[str, Any]:
-    return {
+def rate_edge_loads(sc: Scenario, plan: Plan) -> dict[tuple[int, int], float]:
+    r"""Average floats per sample on every used edge at the scenario's sending rates.
+
+    .. math:: \mathrm{load}(u, v) = \sum_j |U_j(u, v)| / g_j
+
+    with ``g_j`` origin ``j``'s period ``send_every`` (periodic), or its heartbeat ``H``
+    (event-triggered: the floor, what it sends when nothing drifts; the run counts the rest).
+
+    Parameters
+    ----------
+    sc : the scenario (its ``[rate]`` policies).
+    plan : the plan designed from it.
+
+    Returns
+    -------
+    ``{(u, v): floats per sample}``; ``plan.edge_loads()`` when every agent sends every sample.
+    """
+    spec = sc.spec()
+    load: dict[tuple[int, int], float] = {}
+    for j, tree in plan.trees.items():
+        g = spec.rate_of(j).max_gap
+        for e, r in tree.rows.items():
+            load[e] = load.get(e, 0.0) + len(r) / g
+    return load
+
+
+def plan_extra(sc: Scenario, plan: Plan | None = None) -> dict[str, Any]:
+    """What the plan file records besides the plan: the scenario, the times, the rates.
+
+    ``fixed_time`` is :attr:`Scenario.fixed_time` (``t_delta + tau_bar``, plus ``(m - 1) dt``
+    at a reduced rate). With a ``[rate]`` section and ``plan``, ``rate`` gives each agent's
+    policy and the average floats per sample (:func:`rate_edge_loads`).
+    """
+    out: dict[str, Any] = {
         "scenario": {"name": sc.name, "hash": sc.hash, "path": str(sc.path)},
         "tau_bar": sc.tau_bar,
         "t_delta": sc.t_delta,
         "fixed_time": sc.fixed_time,
     }
+    if sc.rate and plan is not None:
+        loads = rate_edge_loads(sc, plan)
+        out["rate"] = {
+            "agents": [{"id": i, **dataclasses.asdict(p)} for i, p in enumerate(sc.rate, 1)],
+            "edge_floats_per_sample": [
+                {"src": u, "dst": v, "floats": f} for (u, v), f in sorted(loads.items())
+            ],
+            "floats_per_sample": sum(loads.values()),
+            "event_floor": any(p.event for p in sc.rate),
+        }
+    return out
 
 
 def save_plan(sc: Scenario, plan: Plan, path: Path) -> None:
-    write_plan(plan, path, plan_extra(sc))
+    write_plan(plan, path, plan_extra(sc, plan))
 
 
 def load_plan_for(sc: Scenario, path: Path | None) -> Plan:

@@ -126,6 +126,29 @@ def test_noise_makes_the_trigger_send_more_than_heartbeats(tmp_path: Path) -> No
     assert mq < mb
 
 
+def test_plan_reports_the_average_floats_and_the_longer_fixed_time(tmp_path: Path) -> None:
+    extra = {"rate": {"send_every": 2}, "agent": []}
+    p = variant_file(tmp_path, "paper", 1.5, extra)
+    text = p.read_text().replace("[[agent]]", "[[agent]]\nsend_every = 5", 1)  # agent 1
+    p.write_text(text)
+    r = run_fdo("plan", str(p), "--json")
+    assert r.returncode == 0, r.stderr
+    import json
+
+    d = json.loads(r.stdout)
+    assert d["fixed_time"] == pytest.approx(1.0 + 0.27 + 4 * 0.001)
+    assert [a["send_every"] for a in d["rate"]["agents"]] == [5, 2, 2, 2]
+    # Every flow of the paper's plan is one hop and no two share an edge (shared = unicast),
+    # so the average is each flow's rows over its origin's period.
+    flows = d["flows"]
+    assert d["totals"]["unicast_floats_per_sample"] == d["totals"]["proposed_floats_per_sample"]
+    want = sum(
+        len(f["rows"]) * (len(f["route"]) - 1) / (5 if f["origin"] == 1 else 2) for f in flows
+    )
+    assert d["rate"]["floats_per_sample"] == pytest.approx(want)
+    assert want < d["totals"]["proposed_floats_per_sample"] / 2
+
+
 @pytest.mark.parametrize(
     ("rate", "field"),
     [
