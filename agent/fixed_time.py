@@ -378,6 +378,9 @@ class KernelMethod:
     def flows(self) -> list[MethodFlow]:
         """One ``"z"`` stream per plan flow: ``|rows|`` floats per sample from ``k_delta`` on.
 
+        At a reduced rate (:mod:`fdo.agent.rate`) the flow's ``period`` is the origin's
+        ``send_every``; an event-triggered origin's flows carry its ``heartbeat`` instead.
+
         Returns
         -------
         The :class:`~fdo.agent.core.MethodFlow` list, in the plan's flow order.
