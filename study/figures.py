@@ -125,7 +125,6 @@ def plot_rate_tradeoff(
     plt = _plt(headless)
     fig, ax = plt.subplots(figsize=(7.5, 4.5))
     b0, r0 = base
-    ax.axvspan(1, b0 / 10, ymax=1, color="tab:green", alpha=0.08, lw=0)
     ax.axhline(1.5 * r0, color="tab:green", ls=":", lw=1, label="1.5x the RMS of m = 1")
     ax.axvline(b0 / 10, color="tab:green", ls="--", lw=1, label="10x fewer bytes than m = 1")
     for event, marker, color, name in (
@@ -136,11 +135,14 @@ def plot_rate_tradeoff(
         if not sel:
             continue
         ax.plot([p[1] for p in sel], [p[2] for p in sel], marker, color=color, label=name)
-        for lab, b, r, _ in sel:
-            ax.annotate(lab, (b, r), textcoords="offset points", xytext=(4, 4), fontsize=7)
+        for lab, b, r, _ in sel:  # periodic labels above, event ones below
+            off = (3, -11) if event else (3, 5)
+            ax.annotate(lab, (b, r), textcoords="offset points", xytext=off, fontsize=7)
     xs = [p[1] for p in points if p[1] > 0]
     ax.set_xscale("log")
-    ax.set_xlim(min(xs) / 2, max(xs) * 2)
+    lo = min(xs) / 2
+    ax.set_xlim(lo, max(xs) * 2)
+    ax.fill_between([lo, b0 / 10], 0, 1.5 * r0, color="tab:green", alpha=0.08, lw=0)
     ys = [p[2] for p in points]
     ax.set_ylim(0, max(max(ys), 1.5 * r0) * 1.15)
     ax.set_xlabel("payload bytes over the run (all edges)")

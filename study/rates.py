@@ -63,6 +63,18 @@ class RateRow:
     fixed_time: float
 
     @property
+    def event(self) -> bool:
+        """An event-triggered setting."""
+        return self.rate.get("trigger") == "event"
+
+    @property
+    def short(self) -> str:
+        """A label for the figure: ``m=10``, or ``theta=0.1`` (``r``: relative)."""
+        if not self.event:
+            return f"m={self.rate.get('send_every', 1)}"
+        return f"θ={self.rate['threshold']:g}{'r' if self.rate.get('relative') else ''}"
+
+    @property
     def rms_worst(self) -> float:
         """The worst agent's steady-state RMS."""
         return max(self.rms)

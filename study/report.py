@@ -251,10 +251,10 @@ def rate_section(out: Path, study: RateStudy) -> list[str]:
         out / "fig_rates.png",
         [
             (
-                r.label.split(",")[0] if r.rate.get("trigger") != "event" else r.key,
+                r.short,
                 r.payload_bytes,
                 r.rms_worst,
-                r.rate.get("trigger") == "event",
+                r.event,
             )
             for r in study.rows
         ],
