@@ -95,6 +95,29 @@ def test_event_trigger_sends_heartbeats_only_without_noise_and_stays_exact(
     assert floats > 0
 
 
+@pytest.mark.parametrize(
+    ("name", "H", "loss"), [("paper-delay-free", 7, 0.0), ("ring-multihop", 13, 0.3)]
+)
+def test_event_links_carry_a_watermark_every_heartbeat_and_never_deadlock(
+    tmp_path: Path, name: str, H: int, loss: float
+) -> None:
+    """Zero-delay cycles (the delay-free paper graph) and lost bundles: every step runs (the
+    engine raises if one cannot), every link of event rows carries a bundle at each sample
+    ``0 mod H`` from ``k_delta`` on and at the last one, and the estimates stay exact."""
+    extra: dict[str, Any] = {"rate": {**EVENT, "heartbeat": H}, "network": {"loss": loss}}
+    sc = short_file(tmp_path, name, 1.3, extra)
+    run = run_scenario(sc)
+    sent: dict[tuple[int, int], set[int]] = {}
+    for src, dst, a, _, _ in run.netem.rows:
+        sent.setdefault((src, dst), set()).add(a)
+    grid = {a for a in range(sc.k_delta, sc.K) if a % H == 0} | {sc.K - 1}
+    used = {e for t in design(sc).trees.values() for e in t.rows}
+    assert used and all(grid <= sent[e] for e in used)
+    assert (sum(c.lost for c in run.edges.values()) > 0) == (loss > 0)
+    scale = float(np.abs(run.x).max())
+    assert float(np.nanmax(_err(run)[:, round(sc.fixed_time / sc.dt) :])) < 1e-8 * scale
+
+
 def test_event_trigger_fires_on_drift() -> None:
     """The rule itself: a channel of order 2 evolving freely is never re-sent before the
     heartbeat; a kick of 1e-3 in its state is, at the sample it happens."""
@@ -212,3 +235,11 @@ def test_rate_study_reports_bytes_against_rms_with_table_and_figure(tmp_path: Pa
     assert (tmp_path / "out" / "fig_rates.png").stat().st_size > 1000
     assert [r["key"] for r in doc["rates"]["rows"]] == ["m1", "m10", "event-0.01r"]
     assert doc["rates"]["rows"][1]["bytes_ratio"] == pytest.approx(10, rel=0.03)
+
+
+def test_compare_has_the_rates_option() -> None:
+    from tests.helpers import parse_fdo
+
+    ctx = parse_fdo(["compare", "x.toml", "--out", "o", "--rates"])
+    assert ctx.params["rates"] is True
+    assert parse_fdo(["compare", "x.toml", "--out", "o"]).params["rates"] is False
