@@ -18,9 +18,10 @@ from scipy.linalg import expm
 
 from fdo.agent.rate import RatePolicy, Trigger
 from fdo.config.design import design
-from fdo.config.scenario import Scenario
+from fdo.config.scenario import Scenario, load_scenario
 from fdo.engine.inprocess import run_scenario
 from fdo.engine.record import RunRecord
+from fdo.errors import InputError
 from fdo.net.launcher import SwarmOptions, swarm_up
 from fdo.topology.observability import canonical_channel
 from tests.helpers import run_fdo, short_file, variant_file
@@ -180,16 +181,22 @@ def test_plan_reports_the_average_floats_and_the_longer_fixed_time(tmp_path: Pat
         ({"trigger": "event", "heartbeat": 500}, "rate.heartbeat"),
         ({"threshold": -1.0}, "rate.threshold"),
         ({"send_evry": 2}, "rate.send_evry"),
+        ({"send_every": 2.5}, "rate.send_every"),
     ],
 )
-def test_bad_rate_options_are_one_line_errors(
-    tmp_path: Path, rate: dict[str, Any], field: str
-) -> None:
+def test_bad_rate_options_name_the_field(tmp_path: Path, rate: dict[str, Any], field: str) -> None:
     p = variant_file(tmp_path, "paper", 1.5, {"rate": rate})
+    with pytest.raises(InputError) as e:
+        load_scenario(p)
+    assert e.value.field == field
+
+
+def test_a_bad_rate_option_is_one_line_and_exit_2(tmp_path: Path) -> None:
+    p = variant_file(tmp_path, "paper", 1.5, {"rate": {"send_every": 0}})
     r = run_fdo("plan", str(p))
     assert r.returncode == 2
     lines = r.stderr.strip().splitlines()
-    assert len(lines) == 1 and field in lines[0] and lines[0].startswith("fdo: error:")
+    assert len(lines) == 1 and lines[0].startswith("fdo: error:") and "rate.send_every" in lines[0]
 
 
 @pytest.mark.slow
