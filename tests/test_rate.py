@@ -18,9 +18,10 @@ from scipy.linalg import expm
 
 from fdo.agent.rate import RatePolicy, Trigger
 from fdo.config.design import design
-from fdo.config.scenario import Scenario
+from fdo.config.scenario import Scenario, load_scenario
 from fdo.engine.inprocess import run_scenario
 from fdo.engine.record import RunRecord
+from fdo.errors import InputError
 from fdo.net.launcher import SwarmOptions, swarm_up
 from fdo.topology.observability import canonical_channel
 from tests.helpers import run_fdo, short_file, variant_file
@@ -95,6 +96,29 @@ def test_event_trigger_sends_heartbeats_only_without_noise_and_stays_exact(
     assert floats > 0
 
 
+@pytest.mark.parametrize(
+    ("name", "H", "loss"), [("paper-delay-free", 7, 0.0), ("ring-multihop", 13, 0.3)]
+)
+def test_event_links_carry_a_watermark_every_heartbeat_and_never_deadlock(
+    tmp_path: Path, name: str, H: int, loss: float
+) -> None:
+    """Zero-delay cycles (the delay-free paper graph) and lost bundles: every step runs (the
+    engine raises if one cannot), every link of event rows carries a bundle at each sample
+    ``0 mod H`` from ``k_delta`` on and at the last one, and the estimates stay exact."""
+    extra: dict[str, Any] = {"rate": {**EVENT, "heartbeat": H}, "network": {"loss": loss}}
+    sc = short_file(tmp_path, name, 1.3, extra)
+    run = run_scenario(sc)
+    sent: dict[tuple[int, int], set[int]] = {}
+    for src, dst, a, _, _ in run.netem.rows:
+        sent.setdefault((src, dst), set()).add(a)
+    grid = {a for a in range(sc.k_delta, sc.K) if a % H == 0} | {sc.K - 1}
+    used = {e for t in design(sc).trees.values() for e in t.rows}
+    assert used and all(grid <= sent[e] for e in used)
+    assert (sum(c.lost for c in run.edges.values()) > 0) == (loss > 0)
+    scale = float(np.abs(run.x).max())
+    assert float(np.nanmax(_err(run)[:, round(sc.fixed_time / sc.dt) :])) < 1e-8 * scale
+
+
 def test_event_trigger_fires_on_drift() -> None:
     """The rule itself: a channel of order 2 evolving freely is never re-sent before the
     heartbeat; a kick of 1e-3 in its state is, at the sample it happens."""
@@ -126,6 +150,29 @@ def test_noise_makes_the_trigger_send_more_than_heartbeats(tmp_path: Path) -> No
     assert mq < mb
 
 
+def test_plan_reports_the_average_floats_and_the_longer_fixed_time(tmp_path: Path) -> None:
+    extra = {"rate": {"send_every": 2}, "agent": []}
+    p = variant_file(tmp_path, "paper", 1.5, extra)
+    text = p.read_text().replace("[[agent]]", "[[agent]]\nsend_every = 5", 1)  # agent 1
+    p.write_text(text)
+    r = run_fdo("plan", str(p), "--json")
+    assert r.returncode == 0, r.stderr
+    import json
+
+    d = json.loads(r.stdout)
+    assert d["fixed_time"] == pytest.approx(1.0 + 0.27 + 4 * 0.001)
+    assert [a["send_every"] for a in d["rate"]["agents"]] == [5, 2, 2, 2]
+    # Every flow of the paper's plan is one hop and no two share an edge (shared = unicast),
+    # so the average is each flow's rows over its origin's period.
+    flows = d["flows"]
+    assert d["totals"]["unicast_floats_per_sample"] == d["totals"]["proposed_floats_per_sample"]
+    want = sum(
+        len(f["rows"]) * (len(f["route"]) - 1) / (5 if f["origin"] == 1 else 2) for f in flows
+    )
+    assert d["rate"]["floats_per_sample"] == pytest.approx(want)
+    assert want < d["totals"]["proposed_floats_per_sample"] / 2
+
+
 @pytest.mark.parametrize(
     ("rate", "field"),
     [
@@ -134,16 +181,22 @@ def test_noise_makes_the_trigger_send_more_than_heartbeats(tmp_path: Path) -> No
         ({"trigger": "event", "heartbeat": 500}, "rate.heartbeat"),
         ({"threshold": -1.0}, "rate.threshold"),
         ({"send_evry": 2}, "rate.send_evry"),
+        ({"send_every": 2.5}, "rate.send_every"),
     ],
 )
-def test_bad_rate_options_are_one_line_errors(
-    tmp_path: Path, rate: dict[str, Any], field: str
-) -> None:
+def test_bad_rate_options_name_the_field(tmp_path: Path, rate: dict[str, Any], field: str) -> None:
     p = variant_file(tmp_path, "paper", 1.5, {"rate": rate})
+    with pytest.raises(InputError) as e:
+        load_scenario(p)
+    assert e.value.field == field
+
+
+def test_a_bad_rate_option_is_one_line_and_exit_2(tmp_path: Path) -> None:
+    p = variant_file(tmp_path, "paper", 1.5, {"rate": {"send_every": 0}})
     r = run_fdo("plan", str(p))
     assert r.returncode == 2
     lines = r.stderr.strip().splitlines()
-    assert len(lines) == 1 and field in lines[0] and lines[0].startswith("fdo: error:")
+    assert len(lines) == 1 and lines[0].startswith("fdo: error:") and "rate.send_every" in lines[0]
 
 
 @pytest.mark.slow
@@ -189,3 +242,11 @@ def test_rate_study_reports_bytes_against_rms_with_table_and_figure(tmp_path: Pa
     assert (tmp_path / "out" / "fig_rates.png").stat().st_size > 1000
     assert [r["key"] for r in doc["rates"]["rows"]] == ["m1", "m10", "event-0.01r"]
     assert doc["rates"]["rows"][1]["bytes_ratio"] == pytest.approx(10, rel=0.03)
+
+
+def test_compare_has_the_rates_option() -> None:
+    from tests.helpers import parse_fdo
+
+    ctx = parse_fdo(["compare", "x.toml", "--out", "o", "--rates"])
+    assert ctx.params["rates"] is True
+    assert parse_fdo(["compare", "x.toml", "--out", "o"]).params["rates"] is False
