@@ -93,6 +93,7 @@ class JointResult:
     choices : one :class:`~fdo.topology.cnsets.CNChoice` per agent, in id order.
     floats : ``F``, floats per sample with shared delivery.
     start : ``F`` of the per-agent ``float-hops`` plan the search started from.
+    local : ``F`` after the local search (before the exact search, if it ran).
     bound : the inflow bound ``sum_i (n - n_i)``.
     exact : ``F`` is proven minimal (bound met, or the exhaustive search finished).
     sweeps : local-search sweeps until no agent improved.
@@ -102,6 +103,7 @@ class JointResult:
     choices: list[CNChoice]
     floats: int
     start: int
+    local: int
     bound: int
     exact: bool
     sweeps: int
@@ -372,7 +374,7 @@ def joint_cn_sets(
         use.add(a, picks[-1], 1)
     F0 = use.cost()
     sweeps = _local_search(agents, use, picks)
-    F = use.cost()
+    F = F_local = use.cost()
     n = obs[0].basis.shape[1]
     d = np.array([n - o.n_i for o in obs], dtype=np.int64)
     bound = int(d.sum())
@@ -415,4 +417,4 @@ def joint_cn_sets(
         choices.append(ch)
     for ch in choices:
         ch.exact = exact if ch.rows else True
-    return JointResult(choices, F, F0, bound, exact, sweeps, visited)
+    return JointResult(choices, F, F0, F_local, bound, exact, sweeps, visited)
