@@ -37,7 +37,7 @@ def _layers(adj: np.ndarray, origin: int) -> dict[int, int]:
     layer = [origin]
     while layer:
         nxt = sorted(
-            {v + 1 for u in layer for v in np.flatnonzero(adj[u - 1]) if v + 1 not in dist}
+            {int(v) + 1 for u in layer for v in np.flatnonzero(adj[u - 1]) if v + 1 not in dist}
         )
         for v in nxt:
             dist[v] = dist[layer[0]] + 1
