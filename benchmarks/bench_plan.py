@@ -3,7 +3,9 @@
 For each N the scenario text comes from :func:`fdo.config.generate.generate_scenario` (seed 0 by
 default) and is written to a temporary file; a *fresh* Python process then does what
 ``fdo plan`` does before printing: ``load_scenario`` and ``design`` for both objectives
-(``fdo plan`` always designs the other one for its comparison line). That child reports
+(``fdo plan`` always designs the other one for its comparison line; the bandwidth design
+includes the per-agent float-hops plan its joint search starts from). Floats are per sample
+with shared delivery, as the swarm sends them, beside the inflow bound. That child reports
 wall and CPU seconds per phase and ``ru_maxrss`` (the process's peak resident set, which
 includes the interpreter and numpy: the ``base`` column is the same figure taken after the
 imports, before loading) plus the CN-set statistics.
@@ -66,6 +68,8 @@ def _child(path: str, budget: int | None) -> None:
         "paper_floats": paper.proposed_floats_per_sample,
         "bandwidth_floats": bw.proposed_floats_per_sample,
         "luenberger_floats": paper.luenberger_floats_per_sample,
+        "bound_floats": paper.inflow_bound,
+        "bandwidth_optimal": all(a.exact for a in bw.agents),
         "paper_float_hops": paper.float_hops,
         "bandwidth_float_hops": bw.float_hops,
     }
@@ -100,7 +104,7 @@ def measure(
 
 HEADER = (
     "|   N |   n | edges | load s | paper s | bandwidth s | total s (cpu) | peak MiB (base) "
-    "| CN exact/greedy/full | max CN, P | floats/sample paper / bandwidth / Luenberger |"
+    "| CN exact/greedy/full | max CN, P | floats/sample paper / bandwidth / Luenberger / bound |"
 )
 
 
@@ -112,7 +116,8 @@ def row(r: dict[str, Any]) -> str:
         f"| {r['peak_mib']:6.1f} ({r['base_mib']:5.1f}) "
         f"| {r['exact']:3d} / {r['greedy']:3d} / {r['full_state']:2d} "
         f"| {r['max_cn']:3d}, {r['max_P']} "
-        f"| {r['paper_floats']} / {r['bandwidth_floats']} / {r['luenberger_floats']} |"
+        f"| {r['paper_floats']} / {r['bandwidth_floats']} / {r['luenberger_floats']} "
+        f"/ {r['bound_floats']} |"
     )
 
 
