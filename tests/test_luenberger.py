@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 from scipy.linalg import block_diag, expm
 
-from fdo.agent.baselines.luenberger import LuenbergerMethod, NeighbourHold, rk4_linear
+from fdo.agent.baselines.fullstate import NeighbourHold
+from fdo.agent.baselines.luenberger import LuenbergerMethod, rk4_linear
 from fdo.agent.core import KIND_X, CoreStats, Message
 from fdo.agent.methods import make_method
 from fdo.config.design import design

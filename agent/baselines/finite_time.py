@@ -58,11 +58,12 @@ Defaults: ``alpha = 0.95`` (``beta = alpha``), chain poles evenly spread from -2
 ``alpha`` falls (on the paper example about 1e-5 for 0.9 versus 3e-7 for 0.95 at
 ``dt = 1e-3``).
 
-Messages, initial estimates and the timing of the steps are those of :mod:`.luenberger`
-(``n`` floats per edge per sample; the step ``[t_{k-1}, t_k]`` taken in ``observe(k)`` with the
-output interpolated and the neighbours' estimates extended along their newest slope). The
-sign-powers are not Lipschitz at 0, so the RK4 step (four stage evaluations) is fixed, never
-adaptive: near 0 the error chatters at a level set by ``dt`` instead of stalling the step size.
+Messages, initial estimates, the timing of the steps and the cores' plumbing are the
+full-state baselines' common ones (:mod:`.fullstate`: ``n`` floats per edge per sample; the
+step ``[t_{k-1}, t_k]`` taken in ``observe(k)`` with the output interpolated and the
+neighbours' estimates extended along their newest slope). The sign-powers are not Lipschitz
+at 0, so the RK4 step (four stage evaluations) is fixed, never adaptive: near 0 the error
+chatters at a level set by ``dt`` instead of stalling the step size.
 """
 
 from __future__ import annotations
@@ -74,29 +75,18 @@ from typing import Any
 import numpy as np
 
 from fdo.agent.baselines import options as opt
-from fdo.agent.baselines.luenberger import (
+from fdo.agent.baselines.fullstate import (
     STAGES_CUBIC,
     STAGES_LINEAR,
-    NeighbourHold,
-    OutputTrack,
-    StepOrder,
+    FullStateAgent,
+    FullStateMethod,
     frozen,
-    full_state_flows,
-    initial_estimate,
     spectrum_report,
 )
-from fdo.agent.baselines.options import (
-    hold_option,
-    number_option,
-    option_error,
-    pole_set,
-    poles_option,
-    x0_range_option,
-)
-from fdo.agent.core import KIND_X, CoreStats, Message, MethodFlow, SystemSpec
-from fdo.topology import Plan
+from fdo.agent.baselines.options import number_option, option_error, pole_set
+from fdo.agent.core import SystemSpec
 from fdo.topology.observability import Array, Channel, agent_observability
-from fdo.topology.routes import in_neighbours, is_strongly_connected, out_neighbours
+from fdo.topology.routes import in_neighbours
 
 __all__ = [
     "SECTION",
@@ -231,18 +221,15 @@ def linear_error_matrix(
     return F
 
 
-class FiniteTimeAgent:
-    """One agent's finite-time observer core (same call pattern as :class:`LuenbergerAgent`).
+class FiniteTimeAgent(FullStateAgent):
+    """One agent's finite-time observer core (the plumbing: :class:`.fullstate.FullStateAgent`).
 
     The RK4 stages work with ``K = (dt/2) s'``, so that ``s + K_1``, ``s + K_2``, ``s + 2 K_3``
     are the stage points and ``s + (K_1 + 2 K_2 + 2 K_3 + K_4) / 3`` the step. Every
     sign-power term ``(dt/2) g ⌈v⌋^a`` is computed as ``⌈((dt/2) g)^{1/a} v⌋^a``, with the
     factor folded into the matrices that make ``v``. Both choices only save numpy calls, which
-    at this size cost about a microsecond each whatever their length. The calls must alternate
-    (:class:`~.luenberger.StepOrder`).
+    at this size cost about a microsecond each whatever their length.
     """
-
-    lockstep = True
 
     def __init__(
         self,
@@ -254,11 +241,9 @@ class FiniteTimeAgent:
         i: int,
         initial: dict[int, Array],
     ) -> None:
-        self.id = i
-        self.stats = CoreStats()
+        super().__init__(spec, i, initial, hold)
         self.d = d
-        self.out = out_neighbours(spec.adjacency, i)
-        nbrs = in_neighbours(spec.adjacency, i)
+        nbrs = self.nbrs
         nz, nw = d.nz, d.nw
         ns = nz + nw
         self.nz, self.ns = nz, ns
@@ -300,12 +285,6 @@ class FiniteTimeAgent:
         self.X = d.X
         x0 = initial[i]
         self.s = np.concatenate([d.T_z @ x0, d.U @ x0])
-        self.x = frozen(x0.copy())
-        self.order = StepOrder(i)
-        self.track = OutputTrack(m, spec.interpolation)
-        self.hold = NeighbourHold(
-            i, spec.n, spec.dt, {j: initial[j] for j in nbrs}, hold == "linear", self.stats
-        )
 
     def _K(self, s: Array, b: Array, bias: Array) -> Array:
         """``(dt/2) s'`` at one stage; ``b`` are the stage's argument terms, ``bias`` the output
@@ -340,20 +319,8 @@ class FiniteTimeAgent:
         self.s = s + K2
         self.x = frozen(self.X @ self.s)
 
-    def observe(self, k: int, y: Array) -> list[Message]:
-        self.order.observe(k)
-        self.track.push(y)
-        if k > 0:
-            self._step()
-        return [Message(KIND_X, self.id, dst, k, (), self.x) for dst in self.out]
 
-    def estimate(self, k: int, inbox: Sequence[Message]) -> Array:
-        self.order.estimate(k)
-        self.hold.take(inbox)
-        return self.x
-
-
-class FiniteTimeMethod:
+class FiniteTimeMethod(FullStateMethod):
     """The finite-time baseline: ``n`` floats on every edge at every sample."""
 
     name = "finite-time"
@@ -361,22 +328,15 @@ class FiniteTimeMethod:
     section = SECTION
     options = opt.FINITE_TIME
 
-    def __init__(self, spec: SystemSpec, plan: Plan | None = None) -> None:
-        self.spec = spec
-        opts = dict(spec.baselines.get(SECTION, {}))
+    def _numbers(self, opts: dict[str, Any]) -> None:
         self.alpha = number_option(opts, SECTION, "alpha", 0.0, 1.0)
         self.beta = number_option(opts, SECTION, "beta", 0.0, 1.0, default=self.alpha)
-        self.gamma = number_option(opts, SECTION, "gamma", 0.0, np.inf)
-        self.x0_range = x0_range_option(opts, SECTION)
-        self.hold = hold_option(opts, SECTION)
-        poles = poles_option(opts, SECTION)
-        self.designs = [
-            design_agent(spec.A, Ci, i, poles, self.alpha) for i, Ci in enumerate(spec.C, 1)
-        ]
-        self.initial = {i: initial_estimate(spec, i, self.x0_range) for i in range(1, spec.N + 1)}
 
-    def flows(self) -> list[MethodFlow]:
-        return full_state_flows(self.spec)
+    def _design(self, poles: Sequence[float]) -> None:
+        self.designs = [
+            design_agent(self.spec.A, Ci, i, poles, self.alpha)
+            for i, Ci in enumerate(self.spec.C, 1)
+        ]
 
     def core(self, i: int) -> FiniteTimeAgent:
         return FiniteTimeAgent(
@@ -386,17 +346,12 @@ class FiniteTimeMethod:
     def linear_error_matrix(self) -> Array:
         return linear_error_matrix(self.spec.A, self.designs, self.spec.adjacency, self.gamma)
 
-    def design_report(self) -> dict[str, Any]:
-        """The design and the spectrum of its linear limit (``alpha = beta = 1``)."""
-        lin = spectrum_report(self.linear_error_matrix(), self.spec.dt)
+    def _law_options(self) -> dict[str, Any]:
+        return {"alpha": self.alpha, "beta": self.beta, "gamma": self.gamma}
+
+    def _law_report(self) -> dict[str, Any]:
+        """The chains and the spectrum of the linear limit (``alpha = beta = 1``)."""
         return {
-            "method": self.name,
-            "alpha": self.alpha,
-            "beta": self.beta,
-            "gamma": self.gamma,
-            "x0_range": self.x0_range,
-            "hold": self.hold,
-            "interpolation": self.spec.interpolation,
             "n_i": [d.n_i for d in self.designs],
             "channels": [
                 [
@@ -411,6 +366,5 @@ class FiniteTimeMethod:
                 ]
                 for d in self.designs
             ],
-            "linear_limit": lin,
-            "strongly_connected": is_strongly_connected(self.spec.adjacency),
+            "linear_limit": spectrum_report(self.linear_error_matrix(), self.spec.dt),
         }

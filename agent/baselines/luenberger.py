@@ -40,30 +40,9 @@ whose eigenvalues give the decay rate (:meth:`LuenbergerMethod.design_report`). 
 has no delay handling: a delayed neighbour estimate biases the error by
 ``gamma M_i sum_j W_ij (x(t - tau_ij) - x(t))``.
 
-Messages and discretisation (choices of this implementation, shared with
-:mod:`.finite_time`):
-
-- every agent sends ``x_hat_i(t_k)`` (``n`` floats, kind ``x``) on each of its out-edges at
-  every sample from ``k = 0``;
-- ``x_hat_i(0) = 0``, or uniform in ``[-r, r]`` from ``default_rng([seed, 0x1A, i])`` when
-  ``x0_range = r > 0``. A neighbour's initial estimate stands for its history before its first
-  message arrives (every agent can compute every initial estimate from the seed);
-- one classical RK4 step of ``dt`` per sample, taken when the next output sample arrives
-  (``observe(k + 1)``), so the output between samples is interpolated rather than held:
-  linearly, or by the cubic through ``y_{k-2} .. y_{k+1}`` when the scenario's
-  ``observer.interpolation`` is ``cubic`` (the default; RK4 only needs its value at the
-  midpoint). Each neighbour's newest received estimate is extended over the step along the
-  slope of its two newest samples (``hold = "linear"``, the default) or held constant
-  (``hold = "zero"``). A held value lags by up to one step, and that lag alone leaves an error
-  of ``O(dt)`` that decays only as fast as the plant (2e-3 at t = 5 s on the paper example,
-  10 % of the observer's own error); the linear extension makes it ``O(dt^2)`` (1e-6);
-- the right-hand side is linear, so the RK4 step is a fixed linear map of ``x_hat_i(t_k)`` and
-  the stage inputs (``Phi = sum_{p<=4} (dt F)^p / p!``, see :func:`rk4_linear`), precomputed;
-- of several messages from one neighbour only the newest sample counts (a late, older one is
-  ignored);
-- the message of sample ``k`` depends on everything ``estimate(k - 1)`` received, so a core
-  must be stepped in lock-step, ``observe(k)`` only after ``estimate(k - 1)``
-  (:class:`StepOrder` raises otherwise; the cores say ``lockstep = True``).
+Messages, initial estimates, the timing of the steps and the cores' plumbing are the full-state
+baselines' common ones (:mod:`.fullstate`); this module holds the law: the gains, the error
+matrix and the RK4 step as one linear map.
 """
 
 from __future__ import annotations
@@ -77,186 +56,35 @@ from scipy.linalg import block_diag, solve_continuous_lyapunov
 from scipy.signal import place_poles
 
 from fdo.agent.baselines import options as opt
-from fdo.agent.baselines.options import (
-    hold_option,
-    number_option,
-    pole_set,
-    poles_option,
-    x0_range_option,
+from fdo.agent.baselines.fullstate import (
+    STAGES_CUBIC,
+    STAGES_LINEAR,
+    FullStateAgent,
+    FullStateMethod,
+    frozen,
+    spectrum_report,
 )
-from fdo.agent.core import KIND_X, CoreStats, Message, MethodFlow, SystemSpec
-from fdo.topology import Plan
+from fdo.agent.baselines.options import number_option, pole_set
+from fdo.agent.core import SystemSpec
 from fdo.topology.observability import RANK_TOL, Array, obsv, pivot_rows
-from fdo.topology.routes import edges, in_neighbours, is_strongly_connected, out_neighbours
 
 __all__ = [
-    "STAGES_CUBIC",
-    "STAGES_LINEAR",
-    "X0_SALT",
     "Decomposition",
     "LuenbergerAgent",
     "LuenbergerGains",
     "LuenbergerMethod",
-    "NeighbourHold",
-    "OutputTrack",
-    "StepOrder",
     "decompose",
     "design_agent",
     "error_matrix",
-    "frozen",
-    "full_state_flows",
-    "initial_estimate",
     "laplacian",
-    "rk4_amplification",
     "rk4_linear",
-    "spectrum_report",
 ]
-
-#: Salt of the initial-estimate draws (shared by both baselines so they start alike).
-X0_SALT = 0x1A
-
-
-#: The output at the RK4 stage times ``t_k, t_k + dt/2, t_{k+1}`` from ``y_{k-2} .. y_{k+1}``:
-#: the interpolating line through the last two, or the cubic through all four.
-STAGES_LINEAR = np.array([[0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.5, 0.5], [0.0, 0.0, 0.0, 1.0]])
-STAGES_CUBIC = np.array(
-    [[0.0, 0.0, 1.0, 0.0], [1 / 16, -5 / 16, 15 / 16, 5 / 16], [0.0, 0.0, 0.0, 1.0]]
-)
-
-
-# --- helpers shared with agent/finite_time.py -----------------------------------------------
-
-
-def initial_estimate(spec: SystemSpec, i: int, x0_range: float) -> Array:
-    """``x_hat_i(0)``: zero, or uniform in ``[-r, r]`` keyed by the seed and the agent only."""
-    if x0_range <= 0:
-        return np.zeros(spec.n)
-    rng = np.random.default_rng([spec.seed, X0_SALT, i])
-    return np.asarray(rng.uniform(-x0_range, x0_range, spec.n), dtype=np.float64)
 
 
 def laplacian(adjacency: Any) -> Array:
     """``diag(W 1) - W`` with ``W = adjacency^T`` (row ``i`` sums over ``i``'s in-neighbours)."""
     W = np.asarray(adjacency, dtype=np.float64).T
     return np.asarray(np.diag(W.sum(axis=1)) - W, dtype=np.float64)
-
-
-def full_state_flows(spec: SystemSpec) -> list[MethodFlow]:
-    """``n`` floats on every graph edge at every sample from ``k = 0``."""
-    return [MethodFlow(s, d, (s, d), spec.n, 0, KIND_X) for s, d in edges(spec.adjacency)]
-
-
-def frozen(x: Array) -> Array:
-    """``x`` made read-only: the same array is the estimate and every message's payload."""
-    x.flags.writeable = False
-    return x
-
-
-class OutputTrack:
-    """The four newest output samples, oldest first (zeros before the first ones)."""
-
-    def __init__(self, m: int, interpolation: str) -> None:
-        self.cubic = interpolation == "cubic"
-        self.H = np.zeros((4, m))
-        self.count = 0
-
-    def push(self, y: Array) -> None:
-        self.H[:-1] = self.H[1:]
-        self.H[-1] = y
-        self.count += 1
-
-    def weights(self) -> Array:
-        """Rows give ``y(t_k)``, ``y(t_k + dt/2)``, ``y(t_{k+1})`` from the four newest samples
-        once ``y_{k+1}`` has been pushed (linear until four samples exist)."""
-        return STAGES_CUBIC if self.cubic and self.count >= 4 else STAGES_LINEAR
-
-
-class NeighbourHold:
-    """Each in-neighbour's newest received estimate and the slope of its two newest samples.
-
-    Before the first message a neighbour's initial estimate stands in, as its sample 0 (the
-    message of sample 0 carries exactly that value).
-    """
-
-    def __init__(
-        self, i: int, n: int, dt: float, initial: dict[int, Array], linear: bool, stats: CoreStats
-    ) -> None:
-        self.id = i
-        self.n = n
-        self.dt = dt
-        self.linear = linear
-        self.stats = stats
-        self.ids = sorted(initial)
-        self.value = {j: initial[j] for j in self.ids}
-        self.sample = dict.fromkeys(self.ids, 0)
-        self.slope = {j: np.zeros(n) for j in self.ids}
-        self.sum_value = self._sum(self.value)
-        self.sum_slope = np.zeros(n)
-
-    def _sum(self, d: dict[int, Array]) -> Array:
-        if not self.ids:
-            return np.zeros(self.n)
-        out = d[self.ids[0]]
-        for j in self.ids[1:]:  # fixed order: the same rounding in every engine
-            out = out + d[j]
-        return out
-
-    def take(self, inbox: Sequence[Message]) -> None:
-        changed = False
-        for m in inbox:
-            ok = (
-                m.kind == KIND_X
-                and m.dest == self.id
-                and m.origin in self.sample
-                and m.values.shape == (self.n,)
-            )
-            if not ok:
-                self.stats.bad_messages += 1
-                continue
-            self.stats.messages += 1
-            self.stats.floats += m.values.size
-            j, s = m.origin, m.sample
-            if s <= self.sample[j]:
-                continue
-            v = np.asarray(m.values, dtype=np.float64)
-            if self.linear:
-                self.slope[j] = (v - self.value[j]) / ((s - self.sample[j]) * self.dt)
-            self.value[j], self.sample[j] = v, s
-            changed = True
-        if changed:
-            self.sum_value = self._sum(self.value)
-            if self.linear:
-                self.sum_slope = self._sum(self.slope)
-
-
-class StepOrder:
-    """``observe(0), estimate(0), observe(1), estimate(1), ...``: the only order accepted.
-
-    The message of sample ``k`` is ``x_hat_i(t_k)``, which depends on every message handed to
-    ``estimate(k - 1)``: unlike the kernel's, it cannot be produced ahead of the estimates. A
-    driver that runs ``observe`` ahead would silently change the results, so it is an error.
-    """
-
-    def __init__(self, i: int) -> None:
-        self.id = i
-        self.next = ("observe", 0)
-
-    def _fail(self, call: str, k: int) -> ValueError:
-        want, kk = self.next
-        return ValueError(
-            f"agent {self.id}: {call}({k}) called where {want}({kk}) was due; a full-state "
-            "core runs in lock-step (observe(k) only after estimate(k - 1))"
-        )
-
-    def observe(self, k: int) -> None:
-        if self.next != ("observe", k):
-            raise self._fail("observe", k)
-        self.next = ("estimate", k)
-
-    def estimate(self, k: int) -> None:
-        if self.next != ("estimate", k):
-            raise self._fail("estimate", k)
-        self.next = ("observe", k + 1)
 
 
 def rk4_linear(F: Array, dt: float) -> tuple[Array, Array, Array, Array]:
@@ -351,36 +179,18 @@ def error_matrix(
     return np.asarray(local - gamma * Mb @ np.kron(laplacian(adjacency), np.eye(n)))
 
 
-def rk4_amplification(eigs: np.ndarray[Any, Any], dt: float) -> float:
-    """``max |R(dt lambda)|`` of the RK4 stability polynomial over the eigenvalues (< 1: stable)."""
-    z = dt * eigs
-    R = 1 + z + z**2 / 2 + z**3 / 6 + z**4 / 24
-    return float(np.max(np.abs(R)))
+class LuenbergerAgent(FullStateAgent):
+    """One agent's Luenberger-type observer core: the step is one matrix product.
 
-
-def spectrum_report(F: Array, dt: float) -> dict[str, Any]:
-    """Decay rate, stiffness and RK4 stability of the linear error dynamics ``e' = F e``."""
-    eigs = np.linalg.eigvals(F)
-    max_re = float(np.max(eigs.real))
-    return {
-        "max_real_part": max_re,
-        "decay_rate": -max_re,
-        "max_abs_eig": float(np.max(np.abs(eigs))),
-        "stable": max_re < 0,
-        "rk4_amplification": rk4_amplification(eigs, dt),
-    }
-
-
-class LuenbergerAgent:
-    """One agent's Luenberger-type observer core.
-
-    ``observe(k, y)`` first integrates ``[t_{k-1}, t_k]`` (now that ``y_k`` is known) and returns
-    the messages carrying ``x_hat_i(t_k)``; ``estimate(k, inbox)`` files the neighbours' estimates
-    for the next step and returns ``x_hat_i(t_k)``. The calls must alternate
-    (:class:`StepOrder`); ``lockstep`` tells a driver so.
+    Parameters
+    ----------
+    spec, i, initial, hold
+        As :class:`.fullstate.FullStateAgent`.
+    gains
+        The agent's ``L_i`` and ``M_i``.
+    gamma
+        The coupling gain.
     """
-
-    lockstep = True
 
     def __init__(
         self,
@@ -391,12 +201,9 @@ class LuenbergerAgent:
         i: int,
         initial: dict[int, Array],
     ) -> None:
-        self.id = i
-        self.stats = CoreStats()
-        self.out = out_neighbours(spec.adjacency, i)
-        nbrs = in_neighbours(spec.adjacency, i)
+        super().__init__(spec, i, initial, hold)
         C_i = spec.C[i - 1]
-        F = spec.A - gains.L @ C_i - gamma * len(nbrs) * gains.M
+        F = spec.A - gains.L @ C_i - gamma * len(self.nbrs) * gains.M
         Phi, W_a, W_b, W_c = rk4_linear(F, spec.dt)
         # One matrix maps [x_hat_i(t_k), y_{k-2..k+1}, v, s] to x_hat_i(t_{k+1}): the output
         # stages (rows of the interpolation weights) enter through L_i, and the neighbour sum
@@ -413,30 +220,15 @@ class LuenbergerAgent:
 
         self.step_linear = step_matrix(STAGES_LINEAR)
         self.step_cubic = step_matrix(STAGES_CUBIC)
-        self.x = frozen(initial[i].copy())
-        self.order = StepOrder(i)
-        self.track = OutputTrack(C_i.shape[0], spec.interpolation)
-        self.hold = NeighbourHold(
-            i, spec.n, spec.dt, {j: initial[j] for j in nbrs}, hold == "linear", self.stats
-        )
 
-    def observe(self, k: int, y: Array) -> list[Message]:
-        self.order.observe(k)
-        self.track.push(y)
-        if k > 0:
-            B = self.step_cubic if self.track.weights() is STAGES_CUBIC else self.step_linear
-            h = self.hold
-            u = np.concatenate((self.x, self.track.H.ravel(), h.sum_value, h.sum_slope))
-            self.x = frozen(B @ u)
-        return [Message(KIND_X, self.id, d, k, (), self.x) for d in self.out]
-
-    def estimate(self, k: int, inbox: Sequence[Message]) -> Array:
-        self.order.estimate(k)
-        self.hold.take(inbox)
-        return self.x
+    def _step(self) -> None:
+        B = self.step_cubic if self.track.weights() is STAGES_CUBIC else self.step_linear
+        h = self.hold
+        u = np.concatenate((self.x, self.track.H.ravel(), h.sum_value, h.sum_slope))
+        self.x = frozen(B @ u)
 
 
-class LuenbergerMethod:
+class LuenbergerMethod(FullStateMethod):
     """Han et al.'s distributed observer: ``n`` floats on every edge at every sample."""
 
     name = "luenberger"
@@ -444,20 +236,11 @@ class LuenbergerMethod:
     section = "luenberger"
     options = opt.LUENBERGER
 
-    def __init__(self, spec: SystemSpec, plan: Plan | None = None) -> None:
-        self.spec = spec
-        sec = self.section
-        opts = dict(spec.baselines.get(sec, {}))
-        self.k_P = number_option(opts, sec, "k", 0.0, np.inf)
-        self.gamma = number_option(opts, sec, "gamma", 0.0, np.inf)
-        self.x0_range = x0_range_option(opts, sec)
-        self.hold = hold_option(opts, sec)
-        poles = poles_option(opts, sec)
-        self.gains = [design_agent(spec.A, Ci, poles, self.k_P) for Ci in spec.C]
-        self.initial = {i: initial_estimate(spec, i, self.x0_range) for i in range(1, spec.N + 1)}
+    def _numbers(self, opts: dict[str, Any]) -> None:
+        self.k_P = number_option(opts, self.section, "k", 0.0, np.inf)
 
-    def flows(self) -> list[MethodFlow]:
-        return full_state_flows(self.spec)
+    def _design(self, poles: Sequence[float]) -> None:
+        self.gains = [design_agent(self.spec.A, Ci, poles, self.k_P) for Ci in self.spec.C]
 
     def core(self, i: int) -> LuenbergerAgent:
         return LuenbergerAgent(self.spec, self.gains[i - 1], self.gamma, self.hold, i, self.initial)
@@ -465,18 +248,13 @@ class LuenbergerMethod:
     def error_matrix(self) -> Array:
         return error_matrix(self.spec.A, self.spec.C, self.gains, self.spec.adjacency, self.gamma)
 
-    def design_report(self) -> dict[str, Any]:
-        """The design and its delay-free check, for ``metrics.json``."""
+    def _law_options(self) -> dict[str, Any]:
+        return {"gamma": self.gamma, "k": self.k_P}
+
+    def _law_report(self) -> dict[str, Any]:
         return {
-            "method": self.name,
-            "gamma": self.gamma,
-            "k": self.k_P,
-            "x0_range": self.x0_range,
-            "hold": self.hold,
-            "interpolation": self.spec.interpolation,
             "n_i": [g.decomposition.n_i for g in self.gains],
             "rows_used": [list(g.decomposition.rows) for g in self.gains],
             "poles": [[float(p) for p in g.poles] for g in self.gains],
             **spectrum_report(self.error_matrix(), self.spec.dt),
-            "strongly_connected": is_strongly_connected(self.spec.adjacency),
         }
