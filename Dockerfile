@@ -12,7 +12,8 @@
 # The base needs python3 (3.11, for the wheels) with its venv module; nothing else.
 ARG BASE=python:3.11-slim-bookworm
 
-# Two stages: pip, its caches and the build never reach the final image.
+# Three stages: pip, its caches and the build never reach the final image, and the final
+# image is one flattened root (see the `root` stage).
 FROM ${BASE} AS build
 WORKDIR /src
 # The dependencies first, in a layer of their own: editing fdo's sources does not reinstall
@@ -31,34 +32,79 @@ RUN set -eu; \
     if ls wheels/*.whl >/dev/null 2>&1; then set -- --no-index --find-links wheels; fi; \
     /opt/fdo/bin/pip install --no-cache-dir --no-compile "$@" -r /tmp/deps.txt
 COPY . .
-# Then fdo itself; out go pip and setuptools, which nothing runs, and the test suites that
-# numpy, scipy and others ship. Bytecode is kept only for what a node imports (written by
-# importing it once, as a node would): the rest of numpy's and scipy's would be 33 MB that
-# no node reads, and compiles in memory should anything else import it.
+# Then fdo itself; out go pip and setuptools, which nothing runs, the test suites that numpy,
+# scipy and others ship, headers, stubs and Cython sources, the scipy subpackages that no
+# node imports (io, odr, cluster, datasets, fftpack, differentiate, misc: the nodes import
+# scipy.linalg and scipy.signal, which pull in special, optimize, sparse, spatial, stats,
+# interpolate, integrate, ndimage, fft) and numpy's C headers and static libraries (numpy.f2py
+# stays: scipy's array-API layer does `from numpy import *`, which imports it). Bytecode is kept
+# only for what a node imports (written by importing it once, as a node would): the rest of
+# numpy's and scipy's would be 33 MB that no node reads, and compiles in memory should
+# anything else import it. The same imports check that nothing a node needs was dropped.
+# Extension modules come stripped from a host-made wheelhouse (fdo compose --wheels); where
+# this stage has strip, they are stripped here. Never the libraries auditwheel vendored
+# (*.libs/): strip breaks what patchelf rewrote (net/dockerrun.py, strip_wheel).
 RUN set -eu; \
     if ls wheels/*.whl >/dev/null 2>&1; then set -- --no-index --find-links wheels; fi; \
     /opt/fdo/bin/pip install --no-cache-dir --no-compile --no-deps "$@" .; \
     /opt/fdo/bin/pip uninstall --yes pip setuptools; \
+    sp=$(echo /opt/fdo/lib/python3*/site-packages); \
     find /opt/fdo/lib -depth -type d \( -name tests -o -name test -o -name __pycache__ \) \
         -exec rm -rf {} +; \
+    for d in io odr cluster datasets fftpack differentiate misc; do rm -rf "$sp/scipy/$d"; done; \
+    rm -rf "$sp/numpy/_pyinstaller" "$sp/numpy/_core/include" "$sp/numpy/_core/lib" \
+        "$sp/numpy/random/lib" /opt/fdo/bin/f2py /opt/fdo/bin/numpy-config; \
+    find "$sp" \( -name '*.pyi' -o -name '*.pxd' -o -name '*.pyx' -o -name '*.h' -o -name '*.c' \
+        -o -name '*.cpp' -o -name 'py.typed' \) -type f -delete; \
+    if command -v strip >/dev/null; then find "$sp" -name '*.so*' -type f -not -path '*.libs/*' \
+        -exec strip --strip-unneeded {} + 2>/dev/null || true; fi; \
     /opt/fdo/bin/python -c "import fdo.cli.app, fdo.cli.nodes, fdo.net.nodes.agent, \
 fdo.net.nodes.plant, fdo.net.nodes.recorder, fdo.agent.fixed_time, fdo.agent.kalman, \
-fdo.study.outputs, fdo.net.prom"
+fdo.agent.baselines.luenberger, fdo.agent.baselines.finite_time, fdo.study.outputs, fdo.net.prom, \
+fdo.net.security"
 
-FROM ${BASE}
+# The run-time root: the base without what only installs or builds software (apt and dpkg,
+# their state, caches and the libraries only they use, perl, docs, time zones, charset
+# converters, venv's bundled wheels, the standard library's test modules, lib2to3, idlelib,
+# ensurepip, distutils, pydoc data, sqlite3 and dbm), flattened into the final image below:
+# deleting in a layer on top of the base would save nothing.
+FROM ${BASE} AS root
+RUN set -eu; \
+    groupadd --gid 10001 fdo; \
+    useradd --uid 10001 --gid 10001 --create-home fdo; \
+    mkdir -p /run/fdo; \
+    chown 10001:10001 /run/fdo; \
+    rm -rf /var/lib/apt/lists/* /var/cache/* /var/log/* /usr/share/doc /usr/share/man \
+        /usr/share/info /usr/share/locale /usr/share/python-wheels /usr/share/perl* \
+        /usr/lib/x86_64-linux-gnu/gconv /usr/lib/x86_64-linux-gnu/perl* /usr/bin/perl* \
+        /usr/share/zoneinfo /var/lib/dpkg/info /usr/bin/apt* /usr/bin/dpkg* /usr/lib/apt \
+        /usr/lib/dpkg /etc/apt; \
+    cd /usr/lib/x86_64-linux-gnu; \
+    rm -f libapt-* libgnutls* libp11-kit* libunistring* libidn2* libtasn1* libnettle* \
+        libhogweed* libdb-5* libsqlite3*; \
+    for lib in /usr/lib/python3.* /usr/local/lib/python3.*; do \
+        [ -d "$lib" ] || continue; \
+        rm -rf "$lib/test" "$lib/lib2to3" "$lib/idlelib" "$lib/ensurepip" "$lib/distutils" \
+            "$lib/pydoc_data" "$lib/tkinter" "$lib/turtledemo" "$lib"/lib-dynload/_test* \
+            "$lib"/lib-dynload/*_test* "$lib"/lib-dynload/xx* "$lib"/lib-dynload/_sqlite3* \
+            "$lib"/lib-dynload/_dbm*; \
+    done
+
+FROM scratch
+COPY --from=root / /
 COPY --from=build /opt/fdo /opt/fdo
 COPY examples /opt/fdo/examples
-# /run/fdo is where compose mounts the run volume: a fresh named volume takes this owner.
-# (groupadd/useradd are in every Debian base, minbase included.)
-RUN groupadd --gid 10001 fdo \
- && useradd --uid 10001 --gid 10001 --create-home fdo \
- && mkdir -p /run/fdo \
- && chown 10001:10001 /run/fdo
+# What a node imports, on the trimmed root (writing no bytecode: this layer stays empty).
+RUN PYTHONDONTWRITEBYTECODE=1 /opt/fdo/bin/python -c "import fdo.cli.app, fdo.net.nodes.agent, \
+fdo.net.nodes.plant, fdo.net.nodes.recorder, fdo.agent.baselines.luenberger, fdo.net.security"
 # Numeric, so that a runtime can check it is not root (e.g. Kubernetes runAsNonRoot).
+# /run/fdo, where compose mounts the run volume, is its (a fresh named volume takes this owner).
 USER 10001:10001
 WORKDIR /home/fdo
 # One BLAS thread, as the launcher gives its nodes: the same summation order, the same bits.
-ENV PATH=/opt/fdo/bin:$PATH \
+# (The base's own environment does not survive the flattening: PATH and LANG are set here.)
+ENV PATH=/opt/fdo/bin:/usr/local/sbin:/usr/local/bin:/usr/sbin:/usr/bin:/sbin:/bin \
+    LANG=C.UTF-8 \
     PYTHONUNBUFFERED=1 \
     OPENBLAS_NUM_THREADS=1 \
     OMP_NUM_THREADS=1

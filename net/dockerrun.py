@@ -15,7 +15,9 @@ Only the ``docker`` command line is used (no Docker SDK): ``docker compose`` (v2
 
 from __future__ import annotations
 
+import base64
 import contextlib
+import hashlib
 import os
 import secrets
 import shutil
@@ -24,6 +26,7 @@ import subprocess
 import sys
 import tempfile
 import time
+import zipfile
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -150,13 +153,23 @@ def ensure_image(eng: Engine, opts: RunOptions) -> None:
             argv += ["--build-arg", f"BASE={opts.base}"]
         if opts.wheels is not None:
             (ctx / "wheels").mkdir()
+            strip = shutil.which("strip")
+            t0 = time.time()
+            saved = cached = 0
             for w in opts.wheels.glob("*.whl"):
                 if w.name.startswith("fdo-"):
                     continue  # fdo is built from the sources in the context, never a stale wheel
+                if strip is not None:
+                    w, n = _stripped(w, strip)
+                    saved += n or 0
+                    cached += n is None
                 try:
                     os.link(w, ctx / "wheels" / w.name)
                 except OSError:
                     shutil.copy2(w, ctx / "wheels" / w.name)
+            if strip is not None:
+                took = time.time() - t0
+                say(f"wheels stripped in {took:.0f} s: {saved / 1e6:.0f} MB less, {cached} cached")
             argv += ["--network", "none"]
         say(f"building image {opts.image} ({'offline, wheelhouse' if opts.wheels else 'online'})")
         t0 = time.time()
@@ -165,6 +178,73 @@ def ensure_image(eng: Engine, opts: RunOptions) -> None:
             tail = "\n".join((r.stdout + r.stderr).strip().splitlines()[-15:])
             raise RunError(f"docker build failed:\n{tail}")
         say(f"image {opts.image} built in {time.time() - t0:.0f} s")
+
+
+def _stripped(w: Path, strip: str) -> tuple[Path, int | None]:
+    """Wheel ``w`` stripped (:func:`strip_wheel`), cached in the wheelhouse's ``.stripped/``
+    while it is newer than ``w``; and the bytes it saved (None when cached)."""
+    out = w.parent / ".stripped" / w.name
+    if out.exists() and out.stat().st_mtime >= w.stat().st_mtime:
+        return out, None
+    out.parent.mkdir(exist_ok=True)
+    tmp = out.with_suffix(".part")
+    saved = strip_wheel(w, tmp, strip)
+    tmp.replace(out)
+    return out, saved
+
+
+def _record_line(name: str, data: bytes) -> str:
+    """A wheel RECORD row: ``path,sha256=<urlsafe base64, unpadded>,size`` (PEP 376/427)."""
+    digest = base64.urlsafe_b64encode(hashlib.sha256(data).digest()).rstrip(b"=").decode()
+    return f"{name},sha256={digest},{len(data)}"
+
+
+def strip_wheel(src: Path, dst: Path, strip: str) -> int:
+    """Copy wheel ``src`` to ``dst`` with its shared objects stripped; bytes saved (installed).
+
+    ``strip --strip-unneeded`` drops the symbol tables and debug sections that nothing loads
+    at run time (the dynamic symbols stay). Manylinux wheels ship their extension modules
+    unstripped: 23 MB of the image's venv (zenoh, scipy, numpy, cryptography). The libraries
+    auditwheel vendored (``<name>.libs/``, the OpenBLAS copies among them) are left alone:
+    patchelf rewrote their program headers, and strip then writes a file the loader refuses
+    ("ELF load command address/offset not page-aligned"). The host does it because neither
+    base image has binutils offline; RECORD is rewritten with the new hashes, so the wheel
+    stays valid. A wheel without shared objects to strip is copied as it is.
+    """
+    with zipfile.ZipFile(src) as z:
+        infos = z.infolist()
+        sos = [
+            i
+            for i in infos
+            if ".so" in Path(i.filename).name and not Path(i.filename).parts[0].endswith(".libs")
+        ]
+        if not sos:
+            shutil.copy2(src, dst)
+            return 0
+        record = next(i.filename for i in infos if i.filename.endswith(".dist-info/RECORD"))
+        with tempfile.TemporaryDirectory(prefix="fdo-strip-") as tmp:
+            paths = []
+            for n, i in enumerate(sos):
+                p = Path(tmp) / f"{n}.so"
+                p.write_bytes(z.read(i))
+                paths.append(p)
+            # Not every .so-named member is an ELF strip understands: those stay as they are.
+            _run([strip, "--strip-unneeded", *map(str, paths)], timeout=600)
+            new = {i.filename: p.read_bytes() for i, p in zip(sos, paths, strict=True)}
+        saved = sum(i.file_size - len(new[i.filename]) for i in sos)
+        rows = []
+        with zipfile.ZipFile(dst, "w", zipfile.ZIP_DEFLATED, compresslevel=1) as out:
+            for i in infos:
+                if i.filename == record:
+                    continue
+                data = new.get(i.filename)
+                if data is None:
+                    data = z.read(i)
+                out.writestr(i, data, compress_type=zipfile.ZIP_DEFLATED, compresslevel=1)
+                rows.append(_record_line(i.filename, data))
+            rows.append(f"{record},,")
+            out.writestr(record, "\n".join(rows) + "\n")
+    return saved
 
 
 def _stage(sc: Scenario, tmp: Path) -> Scenario:

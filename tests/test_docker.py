@@ -19,14 +19,15 @@ import urllib.request
 from pathlib import Path
 from typing import Any
 
+import msgpack._cmsgpack as msgpack_so
 import numpy as np
 import pytest
 from prometheus_client.parser import text_string_to_metric_families
 
-from fdo.config.scenario import Scenario, load_scenario
+from fdo.config.scenario import Scenario
 from fdo.engine.inprocess import run_scenario
 from fdo.net import dockerrun
-from tests.helpers import ROOT, example, run_fdo
+from tests.helpers import ROOT, run_fdo, short_file
 
 # The first build (base, wheelhouse, image) takes minutes on a loaded machine.
 pytestmark = [pytest.mark.docker, pytest.mark.slow, pytest.mark.timeout(1500)]
@@ -104,17 +105,50 @@ def image() -> str:
     )
     assert r.returncode == 0, r.stderr
     eng = dockerrun.find_engine(compose=False)
+    t0 = time.time()
     dockerrun.ensure_image(
         eng, dockerrun.RunOptions(image=IMAGE, base=base, wheels=wheels, rebuild=True)
     )
+    size = int(_docker("image", "inspect", "-f", "{{.Size}}", IMAGE).stdout)
+    # A number to read, not a limit (docs/deploy.md has the measurements).
+    print(f"image {IMAGE}: {size / 1e6:.0f} MB, built in {time.time() - t0:.0f} s", file=sys.stderr)
     return IMAGE
 
 
+def test_a_stripped_wheel_is_a_valid_wheel(tmp_path: Path) -> None:
+    """Shared objects smaller, everything else byte for byte, RECORD's hashes and sizes right."""
+    import base64
+    import hashlib
+    import zipfile
+
+    strip = shutil.which("strip")
+    if strip is None:
+        pytest.skip("no strip on this host (binutils)")
+    so = Path(msgpack_so.__file__)
+    src = tmp_path / "demo-1.0-py3-none-any.whl"
+    files = {"demo/__init__.py": b"x = 1\n", f"demo/{so.name}": so.read_bytes()}
+    with zipfile.ZipFile(src, "w") as z:
+        for name, data in files.items():
+            z.writestr(name, data)
+        z.writestr("demo-1.0.dist-info/RECORD", "stale,sha256=nothing,1\n")
+    dst = tmp_path / "out" / src.name
+    dst.parent.mkdir()
+    saved = dockerrun.strip_wheel(src, dst, strip)
+    with zipfile.ZipFile(dst) as z:
+        got = {i.filename: z.read(i) for i in z.infolist()}
+    record = got.pop("demo-1.0.dist-info/RECORD")
+    assert got["demo/__init__.py"] == files["demo/__init__.py"]
+    assert 0 < len(got[f"demo/{so.name}"]) < len(files[f"demo/{so.name}"])
+    assert saved == len(files[f"demo/{so.name}"]) - len(got[f"demo/{so.name}"])
+    rows = {r.split(",")[0]: r.split(",")[1:] for r in record.decode().splitlines()}
+    for name, data in got.items():
+        h = base64.urlsafe_b64encode(hashlib.sha256(data).digest()).rstrip(b"=").decode()
+        assert rows[name] == [f"sha256={h}", str(len(data))], name
+    assert rows["demo-1.0.dist-info/RECORD"] == ["", ""] and len(rows) == len(got) + 1
+
+
 def _short(tmp: Path, name: str, duration: float) -> Scenario:
-    text = example(name).read_text().replace("duration = 5.0", f"duration = {duration}")
-    path = tmp / f"{name}.toml"
-    path.write_text(text)
-    return load_scenario(path)
+    return short_file(tmp, name, duration)
 
 
 def _bits(a: np.ndarray) -> np.ndarray:
