@@ -531,6 +531,9 @@ class Views:
         """
         if j == self.drv.id:
             return None
+        newest = next((e for e in reversed(self.log) if e[0] == j), None)
+        if newest is not None and t < newest[2] and up != newest[1]:
+            return None  # news of an older change that a newer one has overtaken
         if up == (j in self.alive):
             mine = next((e for e in reversed(self.log) if e[0] == j and e[1] == up), None)
             last = self.drv.epochs[-1][0]
@@ -548,6 +551,10 @@ class Views:
             return ep
         (self.alive.add if up else self.alive.discard)(j)
         k = self._start(t)
+        if k >= self.drv.K:  # the run ends first: the view changes, the plan need not
+            self.log.append((j, up, t, k))
+            self.drv.views = list(self.log)
+            return None
         if k == self.drv.epochs[-1][0].start:  # two changes in one quantum: the later wins
             self.drv.epochs.pop()
             self.drv.epochs[-1][1].K = self.drv.K

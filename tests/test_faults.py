@@ -7,6 +7,7 @@ delays as sums of the per-edge constants), not from the planner under test.
 from __future__ import annotations
 
 import json
+import os
 import signal
 from pathlib import Path
 from typing import Any
@@ -22,7 +23,7 @@ from fdo.net.launcher import SwarmOptions, swarm_up
 from fdo.study.metrics import CONVERGED, error_norms, evaluate
 from fdo.topology import obsv
 from fdo.topology.replan import Replanner
-from tests.helpers import run_fdo, short_file
+from tests.helpers import CpuSteal, run_fdo, short_file
 
 PAPER_DELAY = 0.27  # every edge of examples/paper.toml
 
@@ -231,17 +232,56 @@ def test_virtual_swarm_kill_is_bit_identical_to_simulate(tmp_path: Path) -> None
 
 def test_wall_clock_kill_is_seen_within_100_ms_and_replanned(tmp_path: Path) -> None:
     sc = kill_at(tmp_path, 2.6, (1.6, "kill", "agent 2"))
-    m = swarm_up(sc, tmp_path / "run", SwarmOptions(clock="wall", figures=False)).to_dict()
+    with CpuSteal() as steal:
+        m = swarm_up(sc, tmp_path / "run", SwarmOptions(clock="wall", figures=False)).to_dict()
     (f,) = m["faults"]
     assert f["signalled_at"] is not None and f["detected_at"] is not None
-    # Liveliness: the killed process's connections close; a survivor sees its token go.
-    assert f["detected_at"] - f["signalled_at"] < 0.1, f
     # Every survivor holds the same view from the same sample (the first detector's quantum).
     views = {a["id"]: a.get("views") for a in m["agents"] if a["id"] != 2}
     starts = {v[0][3] for v in views.values() if v}
     assert len(starts) == 1 and all(views.values()), views
+    # Liveliness: the killed process's connections close; a survivor sees its token go
+    # (14-33 ms measured on an idle host).
+    seen = f["detected_at"] - f["signalled_at"]
+    print(f"\nkill seen after {seen * 1e3:.1f} ms")
+    _real_time(m, steal)
+    assert seen < 0.1, f
     assert f["replanned_at"] is not None and f["recovered_at"] is not None
     thr = m["convergence_threshold"]
     for a in m["agents"]:
         if a["id"] != 2:
             assert a["max_error_after_recovery"] < thr, a
+
+
+def test_wall_clock_stop_is_seen_within_1_5_s(tmp_path: Path) -> None:
+    sc = kill_at(tmp_path, 3.2, (1.4, "stop", "agent 2"))
+    with CpuSteal() as steal:
+        m = swarm_up(sc, tmp_path / "run", SwarmOptions(clock="wall", figures=False)).to_dict()
+    (f,) = m["faults"]
+    # A frozen process keeps its sockets open: only the lease (FAULT_LEASE_MS) tells.
+    assert f["detected_at"] is not None, f
+    seen = f["detected_at"] - f["signalled_at"]
+    print(f"\nstop seen after {seen:.3f} s")
+    _real_time(m, steal)
+    assert seen < 1.5, f
+    assert f["recovered_at"] is not None  # the survivors never stopped being exact
+    thr = m["convergence_threshold"]
+    for a in m["agents"]:
+        if a["id"] != 2:
+            assert a["max_error_after_recovery"] < thr, a
+
+
+#: A wall-clock run whose agents fell this far behind real time did not run in real time.
+BEHIND_MS = 200.0
+
+
+def _real_time(m: dict[str, Any], steal: CpuSteal) -> None:
+    """xfail (tests/test_swarm.py's rule) when the host did not give the run real time: the
+    bounds below measure fdo only when every survivor kept up with the plant."""
+    worst = max(a["latency_ms"]["max"] for a in m["agents"] if a.get("latency_ms"))
+    if worst > BEHIND_MS:
+        st = "unknown" if steal.share is None else f"{steal.share:.0%}"
+        pytest.xfail(
+            f"an agent fell {worst:.0f} ms behind real time (load average "
+            f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs, CPU stolen {st})"
+        )

@@ -79,9 +79,10 @@ def main(cfg: NodeConfig, i: int, zopts: ZenohOptions) -> int:
         tr.subscribe(keys.ctl, ev.handler("ctl"))
         view_pub = None
         if views is not None:
+            # Stamped in the callback: when Zenoh told, not when this loop got round to it.
             tr.watch(
                 keys.base + "/alive/agent/*",
-                lambda k, up: ev.put("alive", k, b"1" if up else b""),
+                lambda k, up: ev.put("alive", k, f"{int(up)} {time.time()!r}".encode()),
             )
             # What one agent sees, it tells the others (not every agent hears every token).
             tr.subscribe(keys.view("*"), ev.handler("view"))
@@ -165,7 +166,8 @@ class _Loop:
             elif kind == "alive" and self.views is not None:
                 role, j = Keys.tail(key, 2)
                 if role == "agent" and drv.t0 is not None:
-                    self.seen(int(j), bool(data), time.time() - drv.t0, "seen")
+                    up, when = data.split()
+                    self.seen(int(j), up == b"1", float(when) - drv.t0, "seen")
             elif kind == "view" and self.views is not None:
                 d = unpack(data, "view")
                 if int(d["i"]) != self.i:

@@ -123,9 +123,9 @@ def log(role: str, msg: str) -> None:
 
 #: The Zenoh lease (ms) of every process of a run with a fault schedule. A peer that stops
 #: answering (SIGSTOP, a partition) is dropped, and its liveliness token with it, within
-#: about 0.8 lease (0.79 s measured at 1 s, docs/network.md); a killed one as soon as its
+#: about one lease (0.79 s measured at 1 s, docs/network.md); a killed one as soon as its
 #: connection closes. Keep-alives go every lease / 4: 4 tiny messages per second per link.
-FAULT_LEASE_MS = 1000
+FAULT_LEASE_MS = 800
 
 
 def fault_lease(sc: Scenario, zopts: ZenohOptions) -> ZenohOptions:
