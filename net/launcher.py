@@ -34,7 +34,7 @@ from typing import Any
 from fdo.config.design import design, save_plan
 from fdo.config.faults import Fault
 from fdo.config.scenario import Scenario
-from fdo.errors import Interrupted, RunError
+from fdo.errors import InputError, Interrupted, RunError
 from fdo.net import netns, security, wirebytes
 from fdo.net.nodes.common import FAULT_LEASE_MS
 from fdo.net.protocol import ROUTER_PORT, Keys, ProtocolError, pack, unpack
@@ -532,7 +532,29 @@ class FaultRunner:
         while self.pending and self._due(self.pending[0]):
             self._apply(self.pending.pop(0))
 
+    def ended(self) -> str | None:
+        """Why the run cannot go on after a scheduled fault of a process it needs, or None.
+
+        The plant is the clock and the recorder writes the run; in router mode every link goes
+        through the router. None of them has a stand-in yet, so their loss ends the run here,
+        with this line, rather than at the run timeout.
+        """
+        for d in self.done:
+            if d["action"] == "kill" and d["target"] in ("plant", "recorder", "router"):
+                at = d["at"]
+                return {
+                    "plant": f"the plant was killed at plant time {at:g} s as scheduled: the "
+                    "run ends there (no plant, no samples; nothing is written)",
+                    "recorder": f"the recorder was killed at plant time {at:g} s as scheduled: "
+                    "the run ends there (the estimates it collected are lost)",
+                    "router": f"the router was killed at plant time {at:g} s as scheduled: every "
+                    "link went through it, so the run ends there",
+                }[d["target"]]
+        return None
+
     def _due(self, f: Fault) -> bool:
+        if self.sw.opts.clock == "virtual" and f.agent is None:  # plant time from the recorder
+            return float(self.sw.status.get("t", 0.0)) >= f.at
         if self.sw.opts.clock == "virtual" and f.agent is not None and f.leaves:
             # Parked, and every bundle it sent is in: killing it now loses nothing it sent.
             j = f.agent
@@ -594,6 +616,14 @@ def _swarm_up(
     opts: SwarmOptions,
     on_status: Callable[[Swarm], None] | None = None,
 ) -> RunMetrics:
+    for n, f in enumerate(sc.faults, 1):
+        if f.agent is not None and not f.leaves:
+            raise InputError(
+                f"expected kill or stop in fdo swarm up, found {f.action!r} (fdo simulate "
+                "carries out restarts; the swarm does not respawn processes yet)",
+                source=str(sc.path),
+                field=f"fault[{n}].action",
+            )
     sw = Swarm(sc, out, opts)
     wiring = sw.plan_and_wire()
     limit = opts.run_timeout if opts.run_timeout is not None else 60.0 + 20.0 * sc.duration
@@ -607,6 +637,9 @@ def _swarm_up(
             if sw.status.get("complete") and not sw.info_sent:
                 sw.send_info()
             sw.faults.poll()
+            why = sw.faults.ended()
+            if why is not None:
+                raise RunError(why)
             bad = sw.dead()
             if bad is not None:
                 raise RunError(describe_exit(bad))

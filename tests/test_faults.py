@@ -285,3 +285,24 @@ def _real_time(m: dict[str, Any], steal: CpuSteal) -> None:
             f"an agent fell {worst:.0f} ms behind real time (load average "
             f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs, CPU stolen {st})"
         )
+
+
+def test_a_killed_plant_ends_the_run_with_one_clear_line(tmp_path: Path) -> None:
+    sc = kill_at(tmp_path, 2.0, (1.5, "kill", "plant"))
+    run = run_scenario(sc)  # in process: no estimate after the plant is gone
+    k = round(1.5 / sc.dt)
+    assert np.all(np.isnan(run.xhat[:, k:])) and not np.isnan(run.xhat[:, k - 1]).any()
+    r = run_fdo("swarm", "up", str(sc.path), "-o", str(tmp_path / "run"), "--no-figures")
+    assert r.returncode == 1, r.stderr
+    assert r.stderr.strip().splitlines()[-1] == (
+        "fdo: error: the plant was killed at plant time 1.5 s as scheduled: the run ends there "
+        "(no plant, no samples; nothing is written)"
+    )
+    assert "Traceback" not in r.stderr
+
+
+def test_the_swarm_refuses_a_restart_it_cannot_carry_out(tmp_path: Path) -> None:
+    sc = kill_at(tmp_path, 2.0, (1.0, "kill", "agent 2"), (1.5, "restart", "agent 2"))
+    r = run_fdo("swarm", "up", str(sc.path), "-o", str(tmp_path / "run"))
+    assert r.returncode == 2
+    assert r.stderr.startswith(f"fdo: error: {sc.path}: fault[2].action: expected kill or stop")
