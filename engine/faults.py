@@ -298,6 +298,8 @@ class EpochDriver:
         out: dict[int, int] = {}
         for _, d in self.epochs:
             end = min(d.K, K)
+            if end <= self._life:  # an earlier life's: that process counted them
+                continue
             for src, n in d.rt.expected_in(end).items():
                 out[src] = out.get(src, 0) + n
         return out

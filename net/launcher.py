@@ -311,16 +311,9 @@ class Swarm:
             OMP_NUM_THREADS="1",
             PYTHONUNBUFFERED="1",
         )
+        self.env = env
         for p in self.procs:
-            with p.log.open("wb") as fh:
-                p.popen = subprocess.Popen(
-                    p.argv,
-                    stdout=fh,
-                    stderr=subprocess.STDOUT,
-                    env=env,
-                    start_new_session=True,
-                    stdin=subprocess.DEVNULL,
-                )
+            self.spawn(p, "wb")
             if self.net is not None and p.role == "router":
                 self._wait_listening(p)
         # Only now, with every child started, may this process hold a session.
@@ -333,6 +326,22 @@ class Swarm:
         self.tr.watch(self.keys.base + "/alive/**", self._on_alive)
         if self.sc.faults:
             self.faults.subscribe(self.tr)
+
+    def spawn(self, p: Proc, mode: str) -> None:
+        """Start ``p``'s process (a fresh interpreter in its own session), logging to its log."""
+        with p.log.open(mode) as fh:
+            p.popen = subprocess.Popen(
+                p.argv,
+                stdout=fh,
+                stderr=subprocess.STDOUT,
+                env=self.env,
+                start_new_session=True,
+                stdin=subprocess.DEVNULL,
+            )
+
+    def respawn(self, p: Proc) -> None:
+        """A scheduled restart: the same command line again, appending to the same log."""
+        self.spawn(p, "ab")
 
     def _on_alive(self, key: str, up: bool) -> None:  # on a Zenoh thread: no Zenoh calls
         role, ident = Keys.tail(key, 2)
@@ -514,7 +523,7 @@ class FaultRunner:
 
     def carried_out(self) -> list[dict[str, Any]]:
         """What was done and when, in plant time (``signalled_at``; ``None`` before t0)."""
-        t0 = self.t0
+        t0 = self.t0 if self.sw.opts.clock == "wall" else None  # virtual: no plant time
         return [
             {k: v for k, v in d.items() if k != "t"}
             | {"signalled_at": d["t"] - t0 if t0 is not None else None}
@@ -555,6 +564,10 @@ class FaultRunner:
     def _due(self, f: Fault) -> bool:
         if self.sw.opts.clock == "virtual" and f.agent is None:  # plant time from the recorder
             return float(self.sw.status.get("t", 0.0)) >= f.at
+        if self.sw.opts.clock == "virtual" and f.agent is not None and not f.leaves:
+            # A new process as soon as the old one is gone: the plant holds sample k for it.
+            p = next(p for p in self.sw.procs if p.name == f.target)
+            return p.fault == "killed" and p.popen is not None and p.popen.poll() is not None
         if self.sw.opts.clock == "virtual" and f.agent is not None and f.leaves:
             # Parked, and every bundle it sent is in: killing it now loses nothing it sent.
             j = f.agent
@@ -571,6 +584,12 @@ class FaultRunner:
         if sig is not None:
             _signal_group(p.popen, sig)
             p.fault = {"kill": "killed", "stop": "stopped", "cont": None}[f.action]
+        elif f.action == "restart":
+            if p.popen.poll() is None:  # a restart of a running process: kill it first
+                _signal_group(p.popen, signal.SIGKILL)
+                p.popen.wait(timeout=5)
+            self.sw.respawn(p)
+            p.fault = None
         self.done.append({"at": f.at, "action": f.action, "target": f.target, "t": time.time()})
 
 
@@ -617,10 +636,10 @@ def _swarm_up(
     on_status: Callable[[Swarm], None] | None = None,
 ) -> RunMetrics:
     for n, f in enumerate(sc.faults, 1):
-        if f.agent is not None and not f.leaves:
+        if f.agent is not None and not f.leaves and opts.clock == "wall":
             raise InputError(
-                f"expected kill or stop in fdo swarm up, found {f.action!r} (fdo simulate "
-                "carries out restarts; the swarm does not respawn processes yet)",
+                f"expected kill or stop in a wall-clock swarm, found {f.action!r} (fdo simulate "
+                "and the virtual swarm carry out restarts; a wall-clock rejoin is not built yet)",
                 source=str(sc.path),
                 field=f"fault[{n}].action",
             )

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import json
 import os
-import signal
 from pathlib import Path
 from typing import Any
 
@@ -204,27 +203,30 @@ def test_faults_need_the_kernel_method(tmp_path: Path) -> None:
 # --- the swarm: real processes, real Zenoh traffic --------------------------------------
 
 
-def test_virtual_swarm_kill_is_bit_identical_to_simulate(tmp_path: Path) -> None:
-    sc = kill_at(tmp_path, 2.2, (1.5, "kill", "agent 2"))
+def test_virtual_swarm_kill_and_restart_are_bit_identical_to_simulate(tmp_path: Path) -> None:
+    sc = kill_at(tmp_path, 3.2, (1.3, "kill", "agent 2"), (1.5, "restart", "agent 2"))
     out = tmp_path / "run"
     procs: dict[str, Any] = {}
+    pids: set[int] = set()
 
     def watch(sw: Any) -> None:
         procs.update({p.name: p for p in sw.procs})
+        pids.update(p.popen.pid for p in sw.procs if p.name == "agent 2" and p.popen)
 
     m = swarm_up(sc, out, SwarmOptions(figures=False), on_status=watch).to_dict()
-    # Agent 2 really died of the scheduled SIGKILL, and that did not end the run.
-    assert procs["agent 2"].popen.returncode == -signal.SIGKILL
-    assert "parked at sample 1500" in procs["agent 2"].last_line()
+    # Agent 2 really died of the scheduled SIGKILL and came back as a new process.
+    assert len(pids) == 2, pids
+    log = procs["agent 2"].log.read_text()
+    assert "parked at sample 1300" in log and log.count("] up:") == 2
     ref = run_scenario(sc)
     tr = np.load(out / "trace.npz")
     assert np.array_equal(tr["xhat"].view(np.uint64), ref.xhat.view(np.uint64))
     want = evaluate(sc, ref, kalman=False).to_dict()
     assert m["faults"] == json.loads(json.dumps(want["faults"]))
-    assert m["faults"][0]["replanned_at"] == pytest.approx(1.5 + 2 * PAPER_DELAY)
+    kill, back = m["faults"]
+    assert kill["replanned_at"] == pytest.approx(1.3 + 2 * PAPER_DELAY)
+    assert back["recovered_at"] == back["replanned_at"]  # agent 2 exact again: all are
     for a, b in zip(m["agents"], want["agents"], strict=True):
-        if a["id"] == 2:  # it reported before it was killed; in-flight bundles may differ
-            continue
         for key in ("messages_received", "floats_received", "stale_estimates", "switched"):
             assert a[key] == b[key], (a["id"], key)
         assert a["bad_messages"] == 0
@@ -303,6 +305,8 @@ def test_a_killed_plant_ends_the_run_with_one_clear_line(tmp_path: Path) -> None
 
 def test_the_swarm_refuses_a_restart_it_cannot_carry_out(tmp_path: Path) -> None:
     sc = kill_at(tmp_path, 2.0, (1.0, "kill", "agent 2"), (1.5, "restart", "agent 2"))
-    r = run_fdo("swarm", "up", str(sc.path), "-o", str(tmp_path / "run"))
+    r = run_fdo("swarm", "up", str(sc.path), "-o", str(tmp_path / "run"), "--clock", "wall")
     assert r.returncode == 2
-    assert r.stderr.startswith(f"fdo: error: {sc.path}: fault[2].action: expected kill or stop")
+    assert r.stderr.startswith(
+        f"fdo: error: {sc.path}: fault[2].action: expected kill or stop in a wall-clock swarm"
+    )

@@ -16,7 +16,7 @@ from dataclasses import asdict
 import numpy as np
 
 from fdo.config.design import load_plan_for
-from fdo.config.faults import alive_at
+from fdo.config.faults import alive_at, lifetimes
 from fdo.config.scenario import load_scenario
 from fdo.net.nodes.common import (
     Events,
@@ -56,7 +56,7 @@ def main(cfg: NodeConfig, zopts: ZenohOptions, up_timeout: float = 60.0) -> int:
         ctl_pub = tr.publisher(keys.ctl)
         stats_pub = tr.publisher(keys.stats("plant", 0), express=False)
         progress = dict.fromkeys(range(1, sc.N + 1), -1)
-        alive: set[str] = set()
+        alive = _Alive()
         tr.subscribe(keys.progress("*"), ev.handler("progress"))
         tr.subscribe(keys.ctl, ev.handler("ctl"))
         tr.watch(keys.base + "/alive/**", lambda k, up: ev.put("alive", k, b"1" if up else b""))
@@ -75,6 +75,10 @@ def main(cfg: NodeConfig, zopts: ZenohOptions, up_timeout: float = 60.0) -> int:
         ctl_pub.put(pack("ctl", cmd="start", t0=t0, clock=cfg.clock))
         log("plant", f"all {sc.N} agents up; {sc.K} samples, {cfg.clock} clock")
         plant, sensors = sc.plant(), sc.sensors()
+        reborn: dict[int, list[int]] = {}  # sample -> agents whose new process starts there
+        for f in sc.faults:
+            if f.agent is not None and not f.leaves:
+                reborn.setdefault(f.k, []).append(f.agent)
         metrics = NodeMetrics(cfg.metrics_port, "plant")
         rows: list[np.ndarray] = []
         k0 = 0
@@ -83,6 +87,13 @@ def main(cfg: NodeConfig, zopts: ZenohOptions, up_timeout: float = 60.0) -> int:
             if wall:
                 late.append(_sleep_until(t0 + k * sc.dt))
             else:
+                for j in reborn.get(k, ()):  # a restarted agent: wait for its new process
+                    lives = sum(1 for a, _ in lifetimes(sc.faults, j, sc.K) if a <= k)
+                    key = keys.alive("agent", j)
+                    while alive.ups.get(key, 0) < lives or not ypubs[j].matched():
+                        if _drain(ev, progress, alive, 0.05):
+                            return 0
+                    progress[j] = max(progress[j], k - 1)
                 # Only the agents the schedule runs at k hold the plant back.
                 live = [i for i in progress if alive_at(sc.faults, i, k)] if sc.faults else None
                 while k > min(progress[i] for i in live or progress) + WINDOW:
@@ -137,6 +148,20 @@ def _tight_timers() -> None:
     """Linux: 1 us timer slack for this process (the default 50 us blurs every sleep)."""
     with contextlib.suppress(OSError, AttributeError):
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(29, 1000)  # PR_SET_TIMERSLACK, ns
+
+
+class _Alive(set[str]):
+    """The liveliness tokens up now, and how often each has come up (a restarted process's
+    token comes up once more)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.ups: dict[str, int] = {}
+
+    def add(self, key: str) -> None:
+        if key not in self:
+            self.ups[key] = self.ups.get(key, 0) + 1
+        super().add(key)
 
 
 def _drain(ev: Events, progress: dict[int, int], alive: set[str], timeout: float) -> bool:

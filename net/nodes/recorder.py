@@ -67,6 +67,9 @@ class Collector:
         )
         self.faults: list[Any] = []  # the run's fault events (engine/faults.py)
         self.wall = False
+        self.reports = np.zeros(N, dtype=np.int64)  # final counters received, per agent
+        # Every life of an agent's process reports its own (virtual time: a dying one too).
+        self.lives = np.array([max(1, len(lifetimes(sc.faults, i, K))) for i in range(1, N + 1)])
         # The sample each agent's process runs to: K unless the schedule ends it for good.
         self.ends = np.array(
             [max((b for _, b in lifetimes(sc.faults, i, K)), default=0) for i in range(1, N + 1)]
@@ -96,6 +99,7 @@ class Collector:
                     (int(r[0]), int(r[1]), int(r[2]), float(r[3]), bool(r[4]))
                     for r in unarr(d["netem"], (-1, 5))
                 ]
+                self.reports[i - 1] += 1
                 if i in self.agents and self.sc.faults:  # a restarted process: one more life
                     rec = _lives(self.agents[i], rec)
                     for src, c in self.edges_in[i].items():
@@ -125,7 +129,7 @@ class Collector:
         return (
             self.x_have >= self.sc.K
             and bool(np.all(self.xhat_have[need - 1] >= self.steps[need - 1]))
-            and all(int(i) in self.agents for i in need)
+            and all(self.reports[i - 1] >= self.lives[i - 1] for i in need)
             and self.plant_stats is not None
         )
 
