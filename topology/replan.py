@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fdo.topology.cnsets import Objective, _choose_rows, choose_cn_sets
+from fdo.topology.cnsets import NoComplementarySet, Objective, _choose_rows, choose_cn_sets
 from fdo.topology.observability import RANK_TOL, Array, agent_observability, orthonormal_rows
 from fdo.topology.plan import AgentPlan, Flow, Plan
 from fdo.topology.routes import Adjacency, hops_to
@@ -120,11 +120,18 @@ class Replanner:
                 complete.add(o.id)
             else:
                 partial[o.id] = (dist, r)
-        choices = {
-            c.id: c
-            for c in choose_cn_sets(obs, adj, self.objective, only=frozenset(complete))
-            if c.id in complete
-        }
+        while True:  # Algorithm 1's rank decisions are final: where it disagrees, partial
+            try:
+                found = choose_cn_sets(obs, adj, self.objective, only=frozenset(complete))
+                break
+            except NoComplementarySet as e:
+                failed = {int(ln.split(":")[0].split()[1]) for ln in e.lines}
+                for i in failed & complete:
+                    complete.discard(i)
+                    dist = hops_to(adj, i)
+                    stack = np.vstack([obs[i - 1].basis] + [obs[j - 1].basis for j in dist])
+                    partial[i] = (dist, min(n - 1, orthonormal_rows(stack).shape[0]))
+        choices = {c.id: c for c in found if c.id in complete}
         cn: dict[int, tuple[int, ...]] = {}
         rows: dict[int, dict[int, tuple[int, ...]]] = {}
         for i, c in choices.items():
@@ -135,7 +142,13 @@ class Replanner:
             o = obs[i - 1]
             own = T[i][list(o.own_rows)]
             useful = [(h, j) for j, h in dist.items()]
-            got = _choose_rows(own, useful, T, r - o.n_i) if r > o.n_i else {}
+            got: dict[int, list[int]] = {}
+            for need in range(r - o.n_i, 0, -1):  # as many rows as the pivoting can find
+                try:
+                    got = _choose_rows(own, useful, T, need)
+                    break
+                except AssertionError:
+                    continue
             cn[i] = tuple(sorted(got))
             rows[i] = {j: tuple(v) for j, v in sorted(got.items())}
             M = np.vstack([own] + [T[j][list(v)] for j, v in rows[i].items()])
