@@ -34,7 +34,7 @@ from typing import Any
 from fdo.config.design import design, save_plan
 from fdo.config.faults import Fault
 from fdo.config.scenario import Scenario
-from fdo.errors import Interrupted, RunError
+from fdo.errors import InputError, Interrupted, RunError
 from fdo.net import netns, security, wirebytes
 from fdo.net.nodes.common import FAULT_LEASE_MS, REALTIME_ENV
 from fdo.net.protocol import ROUTER_PORT, Keys, ProtocolError, pack, unpack
@@ -314,16 +314,9 @@ class Swarm:
         )
         if o.clock == "wall" and o.rt_priority > 0:  # each node asks, and notes a refusal
             env[REALTIME_ENV] = str(o.rt_priority)
+        self.env = env
         for p in self.procs:
-            with p.log.open("wb") as fh:
-                p.popen = subprocess.Popen(
-                    p.argv,
-                    stdout=fh,
-                    stderr=subprocess.STDOUT,
-                    env=env,
-                    start_new_session=True,
-                    stdin=subprocess.DEVNULL,
-                )
+            self.spawn(p, "wb")
             if self.net is not None and p.role == "router":
                 self._wait_listening(p)
         # Only now, with every child started, may this process hold a session.
@@ -336,6 +329,22 @@ class Swarm:
         self.tr.watch(self.keys.base + "/alive/**", self._on_alive)
         if self.sc.faults:
             self.faults.subscribe(self.tr)
+
+    def spawn(self, p: Proc, mode: str) -> None:
+        """Start ``p``'s process (a fresh interpreter in its own session), logging to its log."""
+        with p.log.open(mode) as fh:
+            p.popen = subprocess.Popen(
+                p.argv,
+                stdout=fh,
+                stderr=subprocess.STDOUT,
+                env=self.env,
+                start_new_session=True,
+                stdin=subprocess.DEVNULL,
+            )
+
+    def respawn(self, p: Proc) -> None:
+        """A scheduled restart: the same command line again, appending to the same log."""
+        self.spawn(p, "ab")
 
     def _on_alive(self, key: str, up: bool) -> None:  # on a Zenoh thread: no Zenoh calls
         role, ident = Keys.tail(key, 2)
@@ -517,7 +526,7 @@ class FaultRunner:
 
     def carried_out(self) -> list[dict[str, Any]]:
         """What was done and when, in plant time (``signalled_at``; ``None`` before t0)."""
-        t0 = self.t0
+        t0 = self.t0 if self.sw.opts.clock == "wall" else None  # virtual: no plant time
         return [
             {k: v for k, v in d.items() if k != "t"}
             | {"signalled_at": d["t"] - t0 if t0 is not None else None}
@@ -535,7 +544,33 @@ class FaultRunner:
         while self.pending and self._due(self.pending[0]):
             self._apply(self.pending.pop(0))
 
+    def ended(self) -> str | None:
+        """Why the run cannot go on after a scheduled fault of a process it needs, or None.
+
+        The plant is the clock and the recorder writes the run; in router mode every link goes
+        through the router. None of them has a stand-in yet, so their loss ends the run here,
+        with this line, rather than at the run timeout.
+        """
+        for d in self.done:
+            if d["action"] == "kill" and d["target"] in ("plant", "recorder", "router"):
+                at = d["at"]
+                return {
+                    "plant": f"the plant was killed at plant time {at:g} s as scheduled: the "
+                    "run ends there (no plant, no samples; nothing is written)",
+                    "recorder": f"the recorder was killed at plant time {at:g} s as scheduled: "
+                    "the run ends there (the estimates it collected are lost)",
+                    "router": f"the router was killed at plant time {at:g} s as scheduled: every "
+                    "link went through it, so the run ends there",
+                }[d["target"]]
+        return None
+
     def _due(self, f: Fault) -> bool:
+        if self.sw.opts.clock == "virtual" and f.agent is None:  # plant time from the recorder
+            return float(self.sw.status.get("t", 0.0)) >= f.at
+        if self.sw.opts.clock == "virtual" and f.agent is not None and not f.leaves:
+            # A new process as soon as the old one is gone: the plant holds sample k for it.
+            p = next(p for p in self.sw.procs if p.name == f.target)
+            return p.fault == "killed" and p.popen is not None and p.popen.poll() is not None
         if self.sw.opts.clock == "virtual" and f.agent is not None and f.leaves:
             # Parked, and every bundle it sent is in: killing it now loses nothing it sent.
             j = f.agent
@@ -552,6 +587,12 @@ class FaultRunner:
         if sig is not None:
             _signal_group(p.popen, sig)
             p.fault = {"kill": "killed", "stop": "stopped", "cont": None}[f.action]
+        elif f.action == "restart":
+            if p.popen.poll() is None:  # a restart of a running process: kill it first
+                _signal_group(p.popen, signal.SIGKILL)
+                p.popen.wait(timeout=5)
+            self.sw.respawn(p)
+            p.fault = None
         self.done.append({"at": f.at, "action": f.action, "target": f.target, "t": time.time()})
 
 
@@ -597,6 +638,14 @@ def _swarm_up(
     opts: SwarmOptions,
     on_status: Callable[[Swarm], None] | None = None,
 ) -> RunMetrics:
+    for n, f in enumerate(sc.faults, 1):
+        if f.agent is not None and not f.leaves and opts.clock == "wall":
+            raise InputError(
+                f"expected kill or stop in a wall-clock swarm, found {f.action!r} (fdo simulate "
+                "and the virtual swarm carry out restarts; a wall-clock rejoin is not built yet)",
+                source=str(sc.path),
+                field=f"fault[{n}].action",
+            )
     sw = Swarm(sc, out, opts)
     wiring = sw.plan_and_wire()
     limit = opts.run_timeout if opts.run_timeout is not None else 60.0 + 20.0 * sc.duration
@@ -610,6 +659,9 @@ def _swarm_up(
             if sw.status.get("complete") and not sw.info_sent:
                 sw.send_info()
             sw.faults.poll()
+            why = sw.faults.ended()
+            if why is not None:
+                raise RunError(why)
             bad = sw.dead()
             if bad is not None:
                 raise RunError(describe_exit(bad))

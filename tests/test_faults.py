@@ -7,7 +7,7 @@ delays as sums of the per-edge constants), not from the planner under test.
 from __future__ import annotations
 
 import json
-import signal
+import os
 from pathlib import Path
 from typing import Any
 
@@ -22,7 +22,7 @@ from fdo.net.launcher import SwarmOptions, swarm_up
 from fdo.study.metrics import CONVERGED, error_norms, evaluate
 from fdo.topology import obsv
 from fdo.topology.replan import Replanner
-from tests.helpers import run_fdo, short_file
+from tests.helpers import CpuSteal, run_fdo, short_file
 
 PAPER_DELAY = 0.27  # every edge of examples/paper.toml
 
@@ -203,27 +203,30 @@ def test_faults_need_the_kernel_method(tmp_path: Path) -> None:
 # --- the swarm: real processes, real Zenoh traffic --------------------------------------
 
 
-def test_virtual_swarm_kill_is_bit_identical_to_simulate(tmp_path: Path) -> None:
-    sc = kill_at(tmp_path, 2.2, (1.5, "kill", "agent 2"))
+def test_virtual_swarm_kill_and_restart_are_bit_identical_to_simulate(tmp_path: Path) -> None:
+    sc = kill_at(tmp_path, 3.2, (1.3, "kill", "agent 2"), (1.5, "restart", "agent 2"))
     out = tmp_path / "run"
     procs: dict[str, Any] = {}
+    pids: set[int] = set()
 
     def watch(sw: Any) -> None:
         procs.update({p.name: p for p in sw.procs})
+        pids.update(p.popen.pid for p in sw.procs if p.name == "agent 2" and p.popen)
 
     m = swarm_up(sc, out, SwarmOptions(figures=False), on_status=watch).to_dict()
-    # Agent 2 really died of the scheduled SIGKILL, and that did not end the run.
-    assert procs["agent 2"].popen.returncode == -signal.SIGKILL
-    assert "parked at sample 1500" in procs["agent 2"].last_line()
+    # Agent 2 really died of the scheduled SIGKILL and came back as a new process.
+    assert len(pids) == 2, pids
+    log = procs["agent 2"].log.read_text()
+    assert "parked at sample 1300" in log and log.count("] up:") == 2
     ref = run_scenario(sc)
     tr = np.load(out / "trace.npz")
     assert np.array_equal(tr["xhat"].view(np.uint64), ref.xhat.view(np.uint64))
     want = evaluate(sc, ref, kalman=False).to_dict()
     assert m["faults"] == json.loads(json.dumps(want["faults"]))
-    assert m["faults"][0]["replanned_at"] == pytest.approx(1.5 + 2 * PAPER_DELAY)
+    kill, back = m["faults"]
+    assert kill["replanned_at"] == pytest.approx(1.3 + 2 * PAPER_DELAY)
+    assert back["recovered_at"] == back["replanned_at"]  # agent 2 exact again: all are
     for a, b in zip(m["agents"], want["agents"], strict=True):
-        if a["id"] == 2:  # it reported before it was killed; in-flight bundles may differ
-            continue
         for key in ("messages_received", "floats_received", "stale_estimates", "switched"):
             assert a[key] == b[key], (a["id"], key)
         assert a["bad_messages"] == 0
@@ -231,17 +234,79 @@ def test_virtual_swarm_kill_is_bit_identical_to_simulate(tmp_path: Path) -> None
 
 def test_wall_clock_kill_is_seen_within_100_ms_and_replanned(tmp_path: Path) -> None:
     sc = kill_at(tmp_path, 2.6, (1.6, "kill", "agent 2"))
-    m = swarm_up(sc, tmp_path / "run", SwarmOptions(clock="wall", figures=False)).to_dict()
+    with CpuSteal() as steal:
+        m = swarm_up(sc, tmp_path / "run", SwarmOptions(clock="wall", figures=False)).to_dict()
     (f,) = m["faults"]
     assert f["signalled_at"] is not None and f["detected_at"] is not None
-    # Liveliness: the killed process's connections close; a survivor sees its token go.
-    assert f["detected_at"] - f["signalled_at"] < 0.1, f
     # Every survivor holds the same view from the same sample (the first detector's quantum).
     views = {a["id"]: a.get("views") for a in m["agents"] if a["id"] != 2}
     starts = {v[0][3] for v in views.values() if v}
     assert len(starts) == 1 and all(views.values()), views
+    # Liveliness: the killed process's connections close; a survivor sees its token go
+    # (14-33 ms measured on an idle host).
+    seen = f["detected_at"] - f["signalled_at"]
+    print(f"\nkill seen after {seen * 1e3:.1f} ms")
+    _real_time(m, steal)
+    assert seen < 0.1, f
     assert f["replanned_at"] is not None and f["recovered_at"] is not None
     thr = m["convergence_threshold"]
     for a in m["agents"]:
         if a["id"] != 2:
             assert a["max_error_after_recovery"] < thr, a
+
+
+def test_wall_clock_stop_is_seen_within_1_5_s(tmp_path: Path) -> None:
+    sc = kill_at(tmp_path, 3.2, (1.4, "stop", "agent 2"))
+    with CpuSteal() as steal:
+        m = swarm_up(sc, tmp_path / "run", SwarmOptions(clock="wall", figures=False)).to_dict()
+    (f,) = m["faults"]
+    # A frozen process keeps its sockets open: only the lease (FAULT_LEASE_MS) tells.
+    assert f["detected_at"] is not None, f
+    seen = f["detected_at"] - f["signalled_at"]
+    print(f"\nstop seen after {seen:.3f} s")
+    _real_time(m, steal)
+    assert seen < 1.5, f
+    assert f["recovered_at"] is not None  # the survivors never stopped being exact
+    thr = m["convergence_threshold"]
+    for a in m["agents"]:
+        if a["id"] != 2:
+            assert a["max_error_after_recovery"] < thr, a
+
+
+#: A wall-clock run whose agents fell this far behind real time did not run in real time.
+BEHIND_MS = 200.0
+
+
+def _real_time(m: dict[str, Any], steal: CpuSteal) -> None:
+    """xfail (tests/test_swarm.py's rule) when the host did not give the run real time: the
+    bounds below measure fdo only when every survivor kept up with the plant."""
+    worst = max(a["latency_ms"]["max"] for a in m["agents"] if a.get("latency_ms"))
+    if worst > BEHIND_MS:
+        st = "unknown" if steal.share is None else f"{steal.share:.0%}"
+        pytest.xfail(
+            f"an agent fell {worst:.0f} ms behind real time (load average "
+            f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs, CPU stolen {st})"
+        )
+
+
+def test_a_killed_plant_ends_the_run_with_one_clear_line(tmp_path: Path) -> None:
+    sc = kill_at(tmp_path, 2.0, (1.5, "kill", "plant"))
+    run = run_scenario(sc)  # in process: no estimate after the plant is gone
+    k = round(1.5 / sc.dt)
+    assert np.all(np.isnan(run.xhat[:, k:])) and not np.isnan(run.xhat[:, k - 1]).any()
+    r = run_fdo("swarm", "up", str(sc.path), "-o", str(tmp_path / "run"), "--no-figures")
+    assert r.returncode == 1, r.stderr
+    assert r.stderr.strip().splitlines()[-1] == (
+        "fdo: error: the plant was killed at plant time 1.5 s as scheduled: the run ends there "
+        "(no plant, no samples; nothing is written)"
+    )
+    assert "Traceback" not in r.stderr
+
+
+def test_the_swarm_refuses_a_restart_it_cannot_carry_out(tmp_path: Path) -> None:
+    sc = kill_at(tmp_path, 2.0, (1.0, "kill", "agent 2"), (1.5, "restart", "agent 2"))
+    r = run_fdo("swarm", "up", str(sc.path), "-o", str(tmp_path / "run"), "--clock", "wall")
+    assert r.returncode == 2
+    assert r.stderr.startswith(
+        f"fdo: error: {sc.path}: fault[2].action: expected kill or stop in a wall-clock swarm"
+    )
