@@ -19,6 +19,7 @@ from fdo.config.design import design, method_for
 from fdo.config.scenario import Scenario
 from fdo.engine.bus import Bus
 from fdo.engine.driver import AgentDriver
+from fdo.engine.hops import HopTable
 from fdo.engine.record import AgentRecord, RunRecord
 from fdo.engine.runtime import AgentRuntime
 from fdo.engine.traffic import EdgeCount, NetemLog
@@ -58,8 +59,10 @@ def run_method(
     K, n = X.shape
     N = len(Y)
     flows = method.flows()
+    hops = HopTable(netem, dt)  # one table for all: each hop's netem hash is computed once
     drivers = [
-        AgentDriver(AgentRuntime(method.core(i), flows, netem, dt), K) for i in range(1, N + 1)
+        AgentDriver(AgentRuntime(method.core(i), flows, netem, dt, hops), K)
+        for i in range(1, N + 1)
     ]
     by_id = {d.rt.id: d for d in drivers}
     bus = Bus()

@@ -33,9 +33,10 @@ from itertools import pairwise
 import numpy as np
 
 from fdo.agent.core import EstimatorCore, Message, MethodFlow
+from fdo.engine.hops import HopTable
 from fdo.engine.traffic import EdgeCount, NetemRow
 from fdo.engine.wire import Block, Bundle
-from fdo.netem import Constant, Netem, due_sample
+from fdo.netem import Netem, due_sample
 from fdo.topology.observability import Array
 
 __all__ = ["AgentRuntime", "Forward"]
@@ -71,6 +72,10 @@ class _Origin:
     my_pos: Index | None = None
     #: As a relay: each tree child, the rows it gets and where they sit in the arriving block.
     children: list[tuple[int, tuple[int, ...], Index]] = field(default_factory=list)
+    #: ``my_pos``, or ``None`` where the arriving block's values are used as they are.
+    my_take: Index | None = None
+    #: Per child: ``None`` where it gets the arriving block as it is (the same rows).
+    child_take: list[Index | None] = field(default_factory=list)
 
 
 @dataclass
@@ -91,12 +96,11 @@ class _Expect:
     missed: set[int] = field(default_factory=set)  # needed but not there in time (wall clock)
 
 
-def _fixed_edge(netem: Netem, src: int, dst: int) -> float | None:
-    """The edge's delay if it is constant and lossless (the same hop for every bundle)."""
-    em = netem.model(src, dst)
-    if isinstance(em.profile, Constant) and em.loss == 0.0:
-        return em.profile.value
-    return None
+def _take(pos: Index, have: tuple[int, ...]) -> Index | None:
+    """``pos``, or ``None`` when it takes every value in order (no copy needed)."""
+    if pos.size == 0 or np.array_equal(pos, np.arange(len(have))):
+        return None
+    return pos
 
 
 class AgentRuntime:
@@ -112,6 +116,9 @@ class AgentRuntime:
         The network model; applied by the receiver of every hop.
     dt
         The sample period (s).
+    hops
+        The table of hop delays and losses; runtimes of one process may share one (the
+        values are the netem model's, whoever asks). Default: a table of its own.
     """
 
     def __init__(
@@ -120,6 +127,7 @@ class AgentRuntime:
         flows: Sequence[MethodFlow],
         netem: Netem,
         dt: float,
+        hops: HopTable | None = None,
     ) -> None:
         self.core = core
         self.id = me = core.id
@@ -127,7 +135,7 @@ class AgentRuntime:
         self.netem = netem
         self.dt = dt
         self.flows = list(flows)
-        self._fixed: dict[tuple[int, int], float | None] = {}
+        self.hops = hops if hops is not None else HopTable(netem, dt)
         # Every origin's tree, as the union of its flows' routes (tree paths).
         self.tree_rows: dict[int, dict[tuple[int, int], set[int]]] = defaultdict(dict)
         self.parent: dict[int, dict[int, int]] = defaultdict(dict)
@@ -156,9 +164,11 @@ class AgentRuntime:
                 if f.origin == j and f.dest == me:
                     o.my_rows = f.rows
                     o.my_pos = self._index(kind, f.rows, pos, in_rows)
+                    o.my_take = _take(o.my_pos, in_rows)
             for (u, v), r in sorted(t.items()):
                 if u == me:
                     o.children.append((v, r, self._index(kind, r, pos, in_rows)))
+                    o.child_take.append(None if r == in_rows else o.children[-1][2])
             self.origins[j] = o
         self.inbound = {
             j: self._expect(o.path, o.start)
@@ -204,11 +214,6 @@ class AgentRuntime:
             return np.empty(0, dtype=np.intp)
         return np.asarray([pos[r] for r in want], dtype=np.intp)
 
-    def _fixed_hop(self, u: int, v: int) -> float | None:
-        if (u, v) not in self._fixed:
-            self._fixed[(u, v)] = _fixed_edge(self.netem, u, v)
-        return self._fixed[(u, v)]
-
     def timing(self, path: Sequence[int], s: int) -> tuple[int, int] | None:
         """When the block of sample ``s`` reaches ``path[-1]`` and when it leaves it again.
 
@@ -216,19 +221,17 @@ class AgentRuntime:
         is the bundle its sender sends at the block's forward tick (``s`` at the origin).
         """
         t = A = s
+        hop = self.hops.hop
         for u, v in pairwise(path):
-            d = self._fixed_hop(u, v)
-            if d is None:
-                h = self.netem.hop(u, v, t * self.dt, (u, v, t))
-                if h.lost:
-                    return None
-                d = h.delay
+            d, lost = hop(u, v, t)
+            if lost:
+                return None
             A = due_sample(t, d, self.dt)
             t = A + 1 if (t == A and u > v) else A
         return A, t
 
     def _expect(self, path: tuple[int, ...], start: int) -> _Expect:
-        fixed = all(self._fixed_hop(u, v) is not None for u, v in pairwise(path))
+        fixed = all(self.hops.fixed(u, v) is not None for u, v in pairwise(path))
         offset = None
         if fixed:
             tm = self.timing(path, 0)
@@ -333,31 +336,32 @@ class AgentRuntime:
             return
         a = b.sample
         self._last[src] = a
-        fixed = self._fixed_hop(src, me)
-        if fixed is not None:
-            delay, lost = fixed, False
-        else:
-            h = self.netem.hop(src, me, a * self.dt, (src, me, a))
-            delay, lost = h.delay, h.lost
+        delay, lost = self.hops.hop(src, me, a)
         self.edges[src].add(b.floats, nbytes, lost)
         self.netem_rows.append((src, me, a, delay, lost))
         if lost:
             return
         A = due_sample(a, delay, self.dt)
         F = A + 1 if (a == A and src > me) else A
+        # A block due to leave with a bundle already sent (wall clock, late) leaves with the
+        # next one: queued at the next tick, so that flush only ever takes one tick's blocks.
+        Q = max(F, self.flushed + 1)
         for x in b.blocks:
             o = self.origins[x.origin]
-            if o.my_pos is not None:
-                assert o.my_rows is not None
-                vals = x.values[o.my_pos] if o.my_pos.size else x.values
+            if o.my_rows is not None:
+                vals = x.values if o.my_take is None else x.values[o.my_take]
                 self._deliver(Message(x.kind, x.origin, me, x.sample, o.my_rows, vals))
             if o.children:
-                if self.flushed < F:  # else (wall clock, late): forwarded with the next bundle
+                if self.flushed < F:  # else late: not counted as in for its own tick
                     self.relays[x.origin].got.add(x.sample)
-                q = self._queued.setdefault(F, {})
-                for v, rows, pos in o.children:
-                    vals = x.values[pos] if pos.size else x.values
-                    q.setdefault(v, []).append(Block(x.kind, x.origin, x.sample, rows, vals))
+                q = self._queued.setdefault(Q, {})
+                for (v, rows, _), take in zip(o.children, o.child_take, strict=True):
+                    if take is None:  # the child gets every row: the block as it arrived
+                        y = x
+                    else:
+                        vals = x.values[take] if take.size else x.values
+                        y = Block(x.kind, x.origin, x.sample, rows, vals)
+                    q.setdefault(v, []).append(y)
                 self.relayed += 1
 
     def _deliver(self, m: Message) -> None:
@@ -409,16 +413,15 @@ class AgentRuntime:
             for s in r.now:
                 r.got.discard(s)
             r.now = []
-        own = self._own.pop(a, {})
-        due: dict[int, list[Block]] = {}
-        for F in [F for F in self._queued if a >= F]:
-            for v, blocks in self._queued.pop(F).items():
-                due.setdefault(v, []).extend(blocks)
+        own = self._own.pop(a, None)
+        due = self._queued.pop(a, None)
+        if own is None and due is None:
+            return []
         out = []
         release = a * self.dt
         for v in self.out_links:
-            blocks = due.get(v, [])
-            ob = own.get(v)
+            blocks = due.get(v, []) if due is not None else []
+            ob = own.get(v) if own is not None else None
             if ob is not None:
                 blocks.append(ob)
             if not blocks:

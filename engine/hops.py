@@ -1,0 +1,71 @@
+"""What the netem model does to each bundle hop, computed once per hop.
+
+A hop's delay and loss are a pure function of ``(u, v, t)``: the edge and the sample its
+bundle leaves at (:meth:`fdo.netem.Netem.hop`, a hash of the scenario seed and those
+numbers). A runtime asks for the same hop many times: when the bundle arrives, and when it
+works out which blocks of every path through that edge are due when. With random delays
+each question costs a few hashes in pure Python, so :class:`HopTable` remembers the answers.
+
+Sharing one table between the runtimes of one process (the in-process engine) changes no
+number: every runtime would compute the very same values on its own, as an agent process
+does with a table of its own.
+"""
+
+from __future__ import annotations
+
+from fdo.netem import Constant, Netem
+
+__all__ = ["WINDOW", "HopTable"]
+
+#: Samples of hops remembered behind the newest one asked for (older ones are recomputed
+#: if ever asked for again: the table bounds memory, never results).
+WINDOW = 8192
+
+
+class HopTable:
+    """Delay (s) and loss of every hop ``u -> v`` of a bundle sent at sample ``t``.
+
+    Parameters
+    ----------
+    netem
+        The network model.
+    dt
+        The sample period (s); a hop of sample ``t`` leaves at plant time ``t dt``.
+    """
+
+    def __init__(self, netem: Netem, dt: float) -> None:
+        self.netem = netem
+        self.dt = dt
+        self._fixed: dict[tuple[int, int], float | None] = {}
+        self._by_tick: dict[int, dict[tuple[int, int], tuple[float, bool]]] = {}
+        self._low = 0  # no tick below this is kept
+
+    def fixed(self, u: int, v: int) -> float | None:
+        """The edge's delay if it is constant and lossless (the same for every bundle)."""
+        e = (u, v)
+        if e not in self._fixed:
+            em = self.netem.model(u, v)
+            p = em.profile
+            self._fixed[e] = p.value if isinstance(p, Constant) and em.loss == 0.0 else None
+        return self._fixed[e]
+
+    def hop(self, u: int, v: int, t: int) -> tuple[float, bool]:
+        """``(delay, lost)`` of the bundle sent on ``u -> v`` at sample ``t``."""
+        d = self.fixed(u, v)
+        if d is not None:
+            return d, False
+        tick = self._by_tick.get(t)
+        if tick is None:
+            if t - self._low > 2 * WINDOW:
+                self._prune(t - WINDOW)
+            tick = self._by_tick[t] = {}
+        got = tick.get((u, v))
+        if got is None:
+            h = self.netem.hop(u, v, t * self.dt, (u, v, t))
+            got = tick[(u, v)] = (h.delay, h.lost)
+        return got
+
+    def _prune(self, low: int) -> None:
+        for t in [t for t in self._by_tick if t < low]:
+            del self._by_tick[t]
+        self._low = low
