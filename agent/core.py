@@ -41,9 +41,11 @@ KIND_Z = "z"
 KIND_X = "x"
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)  # not frozen: a frozen __init__ costs 4x, and engines make millions
 class Message:
     """One message on the wire: who sent which rows of what, for which sample.
+
+    Nothing changes a message once made (treat it as immutable).
 
     Attributes
     ----------

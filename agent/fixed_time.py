@@ -200,8 +200,9 @@ class KernelAgent:
         One :class:`~fdo.agent.core.Message` of kind ``"z"`` per consumer (none before
         ``k_delta``).
         """
+        yl = y.tolist()  # Python floats: the channels' scalar arithmetic, without numpy scalars
         for row, ch in self.channels:
-            ch.update(y[row] if isinstance(row, int) else row(y))
+            ch.update(yl[row] if isinstance(row, int) else row(yl))
         if k < self.k_delta:
             return []
         z = self._z_hat()
@@ -344,7 +345,7 @@ class _Mix:
         self.rows = [r for r, _ in inputs]
         self.w = [w for _, w in inputs]
 
-    def __call__(self, y: Array) -> float:
+    def __call__(self, y: list[float]) -> float:
         return float(sum(w * float(y[r]) for r, w in zip(self.rows, self.w, strict=True)))
 
 

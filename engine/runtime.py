@@ -49,7 +49,7 @@ Index = np.ndarray  # integer positions into a block's values
 HORIZON = 4096
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)  # not frozen: one per bundle, and a frozen __init__ costs 4x
 class Forward:
     """A bundle to put on the link ``self -> dst`` (sent at plant time ``release``, s)."""
 

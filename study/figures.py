@@ -11,6 +11,23 @@ from fdo.topology.observability import Array
 
 #: Why a run directory has no figures when matplotlib is absent (the container image).
 NO_MATPLOTLIB = "skipped: matplotlib is not installed (pip install 'fdo[figures]')"
+#: Points drawn per curve at most: the figures are 1100 pixels wide, so more points only
+#: cost drawing time (a 32-agent run draws 500 curves of 3000 samples).
+MAX_POINTS = 1000
+
+
+def _stride(K: int) -> int:
+    return max(1, -(-K // MAX_POINTS))
+
+
+def _peaks(t: Array, e: Array) -> tuple[Array, Array]:
+    """``e`` thinned to at most :data:`MAX_POINTS` by the largest value of each run of
+    samples (NaN where a whole run is NaN): on a log axis of errors the peaks are what shows."""
+    s = _stride(t.size)
+    if s == 1:
+        return t, e
+    starts = np.arange(0, t.size, s)
+    return t[starts], np.fmax.reduceat(e, starts)
 
 
 def available() -> bool:
@@ -59,11 +76,13 @@ def plot_states(
     rows = (n + cols - 1) // cols
     fig, axes = plt.subplots(rows, cols, figsize=(10, 2.2 * rows), sharex=True, squeeze=False)
     show = agents if agents is not None else list(range(1, xhat.shape[0] + 1))
+    s = _stride(t.size)  # a panel is about 450 pixels wide
+    ts = t[::s]
     for j in range(n):
         ax = axes[j // cols][j % cols]
-        ax.plot(t, x[:, j], color="black", lw=2.0, label="true")
+        ax.plot(ts, x[::s, j], color="black", lw=2.0, label="true")
         for i in show:
-            ax.plot(t, xhat[i - 1, :, j], lw=1.0, ls="--", label=f"agent {i}")
+            ax.plot(ts, xhat[i - 1, ::s, j], lw=1.0, ls="--", label=f"agent {i}")
         ax.axvline(fixed_time, color="grey", ls=":", lw=1)
         ax.set_ylabel(f"$x_{j + 1}$")
         lo, hi = np.nanmin(x[:, j]), np.nanmax(x[:, j])
@@ -73,7 +92,7 @@ def plot_states(
         ax.set_xlabel("t (s)")
     for j in range(n, rows * cols):
         axes[j // cols][j % cols].axis("off")
-    axes[0][0].legend(fontsize=7, ncol=2)
+    axes[0][0].legend(fontsize=7, ncol=2, loc="upper right")  # "best" searches every point
     fig.suptitle(title)
     return _done(fig, plt, path)
 
@@ -92,7 +111,7 @@ def plot_errors(
     plt = _plt(path is not None)
     fig, ax = plt.subplots(figsize=(10, 4))
     for label, e in curves.items():
-        ax.semilogy(t, np.maximum(e, 1e-16), lw=1.0, label=label)
+        ax.semilogy(*_peaks(t, np.maximum(e, 1e-16)), lw=1.0, label=label)
     ax.axvline(
         fixed_time, color="grey", ls=":", lw=1.2, label=f"$t_\\delta+\\bar\\tau$ = {fixed_time:g} s"
     )
@@ -100,5 +119,5 @@ def plot_errors(
     ax.set_ylabel("$|\\hat x_i - x|$")
     ax.set_title(title)
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=8, ncol=3)
+    ax.legend(fontsize=8, ncol=3, loc="upper right")
     return _done(fig, plt, path)
