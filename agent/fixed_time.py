@@ -316,7 +316,7 @@ class KernelAgent:
             return self._nan.copy()
         if not self.members:
             return self.Minv.dot(own)  # type: ignore[no-any-return]
-        lags = tuple(k - newest[j][0] for j in self.members)
+        lags = tuple([k - newest[j][0] for j in self.members])
         if max(lags) > self.D:
             stats.stale_estimates += 1
         G = self._G.get(lags)

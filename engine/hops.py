@@ -13,7 +13,7 @@ does with a table of its own.
 
 from __future__ import annotations
 
-from fdo.netem import Constant, Netem
+from fdo.netem import Constant, Netem, due_sample
 
 __all__ = ["WINDOW", "HopTable"]
 
@@ -37,7 +37,8 @@ class HopTable:
         self.netem = netem
         self.dt = dt
         self._fixed: dict[tuple[int, int], float | None] = {}
-        self._by_tick: dict[int, dict[tuple[int, int], tuple[float, bool]]] = {}
+        self._fixed_lag: dict[tuple[int, int], int] = {}
+        self._by_tick: dict[int, dict[tuple[int, int], tuple[float, bool, int | None]]] = {}
         self._low = 0  # no tick below this is kept
 
     def fixed(self, u: int, v: int) -> float | None:
@@ -54,6 +55,22 @@ class HopTable:
         d = self.fixed(u, v)
         if d is not None:
             return d, False
+        delay, lost, _ = self._random(u, v, t)
+        return delay, lost
+
+    def lag(self, u: int, v: int, t: int) -> int | None:
+        """Samples from ``t`` to the arrival of that bundle (:func:`~fdo.netem.due_sample`),
+        ``None`` if it is lost."""
+        lag = self._fixed_lag.get((u, v))
+        if lag is not None:
+            return lag
+        d = self.fixed(u, v)
+        if d is not None:  # the same for every sample: due_sample(t, d) - t
+            lag = self._fixed_lag[(u, v)] = due_sample(0, d, self.dt)
+            return lag
+        return self._random(u, v, t)[2]
+
+    def _random(self, u: int, v: int, t: int) -> tuple[float, bool, int | None]:
         tick = self._by_tick.get(t)
         if tick is None:
             if t - self._low > 2 * WINDOW:
@@ -62,7 +79,8 @@ class HopTable:
         got = tick.get((u, v))
         if got is None:
             h = self.netem.hop(u, v, t * self.dt, (u, v, t))
-            got = tick[(u, v)] = (h.delay, h.lost)
+            lag = None if h.lost else due_sample(t, h.delay, self.dt) - t
+            got = tick[(u, v)] = (h.delay, h.lost, lag)
         return got
 
     def _prune(self, low: int) -> None:

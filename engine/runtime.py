@@ -36,7 +36,7 @@ from fdo.agent.core import EstimatorCore, Message, MethodFlow
 from fdo.engine.hops import HopTable
 from fdo.engine.traffic import EdgeCount, NetemRow
 from fdo.engine.wire import Block, Bundle
-from fdo.netem import Netem, due_sample
+from fdo.netem import Netem
 from fdo.topology.observability import Array
 
 __all__ = ["AgentRuntime", "Forward"]
@@ -221,13 +221,13 @@ class AgentRuntime:
         is the bundle its sender sends at the block's forward tick (``s`` at the origin).
         """
         t = A = s
-        hop = self.hops.hop
+        lag = self.hops.lag
         for u, v in pairwise(path):
-            d, lost = hop(u, v, t)
-            if lost:
+            n = lag(u, v, t)
+            if n is None:
                 return None
-            A = due_sample(t, d, self.dt)
-            t = A + 1 if (t == A and u > v) else A
+            A = t + n
+            t = A + 1 if (n == 0 and u > v) else A
         return A, t
 
     def _expect(self, path: tuple[int, ...], start: int) -> _Expect:
@@ -265,7 +265,7 @@ class AgentRuntime:
         """Each own tree edge's block: the union of the rows behind it, from the core's
         per-destination messages (taken as they are where one message holds exactly those
         rows, the usual case of a one-hop neighbour)."""
-        shape = tuple((m.dest, m.rows) for m in msgs)
+        shape = tuple([(m.dest, m.rows) for m in msgs])
         plan = self._own_index.get(shape)
         if plan is None:
             plan = self._own_index[shape] = self._own_plan(msgs)
@@ -341,7 +341,9 @@ class AgentRuntime:
         self.netem_rows.append((src, me, a, delay, lost))
         if lost:
             return
-        A = due_sample(a, delay, self.dt)
+        lag = self.hops.lag(src, me, a)
+        assert lag is not None  # not lost
+        A = a + lag  # = due_sample(a, delay, dt)
         F = A + 1 if (a == A and src > me) else A
         # A block due to leave with a bundle already sent (wall clock, late) leaves with the
         # next one: queued at the next tick, so that flush only ever takes one tick's blocks.

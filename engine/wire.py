@@ -33,7 +33,7 @@ class WireError(ValueError):
     """A message that is not a valid fdo message."""
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)  # not frozen: a frozen __init__ costs 4x; nothing changes a block
 class Block:
     """Rows ``rows`` of origin ``origin``'s message for ``sample``: a part of a bundle."""
 
@@ -44,7 +44,7 @@ class Block:
     values: Array
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)  # not frozen, as Block
 class Bundle:
     """What one link carries for one sample: blocks sorted by (origin, sample)."""
 
