@@ -78,8 +78,8 @@ def wls_solver(M: Array, W: Array | None) -> Array:
     -------
     G : (n, m).
     """
-    if M.shape[0] == M.shape[1]:
-        return np.asarray(np.linalg.solve(M, np.eye(M.shape[0])), dtype=np.float64)
+    if M.shape[0] == M.shape[1]:  # inv is LAPACK's gesv on the identity, as solve(M, I) is
+        return np.asarray(np.linalg.inv(M), dtype=np.float64)
     U = np.eye(M.shape[0]) if W is None else np.linalg.cholesky(W).T
     G, *_ = np.linalg.lstsq(U @ M, U, rcond=None)
     return np.asarray(G, dtype=np.float64)
