@@ -92,7 +92,7 @@ def plot_states(
         ax.set_xlabel("t (s)")
     for j in range(n, rows * cols):
         axes[j // cols][j % cols].axis("off")
-    axes[0][0].legend(fontsize=7, ncol=2, loc="upper right")  # "best" searches every point
+    axes[0][0].legend(fontsize=7, ncol=2)
     fig.suptitle(title)
     return _done(fig, plt, path)
 
@@ -119,5 +119,5 @@ def plot_errors(
     ax.set_ylabel("$|\\hat x_i - x|$")
     ax.set_title(title)
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=8, ncol=3, loc="upper right")
+    ax.legend(fontsize=8, ncol=3)  # "best" searches every point drawn: fewer drawn, cheaper
     return _done(fig, plt, path)
