@@ -79,8 +79,8 @@ def wls_solver(M: Array, W: Array | None) -> Array:
     -------
     G : (n, m).
     """
-    if M.shape[0] == M.shape[1]:
-        return np.asarray(np.linalg.solve(M, np.eye(M.shape[0])), dtype=np.float64)
+    if M.shape[0] == M.shape[1]:  # inv is LAPACK's gesv on the identity, as solve(M, I) is
+        return np.asarray(np.linalg.inv(M), dtype=np.float64)
     U = np.eye(M.shape[0]) if W is None else np.linalg.cholesky(W).T
     G, *_ = np.linalg.lstsq(U @ M, U, rcond=None)
     return np.asarray(G, dtype=np.float64)
@@ -218,8 +218,9 @@ class KernelAgent:
         One :class:`~fdo.agent.core.Message` of kind ``"z"`` per consumer (none before
         ``k_delta``).
         """
+        yl = y.tolist()  # Python floats: the channels' scalar arithmetic, without numpy scalars
         for row, ch in self.channels:
-            ch.update(y[row] if isinstance(row, int) else row(y))
+            ch.update(yl[row] if isinstance(row, int) else row(yl))
         if self._send_next is not None and k >= self._send_next[0]:
             self._out_idx = self._send_next[1]
             self.out = [(dest, rows) for dest, rows, _ in self._out_idx]
@@ -341,7 +342,7 @@ class KernelAgent:
             return self._nan.copy()
         if not self.members:
             return self.Minv.dot(own)  # type: ignore[no-any-return]
-        lags = tuple(k - newest[j][0] for j in self.members)
+        lags = tuple([k - newest[j][0] for j in self.members])
         if self._bound is None:
             if max(lags) > self.stale_lag:
                 stats.stale_estimates += 1
@@ -507,7 +508,7 @@ class _Mix:
         self.rows = [r for r, _ in inputs]
         self.w = [w for _, w in inputs]
 
-    def __call__(self, y: Array) -> float:
+    def __call__(self, y: list[float]) -> float:
         return float(sum(w * float(y[r]) for r, w in zip(self.rows, self.w, strict=True)))
 
 

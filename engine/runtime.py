@@ -53,9 +53,10 @@ from itertools import pairwise
 import numpy as np
 
 from fdo.agent.core import EstimatorCore, Message, MethodFlow
+from fdo.engine.hops import HopTable
 from fdo.engine.traffic import EdgeCount, NetemRow
 from fdo.engine.wire import Block, Bundle
-from fdo.netem import Constant, Netem, due_sample
+from fdo.netem import Netem
 from fdo.topology.observability import Array
 
 __all__ = ["AgentRuntime", "Forward"]
@@ -68,7 +69,7 @@ Index = np.ndarray  # integer positions into a block's values
 HORIZON = 4096
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)  # not frozen: one per bundle, and a frozen __init__ costs 4x
 class Forward:
     """A bundle to put on the link ``self -> dst`` (sent at plant time ``release``, s)."""
 
@@ -93,6 +94,10 @@ class _Origin:
     children: list[tuple[int, tuple[int, ...], Index]] = field(default_factory=list)
     period: int = 1  # samples between the origin's sends (send_every)
     event: bool = False  # event-triggered: which samples come is not known in advance
+    #: ``my_pos``, or ``None`` where the arriving block's values are used as they are.
+    my_take: Index | None = None
+    #: Per child: ``None`` where it gets the arriving block as it is (the same rows).
+    child_take: list[Index | None] = field(default_factory=list)
 
 
 @dataclass
@@ -117,12 +122,11 @@ class _Expect:
     event: bool = False
 
 
-def _fixed_edge(netem: Netem, src: int, dst: int) -> float | None:
-    """The edge's delay if it is constant and lossless (the same hop for every bundle)."""
-    em = netem.model(src, dst)
-    if isinstance(em.profile, Constant) and em.loss == 0.0:
-        return em.profile.value
-    return None
+def _take(pos: Index, have: tuple[int, ...]) -> Index | None:
+    """``pos``, or ``None`` when it takes every value in order (no copy needed)."""
+    if pos.size == 0 or np.array_equal(pos, np.arange(len(have))):
+        return None
+    return pos
 
 
 class AgentRuntime:
@@ -138,6 +142,9 @@ class AgentRuntime:
         The network model; applied by the receiver of every hop.
     dt
         The sample period (s).
+    hops
+        The table of hop delays and losses; runtimes of one process may share one (the
+        values are the netem model's, whoever asks). Default: a table of its own.
     """
 
     def __init__(
@@ -146,6 +153,7 @@ class AgentRuntime:
         flows: Sequence[MethodFlow],
         netem: Netem,
         dt: float,
+        hops: HopTable | None = None,
     ) -> None:
         self.core = core
         self.id = me = core.id
@@ -153,7 +161,7 @@ class AgentRuntime:
         self.netem = netem
         self.dt = dt
         self.flows = list(flows)
-        self._fixed: dict[tuple[int, int], float | None] = {}
+        self.hops = hops if hops is not None else HopTable(netem, dt)
         # Every origin's tree, as the union of its flows' routes (tree paths).
         self.tree_rows: dict[int, dict[tuple[int, int], set[int]]] = defaultdict(dict)
         self.parent: dict[int, dict[int, int]] = defaultdict(dict)
@@ -185,9 +193,11 @@ class AgentRuntime:
                 if f.origin == j and f.dest == me:
                     o.my_rows = f.rows
                     o.my_pos = self._index(kind, f.rows, pos, in_rows)
+                    o.my_take = _take(o.my_pos, in_rows)
             for (u, v), r in sorted(t.items()):
                 if u == me:
                     o.children.append((v, r, self._index(kind, r, pos, in_rows)))
+                    o.child_take.append(None if r == in_rows else o.children[-1][2])
             self.origins[j] = o
         self.inbound = {
             j: self._expect(o.path, o.start, o.period, o.event)
@@ -252,11 +262,6 @@ class AgentRuntime:
             return np.empty(0, dtype=np.intp)
         return np.asarray([pos[r] for r in want], dtype=np.intp)
 
-    def _fixed_hop(self, u: int, v: int) -> float | None:
-        if (u, v) not in self._fixed:
-            self._fixed[(u, v)] = _fixed_edge(self.netem, u, v)
-        return self._fixed[(u, v)]
-
     def timing(self, path: Sequence[int], s: int) -> tuple[int, int] | None:
         """When the block of sample ``s`` reaches ``path[-1]`` and when it leaves it again.
 
@@ -264,21 +269,19 @@ class AgentRuntime:
         is the bundle its sender sends at the block's forward tick (``s`` at the origin).
         """
         t = A = s
+        lag = self.hops.lag
         for u, v in pairwise(path):
-            d = self._fixed_hop(u, v)
-            if d is None:
-                h = self.netem.hop(u, v, t * self.dt, (u, v, t))
-                if h.lost:
-                    return None
-                d = h.delay
-            A = due_sample(t, d, self.dt)
-            t = A + 1 if (t == A and u > v) else A
+            n = lag(u, v, t)
+            if n is None:
+                return None
+            A = t + n
+            t = A + 1 if (n == 0 and u > v) else A
         return A, t
 
     def _expect(
         self, path: tuple[int, ...], start: int, period: int = 1, event: bool = False
     ) -> _Expect:
-        fixed = all(self._fixed_hop(u, v) is not None for u, v in pairwise(path))
+        fixed = all(self.hops.fixed(u, v) is not None for u, v in pairwise(path))
         offset = None
         if fixed:
             tm = self.timing(path, 0)
@@ -316,7 +319,7 @@ class AgentRuntime:
         """Each own tree edge's block: the union of the rows behind it, from the core's
         per-destination messages (taken as they are where one message holds exactly those
         rows, the usual case of a one-hop neighbour)."""
-        shape = tuple((m.dest, m.rows) for m in msgs)
+        shape = tuple([(m.dest, m.rows) for m in msgs])
         plan = self._own_index.get(shape)
         if plan is None:
             plan = self._own_index[shape] = self._own_plan(msgs)
@@ -409,33 +412,36 @@ class AgentRuntime:
             return
         a = b.sample
         self._last[src] = a
-        fixed = self._fixed_hop(src, me)
-        if fixed is not None:
-            delay, lost = fixed, False
-        else:
-            h = self.netem.hop(src, me, a * self.dt, (src, me, a))
-            delay, lost = h.delay, h.lost
+        delay, lost = self.hops.hop(src, me, a)
         self.edges[src].add(b.floats, nbytes, lost)
         self.netem_rows.append((src, me, a, delay, lost))
         if lost:
             return
-        A = due_sample(a, delay, self.dt)
+        lag = self.hops.lag(src, me, a)
+        assert lag is not None  # not lost
+        A = a + lag  # = due_sample(a, delay, dt)
         F = A + 1 if (a == A and src > me) else A
+        # A block due to leave with a bundle already sent (wall clock, late) leaves with the
+        # next one: queued at the next tick, so that flush only ever takes one tick's blocks.
+        Q = max(F, self.flushed + 1)
         for x in b.blocks:
             o = self.origins[x.origin]
-            if o.my_pos is not None:
-                assert o.my_rows is not None
-                vals = x.values[o.my_pos] if o.my_pos.size else x.values
+            if o.my_rows is not None:
+                vals = x.values if o.my_take is None else x.values[o.my_take]
                 self._deliver(Message(x.kind, x.origin, me, x.sample, o.my_rows, vals), A)
             if o.children:
                 if o.event:  # nothing to tick off: the watermark says when all is in
                     pass
-                elif self.flushed < F:  # else (wall clock, late): forwarded with the next bundle
+                elif self.flushed < F:  # else late: not counted as in for its own tick
                     self.relays[x.origin].got.add(x.sample)
-                q = self._queued.setdefault(F, {})
-                for v, rows, pos in o.children:
-                    vals = x.values[pos] if pos.size else x.values
-                    q.setdefault(v, []).append(Block(x.kind, x.origin, x.sample, rows, vals))
+                q = self._queued.setdefault(Q, {})
+                for (v, rows, _), take in zip(o.children, o.child_take, strict=True):
+                    if take is None:  # the child gets every row: the block as it arrived
+                        y = x
+                    else:
+                        vals = x.values[take] if take.size else x.values
+                        y = Block(x.kind, x.origin, x.sample, rows, vals)
+                    q.setdefault(v, []).append(y)
                 self.relayed += 1
 
     def _deliver(self, m: Message, A: int) -> None:
@@ -499,16 +505,15 @@ class AgentRuntime:
             for s in r.now:
                 r.got.discard(s)
             r.now = []
-        own = self._own.pop(a, {})
-        due: dict[int, list[Block]] = {}
-        for F in [F for F in self._queued if a >= F]:
-            for v, blocks in self._queued.pop(F).items():
-                due.setdefault(v, []).extend(blocks)
+        own = self._own.pop(a, None)
+        due = self._queued.pop(a, None)
+        if own is None and due is None:
+            return []
         out = []
         release = a * self.dt
         for v in self.out_links:
-            blocks = due.get(v, [])
-            ob = own.get(v)
+            blocks = due.get(v, []) if due is not None else []
+            ob = own.get(v) if own is not None else None
             if ob is not None:
                 blocks.append(ob)
             if not blocks and not self._marker_due(v, a):

@@ -39,7 +39,7 @@ class WireError(ValueError):
         self.kind = kind
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)  # not frozen: a frozen __init__ costs 4x; nothing changes a block
 class Block:
     """Rows ``rows`` of origin ``origin``'s message for ``sample``: a part of a bundle."""
 
@@ -50,7 +50,7 @@ class Block:
     values: Array
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)  # not frozen, as Block
 class Bundle:
     """What one link carries for one sample: blocks sorted by (origin, sample)."""
 
