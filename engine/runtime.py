@@ -507,8 +507,8 @@ class AgentRuntime:
             r.now = []
         own = self._own.pop(a, None)
         due = self._queued.pop(a, None)
-        if own is None and due is None:
-            return []
+        if own is None and due is None and not any(self._marker_due(v, a) for v in self.marks):
+            return []  # nothing to send, not even a watermark
         out = []
         release = a * self.dt
         for v in self.out_links:
