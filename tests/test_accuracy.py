@@ -23,6 +23,9 @@ from fdo.topology import read_plan
 from tests.helpers import EXAMPLES, example, run_fdo
 
 ALL = sorted(p.stem for p in EXAMPLES.glob("*.toml"))
+#: Fused plans: every example but those with a fault schedule (re-planning designs minimal
+#: plans, so a fused plan with [[fault]] is refused: tests/test_faults.py).
+FUSABLE = [n for n in ALL if "[[fault]]" not in example(n).read_text()]
 #: Monte Carlo seeds (each a 20 s run; the window [10, 20] s holds ~10 correlation times).
 SEEDS = [11, 12, 13, 14]
 
@@ -42,7 +45,7 @@ _TUNED_FUSED = pytest.mark.xfail(strict=True, reason="fused + tuned: 1.1e-5 unti
     ("name", "reconstruction"),
     [
         pytest.param(n, "fresh", marks=_TUNED_FUSED) if n == "paper-noisy-tuned" else (n, "fresh")
-        for n in ALL
+        for n in FUSABLE
     ]
     + [("paper", "fixed-lag")],
 )

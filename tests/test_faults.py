@@ -6,6 +6,7 @@ delays as sums of the per-edge constants), not from the planner under test.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 from pathlib import Path
@@ -18,6 +19,7 @@ from fdo.config.design import design
 from fdo.config.scenario import Scenario
 from fdo.engine.inprocess import run_scenario
 from fdo.engine.record import RunRecord
+from fdo.errors import InputError
 from fdo.net.launcher import SwarmOptions, swarm_up
 from fdo.study.metrics import CONVERGED, error_norms, evaluate
 from fdo.topology import obsv
@@ -190,6 +192,12 @@ def test_simulate_cli_reports_the_fault(tmp_path: Path) -> None:
     assert "fault: kill agent 2 at 1.5 s" in r.stdout
     m = json.loads((out / "metrics.json").read_text())
     assert m["faults"][0]["recovered_at"] == 1.5
+
+
+def test_faults_refuse_a_fused_plan_naming_the_field(tmp_path: Path) -> None:
+    sc = kill_at(tmp_path, 2.0, (1.5, "kill", "agent 2"))
+    with pytest.raises(InputError, match=r"plan\.fuse: expected no \[plan\] fuse"):
+        run_scenario(dataclasses.replace(sc, fuse=True))
 
 
 def test_faults_need_the_kernel_method(tmp_path: Path) -> None:

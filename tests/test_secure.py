@@ -174,7 +174,9 @@ def _listen_endpoints(launcher: psutil.Process, n: int, timeout: float = 60) -> 
 @pytest.mark.slow
 def test_secure_swarm_refuses_an_intruder_and_stays_exact(tmp_path: Path) -> None:
     """A live secure run of the paper example under attack: bit-identical, exact, refused."""
-    sc = _short(tmp_path, 8.0)
+    # Long enough to stay live while the intruder tries every endpoint three ways: with the
+    # virtual clock's lookahead frames an 8 s run is over in about 3 s.
+    sc = _short(tmp_path, 40.0)
     out = tmp_path / "run"
     exe = Path(sys.executable).parent / "fdo"
     swarm = subprocess.Popen(
