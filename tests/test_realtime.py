@@ -95,7 +95,9 @@ def test_virtual_lookahead_sends_frames_and_stays_bit_identical(tmp_path: Path) 
 
 
 def test_consumer_receives_every_agents_estimate_every_sample(tmp_path: Path) -> None:
-    sc = short_file(tmp_path, "paper", 4.0)
+    # 8 s: the consumer is a fresh interpreter started beside the run, and on a busy CI host
+    # its start-up took 3 s of a 4 s run; from then on it must see every sample.
+    sc = short_file(tmp_path, "paper", 8.0)
     run = "consumertest"
     proc: list[subprocess.Popen[str]] = []
 
