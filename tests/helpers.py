@@ -176,3 +176,23 @@ class CpuSteal:
         end = self._read()
         if self._start is not None and end is not None and end[1] > self._start[1]:
             self.share = (end[0] - self._start[0]) / (end[1] - self._start[1])
+
+
+def random_system(
+    rng: np.random.Generator, n: int, N: int, density: float
+) -> tuple[np.ndarray, list[np.ndarray], np.ndarray]:
+    """A random sparse ``(A, [C_i], adjacency)``: distinct stable modes, 1-2 sensor rows per
+    agent of 1-2 states each, and each directed edge present with probability ``density``."""
+    A = rng.normal(size=(n, n)) * (rng.random((n, n)) < 0.35)
+    A[np.diag_indices(n)] = -1.0 - rng.permutation(n) * 0.7  # distinct modes, sparse coupling
+    C = []
+    for _ in range(N):
+        m = int(rng.integers(1, 3))
+        Ci = np.zeros((m, n))
+        for r in range(m):
+            cols = rng.choice(n, size=int(rng.integers(1, 3)), replace=False)
+            Ci[r, cols] = rng.choice([-2.0, -1.0, 1.0, 2.0], size=cols.size)
+        C.append(Ci)
+    adj = (rng.random((N, N)) < density).astype(np.int64)
+    np.fill_diagonal(adj, 0)
+    return A, C, adj

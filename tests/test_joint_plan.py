@@ -26,7 +26,7 @@ from fdo.config.scenario import load_scenario
 from fdo.topology import NoComplementarySet, Plan, build_plan, observable_basis, obsv
 from fdo.topology.joint import joint_cn_sets
 from fdo.topology.observability import agent_observability
-from tests.helpers import example, run_fdo
+from tests.helpers import example, random_system, run_fdo
 
 Rows = dict[int, dict[int, tuple[int, ...]]]  # consumer i -> {origin j: rows of T_j_alpha}
 
@@ -154,19 +154,7 @@ def systems(draw: st.DrawFn) -> tuple[np.ndarray, list[np.ndarray], np.ndarray]:
     n = draw(st.integers(2, 5))
     N = draw(st.integers(2, 5))
     rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
-    A = rng.normal(size=(n, n)) * (rng.random((n, n)) < 0.35)
-    A[np.diag_indices(n)] = -1.0 - rng.permutation(n) * 0.7  # distinct modes, sparse coupling
-    C = []
-    for _ in range(N):
-        m = int(rng.integers(1, 3))
-        Ci = np.zeros((m, n))
-        for r in range(m):
-            cols = rng.choice(n, size=int(rng.integers(1, 3)), replace=False)
-            Ci[r, cols] = rng.choice([-2.0, -1.0, 1.0, 2.0], size=cols.size)
-        C.append(Ci)
-    adj = (rng.random((N, N)) < draw(st.floats(0.25, 0.8))).astype(np.int64)
-    np.fill_diagonal(adj, 0)
-    return A, C, adj
+    return random_system(rng, n, N, draw(st.floats(0.25, 0.8)))
 
 
 @settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.filter_too_much])

@@ -10,6 +10,7 @@ from hypothesis import strategies as st
 
 from fdo.topology import NoComplementarySet, build_plan, observable_basis, obsv
 from fdo.topology.routes import hops_to
+from tests.helpers import random_system
 
 
 @st.composite
@@ -18,19 +19,7 @@ def systems(draw: st.DrawFn) -> tuple[np.ndarray, list[np.ndarray], np.ndarray]:
     N = draw(st.integers(2, 5))
     seed = draw(st.integers(0, 2**32 - 1))
     rng = np.random.default_rng(seed)
-    A = rng.normal(size=(n, n)) * (rng.random((n, n)) < 0.35)
-    A[np.diag_indices(n)] = -1.0 - rng.permutation(n) * 0.7  # distinct modes, sparse coupling
-    C = []
-    for _ in range(N):
-        m = int(rng.integers(1, 3))
-        Ci = np.zeros((m, n))
-        for r in range(m):
-            cols = rng.choice(n, size=int(rng.integers(1, 3)), replace=False)
-            Ci[r, cols] = rng.choice([-2.0, -1.0, 1.0, 2.0], size=cols.size)
-        C.append(Ci)
-    adj = (rng.random((N, N)) < draw(st.floats(0.3, 0.9))).astype(np.int64)
-    np.fill_diagonal(adj, 0)
-    return A, C, adj
+    return random_system(rng, n, N, draw(st.floats(0.3, 0.9)))
 
 
 def _observable(A: np.ndarray, C: list[np.ndarray]) -> bool:
