@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import math
 from collections import Counter
+from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -37,7 +38,7 @@ import numpy as np
 if TYPE_CHECKING:  # the runtime imports the wire, which imports this module
     from fdo.engine.runtime import AgentRuntime
 
-__all__ = ["KINDS", "MAX_BUNDLE_BYTES", "by_kind", "y_fault"]
+__all__ = ["KINDS", "MAX_BUNDLE_BYTES", "by_kind", "by_kind_of", "y_fault"]
 
 #: Bundles above this size are dropped undecoded. A real one holds every block one edge
 #: carries at one sample: at most a few hundred floats for the shipped examples.
@@ -97,7 +98,15 @@ def by_kind(rt: AgentRuntime) -> dict[str, int]:
 
     ``sum(by_kind(rt).values())`` is the agent's ``bad_messages``.
     """
-    c: Counter[str] = Counter(rt.bad_kinds)
-    if rt.core.stats.bad_messages:
-        c["core.rejected"] += rt.core.stats.bad_messages
+    return by_kind_of([rt], rt.core.stats.bad_messages)
+
+
+def by_kind_of(rts: Sequence[AgentRuntime], core_rejected: int) -> dict[str, int]:
+    """The drops of several runtimes of one agent (its fault epochs) by ``channel.kind``,
+    sorted, with ``core_rejected`` messages its core refused."""
+    c: Counter[str] = Counter()
+    for rt in rts:
+        c.update(rt.bad_kinds)
+    if core_rejected:
+        c["core.rejected"] += core_rejected
     return dict(sorted(c.items()))

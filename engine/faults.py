@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -34,6 +33,7 @@ from fdo.agent.core import CoreStats, Method, MethodFlow
 from fdo.agent.fixed_time import KernelAgent, KernelMethod
 from fdo.config.faults import Fault
 from fdo.config.scenario import Scenario
+from fdo.engine.badmsg import by_kind_of
 from fdo.engine.bus import Bus
 from fdo.engine.driver import AgentDriver, WallPolicy
 from fdo.engine.record import AgentRecord, Latency, RunRecord
@@ -420,18 +420,8 @@ class EpochDriver:
             latency_ms=Latency.of(lat) if self.wall is not None else None,
             switched=self._switched + self.core.switched,
             views=list(self.views),
-            bad_messages_by_kind=self._bad_by_kind(st.bad_messages, rts),
+            bad_messages_by_kind=by_kind_of(rts, st.bad_messages),
         )
-
-    @staticmethod
-    def _bad_by_kind(core_bad: int, rts: list[AgentRuntime]) -> dict[str, int]:
-        """Every epoch's drops by ``channel.kind`` (:func:`fdo.engine.badmsg.by_kind`)."""
-        c: Counter[str] = Counter()
-        for rt in rts:
-            c.update(rt.bad_kinds)
-        if core_bad:
-            c["core.rejected"] += core_bad
-        return dict(sorted(c.items()))
 
     def edges(self) -> dict[int, EdgeCount]:
         """Per in-link traffic over all epochs."""
