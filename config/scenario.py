@@ -14,6 +14,7 @@ import hashlib
 import math
 import sys
 import tomllib
+from collections.abc import Collection
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -364,8 +365,14 @@ def _profile(ctx: _Ctx, fld: str, spec: dict[str, Any], base: Path) -> Any:
 # --- loading ------------------------------------------------------------------------------
 
 
-def load_scenario(path: Path | str) -> Scenario:
-    """Read and validate a scenario file."""
+def load_scenario(path: Path | str, kernels_of: Collection[int] | None = None) -> Scenario:
+    """Read and validate a scenario file.
+
+    ``kernels_of`` limits the checks of the kernel parameters against each agent's
+    observability (the costly part at scale) to those agents; None checks every agent. A
+    node process checks its own agent only: the launcher, ``fdo plan`` or ``fdo compose``
+    checked the whole file before the plan it runs was made.
+    """
     path = Path(path)
     src = str(path)
     ctx = _Ctx(src)
@@ -481,13 +488,14 @@ def load_scenario(path: Path | str) -> Scenario:
         )
     omegas: list[list[float]] = []
     omega_bars: list[float] = []
+    checked = range(1, len(agents) + 1) if kernels_of is None else kernels_of
     for i, (ag, Ci) in enumerate(zip(agents, C, strict=True), 1):
-        order = _representable(ctx, A, Ci, i).max_order
         if "omega" in ag:
             om, fld = [float(w) for w in ag["omega"]], f"agent[{i}].omega"
         else:
             om, fld = [float(w) for w in ob["omega"]], "observer.omega"
-        _omega(ctx, fld, om, order)
+        if i in checked:
+            _omega(ctx, fld, om, _representable(ctx, A, Ci, i).max_order)
         wb = float(ag.get("omega_bar", omega_bar_default))
         _positive(ctx, f"agent[{i}].omega_bar", wb)
         omegas.append(om)
@@ -495,6 +503,8 @@ def load_scenario(path: Path | str) -> Scenario:
 
     _growth(ctx, A, duration, dt)
     for i, (ag, Ci, om, wb) in enumerate(zip(agents, C, omegas, omega_bars, strict=True), 1):
+        if i not in checked:
+            continue
         own = "omega" in ag or "omega_bar" in ag
         fld = f"agent[{i}].omega_bar" if own else "observer.omega_bar"
         _gamma_conditioned(ctx, fld, A, Ci, i, om, wb, t_delta, dt, interpolation)

@@ -1,8 +1,9 @@
 """``fdo swarm up``: plan, start every process, watch them, collect the run, tear down.
 
-Processes are fresh interpreters (``python -m fdo <role> ...``), each in its own session,
-so no Zenoh session is ever forked; the launcher opens its own session only after they are
-started. Wiring (peer mode, no multicast, no gossip): every process listens on its own
+Every node is ``fdo <role> ...`` in a session of its own, forked from one zygote that
+imported the node code once and never opens a Zenoh session (net/zygote.py; with --netns,
+or ``SwarmOptions(fork=False)``, a fresh interpreter each). The launcher opens its own
+session only after they are started. Wiring (peer mode, no multicast, no gossip): every process listens on its own
 loopback endpoint; agent ``i`` connects to each graph neighbour ``j > i``; the plant connects
 to every agent; the recorder to the plant and every agent; the launcher to everyone. So the
 agent-to-agent TCP links are exactly the graph's edges. With ``--router`` every process is a
@@ -39,6 +40,7 @@ from fdo.net import netns, security, wirebytes
 from fdo.net.nodes.common import FAULT_LEASE_MS, REALTIME_ENV
 from fdo.net.protocol import ROUTER_PORT, Keys, ProtocolError, pack, unpack
 from fdo.net.transport import Transport, ZenohOptions
+from fdo.net.zygote import Forked, Zygote
 from fdo.study.metrics import RunMetrics
 from fdo.topology.routes import edges as graph_edges
 
@@ -59,6 +61,7 @@ class SwarmOptions:
     netns: bool = False  # each process in its own network namespace, all through one router
     secure: bool = False  # mutual TLS on every link, access control per process (security.py)
     rt_priority: int = 0  # wall clock: SCHED_FIFO priority the nodes ask for (0: none)
+    fork: bool = True  # fork the nodes from one zygote (net/zygote.py); not with --netns
 
 
 @dataclass
@@ -67,7 +70,7 @@ class Proc:
     id: int
     argv: list[str]
     log: Path
-    popen: subprocess.Popen[bytes] | None = None
+    popen: subprocess.Popen[bytes] | Forked | None = None
     endpoints: list[str] = field(default_factory=list)  # where it listens
     #: A scheduled fault ended (``"killed"``) or froze (``"stopped"``) it: not a failure.
     fault: str | None = None
@@ -230,6 +233,16 @@ class Swarm:
         self.info_sent = False
         self.tr: Transport | None = None
         self.net: netns.Net | None = None
+        self.zygote: Zygote | None = None
+        self.env = dict(
+            os.environ,
+            FDO_PARENT_PID=str(os.getpid()),
+            OPENBLAS_NUM_THREADS="1",
+            OMP_NUM_THREADS="1",
+            PYTHONUNBUFFERED="1",
+        )
+        if opts.clock == "wall" and opts.rt_priority > 0:  # each node asks, notes a refusal
+            self.env[REALTIME_ENV] = str(opts.rt_priority)
         self.faults = FaultRunner(self)
 
     def plan_and_wire(self) -> Wiring:
@@ -271,6 +284,16 @@ class Swarm:
         (self.out / "netns.json").write_text(json.dumps(self.net.describe(), indent=1) + "\n")
         return served_wiring(self.sc.N, self.net.host("router", 0).address, ROUTER_PORT)
 
+    def start_zygote(self) -> None:
+        """Start the nodes' fork server now, so that its imports overlap the planning."""
+        if self.opts.netns or not self.opts.fork:
+            return
+        (self.out / "logs").mkdir(parents=True, exist_ok=True)
+        try:
+            self.zygote = Zygote(self.opts.python, self.env, self.out / "logs" / "zygote.log")
+        except OSError as e:
+            print(f"fdo: {e}; starting a fresh interpreter per process", file=sys.stderr)
+
     def start(self, w: Wiring) -> None:
         o, sc = self.opts, self.sc
         na = NodeArgs(
@@ -305,16 +328,6 @@ class Swarm:
         if self.net is not None:
             for p in self.procs:
                 p.argv = self.net.exec_prefix(p.role, p.id) + p.argv
-        env = dict(
-            os.environ,
-            FDO_PARENT_PID=str(os.getpid()),
-            OPENBLAS_NUM_THREADS="1",
-            OMP_NUM_THREADS="1",
-            PYTHONUNBUFFERED="1",
-        )
-        if o.clock == "wall" and o.rt_priority > 0:  # each node asks, and notes a refusal
-            env[REALTIME_ENV] = str(o.rt_priority)
-        self.env = env
         for p in self.procs:
             self.spawn(p, "wb")
             if self.net is not None and p.role == "router":
@@ -331,7 +344,11 @@ class Swarm:
             self.faults.subscribe(self.tr)
 
     def spawn(self, p: Proc, mode: str) -> None:
-        """Start ``p``'s process (a fresh interpreter in its own session), logging to its log."""
+        """Start ``p``'s process in its own session, logging to its log: forked from the
+        zygote where there is one (net/zygote.py), else a fresh interpreter."""
+        if self.zygote is not None and p.argv[:3] == [self.opts.python, "-m", "fdo"]:
+            p.popen = self.zygote.spawn(p.argv[3:], p.log, mode == "ab", self.env)
+            return
         with p.log.open(mode) as fh:
             p.popen = subprocess.Popen(
                 p.argv,
@@ -472,6 +489,9 @@ class Swarm:
         if self.tr is not None:
             self.tr.close()
             self.tr = None
+        if self.zygote is not None:
+            self.zygote.close()
+            self.zygote = None
         if self.net is not None:
             self.net.destroy()
         if self.opts.secure:
@@ -596,7 +616,7 @@ class FaultRunner:
         self.done.append({"at": f.at, "action": f.action, "target": f.target, "t": time.time()})
 
 
-def _signal_group(popen: subprocess.Popen[bytes], sig: int) -> None:
+def _signal_group(popen: subprocess.Popen[bytes] | Forked, sig: int) -> None:
     with contextlib.suppress(ProcessLookupError):
         os.killpg(popen.pid, sig)
 
@@ -647,7 +667,12 @@ def _swarm_up(
                 field=f"fault[{n}].action",
             )
     sw = Swarm(sc, out, opts)
-    wiring = sw.plan_and_wire()
+    sw.start_zygote()
+    try:
+        wiring = sw.plan_and_wire()
+    except BaseException:
+        sw.stop()
+        raise
     limit = opts.run_timeout if opts.run_timeout is not None else 60.0 + 20.0 * sc.duration
     t_end = time.time() + opts.up_timeout + limit
     try:

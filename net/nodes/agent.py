@@ -63,7 +63,7 @@ def main(cfg: NodeConfig, i: int, zopts: ZenohOptions) -> int:
     """Run agent ``i`` until told to stop. Returns the process exit code."""
     die_with_parent()
     t_start = time.time()
-    sc = load_scenario(cfg.scenario)
+    sc = load_scenario(cfg.scenario, kernels_of=(i,))
     plan = load_plan_for(sc, cfg.plan)
     if not 1 <= i <= sc.N:
         raise ValueError(f"--id: expected an agent id in 1..{sc.N}, found {i}")

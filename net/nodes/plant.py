@@ -48,7 +48,7 @@ LEAD_IN = 0.3
 def main(cfg: NodeConfig, zopts: ZenohOptions, up_timeout: float = 60.0) -> int:
     die_with_parent()
     t_start = time.time()
-    sc = load_scenario(cfg.scenario)
+    sc = load_scenario(cfg.scenario, kernels_of=())
     load_plan_for(sc, cfg.plan)  # the plant does not need the plan, but refuses a wrong one
     keys = cfg.keys
     ev = Events()

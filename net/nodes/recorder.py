@@ -227,7 +227,7 @@ class Collector:
 def main(cfg: NodeConfig, out: Path, zopts: ZenohOptions, figures: bool = True) -> int:
     die_with_parent()
     t_start = time.time()
-    sc = load_scenario(cfg.scenario)
+    sc = load_scenario(cfg.scenario, kernels_of=())
     plan = load_plan_for(sc, cfg.plan)
     keys = cfg.keys
     ev = Events()
