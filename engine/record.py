@@ -36,12 +36,17 @@ class Latency:
 
 @dataclass(frozen=True)
 class ProcessStats:
-    """Resources of one OS process: CPU seconds, peak and final RSS (MiB), wall seconds."""
+    """Resources of one OS process: CPU seconds, peak and final RSS (MiB), wall seconds.
+
+    ``uss_mb`` is the memory this process alone holds at the end (its unique set size): a
+    node forked from the zygote shares the imported code's pages, which RSS counts in full.
+    """
 
     cpu_seconds: float
     max_rss_mb: float
     rss_mb: float
     wall_seconds: float
+    uss_mb: float | None = None
 
 
 @dataclass

@@ -3,8 +3,10 @@
 Every node is ``fdo <role> ...`` in a session of its own, forked from one zygote that
 imported the node code once and never opens a Zenoh session (net/zygote.py; with --netns,
 or ``SwarmOptions(fork=False)``, a fresh interpreter each). The launcher opens its own
-session only after they are started. Wiring (peer mode, no multicast, no gossip): every process listens on its own
-loopback endpoint; agent ``i`` connects to each graph neighbour ``j > i``; the plant connects
+session only after they are started.
+
+Wiring (peer mode, no multicast, no gossip): every process listens on its own loopback
+endpoint; agent ``i`` connects to each graph neighbour ``j > i``; the plant connects
 to every agent; the recorder to the plant and every agent; the launcher to everyone. So the
 agent-to-agent TCP links are exactly the graph's edges. With ``--router`` every process is a
 client of one ``fdo router`` instead. With ``--netns`` (Linux, root) every process, the router

@@ -44,6 +44,8 @@ NODE_ARGS = {
     "recorder": ("s.toml",),
     "router": (),
 }
+#: Bytes of argument space the zygote starts with: each fork writes its command line there.
+TITLE_ROOM = 16384
 #: Seconds the launcher waits for the zygote's imports.
 READY_TIMEOUT = 60.0
 
@@ -79,7 +81,7 @@ class Zygote:
     def __init__(self, python: str, env: dict[str, str], log: Path) -> None:
         with log.open("wb") as fh:
             self.proc = subprocess.Popen(
-                [python, "-m", "fdo.net.zygote"],
+                [python, "-m", "fdo.net.zygote", " " * TITLE_ROOM],
                 stdin=subprocess.PIPE,
                 stdout=subprocess.PIPE,
                 stderr=fh,
@@ -155,6 +157,7 @@ def _child(req: dict[str, Any], wake: tuple[int, int]) -> None:
     try:
         signal.set_wakeup_fd(-1)
         signal.signal(signal.SIGCHLD, signal.SIG_DFL)
+        signal.signal(signal.SIGINT, signal.default_int_handler)  # the zygote ignores it
         for fd in wake:
             os.close(fd)
         os.setsid()
@@ -201,11 +204,24 @@ def _ident(argv: list[str]) -> list[str]:
 
 
 def _name(argv: list[str]) -> None:
-    """Name the fork for ps, top and pgrep (``fdo-agent-7``): its command line is the zygote's."""
+    """Show the fork as the command it runs, to ps, top, pgrep and psutil.
+
+    Its name becomes ``fdo-agent-7`` (``PR_SET_NAME``) and its command line ``python -m fdo
+    agent ...``, written over the zygote's own argument strings, which the launcher padded
+    for this (how setproctitle does it on Linux: a region whose last byte is not NUL is
+    read by the kernel as one string, up to its first NUL).
+    """
     name = "-".join(["fdo", *argv[:1], *_ident(argv)])
-    with contextlib.suppress(OSError, AttributeError):
+    with contextlib.suppress(OSError, AttributeError, ValueError, IndexError):
         libc = ctypes.CDLL(None, use_errno=True)
         libc.prctl(15, name.encode()[:15], 0, 0, 0)  # PR_SET_NAME
+        with open("/proc/self/stat", "rb") as fh:
+            fields = fh.read().rsplit(b")", 1)[1].split()
+        start, end = int(fields[45]), int(fields[46])  # fields 48 and 49: arg_start, arg_end
+        title = " ".join([sys.executable, "-m", "fdo", *argv]).encode()
+        if start and len(title) + 2 <= end - start:
+            buf = title + b"\0" + b" " * (end - start - len(title) - 1)
+            ctypes.memmove(start, buf, len(buf))
 
 
 def _say(msg: dict[str, Any]) -> None:

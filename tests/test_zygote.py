@@ -14,6 +14,7 @@ import time
 from collections.abc import Iterator
 from pathlib import Path
 
+import psutil
 import pytest
 
 from fdo.net.launcher import free_ports
@@ -53,8 +54,8 @@ def test_a_fork_exits_like_the_command(zygote: Zygote, tmp_path: Path) -> None:
 
 
 def test_a_killed_fork_reports_its_signal_and_name(zygote: Zygote, tmp_path: Path) -> None:
-    """SIGKILL gives returncode -9 (Popen's convention); the fork is a session leader named
-    for its role, and appending keeps the earlier log (a restart)."""
+    """SIGKILL gives returncode -9 (Popen's convention); the fork is a session leader that
+    ps shows as the command it runs, and appending keeps the earlier log (a restart)."""
     log = tmp_path / "router.log"
     log.write_text("before\n")
     port = free_ports(1)[0]
@@ -64,6 +65,8 @@ def test_a_killed_fork_reports_its_signal_and_name(zygote: Zygote, tmp_path: Pat
     while "listening on" not in log.read_text() and time.time() < deadline:
         time.sleep(0.05)
     assert Path(f"/proc/{child.pid}/comm").read_text().strip() == "fdo-router"
+    cmd = psutil.Process(child.pid).cmdline()  # what ps and pgrep -f show
+    assert cmd == [sys.executable, "-m", "fdo", "router", "--listen", f"tcp/127.0.0.1:{port}"]
     assert os.getsid(child.pid) == child.pid  # its own session: killpg reaches only it
     os.killpg(child.pid, signal.SIGKILL)
     assert child.wait(timeout=10) == -signal.SIGKILL

@@ -155,13 +155,19 @@ def mark_ready() -> None:
 
 
 def process_stats(t_start: float) -> ProcessStats:
-    """CPU seconds, peak and current RSS and wall seconds of this process so far."""
+    """CPU seconds, peak and current RSS, unique memory and wall seconds of this process."""
     ru = resource.getrusage(resource.RUSAGE_SELF)
+    me = psutil.Process()
+    try:
+        uss: float | None = me.memory_full_info().uss / 2**20
+    except (psutil.Error, AttributeError):  # no smaps here (not Linux, or no permission)
+        uss = None
     return ProcessStats(
         cpu_seconds=ru.ru_utime + ru.ru_stime,
         max_rss_mb=ru.ru_maxrss / 1024.0,
-        rss_mb=psutil.Process().memory_info().rss / 2**20,
+        rss_mb=me.memory_info().rss / 2**20,
         wall_seconds=time.time() - t_start,
+        uss_mb=uss,
     )
 
 
