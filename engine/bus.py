@@ -29,11 +29,24 @@ class PayloadSizes:
         self._size: dict[tuple[object, ...], int] = {}
 
     def __call__(self, b: Bundle) -> int:
-        key = (
-            b.sample.bit_length(),
-            b.seq.bit_length(),
-            *[(x.kind, x.origin, x.rows, x.values.size, x.sample.bit_length()) for x in b.blocks],
-        )
+        blocks = b.blocks
+        if len(blocks) == 1:  # the usual bundle: one flat key
+            x = blocks[0]
+            key: tuple[object, ...] = (
+                b.sample.bit_length(),
+                b.seq.bit_length(),
+                x.kind,
+                x.origin,
+                x.rows,
+                x.values.size,
+                x.sample.bit_length(),
+            )
+        else:
+            key = (
+                b.sample.bit_length(),
+                b.seq.bit_length(),
+                *[(x.kind, x.origin, x.rows, x.values.size, x.sample.bit_length()) for x in blocks],
+            )
         size = self._size.get(key)
         if size is None:
             size = self._size[key] = len(encode(b))

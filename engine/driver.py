@@ -74,6 +74,11 @@ class AgentDriver:
         self.latency: list[float] = []
 
     @property
+    def pending(self) -> bool:
+        """Whether :meth:`sends` has bundles to publish."""
+        return bool(self._out)
+
+    @property
     def done(self) -> bool:
         return self.rt.k >= self.K
 

@@ -38,6 +38,7 @@ class HopTable:
         self.dt = dt
         self._fixed: dict[tuple[int, int], float | None] = {}
         self._fixed_lag: dict[tuple[int, int], int] = {}
+        self._const: dict[tuple[int, int], tuple[float, bool, int | None]] = {}
         self._by_tick: dict[int, dict[tuple[int, int], tuple[float, bool, int | None]]] = {}
         self._low = 0  # no tick below this is kept
 
@@ -57,6 +58,18 @@ class HopTable:
             return d, False
         delay, lost, _ = self._random(u, v, t)
         return delay, lost
+
+    def transit(self, u: int, v: int, t: int) -> tuple[float, bool, int | None]:
+        """``(delay, lost, lag)`` of the bundle sent on ``u -> v`` at sample ``t``: what a
+        receiver needs of every bundle, in one look-up (:meth:`hop` and :meth:`lag`)."""
+        got = self._const.get((u, v))
+        if got is not None:
+            return got
+        d = self.fixed(u, v)
+        if d is not None:
+            got = self._const[(u, v)] = (d, False, self.lag(u, v, t))
+            return got
+        return self._random(u, v, t)
 
     def lag(self, u: int, v: int, t: int) -> int | None:
         """Samples from ``t`` to the arrival of that bundle (:func:`~fdo.netem.due_sample`),

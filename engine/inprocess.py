@@ -66,27 +66,37 @@ def run_method(
     ]
     by_id = {d.rt.id: d for d in drivers}
     bus = Bus()
-    est = np.full((N, K, n), np.nan)
-    order = list(enumerate(drivers, 1))
+    # Each agent's output rows and estimates as lists: an index into a 2-D array per agent
+    # and sample costs more than the bookkeeping around it.
+    ys = [list(Yi) for Yi in Y]
+    xhats: list[list[tuple[int, Array]]] = [[] for _ in drivers]
+    order = list(zip(drivers, ys, xhats, strict=True))
     post, pop = bus.post, bus.pop
     for k in range(K):
-        for i, d in order:
-            d.on_y(k, Y[i - 1][k])
-            post(i, d.sends())
+        for d, y, _ in order:
+            d.on_y(k, y[k])
+            if d.pending:
+                post(d.rt.id, d.sends())
         while (item := pop()) is not None:
             src, dst, lm, nbytes = item
             d = by_id[dst]
             d.on_link(src, lm, nbytes)
-            post(dst, d.sends())
-        for i, d in order:
-            for kk, x in d.steps():
-                est[i - 1, kk] = x
-            post(i, d.sends())
+            if d.pending:
+                post(dst, d.sends())
+        for d, _, xh in order:
+            xh.extend(d.steps())
+            if d.pending:
+                post(d.rt.id, d.sends())
         if progress is not None and (k % 100 == 0 or k == K - 1):
             progress(k)
     stuck = [d.rt.id for d in drivers if not d.done]
     if stuck:  # every message due by k was sent by k: an agent that cannot step is a bug
         raise RuntimeError(f"agents {stuck} could not step every sample")
+    est = np.full((N, K, n), np.nan)
+    for i, xh in enumerate(xhats):
+        if xh:
+            ks, xs = zip(*xh, strict=True)
+            est[i, list(ks)] = xs
     edges = {e: EdgeCount() for e in graph_edges(adjacency)}
     for d in drivers:
         for src, c in d.rt.edges.items():

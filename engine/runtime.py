@@ -98,6 +98,12 @@ class _Origin:
     my_take: Index | None = None
     #: Per child: ``None`` where it gets the arriving block as it is (the same rows).
     child_take: list[Index | None] = field(default_factory=list)
+    #: What a bundle's block of this origin must look like (:meth:`AgentRuntime._valid`):
+    #: the in-link it comes on, its number of values, and its arrival lag in samples as a
+    #: destination when every hop is constant (``None``: not a destination, or not constant).
+    src: int = -1
+    size: int = 0
+    arrival: int | None = None
 
 
 @dataclass
@@ -209,6 +215,12 @@ class AgentRuntime:
             for j, o in self.origins.items()
             if o.children
         }
+        floats = {f.origin: f.floats for f in flows}  # a full estimate's size (baselines)
+        for j, o in self.origins.items():
+            o.src = o.path[-2]
+            o.size = len(o.in_rows) if o.kind == "z" else floats[j]
+            inb = self.inbound.get(j)
+            o.arrival = inb.offset[0] if inb is not None and inb.offset is not None else None
         # Links that carry event-triggered rows: (heartbeat H, first sample) of each, out and in.
         self.marks: dict[int, tuple[int, int]] = {}
         self.watch: dict[int, tuple[int, int]] = {}
@@ -233,7 +245,9 @@ class AgentRuntime:
         self.observed = -1  # newest sample whose own rows were produced
         self.flushed = -1  # newest sample whose bundles were sent
         self._own: dict[int, dict[int, Block]] = {}  # sample -> child -> own block
-        self._own_index: dict[tuple[tuple[int, tuple[int, ...]], ...], list[int | Index]] = {}
+        self._own_index: dict[
+            tuple[tuple[int, tuple[int, ...]], ...], list[tuple[int, tuple[int, ...], int | Index]]
+        ] = {}
         self._queued: dict[int, dict[int, list[Block]]] = {}  # forward tick -> child -> blocks
         self.seq: dict[int, int] = defaultdict(int)
         self._last: dict[int, int] = {}  # newest sample received on each in-link
@@ -244,7 +258,6 @@ class AgentRuntime:
         self.relayed = 0
         self.bad = 0
         self.bad_kinds: Counter[str] = Counter()  # drops by kind (fdo.engine.badmsg)
-        self._floats = {f.origin: f.floats for f in flows}  # a full estimate's size
 
     # --- the static picture -------------------------------------------------------------------
 
@@ -323,23 +336,22 @@ class AgentRuntime:
         plan = self._own_index.get(shape)
         if plan is None:
             plan = self._own_index[shape] = self._own_plan(msgs)
-        me, rows = self.id, self.rows[self.id]
-        m0 = msgs[0]
+        me, kind = self.id, msgs[0].kind
         allv: Array | None = None
         out = {}
-        for v, how in zip(self.own_children, plan, strict=True):
-            if isinstance(how, int):  # one message carries exactly these rows
+        for v, rows, how in plan:
+            if type(how) is int:  # one message carries exactly these rows
                 vals = msgs[how].values
             else:
                 if allv is None:
                     allv = np.concatenate([m.values for m in msgs])
                 vals = allv[how]
-            out[v] = Block(m0.kind, me, s, rows[(me, v)], vals)
+            out[v] = Block(kind, me, s, rows, vals)
         return out
 
-    def _own_plan(self, msgs: list[Message]) -> list[int | Index]:
-        """Where each own tree edge's values come from: a message's index, or positions in
-        the concatenation of all messages' values."""
+    def _own_plan(self, msgs: list[Message]) -> list[tuple[int, tuple[int, ...], int | Index]]:
+        """Each own tree edge ``(child, its rows, where its values come from)``: a message's
+        index, or positions in the concatenation of all messages' values."""
         me = self.id
         at: dict[int, int] = {}
         n = 0
@@ -347,14 +359,14 @@ class AgentRuntime:
             for r in m.rows:
                 at.setdefault(r, n)
                 n += 1
-        plan: list[int | Index] = []
+        plan: list[tuple[int, tuple[int, ...], int | Index]] = []
         for v in self.own_children:
             want = self.rows[me][(me, v)]
             exact = [q for q, m in enumerate(msgs) if m.rows == want]
             if exact or not want:  # a full estimate (no rows) is the same on every edge
-                plan.append(exact[0] if exact else 0)
+                plan.append((v, want, exact[0] if exact else 0))
             else:
-                plan.append(np.asarray([at[r] for r in want], dtype=np.intp))
+                plan.append((v, want, np.asarray([at[r] for r in want], dtype=np.intp)))
         return plan
 
     def _valid(self, src: int, b: Bundle) -> str | None:
@@ -372,28 +384,27 @@ class AgentRuntime:
         if b.sample > max(self.observed, self.k) + HORIZON:  # would shut the link for good
             return "future"
         prev = (-1, -1)
+        origins, k = self.origins, self.k
         for x in b.blocks:
-            o = self.origins.get(x.origin)
-            if o is None or o.path[-2] != src:
+            o = origins.get(x.origin)
+            if o is None or o.src != src:
                 return "unknown_origin"
-            size = len(o.in_rows) if x.kind == "z" else self._floats[x.origin]
-            if x.kind != o.kind or x.rows != o.in_rows or x.values.size != size:
+            if x.kind != o.kind or x.rows != o.in_rows or x.values.size != o.size:
                 return "shape"
-            if x.sample > b.sample:
+            s = x.sample
+            if s > b.sample:
                 return "future"
-            if x.sample < o.start or x.sample < b.sample - HORIZON:
+            if s < o.start or s < b.sample - HORIZON:
                 return "stale"
-            if (x.origin, x.sample) <= prev:  # senders sort their blocks
-                return "duplicate" if (x.origin, x.sample) == prev else "reordered"
-            prev = (x.origin, x.sample)
-            inb = self.inbound.get(x.origin)
+            if (x.origin, s) <= prev:  # senders sort their blocks
+                return "duplicate" if (x.origin, s) == prev else "reordered"
+            prev = (x.origin, s)
             # Already used at its (fixed) arrival step, and not awaited as late: stored, it
             # would never leave.
             if (
-                inb is not None
-                and inb.offset is not None
-                and x.sample + inb.offset[0] < self.k
-                and x.sample not in inb.missed
+                o.arrival is not None
+                and s + o.arrival < k
+                and s not in self.inbound[x.origin].missed
             ):
                 return "stale"
         return None
@@ -412,13 +423,11 @@ class AgentRuntime:
             return
         a = b.sample
         self._last[src] = a
-        delay, lost = self.hops.hop(src, me, a)
+        delay, lost, lag = self.hops.transit(src, me, a)
         self.edges[src].add(b.floats, nbytes, lost)
         self.netem_rows.append((src, me, a, delay, lost))
-        if lost:
+        if lag is None:  # lost
             return
-        lag = self.hops.lag(src, me, a)
-        assert lag is not None  # not lost
         A = a + lag  # = due_sample(a, delay, dt)
         F = A + 1 if (a == A and src > me) else A
         # A block due to leave with a bundle already sent (wall clock, late) leaves with the
@@ -492,7 +501,7 @@ class AgentRuntime:
                     return False
                 continue
             self._advance(r, a, use_forward=True)
-            if any(s not in r.got for s in r.now):
+            if r.now and not r.got.issuperset(r.now):
                 return False
         return True
 
@@ -502,11 +511,20 @@ class AgentRuntime:
         self.flushed = a
         for r in self.relays.values():
             self._advance(r, a, use_forward=True)
-            for s in r.now:
-                r.got.discard(s)
-            r.now = []
+            if r.now:
+                r.got.difference_update(r.now)
+                r.now = []
         own = self._own.pop(a, None)
         due = self._queued.pop(a, None)
+        if due is None and not self.marks:  # own rows only, the usual case: one block each
+            if own is None:
+                return []
+            seq, release = self.seq, a * self.dt
+            out = []
+            for v, ob in own.items():  # in out_links order (both sorted)
+                out.append(Forward(v, Bundle(a, seq[v], (ob,)), release))
+                seq[v] += 1
+            return out
         if own is None and due is None and not any(self._marker_due(v, a) for v in self.marks):
             return []  # nothing to send, not even a watermark
         out = []

@@ -4,6 +4,7 @@ netem layer did to every hop."""
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from operator import itemgetter
 from typing import Any
 
 import numpy as np
@@ -42,7 +43,7 @@ class NetemLog:
         """The rows every receiver logged, in one canonical order: (sample, src, dst) (one
         bundle per link and sample, so the order is total and both engines give the same)."""
         rows = [r for rs in per_agent for r in rs]
-        rows.sort(key=lambda r: (r[2], r[0], r[1]))
+        rows.sort(key=itemgetter(2, 0, 1))
         return cls(rows)
 
     def arrays(self) -> dict[str, Any]:
