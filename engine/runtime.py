@@ -519,12 +519,12 @@ class AgentRuntime:
         if due is None and not self.marks:  # own rows only, the usual case: one block each
             if own is None:
                 return []
-            seq, release = self.seq, a * self.dt
-            out = []
-            for v, ob in own.items():  # in out_links order (both sorted)
-                out.append(Forward(v, Bundle(a, seq[v], (ob,)), release))
-                seq[v] += 1
-            return out
+            seqs, t_a = self.seq, a * self.dt
+            sent = []
+            for v, block in own.items():  # in out_links order (both sorted)
+                sent.append(Forward(v, Bundle(a, seqs[v], (block,)), t_a))
+                seqs[v] += 1
+            return sent
         if own is None and due is None and not any(self._marker_due(v, a) for v in self.marks):
             return []  # nothing to send, not even a watermark
         out = []
