@@ -15,11 +15,14 @@ from __future__ import annotations
 
 from fdo.netem import Constant, Netem, due_sample
 
-__all__ = ["WINDOW", "HopTable"]
+__all__ = ["PATH_WINDOW", "WINDOW", "HopTable"]
 
 #: Samples of hops remembered behind the newest one asked for (older ones are recomputed
 #: if ever asked for again: the table bounds memory, never results).
 WINDOW = 8192
+#: Samples of path timings remembered: every runtime asks for a sample's paths within a few
+#: samples of each other (one per origin and tree node, so a short window bounds memory).
+PATH_WINDOW = 64
 
 
 class HopTable:
@@ -41,6 +44,7 @@ class HopTable:
         self._const: dict[tuple[int, int], tuple[float, bool, int | None]] = {}
         self._by_tick: dict[int, dict[tuple[int, int], tuple[float, bool, int | None]]] = {}
         self._low = 0  # no tick below this is kept
+        self._paths: dict[int, dict[tuple[int, ...], tuple[int, int] | None]] = {}
 
     def fixed(self, u: int, v: int) -> float | None:
         """The edge's delay if it is constant and lossless (the same for every bundle)."""
@@ -82,6 +86,37 @@ class HopTable:
             lag = self._fixed_lag[(u, v)] = due_sample(0, d, self.dt)
             return lag
         return self._random(u, v, t)[2]
+
+    def timing(self, path: tuple[int, ...], s: int) -> tuple[int, int] | None:
+        """``(arrival, forward)`` samples of the block of sample ``s`` along ``path``
+        (:meth:`fdo.engine.runtime.AgentRuntime.timing`), ``None`` if a hop loses it.
+
+        Each hop is the bundle its sender sends at the block's forward tick (``s`` at the
+        origin): ``A = t + lag(u, v, t)``, forwarded at ``A``, or ``A + 1`` after a zero-delay
+        hop into a lower id. A path's timing extends its parent path's, so every prefix is
+        remembered: the runtimes of one process share the paths of one tree.
+        """
+        tick = self._paths.get(s)
+        if tick is None:
+            if len(self._paths) >= 2 * PATH_WINDOW:  # keep the samples near this one
+                self._paths = {t: p for t, p in self._paths.items() if abs(t - s) < PATH_WINDOW}
+            tick = self._paths[s] = {}
+        elif path in tick:
+            return tick[path]
+        if len(path) == 2:
+            t: int | None = s
+        else:
+            head = self.timing(path[:-1], s)
+            t = None if head is None else head[1]
+        got: tuple[int, int] | None = None
+        if t is not None:
+            u, v = path[-2], path[-1]
+            n = self.lag(u, v, t)
+            if n is not None:
+                A = t + n
+                got = (A, A + 1 if (n == 0 and u > v) else A)
+        tick[path] = got
+        return got
 
     def _random(self, u: int, v: int, t: int) -> tuple[float, bool, int | None]:
         tick = self._by_tick.get(t)

@@ -66,11 +66,10 @@ def run_method(
     ]
     by_id = {d.rt.id: d for d in drivers}
     bus = Bus()
-    # Each agent's output rows and estimates as lists: an index into a 2-D array per agent
-    # and sample costs more than the bookkeeping around it.
-    ys = [list(Yi) for Yi in Y]
-    xhats: list[list[tuple[int, Array]]] = [[] for _ in drivers]
-    order = list(zip(drivers, ys, xhats, strict=True))
+    est = np.full((N, K, n), np.nan)
+    # Each agent's output rows and estimates as rows of its own: a 2-D index per agent and
+    # sample costs more than the bookkeeping around it.
+    order = list(zip(drivers, [list(Yi) for Yi in Y], list(est), strict=True))
     post, pop = bus.post, bus.pop
     for k in range(K):
         for d, y, _ in order:
@@ -83,8 +82,9 @@ def run_method(
             d.on_link(src, lm, nbytes)
             if d.pending:
                 post(dst, d.sends())
-        for d, _, xh in order:
-            xh.extend(d.steps())
+        for d, _, xhat in order:
+            for kk, x in d.steps():
+                xhat[kk] = x
             if d.pending:
                 post(d.rt.id, d.sends())
         if progress is not None and (k % 100 == 0 or k == K - 1):
@@ -92,11 +92,6 @@ def run_method(
     stuck = [d.rt.id for d in drivers if not d.done]
     if stuck:  # every message due by k was sent by k: an agent that cannot step is a bug
         raise RuntimeError(f"agents {stuck} could not step every sample")
-    est = np.full((N, K, n), np.nan)
-    for i, xh in enumerate(xhats):
-        if xh:
-            ks, xs = zip(*xh, strict=True)
-            est[i, list(ks)] = xs
     edges = {e: EdgeCount() for e in graph_edges(adjacency)}
     for d in drivers:
         for src, c in d.rt.edges.items():

@@ -237,6 +237,7 @@ class AgentRuntime:
         #: The run's last sample (set by the driver): every marked link carries a bundle then.
         self.end: int | None = None
         self.in_links = sorted({o.path[-2] for o in self.origins.values()})
+        self._in_set = frozenset(self.in_links)
         self.out_links = sorted(
             set(self.own_children) | {v for o in self.origins.values() for v, _, _ in o.children}
         )
@@ -281,15 +282,7 @@ class AgentRuntime:
         Returns ``(arrival, forward)`` sample indices, or ``None`` if a hop loses it. Each hop
         is the bundle its sender sends at the block's forward tick (``s`` at the origin).
         """
-        t = A = s
-        lag = self.hops.lag
-        for u, v in pairwise(path):
-            n = lag(u, v, t)
-            if n is None:
-                return None
-            A = t + n
-            t = A + 1 if (n == 0 and u > v) else A
-        return A, t
+        return self.hops.timing(tuple(path), s)
 
     def _expect(
         self, path: tuple[int, ...], start: int, period: int = 1, event: bool = False
@@ -376,15 +369,16 @@ class AgentRuntime:
         self``, with that edge's rows, in (origin, sample) order without repeats, no newer than
         the bundle and not one this agent has used already; samples rising on the link.
         """
-        if src not in self.in_links:
+        if src not in self._in_set:
             return "unknown_edge"
         last = self._last.get(src, -1)
         if b.sample <= last:
             return "duplicate" if b.sample == last else "reordered"
-        if b.sample > max(self.observed, self.k) + HORIZON:  # would shut the link for good
-            return "future"
+        k = self.k
+        if b.sample > (self.observed if self.observed > k else k) + HORIZON:
+            return "future"  # it would shut the link for good
         prev = (-1, -1)
-        origins, k = self.origins, self.k
+        origins = self.origins
         for x in b.blocks:
             o = origins.get(x.origin)
             if o is None or o.src != src:
