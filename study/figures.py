@@ -47,14 +47,19 @@ def _plt(headless: bool) -> Any:
     return plt
 
 
-def _done(fig: Any, plt: Any, path: Path | None) -> Any:
+def _done(fig: Any, plt: Any, path: Path | None, tight: bool = True) -> Any:
     """Save and close the figure when writing a file; else hand it to the caller."""
-    fig.tight_layout()
+    if tight:
+        fig.tight_layout()
     if path is None:
         return fig
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return None
+
+
+#: Legend entries that fit in a corner of the first panel; more go below the panels.
+PANEL_LEGEND = 9
 
 
 def plot_states(
@@ -68,23 +73,43 @@ def plot_states(
 ) -> Any:
     """One panel per state: the true state and each agent's estimate.
 
+    The estimates of one panel are one collection of dashed lines (one artist instead of one
+    per agent: drawing and layout cost per artist, and a 32-agent run has 500 curves), in the
+    colours of the property cycle, so the legend names them as before. The margins are fixed
+    in inches (the text is known), where a tight layout would measure every tick label.
     Writes ``path`` (PNG); with ``path=None`` returns the matplotlib Figure instead.
     """
     plt = _plt(path is not None)
+    from matplotlib.collections import LineCollection
+    from matplotlib.lines import Line2D
+
     n = x.shape[1]
     cols = 2 if n > 1 else 1
     rows = (n + cols - 1) // cols
-    fig, axes = plt.subplots(rows, cols, figsize=(10, 2.2 * rows), sharex=True, squeeze=False)
     show = agents if agents is not None else list(range(1, xhat.shape[0] + 1))
+    below = len(show) + 1 > PANEL_LEGEND  # the legend goes under the panels
+    legend_h = 0.2 * -(-(len(show) + 1) // 8) + 0.2 if below else 0.0  # inches
+    height = 2.2 * rows + legend_h
+    fig, axes = plt.subplots(rows, cols, figsize=(10, height), sharex=True, squeeze=False)
+    fig.subplots_adjust(
+        left=0.9 / 10,
+        right=1 - 0.2 / 10,
+        bottom=(0.5 + legend_h) / height,
+        top=1 - 0.5 / height,
+        wspace=0.3,
+        hspace=0.25,
+    )
     s = _stride(t.size)  # a panel is about 450 pixels wide
     ts = t[::s]
+    cycle = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    colours = [cycle[q % len(cycle)] for q in range(len(show))]
     for j in range(n):
         ax = axes[j // cols][j % cols]
         ax.plot(ts, x[::s, j], color="black", lw=2.0, label="true")
-        for i in show:
-            ax.plot(ts, xhat[i - 1, ::s, j], lw=1.0, ls="--", label=f"agent {i}")
+        lines = [np.column_stack((ts, xhat[i - 1, ::s, j])) for i in show]
+        ax.add_collection(LineCollection(lines, colors=colours, linewidths=1.0, linestyles="--"))
         ax.axvline(fixed_time, color="grey", ls=":", lw=1)
-        ax.set_ylabel(f"$x_{j + 1}$")
+        ax.set_ylabel(f"$x_{{{j + 1}}}$")
         lo, hi = np.nanmin(x[:, j]), np.nanmax(x[:, j])
         pad = 0.5 * max(hi - lo, 1e-3)
         ax.set_ylim(lo - pad, hi + pad)
@@ -92,9 +117,16 @@ def plot_states(
         ax.set_xlabel("t (s)")
     for j in range(n, rows * cols):
         axes[j // cols][j % cols].axis("off")
-    axes[0][0].legend(fontsize=7, ncol=2)
-    fig.suptitle(title)
-    return _done(fig, plt, path)
+    handles = [Line2D([], [], color="black", lw=2.0)] + [
+        Line2D([], [], color=c, lw=1.0, ls="--") for c in colours
+    ]
+    labels = ["true"] + [f"agent {i}" for i in show]
+    if below:
+        fig.legend(handles, labels, loc="lower center", ncol=8, fontsize=7, frameon=False)
+    else:  # "best" avoids the true curve, which the estimates follow
+        axes[0][0].legend(handles, labels, fontsize=7, ncol=2)
+    fig.suptitle(title, y=1 - 0.1 / height)  # in the fixed top margin, however tall
+    return _done(fig, plt, path, tight=False)
 
 
 def plot_errors(
@@ -112,6 +144,7 @@ def plot_errors(
     """
     plt = _plt(path is not None)
     fig, ax = plt.subplots(figsize=(10, 4))
+    fig.subplots_adjust(left=0.9 / 10, right=1 - 0.2 / 10, bottom=0.55 / 4, top=1 - 0.4 / 4)
     for label, e in curves.items():
         ax.semilogy(*_peaks(t, np.maximum(e, 1e-16)), lw=1.0, label=label)
     ax.axvline(
@@ -134,7 +167,7 @@ def plot_errors(
     ax.set_title(title)
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8, ncol=3)  # "best" searches every point drawn: fewer drawn, cheaper
-    return _done(fig, plt, path)
+    return _done(fig, plt, path, tight=False)  # fixed margins: no measuring of the text
 
 
 def plot_rate_tradeoff(
