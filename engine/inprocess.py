@@ -67,21 +67,26 @@ def run_method(
     by_id = {d.rt.id: d for d in drivers}
     bus = Bus()
     est = np.full((N, K, n), np.nan)
-    order = list(enumerate(drivers, 1))
+    # Each agent's output rows and estimates as rows of its own: a 2-D index per agent and
+    # sample costs more than the bookkeeping around it.
+    order = list(zip(drivers, [list(Yi) for Yi in Y], list(est), strict=True))
     post, pop = bus.post, bus.pop
     for k in range(K):
-        for i, d in order:
-            d.on_y(k, Y[i - 1][k])
-            post(i, d.sends())
+        for d, y, _ in order:
+            d.on_y(k, y[k])
+            if d.pending:
+                post(d.rt.id, d.sends())
         while (item := pop()) is not None:
             src, dst, lm, nbytes = item
             d = by_id[dst]
             d.on_link(src, lm, nbytes)
-            post(dst, d.sends())
-        for i, d in order:
+            if d.pending:
+                post(dst, d.sends())
+        for d, _, xhat in order:
             for kk, x in d.steps():
-                est[i - 1, kk] = x
-            post(i, d.sends())
+                xhat[kk] = x
+            if d.pending:
+                post(d.rt.id, d.sends())
         if progress is not None and (k % 100 == 0 or k == K - 1):
             progress(k)
     stuck = [d.rt.id for d in drivers if not d.done]
