@@ -39,6 +39,7 @@ With ``lambda_h = (-1)^{r-1} xi_{h,r} + sum_p a_p (-1)^p xi_{h,p}`` and the row
 
 from __future__ import annotations
 
+from functools import cache
 from math import comb
 
 import numpy as np
@@ -69,6 +70,15 @@ def _lagrange(nodes: Array, s: Array) -> Array:
     return ell
 
 
+@cache
+def _gauss_legendre(points: int) -> tuple[Array, Array]:
+    """``leggauss(points)``, computed once (an eigenproblem per call; every channel asks)."""
+    x, w = np.polynomial.legendre.leggauss(points)
+    x.flags.writeable = False
+    w.flags.writeable = False
+    return x, w
+
+
 def interval_weights(omega: Array, kwbar: Array, dt: float, nodes: Array) -> Array:
     """``W[h, k, j] = int_0^dt e^{-omega_h (dt - s)} e^{-kwbar_k s} l_j(s) ds``.
 
@@ -88,7 +98,7 @@ def interval_weights(omega: Array, kwbar: Array, dt: float, nodes: Array) -> Arr
     -------
     ``W``, shape ``(r, r + 1, len(nodes))``.
     """
-    x, w = np.polynomial.legendre.leggauss(_GL_POINTS)
+    x, w = _gauss_legendre(_GL_POINTS)
     s = 0.5 * (x + 1.0)  # in units of dt
     w = 0.5 * w * dt
     ell = _lagrange(np.asarray(nodes, dtype=np.float64), s)

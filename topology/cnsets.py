@@ -36,12 +36,14 @@ rank of the stacked ``T_alpha``); ``T*`` itself is chosen among the true ``T_j_a
 
 from __future__ import annotations
 
+from bisect import insort
 from dataclasses import dataclass, field
 from typing import Literal, cast
 
 import numpy as np
 from numpy.typing import NDArray
 
+from fdo.topology.modes import modal_masks
 from fdo.topology.observability import (
     RANK_TOL,
     AgentObservability,
@@ -50,7 +52,7 @@ from fdo.topology.observability import (
     pivot_rows,
     unit_rows,
 )
-from fdo.topology.routes import Adjacency, hops_to, shortest_route
+from fdo.topology.routes import Adjacency, hops_to, out_lists, shortest_route
 
 #: ``paper``: Algorithm 1 (fewest CN members); ``float-hops``: per agent, fewest rows x hops;
 #: ``bandwidth``: fewest floats on the edges with shared delivery, jointly (topology/joint.py).
@@ -281,6 +283,20 @@ def _top_sums(g: NDArray[np.int64], t: int) -> tuple[list[int], list[int]]:
     return [*a, 0], [*b, 0]
 
 
+def _top_sums_py(g: list[int], t: int) -> tuple[list[int], list[int]]:
+    """:func:`_top_sums` on a short list of ints, without numpy's per-call overhead."""
+    n = len(g)
+    a, b = [0] * (n + 1), [0] * (n + 1)
+    if t <= 0:
+        return a, b
+    seen: list[int] = []  # g[p:], ascending
+    for p in range(n - 1, -1, -1):
+        insort(seen, g[p])
+        a[p] = sum(seen[-t:])
+        b[p] = sum(seen[-(t - 1) :]) if t > 1 else 0
+    return a, b
+
+
 class _MinCoverSearch:
     """Exhaustive lexicographic search for a minimum-size spanning subset, with a budget.
 
@@ -293,29 +309,82 @@ class _MinCoverSearch:
     search gives up once it exceeds ``budget``.
     """
 
-    def __init__(self, ids: list[int], W: dict[int, Array], d: int, budget: int) -> None:
+    def __init__(
+        self,
+        ids: list[int],
+        W: dict[int, Array],
+        d: int,
+        budget: int,
+        masks: dict[int, int] | None = None,
+    ) -> None:
         self.ids = ids
         self.d = d
         self.budget = budget
         self.visited = 0
-        self.root = _Residuals.of(ids, W, d)
+        # Eigenvalue sets when A allows them (topology/modes.py): the same gains, counted.
+        self.masks = None if masks is None else [masks[j] for j in ids]
+        self.root = _Residuals.of(ids, W, d) if masks is None else None
 
     def run(self) -> tuple[list[int] | None, int]:
         """Return (the set or None if the budget ran out, the size proven infeasible below)."""
         proven = 0  # every size <= proven is known infeasible
-        order = sorted(self.root.dims.tolist(), reverse=True)
+        if self.masks is not None:
+            dims = [m.bit_count() for m in self.masks]
+        else:
+            assert self.root is not None
+            dims = self.root.dims.tolist()
+        order = sorted(dims, reverse=True)
         for k in range(1, len(self.ids) + 1):
             if sum(order[:k]) < self.d:
                 proven = k
                 continue
             try:
-                found = self._dfs(k, 0, self.root, [])
+                if self.masks is not None:
+                    found = self._dfs_masks(k, 0, self.masks, list(range(len(self.ids))), [])
+                else:
+                    assert self.root is not None
+                    found = self._dfs(k, 0, self.root, [])
             except _BudgetExhausted:
                 return None, proven
             if found is not None:
                 return found, proven
             proven = k
         return None, proven
+
+    def _dfs_masks(
+        self, k: int, rank: int, masks: list[int], pos: list[int], chosen: list[int]
+    ) -> list[int] | None:
+        """:meth:`_dfs` on eigenvalue sets: ``masks`` are the live candidates' sets (at
+        positions ``pos`` of ``ids``) minus ``chosen``'s union; a gain is a set's size.
+
+        Step for step the residual search: the same order, cuts, children and counts.
+        """
+        need = k - len(chosen)
+        g = [m.bit_count() for m in masks]
+        head, tail = _top_sums_py(g, need)
+        for t in range(len(g) - need + 1):
+            if rank + head[t] < self.d:
+                break
+            if g[t] == 0 or rank + g[t] + tail[t + 1] < self.d:
+                continue
+            j = self.ids[pos[t]]
+            if need == 1:
+                return [*chosen, j]
+            live = [q for q in range(t + 1, len(g)) if g[q] > 0]
+            self.visited += len(live)
+            if self.visited > self.budget:
+                raise _BudgetExhausted
+            new = masks[t]
+            found = self._dfs_masks(
+                k,
+                rank + g[t],
+                [masks[q] & ~new for q in live],
+                [pos[q] for q in live],
+                [*chosen, j],
+            )
+            if found is not None:
+                return found
+        return None
 
     def _dfs(self, k: int, rank: int, res: _Residuals, chosen: list[int]) -> list[int] | None:
         """``res``: the live candidates after ``chosen``'s last, modulo ``span(chosen)``."""
@@ -346,9 +415,17 @@ class _BudgetExhausted(Exception):
     pass
 
 
-def _greedy_cover(ids: list[int], W: dict[int, Array], d: int) -> list[int]:
-    """Largest rank gain first (ties to the smaller id), then drop members made redundant."""
+def _greedy_cover(
+    ids: list[int], W: dict[int, Array], d: int, masks: dict[int, int] | None = None
+) -> list[int]:
+    """Largest rank gain first (ties to the smaller id), then drop members made redundant.
+
+    ``masks``: the candidates' eigenvalue sets (topology/modes.py) when ``A`` allows them;
+    the same gains, decided by counting instead of SVDs.
+    """
     ids = sorted(ids)
+    if masks is not None:
+        return _prune_masks(_greedy_masks(ids, masks, d), masks, d)
     res = _Residuals.of(ids, W, d)
     rank = 0
     picked: list[int] = []
@@ -363,6 +440,44 @@ def _greedy_cover(ids: list[int], W: dict[int, Array], d: int) -> list[int]:
         res = res.take(np.flatnonzero(res.gain > 0))  # the spent ones never gain again
         res.remove(new)
     return _prune(sorted(picked), W, d)
+
+
+def _greedy_masks(ids: list[int], masks: dict[int, int], d: int) -> list[int]:
+    """The greedy's picks (before pruning) on eigenvalue sets: the same gains, counted."""
+    live = [masks[j] for j in ids]
+    where = list(range(len(ids)))
+    rank = 0
+    picked: list[int] = []
+    while rank < d:
+        g = [m.bit_count() for m in live]
+        p = max(range(len(g)), key=g.__getitem__, default=-1)  # the first maximum
+        if p < 0 or g[p] <= 0:
+            raise AssertionError("greedy cover called without a spanning candidate set")
+        new = live[p]
+        rank += g[p]
+        picked.append(ids[where[p]])
+        keep = [q for q in range(len(g)) if q != p and g[q] > 0]
+        live = [live[q] & ~new for q in keep]
+        where = [where[q] for q in keep]
+    return sorted(picked)
+
+
+def _prune_masks(chosen: list[int], masks: dict[int, int], d: int) -> list[int]:
+    """:func:`_prune` on eigenvalue sets: drop, highest id first, every member whose
+    removal leaves a union of ``d`` eigenvalues."""
+    chosen = sorted(chosen)
+    for j in sorted(chosen, reverse=True):
+        rest = [m for m in chosen if m != j]
+        if rest and _union(rest, masks).bit_count() == d:
+            chosen = rest
+    return chosen
+
+
+def _union(ids: list[int], masks: dict[int, int]) -> int:
+    u = 0
+    for j in ids:
+        u |= masks[j]
+    return u
 
 
 def _prune(chosen: list[int], W: dict[int, Array], d: int) -> list[int]:
@@ -440,12 +555,46 @@ def _choose_rows(
     return {j: sorted(r) for j, r in sorted(rows.items())}
 
 
+def _radius(
+    useful: list[int], dist: dict[int, int], W: dict[int, Array], d: int
+) -> tuple[int, int]:
+    """``(P, rank)``: the first hop count at which the agents within reach complete the
+    rank ``d`` (``P = 0`` if none does), and the rank reached.
+
+    The rows met so far are carried as the triangular factor of their QR decomposition:
+    same row space, same singular values, at most ``d`` rows.
+    """
+    rank = 0
+    Rf = np.zeros((0, d))
+    for hop in sorted({dist[j] for j in useful}):
+        ring = _unit_rows(np.vstack([W[j] for j in useful if dist[j] == hop]))
+        Rf = cast(Array, np.linalg.qr(np.vstack([Rf, ring]), mode="r"))  # stubs: QRResult
+        rank = int(np.count_nonzero(np.linalg.svd(Rf, compute_uv=False) > RANK_TOL))
+        if rank == d:
+            return hop, rank
+    return 0, rank
+
+
+def _radius_masks(
+    useful: list[int], dist: dict[int, int], M: dict[int, int], d: int
+) -> tuple[int, int]:
+    """:func:`_radius` on eigenvalue sets: the rank within ``hop`` is the union's size."""
+    rank, seen = 0, 0
+    for hop in sorted({dist[j] for j in useful}):
+        seen |= _union([j for j in useful if dist[j] == hop], M)
+        rank = seen.bit_count()
+        if rank == d:
+            return hop, rank
+    return 0, rank
+
+
 def choose_cn_sets(
     obs: list[AgentObservability],
     adj: Adjacency,
     objective: Objective = "paper",
     budget: int = DEFAULT_BUDGET,
     only: frozenset[int] | None = None,
+    A: Array | None = None,
 ) -> list[CNChoice]:
     """Run Algorithm 1 (or the bandwidth objective) for every agent.
 
@@ -466,6 +615,10 @@ def choose_cn_sets(
         cover (:data:`DEFAULT_BUDGET`; paper objective only).
     only : plan these agents only (the others get an empty choice but still send and relay:
         on-line re-planning over the agents still alive, topology/replan.py).
+    A : the state matrix, optional. When its eigenvalues are distinct and the agents'
+        subspaces are clear-cut sums of its eigenvectors (:func:`~fdo.topology.modes.
+        modal_masks`), every rank decision of ``P``, the CN search and the greedy is the
+        size of a union of eigenvalue sets, the same decisions without SVDs.
 
     Returns
     -------
@@ -483,10 +636,12 @@ def choose_cn_sets(
     if objective == "bandwidth":
         from fdo.topology.joint import joint_cn_sets  # it starts from the float-hops plan
 
-        return joint_cn_sets(obs, adj).choices
+        return joint_cn_sets(obs, adj, A=A).choices
     n = obs[0].basis.shape[1]
     T = {o.id: o.T_alpha for o in obs}
-    bases = _Bases(obs)
+    modal = modal_masks(A, [o.basis for o in obs]) if A is not None else None
+    bases = _Bases(obs) if modal is None else None
+    out = out_lists(adj)
     results: list[CNChoice] = []
     failures: list[str] = []
     for o in obs:
@@ -495,22 +650,19 @@ def choose_cn_sets(
             results.append(CNChoice(id=i, P=0, cn=[], exact=True))
             continue
         dist = hops_to(adj, i)
-        U = _complement(o.basis)
         d = n - o.n_i
-        W = bases.in_complement(U, set(dist))
-        useful = [j for j in sorted(dist) if W[j].shape[0] > 0]
-        # P: the first hop count at which the agents within reach complete the rank. The
-        # rows met so far are carried as the triangular factor of their QR decomposition:
-        # same row space, same singular values, at most d rows.
-        P, rank = 0, 0
-        Rf = np.zeros((0, d))
-        for hop in sorted({dist[j] for j in useful}):
-            ring = _unit_rows(np.vstack([W[j] for j in useful if dist[j] == hop]))
-            Rf = cast(Array, np.linalg.qr(np.vstack([Rf, ring]), mode="r"))  # stubs: QRResult
-            rank = int(np.count_nonzero(np.linalg.svd(Rf, compute_uv=False) > RANK_TOL))
-            if rank == d:
-                P = hop
-                break
+        W: dict[int, Array] = {}
+        M: dict[int, int] | None = None
+        if modal is not None:
+            # Eigenvalue sets modulo the own ones: what each j adds to span(T_i_alpha).
+            M = {j: modal[j - 1] & ~modal[i - 1] for j in dist}
+            useful = [j for j in sorted(dist) if M[j]]
+            P, rank = _radius_masks(useful, dist, M, d)
+        else:
+            assert bases is not None
+            W = bases.in_complement(_complement(o.basis), set(dist))
+            useful = [j for j in sorted(dist) if W[j].shape[0] > 0]
+            P, rank = _radius(useful, dist, W, d)
         reach_rank = o.n_i + rank
         if reach_rank < n:
             failures.append(
@@ -532,12 +684,12 @@ def choose_cn_sets(
             )
         else:
             cand = [j for j in useful if dist[j] <= P]
-            search = _MinCoverSearch(cand, W, d, budget)
+            search = _MinCoverSearch(cand, W, d, budget, M)
             found, proven = search.run()
             if found is not None:
                 cn, exact = found, True
             else:
-                cn = _greedy_cover(cand, W, d)
+                cn = _greedy_cover(cand, W, d, M)
                 exact = len(cn) == proven + 1
             rows = _choose_rows(own, [(dist[j], j) for j in cn], T, d)
             choice = CNChoice(
@@ -549,7 +701,7 @@ def choose_cn_sets(
                 hops={j: dist[j] for j in cn},
                 visited=search.visited,
             )
-        choice.routes = {j: shortest_route(adj, j, i, dist) for j in choice.cn}
+        choice.routes = {j: shortest_route(adj, j, i, dist, out) for j in choice.cn}
         results.append(choice)
     if failures:
         raise NoComplementarySet(failures)

@@ -338,7 +338,10 @@ def shared_cost(choices: list[CNChoice], adj: Adjacency) -> int:
 
 
 def joint_cn_sets(
-    obs: list[AgentObservability], adj: Adjacency, budget: int = JOINT_BUDGET
+    obs: list[AgentObservability],
+    adj: Adjacency,
+    budget: int = JOINT_BUDGET,
+    A: Array | None = None,
 ) -> JointResult:
     """The bandwidth objective: rows of every agent chosen jointly, minimising ``F``.
 
@@ -352,6 +355,8 @@ def joint_cn_sets(
     obs : every agent's :class:`~fdo.topology.observability.AgentObservability`, in id order.
     adj : adjacency, ``adj[i-1][j-1] = 1`` iff ``i`` sends to ``j``.
     budget : evaluations the exact search may spend (:data:`JOINT_BUDGET`).
+    A : the state matrix, optional: passed on to the float-hops start
+        (:func:`~fdo.topology.cnsets.choose_cn_sets`, its exact rank shortcut).
 
     Returns
     -------
@@ -362,7 +367,7 @@ def joint_cn_sets(
     NoComplementarySet
         Naming every agent for which Assumption 2 fails.
     """
-    start = choose_cn_sets(obs, adj, "float-hops")
+    start = choose_cn_sets(obs, adj, "float-hops", A=A)
     agents, index, label, parents = _agents(obs, adj, start)
     use = _Use(len(label), len(obs))
     by_id = {ch.id: ch for ch in start}

@@ -361,23 +361,25 @@ def pivot_rows(
         for _ in range(2):
             R = R - (R @ Q.T) @ Q
     chosen: list[int] = []
-    basis = list(Q)
+    new: list[Array] = []
     while limit is None or len(chosen) < limit:
-        res = np.linalg.norm(R, axis=1)
+        res = np.sqrt(np.add.reduce(R * R, axis=1))  # np.linalg.norm's sum, fewer calls
         if chosen:
             res[chosen] = -1.0
-        best = float(np.max(res))
+        best = res.max()
         if best <= tol:
             break
         # Ties to the lowest index, within round-off: residuals of equal size in exact
         # arithmetic (symmetric rows, a row given in other units) must pick the same row.
-        k = int(np.flatnonzero(res >= best * (1.0 - TIE_TOL))[0])
+        k = int((res >= best * (1.0 - TIE_TOL)).argmax())  # the first within the tie
         v = R[k] / res[k]
         chosen.append(k)
-        basis.append(v)
-        R = R - np.outer(R @ v, v)
+        new.append(v)
+        R -= np.outer(R @ v, v)
     n = cand.shape[1]
-    return chosen, (np.vstack(basis) if basis else np.zeros((0, n)))
+    if new:
+        return chosen, np.vstack([Q, *new])
+    return chosen, (Q.copy() if Q.shape[0] else np.zeros((0, n)))
 
 
 def _multiple_of(c: Array, channels: list[Channel]) -> tuple[int, float] | None:
@@ -398,7 +400,42 @@ def _merge(ch: Channel, extra: list[tuple[int, float]]) -> Channel:
     return Channel(row=ch.row, c=ch.c, a=ch.a, T_alpha=ch.T_alpha, inputs=inputs)
 
 
+#: ``agent_observability`` results for the latest ``A`` only, keyed by ``(C_i, id)`` bytes:
+#: loading a scenario checks every agent's channels twice and each design derives them again,
+#: from the same matrices (exact byte equality, so a cached answer is the computed one).
+_OBS_CACHE: dict[bytes, dict[tuple[tuple[int, ...], bytes, int], AgentObservability]] = {}
+
+
 def agent_observability(A: Array, C_i: Array, agent_id: int) -> AgentObservability:
+    """Channels, ``n_i`` and an independent set of own rows for one agent.
+
+    The result is the one of :func:`_agent_observability` (its docstring), remembered for
+    the latest ``A``: the same ``(A, C_i, agent_id)`` bytes return the same object, whose
+    arrays are read-only so that no caller can change what the next one gets.
+    """
+    A = np.asarray(A, dtype=np.float64)
+    C = np.array(C_i, dtype=np.float64, ndmin=2)  # a private copy: channels view its rows
+    a_key = repr(A.shape).encode() + A.tobytes()
+    per_A = _OBS_CACHE.get(a_key)
+    if per_A is None:
+        _OBS_CACHE.clear()
+        per_A = _OBS_CACHE[a_key] = {}
+    key = (C.shape, C.tobytes(), agent_id)
+    hit = per_A.get(key)
+    if hit is None:
+        hit = per_A[key] = _frozen(_agent_observability(A, C, agent_id))
+    return hit
+
+
+def _frozen(ob: AgentObservability) -> AgentObservability:
+    """``ob`` with every array it holds marked read-only (it is shared through the cache)."""
+    arrays = [ob.basis] + [x for ch in ob.channels for x in (ch.c, ch.a, ch.T_alpha)]
+    for x in arrays:
+        x.flags.writeable = False
+    return ob
+
+
+def _agent_observability(A: Array, C_i: Array, agent_id: int) -> AgentObservability:
     """Channels, ``n_i`` and an independent set of own rows for one agent.
 
     Output rows are taken in order; a row ``c`` becomes a channel (of its own order ``r``,

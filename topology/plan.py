@@ -241,7 +241,7 @@ def build_plan(
         If Assumption 2 fails for some agent.
     """
     obs = [agent_observability(A, Ci, i + 1) for i, Ci in enumerate(C)]
-    choices = choose_cn_sets(obs, adjacency, objective, budget)
+    choices = choose_cn_sets(obs, adjacency, objective, budget, A=A)
     agents = []
     flows = []
     needs: dict[int, dict[int, tuple[int, ...]]] = {}

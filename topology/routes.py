@@ -6,6 +6,8 @@ Agent ids are 1-based everywhere outside this module's index arithmetic.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -15,6 +17,7 @@ __all__ = [
     "hops_to",
     "in_neighbours",
     "is_strongly_connected",
+    "out_lists",
     "out_neighbours",
     "shortest_route",
 ]
@@ -37,6 +40,23 @@ def out_neighbours(adj: Adjacency, i: int) -> list[int]:
     return [int(j) + 1 for j in np.flatnonzero(adj[i - 1])]
 
 
+def out_lists(adj: Adjacency) -> list[list[int]]:
+    """``out_neighbours(adj, u)`` for every ``u = 1 .. N``, from one pass over ``adj``.
+
+    Parameters
+    ----------
+    adj : adjacency, shape ``(N, N)``.
+
+    Returns
+    -------
+    ``out[u - 1]``: the sorted 1-based ids that ``u`` sends to.
+    """
+    out: list[list[int]] = [[] for _ in range(adj.shape[0])]
+    for u, v in zip(*np.nonzero(adj), strict=True):  # row-major: each list comes out sorted
+        out[int(u)].append(int(v) + 1)
+    return out
+
+
 def in_neighbours(adj: Adjacency, i: int) -> list[int]:
     """Agents that send to ``i`` (sorted ids): the paper's ``N_i = {j : adj[j-1][i-1] = 1}``.
 
@@ -56,7 +76,8 @@ def hops_to(adj: Adjacency, i: int) -> dict[int, int]:
     """``{j: length of the shortest path j -> i}`` for every ``j != i`` that can reach ``i``.
 
     Breadth-first backwards from ``i``, one whole frontier per step; keys in order of
-    (hops, id). ``N_i^P = {j : hops_to(adj, i)[j] <= P}``.
+    (hops, id). ``N_i^P = {j : hops_to(adj, i)[j] <= P}``. Remembered for the latest
+    adjacency (every objective asks for the same distances); the caller gets a copy.
 
     Parameters
     ----------
@@ -67,6 +88,21 @@ def hops_to(adj: Adjacency, i: int) -> dict[int, int]:
     -------
     ``{j: hops}``, ``i`` itself excluded.
     """
+    key = (adj.shape, np.asarray(adj).tobytes())
+    if key != _HOPS_TO[0]:
+        _HOPS_TO[:] = [key, {}]
+    known: dict[int, dict[int, int]] = _HOPS_TO[1]
+    if i not in known:
+        known[i] = _hops_to(adj, i)
+    return dict(known[i])  # a copy: the remembered one stays as computed
+
+
+#: ``[(shape, bytes) of the latest adjacency, {i: hops_to(adj, i)}]``: every objective and
+#: the route builder ask for the same distances.
+_HOPS_TO: list[Any] = [None, {}]
+
+
+def _hops_to(adj: Adjacency, i: int) -> dict[int, int]:
     N = adj.shape[0]
     dist = np.full(N, -1, dtype=np.int64)
     dist[i - 1] = 0
@@ -82,7 +118,11 @@ def hops_to(adj: Adjacency, i: int) -> dict[int, int]:
 
 
 def shortest_route(
-    adj: Adjacency, src: int, dst: int, dist_to_dst: dict[int, int] | None = None
+    adj: Adjacency,
+    src: int,
+    dst: int,
+    dist_to_dst: dict[int, int] | None = None,
+    out: list[list[int]] | None = None,
 ) -> list[int]:
     """The lexicographically smallest among the shortest paths ``src -> dst`` (ids, inclusive).
 
@@ -95,6 +135,7 @@ def shortest_route(
     adj : adjacency, shape ``(N, N)``.
     src, dst : the ends (1-based).
     dist_to_dst : ``hops_to(adj, dst)``, optional.
+    out : ``out_lists(adj)``, optional (a caller routing many pairs computes it once).
 
     Returns
     -------
@@ -114,7 +155,8 @@ def shortest_route(
     path = [src]
     v = src
     while v != dst:
-        v = min(u for u in out_neighbours(adj, v) if dist.get(u, -1) == dist[v] - 1)
+        nbrs = out_neighbours(adj, v) if out is None else out[v - 1]
+        v = min(u for u in nbrs if dist.get(u, -1) == dist[v] - 1)
         path.append(v)
     return path
 

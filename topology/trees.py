@@ -20,10 +20,11 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
-from fdo.topology.routes import Adjacency, out_neighbours
+from fdo.topology.routes import Adjacency, out_lists
 
 __all__ = ["OriginTree", "out_tree", "shared_loads"]
 
@@ -56,9 +57,28 @@ def bfs_parents(
     closer to ``origin`` (a breadth-first search, one whole frontier per step).
 
     ``out[u - 1]`` may pass ``out_neighbours(adj, u)`` for every ``u`` when the caller
-    already has them (planning all origins at once).
+    already has them (planning all origins at once). The trees of the latest adjacency are
+    remembered: both objectives, the joint planner and ``Plan.trees`` ask for the same ones.
     """
+    key = (adj.shape, np.asarray(adj).tobytes(), origin)
+    if key[:2] != _PARENTS_OF[0]:
+        _PARENTS_OF[:] = [key[:2], {}]
+    known = _PARENTS_OF[1]
+    if origin not in known:
+        known[origin] = _bfs_parents(adj, origin, out)
+    return dict(known[origin])  # a copy: the cached one stays as computed
+
+
+#: ``[(shape, bytes) of the latest adjacency, {origin: bfs_parents}]``.
+_PARENTS_OF: list[Any] = [None, {}]
+
+
+def _bfs_parents(
+    adj: Adjacency, origin: int, out: Sequence[Sequence[int]] | None
+) -> dict[int, int]:
     N = adj.shape[0]
+    if out is None:  # every node's out-neighbours at once: one pass over adj, not N
+        out = out_lists(adj)
     dist = np.full(N, -1, dtype=np.int64)
     dist[origin - 1] = 0
     parent: dict[int, int] = {}
@@ -66,7 +86,7 @@ def bfs_parents(
     while frontier:
         nxt: list[int] = []
         for u in frontier:  # ascending ids: the first to reach v is its smallest parent
-            for v in out_neighbours(adj, u) if out is None else out[u - 1]:
+            for v in out[u - 1]:
                 if dist[v - 1] < 0:
                     dist[v - 1] = dist[u - 1] + 1
                     parent[v] = u
