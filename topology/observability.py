@@ -333,6 +333,10 @@ class AgentObservability:
         return max(ch.order for ch in self.channels)
 
 
+#: Stacks of at least this many candidate rows drop their spent rows as they go (pivot_rows).
+_COMPACT_ROWS = 64
+
+
 def pivot_rows(
     Q: Array, candidates: Array, limit: int | None = None, tol: float = RANK_TOL
 ) -> tuple[list[int], Array]:
@@ -362,20 +366,34 @@ def pivot_rows(
             R = R - (R @ Q.T) @ Q
     chosen: list[int] = []
     new: list[Array] = []
+    live = np.arange(R.shape[0])  # R's rows are candidates live[0], live[1], ...
+    if R.shape[0] >= _COMPACT_ROWS:  # a large class is mostly spanned already: drop those
+        keep = np.sqrt(np.add.reduce(R * R, axis=1)) > 0.5 * tol
+        R, live = R[keep], live[keep]
+    spent: list[int] = []  # rows of R already chosen
     while limit is None or len(chosen) < limit:
         res = np.sqrt(np.add.reduce(R * R, axis=1))  # np.linalg.norm's sum, fewer calls
-        if chosen:
-            res[chosen] = -1.0
-        best = res.max()
+        if spent:
+            res[spent] = -1.0
+        best = res.max() if res.size else 0.0
         if best <= tol:
             break
         # Ties to the lowest index, within round-off: residuals of equal size in exact
         # arithmetic (symmetric rows, a row given in other units) must pick the same row.
         k = int((res >= best * (1.0 - TIE_TOL)).argmax())  # the first within the tie
         v = R[k] / res[k]
-        chosen.append(k)
+        chosen.append(int(live[k]))
+        spent.append(k)
         new.append(v)
         R -= np.outer(R @ v, v)
+        # Many candidates of a large class are spanned early. Rows below tol / 2 can never be
+        # picked again (a projection only shrinks them): once they and the chosen ones are
+        # half of a large stack, drop them, so each step updates only the live rows.
+        if R.shape[0] >= _COMPACT_ROWS:
+            keep = res > 0.5 * tol
+            keep[spent] = False
+            if 2 * int(np.count_nonzero(keep)) < R.shape[0]:
+                R, live, spent = R[keep], live[keep], []
     n = cand.shape[1]
     if new:
         return chosen, np.vstack([Q, *new])
