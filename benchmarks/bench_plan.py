@@ -148,11 +148,16 @@ def main(argv: list[str] | None = None) -> None:
             r = measure(N, args.seed, args.budget, args.threads, Path(td))
             results.append(r)
             print(json.dumps(r) if args.json else row(r), flush=True)
+    load = os.getloadavg()[0]
     for r in results:
         if r["N"] == TARGET_N:
-            total = sum(r["wall"])
+            total, cpu = sum(r["wall"]), sum(r["cpu"])
             verdict = "met" if total < TARGET_S else "MISSED"
-            print(f"target N = {TARGET_N} under {TARGET_S:g} s: {verdict} ({total:.2f} s)")
+            print(
+                f"target N = {TARGET_N} under {TARGET_S:g} s: {verdict} ({total:.2f} s wall, "
+                f"{cpu:.2f} s CPU, load average {load:.1f}: on a busy machine the wall time is "
+                f"the CPU time plus the wait for a core)"
+            )
 
 
 if __name__ == "__main__":
