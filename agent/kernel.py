@@ -72,9 +72,10 @@ def _lagrange(nodes: Array, s: Array) -> Array:
 
 @cache
 def _gauss_legendre(points: int) -> tuple[Array, Array]:
-    """Gauss-Legendre nodes and weights on [-1, 1], computed once per number of points (an
-    eigenvalue problem: most of a channel's set-up time, and the same for every channel)."""
+    """``leggauss(points)``, computed once (an eigenproblem per call; every channel asks)."""
     x, w = np.polynomial.legendre.leggauss(points)
+    x.flags.writeable = False
+    w.flags.writeable = False
     return x, w
 
 
