@@ -59,6 +59,8 @@ __all__ = [
 HISTORY = 2000
 #: Lag patterns whose solve matrix is kept (random delays make many; constant ones, one).
 PATTERNS = 4096
+#: A sample index no run reaches (no more scheduled weights).
+_NEVER = 1 << 62
 
 
 def wls_solver(M: Array, W: Array | None) -> Array:
@@ -155,6 +157,9 @@ class KernelAgent:
         self.fresh = spec.reconstruction == "fresh"
         self.M, self.W = ap.M, ap.weights
         self.Minv = wls_solver(ap.M, ap.weights)
+        # A fused plan's time-varying weights (topology/fuse.py): (first sample, W), in order.
+        self._wsched = [(round(t / spec.dt), W) for t, W in ap.weight_schedule]
+        self._w_next = self._wsched[0][0] if self._wsched else _NEVER
         # Row blocks of M: the own rows, then each member's (the order of the stacked vector).
         self._blocks = _row_blocks(len(self.own_rows), self.members, self.member_rows)
         self.newest: dict[int, tuple[int, Array]] = {}  # member -> (sample, rows) (fresh)
@@ -294,6 +299,8 @@ class KernelAgent:
         ``x_hat_i(t_k)``, shape ``(n,)``; all NaN before ``k_delta`` or while a needed part
         has never arrived.
         """
+        if k >= self._w_next:
+            self._reweight(k)
         if self.fresh:
             return self._estimate_fresh(k, inbox)
         if inbox:
@@ -325,6 +332,15 @@ class KernelAgent:
         if R is None:
             R = self._R_at(k - s)
         return R.dot(v)  # type: ignore[no-any-return]
+
+    def _reweight(self, k: int) -> None:
+        """Take the scheduled weights in force at sample ``k``; the solves follow them."""
+        while self._wsched and self._wsched[0][0] <= k:
+            self.W = self._wsched.pop(0)[1]
+        self._w_next = self._wsched[0][0] if self._wsched else _NEVER
+        self.Minv = wls_solver(self.M, self.W)
+        self._G.clear()
+        self._R.clear()
 
     def _estimate_fresh(self, k: int, inbox: Sequence[Message]) -> Array:
         if self._pending is not None:
@@ -432,6 +448,7 @@ class KernelAgent:
         self._pending = None
         self.members, self.member_rows = nx.members, nx.member_rows
         self.M, self.W = ap.M, ap.weights
+        self._wsched, self._w_next = [], _NEVER  # re-plans are minimal (engine/faults.py)
         self.unseen = nx.unseen if nx.unseen is not None and nx.unseen.shape[0] else None
         Minv = wls_solver(ap.M, ap.weights)
         self.Minv = _blind(Minv, ap.M) if self.unseen is not None else Minv

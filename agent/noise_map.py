@@ -15,6 +15,7 @@ variance by ``Channel.noise_gain``.
 
 from __future__ import annotations
 
+import dataclasses
 from functools import lru_cache
 
 import numpy as np
@@ -275,22 +276,29 @@ def agent_noise_var(
     out = []
     for ap in plan.agents:
         lg = lags.get(ap.id, {})
-        G = solver(A, ap, dt, lg, reconstruction)
         K = zc[ap.id].shape[0]
-        n = G.shape[0]
+        n = A.shape[0]
         v = np.full(K, np.nan)
         if reconstruction == "fixed-lag":
-            D = max(lg.values(), default=0)
-            at: dict[int, int | slice] = {j: slice(0, K - D) for j in (ap.id, *ap.cn)}
-            B = stacked_cov(ap, zc, at)
-            v[D:] = np.einsum("ij,kjl,il->k", G, B, G) / n
+            L = max(lg.values(), default=0)
+            at: dict[int, int | slice] = {j: slice(0, K - L) for j in (ap.id, *ap.cn)}
         else:
             sh = {j: every * round(lg[j] / every) for j in ap.cn}
             L = max(sh.values(), default=0)
             at = {ap.id: slice(L, K)}
             at.update({j: slice(L - sh[j], K - sh[j]) for j in ap.cn})
-            B = stacked_cov(ap, zc, at)
-            v[L:] = np.einsum("ij,kjl,il->k", G, B, G) / n
+        B = stacked_cov(ap, zc, at)  # B[k - L]: the stacked covariance at sample k
+        # A fused plan's weights change with time (topology/fuse.py): one solve per segment.
+        segs: list[tuple[int, Array | None]] = [(0, ap.weights)]
+        if ap.weight_schedule:
+            segs = [(round(t / dt), W) for t, W in ap.weight_schedule]
+        for s, (k_b, W) in enumerate(segs):
+            a = max(k_b, L)
+            b = segs[s + 1][0] if s + 1 < len(segs) else K
+            if a >= b:
+                continue
+            G = solver(A, dataclasses.replace(ap, weights=W), dt, lg, reconstruction)
+            v[a:b] = np.einsum("ij,kjl,il->k", G, B[a - L : b - L], G) / n
         out.append(v)
     return out
 

@@ -8,6 +8,8 @@ that ``fdo plan`` and ``fdo tune`` report refer to it.
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 from scipy.linalg import expm
 
@@ -15,7 +17,7 @@ from fdo.agent import noise_map as nm
 from fdo.config.scenario import Scenario
 from fdo.netem import check_routes
 from fdo.topology import Plan
-from fdo.topology.fuse import fuse_plan
+from fdo.topology.fuse import fuse_plan, weight_schedule
 from fdo.topology.observability import Array
 from fdo.topology.routes import hops_to
 from fdo.topology.trees import out_tree
@@ -61,7 +63,37 @@ def fuse_for(sc: Scenario, plan: Plan) -> Plan:
         B, E = np.linalg.inv(lag), np.eye(sc.n)
     else:
         B, E = np.eye(sc.n), lag
-    return fuse_plan(plan, T, Sigma, routes, B, E)
+    fused = fuse_plan(plan, T, Sigma, routes, B, E)
+    return scheduled(sc, fused, B, E)
+
+
+def scheduled(sc: Scenario, plan: Plan, B: Array, E: Array) -> Plan:
+    """``plan`` with every fused agent's time-varying weights ``W(t) = Sigma(t)^{-1}``.
+
+    ``Sigma(t)`` is the covariance of the stacked vector the core solves at ``t``: its own
+    rows of ``t`` and each member's of ``t - tau_bar`` (fresh), or all of ``t - tau_bar``
+    (fixed-lag), on the noise map's grid from the first estimate ``t_delta + tau_bar`` to
+    the end of the steady window (topology/fuse.py: :func:`weight_schedule`).
+    """
+    zc = z_cov(sc, plan)
+    K = _horizon(sc)
+    every = nm.EVERY
+    d = every * round(sc.D / every)  # the lag on the covariances' grid
+    k0 = every * -(-(sc.k_delta + d) // every)
+    own_lag = 0 if sc.reconstruction == "fresh" else d
+    agents = []
+    for ap in plan.agents:
+        if ap.weights is None:
+            agents.append(ap)
+            continue
+        at: dict[int, int | slice] = {j: slice(k0 - d, K - d, every) for j in ap.cn}
+        at[ap.id] = slice(k0 - own_lag, K - own_lag, every)
+        S = nm.stacked_cov(ap, zc, at)
+        o = len(ap.own_rows)
+        Mk = np.vstack([ap.M[:o], ap.M[o:] @ B])
+        times = np.arange(k0, K, every, dtype=np.float64) * sc.dt
+        agents.append(dataclasses.replace(ap, weight_schedule=weight_schedule(Mk, S, times, E)))
+    return dataclasses.replace(plan, agents=tuple(agents))
 
 
 def expected_noise_rms(sc: Scenario, plan: Plan, var: float | None = None) -> list[float]:

@@ -34,20 +34,9 @@ def _clean(sc: Scenario) -> Scenario:
     return dataclasses.replace(sc, output_noise=OutputNoise(), process_noise=ProcessNoise())
 
 
-#: Known limitation: the fused plan of the tuned kernels weighs agent 2's high-order rows for
-#: the steady state, and right after the fixed time those rows still carry the interpolation
-#: error amplified by cond Gamma (1.7e7): agents 1 and 3 reach 1.1e-5 at 1.27 s, below 1e-6
-#: from 1.63 s on (the minimal plan of the same kernels: 9e-8).
-_TUNED_FUSED = pytest.mark.xfail(strict=True, reason="fused + tuned: 1.1e-5 until 1.63 s")
-
-
 @pytest.mark.parametrize(
     ("name", "reconstruction"),
-    [
-        pytest.param(n, "fresh", marks=_TUNED_FUSED) if n == "paper-noisy-tuned" else (n, "fresh")
-        for n in FUSABLE
-    ]
-    + [("paper", "fixed-lag")],
+    [(n, "fresh") for n in FUSABLE] + [("paper", "fixed-lag"), ("paper-noisy-tuned", "fixed-lag")],
 )
 def test_fused_plans_are_exact_without_noise(name: str, reconstruction: str) -> None:
     """Weighted least squares over extra rows: exact after t_delta + tau_bar (3 s runs)."""

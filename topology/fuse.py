@@ -22,6 +22,23 @@ rows are mapped by ``B`` before they enter ``M_i`` (the fresh reconstruction's
 ``e^{-A tau_bar}``) and ``E`` is what follows the solve (the fixed-lag form's
 ``e^{A tau_bar}``). The covariances come from the exact noise map (agent/noise_map.py): this
 module only does the linear algebra.
+
+**Time-varying weights.** The covariance of the stacked vector changes by orders of magnitude
+after ``t_delta`` (the early noise fades through ``Gamma(t)^{-1}``), and its shape changes with
+it: weights that are minimum-variance for the steady window amplify, right after the fixed
+time, both the noise and the kernels' discretisation error (which follows the same map
+``Gamma(t)^{-1} L``, so it is proportional to the noise standard deviation of each row:
+docs/accuracy.md). The core therefore weighs by ``W(t) = Sigma(t)^{-1}``, the best linear
+unbiased combination at each time, held piecewise constant (:func:`weight_schedule`): a new
+``W_b = Sigma(t_b)^{-1}`` is taken at the first time ``t_b`` at which the weights in use give
+a noise RMS more than ``1 + min_gain`` times the optimum's at that time,
+
+.. math::
+
+    \\mathrm{tr}(E G_b \\Sigma(t) G_b^T E^T) >
+        (1 + \\mathrm{min\\_gain})^2\\, \\mathrm{tr}(E G_t \\Sigma(t) G_t^T E^T),
+
+the same 5 % that a fused row must earn. Any weights keep the estimate exact without noise.
 """
 
 from __future__ import annotations
@@ -35,8 +52,10 @@ from fdo.topology.plan import Flow, Plan
 
 __all__ = [
     "MIN_GAIN",
+    "blue",
     "fuse_plan",
     "noise_trace",
+    "weight_schedule",
 ]
 
 #: An extra float must cut the agent's expected noise RMS by at least this fraction.
@@ -139,6 +158,60 @@ def fuse_plan(
         key=lambda fl: (fl.origin, fl.dest),
     )
     return dataclasses.replace(plan, agents=tuple(agents), flows=tuple(flows), fuse=True)
+
+
+def blue(M: Array, Sigma: Array) -> Array:
+    """The best linear unbiased solve ``G = (M^T Sigma^{-1} M)^{-1} M^T Sigma^{-1}``.
+
+    Computed as the least-squares solve of the system whitened by the Cholesky factor
+    ``Sigma = C C^T``, ``C^{-1} M G = C^{-1}`` (``Sigma`` spans ten and more decades).
+
+    Parameters
+    ----------
+    M : (m, n), rank n.
+    Sigma : (..., m, m), symmetric positive definite (a stack: one solve each).
+
+    Returns
+    -------
+    ``G``, (..., n, m); ``G M = I``.
+    """
+    C = np.linalg.cholesky(Sigma)
+    Cinv = np.linalg.solve(C, np.broadcast_to(np.eye(C.shape[-1]), C.shape))
+    return np.asarray(np.linalg.pinv(Cinv @ M) @ Cinv, dtype=np.float64)
+
+
+def weight_schedule(
+    M: Array, Sigma: Array, times: Array, E: Array, min_gain: float = MIN_GAIN
+) -> tuple[tuple[float, Array], ...]:
+    """Piecewise-constant weights ``W_b = Sigma(t_b)^{-1}`` (see the module docstring).
+
+    Parameters
+    ----------
+    M : the solve's matrix (m, n) (member rows already mapped by ``B``).
+    Sigma : the stacked vector's covariance at ``times``, (L, m, m).
+    times : the grid (s), increasing; the first entry applies from ``t = 0``.
+    E : the map applied after the solve (n, n).
+    min_gain : the weights in use may cost at most this fraction of noise RMS against the
+        optimum ``Sigma(t)^{-1}`` at any grid time.
+
+    Returns
+    -------
+    ``((t_b, W_b), ...)`` with ``t_0 = 0``.
+    """
+    L = Sigma.shape[0]
+    G = E @ blue(M, Sigma)
+    opt = np.einsum("kij,kjl,kil->k", G, Sigma, G)
+    out: list[tuple[float, Array]] = []
+    b = 0
+    while b < L:
+        W = np.linalg.inv(Sigma[b])
+        out.append((float(times[b]) if out else 0.0, 0.5 * (W + W.T)))
+        cost = np.einsum("ij,kjl,il->k", G[b], Sigma[b + 1 :], G[b]) / opt[b + 1 :]
+        over = np.nonzero(cost > (1 + min_gain) ** 2)[0]
+        if not over.size:
+            break
+        b += 1 + int(over[0])
+    return tuple(out)
 
 
 def _block_diag(blocks: list[Array]) -> Array:

@@ -84,6 +84,8 @@ class AgentPlan:
         (more rows in a fused plan), stacked in the order the agent stacks its vector.
     cond_M : 2-norm condition number of ``M``.
     weights : WLS weights over the rows of ``M`` in a fused plan; ``None`` if ``M`` is square.
+    weight_schedule : ``((t_b, W_b), ...)``, the time-varying weights of a fused plan
+        (topology/fuse.py): ``W_b`` from plant time ``t_b`` on; empty: ``weights`` always.
     """
 
     id: int
@@ -101,6 +103,9 @@ class AgentPlan:
     #: Weights ``W`` of the weighted least-squares reconstruction over the rows of ``M``
     #: (a fused plan, where ``M`` has more rows than ``n``); ``None``: ``M`` is square.
     weights: Array | None = None
+    #: ``((t_b, W_b), ...)``: from plant time ``t_b`` (s) on the core weighs by ``W_b``, the
+    #: inverse covariance at ``t_b`` (topology/fuse.py); empty: ``weights`` throughout.
+    weight_schedule: tuple[tuple[float, Array], ...] = ()
 
     @property
     def full_state(self) -> bool:
@@ -363,6 +368,8 @@ def plan_to_dict(plan: Plan, extra: dict[str, Any] | None = None) -> dict[str, A
         )
         if ap.weights is not None:
             out["agents"][-1]["weights"] = _floats(ap.weights)
+        if ap.weight_schedule:
+            out["agents"][-1]["weight_schedule"] = [[t, _floats(W)] for t, W in ap.weight_schedule]
     uni = plan.unicast_edge_loads()
     for (src, dst), floats in loads.items():
         out["edges"].append(
@@ -434,6 +441,10 @@ def plan_from_dict(d: dict[str, Any]) -> Plan:
                 M=np.asarray(a["M"], dtype=np.float64),
                 cond_M=float(a["cond_M"]),
                 weights=np.asarray(a["weights"], dtype=np.float64) if "weights" in a else None,
+                weight_schedule=tuple(
+                    (float(t), np.asarray(W, dtype=np.float64))
+                    for t, W in a.get("weight_schedule", [])
+                ),
             )
         )
     flows = tuple(
