@@ -14,12 +14,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fdo.config.design import design
-from fdo.config.noise import expected_noise_rms
+from fdo.config.design import design, method_for
+from fdo.config.noise import expected_noise_rms, z_cov
 from fdo.config.scenario import OutputNoise, ProcessNoise, Scenario, load_scenario
 from fdo.config.tuning import tune
 from fdo.engine.inprocess import run_scenario
 from fdo.topology import read_plan
+from fdo.topology.fuse import weight_schedule
 from tests.helpers import EXAMPLES, example, run_fdo
 
 ALL = sorted(p.stem for p in EXAMPLES.glob("*.toml"))
@@ -63,6 +64,60 @@ def test_the_fused_paper_plan_takes_agent_4s_row_for_agent_1() -> None:
     print("\nexpected noise RMS, minimal:", a, "fused:", b)
     assert b[0] < a[0] / 3
     assert b[1:] == pytest.approx(a[1:], rel=1e-12)  # the others keep their rows
+
+
+def test_weight_schedule_follows_the_rule() -> None:
+    """Two measurements of a scalar, variances 1 and s(t): pieces where 5 % RMS is lost.
+
+    For weights ``(w, 1 - w)`` the variance is ``w^2 + (1 - w)^2 s``, least at
+    ``w* = s / (1 + s)`` with ``s / (1 + s)``: the expected pieces follow from that formula.
+    """
+    times = np.linspace(0.0, 10.0, 401)
+    s = np.exp(3.0 - times)  # from 20x noisier to 20x less noisy than the first row
+    Sigma = np.zeros((times.size, 2, 2))
+    Sigma[:, 0, 0], Sigma[:, 1, 1] = 1.0, s
+    M, E = np.ones((2, 1)), np.eye(1)
+    sched = weight_schedule(M, Sigma, times, E)
+
+    def var(w: float, k: int) -> float:
+        return w * w + (1 - w) ** 2 * s[k]
+
+    starts = [0]
+    while True:  # the rule, with the scalar formula
+        w = s[starts[-1]] / (1 + s[starts[-1]])
+        nxt = [
+            j for j in range(starts[-1] + 1, times.size) if var(w, j) > 1.05**2 * s[j] / (1 + s[j])
+        ]
+        if not nxt:
+            break
+        starts.append(nxt[0])
+    assert [t for t, _ in sched] == [0.0] + [float(times[b]) for b in starts[1:]]
+    assert 5 < len(sched) < 60
+    for (_, W), b, e in zip(sched, starts, [*starts[1:], times.size], strict=True):
+        np.testing.assert_allclose(W, np.diag([1.0, 1.0 / s[b:e].mean()]), rtol=1e-9)
+    one = weight_schedule(M, np.repeat(Sigma[:1], 50, axis=0), times[:50], E)
+    assert len(one) == 1 and one[0][1] == pytest.approx(np.linalg.inv(Sigma[0]))
+
+
+def test_discretisation_error_follows_the_noise_std() -> None:
+    """The premise of the schedule: each row's error without noise is its noise std times one
+    factor (both go through Gamma(t)^-1 L): agent 2 of the tuned kernels at t_delta."""
+    sc = _clean(load_scenario(example("paper-noisy-tuned")))
+    sc = dataclasses.replace(sc, duration=sc.t_delta + 0.01, fuse=True)
+    plan = design(sc)
+    X = sc.plant().trajectory(sc.K)
+    Y = sc.sensors().record(X)
+    core = method_for(sc, plan, "kernel").core(2)
+    for k in range(sc.k_delta + 1):
+        sent = core.observe(k, Y[1][k])
+    (msg,) = [m for m in sent if m.dest == 1]  # the fused plan sends agent 1 all five rows
+    assert msg.rows == (0, 1, 2, 3, 4)
+    err = np.abs(msg.values - plan.agent(2).T_alpha @ X[sc.k_delta])
+    Sigma = z_cov(dataclasses.replace(sc, duration=20.0), plan)[2][sc.k_delta]
+    ratio = err / np.sqrt(np.diag(Sigma))
+    print("\nerror / noise std, rows of agent 2:", ratio)
+    assert err.max() / err.min() > 100  # the rows differ by orders of magnitude ...
+    assert ratio.max() / ratio.min() < 2  # ... their ratio to the noise std does not
 
 
 def test_redundant_rows_are_averaged_not_dropped() -> None:
@@ -123,6 +178,10 @@ def test_plan_reports_minimal_and_fused_accuracy(tmp_path: Path) -> None:
     plan, _ = read_plan(out)
     assert plan.fuse and plan.agent(1).weights is not None and plan.agent(2).weights is None
     assert plan.agent(1).M.shape == (7, 6)
+    mine = design(dataclasses.replace(load_scenario(example("paper-noisy")), fuse=True)).agent(1)
+    assert len(plan.agent(1).weight_schedule) == len(mine.weight_schedule) > 1
+    for (t, W), (t2, W2) in zip(plan.agent(1).weight_schedule, mine.weight_schedule, strict=True):
+        assert t == t2 and np.array_equal(W, W2)
 
 
 def test_tune_needs_output_noise(tmp_path: Path) -> None:

@@ -28,16 +28,18 @@ after ``t_delta`` (the early noise fades through ``Gamma(t)^{-1}``), and its sha
 it: weights that are minimum-variance for the steady window amplify, right after the fixed
 time, both the noise and the kernels' discretisation error (which follows the same map
 ``Gamma(t)^{-1} L``, so it is proportional to the noise standard deviation of each row:
-docs/accuracy.md). The core therefore weighs by ``W(t) = Sigma(t)^{-1}``, the best linear
-unbiased combination at each time, held piecewise constant (:func:`weight_schedule`): a new
-``W_b = Sigma(t_b)^{-1}`` is taken at the first time ``t_b`` at which the weights in use give
-a noise RMS more than ``1 + min_gain`` times the optimum's at that time,
+docs/accuracy.md). The core therefore weighs by the covariance of the time, piecewise
+constant (:func:`weight_schedule`). A piece starts at ``t_b`` and ends at the first grid time
+``t`` at which the best linear unbiased solve of ``t_b``, ``G_b`` (weights
+``Sigma(t_b)^{-1}``), gives a noise RMS more than ``1 + min_gain`` times that of ``G_t``,
 
 .. math::
 
     \\mathrm{tr}(E G_b \\Sigma(t) G_b^T E^T) >
-        (1 + \\mathrm{min\\_gain})^2\\, \\mathrm{tr}(E G_t \\Sigma(t) G_t^T E^T),
+        (1 + \\mathrm{min\\_gain})^2\\, \\mathrm{tr}(E G_t \\Sigma(t) G_t^T E^T);
 
+over a piece the core weighs by ``W_b = (mean of Sigma over the piece)^{-1}``, the fixed
+weights of least mean variance there (the trace is linear in ``Sigma``). The threshold is
 the same 5 % that a fused row must earn. Any weights keep the estimate exact without noise.
 """
 
@@ -183,7 +185,8 @@ def blue(M: Array, Sigma: Array) -> Array:
 def weight_schedule(
     M: Array, Sigma: Array, times: Array, E: Array, min_gain: float = MIN_GAIN
 ) -> tuple[tuple[float, Array], ...]:
-    """Piecewise-constant weights ``W_b = Sigma(t_b)^{-1}`` (see the module docstring).
+    """Piecewise-constant weights: pieces by the ``min_gain`` rule, each weighed by the
+    inverse of its mean covariance (see the module docstring).
 
     Parameters
     ----------
@@ -201,16 +204,19 @@ def weight_schedule(
     L = Sigma.shape[0]
     G = E @ blue(M, Sigma)
     opt = np.einsum("kij,kjl,kil->k", G, Sigma, G)
-    out: list[tuple[float, Array]] = []
-    b = 0
-    while b < L:
-        W = np.linalg.inv(Sigma[b])
-        out.append((float(times[b]) if out else 0.0, 0.5 * (W + W.T)))
+    starts = [0]
+    while True:
+        b = starts[-1]
         cost = np.einsum("ij,kjl,il->k", G[b], Sigma[b + 1 :], G[b]) / opt[b + 1 :]
         over = np.nonzero(cost > (1 + min_gain) ** 2)[0]
         if not over.size:
             break
-        b += 1 + int(over[0])
+        starts.append(b + 1 + int(over[0]))
+    out: list[tuple[float, Array]] = []
+    for b, e in zip(starts, [*starts[1:], L], strict=True):
+        # The piece's mean covariance: the fixed weights of least mean variance over it.
+        W = np.linalg.inv(Sigma[b:e].mean(axis=0))
+        out.append((float(times[b]) if b else 0.0, 0.5 * (W + W.T)))
     return tuple(out)
 
 
