@@ -96,15 +96,21 @@ def scheduled(sc: Scenario, plan: Plan, B: Array, E: Array) -> Plan:
     return dataclasses.replace(plan, agents=tuple(agents))
 
 
-def expected_noise_rms(sc: Scenario, plan: Plan, var: float | None = None) -> list[float]:
+def expected_noise_rms(
+    sc: Scenario,
+    plan: Plan,
+    var: float | None = None,
+    window: tuple[float, float] = nm.STEADY,
+) -> list[float]:
     """Per agent, the expected RMS of the output-noise part of the error over the window.
 
     Lags are taken as ``tau_bar`` on every route (the paper's constant-delay case; the bound
     otherwise). ``var`` defaults to the scenario's output noise (1.0 if it has none: the RMS
-    per unit noise standard deviation).
+    per unit noise standard deviation). ``window`` (s) defaults to the steady window; it
+    must end by ``STEADY[1]``.
     """
     v = output_var(sc) if var is None else var
     zc = z_cov(sc, plan, v if v > 0 else 1.0)
     lags = {ap.id: dict.fromkeys(ap.cn, sc.D) for ap in plan.agents}
     series = nm.agent_noise_var(sc.A, plan, zc, sc.dt, lags, sc.reconstruction)
-    return [float(np.sqrt(nm.window_mean(s, sc.dt))) for s in series]
+    return [float(np.sqrt(nm.window_mean(s, sc.dt, window))) for s in series]

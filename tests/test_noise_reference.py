@@ -1,12 +1,21 @@
-"""The kernel observer under noise, against the centralised Kalman reference.
+"""The kernel observer under noise: each agent's RMS against its expectation, and Kalman.
 
-Run with ``-s`` to see the numbers (they are in the assertion messages too). Why the limits
-are what they are is in docs/accuracy.md: each agent estimates its own canonical coordinates
-without bias from its own output alone, and no choice of kernel parameters brings the
-expected steady-state RMS of agent 1 below about 3.3x the Kalman filter's (which sees every
-output at once, without delay). The shipped parameters reach about 3.5x in expectation; one
-noise realisation scatters widely around that (2x to 8x over 16 seeds), and the scenario's
-own (seed 0) gives 5.8x.
+Run with ``-s`` to see the numbers (they are in the assertion messages too). The expected
+mean square error of agent ``i`` over the metric's window (the last half of the run) is
+derived without any seed: the exact noise map (config/noise.py, agent/noise_map.py) gives
+the output-noise part, a run without output noise gives the disturbance part (the error is
+linear in the noise, so the two add in expectation).
+
+**Tolerance.** A run's mean square error over the window ``W`` rests on about
+``nu = W / tau_c`` independent values, with ``tau_c = 1 / min_h omega_h`` the memory of the
+slowest kernel (1 s here): the error is a sum of kernel integrals that forget as
+``e^{-omega_h t}``. Pooled over ``S`` seeds, ``nu = S W / tau_c``. The measured RMS over the
+expected one then lies, with probability ``1 - 2 P``, within
+``sqrt(chi2_nu(P) / nu) .. sqrt(chi2_nu(1 - P) / nu)`` (:func:`_spread`, ``P = 1e-3``): for
+one 2.5 s window 0.06 .. 2.46, for eight 0.54 .. 1.51. The spread is that wide because the
+window still holds the start-up (docs/accuracy.md, section D: one realisation scatters from
+2x to 8x the Kalman RMS). The Kalman reference (the centralised filter on all outputs, no
+delay) is printed as the yardstick; its ratio is what docs/accuracy.md reports.
 """
 
 from __future__ import annotations
@@ -14,49 +23,88 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
+from scipy.stats import chi2
 
+from fdo.config.design import design
+from fdo.config.noise import expected_noise_rms
 from fdo.config.scenario import OutputNoise, ProcessNoise, Scenario, load_scenario
 from fdo.engine.inprocess import run_scenario
-from fdo.study.metrics import evaluate, kalman_reference
+from fdo.study.metrics import kalman_reference
 from tests.helpers import example
 
-#: Worst agent RMS / Kalman RMS allowed on the scenario's own noise (measured: 5.79).
-SEED0_LIMIT = 6.0
-#: Over seeds 1-4 (RMS pooled over the seeds): the shipped parameters against Kalman
-#: (measured 4.88x for agent 1, the expectation being 3.5x) and against the noise-free
-#: examples' omega = 1..5, omega_bar = 2 (measured 0.66 for agents 1-3, 0.34 for agent 4).
-POOLED_LIMIT = 5.5
-BETTER_THAN_OLD = 0.75
+#: Probability of each tail of the spread (a correct estimator fails a seed that rarely).
+P_TAIL = 1e-3
+#: Seeds pooled (5 s runs each): nu = 6 x 2.5 = 15.
+SEEDS = [1, 2, 3, 4, 5, 6]
+#: The noise-free examples' kernels, which the shipped ones replaced (docs/accuracy.md).
 OLD = ([1.0, 2.0, 3.0, 4.0, 5.0], 2.0)
 
 
-def _table(rows: list[tuple[str, float]], ref: float) -> str:
-    lines = [f"Kalman reference RMS {ref:.3e}"]
-    lines += [f"  {name}: RMS {v:.3e} = {v / ref:.2f} x Kalman" for name, v in rows]
+def _window(sc: Scenario) -> tuple[float, float]:
+    """The window of ``rms_steady``: samples ``K // 2 .. K - 1``, in seconds."""
+    return (sc.K // 2 * sc.dt, (sc.K - 1) * sc.dt)
+
+
+def _ms(xhat: np.ndarray, x: np.ndarray) -> float:
+    h = x.shape[0] // 2
+    return float(np.mean((xhat[h:] - x[h:]) ** 2))
+
+
+def _expected_rms(sc: Scenario) -> np.ndarray:
+    """Per agent, ``sqrt(E[mean square error])`` over the window, derived without a seed."""
+    noise = expected_noise_rms(sc, design(sc), window=_window(sc))
+    clean = run_scenario(dataclasses.replace(sc, output_noise=OutputNoise()), "kernel")
+    dist = [_ms(clean.xhat[i], clean.x) for i in range(sc.N)]
+    return np.sqrt(np.square(noise) + np.asarray(dist))
+
+
+def _spread(sc: Scenario, seeds: int) -> tuple[float, float]:
+    """The range of measured / expected RMS (module docstring): ``nu = seeds W / tau_c``."""
+    w0, w1 = _window(sc)
+    tau_c = 1.0 / min(min(om) for om in sc.omega)
+    nu = seeds * (w1 - w0) / tau_c
+    return (
+        float(np.sqrt(chi2.ppf(P_TAIL, nu) / nu)),
+        float(np.sqrt(chi2.ppf(1 - P_TAIL, nu) / nu)),
+    )
+
+
+def _measured_rms(sc: Scenario, seeds: list[int]) -> np.ndarray:
+    """Per agent, the RMS over the window pooled over ``seeds`` (all their samples)."""
+    ms = [
+        [_ms(r.xhat[i], r.x) for i in range(sc.N)]
+        for r in (run_scenario(dataclasses.replace(sc, seed=s), "kernel") for s in seeds)
+    ]
+    return np.sqrt(np.mean(ms, axis=0))
+
+
+def _kalman_rms(sc: Scenario, seeds: list[int]) -> float:
+    out = []
+    for s in seeds:
+        sc_s = dataclasses.replace(sc, seed=s)
+        X = sc_s.plant().trajectory(sc_s.K)
+        xk, _ = kalman_reference(sc_s, X, sc_s.sensors().record(X))
+        out.append(_ms(xk, X))
+    return float(np.sqrt(np.mean(out)))
+
+
+def _table(label: str, got: np.ndarray, exp: np.ndarray, ref: float) -> str:
+    lines = [f"{label}: Kalman reference RMS {ref:.3e}"]
+    lines += [
+        f"  agent {i}: RMS {g:.3e}, expected {e:.3e} (ratio {g / e:.2f}), {g / ref:.2f} x Kalman"
+        for i, (g, e) in enumerate(zip(got, exp, strict=True), 1)
+    ]
     return "\n".join(lines)
 
 
-def _kernel_rms(sc: Scenario) -> list[float]:
-    m = evaluate(sc, run_scenario(sc, "kernel"), kalman=False)
-    return [float(a.accuracy.rms_steady or np.nan) for a in m.agents]
-
-
-def _kalman_rms(sc: Scenario) -> float:
-    X = sc.plant().trajectory(sc.K)
-    xk, _ = kalman_reference(sc, X, sc.sensors().record(X))
-    h = sc.K // 2
-    return float(np.sqrt(np.mean((xk[h:] - X[h:]) ** 2)))
-
-
-def test_every_agent_against_the_kalman_reference() -> None:
+def test_every_agent_within_the_spread_of_its_expected_rms() -> None:
+    """The scenario's own noise (seed 0), one 2.5 s window: nu = 2.5."""
     sc = load_scenario(example("paper-noisy"))
-    m = evaluate(sc, run_scenario(sc, "kernel"))
-    assert m.kalman is not None
-    ref = float(m.kalman.accuracy.rms_steady or np.nan)
-    rows = [(f"agent {a.id}", float(a.accuracy.rms_steady or np.nan)) for a in m.agents]
-    report = _table(rows, ref)
+    exp, got = _expected_rms(sc), _measured_rms(sc, [sc.seed])
+    lo, hi = _spread(sc, 1)
+    report = _table(f"seed {sc.seed}, spread {lo:.2f} .. {hi:.2f}", got, exp, _kalman_rms(sc, [0]))
     print("\n" + report)
-    assert all(v / ref <= SEED0_LIMIT for _, v in rows), report
+    assert np.all((got >= lo * exp) & (got <= hi * exp)), report
 
 
 def test_the_same_parameters_are_exact_without_noise() -> None:
@@ -69,24 +117,27 @@ def test_the_same_parameters_are_exact_without_noise() -> None:
     assert worst <= 1e-6
 
 
-def _pooled(values: list[list[float]]) -> np.ndarray:
-    """RMS over noise seeds of per-seed RMS values (the RMS of all their samples together)."""
-    return np.asarray(np.sqrt(np.mean(np.square(values), axis=0)))
-
-
 def test_pooled_over_noise_seeds() -> None:
+    """Six seeds (nu = 15): the shipped and the old kernels each within their spread, and
+    the shipped ones better, as their expectations say (7.2e-3 against 1.6e-2, agent 1)."""
     sc = load_scenario(example("paper-noisy"))
-    seeds = [1, 2, 3, 4]
     old_sc = dataclasses.replace(sc, omega=[OLD[0]] * sc.N, omega_bar=[OLD[1]] * sc.N)
-    ref = float(_pooled([[_kalman_rms(dataclasses.replace(sc, seed=s))] for s in seeds])[0])
-    shipped = _pooled([_kernel_rms(dataclasses.replace(sc, seed=s)) for s in seeds])
-    old = _pooled([_kernel_rms(dataclasses.replace(old_sc, seed=s)) for s in seeds])
-    rows = [(f"agent {i} shipped", float(v)) for i, v in enumerate(shipped, 1)]
-    rows += [(f"agent {i} omega 1..5, omega_bar 2", float(v)) for i, v in enumerate(old, 1)]
-    report = f"pooled over seeds {seeds}\n" + _table(rows, ref)
+    lo, hi = _spread(sc, len(SEEDS))
+    assert _spread(old_sc, len(SEEDS)) == (lo, hi)  # the same slowest kernel, omega = 1
+    ref = _kalman_rms(sc, SEEDS)
+    reports, exps, gots = [], [], []
+    for label, s in (("shipped", sc), ("omega 1..5, omega_bar 2", old_sc)):
+        exp, got = _expected_rms(s), _measured_rms(s, SEEDS)
+        reports.append(
+            _table(f"{label}, seeds {SEEDS}, spread {lo:.2f} .. {hi:.2f}", got, exp, ref)
+        )
+        exps.append(exp)
+        gots.append(got)
+    report = "\n".join(reports)
     print("\n" + report)
-    assert np.all(shipped / ref <= POOLED_LIMIT), report
-    assert np.all(shipped <= BETTER_THAN_OLD * old), report
+    for exp, got in zip(exps, gots, strict=True):
+        assert np.all((got >= lo * exp) & (got <= hi * exp)), report
+    assert np.all(exps[0] < exps[1]) and np.all(gots[0] < gots[1]), report
 
 
 def test_expected_noise_part_sits_just_above_the_gauss_markov_bound() -> None:
