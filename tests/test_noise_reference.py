@@ -12,7 +12,7 @@ slowest kernel (1 s here): the error is a sum of kernel integrals that forget as
 ``e^{-omega_h t}``. Pooled over ``S`` seeds, ``nu = S W / tau_c``. The measured RMS over the
 expected one then lies, with probability ``1 - 2 P``, within
 ``sqrt(chi2_nu(P) / nu) .. sqrt(chi2_nu(1 - P) / nu)`` (:func:`_spread`, ``P = 1e-3``): for
-one 2.5 s window 0.06 .. 2.46, for eight 0.54 .. 1.51. The spread is that wide because the
+one 2.5 s window 0.06 .. 2.46, for six 0.48 .. 1.59. The spread is that wide because the
 window still holds the start-up (docs/accuracy.md, section D: one realisation scatters from
 2x to 8x the Kalman RMS). The Kalman reference (the centralised filter on all outputs, no
 delay) is printed as the yardstick; its ratio is what docs/accuracy.md reports.
