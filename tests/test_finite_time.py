@@ -113,14 +113,38 @@ def sample_at(t: np.ndarray, value: float) -> int:
     return int(np.argmin(np.abs(t - value)))
 
 
+def _late_error(run: RunRecord, t0: float = 6.0) -> np.ndarray:
+    late = run.t >= t0
+    return np.asarray(np.abs(run.xhat[:, late] - run.x[None, late]).max(axis=(0, 2)))
+
+
+#: The floor's order in ``dt``: each step extends the neighbours' estimates along the slope of
+#: their two newest samples (``hold = "linear"``, agent/baselines/fullstate.py), a second-order
+#: extrapolation; the output's cubic interpolation and RK4 are fourth order, so the
+#: extrapolation error is what the homogeneous error dynamics settle on.
+FLOOR_ORDER = 2
+#: Relative tolerance on ``floor(2 dt) / floor(dt) = 2^FLOOR_ORDER``: the neighbouring
+#: orders 1 and 3 give 2 and 8, so 25 % separates them.
+ORDER_TOL = 0.25
+
+
 def test_delay_free_error_reaches_the_floor(free_run: RunRecord, linear_run: RunRecord) -> None:
-    """Measured (docs/baselines.md): faster than the linear limit, down to a floor of ~3e-7
-    that a fixed step leaves, by t = 6 s; not machine zero."""
+    """Faster than the linear limit, down to a floor that the fixed step sets, by t = 6 s.
+
+    Derived, not set above today's output: the error is flat after 6 s (max / min below 2,
+    where the 3.6/s at which it falls before would give e^7 over those 2 s) and the floor
+    scales as ``dt^FLOOR_ORDER``, checked against the same run at ``2 dt`` (measured
+    3.85e-7 at 1 ms, 1.51e-6 at 2 ms, 6.0e-6 at 4 ms: 3.9x and 4.0x per doubling).
+    """
     assert max_error(free_run, 5.0) < 1e-4
     assert max_error(free_run, 5.0) < 1e-2 * max_error(linear_run, 5.0)
-    late = free_run.t >= 6.0
-    err = np.abs(free_run.xhat[:, late] - free_run.x[None, late]).max(axis=(0, 2))
-    assert err.max() < 1e-6 and err.min() > 1e-9
+    sc = short("paper-delay-free", 8.0)
+    coarse = run_scenario(dataclasses.replace(sc, dt=2 * sc.dt), "finite-time")
+    fine, wide = _late_error(free_run), _late_error(coarse)
+    ratio = float(np.median(wide) / np.median(fine))
+    print(f"\nfloor after 6 s (median): {np.median(fine):.2e}, at 2 dt {np.median(wide):.2e}")
+    assert fine.max() / fine.min() < 2.0
+    assert abs(ratio / 2**FLOOR_ORDER - 1) < ORDER_TOL, ratio
 
 
 def test_delay_keeps_the_error_bounded_away_from_zero(free_run: RunRecord) -> None:
