@@ -20,7 +20,7 @@ from fdo.config.scenario import OutputNoise, ProcessNoise, Scenario, load_scenar
 from fdo.config.tuning import tune
 from fdo.engine.inprocess import run_scenario
 from fdo.topology import read_plan
-from fdo.topology.fuse import weight_schedule
+from fdo.topology.fuse import MIN_GAIN, weight_schedule
 from tests.helpers import EXAMPLES, example, run_fdo
 
 ALL = sorted(p.stem for p in EXAMPLES.glob("*.toml"))
@@ -97,6 +97,29 @@ def test_weight_schedule_follows_the_rule() -> None:
         np.testing.assert_allclose(W, np.diag([1.0, 1.0 / s[b:e].mean()]), rtol=1e-9)
     one = weight_schedule(M, np.repeat(Sigma[:1], 50, axis=0), times[:50], E)
     assert len(one) == 1 and one[0][1] == pytest.approx(np.linalg.inv(Sigma[0]))
+
+
+@pytest.mark.parametrize("name", ["paper-noisy", "paper-noisy-tuned"])
+def test_weights_of_the_time_keep_the_steady_gain(name: str) -> None:
+    """Over 10-20 s the scheduled weights cost at most MIN_GAIN of noise RMS against the
+    steady ones: at every time they are within it of the best weights of that time, which
+    are at least as good as any fixed ones. From the start they are far better."""
+    sc = dataclasses.replace(load_scenario(example(name)), fuse=True, duration=20.0)
+    plan = design(sc)
+    steady = dataclasses.replace(
+        plan, agents=tuple(dataclasses.replace(a, weight_schedule=()) for a in plan.agents)
+    )
+    a, b = expected_noise_rms(sc, plan), expected_noise_rms(sc, steady)
+    early = (sc.t_delta + sc.tau_bar, sc.t_delta + sc.tau_bar + 0.5)
+    ea, eb = (
+        expected_noise_rms(sc, plan, window=early),
+        expected_noise_rms(sc, steady, window=early),
+    )
+    print(f"\n{name}: 10-20 s {a} (steady weights {b}); first 0.5 s {ea} (steady {eb})")
+    for i, ap in enumerate(plan.agents):
+        assert a[i] <= (1 + MIN_GAIN) * b[i]
+        if ap.weight_schedule:
+            assert ea[i] < eb[i]
 
 
 def test_discretisation_error_follows_the_noise_std() -> None:
