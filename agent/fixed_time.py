@@ -27,7 +27,9 @@ at ``t`` and each member's newest rows at their own time stamp ``s_j``, mapped f
         \\hat z^*_j(s_j) \\end{bmatrix} \\right\\|_W^2,
 
 an exact solve when ``M_i`` is square (the minimal plan; ``W`` then plays no part), weighted
-least squares with the plan's ``W`` when it is fused. It is exact once the data of
+least squares with the plan's ``W`` when it is fused (``W(t)``, piecewise constant: the
+plan's ``weight_schedule``, topology/fuse.py; the cached solves are rebuilt at each piece).
+It is exact once the data of
 ``t_delta`` have arrived: from ``t_delta`` plus the actual delays, at most ``tau_bar``. The
 solve matrix is cached per pattern of lags ``t - s_j`` (constant delays: one pattern). A member
 whose newest rows are older than ``tau_bar`` counts as a stale estimate, and before every
