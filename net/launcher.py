@@ -226,6 +226,8 @@ class Swarm:
         self.procs: list[Proc] = []
         self.status: dict[str, Any] = {}
         self.up: set[tuple[str, int]] = set()  # (role, id) of the nodes whose token is alive
+        #: Every token change the launcher saw: (role, id, up, wall time).
+        self.alive_log: list[tuple[str, int, bool, float]] = []
         self.written: str | None = None
         self.info_sent = False
         self.tr: Transport | None = None
@@ -342,6 +344,9 @@ class Swarm:
                 stdin=subprocess.DEVNULL,
             )
 
+    def procs_by_name(self, name: str) -> Proc:
+        return next(p for p in self.procs if p.name == name)
+
     def respawn(self, p: Proc) -> None:
         """A scheduled restart: the same command line again, appending to the same log."""
         self.spawn(p, "ab")
@@ -350,6 +355,7 @@ class Swarm:
         role, ident = Keys.tail(key, 2)
         if role != "launcher":
             (self.up.add if up else self.up.discard)((role, int(ident)))
+            self.alive_log.append((role, int(ident), up, time.time()))
 
     def _wait_listening(self, p: Proc) -> None:
         """Hold the nodes back until the router listens (--netns).
@@ -525,13 +531,28 @@ class FaultRunner:
             return
 
     def carried_out(self) -> list[dict[str, Any]]:
-        """What was done and when, in plant time (``signalled_at``; ``None`` before t0)."""
+        """What was done and when, in plant time (``signalled_at``; ``None`` before t0).
+
+        For the plant, recorder and router also what the launcher's own session saw (wall
+        clock): ``detected_at``, its first token change after the signal (a router loss
+        takes every token), and ``back_at``, the first token back after a restart.
+        """
         t0 = self.t0 if self.sw.opts.clock == "wall" else None  # virtual: no plant time
-        return [
-            {k: v for k, v in d.items() if k != "t"}
-            | {"signalled_at": d["t"] - t0 if t0 is not None else None}
-            for d in self.done
-        ]
+        out = []
+        for d in self.done:
+            e = {k: v for k, v in d.items() if k != "t"}
+            e["signalled_at"] = d["t"] - t0 if t0 is not None else None
+            if t0 is not None and d["target"] in ("plant", "recorder", "router"):
+                role = None if d["target"] == "router" else d["target"]
+                up = d["action"] not in ("kill", "stop")
+                seen = [
+                    t
+                    for r, _, u, t in self.sw.alive_log
+                    if t >= d["t"] and u == up and r in (role or r,) and r != "launcher"
+                ]
+                e["detected_at" if not up else "back_at"] = min(seen) - t0 if seen else None
+            out.append(e)
+        return out
 
     def nap(self, idle: float) -> float:
         """How long the launcher may sleep: up to the next wall-clock fault (1 ms early)."""
@@ -547,24 +568,34 @@ class FaultRunner:
     def ended(self) -> str | None:
         """Why the run cannot go on after a scheduled fault of a process it needs, or None.
 
-        The plant is the clock and the recorder writes the run; in router mode every link goes
-        through the router. None of them has a stand-in yet, so their loss ends the run here,
-        with this line, rather than at the run timeout.
+        The plant is the clock: its loss ends the run. The recorder writes the run and in
+        router mode every link goes through the router: their loss ends it unless the
+        schedule restarts them (a restarted recorder replays its journal and is sent what the
+        nodes still hold; clients reconnect to a restarted router).
         """
+        back = {f.target for f in self.pending if f.action == "restart"}
         for d in self.done:
+            if d["target"] in back or self.sw.procs_by_name(d["target"]).fault != "killed":
+                continue
             if d["action"] == "kill" and d["target"] in ("plant", "recorder", "router"):
                 at = d["at"]
                 return {
                     "plant": f"the plant was killed at plant time {at:g} s as scheduled: the "
                     "run ends there (no plant, no samples; nothing is written)",
-                    "recorder": f"the recorder was killed at plant time {at:g} s as scheduled: "
-                    "the run ends there (the estimates it collected are lost)",
-                    "router": f"the router was killed at plant time {at:g} s as scheduled: every "
-                    "link went through it, so the run ends there",
+                    "recorder": f"the recorder was killed at plant time {at:g} s as scheduled "
+                    "and not restarted: the run ends there (nothing is written)",
+                    "router": f"the router was killed at plant time {at:g} s as scheduled and not "
+                    "restarted: every link went through it, so the run ends there",
                 }[d["target"]]
         return None
 
     def _due(self, f: Fault) -> bool:
+        p = next((p for p in self.sw.procs if p.name == f.target), None)
+        if f.agent is None and f.action == "restart" and p is not None and p.fault == "killed":
+            # Virtual: at once (no plant time without a recorder); wall: not before ``at``.
+            gone = p.popen is not None and p.popen.poll() is not None
+            if not gone or self.sw.opts.clock == "virtual":
+                return gone
         if self.sw.opts.clock == "virtual" and f.agent is None:  # plant time from the recorder
             return float(self.sw.status.get("t", 0.0)) >= f.at
         if self.sw.opts.clock == "virtual" and f.agent is not None and not f.leaves:
@@ -593,6 +624,8 @@ class FaultRunner:
                 p.popen.wait(timeout=5)
             self.sw.respawn(p)
             p.fault = None
+            if p.role == "recorder":  # the new one reports from scratch and needs the info
+                self.sw.status, self.sw.info_sent, self.sw.written = {}, False, None
         self.done.append({"at": f.at, "action": f.action, "target": f.target, "t": time.time()})
 
 
@@ -639,6 +672,19 @@ def _swarm_up(
     on_status: Callable[[Swarm], None] | None = None,
 ) -> RunMetrics:
     for n, f in enumerate(sc.faults, 1):
+        if f.target == "router" and not (opts.router or opts.netns):
+            raise InputError(
+                "expected a router to fault: run with --router (or --netns), found a peer swarm",
+                source=str(sc.path),
+                field=f"fault[{n}].target",
+            )
+        if f.target == "router" and opts.clock == "virtual":
+            raise InputError(
+                "expected --clock wall for a router fault (what is in flight when the router "
+                "goes is lost, and virtual time waits for every message)",
+                source=str(sc.path),
+                field=f"fault[{n}].target",
+            )
         if f.agent is not None and not f.leaves and opts.clock == "wall":
             raise InputError(
                 f"expected kill or stop in a wall-clock swarm, found {f.action!r} (fdo simulate "

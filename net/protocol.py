@@ -5,7 +5,8 @@ matches a v1 subscriber)::
 
     fdo/@v1/<run>/y/<i>              plant -> agent i: y_i(t_k)
     fdo/@v1/<run>/link/<src>/<dst>   agent src -> agent dst, one hop of a route (agent.wire)
-    fdo/@v1/<run>/est/<i>            agent i -> recorder: x_hat_i, in batches
+    fdo/@v1/<run>/est/<i>            agent i -> recorder: x_hat_i, in batches (held until acked)
+    fdo/@v1/<run>/ack/<role>/<id>    recorder -> agent i / plant: a batch is journaled (k0)
     fdo/@v1/<run>/xhat/<i>           agent i -> any consumer: x_hat_i(t_k), every sample (wall)
     fdo/@v1/<run>/truth              plant -> recorder: x(t_k), in batches
     fdo/@v1/<run>/progress/<i>       agent i -> plant: samples done (flow control)
@@ -51,6 +52,10 @@ class Keys:
 
     def est(self, i: int | str) -> str:
         return f"{self.base}/est/{i}"
+
+    def ack(self, role: str, ident: int | str) -> str:
+        """Recorder -> ``role ident``: a batch it sent is journaled (net/nodes/held.py)."""
+        return f"{self.base}/ack/{role}/{ident}"
 
     def xhat(self, i: int | str) -> str:
         """Agent ``i``'s estimate, one message per sample (wall clock; docs/network.md)."""

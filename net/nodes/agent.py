@@ -34,6 +34,7 @@ from fdo.net.nodes.common import (
     realtime_start,
     settle,
 )
+from fdo.net.nodes.held import Held, Histogram, hold_bound
 from fdo.net.prom import NodeMetrics
 from fdo.net.protocol import Keys, ProtocolError, arr, finite, pack, uint, unarr, unpack
 from fdo.net.transport import Handler, Publisher, Transport, ZenohOptions, wait_matched
@@ -114,6 +115,10 @@ def main(cfg: NodeConfig, i: int, zopts: ZenohOptions) -> int:
         tr.subscribe(keys.y(i), inputs("y"), net_thread)
         tr.subscribe(keys.link("*", i), inputs("link"), net_thread)
         tr.subscribe(keys.ctl, ev.handler("ctl"))
+        # Estimate batches are held until the recorder journals them; a recorder (back) up
+        # gets every batch still held (net/nodes/held.py).
+        tr.subscribe(keys.ack("agent", i), ev.handler("ack"))
+        tr.watch(keys.alive("recorder", "*"), lambda k, up: ev.put("recorder", k, b"1"[:up]))
         view_pub = None
         if views is not None:
             # Stamped in the callback: when Zenoh told, not when this loop got round to it.
@@ -156,6 +161,10 @@ class _Loop:
         self.t_start = t_start
         self.est_k0 = 0
         self.est_rows: list[Array] = []
+        #: Estimate batches the recorder has not journaled yet (bounded: $FDO_HOLD_SAMPLES).
+        self.held = Held(hold_bound())
+        self.stats_msg: bytes | None = None  # the final counters, sent again to a new recorder
+        self.lag = Histogram()  # per-step latencies, streamed (wall clock)
         self.bad_inputs = 0
         self.outputs = -1  # m_i, the length of y_i (main's)
         self.expected: dict[int, int] | None = None
@@ -259,6 +268,13 @@ class _Loop:
                 src = int(Keys.tail(key, 2)[0])
                 for b in decode_frame(data) or (data,):  # a frame of bundles, or one
                     drv.on_link(src, decode(b), len(b))
+            elif kind == "ack":
+                self.held.ack(uint(unpack(data, "ack"), "k0"))
+            elif kind == "recorder" and data:  # a recorder (back) up: what it may lack
+                for p in self.held.pending():
+                    self.est_pub.put(p)
+                if self.stats_msg is not None:
+                    self.stats_pub.put(self.stats_msg)
             elif kind == "ctl":
                 d = unpack(data, "ctl")
                 if d.get("cmd") == "stop":
@@ -349,10 +365,40 @@ class _Loop:
                 )
                 log(f"agent {self.i}", f"parked at sample {g}: its scheduled end")
 
+    def drivers(self) -> list[AgentDriver]:
+        drv = self.drv
+        return [d for _, d in drv.epochs] if isinstance(drv, EpochDriver) else [drv]
+
+    def drain_logs(self) -> Array:
+        """The per-run logs since the last call, taken out of the runtimes (bounded memory):
+        latencies into the histogram, the netem rows returned (they go to the recorder)."""
+        rows = []
+        for d in self.drivers():
+            self.lag.add(d.latency)
+            d.latency.clear()
+            rows += d.rt.netem_rows
+            d.rt.netem_rows.clear()
+        return np.array(rows, dtype=np.float64).reshape(-1, 5)
+
     def flush_est(self) -> None:
+        """Send the estimates stepped since the last batch (with the netem rows logged since)
+        and hold the batch until the recorder acknowledges it."""
         block = np.array(self.est_rows)
-        self.est_pub.put(pack("est", i=self.i, k0=self.est_k0, x=arr(block), n=block.shape[1]))
-        self.est_k0 += len(self.est_rows)
+        k0, n = self.est_k0, len(self.est_rows)
+        # given_up: what this process dropped unacknowledged, so the recorder stops waiting.
+        msg = pack(
+            "est",
+            i=self.i,
+            k0=k0,
+            x=arr(block),
+            n=block.shape[1],
+            life=self.t_start,
+            netem=arr(self.drain_logs()),
+            given_up=self.held.given_up,
+        )
+        self.est_pub.put(msg)
+        self.held.add(k0, n, msg)
+        self.est_k0 += n
         self.est_rows = []
 
     def maybe_report(self) -> None:
@@ -382,11 +428,10 @@ class _Loop:
         """Send this agent's counters to the recorder (once)."""
         drv = self.drv
         self.reported = True
-        if isinstance(drv, EpochDriver):
-            rec, netem = drv.record(), drv.netem_rows()
-        else:
-            rec, netem = AgentRecord.of(drv), drv.rt.netem_rows
-        rows = np.array(netem, dtype=np.float64).reshape(-1, 5)
+        rec = drv.record() if isinstance(drv, EpochDriver) else AgentRecord.of(drv)
+        rows = self.drain_logs()  # the netem rows not yet sent with an estimate batch
+        if drv.wall is not None:
+            rec.latency_ms = self.lag.latency()
         # (Not the per-sample estimates: they reach the wire only if a consumer listens.)
         pubs = [*self.pubs.values(), self.est_pub, self.prog_pub, self.stats_pub]
         rec.bad_messages += self.bad_inputs
@@ -402,16 +447,17 @@ class _Loop:
             }
             for s, e in self.edges().items()
         }
-        self.stats_pub.put(
-            pack(
-                "stats",
-                role="agent",
-                id=self.i,
-                stats=rec.to_dict(),
-                edges_in=edges_in,
-                netem=arr(rows),
-            )
+        self.stats_msg = pack(
+            "stats",
+            role="agent",
+            id=self.i,
+            stats=rec.to_dict(),
+            edges_in=edges_in,
+            netem=arr(rows),
+            life=self.t_start,
+            given_up=self.held.given_up,
         )
+        self.stats_pub.put(self.stats_msg)
         log(
             f"agent {self.i}",
             f"done: {drv.rt.k} samples, {rec.relayed} relayed, {rec.late_messages} late",

@@ -13,6 +13,7 @@ plant waits for progress (the lookahead argument of :mod:`fdo.net.lookahead`).
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import asdict
 
 import numpy as np
@@ -32,6 +33,7 @@ from fdo.net.nodes.common import (
     realtime_start,
     settle,
 )
+from fdo.net.nodes.held import HOLD_SAMPLES, Held, Histogram
 from fdo.net.prom import NodeMetrics
 from fdo.net.protocol import ProtocolError, arr, pack, unpack
 from fdo.net.transport import Transport, ZenohOptions
@@ -63,6 +65,19 @@ def main(cfg: NodeConfig, zopts: ZenohOptions, up_timeout: float = 60.0) -> int:
         stats_pub = tr.publisher(keys.stats("plant", 0), express=False)
         progress = dict.fromkeys(range(1, sc.N + 1), -1)
         alive = _Alive()
+        # True states are held until the recorder journals them; a recorder (back) up gets
+        # every batch still held and the final counters again (net/nodes/held.py).
+        alive.held = Held(HOLD_SAMPLES)
+        alive.recorder = keys.alive("recorder", 0)
+
+        def resend() -> None:
+            for p in alive.held.pending():
+                truth_pub.put(p)
+            for p in alive.stats:
+                stats_pub.put(p)
+
+        alive.resend = resend
+        tr.subscribe(keys.ack("plant", 0), ev.handler("ack"))
         tr.subscribe(keys.progress("*"), ev.handler("progress"))
         tr.subscribe(keys.ctl, ev.handler("ctl"))
         tr.watch(keys.base + "/alive/**", lambda k, up: ev.put("alive", k, b"1" if up else b""))
@@ -89,7 +104,7 @@ def main(cfg: NodeConfig, zopts: ZenohOptions, up_timeout: float = 60.0) -> int:
         settle()
         rows: list[np.ndarray] = []
         k0 = 0
-        late = []
+        late = Histogram()  # wall clock: how late each tick woke (bounded memory)
         held: list[list[np.ndarray]] = [[] for _ in range(sc.N)]  # virtual: outputs in batches
         yk0 = 0
 
@@ -104,7 +119,7 @@ def main(cfg: NodeConfig, zopts: ZenohOptions, up_timeout: float = 60.0) -> int:
 
         for k in range(sc.K):
             if wall:
-                late.append(_sleep_until(t0 + k * sc.dt))
+                late.add([_sleep_until(t0 + k * sc.dt)])
             else:
                 if reborn.get(k):
                     ship_y()  # never wait holding outputs
@@ -135,24 +150,24 @@ def main(cfg: NodeConfig, zopts: ZenohOptions, up_timeout: float = 60.0) -> int:
             rows.append(x)
             metrics.count(k + 1)
             if len(rows) >= TRUTH_BATCH or k == sc.K - 1:
-                truth_pub.put(pack("truth", k0=k0, x=arr(np.array(rows)), n=sc.n))
+                msg = pack(
+                    "truth", k0=k0, x=arr(np.array(rows)), n=sc.n, given_up=alive.held.given_up
+                )
+                truth_pub.put(msg)
+                alive.held.add(k0, len(rows), msg)
                 k0 += len(rows)
                 rows = []
             if not wall and k % 64 == 0:
                 _drain(ev, progress, alive, 0.0)
-        lat = np.array(late) if late else np.zeros(1)
         stats = {
             "samples": sc.K,
-            "tick_late_ms": {
-                "p50": float(np.percentile(lat, 50) * 1e3),
-                "p99": float(np.percentile(lat, 99) * 1e3),
-                "max": float(lat.max() * 1e3),
-            }
-            if wall
-            else None,
+            # From 0.01 ms bins (net/nodes/held.py): within 0.005 ms of the sample percentiles.
+            "tick_late_ms": asdict(late.latency()) if wall else None,
             "process": asdict(process_stats(t_start)),
         }
-        stats_pub.put(pack("stats", role="plant", id=0, stats=stats))
+        stats_msg = pack("stats", role="plant", id=0, stats=stats, given_up=alive.held.given_up)
+        alive.stats = [stats_msg]
+        stats_pub.put(stats_msg)
         log("plant", "all samples published")
         while not _drain(ev, progress, alive, 0.5):
             pass
@@ -180,10 +195,17 @@ class _Alive(set[str]):
     def __init__(self) -> None:
         super().__init__()
         self.ups: dict[str, int] = {}
+        # What a recorder that comes (back) up is sent again (main's).
+        self.held = Held(0)
+        self.stats: list[bytes] = []
+        self.recorder = ""
+        self.resend: Callable[[], None] = lambda: None
 
     def add(self, key: str) -> None:
         if key not in self:
             self.ups[key] = self.ups.get(key, 0) + 1
+            if key == self.recorder:
+                self.resend()
         super().add(key)
 
 
@@ -200,6 +222,8 @@ def _drain(ev: Events, progress: dict[int, int], alive: set[str], timeout: float
                 i = int(d["i"])
                 if i in progress:
                     progress[i] = max(progress[i], int(d["k"]))
+            elif kind == "ack" and isinstance(alive, _Alive):
+                alive.held.ack(int(unpack(data, "ack")["k0"]))
             elif kind == "alive":
                 (alive.add if data else alive.discard)(key)
             elif kind == "ctl" and unpack(data, "ctl").get("cmd") == "stop":

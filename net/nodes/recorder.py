@@ -1,5 +1,10 @@
 """The recorder process: collects truth, estimates and counters, writes the run directory.
 
+Every batch and final-counter message it accepts goes to its journal before it is
+acknowledged (net/nodes/held.py): a recorder started again on the same run directory replays
+the journal, and the agents and the plant send again whatever they still hold, so a restart
+loses no sample they held; metrics.json's ``lost_samples`` names every sample that is missing.
+
 It publishes a live status (sample time, each agent's progress and current error, per-edge
 message counts) twice a second. When every sample of every agent and every node's final
 counters are in, it says so; if a launcher is up (liveliness) it waits for the launcher's
@@ -34,6 +39,7 @@ from fdo.net.nodes.common import (
     realtime_start,
     realtime_stop,
 )
+from fdo.net.nodes.held import Journal, Range, add_range, ranges_of
 from fdo.net.prom import NodeMetrics
 from fdo.net.protocol import ProtocolError, pack, unarr, unpack
 from fdo.net.transport import Transport, ZenohOptions
@@ -41,6 +47,8 @@ from fdo.study.outputs import write_run
 from fdo.topology.routes import edges as graph_edges
 
 STATUS_EVERY = 0.5
+#: The recorder's journal, in the run directory until the run is written.
+JOURNAL = "recorder.journal"
 #: How long to wait for the launcher's measurements once everything else is in.
 INFO_TIMEOUT = 15.0
 
@@ -52,12 +60,20 @@ class Collector:
         self.sc = sc
         K, n, N = sc.K, sc.n, sc.N
         self.x = np.full((K, n), np.nan)
-        self.x_have = 0
+        self.x_mask = np.zeros(K, dtype=bool)  # samples held (a batch sent again is one)
         self.xhat = np.full((N, K, n), np.nan)
-        self.xhat_have = np.zeros(N, dtype=np.int64)
+        self.xhat_mask = np.zeros((N, K), dtype=bool)
+        self.newest = np.full(N + 1, -1, dtype=np.int64)  # newest sample held (0: the truth)
+        #: Samples a node dropped unacknowledged (it said so): not worth waiting for.
+        self.given_up: dict[int, list[Range]] = {}  # 0: the plant's truth; i: agent i
         self.agents: dict[int, AgentRecord] = {}
         self.edges_in: dict[int, dict[str, dict[str, int]]] = {}
-        self.netem: dict[int, list[NetemRow]] = {}
+        #: Each process of an agent (``life``: its start time) reports once (maybe twice, to a
+        #: restarted recorder): its counters, kept per life and summed over lives.
+        self.lives_seen: dict[int, dict[float, tuple[AgentRecord, dict[str, Any]]]] = {}
+        #: Netem rows as they come: (agent, life, first sample of the batch; -1: final).
+        self.netem_parts: dict[tuple[int, float, int], list[NetemRow]] = {}
+        self.ack: tuple[str, int, int] | None = None  # what the last message asks to ack
         self.plant_stats: dict[str, Any] | None = None
         self.edges_now: dict[tuple[int, int], int] = {}
         self.progress: dict[int, int] = {}
@@ -76,44 +92,64 @@ class Collector:
         self.ends = np.array(
             [max((b for _, b in lifetimes(sc.faults, i, K)), default=0) for i in range(1, N + 1)]
         )
+        self.life_mask = np.zeros((N, K), dtype=bool)  # the samples of each agent's lives
+        for i in range(1, N + 1):
+            for a, b in lifetimes(sc.faults, i, K):
+                self.life_mask[i - 1, a:b] = True
+
+    @property
+    def x_have(self) -> int:
+        return int(self.x_mask.sum())
+
+    def _given(self, who: int, d: dict[str, Any]) -> None:
+        for a, b in d.get("given_up") or ():
+            add_range(self.given_up.setdefault(who, []), int(a), int(b))
+
+    def _mask(self, who: int) -> np.ndarray:
+        m = np.zeros(self.sc.K, dtype=bool)
+        for a, b in self.given_up.get(who, ()):
+            m[a:b] = True
+        return m
 
     def on(self, kind: str, key: str, data: bytes) -> dict[str, Any] | None:
         """Take one message; returns a control message when it is one."""
         sc = self.sc
+        self.ack = None
         if kind == "truth":
             d = unpack(data, "truth")
             k0, n = int(d["k0"]), int(d["n"])
             block = unarr(d["x"], (-1, n))
             self.x[k0 : k0 + block.shape[0]] = block
-            self.x_have += block.shape[0]
+            self.x_mask[k0 : k0 + block.shape[0]] = True
+            self.newest[0] = max(self.newest[0], k0 + block.shape[0] - 1)
+            self._given(0, d)
+            self.ack = ("plant", 0, k0)
         elif kind == "est":
             d = unpack(data, "est")
             i, k0 = int(d["i"]), int(d["k0"])
+            if not 1 <= i <= sc.N:
+                raise ValueError(f"field 'i': expected an agent id in 1..{sc.N}, found {i}")
             block = unarr(d["x"], (-1, int(d["n"])))
             self.xhat[i - 1, k0 : k0 + block.shape[0]] = block
-            self.xhat_have[i - 1] += block.shape[0]
+            self.xhat_mask[i - 1, k0 : k0 + block.shape[0]] = True
+            self.newest[i] = max(self.newest[i], k0 + block.shape[0] - 1)
+            if "netem" in d:
+                self.netem_parts[(i, float(d["life"]), k0)] = _rows(d["netem"])
+            self._given(i, d)
+            self.ack = ("agent", i, k0)
         elif kind == "stats":
             d = unpack(data, "stats")
             if d["role"] == "agent":
                 i = int(d["id"])
+                life = float(d.get("life", 0.0))
                 rec = AgentRecord.from_dict(d["stats"])
-                rows = [
-                    (int(r[0]), int(r[1]), int(r[2]), float(r[3]), bool(r[4]))
-                    for r in unarr(d["netem"], (-1, 5))
-                ]
-                self.reports[i - 1] += 1
-                if i in self.agents and self.sc.faults:  # a restarted process: one more life
-                    rec = _lives(self.agents[i], rec)
-                    for src, c in self.edges_in[i].items():
-                        now = d["edges_in"].setdefault(src, dict.fromkeys(c, 0))
-                        for f, v in c.items():
-                            now[f] = int(now[f]) + int(v)
-                    rows = self.netem[i] + rows
-                self.agents[i] = rec
-                self.edges_in[i] = d["edges_in"]
-                self.netem[i] = rows
+                self.lives_seen.setdefault(i, {})[life] = (rec, d["edges_in"])
+                self.netem_parts[(i, life, -1)] = _rows(d["netem"])
+                self._given(i, d)
+                self._combine(i)
             else:
                 self.plant_stats = d["stats"]
+                self._given(0, d)
         elif kind == "progress":
             d = unpack(data, "progress")
             i = int(d["i"])
@@ -125,15 +161,46 @@ class Collector:
         _ = sc
         return None
 
+    def _combine(self, i: int) -> None:
+        """Agent ``i``'s counters over the lives reported so far (in start order)."""
+        lives = [v for _, v in sorted(self.lives_seen[i].items())]
+        rec, edges = lives[0][0], {s: dict(c) for s, c in lives[0][1].items()}
+        for r, e in lives[1:]:  # a restarted process: one more life
+            rec = _lives(rec, r)
+            for src, c in e.items():
+                now = edges.setdefault(src, dict.fromkeys(c, 0))
+                for f, v in c.items():
+                    now[f] = int(now[f]) + int(v)
+        self.agents[i], self.edges_in[i] = rec, edges
+        self.reports[i - 1] = len(lives)
+
     @property
     def complete(self) -> bool:
+        """Every sample is held or given up, every expected report is in."""
         need = self.needed
+        if not bool(np.all(self.x_mask | self._mask(0))):
+            return False
+        for i in need:
+            covered = self.xhat_mask[i - 1] | self._mask(i)
+            if not bool(np.all(covered[self.life_mask[i - 1]])):
+                return False
         return (
-            self.x_have >= self.sc.K
-            and bool(np.all(self.xhat_have[need - 1] >= self.steps[need - 1]))
-            and all(self.reports[i - 1] >= self.lives[i - 1] for i in need)
+            all(self.reports[i - 1] >= self.lives[i - 1] for i in need)
             and self.plant_stats is not None
         )
+
+    def lost(self) -> dict[str, Any]:
+        """The samples missing from the recording (``[a, b)`` ranges) and what the nodes said
+        they gave up: ``truth`` (the plant's), and per agent that the run needs (its lives'
+        samples; wall clock: agents the schedule kills are left out, what they had not sent
+        is lost with them)."""
+        agents = {
+            str(i): ranges_of(self.life_mask[i - 1] & ~self.xhat_mask[i - 1]) for i in self.needed
+        }
+        truth = ranges_of(~self.x_mask)
+        count = sum(b - a for rs in [truth, *agents.values()] for a, b in rs)
+        given = {("truth" if w == 0 else str(w)): r for w, r in sorted(self.given_up.items())}
+        return {"samples": count, "truth": truth, "agents": agents, "given_up": given}
 
     @property
     def needed(self) -> np.ndarray:
@@ -153,14 +220,14 @@ class Collector:
         sc = self.sc
         agents = {}
         for i in range(1, sc.N + 1):
-            k = int(self.xhat_have[i - 1]) - 1
+            k = int(self.newest[i])
             err = None
-            if 0 <= k < self.x_have:
+            if k >= 0 and self.x_mask[k] and self.xhat_mask[i - 1, k]:
                 e = self.xhat[i - 1, k] - self.x[k]
                 err = None if np.isnan(e).any() else float(np.linalg.norm(e))
             agents[str(i)] = {"k": k, "err": err}
         return {
-            "t": max(self.x_have - 1, 0) * sc.dt,
+            "t": max(int(self.newest[0]), 0) * sc.dt,
             "agents": agents,
             "edges": {f"{s}->{d}": m for (s, d), m in sorted(self.edges_now.items())},
             "complete": self.complete,
@@ -217,7 +284,7 @@ class Collector:
             # An agent killed in wall time sends no final counters: only its estimates count.
             agents=[self.agents.get(i, AgentRecord(i)) for i in range(1, sc.N + 1)],
             edges=edges,
-            netem=NetemLog.merged([self.netem[i] for i in sorted(self.netem)]),
+            netem=NetemLog.merged([rs for _, rs in sorted(self.netem_parts.items())]),
             wall_seconds=wall,
             y=sc.sensors().record(X),
             faults=self.faults,
@@ -238,9 +305,24 @@ def main(cfg: NodeConfig, out: Path, zopts: ZenohOptions, figures: bool = True) 
     if cfg.clock == "wall":  # a starved recorder would back-pressure every agent's estimates
         realtime_start("recorder")
     launcher_up = False
+    out.mkdir(parents=True, exist_ok=True)
+    journal = Journal(out / JOURNAL, cfg.run)
+    for kind, key, data in journal.replayed:  # a restart: what the last recorder accepted
+        try:
+            col.on(kind, key, data)
+        except (ProtocolError, KeyError, ValueError, TypeError):
+            continue
+    if journal.replayed:
+        log(
+            "recorder",
+            f"restarted: {len(journal.replayed)} messages replayed from {journal.path.name}; "
+            f"holding {col.x_have} true states, {int(col.xhat_mask.sum())} estimates",
+        )
     with Transport(fault_lease(sc, zopts)) as tr:
         status_pub = tr.publisher(keys.status, express=False)
         ctl_pub = tr.publisher(keys.ctl)
+        acks = {("agent", i): tr.publisher(keys.ack("agent", i)) for i in range(1, sc.N + 1)}
+        acks[("plant", 0)] = tr.publisher(keys.ack("plant", 0))
         for kind, key in (
             ("truth", keys.truth),
             ("est", keys.est("*")),
@@ -268,6 +350,11 @@ def main(cfg: NodeConfig, out: Path, zopts: ZenohOptions, figures: bool = True) 
                 else:
                     try:
                         ctl = col.on(kind, key, data)
+                        if kind in ("truth", "est", "stats"):  # journaled, then acknowledged
+                            journal.append(kind, key, data)
+                        if col.ack is not None:
+                            role, ident, k0 = col.ack
+                            acks[(role, ident)].put(pack("ack", k0=k0))
                         if ctl and ctl.get("cmd") == "info":
                             info = ctl
                         elif ctl and ctl.get("cmd") == "start":
@@ -320,6 +407,7 @@ def main(cfg: NodeConfig, out: Path, zopts: ZenohOptions, figures: bool = True) 
             "recorder": {"bad_messages": col.bad, "process": asdict(process_stats(t_start))},
             # Told by the launcher; without one (compose), this node's own links say it.
             "secure": bool(info.get("secure", zopts.secure)) if info else zopts.secure,
+            "lost_samples": col.lost(),
         }
         if info:
             extra["processes"] = info.get("processes", [])
@@ -329,6 +417,7 @@ def main(cfg: NodeConfig, out: Path, zopts: ZenohOptions, figures: bool = True) 
             extra["wire"] = wirebytes.ESTIMATE.format(c=wirebytes.FRAMING[cfg.clock])
             extra["wire_check"] = check
         write_run(out, sc, run, "swarm", extra, figures=figures)
+        journal.close(remove=True)  # the run is written: nothing left to replay
         status_pub.put(pack("status", **col.status(), written=str(out)))
         log("recorder", f"wrote {out}")
         ctl_pub.put(pack("ctl", cmd="stop"))
@@ -337,6 +426,10 @@ def main(cfg: NodeConfig, out: Path, zopts: ZenohOptions, figures: bool = True) 
         time.sleep(0.2)  # let the stop leave before the session closes
         metrics.close()
     return 0
+
+
+def _rows(b: object) -> list[NetemRow]:
+    return [(int(r[0]), int(r[1]), int(r[2]), float(r[3]), bool(r[4])) for r in unarr(b, (-1, 5))]
 
 
 def _lives(a: AgentRecord, b: AgentRecord) -> AgentRecord:
