@@ -318,3 +318,102 @@ def test_the_swarm_refuses_a_restart_it_cannot_carry_out(tmp_path: Path) -> None
     assert r.stderr.startswith(
         f"fdo: error: {sc.path}: fault[2].action: expected kill or stop in a wall-clock swarm"
     )
+
+
+# --- the other processes: recorder restart, router loss, plant death ---------------------
+
+
+def _recorder_restart(tmp: Path, duration: float) -> Scenario:
+    return kill_at(tmp, duration, (1.0, "kill", "recorder"), (1.5, "restart", "recorder"))
+
+
+def _pids_of(name: str, pids: set[int]) -> Any:
+    def watch(sw: Any) -> None:
+        pids.update(p.popen.pid for p in sw.procs if p.name == name and p.popen)
+
+    return watch
+
+
+def test_virtual_recorder_restart_loses_no_sample(tmp_path: Path) -> None:
+    sc = _recorder_restart(tmp_path, 3.0)
+    out = tmp_path / "run"
+    pids: set[int] = set()
+    m = swarm_up(sc, out, SwarmOptions(figures=False), on_status=_pids_of("recorder", pids))
+    d = m.to_dict()
+    assert len(pids) == 2, pids  # really killed, really a new process
+    log = (out / "logs" / "recorder.log").read_text()
+    assert "restarted:" in log and "replayed from recorder.journal" in log
+    assert not (out / "recorder.journal").exists()  # written: nothing left to replay
+    # Every sample the agents held reached the new recorder: the recording is simulate's.
+    assert d["lost_samples"]["samples"] == 0
+    assert d["lost_samples"]["agents"] == {str(i): [] for i in range(1, 5)}
+    ref = run_scenario(sc)
+    tr = np.load(out / "trace.npz")
+    assert np.array_equal(tr["xhat"].view(np.uint64), ref.xhat.view(np.uint64))
+    assert np.array_equal(tr["x"].view(np.uint64), ref.x.view(np.uint64))
+    assert [(f["action"], f["target"]) for f in d["faults"]] == [
+        ("kill", "recorder"),
+        ("restart", "recorder"),
+    ]
+    # The agents' counters arrived once per process (a resent report is not a second life).
+    want = evaluate(sc, ref, kalman=False).to_dict()
+    for a, b in zip(d["agents"], want["agents"], strict=True):
+        assert a["messages_received"] == b["messages_received"], a["id"]
+
+
+def test_recorder_restart_with_too_small_a_buffer_names_the_lost_samples(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # One batch (100 samples) held per agent: whatever the agents step while no recorder
+    # is up, beyond their newest batch, is given up.
+    monkeypatch.setenv("FDO_HOLD_SAMPLES", "100")
+    sc = _recorder_restart(tmp_path, 4.0)
+    out = tmp_path / "run"
+    d = swarm_up(sc, out, SwarmOptions(figures=False)).to_dict()
+    lost = d["lost_samples"]
+    ref = run_scenario(sc)
+    tr = np.load(out / "trace.npz")
+    assert lost["samples"] > 0, lost  # the recorder was gone for longer than 100 samples
+    assert lost["truth"] == [] and np.array_equal(tr["x"], ref.x)  # the plant's bound sufficed
+    for i in range(1, 5):
+        want = np.zeros(sc.K, dtype=bool)
+        for a, b in lost["agents"][str(i)]:
+            want[a:b] = True
+        # The reported ranges are exactly what the recording lacks: NaN inside (where
+        # simulate has a number, no estimate came), simulate's bits everywhere else.
+        assert np.all(np.isnan(tr["xhat"][i - 1][want]))
+        assert np.any(want & ~np.isnan(ref.xhat[i - 1]).any(axis=1)), i
+        # ... each within what the agent said it gave up, and the rest bit-identical.
+        gave = np.zeros(sc.K, dtype=bool)
+        for a, b in lost["given_up"].get(str(i), []):
+            gave[a:b] = True
+        assert not np.any(want & ~gave), i
+        keep = ~want
+        assert np.array_equal(
+            tr["xhat"][i - 1][keep].view(np.uint64), ref.xhat[i - 1][keep].view(np.uint64)
+        )
+    assert lost["samples"] == sum(b - a for rs in lost["agents"].values() for a, b in rs)
+
+
+def test_wall_clock_recorder_restart_loses_no_sample(tmp_path: Path) -> None:
+    sc = _recorder_restart(tmp_path, 3.0)
+    out = tmp_path / "run"
+    pids: set[int] = set()
+    with CpuSteal():
+        m = swarm_up(
+            sc, out, SwarmOptions(clock="wall", figures=False), on_status=_pids_of("recorder", pids)
+        )
+    d = m.to_dict()
+    assert len(pids) == 2, pids
+    assert d["lost_samples"]["samples"] == 0, d["lost_samples"]
+    tr = np.load(out / "trace.npz")
+    assert not np.isnan(tr["x"]).any()
+    ref = run_scenario(sc)  # what is NaN in simulate (before the fixed time) may be here too
+    for i in range(1, 5):
+        got = ~np.isnan(tr["xhat"][i - 1]).any(axis=1)
+        assert np.all(got | np.isnan(ref.xhat[i - 1]).any(axis=1)), i
+    kill, back = d["faults"]
+    # The launcher's own session saw the recorder's token go, and come back.
+    assert kill["signalled_at"] == pytest.approx(1.0, abs=0.1)
+    assert kill["detected_at"] is not None and kill["detected_at"] >= kill["signalled_at"]
+    assert back["detected_at"] is not None and back["detected_at"] > back["signalled_at"]

@@ -394,6 +394,8 @@ def main(cfg: NodeConfig, out: Path, zopts: ZenohOptions, figures: bool = True) 
                 if d is not None:
                     done.remove(d)
                     fe.signalled_at = d.get("signalled_at")
+                    if fe.detected_at is None:  # plant, recorder, router: the launcher saw it
+                        fe.detected_at = d.get("detected_at", d.get("back_at"))
         run = col.run_record(cfg.method, info.get("wire") if info else None, wall)
         check = None
         if info and info.get("agent_sent"):
