@@ -10,6 +10,7 @@ from __future__ import annotations
 import os
 import threading
 import time
+from collections.abc import Callable
 
 import numpy as np
 
@@ -130,6 +131,8 @@ def main(cfg: NodeConfig, i: int, zopts: ZenohOptions) -> int:
             tr.subscribe(keys.view("*"), ev.handler("view"))
             view_pub = tr.publisher(keys.view(i), express=True)
         loop.views, loop.view_pub = views, view_pub
+        if zopts.mode == "client":  # through a router: its loss takes every token at once
+            loop.connected = lambda: bool(tr.peers())
         # Up only once everyone this agent publishes to listens: the first message counts.
         wait_matched(
             [pubs[j] for j in rt.out_links] + [est_pub, prog_pub, stats_pub], lambda: ev.stopping
@@ -181,6 +184,10 @@ class _Loop:
         self.progress_every = PROGRESS_EVERY if drv.wall is None else PROGRESS_EVERY_WALL
         self.views: Views | None = None  # wall clock with faults: the view from liveliness
         self.view_pub: Publisher | None = None
+        #: Through a router: whether this session has it now (main's), and ``[lost, back]``
+        #: plant times of every router loss seen.
+        self.connected: Callable[[], bool] | None = None
+        self.router_lost: list[list[float | None]] = []
 
     @property
     def rt(self) -> AgentRuntime:
@@ -285,7 +292,9 @@ class _Loop:
                 role, j = Keys.tail(key, 2)
                 if role == "agent" and drv.t0 is not None:
                     up, when = data.split()
-                    self.seen(int(j), up == b"1", float(when) - drv.t0, "seen")
+                    t = float(when) - drv.t0
+                    if not self.router_change(up == b"1", t):
+                        self.seen(int(j), up == b"1", t, "seen")
             elif kind == "view" and self.views is not None:
                 d = unpack(data, "view")
                 if int(d["i"]) != self.i:
@@ -319,6 +328,24 @@ class _Loop:
             f"agent {j} {'back' if up else 'gone'} ({how}, plant time {t:.4f} s): "
             f"view {sorted(ep.vp.alive)} from sample {ep.start}",
         )
+
+    def router_change(self, up: bool, t: float) -> bool:
+        """Whether a token change at plant time ``t`` is the router's loss or return, not an
+        agent's: a token gone while this session has no router means the router went (every
+        token goes with it; the agents may be fine), so the view stays as it is."""
+        if self.connected is None:
+            return False
+        lost = bool(self.router_lost) and self.router_lost[-1][1] is None
+        if not up and not self.connected():
+            if not lost:
+                self.router_lost.append([t, None])
+                log(f"agent {self.i}", f"lost the router at plant time {t:.4f} s: view kept")
+            return True
+        if up and lost:
+            self.router_lost[-1][1] = t
+            log(f"agent {self.i}", f"the router is back at plant time {t:.4f} s")
+            return True
+        return False
 
     def misses(self) -> int:
         drv = self.drv
@@ -438,6 +465,9 @@ class _Loop:
         # What this agent handed to Zenoh: messages (+1, this stats message) and payload bytes.
         rec.published = (sum(p.sent for p in pubs) + 1, sum(p.bytes for p in pubs))
         rec.process = process_stats(self.t_start)
+        rt_or_drv = drv if isinstance(drv, EpochDriver) else drv.rt
+        expected = rt_or_drv.expected_in(drv.K)
+        got = {s: e.messages for s, e in self.edges().items()}
         edges_in = {
             str(s): {
                 "messages": e.messages,
@@ -456,6 +486,9 @@ class _Loop:
             netem=arr(rows),
             life=self.t_start,
             given_up=self.held.given_up,
+            router_lost=self.router_lost,
+            # Bundles that never came (a router loss drops what is in flight), per in-edge.
+            undelivered={str(s): max(0, n - got.get(s, 0)) for s, n in expected.items()},
         )
         self.stats_pub.put(self.stats_msg)
         log(

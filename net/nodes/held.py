@@ -24,8 +24,10 @@ from __future__ import annotations
 
 import os
 import struct
-from collections.abc import Iterator
+from collections import deque
+from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import Any
 
 import msgpack
 import numpy as np
@@ -197,3 +199,57 @@ class Histogram:
         if self.n == 0:
             return Latency(0.0, 0.0, 0.0)
         return Latency(self.percentile(50) * 1e3, self.percentile(99) * 1e3, self.max * 1e3)
+
+
+Puts = list[tuple[Any, bytes]]
+
+
+class Outage:
+    """Wall clock through a router: the plant's outputs held while the router is gone.
+
+    A put with no router to take it is dropped silently, and an agent cannot step a sample
+    whose output never came. So every tick's puts are offered here: while the session has
+    no router (``connected()`` false, asked only after a liveliness token went or while
+    holding), they are held, and when it is back they all leave, oldest first, before the
+    new ones. The last ``back`` ticks before the loss was seen leave again too (they may
+    have gone into the void before the token went); an agent counts the copies it already
+    has as duplicates and drops them.
+
+    Parameters
+    ----------
+    connected : whether the session has a router now.
+    back : ticks sent again from before the loss was seen.
+    bound : ticks held at most; one more raises :class:`OverflowError` (the run cannot
+        deliver every output, and says so).
+    """
+
+    def __init__(self, connected: Callable[[], bool], back: int, bound: int) -> None:
+        self.connected = connected
+        self.recent: deque[Puts] = deque(maxlen=max(1, back))
+        self.held: list[Puts] = []
+        self.bound = bound
+        self.suspect = False  # set by a liveliness callback: a token went
+        #: ``[lost, back]`` plant times (s) of every router loss this process saw.
+        self.log: list[list[float | None]] = []
+
+    def offer(self, t: float, puts: Puts) -> Puts:
+        """What to put now of this tick's ``puts`` (plant time ``t``)."""
+        if self.suspect or self.held:
+            self.suspect = False
+            if not self.connected():
+                if not self.held:
+                    self.log.append([t, None])
+                    self.held = list(self.recent)
+                    self.recent.clear()
+                self.held.append(puts)
+                if len(self.held) > self.bound:
+                    raise OverflowError(len(self.held))
+                return []
+            if self.held:
+                out = [p for tick in self.held for p in tick] + puts
+                self.held = []
+                self.log[-1][1] = t
+                self.recent.append(puts)
+                return out
+        self.recent.append(puts)
+        return puts

@@ -33,7 +33,7 @@ from fdo.net.nodes.common import (
     realtime_start,
     settle,
 )
-from fdo.net.nodes.held import HOLD_SAMPLES, Held, Histogram
+from fdo.net.nodes.held import HOLD_SAMPLES, Held, Histogram, Outage
 from fdo.net.prom import NodeMetrics
 from fdo.net.protocol import ProtocolError, arr, pack, unpack
 from fdo.net.transport import Transport, ZenohOptions
@@ -43,6 +43,9 @@ from fdo.net.transport import Transport, ZenohOptions
 WINDOW = 1000
 #: True states per batch to the recorder.
 TRUTH_BATCH = 250
+#: Wall clock through a router: outputs of this much plant time (s) before a router loss was
+#: seen are sent again when it is back (they may have been put before the loss showed).
+OUTAGE_BACK = 0.2
 #: Wall clock: the first sample is this far in the future when the start is announced.
 LEAD_IN = 0.3
 
@@ -80,7 +83,17 @@ def main(cfg: NodeConfig, zopts: ZenohOptions, up_timeout: float = 60.0) -> int:
         tr.subscribe(keys.ack("plant", 0), ev.handler("ack"))
         tr.subscribe(keys.progress("*"), ev.handler("progress"))
         tr.subscribe(keys.ctl, ev.handler("ctl"))
-        tr.watch(keys.base + "/alive/**", lambda k, up: ev.put("alive", k, b"1" if up else b""))
+        # Wall clock through a router: outputs held while it is gone (net/nodes/held.py).
+        outage = None
+        if wall and zopts.mode == "client":
+            outage = Outage(lambda: bool(tr.peers()), round(OUTAGE_BACK / sc.dt), HOLD_SAMPLES)
+
+        def on_alive(k: str, up: bool) -> None:  # a Zenoh thread: no Zenoh calls
+            if outage is not None and not up:
+                outage.suspect = True
+            ev.put("alive", k, b"1" if up else b"")
+
+        tr.watch(keys.base + "/alive/**", on_alive)
         declare_alive(tr, keys.alive("plant", 0))
         need = {keys.alive("agent", i) for i in range(1, sc.N + 1)} | {keys.alive("recorder", 0)}
         if cfg.expect_launcher:  # so it sees the run from its first sample
@@ -140,11 +153,26 @@ def main(cfg: NodeConfig, zopts: ZenohOptions, up_timeout: float = 60.0) -> int:
             if ev.stopping:
                 return 0
             x = plant.step()
+            puts = []
             for i, y in enumerate(sensors.sample(k, x), 1):
                 if wall:
-                    ypubs[i].put(pack("y", k=k, y=arr(y), t0=t0))
+                    puts.append((ypubs[i], pack("y", k=k, y=arr(y), t0=t0)))
                 else:
                     held[i - 1].append(y)
+            if outage is not None:
+                try:
+                    puts = outage.offer(k * sc.dt, puts)
+                except OverflowError:
+                    lost_at = outage.log[-1][0] or 0.0
+                    log(
+                        "plant",
+                        f"the router has been gone since plant time {lost_at:.3f} s, longer "
+                        f"than the {HOLD_SAMPLES} samples of outputs the plant holds: the run "
+                        "cannot deliver them and ends here",
+                    )
+                    return 1
+            for pub, msg in puts:
+                pub.put(msg)
             if not wall and (len(held[0]) >= Y_BATCH or k == sc.K - 1):
                 ship_y()
             rows.append(x)
@@ -157,13 +185,20 @@ def main(cfg: NodeConfig, zopts: ZenohOptions, up_timeout: float = 60.0) -> int:
                 alive.held.add(k0, len(rows), msg)
                 k0 += len(rows)
                 rows = []
-            if not wall and k % 64 == 0:
+            if k % 64 == 0:  # wall clock too: the recorder's acks
                 _drain(ev, progress, alive, 0.0)
+        while outage is not None and outage.held:  # the run ended while the router was gone
+            if _drain(ev, progress, alive, 0.05):
+                return 0
+            if outage.connected():
+                for pub, msg in outage.offer(sc.K * sc.dt, []):
+                    pub.put(msg)
         stats = {
             "samples": sc.K,
             # From 0.01 ms bins (net/nodes/held.py): within 0.005 ms of the sample percentiles.
             "tick_late_ms": asdict(late.latency()) if wall else None,
             "process": asdict(process_stats(t_start)),
+            "router_lost": outage.log if outage is not None else [],
         }
         stats_msg = pack("stats", role="plant", id=0, stats=stats, given_up=alive.held.given_up)
         alive.stats = [stats_msg]

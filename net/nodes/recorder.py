@@ -74,6 +74,10 @@ class Collector:
         #: Netem rows as they come: (agent, life, first sample of the batch; -1: final).
         self.netem_parts: dict[tuple[int, float, int], list[NetemRow]] = {}
         self.ack: tuple[str, int, int] | None = None  # what the last message asks to ack
+        #: Per process: ``[lost, back]`` plant times of each router loss it saw (its report).
+        self.router_lost: dict[str, list[Any]] = {}
+        #: Bundles that never came, per edge ``"src->dst"`` (the agents' reports).
+        self.undelivered: dict[str, int] = {}
         self.plant_stats: dict[str, Any] | None = None
         self.edges_now: dict[tuple[int, int], int] = {}
         self.progress: dict[int, int] = {}
@@ -144,11 +148,17 @@ class Collector:
                 life = float(d.get("life", 0.0))
                 rec = AgentRecord.from_dict(d["stats"])
                 self.lives_seen.setdefault(i, {})[life] = (rec, d["edges_in"])
+                if d.get("router_lost"):
+                    self.router_lost[f"agent {i}"] = list(d["router_lost"])
+                for src, n in (d.get("undelivered") or {}).items():
+                    self.undelivered[f"{int(src)}->{i}"] = int(n)
                 self.netem_parts[(i, life, -1)] = _rows(d["netem"])
                 self._given(i, d)
                 self._combine(i)
             else:
                 self.plant_stats = d["stats"]
+                if d["stats"].get("router_lost"):
+                    self.router_lost["plant"] = list(d["stats"]["router_lost"])
                 self._given(0, d)
         elif kind == "progress":
             d = unpack(data, "progress")
@@ -411,6 +421,9 @@ def main(cfg: NodeConfig, out: Path, zopts: ZenohOptions, figures: bool = True) 
             "secure": bool(info.get("secure", zopts.secure)) if info else zopts.secure,
             "lost_samples": col.lost(),
         }
+        if any(f.target == "router" for f in sc.faults):  # what each process saw of it
+            extra["router_lost"] = col.router_lost
+            extra["undelivered_bundles"] = {e: n for e, n in col.undelivered.items() if n}
         if info:
             extra["processes"] = info.get("processes", [])
             extra["wire"] = info.get("wire_method")
