@@ -417,3 +417,40 @@ def test_wall_clock_recorder_restart_loses_no_sample(tmp_path: Path) -> None:
     assert kill["signalled_at"] == pytest.approx(1.0, abs=0.1)
     assert kill["detected_at"] is not None and kill["detected_at"] >= kill["signalled_at"]
     assert back["detected_at"] is not None and back["detected_at"] > back["signalled_at"]
+
+
+def test_router_loss_is_reported_and_the_run_completes_when_it_returns(tmp_path: Path) -> None:
+    sc = kill_at(tmp_path, 4.0, (1.0, "kill", "router"), (1.5, "restart", "router"))
+    out = tmp_path / "run"
+    opts = SwarmOptions(clock="wall", router=True, figures=False)
+    m = swarm_up(sc, out, opts).to_dict()
+    kill, back = m["faults"]
+    assert kill["detected_at"] is not None and kill["detected_at"] >= kill["signalled_at"]
+    assert back["detected_at"] is not None and back["detected_at"] > back["signalled_at"]
+    # Every process says when it lost the router and when it had it back (clients reconnect).
+    lost = m["router_lost"]
+    assert set(lost) == {"plant", *(f"agent {i}" for i in range(1, 5))}, lost
+    for who, spans in lost.items():
+        (gone, again) = spans[-1]
+        assert again is not None and again > gone, (who, spans)
+    # A router loss is not an agent's: no view changed, nobody re-planned.
+    for a in m["agents"]:
+        assert not a.get("views"), a
+        gone, again = lost[f"agent {a['id']}"][-1]
+        # No output came in the gap: every sample of it was stepped after its deadline.
+        gap = min(again, sc.duration) - gone  # (the router may come back after the last sample)
+        assert a["deadline_misses"] >= 0.9 * gap / sc.dt, (a["id"], gone, again)
+    assert all(type(n) is int and n > 0 for n in m["undelivered_bundles"].values())
+    # The estimates stepped in the gap reached the recorder once it was reachable again.
+    assert m["lost_samples"]["samples"] == 0, m["lost_samples"]
+    tr = np.load(out / "trace.npz")
+    assert not np.isnan(tr["x"]).any()
+
+
+def test_a_router_fault_needs_a_router_and_the_wall_clock(tmp_path: Path) -> None:
+    sc = kill_at(tmp_path, 2.0, (1.0, "kill", "router"))
+    r = run_fdo("swarm", "up", str(sc.path), "-o", str(tmp_path / "run"))
+    assert r.returncode == 2 and r.stderr.count("\n") == 1
+    assert "fault[1].target: expected a router to fault: run with --router" in r.stderr
+    r = run_fdo("swarm", "up", str(sc.path), "-o", str(tmp_path / "run"), "--router")
+    assert r.returncode == 2 and "fault[1].target: expected --clock wall" in r.stderr

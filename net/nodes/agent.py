@@ -57,6 +57,10 @@ WATCHDOG = 0.005
 #: receiving thread, and the links back up), "queue" handed to the main thread
 #: (docs/benchmarks.md compares the three).
 INPUTS_ENV = "FDO_INPUTS"
+#: Through a router: a token gone is taken for an agent's loss only if this session still has
+#: the router this long after (s); the router's own loss takes every token, and the session
+#: may report some of them before it drops the router.
+ROUTER_SETTLE = 0.05
 #: Wall clock: how often (samples) to ask whether anybody listens to the per-sample estimates.
 XHAT_RECHECK = 256
 
@@ -188,6 +192,7 @@ class _Loop:
         #: plant times of every router loss seen.
         self.connected: Callable[[], bool] | None = None
         self.router_lost: list[list[float | None]] = []
+        self.gone: list[tuple[float, int, float]] = []  # (wall time told, agent, plant time)
 
     @property
     def rt(self) -> AgentRuntime:
@@ -223,6 +228,10 @@ class _Loop:
         return on
 
     def tick(self, now: float) -> None:
+        while self.gone and now >= self.gone[0][0] + ROUTER_SETTLE:
+            _, j, t = self.gone.pop(0)
+            if not self.router_change(False, t):
+                self.seen(j, False, t, "seen")
         self.publish(now)
         self.advance(now)
         self.maybe_report()
@@ -293,7 +302,9 @@ class _Loop:
                 if role == "agent" and drv.t0 is not None:
                     up, when = data.split()
                     t = float(when) - drv.t0
-                    if not self.router_change(up == b"1", t):
+                    if self.connected is not None and up != b"1":
+                        self.gone.append((time.time(), int(j), t))  # decided after a settle
+                    elif not self.router_change(up == b"1", t):
                         self.seen(int(j), up == b"1", t, "seen")
             elif kind == "view" and self.views is not None:
                 d = unpack(data, "view")
