@@ -127,6 +127,18 @@ def soak(tmp: Path, name: str, sc: Scenario) -> None:
         f"late messages per agent {late}; deadline misses per agent {miss} of {m['samples']}; "
         f"largest error after the fixed time {err:.1e}"
     )
+    # The deadline is absolute (engine/driver.DEADLINE, 2 ms after the sample time, whatever
+    # dt is): a step's latency says how far from it the host keeps the agents.
+    lat = [a["latency_ms"] for a in m["agents"] if a.get("latency_ms")]
+    if lat:
+        p50 = ", ".join(f"{x['p50']:.2f}" for x in lat)
+        p99 = ", ".join(f"{x['p99']:.1f}" for x in lat)
+        print(f"step latency per agent (ms, 0.01 ms bins): p50 [{p50}]; p99 [{p99}]")
+    plant = (m.get("plant") or {}).get("tick_late_ms")
+    if plant:
+        print(f"plant tick late (ms): p50 {plant['p50']:.2f}, p99 {plant['p99']:.2f}")
+    lost = m.get("lost_samples") or {}
+    print(f"samples missing from the recording: {lost.get('samples')}")
     counted, logged, drawn = _recount(sc, out, m)
     verdict = "all counted" if counted == logged == drawn else "MISMATCH"
     print(
@@ -141,6 +153,9 @@ def soak(tmp: Path, name: str, sc: Scenario) -> None:
             print(f"| {role} | {a:.1f} | {b:.1f} | {r:+.1%} |")
         # The recorder keeps the run's trace until it writes trace.npz: it grows by design.
         nodes = [r for role, (_, _, r) in g.items() if role != "recorder"]
+        first = {role: s[0][1] for role, s in mem.series.items() if s}
+        firsts = ", ".join(f"{r} {v:.1f}" for r, v in first.items())
+        print(f"first RSS sample (10 s in, MB): {firsts}")
         if nodes:
             print(f"largest growth of an agent or the plant {max(nodes):+.1%} (target < 5 %)")
 

@@ -44,6 +44,8 @@ from fdo.topology.routes import edges as graph_edges
 
 #: Seconds a process gets to exit after SIGINT before it is killed.
 STOP_GRACE = 2.0
+#: Seconds a node that exited cleanly may wait for the recorder's "written" to arrive.
+WRITTEN_GRACE = 2.0
 
 
 @dataclass
@@ -71,6 +73,7 @@ class Proc:
     endpoints: list[str] = field(default_factory=list)  # where it listens
     #: A scheduled fault ended (``"killed"``) or froze (``"stopped"``) it: not a failure.
     fault: str | None = None
+    exited_at: float | None = None  # when it was first seen gone with code 0
 
     @property
     def name(self) -> str:
@@ -388,6 +391,12 @@ class Swarm:
             code = p.popen.poll()
             if p.fault is not None:  # the schedule's doing
                 continue
+            if code == 0 and self.written is None:
+                # Told to stop by the recorder: its "written" status (batched) may come just
+                # after its stop (express) on a loaded host.
+                p.exited_at = p.exited_at or time.time()
+                if time.time() < p.exited_at + WRITTEN_GRACE:
+                    continue
             if code is not None and (code != 0 or self.written is None):
                 return p
         return None
