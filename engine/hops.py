@@ -18,8 +18,11 @@ from fdo.netem import Constant, Netem, due_sample
 __all__ = ["WINDOW", "HopTable"]
 
 #: Samples of hops remembered behind the newest one asked for (older ones are recomputed
-#: if ever asked for again: the table bounds memory, never results).
-WINDOW = 8192
+#: if ever asked for again: the table bounds memory, never results). The table holds
+#: between WINDOW and 2 WINDOW samples, a few hundred bytes each per process (N = 8 at
+#: 100 Hz: 8192 filled for 164 s, +10 MB, the soak's whole RSS growth): 2048 is still
+#: well beyond any bundle's delay plus the virtual plant's lead (1000 samples).
+WINDOW = 2048
 
 
 class HopTable:
