@@ -1,6 +1,9 @@
 """Soak: a wall-clock swarm of generated N = 8 for minutes, memory and losses watched.
 
 Run: ``.venv/bin/python -m benchmarks.bench_soak [--minutes 10] [--rate 100] [--lossy 2]``.
+Five minutes show the trend: every per-run structure of a node is bounded and fills within the
+first minute at 100 Hz (the netem hop table, engine/hops.py, after 2 x 2048 samples), so the
+growth after the warm-up is what is left unbounded.
 
 Three runs of ``fdo generate 8 --seed 0``, wall clock, at ``--rate`` samples per second:
 

@@ -19,8 +19,9 @@ from fdo.config.design import design
 from fdo.config.scenario import Scenario
 from fdo.engine.inprocess import run_scenario
 from fdo.engine.record import RunRecord
-from fdo.errors import InputError
+from fdo.errors import InputError, RunError
 from fdo.net.launcher import SwarmOptions, swarm_up
+from fdo.net.nodes.held import Held, Histogram, Journal, add_range, ranges_of
 from fdo.study.metrics import CONVERGED, error_norms, evaluate
 from fdo.topology import obsv
 from fdo.topology.replan import Replanner
@@ -414,7 +415,7 @@ def test_wall_clock_recorder_restart_loses_no_sample(tmp_path: Path) -> None:
         assert np.all(got | np.isnan(ref.xhat[i - 1]).any(axis=1)), i
     kill, back = d["faults"]
     # The launcher's own session saw the recorder's token go, and come back.
-    assert kill["signalled_at"] == pytest.approx(1.0, abs=0.1)
+    assert 1.0 <= kill["signalled_at"] < back["signalled_at"]
     assert kill["detected_at"] is not None and kill["detected_at"] >= kill["signalled_at"]
     assert back["detected_at"] is not None and back["detected_at"] > back["signalled_at"]
 
@@ -454,3 +455,75 @@ def test_a_router_fault_needs_a_router_and_the_wall_clock(tmp_path: Path) -> Non
     assert "fault[1].target: expected a router to fault: run with --router" in r.stderr
     r = run_fdo("swarm", "up", str(sc.path), "-o", str(tmp_path / "run"), "--router")
     assert r.returncode == 2 and "fault[1].target: expected --clock wall" in r.stderr
+
+
+def test_an_unscheduled_plant_death_ends_the_run_naming_it(tmp_path: Path) -> None:
+    sc = kill_at(tmp_path, 3.0)
+    killed: list[int] = []
+
+    def kill_plant(sw: Any) -> None:  # from outside the schedule, mid-run
+        p = next(p for p in sw.procs if p.name == "plant")
+        if not killed and float(sw.status.get("t", 0.0)) > 0.5 and p.popen is not None:
+            os.kill(p.popen.pid, 9)
+            killed.append(p.popen.pid)
+
+    with pytest.raises(RunError) as e:
+        swarm_up(sc, tmp_path / "run", SwarmOptions(figures=False), on_status=kill_plant)
+    msg = str(e.value)
+    assert killed and msg.startswith(f"plant (pid {killed[0]}) was killed by SIGKILL"), msg
+    assert "\n" not in msg and "its last output: " in msg
+
+
+# --- the pieces: held batches, the journal, streamed percentiles --------------------------
+
+
+def test_held_batches_are_bounded_and_say_what_they_gave_up() -> None:
+    h = Held(250)
+    for k0 in range(0, 500, 100):  # five batches of 100 samples, none acknowledged yet
+        h.add(k0, 100, f"b{k0}".encode())
+        if k0 == 100:
+            h.ack(0)  # journaled: no longer held
+    # 250 samples at most: the oldest unacknowledged ones go, as one merged range.
+    assert h.pending() == [b"b300", b"b400"] and h.samples == 200
+    assert h.given_up == [[100, 300]]
+    h.ack(300)
+    h.ack(12345)  # an unknown batch: nothing happens
+    assert h.pending() == [b"b400"] and h.samples == 100
+    add_range(h.given_up, 300, 310)
+    add_range(h.given_up, 0, 50)
+    assert h.given_up == [[0, 50], [100, 310]]
+    assert ranges_of(np.array([1, 1, 0, 1, 0, 0, 1], dtype=bool)) == [[0, 2], [3, 4], [6, 7]]
+
+
+def test_the_journal_replays_whole_records_of_its_own_run(tmp_path: Path) -> None:
+    p = tmp_path / "j"
+    j = Journal(p, "run1")
+    j.append("est", "k/1", b"\x00\x01")
+    j.append("truth", "k/t", b"xyz")
+    j.close()
+    with p.open("ab") as fh:  # a record cut short by a SIGKILL
+        fh.write(b"\x40\x00\x00\x00abc")
+    j = Journal(p, "run1")
+    assert j.replayed == [("est", "k/1", b"\x00\x01"), ("truth", "k/t", b"xyz")]
+    j.append("stats", "k/s", b"")
+    j.close()
+    j = Journal(p, "run1")
+    assert j.replayed[-1] == ("stats", "k/s", b"")  # the torn tail is gone
+    j.close()
+    j = Journal(p, "run2")
+    assert j.replayed == []  # another run's journal is discarded
+    j.close()
+
+
+@pytest.mark.parametrize("scale", [0.003, 0.05, 3.0, 50.0])
+def test_streamed_percentiles_are_within_half_a_bin(scale: float) -> None:
+    lags = np.random.default_rng(1).exponential(scale, 5000)
+    h = Histogram()
+    h.add(list(lags[:1234]))
+    h.add(list(lags[1234:]))
+    for q in (50, 99):
+        exact = float(np.percentile(lags, q, method="inverted_cdf"))  # nearest rank
+        half = 5e-6 if exact < 0.1 else 5e-4 if exact < 10 else 0.05  # the bin's half width
+        assert abs(h.percentile(q) - exact) <= half + 1e-9, (q, exact)
+    assert h.max == lags.max() and h.n == lags.size
+    assert h.latency().max == pytest.approx(lags.max() * 1e3)

@@ -15,9 +15,10 @@ the kernel's page cache; a power cut could lose the tail, which the recorder wou
 for again only if the node still holds it). A record cut short by a kill is ignored.
 
 **Histograms (streaming percentiles).** Per-step latencies are counted in fixed bins instead
-of kept (memory independent of the run's length): 0.01 ms bins up to 100 ms, then 1 ms bins
-up to 10 s; the exact maximum is kept. A percentile is the midpoint of the bin holding it, so
-it is within half a bin (0.005 ms below 100 ms) of the sample percentile (nearest rank).
+of kept (memory independent of the run's length): 0.01 ms bins up to 100 ms, 1 ms bins up to
+10 s, 0.1 s bins up to 1000 s (a host that cannot keep up); the exact maximum is kept. A
+percentile is the midpoint of the bin holding it, so it is within half a bin (0.005 ms below
+100 ms) of the sample percentile (nearest rank).
 """
 
 from __future__ import annotations
@@ -163,8 +164,15 @@ def _records(buf: bytes) -> Iterator[tuple[tuple[str, str, bytes], int]]:
         yield (str(kind), str(key), bytes(data)), at
 
 
-#: Latency bin edges (s): 0.01 ms up to 100 ms, 1 ms up to 10 s (values beyond: the last bin).
-_EDGES = np.concatenate((np.arange(0, 10_001) * 1e-5, 0.1 + np.arange(1, 9_901) * 1e-3))
+#: Latency bin edges (s): 0.01 ms up to 100 ms, 1 ms up to 10 s, 0.1 s up to 1000 s (values
+#: beyond: the last bin).
+_EDGES = np.concatenate(
+    (
+        np.arange(0, 10_001) * 1e-5,
+        0.1 + np.arange(1, 9_901) * 1e-3,
+        10.0 + np.arange(1, 9_901) * 0.1,
+    )
+)
 
 
 class Histogram:
