@@ -219,29 +219,34 @@ class Outage:
     whose output never came. So every tick's puts are offered here: while the session has
     no router (``connected()`` false, asked only after a liveliness token went or while
     holding), they are held, and when it is back they all leave, oldest first, before the
-    new ones. The last ``back`` ticks before the loss was seen leave again too (they may
-    have gone into the void before the token went); an agent counts the copies it already
-    has as duplicates and drops them.
+    new ones. The ticks after the newest sample every agent has reported done leave again
+    too (they may have gone into the void before the loss showed, and a loaded host can
+    take long to show it); an agent counts the copies it already has as duplicates and
+    drops them.
 
     Parameters
     ----------
     connected : whether the session has a router now.
-    back : ticks sent again from before the loss was seen.
-    bound : ticks held at most; one more raises :class:`OverflowError` (the run cannot
-        deliver every output, and says so).
+    bound : ticks held at most (and remembered for sending again); holding one more raises
+        :class:`OverflowError` (the run cannot deliver every output, and says so).
     """
 
-    def __init__(self, connected: Callable[[], bool], back: int, bound: int) -> None:
+    def __init__(self, connected: Callable[[], bool], bound: int) -> None:
         self.connected = connected
-        self.recent: deque[Puts] = deque(maxlen=max(1, back))
-        self.held: list[Puts] = []
+        self.recent: deque[tuple[int, Puts]] = deque(maxlen=max(1, bound))
+        self.held: list[tuple[int, Puts]] = []
         self.bound = bound
         self.suspect = False  # set by a liveliness callback: a token went
         #: ``[lost, back]`` plant times (s) of every router loss this process saw.
         self.log: list[list[float | None]] = []
 
-    def offer(self, t: float, puts: Puts) -> Puts:
-        """What to put now of this tick's ``puts`` (plant time ``t``)."""
+    def done(self, k: int) -> None:
+        """Every agent has reported sample ``k`` done: no need to send it again."""
+        while self.recent and self.recent[0][0] <= k:
+            self.recent.popleft()
+
+    def offer(self, k: int, t: float, puts: Puts) -> Puts:
+        """What to put now of tick ``k``'s ``puts`` (plant time ``t``)."""
         if self.suspect or self.held:
             self.suspect = False
             if not self.connected():
@@ -249,15 +254,16 @@ class Outage:
                     self.log.append([t, None])
                     self.held = list(self.recent)
                     self.recent.clear()
-                self.held.append(puts)
+                self.held.append((k, puts))
                 if len(self.held) > self.bound:
                     raise OverflowError(len(self.held))
                 return []
             if self.held:
-                out = [p for tick in self.held for p in tick] + puts
+                out = [p for _, tick in self.held for p in tick] + puts
+                self.recent.extend(self.held)
                 self.held = []
                 self.log[-1][1] = t
-                self.recent.append(puts)
+                self.recent.append((k, puts))
                 return out
-        self.recent.append(puts)
+        self.recent.append((k, puts))
         return puts

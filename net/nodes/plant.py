@@ -43,9 +43,6 @@ from fdo.net.transport import Transport, ZenohOptions
 WINDOW = 1000
 #: True states per batch to the recorder.
 TRUTH_BATCH = 250
-#: Wall clock through a router: outputs of this much plant time (s) before a router loss was
-#: seen are sent again when it is back (they may have been put before the loss showed).
-OUTAGE_BACK = 0.2
 #: Wall clock: the first sample is this far in the future when the start is announced.
 LEAD_IN = 0.3
 
@@ -86,7 +83,7 @@ def main(cfg: NodeConfig, zopts: ZenohOptions, up_timeout: float = 60.0) -> int:
         # Wall clock through a router: outputs held while it is gone (net/nodes/held.py).
         outage = None
         if wall and zopts.mode == "client":
-            outage = Outage(lambda: bool(tr.peers()), round(OUTAGE_BACK / sc.dt), HOLD_SAMPLES)
+            outage = Outage(lambda: bool(tr.peers()), HOLD_SAMPLES)
 
         def on_alive(k: str, up: bool) -> None:  # a Zenoh thread: no Zenoh calls
             if outage is not None and not up:
@@ -161,7 +158,7 @@ def main(cfg: NodeConfig, zopts: ZenohOptions, up_timeout: float = 60.0) -> int:
                     held[i - 1].append(y)
             if outage is not None:
                 try:
-                    puts = outage.offer(k * sc.dt, puts)
+                    puts = outage.offer(k, k * sc.dt, puts)
                 except OverflowError:
                     lost_at = outage.log[-1][0] or 0.0
                     log(
@@ -187,11 +184,13 @@ def main(cfg: NodeConfig, zopts: ZenohOptions, up_timeout: float = 60.0) -> int:
                 rows = []
             if k % 64 == 0:  # wall clock too: the recorder's acks
                 _drain(ev, progress, alive, 0.0)
+                if outage is not None:
+                    outage.done(min(progress.values()))
         while outage is not None and outage.held:  # the run ended while the router was gone
             if _drain(ev, progress, alive, 0.05):
                 return 0
             if outage.connected():
-                for pub, msg in outage.offer(sc.K * sc.dt, []):
+                for pub, msg in outage.offer(sc.K, sc.K * sc.dt, []):
                     pub.put(msg)
         stats = {
             "samples": sc.K,
