@@ -123,7 +123,9 @@ def main(cfg: NodeConfig, i: int, zopts: ZenohOptions) -> int:
         # Estimate batches are held until the recorder journals them; a recorder (back) up
         # gets every batch still held (net/nodes/held.py).
         tr.subscribe(keys.ack("agent", i), ev.handler("ack"))
-        tr.watch(keys.alive("recorder", "*"), lambda k, up: ev.put("recorder", k, b"1"[:up]))
+        tr.watch(
+            keys.alive("recorder", "*"), lambda k, up: ev.put("recorder", k, b"1" if up else b"")
+        )
         view_pub = None
         if views is not None:
             # Stamped in the callback: when Zenoh told, not when this loop got round to it.
