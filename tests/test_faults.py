@@ -19,8 +19,9 @@ from fdo.config.design import design
 from fdo.config.scenario import Scenario
 from fdo.engine.inprocess import run_scenario
 from fdo.engine.record import RunRecord
-from fdo.errors import InputError
+from fdo.errors import InputError, RunError
 from fdo.net.launcher import SwarmOptions, swarm_up
+from fdo.net.nodes.held import Held, Histogram, Journal, add_range, ranges_of
 from fdo.study.metrics import CONVERGED, error_norms, evaluate
 from fdo.topology import obsv
 from fdo.topology.replan import Replanner
@@ -318,3 +319,211 @@ def test_the_swarm_refuses_a_restart_it_cannot_carry_out(tmp_path: Path) -> None
     assert r.stderr.startswith(
         f"fdo: error: {sc.path}: fault[2].action: expected kill or stop in a wall-clock swarm"
     )
+
+
+# --- the other processes: recorder restart, router loss, plant death ---------------------
+
+
+def _recorder_restart(tmp: Path, duration: float) -> Scenario:
+    return kill_at(tmp, duration, (1.0, "kill", "recorder"), (1.5, "restart", "recorder"))
+
+
+def _pids_of(name: str, pids: set[int]) -> Any:
+    def watch(sw: Any) -> None:
+        pids.update(p.popen.pid for p in sw.procs if p.name == name and p.popen)
+
+    return watch
+
+
+def test_virtual_recorder_restart_loses_no_sample(tmp_path: Path) -> None:
+    sc = _recorder_restart(tmp_path, 3.0)
+    out = tmp_path / "run"
+    pids: set[int] = set()
+    m = swarm_up(sc, out, SwarmOptions(figures=False), on_status=_pids_of("recorder", pids))
+    d = m.to_dict()
+    assert len(pids) == 2, pids  # really killed, really a new process
+    log = (out / "logs" / "recorder.log").read_text()
+    assert "restarted:" in log and "replayed from recorder.journal" in log
+    assert not (out / "recorder.journal").exists()  # written: nothing left to replay
+    # Every sample the agents held reached the new recorder: the recording is simulate's.
+    assert d["lost_samples"]["samples"] == 0
+    assert d["lost_samples"]["agents"] == {str(i): [] for i in range(1, 5)}
+    ref = run_scenario(sc)
+    tr = np.load(out / "trace.npz")
+    assert np.array_equal(tr["xhat"].view(np.uint64), ref.xhat.view(np.uint64))
+    assert np.array_equal(tr["x"].view(np.uint64), ref.x.view(np.uint64))
+    assert [(f["action"], f["target"]) for f in d["faults"]] == [
+        ("kill", "recorder"),
+        ("restart", "recorder"),
+    ]
+    # The agents' counters arrived once per process (a resent report is not a second life).
+    want = evaluate(sc, ref, kalman=False).to_dict()
+    for a, b in zip(d["agents"], want["agents"], strict=True):
+        assert a["messages_received"] == b["messages_received"], a["id"]
+
+
+def test_recorder_restart_with_too_small_a_buffer_names_the_lost_samples(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # One batch (100 samples) held per agent: whatever the agents step while no recorder
+    # is up, beyond their newest batch, is given up.
+    monkeypatch.setenv("FDO_HOLD_SAMPLES", "100")
+    sc = _recorder_restart(tmp_path, 4.0)
+    out = tmp_path / "run"
+    d = swarm_up(sc, out, SwarmOptions(figures=False)).to_dict()
+    lost = d["lost_samples"]
+    ref = run_scenario(sc)
+    tr = np.load(out / "trace.npz")
+    assert lost["samples"] > 0, lost  # the recorder was gone for longer than 100 samples
+    assert lost["truth"] == [] and np.array_equal(tr["x"], ref.x)  # the plant's bound sufficed
+    for i in range(1, 5):
+        want = np.zeros(sc.K, dtype=bool)
+        for a, b in lost["agents"][str(i)]:
+            want[a:b] = True
+        # The reported ranges are exactly what the recording lacks: NaN inside (where
+        # simulate has a number, no estimate came), simulate's bits everywhere else.
+        assert np.all(np.isnan(tr["xhat"][i - 1][want]))
+        assert np.any(want & ~np.isnan(ref.xhat[i - 1]).any(axis=1)), i
+        # ... each within what the agent said it gave up, and the rest bit-identical.
+        gave = np.zeros(sc.K, dtype=bool)
+        for a, b in lost["given_up"].get(str(i), []):
+            gave[a:b] = True
+        assert not np.any(want & ~gave), i
+        keep = ~want
+        assert np.array_equal(
+            tr["xhat"][i - 1][keep].view(np.uint64), ref.xhat[i - 1][keep].view(np.uint64)
+        )
+    assert lost["samples"] == sum(b - a for rs in lost["agents"].values() for a, b in rs)
+
+
+def test_wall_clock_recorder_restart_loses_no_sample(tmp_path: Path) -> None:
+    sc = _recorder_restart(tmp_path, 3.0)
+    out = tmp_path / "run"
+    pids: set[int] = set()
+    with CpuSteal():
+        m = swarm_up(
+            sc, out, SwarmOptions(clock="wall", figures=False), on_status=_pids_of("recorder", pids)
+        )
+    d = m.to_dict()
+    assert len(pids) == 2, pids
+    assert d["lost_samples"]["samples"] == 0, d["lost_samples"]
+    tr = np.load(out / "trace.npz")
+    assert not np.isnan(tr["x"]).any()
+    ref = run_scenario(sc)  # what is NaN in simulate (before the fixed time) may be here too
+    for i in range(1, 5):
+        got = ~np.isnan(tr["xhat"][i - 1]).any(axis=1)
+        assert np.all(got | np.isnan(ref.xhat[i - 1]).any(axis=1)), i
+    kill, back = d["faults"]
+    # The launcher's own session saw the recorder's token go, and come back.
+    assert 1.0 <= kill["signalled_at"] < back["signalled_at"]
+    assert kill["detected_at"] is not None and kill["detected_at"] >= kill["signalled_at"]
+    assert back["detected_at"] is not None and back["detected_at"] > back["signalled_at"]
+
+
+def test_router_loss_is_reported_and_the_run_completes_when_it_returns(tmp_path: Path) -> None:
+    sc = kill_at(tmp_path, 4.0, (1.0, "kill", "router"), (1.5, "restart", "router"))
+    out = tmp_path / "run"
+    opts = SwarmOptions(clock="wall", router=True, figures=False)
+    m = swarm_up(sc, out, opts).to_dict()
+    kill, back = m["faults"]
+    assert kill["detected_at"] is not None and kill["detected_at"] >= kill["signalled_at"]
+    assert back["detected_at"] is not None and back["detected_at"] > back["signalled_at"]
+    # Every process says when it lost the router and when it had it back (clients reconnect).
+    lost = m["router_lost"]
+    assert set(lost) == {"plant", *(f"agent {i}" for i in range(1, 5))}, lost
+    for who, spans in lost.items():
+        (gone, again) = spans[-1]
+        assert again is not None and again > gone, (who, spans)
+    # A router loss is not an agent's: no view changed, nobody re-planned.
+    for a in m["agents"]:
+        assert not a.get("views"), a
+        gone, again = lost[f"agent {a['id']}"][-1]
+        # No output came in the gap: every sample of it was stepped after its deadline.
+        gap = min(again, sc.duration) - gone  # (the router may come back after the last sample)
+        assert a["deadline_misses"] >= 0.9 * gap / sc.dt, (a["id"], gone, again)
+    assert all(type(n) is int and n > 0 for n in m["undelivered_bundles"].values())
+    # The estimates stepped in the gap reached the recorder once it was reachable again.
+    assert m["lost_samples"]["samples"] == 0, m["lost_samples"]
+    tr = np.load(out / "trace.npz")
+    assert not np.isnan(tr["x"]).any()
+
+
+def test_a_router_fault_needs_a_router_and_the_wall_clock(tmp_path: Path) -> None:
+    sc = kill_at(tmp_path, 2.0, (1.0, "kill", "router"))
+    r = run_fdo("swarm", "up", str(sc.path), "-o", str(tmp_path / "run"))
+    assert r.returncode == 2 and r.stderr.count("\n") == 1
+    assert "fault[1].target: expected a router to fault: run with --router" in r.stderr
+    r = run_fdo("swarm", "up", str(sc.path), "-o", str(tmp_path / "run"), "--router")
+    assert r.returncode == 2 and "fault[1].target: expected --clock wall" in r.stderr
+
+
+def test_an_unscheduled_plant_death_ends_the_run_naming_it(tmp_path: Path) -> None:
+    sc = kill_at(tmp_path, 3.0)
+    killed: list[int] = []
+
+    def kill_plant(sw: Any) -> None:  # from outside the schedule, mid-run
+        p = next(p for p in sw.procs if p.name == "plant")
+        if not killed and float(sw.status.get("t", 0.0)) > 0.5 and p.popen is not None:
+            os.kill(p.popen.pid, 9)
+            killed.append(p.popen.pid)
+
+    with pytest.raises(RunError) as e:
+        swarm_up(sc, tmp_path / "run", SwarmOptions(figures=False), on_status=kill_plant)
+    msg = str(e.value)
+    assert killed and msg.startswith(f"plant (pid {killed[0]}) was killed by SIGKILL"), msg
+    assert "\n" not in msg and "its last output: " in msg
+
+
+# --- the pieces: held batches, the journal, streamed percentiles --------------------------
+
+
+def test_held_batches_are_bounded_and_say_what_they_gave_up() -> None:
+    h = Held(250)
+    for k0 in range(0, 500, 100):  # five batches of 100 samples, none acknowledged yet
+        h.add(k0, 100, f"b{k0}".encode())
+        if k0 == 100:
+            h.ack(0)  # journaled: no longer held
+    # 250 samples at most: the oldest unacknowledged ones go, as one merged range.
+    assert h.pending() == [b"b300", b"b400"] and h.samples == 200
+    assert h.given_up == [[100, 300]]
+    h.ack(300)
+    h.ack(12345)  # an unknown batch: nothing happens
+    assert h.pending() == [b"b400"] and h.samples == 100
+    add_range(h.given_up, 300, 310)
+    add_range(h.given_up, 0, 50)
+    assert h.given_up == [[0, 50], [100, 310]]
+    assert ranges_of(np.array([1, 1, 0, 1, 0, 0, 1], dtype=bool)) == [[0, 2], [3, 4], [6, 7]]
+
+
+def test_the_journal_replays_whole_records_of_its_own_run(tmp_path: Path) -> None:
+    p = tmp_path / "j"
+    j = Journal(p, "run1")
+    j.append("est", "k/1", b"\x00\x01")
+    j.append("truth", "k/t", b"xyz")
+    j.close()
+    with p.open("ab") as fh:  # a record cut short by a SIGKILL
+        fh.write(b"\x40\x00\x00\x00abc")
+    j = Journal(p, "run1")
+    assert j.replayed == [("est", "k/1", b"\x00\x01"), ("truth", "k/t", b"xyz")]
+    j.append("stats", "k/s", b"")
+    j.close()
+    j = Journal(p, "run1")
+    assert j.replayed[-1] == ("stats", "k/s", b"")  # the torn tail is gone
+    j.close()
+    j = Journal(p, "run2")
+    assert j.replayed == []  # another run's journal is discarded
+    j.close()
+
+
+@pytest.mark.parametrize("scale", [0.003, 0.05, 3.0, 50.0])
+def test_streamed_percentiles_are_within_half_a_bin(scale: float) -> None:
+    lags = np.random.default_rng(1).exponential(scale, 5000)
+    h = Histogram()
+    h.add(list(lags[:1234]))
+    h.add(list(lags[1234:]))
+    for q in (50, 99):
+        exact = float(np.percentile(lags, q, method="inverted_cdf"))  # nearest rank
+        half = 5e-6 if exact < 0.1 else 5e-4 if exact < 10 else 0.05  # the bin's half width
+        assert abs(h.percentile(q) - exact) <= half + 1e-9, (q, exact)
+    assert h.max == lags.max() and h.n == lags.size
+    assert h.latency().max == pytest.approx(lags.max() * 1e3)

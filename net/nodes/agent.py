@@ -10,6 +10,7 @@ from __future__ import annotations
 import os
 import threading
 import time
+from collections.abc import Callable
 
 import numpy as np
 
@@ -34,6 +35,7 @@ from fdo.net.nodes.common import (
     realtime_start,
     settle,
 )
+from fdo.net.nodes.held import Held, Histogram, hold_bound
 from fdo.net.prom import NodeMetrics
 from fdo.net.protocol import Keys, ProtocolError, arr, finite, pack, uint, unarr, unpack
 from fdo.net.transport import Handler, Publisher, Transport, ZenohOptions, wait_matched
@@ -55,6 +57,10 @@ WATCHDOG = 0.005
 #: receiving thread, and the links back up), "queue" handed to the main thread
 #: (docs/benchmarks.md compares the three).
 INPUTS_ENV = "FDO_INPUTS"
+#: Through a router: a token gone is taken for an agent's loss only if this session still has
+#: the router this long after (s); the router's own loss takes every token, and the session
+#: may report some of them before it drops the router.
+ROUTER_SETTLE = 0.05
 #: Wall clock: how often (samples) to ask whether anybody listens to the per-sample estimates.
 XHAT_RECHECK = 256
 
@@ -114,6 +120,12 @@ def main(cfg: NodeConfig, i: int, zopts: ZenohOptions) -> int:
         tr.subscribe(keys.y(i), inputs("y"), net_thread)
         tr.subscribe(keys.link("*", i), inputs("link"), net_thread)
         tr.subscribe(keys.ctl, ev.handler("ctl"))
+        # Estimate batches are held until the recorder journals them; a recorder (back) up
+        # gets every batch still held (net/nodes/held.py).
+        tr.subscribe(keys.ack("agent", i), ev.handler("ack"))
+        tr.watch(
+            keys.alive("recorder", "*"), lambda k, up: ev.put("recorder", k, b"1" if up else b"")
+        )
         view_pub = None
         if views is not None:
             # Stamped in the callback: when Zenoh told, not when this loop got round to it.
@@ -125,6 +137,8 @@ def main(cfg: NodeConfig, i: int, zopts: ZenohOptions) -> int:
             tr.subscribe(keys.view("*"), ev.handler("view"))
             view_pub = tr.publisher(keys.view(i), express=True)
         loop.views, loop.view_pub = views, view_pub
+        if zopts.mode == "client":  # through a router: its loss takes every token at once
+            loop.connected = lambda: bool(tr.peers())
         # Up only once everyone this agent publishes to listens: the first message counts.
         wait_matched(
             [pubs[j] for j in rt.out_links] + [est_pub, prog_pub, stats_pub], lambda: ev.stopping
@@ -156,6 +170,10 @@ class _Loop:
         self.t_start = t_start
         self.est_k0 = 0
         self.est_rows: list[Array] = []
+        #: Estimate batches the recorder has not journaled yet (bounded: $FDO_HOLD_SAMPLES).
+        self.held = Held(hold_bound())
+        self.stats_msg: bytes | None = None  # the final counters, sent again to a new recorder
+        self.lag = Histogram()  # per-step latencies, streamed (wall clock)
         self.bad_inputs = 0
         self.outputs = -1  # m_i, the length of y_i (main's)
         self.expected: dict[int, int] | None = None
@@ -172,6 +190,11 @@ class _Loop:
         self.progress_every = PROGRESS_EVERY if drv.wall is None else PROGRESS_EVERY_WALL
         self.views: Views | None = None  # wall clock with faults: the view from liveliness
         self.view_pub: Publisher | None = None
+        #: Through a router: whether this session has it now (main's), and ``[lost, back]``
+        #: plant times of every router loss seen.
+        self.connected: Callable[[], bool] | None = None
+        self.router_lost: list[list[float | None]] = []
+        self.gone: list[tuple[float, int, float]] = []  # (wall time told, agent, plant time)
 
     @property
     def rt(self) -> AgentRuntime:
@@ -207,6 +230,10 @@ class _Loop:
         return on
 
     def tick(self, now: float) -> None:
+        while self.gone and now >= self.gone[0][0] + ROUTER_SETTLE:
+            _, j, t = self.gone.pop(0)
+            if not self.router_change(False, t):
+                self.seen(j, False, t, "seen")
         self.publish(now)
         self.advance(now)
         self.maybe_report()
@@ -259,6 +286,13 @@ class _Loop:
                 src = int(Keys.tail(key, 2)[0])
                 for b in decode_frame(data) or (data,):  # a frame of bundles, or one
                     drv.on_link(src, decode(b), len(b))
+            elif kind == "ack":
+                self.held.ack(uint(unpack(data, "ack"), "k0"))
+            elif kind == "recorder" and data:  # a recorder (back) up: what it may lack
+                for p in self.held.pending():
+                    self.est_pub.put(p)
+                if self.stats_msg is not None:
+                    self.stats_pub.put(self.stats_msg)
             elif kind == "ctl":
                 d = unpack(data, "ctl")
                 if d.get("cmd") == "stop":
@@ -269,7 +303,11 @@ class _Loop:
                 role, j = Keys.tail(key, 2)
                 if role == "agent" and drv.t0 is not None:
                     up, when = data.split()
-                    self.seen(int(j), up == b"1", float(when) - drv.t0, "seen")
+                    t = float(when) - drv.t0
+                    if self.connected is not None and up != b"1":
+                        self.gone.append((time.time(), int(j), t))  # decided after a settle
+                    elif not self.router_change(up == b"1", t):
+                        self.seen(int(j), up == b"1", t, "seen")
             elif kind == "view" and self.views is not None:
                 d = unpack(data, "view")
                 if int(d["i"]) != self.i:
@@ -303,6 +341,24 @@ class _Loop:
             f"agent {j} {'back' if up else 'gone'} ({how}, plant time {t:.4f} s): "
             f"view {sorted(ep.vp.alive)} from sample {ep.start}",
         )
+
+    def router_change(self, up: bool, t: float) -> bool:
+        """Whether a token change at plant time ``t`` is the router's loss or return, not an
+        agent's: a token gone while this session has no router means the router went (every
+        token goes with it; the agents may be fine), so the view stays as it is."""
+        if self.connected is None:
+            return False
+        lost = bool(self.router_lost) and self.router_lost[-1][1] is None
+        if not up and not self.connected():
+            if not lost:
+                self.router_lost.append([t, None])
+                log(f"agent {self.i}", f"lost the router at plant time {t:.4f} s: view kept")
+            return True
+        if up and lost:
+            self.router_lost[-1][1] = t
+            log(f"agent {self.i}", f"the router is back at plant time {t:.4f} s")
+            return True
+        return False
 
     def misses(self) -> int:
         drv = self.drv
@@ -349,10 +405,40 @@ class _Loop:
                 )
                 log(f"agent {self.i}", f"parked at sample {g}: its scheduled end")
 
+    def drivers(self) -> list[AgentDriver]:
+        drv = self.drv
+        return [d for _, d in drv.epochs] if isinstance(drv, EpochDriver) else [drv]
+
+    def drain_logs(self) -> Array:
+        """The per-run logs since the last call, taken out of the runtimes (bounded memory):
+        latencies into the histogram, the netem rows returned (they go to the recorder)."""
+        rows = []
+        for d in self.drivers():
+            self.lag.add(d.latency)
+            d.latency.clear()
+            rows += d.rt.netem_rows
+            d.rt.netem_rows.clear()
+        return np.array(rows, dtype=np.float64).reshape(-1, 5)
+
     def flush_est(self) -> None:
+        """Send the estimates stepped since the last batch (with the netem rows logged since)
+        and hold the batch until the recorder acknowledges it."""
         block = np.array(self.est_rows)
-        self.est_pub.put(pack("est", i=self.i, k0=self.est_k0, x=arr(block), n=block.shape[1]))
-        self.est_k0 += len(self.est_rows)
+        k0, n = self.est_k0, len(self.est_rows)
+        # given_up: what this process dropped unacknowledged, so the recorder stops waiting.
+        msg = pack(
+            "est",
+            i=self.i,
+            k0=k0,
+            x=arr(block),
+            n=block.shape[1],
+            life=self.t_start,
+            netem=arr(self.drain_logs()),
+            given_up=self.held.given_up,
+        )
+        self.est_pub.put(msg)
+        self.held.add(k0, n, msg)
+        self.est_k0 += n
         self.est_rows = []
 
     def maybe_report(self) -> None:
@@ -382,17 +468,19 @@ class _Loop:
         """Send this agent's counters to the recorder (once)."""
         drv = self.drv
         self.reported = True
-        if isinstance(drv, EpochDriver):
-            rec, netem = drv.record(), drv.netem_rows()
-        else:
-            rec, netem = AgentRecord.of(drv), drv.rt.netem_rows
-        rows = np.array(netem, dtype=np.float64).reshape(-1, 5)
+        rec = drv.record() if isinstance(drv, EpochDriver) else AgentRecord.of(drv)
+        rows = self.drain_logs()  # the netem rows not yet sent with an estimate batch
+        if drv.wall is not None:
+            rec.latency_ms = self.lag.latency()
         # (Not the per-sample estimates: they reach the wire only if a consumer listens.)
         pubs = [*self.pubs.values(), self.est_pub, self.prog_pub, self.stats_pub]
         rec.bad_messages += self.bad_inputs
         # What this agent handed to Zenoh: messages (+1, this stats message) and payload bytes.
         rec.published = (sum(p.sent for p in pubs) + 1, sum(p.bytes for p in pubs))
         rec.process = process_stats(self.t_start)
+        rt_or_drv = drv if isinstance(drv, EpochDriver) else drv.rt
+        expected = rt_or_drv.expected_in(drv.K)
+        got = {s: e.messages for s, e in self.edges().items()}
         edges_in = {
             str(s): {
                 "messages": e.messages,
@@ -402,16 +490,20 @@ class _Loop:
             }
             for s, e in self.edges().items()
         }
-        self.stats_pub.put(
-            pack(
-                "stats",
-                role="agent",
-                id=self.i,
-                stats=rec.to_dict(),
-                edges_in=edges_in,
-                netem=arr(rows),
-            )
+        self.stats_msg = pack(
+            "stats",
+            role="agent",
+            id=self.i,
+            stats=rec.to_dict(),
+            edges_in=edges_in,
+            netem=arr(rows),
+            life=self.t_start,
+            given_up=self.held.given_up,
+            router_lost=self.router_lost,
+            # Bundles that never came (a router loss drops what is in flight), per in-edge.
+            undelivered={str(s): max(0, n - got.get(s, 0)) for s, n in expected.items()},
         )
+        self.stats_pub.put(self.stats_msg)
         log(
             f"agent {self.i}",
             f"done: {drv.rt.k} samples, {rec.relayed} relayed, {rec.late_messages} late",
