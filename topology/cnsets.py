@@ -32,6 +32,10 @@ search beyond).
 Rank decisions are made on orthonormal bases of the agents' observable subspaces in the
 coordinates complementary to ``span(T_i_alpha)`` (Proposition 1 makes this equivalent to the
 rank of the stacked ``T_alpha``); ``T*`` itself is chosen among the true ``T_j_alpha`` rows.
+When the caller passes ``A`` and its eigenvalues are distinct, those subspaces are sums of
+eigenvectors and every such rank is the size of a union of eigenvalue sets
+(:mod:`fdo.topology.modes`): ``P``, the search and the greedy then count bits instead of
+decomposing, taking exactly the same steps (and spending the same budget).
 """
 
 from __future__ import annotations
