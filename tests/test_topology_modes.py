@@ -157,3 +157,29 @@ def test_plans_with_counted_ranks_equal_plans_without(seed: int) -> None:
             continue
         fast = choose_cn_sets(obs, adj, objective, budget, A=A)
         assert fast == plain
+
+
+def test_remembered_observability_and_distances_are_what_a_fresh_call_computes() -> None:
+    from fdo.topology.observability import _agent_observability
+    from fdo.topology.routes import _hops_to, hops_to
+    from fdo.topology.trees import _bfs_parents, bfs_parents
+
+    A, C, adj = _system(11)
+    C0 = C[0].copy()
+    ob = agent_observability(A, C[0], 1)
+    assert agent_observability(A, C[0], 1) is ob  # the same bytes: the remembered one
+    assert not ob.basis.flags.writeable  # shared, so nobody can change it
+    C[0] *= 2.0  # the caller's matrix changes: other bytes, a fresh result
+    fresh = _agent_observability(A, C0, 1)
+    np.testing.assert_array_equal(ob.basis, fresh.basis)
+    np.testing.assert_array_equal(ob.T_alpha, fresh.T_alpha)
+    for i in range(1, adj.shape[0] + 1):
+        got = hops_to(adj, i)
+        got[i] = 99  # a copy: the next caller is not affected
+        assert hops_to(adj, i) == _hops_to(adj, i)
+        par = bfs_parents(adj, i)
+        par.clear()
+        assert bfs_parents(adj, i) == _bfs_parents(adj, i, None)
+    other = adj.copy()
+    other[0, :] = 0  # another graph: its own distances
+    assert hops_to(other, 2) == _hops_to(other, 2)
