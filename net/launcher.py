@@ -58,7 +58,12 @@ class SwarmOptions:
     run: str | None = None
     figures: bool = True
     up_timeout: float = 60.0
-    run_timeout: float | None = None  # default: 60 s + 20x the plant time
+    #: A hard limit on the run (s, after start-up); None: the run may take as long as it
+    #: needs, and fails only once nothing has progressed (plant time, any agent's newest
+    #: estimate, the recorder's completion) for ``stall`` seconds. A virtual-clock run of
+    #: 64 agents on two cores takes minutes: a limit in plant time would end it.
+    run_timeout: float | None = None
+    stall: float = 60.0  # seconds without progress that end a run without a run timeout
     python: str = sys.executable
     netns: bool = False  # each process in its own network namespace, all through one router
     secure: bool = False  # mutual TLS on every link, access control per process (security.py)
@@ -675,8 +680,9 @@ def _swarm_up(
     except BaseException:
         sw.stop()
         raise
-    limit = opts.run_timeout if opts.run_timeout is not None else 60.0 + 20.0 * sc.duration
-    t_end = time.time() + opts.up_timeout + limit
+    limit = opts.run_timeout
+    t_end = time.time() + opts.up_timeout + (limit or 0.0)
+    seen, t_seen = _progress(sw), time.time() + opts.up_timeout  # start-up has its own time
     try:
         sw.start(wiring)
         while sw.written is None or not sw.all_exited():
@@ -692,8 +698,16 @@ def _swarm_up(
             bad = sw.dead()
             if bad is not None:
                 raise RunError(describe_exit(bad))
-            if time.time() > t_end:
+            now, now_seen = time.time(), _progress(sw)
+            if limit is not None and now > t_end:
                 raise RunError(f"the run did not finish within {limit:g} s (see {out}/logs)")
+            if now_seen != seen:
+                seen, t_seen = now_seen, now
+            elif limit is None and now > t_seen + opts.stall:
+                raise RunError(
+                    f"the run made no progress for {opts.stall:g} s (plant time "
+                    f"{sw.status.get('t', 0.0):g} s of {sc.duration:g} s; see {out}/logs)"
+                )
             if sw.written is not None and not sw.all_exited():
                 _wait_exit(sw, STOP_GRACE + 3.0)
     except KeyboardInterrupt:
@@ -702,6 +716,15 @@ def _swarm_up(
     finally:
         sw.stop()
     return RunMetrics.from_dict(json.loads((out / "metrics.json").read_text()))
+
+
+def _progress(sw: Swarm) -> tuple[Any, ...]:
+    """What moves while a run is alive: the plant's time, each agent's newest estimate, the
+    recorder's completion and writing (from the recorder's status, every 0.5 s)."""
+    st = sw.status
+    agents = st.get("agents") or {}
+    newest = tuple(sorted((str(a), v.get("k")) for a, v in agents.items() if isinstance(v, dict)))
+    return st.get("t"), newest, st.get("complete"), sw.written
 
 
 @contextlib.contextmanager

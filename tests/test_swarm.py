@@ -8,6 +8,7 @@ Ctrl-C must stop everything within seconds, with no orphan left.
 from __future__ import annotations
 
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -279,3 +280,20 @@ def test_bad_messages_are_counted_and_dropped(tmp_path: Path) -> None:
     ref = run_scenario(sc, "kernel")
     tr = np.load(tmp_path / "run" / "trace.npz")
     assert np.array_equal(_bits(tr["xhat"]), _bits(ref.xhat))
+
+
+def test_a_stuck_run_ends_with_one_line_instead_of_a_time_limit(tmp_path: Path) -> None:
+    """No run timeout: a frozen plant stops all progress, and the run ends ``stall`` s
+    later naming how far it got (a long but moving run is never cut off)."""
+    sc = _short(tmp_path, "paper", 30.0)
+    frozen: dict[str, float] = {}
+
+    def freeze(sw: Any) -> None:
+        plant = next(p for p in sw.procs if p.role == "plant")
+        if not frozen and sw.status.get("t", 0.0) > 0.5 and plant.popen is not None:
+            os.kill(plant.popen.pid, signal.SIGSTOP)
+            frozen["at"] = time.time()
+
+    with pytest.raises(RunError, match=r"made no progress for 3 s \(plant time [0-9.]+ s of 30"):
+        swarm_up(sc, tmp_path / "run", SwarmOptions(figures=False, stall=3.0), on_status=freeze)
+    assert frozen and time.time() - frozen["at"] < 3.0 + 10.0
