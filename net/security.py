@@ -253,12 +253,16 @@ def rights(keys: Keys, adjacency: Any) -> dict[str, Rights]:
     """Every process's rights in a run of the graph ``adjacency`` (by common name).
 
     - agent ``i``: publishes its out-edge link keys ``link/i/j`` and its own ``est/i``,
-      ``progress/i``, ``stats/agent/i``; subscribes to ``y/i``, ``link/*/i`` and ``ctl``
-      (is sent ``link/j/i`` for its in-neighbours ``j`` only); declares ``alive/agent/i``;
+      ``progress/i``, ``stats/agent/i`` and its membership view ``view/i``; subscribes to
+      ``y/i``, ``link/*/i``, ``ctl``, its acknowledgements ``ack/agent/i`` and the others'
+      views (is sent ``link/j/i`` for its in-neighbours ``j`` only); declares
+      ``alive/agent/i``; watches the recorder's and the agents' tokens (a restarted
+      recorder, a failed agent);
     - plant: publishes every ``y/*``, ``truth``, ``ctl``, ``stats/plant/0``; subscribes to
-      ``progress/*`` and ``ctl``; watches ``alive/**``;
+      ``progress/*``, ``ctl`` and ``ack/plant/0``; watches ``alive/**``;
     - recorder: the only reader of ``truth``; also ``est/*``, ``stats/*/*``,
-      ``progress/*``, ``ctl``; publishes ``status`` and ``ctl``;
+      ``progress/*``, ``ctl``; publishes ``status``, ``ctl`` and the acknowledgements
+      ``ack/*/*`` of what it has journaled;
     - launcher: publishes ``ctl``, subscribes to ``status``, watches ``alive/**``;
     - router (``--router``, ``--netns``): forwards everyone's traffic, so it may send and
       receive every key of the run. Only the router process holds its certificate.
@@ -275,21 +279,29 @@ def rights(keys: Keys, adjacency: Any) -> dict[str, Rights]:
                 k.est(i),
                 k.progress(i),
                 k.stats("agent", i),
+                k.view(i),
             ),
-            subscribe=(k.y(i), k.link("*", i), k.ctl),
-            receive=(k.y(i), *(k.link(j, i) for j in ins), k.ctl),
+            subscribe=(k.y(i), k.link("*", i), k.ctl, k.ack("agent", i), k.view("*")),
+            receive=(
+                k.y(i),
+                *(k.link(j, i) for j in ins),
+                k.ctl,
+                k.ack("agent", i),
+                *(k.view(j) for j in range(1, N + 1) if j != i),
+            ),
             tokens=(k.alive("agent", i),),
+            watch=(k.alive("recorder", "*"), k.alive("agent", "*")),
         )
     out["plant"] = Rights(
         publish=(k.base + "/y/*", k.truth, k.ctl, k.stats("plant", 0)),
-        subscribe=(k.progress("*"), k.ctl),
-        receive=(k.progress("*"), k.ctl),
+        subscribe=(k.progress("*"), k.ctl, k.ack("plant", 0)),
+        receive=(k.progress("*"), k.ctl, k.ack("plant", 0)),
         tokens=(k.alive("plant", 0),),
         watch=(alive_all,),
     )
     rec_sub = (k.truth, k.est("*"), k.stats("*", "*"), k.progress("*"), k.ctl)
     out["recorder"] = Rights(
-        publish=(k.status, k.ctl),
+        publish=(k.status, k.ctl, k.ack("*", "*")),
         subscribe=rec_sub,
         receive=rec_sub,
         tokens=(k.alive("recorder", 0),),

@@ -96,9 +96,22 @@ def test_rights_follow_the_graph() -> None:
         f"{b}/est/3",
         f"{b}/progress/3",
         f"{b}/stats/agent/3",
+        f"{b}/view/3",
     )
-    assert r["agent-3"].receive == (f"{b}/y/3", f"{b}/link/1/3", f"{b}/link/2/3", f"{b}/ctl")
+    assert r["agent-3"].receive == (
+        f"{b}/y/3",
+        f"{b}/link/1/3",
+        f"{b}/link/2/3",
+        f"{b}/ctl",
+        f"{b}/ack/agent/3",
+        *(f"{b}/view/{j}" for j in (1, 2, 4)),
+    )
     assert r["agent-3"].tokens == (f"{b}/alive/agent/3",)
+    assert r["agent-3"].watch == (f"{b}/alive/recorder/*", f"{b}/alive/agent/*")
+    # Acknowledgements come from the recorder alone, each to its own node.
+    acking = [cn for cn, x in r.items() if cn != "router" and f"{b}/ack/*/*" in x.publish]
+    assert acking == ["recorder"]
+    assert r["plant"].receive[-1] == f"{b}/ack/plant/0"
     # Only the router (which forwards everyone's traffic) holds rights over every key.
     assert r["router"].receive == r["router"].publish == (f"{b}/**",)
     nodes = {cn: x for cn, x in r.items() if cn != "router"}
