@@ -160,6 +160,7 @@ class KernelAgent:
         self.newest: dict[int, tuple[int, Array]] = {}  # member -> (sample, rows) (fresh)
         self._G: dict[tuple[int, ...], Array] = {}
         self._back: dict[int, Array] = {}
+        self._rows: dict[tuple[int, int], Array] = {}  # (first row, lag) -> M[a:b] e^{-A lag dt}
         #: Re-planning (engine/faults.py): the next CN set and its first sample, the lag bound
         #: per member (routes longer than tau_bar), the directions this agent cannot see.
         self._pending: _Next | None = None
@@ -187,12 +188,7 @@ class KernelAgent:
         if G is None:
             Mk = self.M.copy()
             for (_, a, b), lag in zip(self._blocks, lags, strict=True):
-                back = self._back.get(lag)
-                if back is None:
-                    if len(self._back) >= PATTERNS:  # a link down for long: lags keep growing
-                        self._back.clear()
-                    back = self._back[lag] = expm(self.A * (-lag * self.dt))
-                Mk[a:b] = self.M[a:b] @ back
+                Mk[a:b] = self._rows_back(a, b, lag)
             if len(self._G) >= PATTERNS:
                 self._G.clear()
             G = wls_solver(Mk, self.W)
@@ -200,6 +196,21 @@ class KernelAgent:
                 G = _blind(G, Mk)
             self._G[lags] = G
         return G
+
+    def _rows_back(self, a: int, b: int, lag: int) -> Array:
+        """``M[a:b] e^{-A lag dt}``: a member's rows taken back ``lag`` samples, computed once
+        per member and lag (random delays make a new pattern of lags nearly every step, out
+        of a few lags per member)."""
+        rows = self._rows.get((a, lag))
+        if rows is None:
+            back = self._back.get(lag)
+            if back is None:
+                if len(self._back) >= PATTERNS:  # a link down for long: lags keep growing
+                    self._back.clear()
+                    self._rows.clear()
+                back = self._back[lag] = expm(self.A * (-lag * self.dt))
+            rows = self._rows[(a, lag)] = self.M[a:b] @ back
+        return rows
 
     def observe(self, k: int, y: Array) -> list[Message]:
         """Feed sample ``k`` of the agent's outputs; the messages it sends for that sample.
@@ -438,6 +449,7 @@ class KernelAgent:
         self._blocks = _row_blocks(len(self.own_rows), self.members, self.member_rows)
         self.newest = nx.newest
         self._G = {}
+        self._rows = {}
         self._bound = nx.bound if any(b != self.D for b in nx.bound) else None
 
     def _prune(self, below: int) -> None:

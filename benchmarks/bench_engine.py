@@ -10,6 +10,10 @@ is shared: compare medians, and runs taken at the same load):
   design, plant and sensors, engine, metrics and files, figures), the target being the
   whole command under 6 s (add the CLI's imports, about 0.6 s, measured from outside).
 
+- ``--only runtime``: the paper example again with every core replaced by a replay of its
+  own messages and estimates, so what is left is the delivery engine alone (runtimes,
+  drivers, bus: what the pre-refactor engine did in about 0.3 s).
+
 ``--repeat R`` runs each R times and prints the median and the least of each figure.
 """
 
@@ -20,17 +24,19 @@ import os
 import statistics
 import tempfile
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # what the fdo CLI sets
 
+from fdo.agent.core import EstimatorCore, Message, Method, MethodFlow
 from fdo.config.design import design, method_for
 from fdo.config.generate import generate_scenario
 from fdo.config.scenario import Scenario, load_scenario
 from fdo.engine.inprocess import run_method
 from fdo.engine.record import RunRecord
 from fdo.study.outputs import write_run
+from fdo.topology.observability import Array
 
 EXAMPLE = Path(__file__).resolve().parent.parent / "examples" / "paper.toml"
 
@@ -63,6 +69,76 @@ def paper(repeat: int) -> None:
     print(f"  engine wall s: median {statistics.median(walls):.3f}, least {min(walls):.3f}")
     print(f"  engine CPU s:  median {statistics.median(cpus):.3f}, least {min(cpus):.3f}")
     print(f"  CPU per agent step: {statistics.median(cpus) / steps * 1e6:.1f} us (median)")
+
+
+class _Recorded:
+    """A core that remembers what it said (to be replayed by :class:`_Replay`)."""
+
+    def __init__(self, core: EstimatorCore) -> None:
+        self.core, self.id, self.stats = core, core.id, core.stats
+        self.lockstep = bool(getattr(core, "lockstep", False))
+        self.said: dict[int, list[Message]] = {}
+        self.est: dict[int, Array] = {}
+
+    def observe(self, k: int, y: Array) -> list[Message]:
+        self.said[k] = self.core.observe(k, y)
+        return self.said[k]
+
+    def estimate(self, k: int, inbox: Sequence[Message]) -> Array:
+        self.est[k] = self.core.estimate(k, inbox)
+        return self.est[k]
+
+
+class _Replay:
+    """A core that costs nothing: it says and estimates what a recorded core did."""
+
+    def __init__(self, rec: _Recorded) -> None:
+        self.id, self.stats, self.lockstep = rec.id, rec.stats, rec.lockstep
+        self.said, self.est = rec.said, rec.est
+
+    def observe(self, k: int, y: Array) -> list[Message]:
+        return self.said[k]
+
+    def estimate(self, k: int, inbox: Sequence[Message]) -> Array:
+        return self.est[k]
+
+
+class _Cores:
+    """``method`` with its cores made by ``make`` (flows and name unchanged)."""
+
+    def __init__(self, method: Method, make: Callable[[int], EstimatorCore]) -> None:
+        self.method, self.make, self.name = method, make, method.name
+
+    def flows(self) -> list[MethodFlow]:
+        return self.method.flows()
+
+    def core(self, i: int) -> EstimatorCore:
+        return self.make(i)
+
+
+def runtime_only(repeat: int) -> None:
+    """The paper example's engine with replayed cores: the delivery engine's own CPU time."""
+    sc = load_scenario(EXAMPLE).with_duration(10.0)
+    m = method_for(sc, design(sc), "kernel")
+    X = sc.plant().trajectory(sc.K)
+    Y = sc.sensors().record(X)
+    recs: dict[int, _Recorded] = {}
+
+    def record(i: int) -> EstimatorCore:
+        recs[i] = _Recorded(m.core(i))
+        return recs[i]
+
+    c0 = time.process_time()
+    run_method(_Cores(m, record), X, Y, sc.netem, sc.dt, sc.adjacency)
+    full = time.process_time() - c0
+    cpus = []
+    for _ in range(repeat):
+        c0 = time.process_time()
+        run_method(_Cores(m, lambda i: _Replay(recs[i])), X, Y, sc.netem, sc.dt, sc.adjacency)
+        cpus.append(time.process_time() - c0)
+    print(f"paper example, 10 s at 1 kHz, delivery engine alone ({_load()}):")
+    print(f"  with the cores (recording): {full:.3f} s CPU")
+    print(f"  cores replayed: median {statistics.median(cpus):.3f}, least {min(cpus):.3f} s CPU")
 
 
 def generated(repeat: int, N: int = 32, duration: float = 3.0) -> None:
@@ -103,10 +179,12 @@ def generated(repeat: int, N: int = 32, duration: float = 3.0) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=3)
-    ap.add_argument("--only", choices=("paper", "generated"))
+    ap.add_argument("--only", choices=("paper", "generated", "runtime"))
     a = ap.parse_args()
     if a.only in (None, "paper"):
         paper(a.repeat)
+    if a.only in (None, "runtime"):
+        runtime_only(a.repeat)
     if a.only in (None, "generated"):
         generated(a.repeat)
 
