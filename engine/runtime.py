@@ -374,11 +374,10 @@ class AgentRuntime:
         last = self._last.get(src, -1)
         if b.sample <= last:
             return "duplicate" if b.sample == last else "reordered"
-        k = self.k
-        if b.sample > (self.observed if self.observed > k else k) + HORIZON:
-            return "future"  # it would shut the link for good
+        if b.sample > max(self.observed, self.k) + HORIZON:  # would shut the link for good
+            return "future"
         prev = (-1, -1)
-        origins = self.origins
+        origins, k = self.origins, self.k
         for x in b.blocks:
             o = origins.get(x.origin)
             if o is None or o.src != src:
