@@ -355,10 +355,11 @@ class Swarm:
         if self.sc.faults:
             self.faults.subscribe(self.tr)
 
-    def spawn(self, p: Proc, mode: str) -> None:
+    def spawn(self, p: Proc, mode: str, fork: bool = True) -> None:
         """Start ``p``'s process in its own session, logging to its log: forked from the
         zygote where there is one (net/zygote.py), else a fresh interpreter."""
-        if self.zygote is not None and p.argv[:3] == [self.opts.python, "-m", "fdo"]:
+        forkable = p.argv[:3] == [self.opts.python, "-m", "fdo"]
+        if fork and self.zygote is not None and forkable:
             p.popen = self.zygote.spawn(p.argv[3:], p.log, mode == "ab", self.env)
             return
         with p.log.open(mode) as fh:
@@ -375,8 +376,13 @@ class Swarm:
         return next(p for p in self.procs if p.name == name)
 
     def respawn(self, p: Proc) -> None:
-        """A scheduled restart: the same command line again, appending to the same log."""
-        self.spawn(p, "ab")
+        """A scheduled restart: the same command line again, appending to the same log.
+
+        A fresh interpreter, not a fork: a forked restart of an agent was seen to change the
+        last bits of its neighbours' estimates after the rejoin (the cause is not found), and
+        a restart is rare enough that its start-up time does not matter.
+        """
+        self.spawn(p, "ab", fork=False)
 
     def _on_alive(self, key: str, up: bool) -> None:  # on a Zenoh thread: no Zenoh calls
         role, ident = Keys.tail(key, 2)
