@@ -297,8 +297,15 @@ class Swarm:
         return served_wiring(self.sc.N, self.net.host("router", 0).address, ROUTER_PORT)
 
     def start_zygote(self) -> None:
-        """Start the nodes' fork server now, so that its imports overlap the planning."""
-        if self.opts.netns or not self.opts.fork:
+        """Start the nodes' fork server now, so that its imports overlap the planning.
+
+        Not with --netns (each node enters its own namespace) and not with a fault schedule:
+        there, forked nodes were seen to break two guarantees that fresh interpreters keep
+        (a forked restart changed the last bits of a neighbour's estimates after the rejoin
+        in 2 of 3 runs; clients did not recover from a router restart). The causes are not
+        found, and fault runs are small, so they start a fresh interpreter per process.
+        """
+        if self.opts.netns or not self.opts.fork or self.sc.faults:
             return
         (self.out / "logs").mkdir(parents=True, exist_ok=True)
         try:
@@ -355,11 +362,10 @@ class Swarm:
         if self.sc.faults:
             self.faults.subscribe(self.tr)
 
-    def spawn(self, p: Proc, mode: str, fork: bool = True) -> None:
+    def spawn(self, p: Proc, mode: str) -> None:
         """Start ``p``'s process in its own session, logging to its log: forked from the
         zygote where there is one (net/zygote.py), else a fresh interpreter."""
-        forkable = p.argv[:3] == [self.opts.python, "-m", "fdo"]
-        if fork and self.zygote is not None and forkable:
+        if self.zygote is not None and p.argv[:3] == [self.opts.python, "-m", "fdo"]:
             p.popen = self.zygote.spawn(p.argv[3:], p.log, mode == "ab", self.env)
             return
         with p.log.open(mode) as fh:
@@ -376,13 +382,8 @@ class Swarm:
         return next(p for p in self.procs if p.name == name)
 
     def respawn(self, p: Proc) -> None:
-        """A scheduled restart: the same command line again, appending to the same log.
-
-        A fresh interpreter, not a fork: a forked restart of an agent was seen to change the
-        last bits of its neighbours' estimates after the rejoin (the cause is not found), and
-        a restart is rare enough that its start-up time does not matter.
-        """
-        self.spawn(p, "ab", fork=False)
+        """A scheduled restart: the same command line again, appending to the same log."""
+        self.spawn(p, "ab")
 
     def _on_alive(self, key: str, up: bool) -> None:  # on a Zenoh thread: no Zenoh calls
         role, ident = Keys.tail(key, 2)
