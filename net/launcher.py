@@ -2,7 +2,7 @@
 
 Every node is ``fdo <role> ...`` in a session of its own, forked from one zygote that
 imported the node code once and never opens a Zenoh session (net/zygote.py; with --netns,
-or ``SwarmOptions(fork=False)``, a fresh interpreter each). The launcher opens its own
+a fault schedule or ``SwarmOptions(fork=False)``, a fresh interpreter each). The launcher opens its own
 session only after they are started.
 
 Wiring (peer mode, no multicast, no gossip): every process listens on its own loopback
