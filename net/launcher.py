@@ -2,8 +2,8 @@
 
 Every node is ``fdo <role> ...`` in a session of its own, forked from one zygote that
 imported the node code once and never opens a Zenoh session (net/zygote.py; with --netns,
-a fault schedule or ``SwarmOptions(fork=False)``, a fresh interpreter each). The launcher opens its own
-session only after they are started.
+a fault schedule or ``SwarmOptions(fork=False)``, a fresh interpreter each). The launcher
+opens its own session only after they are started.
 
 Wiring (peer mode, no multicast, no gossip): every process listens on its own loopback
 endpoint; agent ``i`` connects to each graph neighbour ``j > i``; the plant connects
