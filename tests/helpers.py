@@ -196,3 +196,14 @@ def random_system(
     adj = (rng.random((N, N)) < density).astype(np.int64)
     np.fill_diagonal(adj, 0)
     return A, C, adj
+
+
+def interruptible() -> None:
+    """``preexec_fn`` for a launched ``fdo``: SIGINT back to its default action.
+
+    A shell starts background jobs with SIGINT ignored and children inherit that, so a
+    suite started in the background would test a launcher that cannot see Ctrl-C.
+    """
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_DFL)

@@ -27,7 +27,7 @@ from fdo.engine.inprocess import run_scenario
 from fdo.errors import RunError
 from fdo.net import netns
 from fdo.net.launcher import Swarm, SwarmOptions, swarm_up
-from tests.helpers import example, run_fdo, short_file
+from tests.helpers import example, interruptible, run_fdo, short_file
 
 
 def _unavailable() -> str | None:
@@ -187,6 +187,7 @@ def _launch(tmp: Path, scenario: Path) -> subprocess.Popen[str]:
         stderr=subprocess.PIPE,
         text=True,
         start_new_session=True,
+        preexec_fn=interruptible,
     )
 
 

@@ -25,7 +25,7 @@ from fdo.config.scenario import Scenario
 from fdo.engine.inprocess import run_scenario
 from fdo.errors import RunError
 from fdo.net.launcher import SwarmOptions, swarm_up
-from tests.helpers import CpuSteal, edge, short_file
+from tests.helpers import CpuSteal, edge, interruptible, short_file
 
 pytestmark = pytest.mark.slow
 
@@ -154,6 +154,7 @@ def _fdo_swarm(tmp: Path, scenario: Path) -> subprocess.Popen[str]:
         stderr=subprocess.PIPE,
         text=True,
         start_new_session=True,
+        preexec_fn=interruptible,
     )
 
 
