@@ -70,7 +70,7 @@ class SwarmOptions:
     netns: bool = False  # each process in its own network namespace, all through one router
     secure: bool = False  # mutual TLS on every link, access control per process (security.py)
     rt_priority: int = 0  # wall clock: SCHED_FIFO priority the nodes ask for (0: none)
-    fork: bool = True  # fork the nodes from one zygote (net/zygote.py); not with --netns
+    fork: bool = True  # fork the nodes from one zygote (net/zygote.py); not with --netns or faults
 
 
 @dataclass

@@ -181,8 +181,8 @@ def _child(req: dict[str, Any], wake: tuple[int, int]) -> None:
             if prof:  # a CPU profile of this node, for snakeviz or pstats
                 import cProfile
 
-                name = "-".join(a for a in req["argv"][:1] + _ident(req["argv"]))
-                cProfile.runctx("main()", globals(), {"main": main}, f"{prof}/{name}.prof")
+                label = _label(req["argv"])
+                cProfile.runctx("main()", globals(), {"main": main}, f"{prof}/{label}.prof")
             else:
                 main()
             code = 0
@@ -199,8 +199,10 @@ def _child(req: dict[str, Any], wake: tuple[int, int]) -> None:
         os._exit(code)
 
 
-def _ident(argv: list[str]) -> list[str]:
-    return [argv[argv.index("--id") + 1]] if "--id" in argv[:-1] else []
+def _label(argv: list[str]) -> str:
+    """``agent-7`` for ``agent ... --id 7``, ``plant`` for ``plant ...``."""
+    ident = [argv[argv.index("--id") + 1]] if "--id" in argv[:-1] else []
+    return "-".join([*argv[:1], *ident]) or "node"
 
 
 def _name(argv: list[str]) -> None:
@@ -211,7 +213,7 @@ def _name(argv: list[str]) -> None:
     for this (how setproctitle does it on Linux: a region whose last byte is not NUL is
     read by the kernel as one string, up to its first NUL).
     """
-    name = "-".join(["fdo", *argv[:1], *_ident(argv)])
+    name = f"fdo-{_label(argv)}"
     with contextlib.suppress(OSError, AttributeError, ValueError, IndexError):
         libc = ctypes.CDLL(None, use_errno=True)
         libc.prctl(15, name.encode()[:15], 0, 0, 0)  # PR_SET_NAME
