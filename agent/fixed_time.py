@@ -170,8 +170,10 @@ class KernelAgent:
         self._rows: dict[tuple[int, int], Array] = {}  # (first row, lag) -> M[a:b] e^{-A lag dt}
         #: Re-planning (engine/faults.py): the next CN set and its first sample, the lag bound
         #: per member (routes longer than tau_bar), the directions this agent cannot see.
-        self._pending: _Next | None = None
-        self._send_next: tuple[int, list[tuple[int, tuple[int, ...], np.ndarray]]] | None = None
+        #: Both in order of first sample: an engine may announce the next re-plan before this
+        #: core has stepped into the one before it (outputs run ahead of steps).
+        self._pending: list[_Next] = []
+        self._send_next: list[tuple[int, list[tuple[int, tuple[int, ...], np.ndarray]]]] = []
         self._bound: tuple[int, ...] | None = None
         self.unseen: Array | None = None
         #: ``(first sample of a re-plan, the step that first rebuilt with it)``, in order.
@@ -239,10 +241,9 @@ class KernelAgent:
         yl = y.tolist()  # Python floats: the channels' scalar arithmetic, without numpy scalars
         for row, ch in self.channels:
             ch.update(yl[row] if isinstance(row, int) else row(yl))
-        if self._send_next is not None and k >= self._send_next[0]:
-            self._out_idx = self._send_next[1]
+        while self._send_next and k >= self._send_next[0][0]:
+            self._out_idx = self._send_next.pop(0)[1]
             self.out = [(dest, rows) for dest, rows, _ in self._out_idx]
-            self._send_next = None
         if k < self.k_delta:
             return []
         z = self._z_hat()
@@ -356,7 +357,7 @@ class KernelAgent:
         self._R.clear()
 
     def _estimate_fresh(self, k: int, inbox: Sequence[Message]) -> Array:
-        if self._pending is not None:
+        if self._pending:
             return self._estimate_switching(k, inbox)
         newest, stats = self.newest, self.stats
         for m in inbox:
@@ -390,7 +391,7 @@ class KernelAgent:
     @property
     def replanning(self) -> int | None:
         """The first sample of a re-plan not in use yet (``None``: none pending)."""
-        return None if self._pending is None else self._pending.start
+        return self._pending[0].start if self._pending else None
 
     def retarget(
         self,
@@ -406,7 +407,9 @@ class KernelAgent:
         sample ``start`` (:meth:`observe`); the reconstruction switches at the first step
         ``k >= start`` at which every new member's rows (of a sample ``>= start``) are in.
         Until then the old members' newest rows keep being used, mapped forward by
-        ``e^{-A (t - s_j)}``: exact without noise, however old they grow.
+        ``e^{-A (t - s_j)}``: exact without noise, however old they grow. Re-plans queue up
+        in order of ``start``, so when this is called (before or after the previous re-plan
+        took over) does not change any estimate.
 
         Parameters
         ----------
@@ -417,24 +420,28 @@ class KernelAgent:
         unseen : orthonormal rows spanning the directions this agent cannot see, or ``None``.
         bound : lag bound in samples per member (its route's delay; default ``D``).
         """
+        if (self._pending and start <= self._pending[-1].start) or (
+            self._send_next and start <= self._send_next[-1][0]
+        ):
+            raise ValueError(f"re-plans come in order of first sample: {start} after a later one")
         out = [(f.dest, f.rows) for f in flows if f.origin == self.id]
-        self._send_next = (
-            start,
-            [(dest, rows, np.asarray(rows, dtype=np.intp)) for dest, rows in out],
+        self._send_next.append(
+            (start, [(dest, rows, np.asarray(rows, dtype=np.intp)) for dest, rows in out])
         )
         members = list(ap.cn)
         member_rows = {j: len(ap.rows[j]) for j in ap.cn}
         b = tuple((bound or {}).get(j, self.D) for j in members)
-        self._pending = _Next(start, ap, members, member_rows, unseen, b)
+        self._pending.append(_Next(start, ap, members, member_rows, unseen, b))
 
     def _estimate_switching(self, k: int, inbox: Sequence[Message]) -> Array:
-        """A fresh step while a re-plan is pending: rows of samples ``>= start`` belong to the
-        new CN set, older ones to the old; switch once every new member has sent."""
-        nx = self._pending
-        assert nx is not None
+        """A fresh step while re-plans are pending: rows of samples ``>= start`` belong to
+        the newest re-plan begun by then, older ones to the plan in use; switch to the newest
+        re-plan whose members have all sent (the ones before it are skipped)."""
+        plans = self._pending
         old: list[Message] = []
         for m in inbox:
-            if m.sample < nx.start:
+            nx = next((p for p in reversed(plans) if m.sample >= p.start), None)
+            if nx is None:
                 old.append(m)
                 continue
             size = nx.member_rows.get(m.origin)
@@ -446,19 +453,21 @@ class KernelAgent:
                     nx.newest[m.origin] = (m.sample, m.values)
             else:
                 self.stats.bad_messages += 1
-        if k >= nx.start and len(nx.newest) == len(nx.members):
+        ready = [n for n, p in enumerate(plans) if k >= p.start and len(p.newest) == len(p.members)]
+        if ready:
+            nx = plans[ready[-1]]
+            del plans[: ready[-1] + 1]
             self._switch(nx)
             self.switched.append((nx.start, k))
             return self._estimate_fresh(k, old)
-        self._pending = None  # the old reconstruction, for this step
+        self._pending = []  # the reconstruction in use, for this step
         try:
             return self._estimate_fresh(k, old)
         finally:
-            self._pending = nx
+            self._pending = plans
 
     def _switch(self, nx: _Next) -> None:
         ap = nx.ap
-        self._pending = None
         self.members, self.member_rows = nx.members, nx.member_rows
         self.M, self.W = ap.M, ap.weights
         self._wsched, self._w_next = [], _NEVER  # re-plans are minimal (engine/faults.py)

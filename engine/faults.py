@@ -495,7 +495,8 @@ class Views:
     of :data:`EPOCH_QUANTUM` at least :data:`EPOCH_GUARD` after ``t``. Every agent applies
     the same rule to its own detection time, so agents that see the loss within the same
     quantum (liveliness goes within milliseconds of a SIGKILL) run the same plan from the
-    same sample; where two straddle a boundary, the bundles of the one quantum between
+    same sample; an agent that has already sent that sample when the news reaches it (more
+    than the guard late) takes the next quantum. Where two straddle a boundary, the bundles of the one quantum between
     their epochs do not fit the receiver's plan and are counted as bad and dropped, while
     both keep predicting from the newest rows they hold.
 
@@ -517,8 +518,14 @@ class Views:
         """The first sample of the epoch of a change seen at plant time ``t``."""
         dt = self.sched.dt
         q = max(1, round(EPOCH_QUANTUM / dt))
-        k_now = max(int(t / dt), self.drv.epochs[-1][1].rt.flushed + 1)
-        k = -(-(k_now + round(EPOCH_GUARD / dt)) // q) * q
+        guard = round(EPOCH_GUARD / dt)
+        # From t alone, which every agent shares (the first detector's time travels with the
+        # news): an agent's own progress only decides whether it can still start there. A rule
+        # taking max(t, progress) split the views whenever t fell just before quantum - guard.
+        k = -(-(int(t / dt) + guard) // q) * q
+        flushed = self.drv.epochs[-1][1].rt.flushed
+        if k <= flushed:  # the news came later than the guard: too late for that quantum
+            k = -(-(flushed + 1 + guard) // q) * q
         last = self.drv.epochs[-1][0].start
         if k < last or (k == last and not self.drv.replace_last_ok()):
             k = -(-(last + 1) // q) * q  # an epoch has begun there: the next quantum

@@ -7,16 +7,21 @@ delays as sums of the per-edge constants), not from the planner under test.
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import json
 import os
+from collections.abc import Sequence
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
 import pytest
 
-from fdo.config.design import design
+from fdo.config.design import design, method_for
 from fdo.config.scenario import Scenario
+from fdo.engine.bus import Bus
+from fdo.engine.faults import EPOCH_GUARD, EPOCH_QUANTUM, Views, drivers_for, schedule_for
 from fdo.engine.inprocess import run_scenario
 from fdo.engine.record import RunRecord
 from fdo.errors import InputError, RunError
@@ -209,6 +214,74 @@ def test_faults_need_the_kernel_method(tmp_path: Path) -> None:
     assert "fault: expected --method kernel" in r.stderr
 
 
+def _outputs_ahead(sc: Scenario, cuts: Sequence[int]) -> np.ndarray:
+    """The in-process loop of run_faults, but every agent gets the outputs up to the next
+    cut before it steps (as a swarm's plant runs ahead of slow relays): estimates only.
+    A cut lies between a death and its restart (the swarm kills a process only once it
+    has stepped and sent all it had to: parked)."""
+    sched = schedule_for(sc, method_for(sc, design(sc), "kernel"))
+    Y = sc.sensors().record(sc.plant().trajectory(sc.K))
+    drivers = drivers_for(sched, sc.K)
+    by_id = {d.id: d for d in drivers}
+    bus = Bus()
+    est = np.full((sc.N, sc.K, sc.n), np.nan)
+    for k0, k1 in itertools.pairwise([0, *cuts, sc.K]):
+        for d in drivers:
+            for k in range(k0, k1):
+                d.on_y(k, Y[d.id - 1][k])
+            bus.post(d.id, d.sends())
+        moved = True
+        while moved:
+            moved = False
+            while (item := bus.pop()) is not None:
+                src, dst, b, nbytes = item
+                by_id[dst].on_link(src, b, nbytes)
+                bus.post(dst, by_id[dst].sends())
+            for d in drivers:
+                for kk, x in d.steps():
+                    est[d.id - 1, kk], moved = x, True
+                bus.post(d.id, d.sends())
+    return est
+
+
+def test_a_re_plan_announced_early_changes_no_estimate(tmp_path: Path) -> None:
+    """Agent 3 rebuilds without agent 2 only at 1.84 s (its new rows come over two hops)
+    while agent 2's return is announced with the outputs of 2.5 s: given the outputs up to
+    2.6 s at 1.4 s, it learns of the return first. Re-plans queue, so the estimates are the
+    same to the bit (a swarm's plant may run that far ahead: CI saw 1e-10 differences)."""
+    sc = kill_at(tmp_path, 3.2, (1.3, "kill", "agent 2"), (1.5, "restart", "agent 2"))
+    ref = run_scenario(sc)
+    assert ref.agents[2].switched[0] == (1300, 1840)  # the premise: rebuilt after 1.5 s
+    for cuts in ([1400, 2600], range(37, sc.K, 37)):
+        est = _outputs_ahead(sc, cuts)
+        assert np.array_equal(est.view(np.uint64), ref.xhat.view(np.uint64)), cuts
+
+
+def test_wall_clock_views_start_where_the_first_sighting_says(tmp_path: Path) -> None:
+    """The epoch of a loss seen at plant time t: from t alone, so every agent that hears of
+    it in time picks the same sample, whatever it has sent meanwhile (CI once split the
+    views at 1750 and 2000 for a sighting at 1.7005 s: one agent had sent sample 1700)."""
+    sc = kill_at(tmp_path, 3.0, (1.5, "kill", "agent 2"))
+    sched = schedule_for(sc, method_for(sc, design(sc), "kernel"))
+    q, guard = round(EPOCH_QUANTUM / sc.dt), round(EPOCH_GUARD / sc.dt)
+
+    def start(t: float, flushed: int) -> int:
+        ep0 = SimpleNamespace(start=0)
+        drv = SimpleNamespace(
+            id=1, epochs=[(ep0, SimpleNamespace(rt=SimpleNamespace(flushed=flushed)))]
+        )
+        drv.replace_last_ok = lambda: True
+        return Views(sched, drv)._start(t)  # type: ignore[arg-type]
+
+    t = 1.7005
+    want = -(-(int(t / sc.dt) + guard) // q) * q
+    assert want == 1750
+    assert {start(t, f) for f in (1650, 1699, 1700, 1749)} == {want}
+    # Too late for that quantum: the next one, a guard after what it has sent.
+    assert start(t, 1750) == start(t, 1800) == 2000
+    assert start(t, 1960) == 2250
+
+
 # --- the swarm: real processes, real Zenoh traffic --------------------------------------
 
 
@@ -250,7 +323,12 @@ def test_wall_clock_kill_is_seen_within_100_ms_and_replanned(tmp_path: Path) -> 
     # Every survivor holds the same view from the same sample (the first detector's quantum).
     views = {a["id"]: a.get("views") for a in m["agents"] if a["id"] != 2}
     starts = {v[0][3] for v in views.values() if v}
-    assert len(starts) == 1 and all(views.values()), views
+    assert all(views.values()), views
+    if len(starts) > 1:  # fair only if every agent heard the news within the guard
+        worst = max(a["latency_ms"]["max"] for a in m["agents"] if a.get("latency_ms"))
+        if worst > EPOCH_GUARD * 1e3:
+            pytest.xfail(f"views split {views}: an agent fell {worst:.0f} ms behind real time")
+    assert len(starts) == 1, views
     # Liveliness: the killed process's connections close; a survivor sees its token go
     # (14-33 ms measured on an idle host).
     seen = f["detected_at"] - f["signalled_at"]

@@ -179,6 +179,9 @@ class _Loop:
         self.expected: dict[int, int] | None = None
         self.reported = False
         self.parked = False  # a scheduled death: everything before it is sent and reported
+        #: Link bundles have come in since the last progress report (virtual, with faults).
+        self.unreported = False
+        self.k_reported = -1
         self.done_at: float | None = None
         self.metrics = NodeMetrics(None, "agent")  # main's, with --metrics-port
         self.xhat_pub: Publisher | None = None  # main's, in wall clock
@@ -286,6 +289,7 @@ class _Loop:
                 src = int(Keys.tail(key, 2)[0])
                 for b in decode_frame(data) or (data,):  # a frame of bundles, or one
                     drv.on_link(src, decode(b), len(b))
+                self.unreported = True
             elif kind == "ack":
                 self.held.ack(uint(unpack(data, "ack"), "k0"))
             elif kind == "recorder" and data:  # a recorder (back) up: what it may lack
@@ -373,7 +377,9 @@ class _Loop:
     def advance(self, now: float) -> None:
         K = self.drv.K
         xhat_pub, t0, dt = self.xhat_pub, self.drv.t0 or 0.0, self.rt.dt
+        stepped = False
         for k, x in self.drv.steps(now):
+            stepped = True
             if xhat_pub is not None and k % XHAT_RECHECK == 0:
                 self.xhat_on = xhat_pub.matched()  # no consumer: skip the put (a wake-up)
             if xhat_pub is not None and self.xhat_on:
@@ -384,10 +390,14 @@ class _Loop:
             if len(self.est_rows) >= EST_BATCH or k == K - 1:
                 self.flush_est()
             if k % self.progress_every == 0 or k == K - 1:
-                edges = {str(s): e.messages for s, e in self.edges().items()}
-                self.prog_pub.put(pack("progress", i=self.i, k=k, edges=edges))
+                self.progress(k)
         self.publish(now)  # what the steps produced (lock-step cores)
         drv = self.drv
+        if self.unreported and not stepped and isinstance(drv, EpochDriver) and drv.wall is None:
+            # Idle, with bundles in since the last report: a parked sender's kill waits for
+            # this count (net/launcher.py FaultRunner), and no step may come to carry it (the
+            # plant holds the restart's sample until the sender is gone).
+            self.progress(self.k_reported)
         if isinstance(drv, EpochDriver) and not self.parked:
             g = drv.parked_at()
             if g is not None:  # all of this life is sent: report, then wait to be killed
@@ -404,6 +414,12 @@ class _Loop:
                     pack("progress", i=self.i, k=g - 1, edges=edges, parked=g, sent=sent)
                 )
                 log(f"agent {self.i}", f"parked at sample {g}: its scheduled end")
+
+    def progress(self, k: int) -> None:
+        """Report the newest sample stepped and the bundles received per in-link."""
+        edges = {str(s): e.messages for s, e in self.edges().items()}
+        self.prog_pub.put(pack("progress", i=self.i, k=k, edges=edges))
+        self.k_reported, self.unreported = max(self.k_reported, k), False
 
     def drivers(self) -> list[AgentDriver]:
         drv = self.drv
