@@ -356,11 +356,13 @@ class Swarm:
             w.launcher.lease_ms = min(w.launcher.lease_ms, FAULT_LEASE_MS)
         self.tr = Transport(w.launcher)
         self.ctl = self.tr.publisher(self.keys.ctl)
-        self.tr.token(self.keys.alive("launcher", 0))
         self.tr.subscribe(self.keys.status, self._on_status)
         self.tr.watch(self.keys.base + "/alive/**", self._on_alive)
         if self.sc.faults:
             self.faults.subscribe(self.tr)
+        # Last: the plant starts once it sees this token, and the start message (t0, which a
+        # wall-clock fault schedule runs on) must find the subscriptions declared.
+        self.tr.token(self.keys.alive("launcher", 0))
 
     def spawn(self, p: Proc, mode: str) -> None:
         """Start ``p``'s process in its own session, logging to its log: forked from the

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import os
 import struct
+import time
 from collections import deque
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -218,11 +219,13 @@ class Outage:
     A put with no router to take it is dropped silently, and an agent cannot step a sample
     whose output never came. So every tick's puts are offered here: while the session has
     no router (``connected()`` false, asked only after a liveliness token went or while
-    holding), they are held, and when it is back they all leave, oldest first, before the
-    new ones. The ticks after the newest sample every agent has reported done leave again
-    too (they may have gone into the void before the loss showed, and a loaded host can
-    take long to show it); an agent counts the copies it already has as duplicates and
-    drops them.
+    holding), they are held. When it is back, each agent's outputs leave, oldest first and
+    before the new ones, once the router knows that agent's subscriber again (its publisher
+    is matched; the clients reconnect one by one, and a put before that is dropped too), or
+    :data:`MATCH_WAIT` after the router's return at the latest. The ticks after the newest
+    sample every agent has reported done leave again too (they may have gone into the void
+    before the loss showed, and a loaded host can take long to show it); an agent counts the
+    copies it already has as duplicates and drops them.
 
     Parameters
     ----------
@@ -239,6 +242,8 @@ class Outage:
         self.suspect = False  # set by a liveliness callback: a token went
         #: ``[lost, back]`` plant times (s) of every router loss this process saw.
         self.log: list[list[float | None]] = []
+        self._lost = False
+        self._back = 0.0  # time.monotonic() of the router's return
 
     def done(self, k: int) -> None:
         """Every agent has reported sample ``k`` done: no need to send it again."""
@@ -247,23 +252,51 @@ class Outage:
 
     def offer(self, k: int, t: float, puts: Puts) -> Puts:
         """What to put now of tick ``k``'s ``puts`` (plant time ``t``)."""
-        if self.suspect or self.held:
-            self.suspect = False
-            if not self.connected():
-                if not self.held:
-                    self.log.append([t, None])
-                    self.held = list(self.recent)
-                    self.recent.clear()
+        if not (self.suspect or self.held):
+            self.recent.append((k, puts))
+            return puts
+        self.suspect = False
+        if not self.connected():
+            if not self._lost:
+                self._lost = True
+                self.log.append([t, None])
+                self.held = list(self.recent) + self.held
+                self.recent.clear()
+            if puts:
                 self.held.append((k, puts))
-                if len(self.held) > self.bound:
-                    raise OverflowError(len(self.held))
-                return []
-            if self.held:
-                out = [p for _, tick in self.held for p in tick] + puts
-                self.recent.extend(self.held)
-                self.held = []
-                self.log[-1][1] = t
-                self.recent.append((k, puts))
-                return out
-        self.recent.append((k, puts))
-        return puts
+            if len(self.held) > self.bound:
+                raise OverflowError(len(self.held))
+            return []
+        if self._lost:
+            self._lost = False
+            self.log[-1][1] = t
+            self._back = time.monotonic()
+            self.recent.extend(self.held)
+        if puts:
+            self.recent.append((k, puts))
+            self.held.append((k, puts))
+        late = time.monotonic() > self._back + MATCH_WAIT
+        ready: dict[int, bool] = {}
+        out: Puts = []
+        rest: list[tuple[int, Puts]] = []
+        for kk, tick in self.held:
+            keep: Puts = []
+            for pub, msg in tick:
+                r = ready.get(id(pub))
+                if r is None:
+                    r = ready[id(pub)] = late or _listened(pub)
+                (out if r else keep).append((pub, msg))
+            if keep:
+                rest.append((kk, keep))
+        self.held = rest
+        return out
+
+
+#: Wall clock: after the router's return, how long held outputs wait for their agent's
+#: subscriber to be known again before they leave anyway (s).
+MATCH_WAIT = 5.0
+
+
+def _listened(pub: Any) -> bool:
+    matched = getattr(pub, "matched", None)
+    return True if matched is None else bool(matched())
