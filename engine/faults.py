@@ -496,9 +496,9 @@ class Views:
     the same rule to its own detection time, so agents that see the loss within the same
     quantum (liveliness goes within milliseconds of a SIGKILL) run the same plan from the
     same sample; an agent that has already sent that sample when the news reaches it (more
-    than the guard late) takes the next quantum. Where two straddle a boundary, the bundles of the one quantum between
-    their epochs do not fit the receiver's plan and are counted as bad and dropped, while
-    both keep predicting from the newest rows they hold.
+    than the guard late) takes the next quantum. Where two straddle a boundary, the bundles
+    of the one quantum between their epochs do not fit the receiver's plan and are counted
+    as bad and dropped, while both keep predicting from the newest rows they hold.
 
     Parameters
     ----------
