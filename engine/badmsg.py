@@ -17,7 +17,7 @@ refused), then one of :data:`KINDS`:
 ``duplicate``       a bundle (or output sample) this agent already has, or a block twice in one
 ``reordered``       older than the newest bundle on its link (Zenoh delivers a link in order)
 ``stale``           a block before its origin starts, or one the agent has already used
-``future``          a sample further ahead than :data:`~fdo.engine.runtime.HORIZON` (no state
+``future``          a sample further ahead than :data:`HORIZON` (no state
                     is kept for it), or a block newer than the bundle that carries it
 ``rejected``        (``core.``) a message a core refused (a runtime check should catch it first)
 
@@ -38,11 +38,15 @@ import numpy as np
 if TYPE_CHECKING:  # the runtime imports the wire, which imports this module
     from fdo.engine.runtime import AgentRuntime
 
-__all__ = ["KINDS", "MAX_BUNDLE_BYTES", "by_kind", "by_kind_of", "y_fault"]
+__all__ = ["HORIZON", "KINDS", "MAX_BUNDLE_BYTES", "by_kind", "by_kind_of", "y_fault"]
 
 #: Bundles above this size are dropped undecoded. A real one holds every block one edge
 #: carries at one sample: at most a few hundred floats for the shipped examples.
 MAX_BUNDLE_BYTES = 1 << 20
+#: How far (samples) a sender may be ahead of an agent. Engines keep agents within the
+#: plant's window (200 samples in virtual time, lock step in wall time); a bundle or an
+#: output further ahead is junk, and accepting it would make every later, genuine one look old.
+HORIZON = 4096
 
 KINDS = (
     "oversized",
@@ -77,8 +81,6 @@ def y_fault(rt: AgentRuntime, k: object, y: object, outputs: int) -> str | None:
     -------
     One of :data:`KINDS`, or None for a sample to hand to :meth:`AgentRuntime.on_y`.
     """
-    from fdo.engine.runtime import HORIZON
-
     if type(k) is not int or k < 0 or not isinstance(y, np.ndarray):
         return "schema"
     if k <= rt.observed or k in rt.ys:

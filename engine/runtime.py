@@ -53,6 +53,7 @@ from itertools import pairwise
 import numpy as np
 
 from fdo.agent.core import EstimatorCore, Message, MethodFlow
+from fdo.engine.badmsg import HORIZON
 from fdo.engine.hops import HopTable
 from fdo.engine.traffic import EdgeCount, NetemRow
 from fdo.engine.wire import Block, Bundle
@@ -62,11 +63,6 @@ from fdo.topology.observability import Array
 __all__ = ["AgentRuntime", "Forward"]
 
 Index = np.ndarray  # integer positions into a block's values
-
-#: How far (samples) a sender may be ahead of this agent. Engines keep agents within the
-#: plant's window (200 samples in virtual time, lock step in wall time); a bundle further
-#: ahead is junk, and accepting it would make every later, genuine bundle look old.
-HORIZON = 4096
 
 
 @dataclass(slots=True)  # not frozen: one per bundle, and a frozen __init__ costs 4x

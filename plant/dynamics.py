@@ -193,6 +193,12 @@ class Sensors:
         self.noise = [
             OutputNoiseStream(bound, Ci.shape[0], i + 1, seed) for i, Ci in enumerate(self.C)
         ]
+        # One product for all agents per sample (a wall-clock plant does this 1000 times a
+        # second), each agent's outputs a slice of it.
+        self._C_all = np.vstack(self.C)
+        ends = np.cumsum([Ci.shape[0] for Ci in self.C]).tolist()
+        self._parts = [slice(a, b) for a, b in zip([0, *ends[:-1]], ends, strict=True)]
+        self._noisy = bound != 0.0
 
     def sample(self, k: int, x: Array) -> list[Array]:
         """Every agent's output at sample ``k`` (ask for samples in increasing order).
@@ -206,7 +212,12 @@ class Sensors:
         -------
         ``[y_1(t_k), ..., y_N(t_k)]``, each of shape ``(m_i,)``.
         """
-        return [Ci @ x + nz.at(k) for Ci, nz in zip(self.C, self.noise, strict=True)]
+        y = self._C_all @ x
+        if self._noisy:
+            y += np.concatenate([nz.at(k) for nz in self.noise])
+        else:
+            y += 0.0  # as adding zero noise would: -0.0 becomes 0.0
+        return [y[p] for p in self._parts]
 
     def record(self, X: Array) -> list[Array]:
         """Every agent's outputs over a trajectory, samples ``k = 0 .. K-1``.

@@ -40,10 +40,10 @@ from fdo.agent.core import KIND_X, KIND_Z
 from fdo.agent.methods import make_method
 from fdo.config.design import design
 from fdo.config.scenario import Scenario
-from fdo.engine.badmsg import KINDS, MAX_BUNDLE_BYTES, by_kind, y_fault
+from fdo.engine.badmsg import HORIZON, KINDS, MAX_BUNDLE_BYTES, by_kind, y_fault
 from fdo.engine.driver import AgentDriver
 from fdo.engine.inprocess import run_scenario
-from fdo.engine.runtime import HORIZON, AgentRuntime
+from fdo.engine.runtime import AgentRuntime
 from fdo.engine.wire import Block, Bundle, WireError, decode, encode
 from fdo.net.protocol import ProtocolError, finite, pack, uint, unpack
 from tests.helpers import edge, short_file

@@ -27,6 +27,7 @@ from fdo.net.lookahead import Holder, decode_frame, lookahead, wall_cap
 from fdo.net.nodes.common import (
     Events,
     NodeConfig,
+    ThreadProfiles,
     declare_alive,
     die_with_parent,
     fault_lease,
@@ -114,7 +115,8 @@ def main(cfg: NodeConfig, i: int, zopts: ZenohOptions) -> int:
         loop.holder = Holder(caps, sc.K - 1, first_alone=wall)
         # Wall clock: inputs are handled in their subscriber callbacks (no hand-over to main).
         mode = os.environ.get(INPUTS_ENV, "callback") if wall else "queue"
-        inputs = ev.handler if mode == "queue" else loop.direct
+        profiles = ThreadProfiles(f"agent-{i}")
+        inputs = ev.handler if mode == "queue" else (lambda kind: profiles.wrap(loop.direct(kind)))
         net_thread = mode == "network"
         loop.direct_inputs = mode != "queue"
         tr.subscribe(keys.y(i), inputs("y"), net_thread)
@@ -149,6 +151,7 @@ def main(cfg: NodeConfig, i: int, zopts: ZenohOptions) -> int:
         settle()
         loop.run(ev)
         loop.metrics.close()
+        profiles.dump()
     return 0
 
 
@@ -240,7 +243,8 @@ class _Loop:
         self.publish(now)
         self.advance(now)
         self.maybe_report()
-        self.metrics.agent(self.rt, self.misses())
+        if self.metrics.on:
+            self.metrics.agent(self.rt, self.misses())
 
     def run(self, ev: Events) -> None:
         drv, dt = self.drv, self.rt.dt

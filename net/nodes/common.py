@@ -19,6 +19,7 @@ import resource
 import signal
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -189,3 +190,41 @@ def fault_lease(sc: Scenario, zopts: ZenohOptions) -> ZenohOptions:
     if sc.faults:
         zopts.lease_ms = min(zopts.lease_ms, FAULT_LEASE_MS)
     return zopts
+
+
+class ThreadProfiles:
+    """CPU profiles of the threads Zenoh calls back on (``$FDO_PROFILE_DIR``; the zygote
+    profiles only a node's main thread, and an agent's inputs are handled on others).
+
+    ``wrap(fn)`` profiles every call of ``fn`` per calling thread; :meth:`dump` writes one
+    pstats file per thread, ``<dir>/<label>-cb<n>.prof``. Without the variable both are
+    no-ops and ``wrap`` returns ``fn`` itself.
+    """
+
+    def __init__(self, label: str) -> None:
+        self.dir = os.environ.get("FDO_PROFILE_DIR")
+        self.label = label
+        self._profiles: dict[int, Any] = {}
+
+    def wrap(self, fn: Callable[[str, bytes], None]) -> Callable[[str, bytes], None]:
+        if not self.dir:
+            return fn
+        import cProfile
+        import threading
+
+        def on(key: str, data: bytes) -> None:
+            p = self._profiles.get(threading.get_ident())
+            if p is None:
+                # CPU time of this thread: wall time would count every wait for the GIL.
+                p = self._profiles[threading.get_ident()] = cProfile.Profile(time.thread_time)
+            p.enable()
+            try:
+                fn(key, data)
+            finally:
+                p.disable()
+
+        return on
+
+    def dump(self) -> None:
+        for n, p in enumerate(self._profiles.values()):
+            p.dump_stats(f"{self.dir}/{self.label}-cb{n}.prof")

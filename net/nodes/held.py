@@ -23,6 +23,7 @@ percentile is the midpoint of the bin holding it, so it is within half a bin (0.
 
 from __future__ import annotations
 
+import bisect
 import os
 import struct
 import time
@@ -174,6 +175,7 @@ _EDGES = np.concatenate(
         10.0 + np.arange(1, 9_901) * 0.1,
     )
 )
+_EDGE_LIST = _EDGES.tolist()
 
 
 class Histogram:
@@ -186,6 +188,13 @@ class Histogram:
 
     def add(self, lags: list[float]) -> None:
         """Count ``lags`` (seconds); negative ones fall in the first bin."""
+        if len(lags) == 1:  # a wall-clock plant adds one per tick: no numpy round trip
+            v = float(lags[0])
+            self.counts[min(bisect.bisect_right(_EDGE_LIST, v), len(_EDGE_LIST) - 1)] += 1
+            self.n += 1
+            if v > self.max:
+                self.max = v
+            return
         if not lags:
             return
         a = np.asarray(lags, dtype=np.float64)

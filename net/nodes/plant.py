@@ -127,7 +127,8 @@ def main(cfg: NodeConfig, zopts: ZenohOptions, up_timeout: float = 60.0) -> int:
                 for ys in held:
                     ys.clear()
 
-        for k in range(sc.K):
+        K = sc.K  # a property: not recomputed every tick
+        for k in range(K):
             if wall:
                 late.add([_sleep_until(t0 + k * sc.dt)])
             else:
@@ -170,11 +171,11 @@ def main(cfg: NodeConfig, zopts: ZenohOptions, up_timeout: float = 60.0) -> int:
                     return 1
             for pub, msg in puts:
                 pub.put(msg)
-            if not wall and (len(held[0]) >= Y_BATCH or k == sc.K - 1):
+            if not wall and (len(held[0]) >= Y_BATCH or k == K - 1):
                 ship_y()
             rows.append(x)
             metrics.count(k + 1)
-            if len(rows) >= TRUTH_BATCH or k == sc.K - 1:
+            if len(rows) >= TRUTH_BATCH or k == K - 1:
                 msg = pack(
                     "truth", k0=k0, x=arr(np.array(rows)), n=sc.n, given_up=alive.held.given_up
                 )
