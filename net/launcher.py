@@ -548,6 +548,9 @@ class FaultRunner:
         self.parked: dict[int, int] = {}  # agent -> the sample it is parked at
         self.sent: dict[int, dict[int, int]] = {}  # parked agent -> bundles sent per out-link
         self.got: dict[tuple[int, int], int] = {}  # (src, dst) -> bundles dst has received
+        #: The newest sample any agent reports stepped (virtual: plant time without the
+        #: recorder's status, which a stopped or restarting recorder does not send).
+        self.k_stepped = -1
         self.t0: float | None = None
         self.done: list[dict[str, Any]] = []  # what was carried out, when (wall time)
 
@@ -559,6 +562,7 @@ class FaultRunner:
         try:
             d = unpack(data, "progress")
             i = int(d["i"])
+            self.k_stepped = max(self.k_stepped, int(d["k"]))
             for src, n in d["edges"].items():
                 self.got[(int(src), i)] = int(n)
             if "parked" in d:
@@ -641,8 +645,11 @@ class FaultRunner:
             gone = p.popen is not None and p.popen.poll() is not None
             if not gone or self.sw.opts.clock == "virtual":
                 return gone
-        if self.sw.opts.clock == "virtual" and f.agent is None:  # plant time from the recorder
-            return float(self.sw.status.get("t", 0.0)) >= f.at
+        if self.sw.opts.clock == "virtual" and f.agent is None:
+            # Plant time from the recorder's status, or from the agents' progress (the plant
+            # has published every sample an agent has stepped) while the recorder is frozen.
+            t = max(float(self.sw.status.get("t", 0.0)), self.k_stepped * self.sw.sc.dt)
+            return t >= f.at
         if self.sw.opts.clock == "virtual" and f.agent is not None and not f.leaves:
             # A new process as soon as the old one is gone: the plant holds sample k for it.
             p = next(p for p in self.sw.procs if p.name == f.target)
@@ -784,11 +791,12 @@ def _swarm_up(
 
 def _progress(sw: Swarm) -> tuple[Any, ...]:
     """What moves while a run is alive: the plant's time, each agent's newest estimate, the
-    recorder's completion and writing (from the recorder's status, every 0.5 s)."""
+    recorder's completion and writing (from the recorder's status, every 0.5 s) and, with a
+    fault schedule, the newest sample an agent reports stepped (the recorder may be down)."""
     st = sw.status
     agents = st.get("agents") or {}
     newest = tuple(sorted((str(a), v.get("k")) for a, v in agents.items() if isinstance(v, dict)))
-    return st.get("t"), newest, st.get("complete"), sw.written
+    return st.get("t"), newest, st.get("complete"), sw.written, sw.faults.k_stepped
 
 
 @contextlib.contextmanager

@@ -440,6 +440,41 @@ def test_virtual_recorder_restart_loses_no_sample(tmp_path: Path) -> None:
         assert a["messages_received"] == b["messages_received"], a["id"]
 
 
+def test_virtual_recorder_stop_and_cont_lose_no_sample(tmp_path: Path) -> None:
+    """A frozen recorder (SIGSTOP) publishes no plant time: the schedule's cont comes from
+    the agents' progress instead, and what they held while it was frozen all arrives."""
+    sc = kill_at(tmp_path, 3.0, (1.0, "stop", "recorder"), (2.0, "cont", "recorder"))
+    out = tmp_path / "run"
+    d = swarm_up(sc, out, SwarmOptions(figures=False)).to_dict()
+    assert [(f["action"], f["target"]) for f in d["faults"]] == [
+        ("stop", "recorder"),
+        ("cont", "recorder"),
+    ]
+    assert d["lost_samples"]["samples"] == 0, d["lost_samples"]
+    ref = run_scenario(sc)
+    tr = np.load(out / "trace.npz")
+    assert np.array_equal(tr["xhat"].view(np.uint64), ref.xhat.view(np.uint64))
+    assert np.array_equal(tr["x"].view(np.uint64), ref.x.view(np.uint64))
+
+
+def test_wall_clock_recorder_stop_and_cont_lose_no_sample(tmp_path: Path) -> None:
+    sc = kill_at(tmp_path, 3.0, (1.0, "stop", "recorder"), (2.0, "cont", "recorder"))
+    out = tmp_path / "run"
+    with CpuSteal() as steal:
+        d = swarm_up(sc, out, SwarmOptions(clock="wall", figures=False)).to_dict()
+    stop, cont = d["faults"]
+    assert 1.0 <= stop["signalled_at"] < cont["signalled_at"]
+    # What the agents and the plant sent to the frozen recorder waited, and all arrived.
+    assert d["lost_samples"]["samples"] == 0, d["lost_samples"]
+    tr = np.load(out / "trace.npz")
+    assert not np.isnan(tr["x"]).any()
+    _real_time(d, steal)  # an agent behind real time may lack its first rows (NaN) longer
+    ref = run_scenario(sc)
+    for i in range(1, 5):
+        got = ~np.isnan(tr["xhat"][i - 1]).any(axis=1)
+        assert np.all(got | np.isnan(ref.xhat[i - 1]).any(axis=1)), i
+
+
 def test_recorder_restart_with_too_small_a_buffer_names_the_lost_samples(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
