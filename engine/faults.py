@@ -334,6 +334,13 @@ class EpochDriver:
             self._retarget(ep)
         self.epochs[e][1].on_y(k, y)
 
+    def reborn(self, k: int) -> int:
+        """Wall clock: this process's outputs resume at sample ``k`` after a gap (a fresh
+        process, or one frozen until its session was dropped): fresh kernel filters from
+        ``k``, as a scheduled restart has. Returns the first sample they are exact at."""
+        self._reborn(k, self._epoch_of(k))
+        return self.core.k_delta
+
     def _reborn(self, k: int, e: int) -> None:
         """A fresh process at sample ``k``: fresh kernel filters (exact ``k_delta`` later), the
         offline plan until the epoch that has it back in the view re-targets it."""
@@ -684,10 +691,13 @@ def run_faults(sc: Scenario, method: Method, progress: Progress | None = None) -
 def replanned_at(ev: FaultEvent, agents: Sequence[AgentRecord], dt: float) -> float | None:
     """When the last survivor of ``ev`` first rebuilt with the plan of its view (s)."""
     ks = []
+    back = ev.action in ("restart", "cont")
     for a in agents:
         if a.id not in ev.survivors:
             continue
         k = next((k for start, k in a.switched if start >= ev.k_view), None)
+        if k is None and back and ev.target == f"agent {a.id}":
+            continue  # wall clock: the rejoining process ran the offline plan from its start
         if k is None:
             return None
         ks.append(k)

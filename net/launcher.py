@@ -2,7 +2,7 @@
 
 Every node is ``fdo <role> ...`` in a session of its own, forked from one zygote that
 imported the node code once and never opens a Zenoh session (net/zygote.py; with --netns,
-a fault schedule or ``SwarmOptions(fork=False)``, a fresh interpreter each). The launcher
+or ``SwarmOptions(fork=False)``, a fresh interpreter each). The launcher
 opens its own session only after they are started.
 
 Wiring (peer mode, no multicast, no gossip): every process listens on its own loopback
@@ -70,7 +70,7 @@ class SwarmOptions:
     netns: bool = False  # each process in its own network namespace, all through one router
     secure: bool = False  # mutual TLS on every link, access control per process (security.py)
     rt_priority: int = 0  # wall clock: SCHED_FIFO priority the nodes ask for (0: none)
-    fork: bool = True  # fork the nodes from one zygote (net/zygote.py); not with --netns or faults
+    fork: bool = True  # fork the nodes from one zygote (net/zygote.py); not with --netns
 
 
 @dataclass
@@ -299,13 +299,13 @@ class Swarm:
     def start_zygote(self) -> None:
         """Start the nodes' fork server now, so that its imports overlap the planning.
 
-        Not with --netns (each node enters its own namespace) and not with a fault schedule:
-        there, forked nodes were seen to break two guarantees that fresh interpreters keep
-        (a forked restart changed the last bits of a neighbour's estimates after the rejoin
-        in 2 of 3 runs; clients did not recover from a router restart). The causes are not
-        found, and fault runs are small, so they start a fresh interpreter per process.
+        Not with --netns (each node enters its own namespace). Fault runs fork too, restarts
+        included (a fresh interpreter takes seconds to import on a loaded host, longer than a
+        wall-clock rejoin can wait). The two failures once blamed on forking were races that
+        fresh interpreters only made rarer: a re-plan announced before the one before it took
+        over (agent/fixed_time.py), and a start message sent before the launcher subscribed.
         """
-        if self.opts.netns or not self.opts.fork or self.sc.faults:
+        if self.opts.netns or not self.opts.fork:
             return
         (self.out / "logs").mkdir(parents=True, exist_ok=True)
         try:
@@ -736,13 +736,6 @@ def _swarm_up(
                 "goes is lost, and virtual time waits for every message)",
                 source=str(sc.path),
                 field=f"fault[{n}].target",
-            )
-        if f.agent is not None and not f.leaves and opts.clock == "wall":
-            raise InputError(
-                f"expected kill or stop in a wall-clock swarm, found {f.action!r} (fdo simulate "
-                "and the virtual swarm carry out restarts; a wall-clock rejoin is not built yet)",
-                source=str(sc.path),
-                field=f"fault[{n}].action",
             )
     sw = Swarm(sc, out, opts)
     sw.start_zygote()

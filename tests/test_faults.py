@@ -40,6 +40,21 @@ def kill_at(tmp: Path, duration: float, *faults: tuple[float, str, str]) -> Scen
     return short_file(tmp, "paper", duration, extra)
 
 
+#: The wall-clock fault runs sample at 500 Hz: at 1 kHz the paper example's swarm needs about
+#: the two cores of this host by itself (docs/benchmarks.md), agents fall behind real time
+#: and the run measures the host (such runs xfail); at 500 Hz it keeps up.
+WALL_DT = 0.002
+
+
+def wall_kill_at(tmp: Path, duration: float, *faults: tuple[float, str, str]) -> Scenario:
+    """:func:`kill_at` at :data:`WALL_DT`."""
+    extra: dict[str, Any] = {
+        "fault": [{"at": at, "action": a, "target": t} for at, a, t in faults],
+        "plant": {"dt": WALL_DT},
+    }
+    return short_file(tmp, "paper", duration, extra)
+
+
 def rank(M: np.ndarray) -> int:
     return int(np.linalg.matrix_rank(M, tol=1e-9 * max(1.0, float(np.abs(M).max()))))
 
@@ -315,7 +330,7 @@ def test_virtual_swarm_kill_and_restart_are_bit_identical_to_simulate(tmp_path: 
 
 
 def test_wall_clock_kill_is_seen_within_100_ms_and_replanned(tmp_path: Path) -> None:
-    sc = kill_at(tmp_path, 2.6, (1.6, "kill", "agent 2"))
+    sc = wall_kill_at(tmp_path, 2.6, (1.6, "kill", "agent 2"))
     with CpuSteal() as steal:
         m = swarm_up(sc, tmp_path / "run", SwarmOptions(clock="wall", figures=False)).to_dict()
     (f,) = m["faults"]
@@ -343,7 +358,7 @@ def test_wall_clock_kill_is_seen_within_100_ms_and_replanned(tmp_path: Path) -> 
 
 
 def test_wall_clock_stop_is_seen_within_1_5_s(tmp_path: Path) -> None:
-    sc = kill_at(tmp_path, 3.2, (1.4, "stop", "agent 2"))
+    sc = wall_kill_at(tmp_path, 3.2, (1.4, "stop", "agent 2"))
     with CpuSteal() as steal:
         m = swarm_up(sc, tmp_path / "run", SwarmOptions(clock="wall", figures=False)).to_dict()
     (f,) = m["faults"]
@@ -390,13 +405,44 @@ def test_a_killed_plant_ends_the_run_with_one_clear_line(tmp_path: Path) -> None
     assert "Traceback" not in r.stderr
 
 
-def test_the_swarm_refuses_a_restart_it_cannot_carry_out(tmp_path: Path) -> None:
-    sc = kill_at(tmp_path, 2.0, (1.0, "kill", "agent 2"), (1.5, "restart", "agent 2"))
-    r = run_fdo("swarm", "up", str(sc.path), "-o", str(tmp_path / "run"), "--clock", "wall")
-    assert r.returncode == 2
-    assert r.stderr.startswith(
-        f"fdo: error: {sc.path}: fault[2].action: expected kill or stop in a wall-clock swarm"
-    )
+def test_wall_clock_restart_rejoins_once_exact(tmp_path: Path) -> None:
+    """Agent 2 killed, then started again: its new process restarts the kernel filters at
+    its first output and says from when it is exact; the others take it back into their
+    view at the first quantum after that, all from the same sample, and keep estimating
+    throughout (no gap)."""
+    sc = wall_kill_at(tmp_path, 5.5, (1.2, "kill", "agent 2"), (1.5, "restart", "agent 2"))
+    out = tmp_path / "run"
+    with CpuSteal() as steal:
+        m = swarm_up(sc, out, SwarmOptions(clock="wall", figures=False)).to_dict()
+    log = (out / "logs" / "agent-2.log").read_text()
+    assert log.count("] up:") == 2, log
+    (line,) = [ln for ln in log.splitlines() if "outputs resume at sample" in ln]
+    k_r = int(line.split("outputs resume at sample ")[1].split()[0])
+    k_exact = k_r + round(sc.t_delta / sc.dt)
+    # Every survivor saw the loss, then the rejoin from one sample, after agent 2 is exact.
+    backs = set()
+    for a in m["agents"]:
+        if a["id"] == 2:
+            continue
+        ups = [v for v in a["views"] if v[0] == 2 and v[1]]
+        assert len(ups) == 1 and any(v[0] == 2 and not v[1] for v in a["views"]), a["views"]
+        assert ups[0][2] == pytest.approx(k_exact * sc.dt)  # the announced time, not a token's
+        backs.add(ups[0][3])
+    (k_back,) = backs
+    assert k_exact <= k_back <= k_exact + round((EPOCH_QUANTUM + EPOCH_GUARD) / sc.dt)
+    back = m["faults"][1]
+    assert back["detected_at"] == pytest.approx(k_exact * sc.dt)
+    assert back["replanned_at"] is not None and back["replanned_at"] > k_back * sc.dt
+    _real_time(m, steal)
+    tr = np.load(out / "trace.npz")
+    err = error_norms(tr["xhat"], tr["x"])
+    thr = m["convergence_threshold"]
+    D = round(sc.tau_bar / sc.dt)
+    # Agent 2's fresh filters and the others' rows: exact a delay bound after the rejoin.
+    assert np.max(err[1, k_back + D + 10 :]) < thr, np.max(err[1, k_back + D + 10 :])
+    for i in (1, 3, 4):  # the survivors never stop estimating, and stay exact throughout
+        after = err[i - 1, round(sc.fixed_time / sc.dt) + 10 :]
+        assert not np.isnan(after).any() and np.max(after) < thr, (i, np.max(after))
 
 
 # --- the other processes: recorder restart, router loss, plant death ---------------------
@@ -458,7 +504,7 @@ def test_virtual_recorder_stop_and_cont_lose_no_sample(tmp_path: Path) -> None:
 
 
 def test_wall_clock_recorder_stop_and_cont_lose_no_sample(tmp_path: Path) -> None:
-    sc = kill_at(tmp_path, 3.0, (1.0, "stop", "recorder"), (2.0, "cont", "recorder"))
+    sc = wall_kill_at(tmp_path, 3.0, (1.0, "stop", "recorder"), (2.0, "cont", "recorder"))
     out = tmp_path / "run"
     with CpuSteal() as steal:
         d = swarm_up(sc, out, SwarmOptions(clock="wall", figures=False)).to_dict()
@@ -510,7 +556,7 @@ def test_recorder_restart_with_too_small_a_buffer_names_the_lost_samples(
 
 
 def test_wall_clock_recorder_restart_loses_no_sample(tmp_path: Path) -> None:
-    sc = _recorder_restart(tmp_path, 3.0)
+    sc = wall_kill_at(tmp_path, 3.0, (1.0, "kill", "recorder"), (1.5, "restart", "recorder"))
     out = tmp_path / "run"
     pids: set[int] = set()
     with CpuSteal():
@@ -534,7 +580,7 @@ def test_wall_clock_recorder_restart_loses_no_sample(tmp_path: Path) -> None:
 
 
 def test_router_loss_is_reported_and_the_run_completes_when_it_returns(tmp_path: Path) -> None:
-    sc = kill_at(tmp_path, 4.0, (1.0, "kill", "router"), (1.5, "restart", "router"))
+    sc = wall_kill_at(tmp_path, 4.0, (1.0, "kill", "router"), (1.5, "restart", "router"))
     out = tmp_path / "run"
     opts = SwarmOptions(clock="wall", router=True, figures=False)
     m = swarm_up(sc, out, opts).to_dict()

@@ -182,6 +182,9 @@ class _Loop:
         self.expected: dict[int, int] | None = None
         self.reported = False
         self.parked = False  # a scheduled death: everything before it is sent and reported
+        #: Wall clock, after a rejoin: the sample from which the fresh filters are exact,
+        #: announced again when it is stepped.
+        self.exact_from: int | None = None
         #: Link bundles have come in since the last progress report (virtual, with faults).
         self.unreported = False
         self.k_reported = -1
@@ -283,6 +286,8 @@ class _Loop:
                 if type(rows) is not int or rows < 1:
                     raise ProtocolError(f"field 'rows': expected a positive count, found {rows!r}")
                 y = unarr(d.get("y"), (rows, -1))
+                if self.views is not None and isinstance(drv, EpochDriver):
+                    self.rejoin(drv, k0)
                 for r in range(rows):  # the plant batches outputs in virtual time
                     fault = y_fault(self.rt, k0 + r, y[r], self.outputs)
                     if fault is not None:
@@ -314,8 +319,10 @@ class _Loop:
                     t = float(when) - drv.t0
                     if self.connected is not None and up != b"1":
                         self.gone.append((time.time(), int(j), t))  # decided after a settle
-                    elif not self.router_change(up == b"1", t):
-                        self.seen(int(j), up == b"1", t, "seen")
+                    elif not self.router_change(up == b"1", t) and up != b"1":
+                        self.seen(int(j), False, t, "seen")
+                    # A token back is no rejoin yet: the agent says when it is exact (rejoin).
+
             elif kind == "view" and self.views is not None:
                 d = unpack(data, "view")
                 if int(d["i"]) != self.i:
@@ -349,6 +356,30 @@ class _Loop:
             f"agent {j} {'back' if up else 'gone'} ({how}, plant time {t:.4f} s): "
             f"view {sorted(ep.vp.alive)} from sample {ep.start}",
         )
+
+    def rejoin(self, drv: EpochDriver, k: int) -> None:
+        """Wall clock: outputs that resume after a gap (this process started late, or was
+        frozen until its session dropped) restart the kernel filters at ``k``; the agent then
+        tells the others from when it is exact, and they take it back into their view at the
+        first quantum after that (:class:`~fdo.engine.faults.Views`)."""
+        newest = max(d.rt.observed for _, d in drv.epochs)
+        if k <= newest + 1 or (newest < 0 and k == 0):
+            return
+        exact = drv.reborn(k)
+        t = exact * self.rt.dt
+        log(
+            f"agent {self.i}",
+            f"outputs resume at sample {k} (newest before: {newest}): fresh kernel filters, "
+            f"exact from plant time {t:.4f} s",
+        )
+        self.exact_from = exact
+        self.announce(t)
+
+    def announce(self, t: float) -> None:
+        """Tell the others this agent is (or will be) exact from plant time ``t``: now, and
+        again once it is (a link to a neighbour may not be up again yet at the first)."""
+        if self.view_pub is not None:
+            self.view_pub.put(pack("view", i=self.i, agent=self.i, up=True, t=t))
 
     def router_change(self, up: bool, t: float) -> bool:
         """Whether a token change at plant time ``t`` is the router's loss or return, not an
@@ -395,6 +426,9 @@ class _Loop:
                 self.flush_est()
             if k % self.progress_every == 0 or k == K - 1:
                 self.progress(k)
+            if self.exact_from is not None and k >= self.exact_from:
+                self.announce(self.exact_from * dt)
+                self.exact_from = None
         self.publish(now)  # what the steps produced (lock-step cores)
         drv = self.drv
         if self.unreported and not stepped and isinstance(drv, EpochDriver) and drv.wall is None:

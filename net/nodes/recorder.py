@@ -51,6 +51,8 @@ STATUS_EVERY = 0.5
 JOURNAL = "recorder.journal"
 #: How long to wait for the launcher's measurements once everything else is in.
 INFO_TIMEOUT = 15.0
+#: Wall clock: once the rest is in, how long to wait for a restarted agent's counters (s).
+LATE_REPORTS = 3.0
 
 
 class Collector:
@@ -216,14 +218,30 @@ class Collector:
     def needed(self) -> np.ndarray:
         """The agents whose every estimate and final counters must come (1-based ids).
 
-        Wall clock: an agent the schedule kills is killed wherever it is, so what it had not
-        sent is lost; the others all. Virtual time: every agent (a dying one hands over
-        everything before its end first).
+        Wall clock: an agent the schedule kills, stops or restarts is signalled wherever it
+        is, so what it had not sent is lost, and a new process starts when it is up; the
+        others all (:attr:`late` are waited for a little). Virtual time: every agent (a dying
+        one hands over everything before its end first).
         """
-        N, K = self.sc.N, self.sc.K
+        N = self.sc.N
         if not self.wall:
             return np.arange(1, N + 1)
-        return np.array([i for i in range(1, N + 1) if self.ends[i - 1] == K], dtype=np.int64)
+        hit = {f.agent for f in self.sc.faults if f.agent is not None}
+        return np.array([i for i in range(1, N + 1) if i not in hit], dtype=np.int64)
+
+    @property
+    def late(self) -> list[int]:
+        """Wall clock: restarted agents running at the end whose final counters are not in
+        yet (their new process reports once, and may have come up too late to run at all)."""
+        if not self.wall:
+            return []
+        need = set(self.needed.tolist())
+        K = self.sc.K
+        return [
+            i
+            for i in range(1, self.sc.N + 1)
+            if i not in need and self.ends[i - 1] == K and self.reports[i - 1] == 0
+        ]
 
     def status(self) -> dict[str, Any]:
         """A compact live summary (what the launcher shows)."""
@@ -386,6 +404,8 @@ def main(cfg: NodeConfig, out: Path, zopts: ZenohOptions, figures: bool = True) 
                 if t_complete is None:
                     t_complete = now
                     status_pub.put(pack("status", **col.status()))
+                if col.late and now < t_complete + LATE_REPORTS:
+                    continue
                 waiting = launcher_up or cfg.expect_launcher
                 if waiting and info is None and now < t_complete + INFO_TIMEOUT:
                     continue
