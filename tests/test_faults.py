@@ -503,6 +503,34 @@ def test_virtual_recorder_stop_and_cont_lose_no_sample(tmp_path: Path) -> None:
     assert np.array_equal(tr["x"].view(np.uint64), ref.x.view(np.uint64))
 
 
+def test_wall_clock_a_continued_agent_rejoins_and_spreads_no_false_loss(tmp_path: Path) -> None:
+    """A frozen agent (SIGSTOP) is dropped when its lease runs out. Continued, it finds every
+    peer's lease run out on its side at once: it takes that for its own isolation and tells
+    nobody (once it told the others that agents 1 and 3 were gone). Its outputs resume after
+    the gap, so it rejoins as a restarted one does; the survivors keep estimating, exact,
+    throughout."""
+    sc = wall_kill_at(tmp_path, 4.5, (1.2, "stop", "agent 2"), (2.4, "cont", "agent 2"))
+    out = tmp_path / "run"
+    with CpuSteal() as steal:
+        m = swarm_up(sc, out, SwarmOptions(clock="wall", figures=False)).to_dict()
+    log = (out / "logs" / "agent-2.log").read_text()
+    assert log.count("] up:") == 1 and "token losses not news" in log, log
+    (line,) = [ln for ln in log.splitlines() if "outputs resume at sample" in ln]
+    k_exact = int(line.split("outputs resume at sample ")[1].split()[0]) + sc.k_delta
+    for a in m["agents"]:
+        if a["id"] != 2:
+            assert [v[:2] for v in a["views"]] == [[2, False], [2, True]], a["views"]
+            assert a["views"][1][3] >= k_exact
+    _real_time(m, steal)
+    tr = np.load(out / "trace.npz")
+    err = error_norms(tr["xhat"], tr["x"])
+    k_back = m["agents"][0]["views"][1][3]
+    assert np.max(err[1, k_back + sc.D + 10 :]) < m["convergence_threshold"]
+    for i in (1, 3, 4):
+        after = err[i - 1, round(sc.fixed_time / sc.dt) + 10 :]
+        assert not np.isnan(after).any() and np.max(after) < m["convergence_threshold"], i
+
+
 def test_wall_clock_recorder_stop_and_cont_lose_no_sample(tmp_path: Path) -> None:
     sc = wall_kill_at(tmp_path, 3.0, (1.0, "stop", "recorder"), (2.0, "cont", "recorder"))
     out = tmp_path / "run"

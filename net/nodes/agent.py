@@ -139,6 +139,7 @@ def main(cfg: NodeConfig, i: int, zopts: ZenohOptions) -> int:
             tr.subscribe(keys.view("*"), ev.handler("view"))
             view_pub = tr.publisher(keys.view(i), express=True)
         loop.views, loop.view_pub = views, view_pub
+        loop.lease = zopts.lease_ms / 1e3
         if zopts.mode == "client":  # through a router: its loss takes every token at once
             loop.connected = lambda: bool(tr.peers())
         # Up only once everyone this agent publishes to listens: the first message counts.
@@ -182,6 +183,10 @@ class _Loop:
         self.expected: dict[int, int] | None = None
         self.reported = False
         self.parked = False  # a scheduled death: everything before it is sent and reported
+        #: Wall clock: the Zenoh lease (s), and when outputs last resumed after a gap (s).
+        self.lease = 2.0
+        self.resumed = -float("inf")
+        self.isolated_logged = False
         #: Wall clock, after a rejoin: the sample from which the fresh filters are exact,
         #: announced again when it is stepped.
         self.exact_from: int | None = None
@@ -319,6 +324,8 @@ class _Loop:
                     t = float(when) - drv.t0
                     if self.connected is not None and up != b"1":
                         self.gone.append((time.time(), int(j), t))  # decided after a settle
+                    elif up != b"1" and self.cut_off(float(when)):
+                        pass  # this process was the one gone: what it sees is no news
                     elif not self.router_change(up == b"1", t) and up != b"1":
                         self.seen(int(j), False, t, "seen")
                     # A token back is no rejoin yet: the agent says when it is exact (rejoin).
@@ -357,6 +364,25 @@ class _Loop:
             f"view {sorted(ep.vp.alive)} from sample {ep.start}",
         )
 
+    def cut_off(self, when: float) -> bool:
+        """Wall clock: whether a token loss seen at wall time ``when`` is this process's own
+        isolation (it was frozen, or its links were): then every peer's lease runs out at
+        once on its side, and its newest output is older than half a lease by then (by its
+        sample time: outputs still buffered from before the freeze are no sign of life)."""
+        drv = self.drv
+        if drv.t0 is None or drv.done or not isinstance(drv, EpochDriver):
+            return False
+        if when < self.resumed + self.lease:  # just back: the peers' leases ran out here
+            return True
+        newest = max(d.rt.observed for _, d in drv.epochs)
+        quiet = when - (drv.t0 + newest * self.rt.dt)
+        if newest >= 0 and quiet > self.lease / 2:
+            if not self.isolated_logged:
+                self.isolated_logged = True
+                log(f"agent {self.i}", f"no output for {quiet:.2f} s: token losses not news")
+            return True
+        return False
+
     def rejoin(self, drv: EpochDriver, k: int) -> None:
         """Wall clock: outputs that resume after a gap (this process started late, or was
         frozen until its session dropped) restart the kernel filters at ``k``; the agent then
@@ -365,6 +391,7 @@ class _Loop:
         newest = max(d.rt.observed for _, d in drv.epochs)
         if k <= newest + 1 or (newest < 0 and k == 0):
             return
+        self.resumed = time.time()
         exact = drv.reborn(k)
         t = exact * self.rt.dt
         log(
