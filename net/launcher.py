@@ -652,7 +652,10 @@ class FaultRunner:
             return t >= f.at
         if self.sw.opts.clock == "virtual" and f.agent is not None and not f.leaves:
             # A new process as soon as the old one is gone: the plant holds sample k for it.
+            # A stopped one is ended first (below): the schedule restarts its filters anyway.
             p = next(p for p in self.sw.procs if p.name == f.target)
+            if p.fault == "stopped":
+                return True
             return p.fault == "killed" and p.popen is not None and p.popen.poll() is not None
         if self.sw.opts.clock == "virtual" and f.agent is not None and f.leaves:
             # Parked, and every bundle it sent is in: killing it now loses nothing it sent.
@@ -667,7 +670,14 @@ class FaultRunner:
         if p is None or p.popen is None:
             return
         sig = {"kill": signal.SIGKILL, "stop": signal.SIGSTOP, "cont": signal.SIGCONT}.get(f.action)
-        if sig is not None:
+        if f.action == "cont" and f.agent is not None and self.sw.opts.clock == "virtual":
+            # Virtual time: the schedule gives a continued agent fresh filters at its sample,
+            # as a restart (config/faults.py); the plant waits for a new process's token.
+            _signal_group(p.popen, signal.SIGKILL)
+            p.popen.wait(timeout=5)
+            self.sw.respawn(p)
+            p.fault = None
+        elif sig is not None:
             _signal_group(p.popen, sig)
             p.fault = {"kill": "killed", "stop": "stopped", "cont": None}[f.action]
         elif f.action == "restart":

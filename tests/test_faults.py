@@ -31,6 +31,7 @@ from fdo.study.metrics import CONVERGED, error_norms, evaluate
 from fdo.topology import obsv
 from fdo.topology.replan import Replanner
 from tests.helpers import CpuSteal, run_fdo, short_file
+from tests.test_netns import needs_netns
 
 PAPER_DELAY = 0.27  # every edge of examples/paper.toml
 
@@ -329,6 +330,21 @@ def test_virtual_swarm_kill_and_restart_are_bit_identical_to_simulate(tmp_path: 
         assert a["bad_messages"] == 0
 
 
+def test_virtual_swarm_stop_and_cont_are_bit_identical_to_simulate(tmp_path: Path) -> None:
+    """Frozen at 1.3 s and continued at 1.5 s: the schedule gives the agent fresh filters
+    there (its frozen ones missed samples), so the swarm starts it again, as a restart."""
+    sc = kill_at(tmp_path, 3.2, (1.3, "stop", "agent 2"), (1.5, "cont", "agent 2"))
+    out = tmp_path / "run"
+    pids: set[int] = set()
+    m = swarm_up(sc, out, SwarmOptions(figures=False), on_status=_pids_of("agent 2", pids))
+    assert len(pids) == 2, pids
+    ref = run_scenario(sc)
+    tr = np.load(out / "trace.npz")
+    assert np.array_equal(tr["xhat"].view(np.uint64), ref.xhat.view(np.uint64))
+    want = evaluate(sc, ref, kalman=False).to_dict()
+    assert m.to_dict()["faults"] == json.loads(json.dumps(want["faults"]))
+
+
 def test_wall_clock_kill_is_seen_within_100_ms_and_replanned(tmp_path: Path) -> None:
     sc = wall_kill_at(tmp_path, 2.6, (1.6, "kill", "agent 2"))
     with CpuSteal() as steal:
@@ -547,6 +563,42 @@ def test_wall_clock_recorder_stop_and_cont_lose_no_sample(tmp_path: Path) -> Non
     for i in range(1, 5):
         got = ~np.isnan(tr["xhat"][i - 1]).any(axis=1)
         assert np.all(got | np.isnan(ref.xhat[i - 1]).any(axis=1)), i
+
+
+@pytest.mark.netns
+@needs_netns
+def test_netns_kill_and_restart_are_bit_identical_to_simulate(tmp_path: Path) -> None:
+    """Every process in a network namespace of its own, through the router on the bridge:
+    the new agent process enters the dead one's namespace and rejoins as on loopback."""
+    sc = kill_at(tmp_path, 3.2, (1.3, "kill", "agent 2"), (1.5, "restart", "agent 2"))
+    out = tmp_path / "run"
+    pids: set[int] = set()
+    m = swarm_up(
+        sc, out, SwarmOptions(netns=True, figures=False), on_status=_pids_of("agent 2", pids)
+    ).to_dict()
+    assert len(pids) == 2, pids
+    ref = run_scenario(sc)
+    tr = np.load(out / "trace.npz")
+    assert np.array_equal(tr["xhat"].view(np.uint64), ref.xhat.view(np.uint64))
+    want = evaluate(sc, ref, kalman=False).to_dict()
+    assert m["faults"] == json.loads(json.dumps(want["faults"]))
+
+
+def test_secure_recorder_restart_loses_no_sample(tmp_path: Path) -> None:
+    """Mutual TLS and the ACL: a restarted recorder may still acknowledge every node (it
+    publishes ack/<role>/<id>, each node subscribes its own) and is sent what they hold."""
+    sc = _recorder_restart(tmp_path, 3.0)
+    out = tmp_path / "run"
+    pids: set[int] = set()
+    opts = SwarmOptions(secure=True, figures=False)
+    d = swarm_up(sc, out, opts, on_status=_pids_of("recorder", pids)).to_dict()
+    assert d["secure"] is True and len(pids) == 2, pids
+    assert d["lost_samples"]["samples"] == 0, d["lost_samples"]
+    ref = run_scenario(sc)
+    tr = np.load(out / "trace.npz")
+    assert np.array_equal(tr["xhat"].view(np.uint64), ref.xhat.view(np.uint64))
+    for a in d["agents"]:
+        assert a["bad_messages"] == 0, a
 
 
 def test_recorder_restart_with_too_small_a_buffer_names_the_lost_samples(
