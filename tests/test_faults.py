@@ -395,10 +395,13 @@ def test_wall_clock_stop_is_seen_within_1_5_s(tmp_path: Path) -> None:
 BEHIND_MS = 200.0
 
 
-def _real_time(m: dict[str, Any], steal: CpuSteal) -> None:
+def _real_time(m: dict[str, Any], steal: CpuSteal, frozen: int | None = None) -> None:
     """xfail (tests/test_swarm.py's rule) when the host did not give the run real time: the
-    bounds below measure fdo only when every survivor kept up with the plant."""
-    worst = max(a["latency_ms"]["max"] for a in m["agents"] if a.get("latency_ms"))
+    bounds below measure fdo only when every survivor kept up with the plant (``frozen``:
+    an agent whose steps were late by the schedule, stopped and continued)."""
+    worst = max(
+        a["latency_ms"]["max"] for a in m["agents"] if a.get("latency_ms") and a["id"] != frozen
+    )
     if worst > BEHIND_MS:
         st = "unknown" if steal.share is None else f"{steal.share:.0%}"
         pytest.xfail(
@@ -537,7 +540,7 @@ def test_wall_clock_a_continued_agent_rejoins_and_spreads_no_false_loss(tmp_path
         if a["id"] != 2:
             assert [v[:2] for v in a["views"]] == [[2, False], [2, True]], a["views"]
             assert a["views"][1][3] >= k_exact
-    _real_time(m, steal)
+    _real_time(m, steal, frozen=2)
     tr = np.load(out / "trace.npz")
     err = error_norms(tr["xhat"], tr["x"])
     k_back = m["agents"][0]["views"][1][3]
