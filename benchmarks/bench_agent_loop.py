@@ -1,0 +1,134 @@
+"""An agent process's Python work per output, without Zenoh (issue 11).
+
+Run: ``.venv/bin/python -m benchmarks.bench_agent_loop [--scenario examples/paper.toml]
+[--duration 5] [--repeat 3]``.
+
+Every agent's wall-clock loop (``net/nodes/agent.py`` ``_Loop``: decoding, the driver, the
+runtime, the core, frames, estimate batches) runs in this one process, fed the plant's output
+messages as the plant packs them and each other's link frames as they are put, through
+in-memory publishers instead of Zenoh. Time is the sample's own (``t0 + k dt`` plus 0.5 ms),
+so every step runs as soon as its inputs are in. What it prints is the CPU time per agent per
+output, hot caches and no contention: the floor of what the wall-clock callback costs (the
+processes of a real swarm pay it cold, about twice that, docs/benchmarks.md "Real time").
+The estimates are checked against ``fdo simulate`` (exact to 1e-9 after the fixed time).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from fdo.config.design import design, method_for
+from fdo.config.scenario import Scenario, load_scenario
+from fdo.engine.driver import AgentDriver, WallPolicy
+from fdo.engine.inprocess import run_scenario
+from fdo.engine.runtime import AgentRuntime
+from fdo.net.lookahead import Holder, lookahead, wall_cap
+from fdo.net.nodes.agent import _Loop
+from fdo.net.protocol import Keys, arr, pack
+from fdo.topology.routes import out_neighbours
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+class _Pub:
+    """A publisher that hands each put to a receiver at once (or keeps a count)."""
+
+    def __init__(self, key: str, deliver: Any = None) -> None:
+        self.key, self.deliver, self.sent, self.bytes = key, deliver, 0, 0
+
+    def put(self, data: bytes) -> None:
+        self.sent += 1
+        self.bytes += len(data)
+        if self.deliver is not None:
+            self.deliver(self.key, data)
+
+    def matched(self) -> bool:
+        return False
+
+
+def run(sc: Scenario) -> tuple[float, float, np.ndarray]:
+    """(CPU s of the agents' loops, CPU s of packing the outputs, estimates (N, K, n))."""
+    plan = design(sc)
+    method = method_for(sc, plan, "kernel")
+    keys = Keys("bench")
+    loops: dict[int, _Loop] = {}
+    now = [0.0]
+    est: dict[int, list[np.ndarray]] = {i: [] for i in range(1, sc.N + 1)}
+
+    def to(dst: int) -> Any:
+        def deliver(key: str, data: bytes) -> None:
+            loop = loops[dst]
+            loop.handle("link", key, data)
+            loop.tick(now[0])
+
+        return deliver
+
+    for i in range(1, sc.N + 1):
+        rt = AgentRuntime(method.core(i), method.flows(), sc.netem, sc.dt)
+        drv = AgentDriver(rt, sc.K, WallPolicy())
+        pubs = {j: _Pub(keys.link(i, j), to(j)) for j in out_neighbours(plan.adjacency, i)}
+        loop = _Loop(i, drv, pubs, _Pub("est"), _Pub("progress"), _Pub("stats"), time.time())  # type: ignore[arg-type]
+        loop.outputs = sc.C[i - 1].shape[0]
+        caps = {j: wall_cap(lookahead(sc.netem, i, j, sc.dt), sc.dt) for j in pubs}
+        loop.holder = Holder(caps, sc.K - 1, first_alone=True)
+        loop.flush_est = _keeper(loop, est[i])  # type: ignore[method-assign]
+        loops[i] = loop
+    plant, sensors = sc.plant(), sc.sensors()
+    t0 = 1000.0
+    c_pack = c_loop = 0.0
+    for k in range(sc.K):
+        c = time.process_time()
+        msgs = [pack("y", k=k, y=arr(y), t0=t0) for y in sensors.sample(k, plant.step())]
+        c_pack += time.process_time() - c
+        now[0] = t0 + k * sc.dt + 5e-4
+        c = time.process_time()
+        for i, msg in enumerate(msgs, 1):
+            loop = loops[i]
+            loop.handle("y", keys.y(i), msg)
+            loop.tick(now[0])
+        c_loop += time.process_time() - c
+    xhat = np.full((sc.N, sc.K, sc.n), np.nan)
+    for i, rows in est.items():
+        if rows:
+            xhat[i - 1, : len(rows)] = np.array(rows)
+    return c_loop, c_pack, xhat
+
+
+def _keeper(loop: _Loop, out: list[np.ndarray]) -> Any:
+    """Keep the estimates a batch would send (the recorder's part), and drain the logs."""
+
+    def flush() -> None:
+        out.extend(loop.est_rows)
+        loop.est_rows = []
+        loop.drain_logs()
+
+    return flush
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scenario", default=str(ROOT / "examples" / "paper.toml"))
+    ap.add_argument("--duration", type=float, default=5.0)
+    ap.add_argument("--repeat", type=int, default=3)
+    args = ap.parse_args()
+    sc = load_scenario(Path(args.scenario)).with_duration(args.duration)
+    ref = run_scenario(sc)
+    k_fix = round(sc.fixed_time / sc.dt) + 1
+    for r in range(args.repeat):
+        c_loop, c_pack, xhat = run(sc)
+        err = float(np.nanmax(np.abs(xhat[:, k_fix:] - ref.xhat[:, k_fix:])))
+        per = c_loop / (sc.N * sc.K) * 1e6
+        print(
+            f"run {r + 1}: {sc.name}, N = {sc.N}, {sc.K} samples: agents' loops {c_loop:.2f} s "
+            f"CPU = {per:.1f} us per agent per output; packing outputs {c_pack:.2f} s; "
+            f"largest difference from fdo simulate after the fixed time {err:.1e}"
+        )
+
+
+if __name__ == "__main__":
+    main()
