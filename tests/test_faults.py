@@ -608,11 +608,13 @@ def test_recorder_restart_with_too_small_a_buffer_names_the_lost_samples(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     # One batch (100 samples) held per agent: whatever the agents step while no recorder
-    # is up, beyond their newest batch, is given up.
+    # is up, beyond their newest batch, is given up. The premise needs the recorder gone
+    # for longer than that: a fresh interpreter's start-up (a forked recorder can be back
+    # within 100 samples), and after the fixed time, so that what is lost had a value.
     monkeypatch.setenv("FDO_HOLD_SAMPLES", "100")
-    sc = _recorder_restart(tmp_path, 4.0)
+    sc = kill_at(tmp_path, 4.0, (2.0, "kill", "recorder"), (2.5, "restart", "recorder"))
     out = tmp_path / "run"
-    d = swarm_up(sc, out, SwarmOptions(figures=False)).to_dict()
+    d = swarm_up(sc, out, SwarmOptions(figures=False, fork=False)).to_dict()
     lost = d["lost_samples"]
     ref = run_scenario(sc)
     tr = np.load(out / "trace.npz")
