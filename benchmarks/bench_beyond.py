@@ -20,7 +20,7 @@ from fdo.config.design import design
 from fdo.config.noise import expected_noise_rms
 from fdo.config.scenario import OutputNoise, Scenario, load_scenario
 from fdo.engine.inprocess import run_scenario
-from fdo.study.metrics import kalman_reference
+from fdo.study.metrics import kalman_run
 
 NOISY = "examples/paper-noisy.toml"
 TUNED = "examples/paper-noisy-tuned.toml"
@@ -34,9 +34,7 @@ def _half_ms(a: np.ndarray, x: np.ndarray) -> float:
 def kalman_ms(sc: Scenario, seeds: list[int]) -> float:
     out = []
     for s in seeds:
-        sc_s = dataclasses.replace(sc, seed=s)
-        X = sc_s.plant().trajectory(sc_s.K)
-        xk, _ = kalman_reference(sc_s, X, sc_s.sensors().record(X))
+        X, xk, _ = kalman_run(dataclasses.replace(sc, seed=s))
         out.append(_half_ms(xk, X))
     return float(np.mean(out))
 

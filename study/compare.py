@@ -19,7 +19,7 @@ from fdo.config.design import design, method_for
 from fdo.config.scenario import Scenario, load_scenario
 from fdo.config.tomlwrite import dumps
 from fdo.engine.inprocess import run_method
-from fdo.study.metrics import EdgeMetrics, RunMetrics, kalman_reference
+from fdo.study.metrics import EdgeMetrics, RunMetrics, kalman_run
 from fdo.study.outputs import write_run
 from fdo.topology.observability import Array
 
@@ -130,8 +130,7 @@ def run_variant(
     """Every method on one scenario; each method's run directory is ``out/<key>/<method>``."""
     v = Variant(key, title, sc)
     plan = design(sc)
-    X = sc.plant().trajectory(sc.K)
-    xk, cov = kalman_reference(sc, X, sc.sensors().record(X))
+    _, xk, cov = kalman_run(sc)
     for name in methods:
         m = method_for(sc, plan, name)
         if progress is not None:

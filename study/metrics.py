@@ -38,6 +38,7 @@ __all__ = [
     "error_norms",
     "evaluate",
     "kalman_reference",
+    "kalman_run",
 ]
 
 #: Relative threshold of the convergence time.
@@ -349,6 +350,14 @@ class RunMetrics:
 def _rms(v: Array) -> float:
     with np.errstate(over="ignore"):  # a diverged estimate's rms is inf, not a crash
         return float(np.sqrt(np.mean(v**2)))
+
+
+def kalman_run(sc: Scenario) -> tuple[Array, Array, dict[str, float]]:
+    """``(X, x_kalman, (q, r))``: ``sc``'s plant trajectory and :func:`kalman_reference` on
+    the outputs its sensors record of it."""
+    X = sc.plant().trajectory(sc.K)
+    xk, cov = kalman_reference(sc, X, sc.sensors().record(X))
+    return X, xk, cov
 
 
 def kalman_reference(sc: Scenario, X: Array, Y: list[Array]) -> tuple[Array, dict[str, float]]:

@@ -20,7 +20,7 @@ from typing import Any
 from fdo.config.scenario import Scenario, load_scenario
 from fdo.config.tomlwrite import dumps
 from fdo.study.compare import NOISY_DURATION, PAPER_NOISE, Engine, in_process
-from fdo.study.metrics import kalman_reference
+from fdo.study.metrics import kalman_run
 
 __all__ = [
     "HEARTBEAT",
@@ -196,8 +196,8 @@ def run_rates(
         (key, label, rate, _case(sc, out, key, rate, duration)) for key, label, rate in settings
     ]
     first = cases[0][3]
-    X = first.plant().trajectory(first.K)
-    reference = kalman_reference(first, X, first.sensors().record(X))
+    _, xk, cov = kalman_run(first)
+    reference = (xk, cov)
     study = RateStudy(
         f"delayed (tau_bar = {first.tau_bar:g} s) and noisy", first.duration, (0.0, 0.0)
     )

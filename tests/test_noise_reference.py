@@ -29,7 +29,7 @@ from fdo.config.design import design
 from fdo.config.noise import expected_noise_rms
 from fdo.config.scenario import OutputNoise, ProcessNoise, Scenario, load_scenario
 from fdo.engine.inprocess import run_scenario
-from fdo.study.metrics import kalman_reference
+from fdo.study.metrics import kalman_run
 from tests.helpers import example
 
 #: Probability of each tail of the spread (a correct estimator fails a seed that rarely).
@@ -81,9 +81,7 @@ def _measured_rms(sc: Scenario, seeds: list[int]) -> np.ndarray:
 def _kalman_rms(sc: Scenario, seeds: list[int]) -> float:
     out = []
     for s in seeds:
-        sc_s = dataclasses.replace(sc, seed=s)
-        X = sc_s.plant().trajectory(sc_s.K)
-        xk, _ = kalman_reference(sc_s, X, sc_s.sensors().record(X))
+        X, xk, _ = kalman_run(dataclasses.replace(sc, seed=s))
         out.append(_ms(xk, X))
     return float(np.sqrt(np.mean(out)))
 
