@@ -322,14 +322,13 @@ class _Loop:
                 if role == "agent" and drv.t0 is not None:
                     up, when = data.split()
                     t = float(when) - drv.t0
+                    # A token back is no rejoin: the agent says when it is exact (rejoin).
                     if self.connected is not None and up != b"1":
                         self.gone.append((time.time(), int(j), t))  # decided after a settle
-                    elif up != b"1" and self.cut_off(float(when)):
-                        pass  # this process was the one gone: what it sees is no news
-                    elif not self.router_change(up == b"1", t) and up != b"1":
-                        self.seen(int(j), False, t, "seen")
-                    # A token back is no rejoin yet: the agent says when it is exact (rejoin).
-
+                    elif self.router_change(up == b"1", t):
+                        pass  # the router's loss or return (router mode), not an agent's
+                    elif up != b"1" and not self.cut_off(float(when)):
+                        self.seen(int(j), False, t, "seen")  # (cut off: this one was gone)
             elif kind == "view" and self.views is not None:
                 d = unpack(data, "view")
                 if int(d["i"]) != self.i:
