@@ -29,6 +29,7 @@ import psutil
 from fdo.engine.record import ProcessStats
 from fdo.net.protocol import Keys
 from fdo.net.transport import Transport, ZenohOptions
+from fdo.net.zygote import PROFILE_ENV
 
 if TYPE_CHECKING:
     from fdo.config.scenario import Scenario
@@ -202,7 +203,7 @@ class ThreadProfiles:
     """
 
     def __init__(self, label: str) -> None:
-        self.dir = os.environ.get("FDO_PROFILE_DIR")
+        self.dir = os.environ.get(PROFILE_ENV)
         self.label = label
         self._profiles: dict[int, Any] = {}
 
