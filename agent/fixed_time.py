@@ -42,6 +42,7 @@ from collections.abc import Sequence
 
 import numpy as np
 from scipy.linalg import expm
+from scipy.linalg.lapack import dgetrf, dgetri
 
 from fdo.agent.core import KIND_Z, CoreStats, Message, MethodFlow, SystemSpec, nan_vector
 from fdo.agent.kernel import KernelChannel
@@ -83,8 +84,15 @@ def wls_solver(M: Array, W: Array | None) -> Array:
     -------
     G : (n, m).
     """
-    if M.shape[0] == M.shape[1]:  # inv is LAPACK's gesv on the identity, as solve(M, I) is
-        return np.asarray(np.linalg.inv(M), dtype=np.float64)
+    if M.shape[0] == M.shape[1]:
+        # LAPACK's LU inverse without numpy.linalg's wrapper, which costs twice the
+        # arithmetic at n = 16 (a fresh reconstruction inverts once per pattern of lags).
+        lu, piv, info = dgetrf(M)
+        if info == 0:
+            G, info = dgetri(lu, piv)
+        if info != 0:
+            raise np.linalg.LinAlgError(f"singular row matrix (LAPACK info {info})")
+        return np.asarray(G, dtype=np.float64)
     U = np.eye(M.shape[0]) if W is None else np.linalg.cholesky(W).T
     G, *_ = np.linalg.lstsq(U @ M, U, rcond=None)
     return np.asarray(G, dtype=np.float64)

@@ -13,9 +13,15 @@ does with a table of its own.
 
 from __future__ import annotations
 
-from fdo.netem import Constant, Netem, due_sample
+from itertools import pairwise
 
-__all__ = ["PATH_WINDOW", "WINDOW", "HopTable"]
+import numpy as np
+from numpy.typing import NDArray
+
+from fdo.netem import Constant, Netem, due_sample
+from fdo.netem.model import TICK_TOL
+
+__all__ = ["BLOCK", "WINDOW", "HopTable"]
 
 #: Samples of hops remembered behind the newest one asked for (older ones are recomputed
 #: if ever asked for again: the table bounds memory, never results). The table holds
@@ -23,9 +29,15 @@ __all__ = ["PATH_WINDOW", "WINDOW", "HopTable"]
 #: 100 Hz: 8192 filled for 164 s, +10 MB, the soak's whole RSS growth): 2048 is still
 #: well beyond any bundle's delay plus the virtual plant's lead (1000 samples).
 WINDOW = 2048
-#: Samples of path timings remembered: every runtime asks for a sample's paths within a few
-#: samples of each other (one per origin and tree node, so a short window bounds memory).
-PATH_WINDOW = 64
+#: Hops of one edge drawn at once (a vectorised draw costs about 0.4 us a hop at this size,
+#: one in Python integers about 10 us).
+BLOCK = 256
+_WINDOW_BLOCKS = WINDOW // BLOCK
+#: Blocks of path timings remembered behind the newest: every runtime asks for a sample's
+#: paths within a few samples of each other (one per origin and tree node).
+_PATH_BLOCKS = 2
+#: Edge blocks of lags kept as arrays for path timings (cleared when full).
+_LAG_ARRAYS = 4096
 
 
 class HopTable:
@@ -45,9 +57,11 @@ class HopTable:
         self._fixed: dict[tuple[int, int], float | None] = {}
         self._fixed_lag: dict[tuple[int, int], int] = {}
         self._const: dict[tuple[int, int], tuple[float, bool, int | None]] = {}
-        self._by_tick: dict[int, dict[tuple[int, int], tuple[float, bool, int | None]]] = {}
-        self._low = 0  # no tick below this is kept
-        self._paths: dict[int, dict[tuple[int, ...], tuple[int, int] | None]] = {}
+        self._by_block: dict[int, dict[tuple[int, int], list[tuple[float, bool, int | None]]]] = {}
+        self._low = 0  # no block below this is kept
+        self._paths: dict[int, dict[tuple[int, ...], list[tuple[int, int] | None]]] = {}
+        self._paths_low = 0
+        self._lag_arrays: dict[tuple[int, int, int], NDArray[np.int64]] = {}
 
     def fixed(self, u: int, v: int) -> float | None:
         """The edge's delay if it is constant and lossless (the same for every bundle)."""
@@ -96,45 +110,91 @@ class HopTable:
 
         Each hop is the bundle its sender sends at the block's forward tick (``s`` at the
         origin): ``A = t + lag(u, v, t)``, forwarded at ``A``, or ``A + 1`` after a zero-delay
-        hop into a lower id. A path's timing extends its parent path's, so every prefix is
-        remembered: the runtimes of one process share the paths of one tree.
+        hop into a lower id. Worked out for BLOCK samples of a path at once
+        (:meth:`timings`); the runtimes of one process share them.
         """
-        tick = self._paths.get(s)
-        if tick is None:
-            if len(self._paths) >= 2 * PATH_WINDOW:  # keep the samples near this one
-                self._paths = {t: p for t, p in self._paths.items() if abs(t - s) < PATH_WINDOW}
-            tick = self._paths[s] = {}
-        elif path in tick:
-            return tick[path]
-        if len(path) == 2:
-            t: int | None = s
-        else:
-            head = self.timing(path[:-1], s)
-            t = None if head is None else head[1]
-        got: tuple[int, int] | None = None
-        if t is not None:
-            u, v = path[-2], path[-1]
-            n = self.lag(u, v, t)
-            if n is not None:
-                A = t + n
-                got = (A, A + 1 if (n == 0 and u > v) else A)
-        tick[path] = got
-        return got
+        b = s // BLOCK
+        by_path = self._paths.get(b)
+        if by_path is None:
+            if b - self._paths_low > 2 * _PATH_BLOCKS:  # keep the blocks near this one
+                self._paths = {c: p for c, p in self._paths.items() if c > b - _PATH_BLOCKS}
+                self._paths_low = b - _PATH_BLOCKS
+            by_path = self._paths[b] = {}
+        got = by_path.get(path)
+        if got is None:
+            A, F = self.timings(path, np.arange(b * BLOCK, (b + 1) * BLOCK))
+            got = by_path[path] = [
+                None if a < 0 else (a, f) for a, f in zip(A.tolist(), F.tolist(), strict=True)
+            ]
+        return got[s - b * BLOCK]
+
+    def timings(
+        self, path: tuple[int, ...], samples: NDArray[np.int64]
+    ) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+        """:meth:`timing` of the blocks of ``samples`` along ``path``, as two arrays
+        ``(arrival, forward)``, both -1 where a hop loses the block."""
+        t = samples
+        ok = np.ones(t.shape, dtype=bool)
+        A = F = t
+        for u, v in pairwise(path):
+            n = self._lags(u, v, np.where(ok, t, 0))
+            ok &= n >= 0
+            A = t + n
+            F = A + (n == 0) if u > v else A
+            t = F
+        return np.where(ok, A, -1), np.where(ok, F, -1)
+
+    def _lags(self, u: int, v: int, t: NDArray[np.int64]) -> NDArray[np.int64]:
+        """:meth:`lag` at each of ``t`` (-1 where lost)."""
+        if self.fixed(u, v) is not None:
+            return np.full(t.shape, self.lag(u, v, 0), dtype=np.int64)
+        if t.size == 0:
+            return t
+        lo, hi = int(t.min()) // BLOCK, int(t.max()) // BLOCK
+        parts = [self._lag_block(u, v, c) for c in range(lo, hi + 1)]
+        lags = parts[0] if len(parts) == 1 else np.concatenate(parts)
+        return lags[t - lo * BLOCK]
+
+    def _lag_block(self, u: int, v: int, b: int) -> NDArray[np.int64]:
+        key = (u, v, b)
+        lags = self._lag_arrays.get(key)
+        if lags is None:
+            if len(self._lag_arrays) >= _LAG_ARRAYS:
+                self._lag_arrays.clear()
+            lags = self._lag_arrays[key] = self._draw(u, v, b)[2]
+        return lags
 
     def _random(self, u: int, v: int, t: int) -> tuple[float, bool, int | None]:
-        tick = self._by_tick.get(t)
+        b = t // BLOCK
+        tick = self._by_block.get(b)
         if tick is None:
-            if t - self._low > 2 * WINDOW:
-                self._prune(t - WINDOW)
-            tick = self._by_tick[t] = {}
+            if b - self._low > 2 * _WINDOW_BLOCKS:
+                self._prune(b - _WINDOW_BLOCKS)
+            tick = self._by_block[b] = {}
         got = tick.get((u, v))
         if got is None:
-            h = self.netem.hop(u, v, t * self.dt, (u, v, t))
-            lag = None if h.lost else due_sample(t, h.delay, self.dt) - t
-            got = tick[(u, v)] = (h.delay, h.lost, lag)
-        return got
+            got = tick[(u, v)] = self._block(u, v, b)
+        return got[t - b * BLOCK]
+
+    def _block(self, u: int, v: int, b: int) -> list[tuple[float, bool, int | None]]:
+        """Every hop of edge ``u -> v`` in block ``b``, as :meth:`transit` gives it."""
+        delay, lost, lag = self._draw(u, v, b)
+        return [
+            (d, gone, None if gone else n)
+            for d, gone, n in zip(delay.tolist(), lost.tolist(), lag.tolist(), strict=True)
+        ]
+
+    def _draw(
+        self, u: int, v: int, b: int
+    ) -> tuple[NDArray[np.float64], NDArray[np.bool_], NDArray[np.int64]]:
+        """``(delay, lost, lag)`` of the BLOCK hops of block ``b`` in one vectorised draw
+        (lag -1 where lost)."""
+        delay, lost = self.netem.edge_hops(u, v, np.arange(b * BLOCK, (b + 1) * BLOCK), self.dt)
+        # due_sample(t, d, dt) - t, elementwise: the same double operations.
+        lag = np.maximum(0, np.ceil(delay / self.dt - TICK_TOL)).astype(np.int64)
+        return delay, lost, np.where(lost, -1, lag)
 
     def _prune(self, low: int) -> None:
-        for t in [t for t in self._by_tick if t < low]:
-            del self._by_tick[t]
+        for b in [b for b in self._by_block if b < low]:
+            del self._by_block[b]
         self._low = low

@@ -566,10 +566,8 @@ class AgentRuntime:
                     ticks.update(range(start, K, period))
                     continue
                 path = self._path(j, src)
-                for s in range(start, K, period):
-                    tm = self.timing(path, s)
-                    if tm is not None and tm[1] < K:
-                        ticks.add(tm[1])
+                _, fwd = self.hops.timings(path, np.arange(start, K, period))
+                ticks.update(fwd[(fwd >= 0) & (fwd < K)].tolist())
             out[src] = len(ticks)
         return out
 

@@ -19,8 +19,11 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from itertools import pairwise
 
-from fdo.netem.profiles import Constant, DelayProfile
-from fdo.netem.rng import uniform01
+import numpy as np
+from numpy.typing import NDArray
+
+from fdo.netem.profiles import Constant, DelayProfile, Uniform
+from fdo.netem.rng import uniform01, uniform01_many
 
 __all__ = [
     "EdgeModel",
@@ -35,7 +38,7 @@ __all__ = [
 _LOSS_SALT = 0x1055
 _DELAY_SALT = 0xDE1A
 #: Tolerance on delay / dt so that float noise (0.27 / 0.001 = 270.00000000000006) is not a sample.
-_TICK_TOL = 1e-9
+TICK_TOL = 1e-9
 
 
 @dataclass(frozen=True)
@@ -158,6 +161,41 @@ class Netem:
         lost = m.loss > 0.0 and uniform01(*lossy, _LOSS_SALT) < m.loss
         return Hop(src, dst, sent, m.profile.delay(sent, (src, dst, *key, _DELAY_SALT)), lost)
 
+    def edge_hops(
+        self, src: int, dst: int, samples: NDArray[np.int64], dt: float
+    ) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+        """:meth:`hop` of the bundles a node sends on ``src -> dst`` at ``samples``, at once.
+
+        Bit for bit ``hop(src, dst, t dt, (src, dst, t))`` for each ``t`` (a bundle is named
+        by its edge and sample): vectorised for constant and uniform delays, one call per
+        sample for the other profiles.
+
+        Parameters
+        ----------
+        src, dst : the edge.
+        samples : the send samples, non-negative.
+        dt : sampling period (a hop of sample ``t`` leaves at ``t dt``).
+
+        Returns
+        -------
+        ``(delay, lost)``, each shaped like ``samples``.
+        """
+        m = self.model(src, dst)
+        p = m.profile
+        if isinstance(p, Constant):
+            delay = np.full(samples.shape, p.value)
+        elif isinstance(p, Uniform):
+            key = (src, dst, self.seed, src, dst, src, dst)
+            delay = p.low + (p.high - p.low) * uniform01_many(key, samples, (_DELAY_SALT,))
+        else:
+            hops = [self.hop(src, dst, t * dt, (src, dst, t)) for t in samples.tolist()]
+            return np.array([h.delay for h in hops]), np.array([h.lost for h in hops])
+        if m.loss == 0.0:
+            return delay, np.zeros(samples.shape, dtype=bool)
+        win = samples if m.burst == 1 else samples // m.burst
+        u = uniform01_many((self.seed, src, dst, src, dst), win, (_LOSS_SALT,))
+        return delay, u < m.loss
+
     def transit(
         self, route: Sequence[int], sample: int, dt: float, dest: int | None = None
     ) -> Transit:
@@ -222,7 +260,7 @@ def due_sample(sample: int, delay: float, dt: float) -> int:
     -------
     ``k_due``.
     """
-    return sample + max(0, math.ceil(delay / dt - _TICK_TOL))
+    return sample + max(0, math.ceil(delay / dt - TICK_TOL))
 
 
 def route_ticks(netem: Netem, route: Sequence[int], dt: float) -> int:
@@ -237,7 +275,7 @@ def route_ticks(netem: Netem, route: Sequence[int], dt: float) -> int:
     ticks = 0
     for m, (u, v) in enumerate(hops):
         b = netem.model(u, v).profile.bound
-        t = max(0, math.ceil(b / dt - _TICK_TOL))
+        t = max(0, math.ceil(b / dt - TICK_TOL))
         if m < len(hops) - 1 and u > v:
             t = max(t, 1)
         ticks += t

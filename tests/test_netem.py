@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from itertools import pairwise
 from pathlib import Path
 
 import numpy as np
@@ -79,6 +80,81 @@ def test_bursty_loss_loses_whole_windows_at_the_same_rate() -> None:
     ]
     with pytest.raises(ValueError, match="burst"):
         EdgeModel(Constant(0.0), burst=0)
+
+
+@pytest.mark.parametrize(
+    "model",
+    [
+        EdgeModel(Constant(0.05)),
+        EdgeModel(Constant(0.02), loss=0.3),
+        EdgeModel(Uniform(0.005, 0.02)),
+        EdgeModel(Uniform(0.0, 0.013), loss=0.25),
+        EdgeModel(Uniform(0.01, 0.05), loss=0.1, burst=7),
+        EdgeModel(Sine(0.05, 0.03, 0.7), loss=0.2),
+        EdgeModel(RandomWalk(0.01, 0.05, 0.004)),
+    ],
+    ids=["constant", "constant-lossy", "uniform", "uniform-lossy", "bursty", "sine", "walk"],
+)
+def test_an_edge_s_hops_at_once_are_its_hops_one_by_one(model: EdgeModel) -> None:
+    """The vectorised draws (what a node's hop table uses) equal the per-hop model bit for
+    bit, hop table included: a different bit would break swarm = simulate."""
+    from fdo.engine.hops import BLOCK, HopTable
+    from fdo.netem.rng import uniform01, uniform01_many
+
+    dt = 0.001
+    net = Netem(edges={(3, 7): model}, seed=11)
+    ts = np.arange(0, 3 * BLOCK + 5)
+    delay, lost = net.edge_hops(3, 7, ts, dt)
+    one = [net.hop(3, 7, t * dt, (3, 7, t)) for t in ts.tolist()]
+    assert delay.tolist() == [h.delay for h in one]
+    assert lost.tolist() == [h.lost for h in one]
+    table = HopTable(net, dt)
+    for t in [*range(2 * BLOCK + 3, 0, -5), 3 * BLOCK + 4, 0]:  # out of order, across blocks
+        h = one[t]
+        lag = None if h.lost else due_sample(t, h.delay, dt) - t
+        assert table.transit(3, 7, t) == (h.delay, h.lost, lag)
+    big = np.array([0, 1, 2**40 + 3, 2**62 + 1])
+    assert uniform01_many((5, 2**64 + 9), big, (1, 2)).tolist() == [
+        uniform01(5, 2**64 + 9, int(k), 1, 2) for k in big
+    ]
+
+
+def test_path_timings_follow_each_hop_s_own_draw() -> None:
+    """A block's arrival and forward ticks along a path, computed hop by hop from the
+    per-hop model, equal the hop table's (looked up in any order, and as arrays)."""
+    from fdo.engine.hops import BLOCK, HopTable
+
+    dt = 0.002
+    net = Netem(
+        default=EdgeModel(Uniform(0.0, 0.011), loss=0.1),
+        edges={(2, 1): EdgeModel(Constant(0.0)), (1, 4): EdgeModel(Sine(0.004, 0.003, 0.5))},
+        seed=5,
+    )
+
+    def by_hand(path: tuple[int, ...], s: int) -> tuple[int, int] | None:
+        t = s
+        for u, v in pairwise(path):
+            h = net.hop(u, v, t * dt, (u, v, t))
+            if h.lost:
+                return None
+            A = due_sample(t, h.delay, dt)
+            F = A + 1 if (t == A and u > v) else A  # zero delay into a lower id: next tick
+            t = F
+        return A, F
+
+    paths = [(3, 2), (3, 2, 1), (3, 2, 1, 4), (2, 1, 4, 5)]
+    table = HopTable(net, dt)
+    order = [*range(3 * BLOCK - 1, -1, -7), BLOCK - 1, BLOCK, 0]
+    for p in paths:
+        want = [by_hand(p, s) for s in order]
+        assert [table.timing(p, s) for s in order] == want
+        A, F = table.timings(p, np.array(order))
+        got = zip(A.tolist(), F.tolist(), strict=True)
+        assert [None if a < 0 else (a, f) for a, f in got] == want
+    assert any(by_hand(paths[2], s) is None for s in order)  # losses are exercised
+    via_zero = [by_hand(paths[1], s) for s in range(20)]  # 2 -> 1 has no delay
+    assert all(tm is None or tm[1] == tm[0] + 1 for tm in via_zero)  # so the extra tick
+    assert any(tm is not None for tm in via_zero)
 
 
 def test_due_sample_treats_exact_multiples_exactly() -> None:
