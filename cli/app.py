@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import functools
 import os
 import sys
 import traceback
+from typing import Any
 
 # One BLAS thread: fdo's matrices are tiny (threads only contend on 2 cores), and every
 # process, in process or in a swarm, then runs the same single-threaded kernels.
@@ -56,10 +58,19 @@ def _register() -> None:
 _register()
 
 
+@functools.cache
+def command() -> Any:
+    """The click command of :data:`app`, built once: typer builds it anew on every call, about
+    50 ms here, and a node forked from the zygote (net/zygote.py) reuses the zygote's."""
+    from typer.main import get_command
+
+    return get_command(app)
+
+
 def main() -> None:
     """Console entry point: one clear line per error, exit 2 for bad input, 1 for failed runs."""
     try:
-        app()
+        command()()
     except InputError as e:
         if _state["debug"]:
             traceback.print_exc()

@@ -84,32 +84,53 @@ def _nonneg(v: object, what: str) -> int:
     return v
 
 
+_F8 = np.dtype("<f8")
+#: Row lists already checked (they repeat every sample): each a tuple of ints >= 0.
+_ROWS_OK: set[tuple[int, ...]] = set()
+_ROWS_MAX = 4096  # junk rows cannot grow it past this
+
+
+def _rows(rows: object, i: int) -> tuple[int, ...]:
+    bad = WireError(f"block {i}: rows: expected a list of row indices, found {rows!r}")
+    if type(rows) is not list:
+        raise bad
+    try:
+        t = tuple(rows)
+        if t in _ROWS_OK:
+            return t
+    except TypeError:  # an unhashable entry (a list, a map)
+        raise bad from None
+    if not all(type(r) is int and r >= 0 for r in t):
+        raise bad
+    if len(_ROWS_OK) >= _ROWS_MAX:
+        _ROWS_OK.clear()
+    _ROWS_OK.add(t)
+    return t
+
+
 def _block(x: object, i: int) -> Block:
-    if not isinstance(x, list) or len(x) != 5:
+    if type(x) is not list or len(x) != 5:
         raise WireError(f"block {i}: expected [kind, origin, sample, rows, values]")
     kind, origin, sample, rows, raw = x
-    if kind not in (KIND_Z, KIND_X):
+    if kind != KIND_Z and kind != KIND_X:
         raise WireError(f"block {i}: kind: expected 'z' or 'x', found {kind!r}")
-    if not isinstance(rows, list) or not all(type(r) is int and r >= 0 for r in rows):
-        raise WireError(f"block {i}: rows: expected a list of row indices, found {rows!r}")
-    if not isinstance(raw, bytes) or len(raw) % 8:
+    t = _rows(rows, i)
+    if type(raw) is not bytes or len(raw) % 8:
         raise WireError(f"block {i}: values: expected float64 bytes")
-    values = np.frombuffer(raw, dtype="<f8")  # read-only view: nobody writes received values
-    if kind == KIND_Z and len(rows) != values.size:
-        raise WireError(f"block {i}: {len(rows)} rows but {values.size} values", "shape")
+    values = np.frombuffer(raw, _F8)  # read-only view: nobody writes received values
+    if kind == KIND_Z and len(t) != values.size:
+        raise WireError(f"block {i}: {len(t)} rows but {values.size} values", "shape")
     # NaN and Inf propagate through the sum: a finite sum proves every value finite, and only
     # a sum that overflows needs the elementwise test. (Python's float sum: faster than numpy's
     # on a few values, and it overflows without a warning.)
     vals = values.tolist()
     if not math.isfinite(sum(vals)) and not all(map(math.isfinite, vals)):
         raise WireError(f"block {i}: values: non-finite", "non_finite")
-    return Block(
-        kind,
-        _nonneg(origin, f"block {i}: origin"),
-        _nonneg(sample, f"block {i}: sample"),
-        tuple(rows),
-        values,
-    )
+    if type(origin) is not int or origin < 0:  # bool is an int subclass, and not an index
+        _nonneg(origin, f"block {i}: origin")
+    if type(sample) is not int or sample < 0:
+        _nonneg(sample, f"block {i}: sample")
+    return Block(kind, origin, sample, t, values)
 
 
 def decode(data: bytes) -> Bundle:

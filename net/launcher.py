@@ -308,7 +308,7 @@ class Swarm:
         if self.opts.netns or not self.opts.fork:
             return
         (self.out / "logs").mkdir(parents=True, exist_ok=True)
-        try:
+        try:  # not waited for here: Swarm.start does, after the planning
             self.zygote = Zygote(self.opts.python, self.env, self.out / "logs" / "zygote.log")
         except OSError as e:
             print(f"fdo: {e}; starting a fresh interpreter per process", file=sys.stderr)
@@ -347,6 +347,12 @@ class Swarm:
         if self.net is not None:
             for p in self.procs:
                 p.argv = self.net.exec_prefix(p.role, p.id) + p.argv
+        if self.zygote is not None:
+            try:
+                self.zygote.wait_ready()
+            except OSError as e:
+                print(f"fdo: {e}; starting a fresh interpreter per process", file=sys.stderr)
+                self.zygote = None
         for p in self.procs:
             self.spawn(p, "wb")
             if self.net is not None and p.role == "router":

@@ -74,8 +74,9 @@ class Forked:
 class Zygote:
     """The launcher's end: start the zygote, fork nodes from it, learn how they exit.
 
-    Raises OSError if the zygote cannot start or refuses to fork (the caller then starts
-    fresh interpreters instead).
+    The constructor only starts it: :meth:`wait_ready` (or the first :meth:`spawn`) waits for
+    its imports and raises OSError if it cannot start or refuses to fork (the caller then
+    starts fresh interpreters instead).
     """
 
     def __init__(self, python: str, env: dict[str, str], log: Path) -> None:
@@ -97,11 +98,16 @@ class Zygote:
         self._closed = False
         self._reader = threading.Thread(target=self._read, args=(self.proc.stdout,), daemon=True)
         self._reader.start()
+        self.log = log
+
+    def wait_ready(self) -> None:
+        """Wait for the zygote's imports (the caller plans meanwhile); raises OSError if it
+        does not come up, after ending it."""
         with self.cond:
             self.cond.wait_for(lambda: self._ready or self._closed, READY_TIMEOUT)
         if not self._ready:
             self.close()
-            raise OSError(f"the node zygote did not start (see {log})")
+            raise OSError(f"the node zygote did not start (see {self.log})")
 
     def _read(self, out: IO[bytes]) -> None:
         for line in out:
@@ -120,6 +126,7 @@ class Zygote:
 
     def spawn(self, argv: list[str], log: Path, append: bool, env: dict[str, str]) -> Forked:
         """Fork ``fdo argv...`` with stdout and stderr to ``log``."""
+        self.wait_ready()
         req = {"argv": argv, "log": str(log), "append": append, "env": env}
         with self.cond:
             self._in.write(json.dumps(req).encode() + b"\n")
@@ -243,11 +250,9 @@ def _reap() -> None:
 
 def _warm() -> None:
     """Parse each node's command line once: typer imports its coercion code (pydantic) then."""
-    from typer.main import get_command
-
     import fdo.cli.app
 
-    group = get_command(fdo.cli.app.app)
+    group = fdo.cli.app.command()
     commands = getattr(group, "commands", {})
     for role, args in NODE_ARGS.items():
         with contextlib.suppress(Exception):

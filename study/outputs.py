@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import sys
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -37,14 +38,24 @@ def write_run(
     steady-state window in seconds.
     """
     out.mkdir(parents=True, exist_ok=True)
-    metrics = evaluate(sc, run, reference=reference, steady=steady)
+    # zlib lets go of the GIL: the trace compresses (0.8 s at N = 32) while the metrics run.
+    with ThreadPoolExecutor(1) as pool:
+        trace = pool.submit(
+            np.savez_compressed,
+            out / "trace.npz",
+            t=run.t,
+            x=run.x,
+            xhat=run.xhat,
+            **run.netem.arrays(),
+        )
+        metrics = evaluate(sc, run, reference=reference, steady=steady)
+        trace.result()
     metrics.engine = engine
     metrics.extra.update(extra or {})
     if figures and not figs.available():  # the slim image: everything but the PNGs
         figures = False
         metrics.extra["figures"] = figs.NO_MATPLOTLIB
         print(f"fdo: figures {figs.NO_MATPLOTLIB}", file=sys.stderr)
-    np.savez_compressed(out / "trace.npz", t=run.t, x=run.x, xhat=run.xhat, **run.netem.arrays())
     (out / "metrics.json").write_text(
         json.dumps(metrics.to_dict(), indent=1, allow_nan=False, default=_jsonable) + "\n"
     )

@@ -29,6 +29,7 @@ def _env() -> dict[str, str]:
 @pytest.fixture
 def zygote(tmp_path: Path) -> Iterator[Zygote]:
     z = Zygote(sys.executable, _env(), tmp_path / "zygote.log")
+    z.wait_ready()
     yield z
     z.close()
 
