@@ -54,7 +54,7 @@ import numpy as np
 
 from fdo.agent.core import EstimatorCore, Message, MethodFlow
 from fdo.engine.badmsg import HORIZON
-from fdo.engine.hops import HopTable
+from fdo.engine.hops import BLOCK, HopTable
 from fdo.engine.traffic import EdgeCount, NetemRow
 from fdo.engine.wire import Block, Bundle
 from fdo.netem import Netem
@@ -114,6 +114,10 @@ class _Expect:
     offset: tuple[int, int] | None  # (arrival, forward) lags
     next_s: int
     due: list[tuple[int, int]] = field(default_factory=list)  # heap of (tick, sample)
+    #: Random paths: the samples due at each tick not reached yet (worked out a hop table
+    #: block at a time), and the newest tick whose samples are in ``now``.
+    ticks: dict[int, list[int]] = field(default_factory=dict)
+    upto: int = -1
     now: list[int] = field(default_factory=list)  # samples whose tick has come
     arrived: dict[int, Message] = field(default_factory=dict)  # destination side
     got: set[int] = field(default_factory=set)  # relay side: samples whose block is in
@@ -289,7 +293,7 @@ class AgentRuntime:
             tm = self.timing(path, 0)
             assert tm is not None
             offset = tm
-        return _Expect(path, offset, start, period=period, event=event)
+        return _Expect(path, offset, start, period=period, event=event, upto=start - 1)
 
     def _watermark_ok(self, src: int, a: int) -> bool:
         """Whether nothing sent at ``a`` or before on ``src -> self`` is still coming."""
@@ -467,14 +471,35 @@ class AgentRuntime:
                 e.next_s += e.period
             return
         else:
-            while e.next_s <= k:  # a block never arrives before it is sent
-                s = e.next_s
-                tm = self.timing(e.path, s)
-                if tm is not None:
-                    heapq.heappush(e.due, (tm[1] if use_forward else tm[0], s))
-                e.next_s = s + e.period
+            if e.next_s <= k:
+                self._schedule(e, k, use_forward)
+            if e.upto < k:  # a block never arrives before it is sent: no tick below next_s
+                ticks, now = e.ticks, e.now
+                for t in range(e.upto + 1, k + 1):
+                    got = ticks.pop(t, None)
+                    if got is not None:
+                        now.extend(got)
+                e.upto = k
+            return
         while e.due and e.due[0][0] <= k:
             e.now.append(heapq.heappop(e.due)[1])
+
+    def _schedule(self, e: _Expect, k: int, use_forward: bool) -> None:
+        """File the samples from ``e.next_s`` to the end of ``k``'s hop-table block under
+        the tick each is due at (in order of sample within a tick, as a heap of
+        ``(tick, sample)`` would give them)."""
+        end = (k // BLOCK + 1) * BLOCK
+        ss = np.arange(e.next_s, end, e.period)
+        A, F = self.hops.timings(e.path, ss)
+        ticks = e.ticks
+        for s, t in zip(ss.tolist(), (F if use_forward else A).tolist(), strict=True):
+            if t >= 0:  # else lost on the way
+                got = ticks.get(t)
+                if got is None:
+                    ticks[t] = [s]
+                else:
+                    got.append(s)
+        e.next_s = int(ss[-1]) + e.period
 
     def can_flush(self) -> bool:
         """Virtual time: the next sample's own rows are made and every block due to be

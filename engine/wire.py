@@ -85,27 +85,14 @@ def _nonneg(v: object, what: str) -> int:
 
 
 _F8 = np.dtype("<f8")
-#: Row lists already checked (they repeat every sample): each a tuple of ints >= 0.
-_ROWS_OK: set[tuple[int, ...]] = set()
-_ROWS_MAX = 4096  # junk rows cannot grow it past this
+_INT = {int}
 
 
 def _rows(rows: object, i: int) -> tuple[int, ...]:
-    bad = WireError(f"block {i}: rows: expected a list of row indices, found {rows!r}")
-    if type(rows) is not list:
-        raise bad
-    try:
-        t = tuple(rows)
-        if t in _ROWS_OK:
-            return t
-    except TypeError:  # an unhashable entry (a list, a map)
-        raise bad from None
-    if not all(type(r) is int and r >= 0 for r in t):
-        raise bad
-    if len(_ROWS_OK) >= _ROWS_MAX:
-        _ROWS_OK.clear()
-    _ROWS_OK.add(t)
-    return t
+    # The types in one C-level pass (a bool is an int subclass, and equal to 0 or 1).
+    if type(rows) is not list or (rows and (set(map(type, rows)) != _INT or min(rows) < 0)):
+        raise WireError(f"block {i}: rows: expected a list of row indices, found {rows!r}")
+    return tuple(rows)
 
 
 def _block(x: object, i: int) -> Block:
