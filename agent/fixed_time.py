@@ -42,7 +42,7 @@ from collections.abc import Sequence
 
 import numpy as np
 from scipy.linalg import expm
-from scipy.linalg.lapack import dgetrf, dgetri
+from scipy.linalg.lapack import dgesv, dgetrf, dgetri
 
 from fdo.agent.core import KIND_Z, CoreStats, Message, MethodFlow, SystemSpec, nan_vector
 from fdo.agent.kernel import KernelChannel
@@ -174,6 +174,7 @@ class KernelAgent:
         self._blocks = _row_blocks(len(self.own_rows), self.members, self.member_rows)
         self.newest: dict[int, tuple[int, Array]] = {}  # member -> (sample, rows) (fresh)
         self._G: dict[tuple[int, ...], Array] = {}
+        self._once: set[tuple[int, ...]] = set()  # patterns of lags solved once, not inverted
         self._back: dict[int, Array] = {}
         self._rows: dict[tuple[int, int], Array] = {}  # (first row, lag) -> M[a:b] e^{-A lag dt}
         #: Re-planning (engine/faults.py): the next CN set and its first sample, the lag bound
@@ -203,9 +204,7 @@ class KernelAgent:
         """The solve matrix of the fresh reconstruction for the members' lags (in samples)."""
         G = self._G.get(lags)
         if G is None:
-            Mk = self.M.copy()
-            for (_, a, b), lag in zip(self._blocks, lags, strict=True):
-                Mk[a:b] = self._rows_back(a, b, lag)
+            Mk = self._M_at(lags)
             if len(self._G) >= PATTERNS:
                 self._G.clear()
             G = wls_solver(Mk, self.W)
@@ -213,6 +212,13 @@ class KernelAgent:
                 G = _blind(G, Mk)
             self._G[lags] = G
         return G
+
+    def _M_at(self, lags: tuple[int, ...]) -> Array:
+        """The stacked row matrix for the members' lags: each member's rows taken back."""
+        Mk = self.M.copy()
+        for (_, a, b), lag in zip(self._blocks, lags, strict=True):
+            Mk[a:b] = self._rows_back(a, b, lag)
+        return Mk
 
     def _rows_back(self, a: int, b: int, lag: int) -> Array:
         """``M[a:b] e^{-A lag dt}``: a member's rows taken back ``lag`` samples, computed once
@@ -388,10 +394,21 @@ class KernelAgent:
             lag > b + self.stale_lag - self.D for lag, b in zip(lags, self._bound, strict=True)
         ):
             stats.stale_estimates += 1
+        v = np.concatenate([own] + [newest[j][1] for j in self.members])
         G = self._G.get(lags)
         if G is None:
+            M = self.M
+            if M.shape[0] == M.shape[1] and self.unseen is None and lags not in self._once:
+                # A pattern's first time, one LU solve: under random delays with several
+                # members a pattern of lags rarely comes back, and an inverse costs more.
+                if len(self._once) >= PATTERNS:
+                    self._once.clear()
+                self._once.add(lags)
+                _, _, x, info = dgesv(self._M_at(lags), v)
+                if info != 0:
+                    raise np.linalg.LinAlgError(f"singular row matrix (LAPACK info {info})")
+                return x  # type: ignore[no-any-return]
             G = self._G_at(lags)
-        v = np.concatenate([own] + [newest[j][1] for j in self.members])
         return G.dot(v)  # type: ignore[no-any-return]
 
     # --- re-planning (engine/faults.py) ---------------------------------------------------
