@@ -36,8 +36,6 @@ _WINDOW_BLOCKS = WINDOW // BLOCK
 #: Blocks of path timings remembered behind the newest: every runtime asks for a sample's
 #: paths within a few samples of each other (one per origin and tree node).
 _PATH_BLOCKS = 2
-#: Edge blocks of lags kept as arrays for path timings (cleared when full).
-_LAG_ARRAYS = 4096
 
 
 class HopTable:
@@ -61,7 +59,8 @@ class HopTable:
         self._low = 0  # no block below this is kept
         self._paths: dict[int, dict[tuple[int, ...], list[tuple[int, int] | None]]] = {}
         self._paths_low = 0
-        self._lag_arrays: dict[tuple[int, int, int], NDArray[np.int64]] = {}
+        self._lag_by_block: dict[int, dict[tuple[int, int], NDArray[np.int64]]] = {}
+        self._lag_low = 0
 
     def fixed(self, u: int, v: int) -> float | None:
         """The edge's delay if it is constant and lossless (the same for every bundle)."""
@@ -129,39 +128,48 @@ class HopTable:
         return got[s - b * BLOCK]
 
     def timings(
-        self, path: tuple[int, ...], samples: NDArray[np.int64]
+        self, path: tuple[int, ...], samples: NDArray[np.int64], keep: bool = True
     ) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
         """:meth:`timing` of the blocks of ``samples`` along ``path``, as two arrays
-        ``(arrival, forward)``, both -1 where a hop loses the block."""
+        ``(arrival, forward)``, both -1 where a hop loses the block. ``keep=False``: remember
+        no new hop block (a look back over a whole run keeps it from filling the table)."""
         t = samples
         ok = np.ones(t.shape, dtype=bool)
         A = F = t
         for u, v in pairwise(path):
-            n = self._lags(u, v, np.where(ok, t, 0))
+            # A lost block's hops are not looked up (its own sample stands in: in range).
+            n = self._lags(u, v, np.where(ok, t, samples), keep)
             ok &= n >= 0
             A = t + n
             F = A + (n == 0) if u > v else A
             t = F
         return np.where(ok, A, -1), np.where(ok, F, -1)
 
-    def _lags(self, u: int, v: int, t: NDArray[np.int64]) -> NDArray[np.int64]:
+    def _lags(self, u: int, v: int, t: NDArray[np.int64], keep: bool) -> NDArray[np.int64]:
         """:meth:`lag` at each of ``t`` (-1 where lost)."""
         if self.fixed(u, v) is not None:
             return np.full(t.shape, self.lag(u, v, 0), dtype=np.int64)
         if t.size == 0:
             return t
         lo, hi = int(t.min()) // BLOCK, int(t.max()) // BLOCK
-        parts = [self._lag_block(u, v, c) for c in range(lo, hi + 1)]
+        parts = [self._lag_block(u, v, c, keep) for c in range(lo, hi + 1)]
         lags = parts[0] if len(parts) == 1 else np.concatenate(parts)
         return lags[t - lo * BLOCK]
 
-    def _lag_block(self, u: int, v: int, b: int) -> NDArray[np.int64]:
-        key = (u, v, b)
-        lags = self._lag_arrays.get(key)
+    def _lag_block(self, u: int, v: int, b: int, keep: bool) -> NDArray[np.int64]:
+        by_edge = self._lag_by_block.get(b)
+        lags = None if by_edge is None else by_edge.get((u, v))
         if lags is None:
-            if len(self._lag_arrays) >= _LAG_ARRAYS:
-                self._lag_arrays.clear()
-            lags = self._lag_arrays[key] = self._draw(u, v, b)[2]
+            lags = self._draw(u, v, b)[2]
+            if keep:
+                if by_edge is None:
+                    if b - self._lag_low > 2 * _WINDOW_BLOCKS:
+                        self._lag_by_block = {
+                            c: e for c, e in self._lag_by_block.items() if c > b - _WINDOW_BLOCKS
+                        }
+                        self._lag_low = b - _WINDOW_BLOCKS
+                    by_edge = self._lag_by_block[b] = {}
+                by_edge[(u, v)] = lags
         return lags
 
     def _random(self, u: int, v: int, t: int) -> tuple[float, bool, int | None]:

@@ -591,7 +591,7 @@ class AgentRuntime:
                     ticks.update(range(start, K, period))
                     continue
                 path = self._path(j, src)
-                _, fwd = self.hops.timings(path, np.arange(start, K, period))
+                _, fwd = self.hops.timings(path, np.arange(start, K, period), keep=False)
                 ticks.update(fwd[(fwd >= 0) & (fwd < K)].tolist())
             out[src] = len(ticks)
         return out

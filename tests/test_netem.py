@@ -157,6 +157,26 @@ def test_path_timings_follow_each_hop_s_own_draw() -> None:
     assert any(tm is not None for tm in via_zero)
 
 
+def test_the_hop_table_keeps_a_window_of_blocks_over_a_long_run() -> None:
+    """Memory is bounded however long the run (the soak's RSS target): blocks of draws far
+    behind the newest are dropped, and a look back over the whole run keeps none."""
+    from fdo.engine.hops import BLOCK, WINDOW, HopTable
+
+    net = Netem(default=EdgeModel(Uniform(0.0, 0.011), loss=0.1), seed=2)
+    table = HopTable(net, 0.001)
+    path = (1, 2, 3)
+    for b in range(200):  # about 51 000 samples, a block at a time as the runtime asks
+        table.timings(path, np.arange(b * BLOCK, (b + 1) * BLOCK))
+        table.transit(1, 2, b * BLOCK)
+    kept = len(table._lag_by_block)
+    assert kept <= 2 * WINDOW // BLOCK + 1
+    assert len(table._by_block) <= 2 * WINDOW // BLOCK + 1
+    A, _ = table.timings(path, np.arange(0, 200 * BLOCK, 7), keep=False)
+    assert len(table._lag_by_block) == kept
+    fresh = HopTable(net, 0.001)  # and the look back is the same as from a fresh table
+    assert np.array_equal(A, fresh.timings(path, np.arange(0, 200 * BLOCK, 7))[0])
+
+
 def test_due_sample_treats_exact_multiples_exactly() -> None:
     assert due_sample(100, 0.27, 1e-3) == 370  # 0.27 / 0.001 = 270.00000000000006
     assert due_sample(100, 0.2701, 1e-3) == 371
