@@ -98,6 +98,19 @@ def wls_solver(M: Array, W: Array | None) -> Array:
     return np.asarray(G, dtype=np.float64)
 
 
+#: What an agent sends each sample: the index of each distinct row set, and per consumer
+#: ``(dest, rows, which row set)``.
+_Sends = tuple[list[np.ndarray], list[tuple[int, tuple[int, ...], int]]]
+
+
+def _sends(out: list[tuple[int, tuple[int, ...]]]) -> _Sends:
+    """Consumers that want the same rows share one array of values: down a relay tree an
+    agent has many consumers and few row sets (21 and 2 for one agent of a generated N = 32)."""
+    groups: dict[tuple[int, ...], int] = {}
+    per_dest = [(dest, rows, groups.setdefault(rows, len(groups))) for dest, rows in out]
+    return [np.asarray(rows, dtype=np.intp) for rows in groups], per_dest
+
+
 class KernelAgent:
     """One agent ``i`` of the fixed-time distributed observer (Theorem 2).
 
@@ -161,7 +174,7 @@ class KernelAgent:
         self.stale_lag = self.D + max((spec.rate_of(j).max_gap for j in ap.cn), default=1) - 1
         # Index arrays built once: a fancy index from a list costs more than the step itself.
         self._own_idx = np.asarray(self.own_rows, dtype=np.intp)
-        self._out_idx = [(dest, rows, np.asarray(rows, dtype=np.intp)) for dest, rows in self.out]
+        self._sends = _sends(self.out)
         self._kernels = [ch for _, ch in self.channels]
         self._scalar = all(ch.r == 1 for ch in self._kernels)
         self.fresh = spec.reconstruction == "fresh"
@@ -182,7 +195,7 @@ class KernelAgent:
         #: Both in order of first sample: an engine may announce the next re-plan before this
         #: core has stepped into the one before it (outputs run ahead of steps).
         self._pending: list[_Next] = []
-        self._send_next: list[tuple[int, list[tuple[int, tuple[int, ...], np.ndarray]]]] = []
+        self._send_next: list[tuple[int, _Sends]] = []
         self._bound: tuple[int, ...] | None = None
         self.unseen: Array | None = None
         #: ``(first sample of a re-plan, the step that first rebuilt with it)``, in order.
@@ -256,8 +269,8 @@ class KernelAgent:
         for row, ch in self.channels:
             ch.update(yl[row] if isinstance(row, int) else row(yl))
         while self._send_next and k >= self._send_next[0][0]:
-            self._out_idx = self._send_next.pop(0)[1]
-            self.out = [(dest, rows) for dest, rows, _ in self._out_idx]
+            self._sends = self._send_next.pop(0)[1]
+            self.out = [(dest, rows) for dest, rows, _ in self._sends[1]]
         if k < self.k_delta:
             return []
         z = self._z_hat()
@@ -266,7 +279,9 @@ class KernelAgent:
         if not self._every and not self.trigger.due(k, z):
             return []
         i = self.id
-        return [Message(KIND_Z, i, dest, k, rows, z[idx]) for dest, rows, idx in self._out_idx]
+        index, per_dest = self._sends
+        vals = [z[ix] for ix in index]
+        return [Message(KIND_Z, i, dest, k, rows, vals[g]) for dest, rows, g in per_dest]
 
     def _z_hat(self) -> Array:
         """The stacked ``z_hat_i`` of all channels at the newest sample."""
@@ -450,9 +465,7 @@ class KernelAgent:
         ):
             raise ValueError(f"re-plans come in order of first sample: {start} after a later one")
         out = [(f.dest, f.rows) for f in flows if f.origin == self.id]
-        self._send_next.append(
-            (start, [(dest, rows, np.asarray(rows, dtype=np.intp)) for dest, rows in out])
-        )
+        self._send_next.append((start, _sends(out)))
         members = list(ap.cn)
         member_rows = {j: len(ap.rows[j]) for j in ap.cn}
         b = tuple((bound or {}).get(j, self.D) for j in members)
