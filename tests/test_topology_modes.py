@@ -14,7 +14,7 @@ import itertools
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from fdo.config.scenario import load_scenario
@@ -71,7 +71,10 @@ def test_counted_ranks_equal_svd_ranks(seed: int) -> None:
     A, C, _ = _system(seed)
     obs = [agent_observability(A, c, i + 1) for i, c in enumerate(C)]
     masks = modal_masks(A, [o.basis for o in obs])
-    assert masks is not None  # distinct eigenvalues, well-conditioned eigenvectors
+    # A refusal is always safe (the SVD path decides): what must hold is that a count, when
+    # made, is right. Draws with two eigenvalues close together are refused (seed 476 below).
+    assume(masks is not None)
+    assert masks is not None
     for o, m in zip(obs, masks, strict=True):
         assert m.bit_count() == o.n_i
     for k in range(1, len(obs) + 1):
@@ -87,6 +90,12 @@ def test_no_sets_where_eigenvalues_repeat_or_blur() -> None:
     sc = load_scenario(example("paper"))  # a repeated eigenvalue
     obs = [agent_observability(sc.A, c, i + 1) for i, c in enumerate(sc.C)]
     assert modal_masks(sc.A, [o.basis for o in obs]) is None
+    # Two real modes 2.9e-4 apart (-0.59151, -0.59122): distinct, but their eigenvectors are
+    # too close to say which subspace holds which.
+    A, C, _ = _system(476)
+    lam = np.sort(np.linalg.eigvals(A).real)
+    assert np.min(np.diff(lam)) < 1e-3
+    assert modal_masks(A, [agent_observability(A, c, i + 1).basis for i, c in enumerate(C)]) is None
     # Every subspace is invariant under the identity: no eigenvector basis to count in.
     assert modal_masks(np.eye(3), [orthonormal_rows(np.array([[1.0, 1.0, 0.0]]))]) is None
     # A Jordan block: one eigenvector for two states.
