@@ -14,6 +14,7 @@ does with a table of its own.
 from __future__ import annotations
 
 from itertools import pairwise
+from typing import Generic, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -22,6 +23,8 @@ from fdo.netem import Constant, Netem, due_sample
 from fdo.netem.model import TICK_TOL
 
 __all__ = ["BLOCK", "WINDOW", "HopTable"]
+
+V = TypeVar("V")
 
 #: Samples of hops remembered behind the newest one asked for (older ones are recomputed
 #: if ever asked for again: the table bounds memory, never results). The table holds
@@ -33,9 +36,6 @@ WINDOW = 2048
 #: one in Python integers about 10 us).
 BLOCK = 256
 _WINDOW_BLOCKS = WINDOW // BLOCK
-#: Blocks of path timings remembered behind the newest: every runtime asks for a sample's
-#: paths within a few samples of each other (one per origin and tree node).
-_PATH_BLOCKS = 2
 
 
 class HopTable:
@@ -55,12 +55,8 @@ class HopTable:
         self._fixed: dict[tuple[int, int], float | None] = {}
         self._fixed_lag: dict[tuple[int, int], int] = {}
         self._const: dict[tuple[int, int], tuple[float, bool, int | None]] = {}
-        self._by_block: dict[int, dict[tuple[int, int], list[tuple[float, bool, int | None]]]] = {}
-        self._low = 0  # no block below this is kept
-        self._paths: dict[int, dict[tuple[int, ...], list[tuple[int, int] | None]]] = {}
-        self._paths_low = 0
-        self._lag_by_block: dict[int, dict[tuple[int, int], NDArray[np.int64]]] = {}
-        self._lag_low = 0
+        self._by_block: _Blocks[list[tuple[float, bool, int | None]]] = _Blocks()
+        self._lag_by_block: _Blocks[NDArray[np.int64]] = _Blocks()
 
     def fixed(self, u: int, v: int) -> float | None:
         """The edge's delay if it is constant and lossless (the same for every bundle)."""
@@ -109,23 +105,10 @@ class HopTable:
 
         Each hop is the bundle its sender sends at the block's forward tick (``s`` at the
         origin): ``A = t + lag(u, v, t)``, forwarded at ``A``, or ``A + 1`` after a zero-delay
-        hop into a lower id. Worked out for BLOCK samples of a path at once
-        (:meth:`timings`); the runtimes of one process share them.
+        hop into a lower id (:meth:`timings`, for one sample).
         """
-        b = s // BLOCK
-        by_path = self._paths.get(b)
-        if by_path is None:
-            if b - self._paths_low > 2 * _PATH_BLOCKS:  # keep the blocks near this one
-                self._paths = {c: p for c, p in self._paths.items() if c > b - _PATH_BLOCKS}
-                self._paths_low = b - _PATH_BLOCKS
-            by_path = self._paths[b] = {}
-        got = by_path.get(path)
-        if got is None:
-            A, F = self.timings(path, np.arange(b * BLOCK, (b + 1) * BLOCK))
-            got = by_path[path] = [
-                None if a < 0 else (a, f) for a, f in zip(A.tolist(), F.tolist(), strict=True)
-            ]
-        return got[s - b * BLOCK]
+        A, F = self.timings(path, np.array([s]))
+        return None if A[0] < 0 else (int(A[0]), int(F[0]))
 
     def timings(
         self, path: tuple[int, ...], samples: NDArray[np.int64], keep: bool = True
@@ -162,23 +145,12 @@ class HopTable:
         if lags is None:
             lags = self._draw(u, v, b)[2]
             if keep:
-                if by_edge is None:
-                    if b - self._lag_low > 2 * _WINDOW_BLOCKS:
-                        self._lag_by_block = {
-                            c: e for c, e in self._lag_by_block.items() if c > b - _WINDOW_BLOCKS
-                        }
-                        self._lag_low = b - _WINDOW_BLOCKS
-                    by_edge = self._lag_by_block[b] = {}
-                by_edge[(u, v)] = lags
+                self._lag_by_block.at(b)[(u, v)] = lags
         return lags
 
     def _random(self, u: int, v: int, t: int) -> tuple[float, bool, int | None]:
         b = t // BLOCK
-        tick = self._by_block.get(b)
-        if tick is None:
-            if b - self._low > 2 * _WINDOW_BLOCKS:
-                self._prune(b - _WINDOW_BLOCKS)
-            tick = self._by_block[b] = {}
+        tick = self._by_block.at(b)
         got = tick.get((u, v))
         if got is None:
             got = tick[(u, v)] = self._block(u, v, b)
@@ -202,7 +174,29 @@ class HopTable:
         lag = np.maximum(0, np.ceil(delay / self.dt - TICK_TOL)).astype(np.int64)
         return delay, lost, np.where(lost, -1, lag)
 
-    def _prune(self, low: int) -> None:
-        for b in [b for b in self._by_block if b < low]:
-            del self._by_block[b]
-        self._low = low
+
+class _Blocks(Generic[V]):
+    """Per-block tables of one kind, keeping the blocks near the newest one opened: between
+    WINDOW and 2 WINDOW samples of them (older ones are recomputed if ever asked for again:
+    memory is bounded, results are not changed)."""
+
+    def __init__(self) -> None:
+        self._by: dict[int, dict[tuple[int, int], V]] = {}
+        self._low = 0  # no block at or below this is kept
+
+    def __len__(self) -> int:
+        return len(self._by)
+
+    def get(self, b: int) -> dict[tuple[int, int], V] | None:
+        """Block ``b``'s table if it is kept, without opening it."""
+        return self._by.get(b)
+
+    def at(self, b: int) -> dict[tuple[int, int], V]:
+        """Block ``b``'s table, opened if need be (dropping the blocks far behind it)."""
+        got = self._by.get(b)
+        if got is None:
+            if b - self._low > 2 * _WINDOW_BLOCKS:
+                self._by = {c: e for c, e in self._by.items() if c > b - _WINDOW_BLOCKS}
+                self._low = b - _WINDOW_BLOCKS
+            got = self._by[b] = {}
+        return got

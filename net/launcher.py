@@ -311,7 +311,11 @@ class Swarm:
         try:  # not waited for here: Swarm.start does, after the planning
             self.zygote = Zygote(self.opts.python, self.env, self.out / "logs" / "zygote.log")
         except OSError as e:
-            print(f"fdo: {e}; starting a fresh interpreter per process", file=sys.stderr)
+            self._no_zygote(e)
+
+    def _no_zygote(self, why: OSError) -> None:
+        print(f"fdo: {why}; starting a fresh interpreter per process", file=sys.stderr)
+        self.zygote = None
 
     def start(self, w: Wiring) -> None:
         o, sc = self.opts, self.sc
@@ -351,8 +355,7 @@ class Swarm:
             try:
                 self.zygote.wait_ready()
             except OSError as e:
-                print(f"fdo: {e}; starting a fresh interpreter per process", file=sys.stderr)
-                self.zygote = None
+                self._no_zygote(e)
         for p in self.procs:
             self.spawn(p, "wb")
             if self.net is not None and p.role == "router":
