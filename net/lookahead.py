@@ -51,6 +51,8 @@ by more: the late blocks then left estimates undefined until the next frame.)
 from __future__ import annotations
 
 import math
+from collections import deque
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -64,6 +66,7 @@ __all__ = [
     "WALL_MARGIN",
     "Y_BATCH",
     "Holder",
+    "Pacer",
     "decode_frame",
     "encode_frame",
     "lookahead",
@@ -181,3 +184,45 @@ class Holder:
                 out.append((dst, encode_frame(h.bundles)))
                 h.bundles = []
         return out
+
+
+class Pacer:
+    """Wall clock, receiver side: a frame's bundles go to the runtime over the next ticks.
+
+    A frame holds up to ``H`` samples of one link, and handing them to the runtime in the
+    callback that receives it is a burst of ``H`` bundle decodes (3-6 ms of CPU on the paper
+    example, every 135 samples on every link at once, so every agent stalls together: the
+    deadline misses came in bursts at that period). Here each tick takes
+    ``ceil(len / (H // 2))`` of a link's waiting bundles, first in first out, so the queue is
+    empty long before the next frame. At least one per tick, in order, makes bundle ``j`` of
+    a frame reach the runtime at most ``j + 1`` ticks after the frame, and it is due ``j + D``
+    samples after the frame's first, which left at ``first + H - 1`` with ``D - H >= M``: a
+    bundle is late by waiting here only if it was within a tick of being late anyway.
+
+    Parameters
+    ----------
+    caps
+        Per source, the samples its frames hold at most (:func:`wall_cap` of the in-link).
+    """
+
+    def __init__(self, caps: dict[int, int]) -> None:
+        self.per_tick = {src: max(1, c // 2) for src, c in caps.items()}
+        self.waiting: dict[int, deque[bytes]] = {src: deque() for src in caps}
+
+    def add(self, src: int, bundles: list[bytes]) -> bool:
+        """Queue a frame's bundles from ``src``; ``False`` if ``src`` is no known in-link."""
+        q = self.waiting.get(src)
+        if q is None:
+            return False
+        q.extend(bundles)
+        return True
+
+    def take(self, everything: bool = False) -> Iterator[tuple[int, bytes]]:
+        """``(src, bundle)`` to hand over at this tick (``everything``: all that waits)."""
+        for src, q in self.waiting.items():
+            n = len(q) if everything else -(-len(q) // self.per_tick[src])
+            for _ in range(n):
+                yield src, q.popleft()
+
+    def __len__(self) -> int:
+        return sum(len(q) for q in self.waiting.values())

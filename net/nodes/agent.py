@@ -23,7 +23,7 @@ from fdo.engine.record import AgentRecord
 from fdo.engine.runtime import AgentRuntime
 from fdo.engine.traffic import EdgeCount
 from fdo.engine.wire import WireError, decode, encode
-from fdo.net.lookahead import Holder, decode_frame, lookahead, wall_cap
+from fdo.net.lookahead import Holder, Pacer, decode_frame, lookahead, wall_cap
 from fdo.net.nodes.common import (
     Events,
     NodeConfig,
@@ -41,7 +41,7 @@ from fdo.net.prom import NodeMetrics
 from fdo.net.protocol import Keys, ProtocolError, arr, finite, pack, uint, unarr, unpack
 from fdo.net.transport import Handler, Publisher, Transport, ZenohOptions, wait_matched
 from fdo.topology.observability import Array
-from fdo.topology.routes import out_neighbours
+from fdo.topology.routes import in_neighbours, out_neighbours
 
 #: Estimates per batch sent to the recorder.
 EST_BATCH = 100
@@ -113,6 +113,9 @@ def main(cfg: NodeConfig, i: int, zopts: ZenohOptions) -> int:
         if wall:
             caps = {j: wall_cap(D, sc.dt) for j, D in caps.items()}
         loop.holder = Holder(caps, sc.K - 1, first_alone=wall)
+        if wall:  # and frames in are handed over a few bundles per tick
+            ins = in_neighbours(plan.adjacency, i)
+            loop.pacer = Pacer({j: wall_cap(lookahead(sc.netem, j, i, sc.dt), sc.dt) for j in ins})
         # Wall clock: inputs are handled in their subscriber callbacks (no hand-over to main).
         mode = os.environ.get(INPUTS_ENV, "callback") if wall else "queue"
         profiles = ThreadProfiles(f"agent-{i}")
@@ -198,6 +201,7 @@ class _Loop:
         self.xhat_pub: Publisher | None = None  # main's, in wall clock
         self.xhat_on = False  # whether a consumer listens to xhat_pub (asked every so often)
         self.holder: Holder | None = None  # main's: frames per link (net/lookahead.py)
+        self.pacer: Pacer | None = None  # main's, wall clock: frames in, a few bundles a tick
         self.lock = threading.Lock()  # the driver's state: Zenoh threads and the main thread
         self.stop = threading.Event()
         self.direct_inputs = False  # main's: inputs handled in their callbacks (wall clock)
@@ -244,6 +248,9 @@ class _Loop:
         return on
 
     def tick(self, now: float) -> None:
+        if self.pacer is not None and len(self.pacer):
+            for src, b in self.pacer.take(self.rt.observed >= self.drv.K - 1):
+                self.link(src, b)
         while self.gone and now >= self.gone[0][0] + ROUTER_SETTLE:
             _, j, t = self.gone.pop(0)
             if not self.router_change(False, t):
@@ -301,8 +308,10 @@ class _Loop:
                     drv.on_y(k0 + r, y[r])
             elif kind == "link":
                 src = int(Keys.tail(key, 2)[0])
-                for b in decode_frame(data) or (data,):  # a frame of bundles, or one
-                    drv.on_link(src, decode(b), len(b))
+                frame = decode_frame(data)
+                if frame is None or self.pacer is None or not self.pacer.add(src, frame):
+                    for b in frame or (data,):  # a frame of bundles, or one
+                        drv.on_link(src, decode(b), len(b))
                 self.unreported = True
             elif kind == "ack":
                 self.held.ack(uint(unpack(data, "ack"), "k0"))
@@ -340,6 +349,13 @@ class _Loop:
         except (KeyError, ValueError, TypeError) as e:
             self.drop(kind, key, "schema", str(e))
         return False
+
+    def link(self, src: int, b: bytes) -> None:
+        """One bundle of a frame the pacer held (its frame was accepted as a whole)."""
+        try:
+            self.drv.on_link(src, decode(b), len(b))
+        except WireError as e:
+            self.drop("link", f"link {src}->{self.i}", e.kind, str(e))
 
     def drop(self, channel: str, key: str, fault: str, why: str) -> None:
         """Count a message dropped before the runtime (by ``channel.fault``) and say so."""
