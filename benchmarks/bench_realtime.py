@@ -153,7 +153,15 @@ def run_wall(sc: Scenario, out: Path, rate: float) -> tuple[Result, dict[str, An
         p50=max(a["latency_ms"]["p50"] for a in ag),
         p99=max(a["latency_ms"]["p99"] for a in ag),
         worst_max=max(a["latency_ms"]["max"] for a in ag),
-        max_error=max(a["max_error_after_fixed_time"] for a in ag),
+        # None: the run ended before the fixed time (short tries of large scenarios).
+        max_error=max(
+            (
+                a["max_error_after_fixed_time"]
+                for a in ag
+                if a["max_error_after_fixed_time"] is not None
+            ),
+            default=float("nan"),
+        ),
         procs=smp.per_process(rate),
     )
     return res, m
