@@ -27,8 +27,7 @@ from fdo.config.scenario import Scenario, load_scenario
 from fdo.engine.driver import AgentDriver, WallPolicy
 from fdo.engine.inprocess import run_scenario
 from fdo.engine.runtime import AgentRuntime
-from fdo.net.lookahead import Holder, lookahead, wall_cap
-from fdo.net.nodes.agent import _Loop
+from fdo.net.nodes.agent import _Loop, frames
 from fdo.net.protocol import Keys, arr, pack
 from fdo.topology.routes import out_neighbours
 
@@ -51,8 +50,16 @@ class _Pub:
         return False
 
 
-def run(sc: Scenario) -> tuple[float, float, np.ndarray]:
-    """(CPU s of the agents' loops, CPU s of packing the outputs, estimates (N, K, n))."""
+def run(
+    sc: Scenario, paced: bool = True, lagger: int = 0, burst: int = 1
+) -> tuple[float, float, np.ndarray, dict[int, _Loop]]:
+    """(CPU s of the agents' loops, CPU s of packing the outputs, estimates (N, K, n), the
+    loops).
+
+    ``lagger``: an agent that takes its outputs ``burst`` at a time, so that it falls behind
+    real time and its frames reach the others late (what a starved process does);
+    ``paced=False``: frames in handed over whole, as before :class:`~fdo.net.lookahead.Pacer`.
+    """
     plan = design(sc)
     method = method_for(sc, plan, "kernel")
     keys = Keys("bench")
@@ -74,13 +81,15 @@ def run(sc: Scenario) -> tuple[float, float, np.ndarray]:
         pubs = {j: _Pub(keys.link(i, j), to(j)) for j in out_neighbours(plan.adjacency, i)}
         loop = _Loop(i, drv, pubs, _Pub("est"), _Pub("progress"), _Pub("stats"), time.time())  # type: ignore[arg-type]
         loop.outputs = sc.C[i - 1].shape[0]
-        caps = {j: wall_cap(lookahead(sc.netem, i, j, sc.dt), sc.dt) for j in pubs}
-        loop.holder = Holder(caps, sc.K - 1, first_alone=True)
+        loop.holder, loop.pacer = frames(sc, plan.adjacency, i, wall=True)
+        if not paced:
+            loop.pacer = None
         loop.flush_est = _keeper(loop, est[i])  # type: ignore[method-assign]
         loops[i] = loop
     plant, sensors = sc.plant(), sc.sensors()
     t0 = 1000.0
     c_pack = c_loop = 0.0
+    backlog: list[bytes] = []
     for k in range(sc.K):
         c = time.process_time()
         msgs = [pack("y", k=k, y=arr(y), t0=t0) for y in sensors.sample(k, plant.step())]
@@ -88,15 +97,22 @@ def run(sc: Scenario) -> tuple[float, float, np.ndarray]:
         now[0] = t0 + k * sc.dt + 5e-4
         c = time.process_time()
         for i, msg in enumerate(msgs, 1):
-            loop = loops[i]
-            loop.handle("y", keys.y(i), msg)
-            loop.tick(now[0])
+            if i == lagger:
+                backlog.append(msg)
+                if len(backlog) < burst and k < sc.K - 1:
+                    continue
+            for m in backlog if i == lagger else (msg,):
+                loop = loops[i]
+                loop.handle("y", keys.y(i), m)
+                loop.tick(now[0])
+            if i == lagger:
+                backlog = []
         c_loop += time.process_time() - c
     xhat = np.full((sc.N, sc.K, sc.n), np.nan)
     for i, rows in est.items():
         if rows:
             xhat[i - 1, : len(rows)] = np.array(rows)
-    return c_loop, c_pack, xhat
+    return c_loop, c_pack, xhat, loops
 
 
 def _keeper(loop: _Loop, out: list[np.ndarray]) -> Any:
@@ -120,7 +136,7 @@ def main() -> None:
     ref = run_scenario(sc)
     k_fix = round(sc.fixed_time / sc.dt) + 1
     for r in range(args.repeat):
-        c_loop, c_pack, xhat = run(sc)
+        c_loop, c_pack, xhat, _ = run(sc)
         err = float(np.nanmax(np.abs(xhat[:, k_fix:] - ref.xhat[:, k_fix:])))
         per = c_loop / (sc.N * sc.K) * 1e6
         print(

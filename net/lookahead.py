@@ -192,37 +192,55 @@ class Pacer:
     A frame holds up to ``H`` samples of one link, and handing them to the runtime in the
     callback that receives it is a burst of ``H`` bundle decodes (3-6 ms of CPU on the paper
     example, every 135 samples on every link at once, so every agent stalls together: the
-    deadline misses came in bursts at that period). Here each tick takes
-    ``ceil(len / (H // 2))`` of a link's waiting bundles, first in first out, so the queue is
-    empty long before the next frame. At least one per tick, in order, makes bundle ``j`` of
-    a frame reach the runtime at most ``j + 1`` ticks after the frame, and it is due ``j + D``
-    samples after the frame's first, which left at ``first + H - 1`` with ``D - H >= M``: a
-    bundle is late by waiting here only if it was within a tick of being late anyway.
+    deadline misses came in bursts at that period). Here the frame's first bundle goes at
+    once (the caller hands it over and says its sample ``s``) and the rest wait (all of it
+    waits if an earlier frame still does: a link's bundles stay in order); each tick
+    takes ``ceil(len / (H // 2))`` of a link's waiting bundles, first in first out, so the
+    queue is empty long before the next frame, and also every bundle that may be due at the
+    next step. A frame's samples increase, so bundle ``j`` (counted from the first) carries
+    sample ``>= s + j`` and is due at step ``>= s + j + D`` (``D``: the link's
+    :func:`lookahead`): whatever a step may need is handed over before it runs, on time or
+    behind, as it would have been without pacing.
 
     Parameters
     ----------
-    caps
-        Per source, the samples its frames hold at most (:func:`wall_cap` of the in-link).
+    links
+        Per source, ``(H, D)``: the samples its frames hold at most (:func:`wall_cap`) and
+        the in-link's :func:`lookahead`.
     """
 
-    def __init__(self, caps: dict[int, int]) -> None:
-        self.per_tick = {src: max(1, c // 2) for src, c in caps.items()}
-        self.waiting: dict[int, deque[bytes]] = {src: deque() for src in caps}
+    def __init__(self, links: dict[int, tuple[int, int]]) -> None:
+        self.per_tick = {src: max(1, H // 2) for src, (H, _) in links.items()}
+        self.D = {src: D for src, (_, D) in links.items()}
+        #: Per source, ``(earliest step it may be due at, bundle)`` in arrival order.
+        self.waiting: dict[int, deque[tuple[int, bytes]]] = {src: deque() for src in links}
 
-    def add(self, src: int, bundles: list[bytes]) -> bool:
-        """Queue a frame's bundles from ``src``; ``False`` if ``src`` is no known in-link."""
+    def add(self, src: int, first: int, frame: list[bytes]) -> bool | None:
+        """Queue a frame from ``src`` whose first bundle has sample ``first``.
+
+        Returns ``True`` when the caller is to hand the first bundle over now (nothing of
+        ``src`` waits; the rest is queued), ``False`` when all of it is queued behind what
+        waits (a link's bundles reach the runtime in the order they came), ``None`` when
+        ``src`` is no known in-link (the caller hands everything over itself).
+        """
         q = self.waiting.get(src)
         if q is None:
-            return False
-        q.extend(bundles)
-        return True
+            return None
+        due = first + self.D[src]
+        now = not q
+        q.extend((due + j, b) for j, b in enumerate(frame) if j or not now)
+        return now
 
-    def take(self, everything: bool = False) -> Iterator[tuple[int, bytes]]:
-        """``(src, bundle)`` to hand over at this tick (``everything``: all that waits)."""
+    def take(self, k: int, everything: bool = False) -> Iterator[tuple[int, bytes]]:
+        """``(src, bundle)`` to hand over before step ``k`` runs (``everything``: all)."""
         for src, q in self.waiting.items():
             n = len(q) if everything else -(-len(q) // self.per_tick[src])
-            for _ in range(n):
-                yield src, q.popleft()
+            while q and (n > 0 or q[0][0] <= k):
+                n -= 1
+                yield src, q.popleft()[1]
 
     def __len__(self) -> int:
         return sum(len(q) for q in self.waiting.values())
+
+    def __bool__(self) -> bool:  # asked every tick: no sum
+        return any(self.waiting.values())

@@ -15,7 +15,7 @@ from collections.abc import Callable
 import numpy as np
 
 from fdo.config.design import load_plan_for, method_for
-from fdo.config.scenario import load_scenario
+from fdo.config.scenario import Scenario, load_scenario
 from fdo.engine.badmsg import y_fault
 from fdo.engine.driver import AgentDriver, WallPolicy
 from fdo.engine.faults import Driver, EpochDriver, Views, driver_for, schedule_for
@@ -41,7 +41,7 @@ from fdo.net.prom import NodeMetrics
 from fdo.net.protocol import Keys, ProtocolError, arr, finite, pack, uint, unarr, unpack
 from fdo.net.transport import Handler, Publisher, Transport, ZenohOptions, wait_matched
 from fdo.topology.observability import Array
-from fdo.topology.routes import in_neighbours, out_neighbours
+from fdo.topology.routes import Adjacency, in_neighbours, out_neighbours
 
 #: Estimates per batch sent to the recorder.
 EST_BATCH = 100
@@ -107,15 +107,7 @@ def main(cfg: NodeConfig, i: int, zopts: ZenohOptions) -> int:
         loop = _Loop(i, drv, pubs, est_pub, prog_pub, stats_pub, t_start)
         loop.xhat_pub = xhat_pub
         loop.outputs = sc.C[i - 1].shape[0]
-        # Each link's bundles leave in frames, held within the link's delay (net/lookahead.py).
-        # Every out-link of the graph: a re-plan (faults) may route over new ones.
-        caps = {j: lookahead(sc.netem, i, j, sc.dt) for j in pubs}
-        if wall:
-            caps = {j: wall_cap(D, sc.dt) for j, D in caps.items()}
-        loop.holder = Holder(caps, sc.K - 1, first_alone=wall)
-        if wall:  # and frames in are handed over a few bundles per tick
-            ins = in_neighbours(plan.adjacency, i)
-            loop.pacer = Pacer({j: wall_cap(lookahead(sc.netem, j, i, sc.dt), sc.dt) for j in ins})
+        loop.holder, loop.pacer = frames(sc, plan.adjacency, i, wall)
         # Wall clock: inputs are handled in their subscriber callbacks (no hand-over to main).
         mode = os.environ.get(INPUTS_ENV, "callback") if wall else "queue"
         profiles = ThreadProfiles(f"agent-{i}")
@@ -157,6 +149,22 @@ def main(cfg: NodeConfig, i: int, zopts: ZenohOptions) -> int:
         loop.metrics.close()
         profiles.dump()
     return 0
+
+
+def frames(sc: Scenario, adjacency: Adjacency, i: int, wall: bool) -> tuple[Holder, Pacer | None]:
+    """Agent ``i``'s frames: out-links' bundles held within each link's delay, and (wall
+    clock) in-links' frames handed to the runtime a few bundles a tick (net/lookahead.py).
+
+    Every out-link of the graph: a re-plan (faults) may route over new ones.
+    """
+    caps = {j: lookahead(sc.netem, i, j, sc.dt) for j in out_neighbours(adjacency, i)}
+    if wall:
+        caps = {j: wall_cap(D, sc.dt) for j, D in caps.items()}
+    holder = Holder(caps, sc.K - 1, first_alone=wall)
+    if not wall:
+        return holder, None
+    ins = {j: lookahead(sc.netem, j, i, sc.dt) for j in in_neighbours(adjacency, i)}
+    return holder, Pacer({j: (wall_cap(D, sc.dt), D) for j, D in ins.items()})
 
 
 class _Loop:
@@ -248,8 +256,9 @@ class _Loop:
         return on
 
     def tick(self, now: float) -> None:
-        if self.pacer is not None and len(self.pacer):
-            for src, b in self.pacer.take(self.rt.observed >= self.drv.K - 1):
+        if self.pacer is not None and self.pacer:
+            rt = self.rt
+            for src, b in self.pacer.take(rt.observed + 1, rt.observed >= self.drv.K - 1):
                 self.link(src, b)
         while self.gone and now >= self.gone[0][0] + ROUTER_SETTLE:
             _, j, t = self.gone.pop(0)
@@ -308,10 +317,16 @@ class _Loop:
                     drv.on_y(k0 + r, y[r])
             elif kind == "link":
                 src = int(Keys.tail(key, 2)[0])
-                frame = decode_frame(data)
-                if frame is None or self.pacer is None or not self.pacer.add(src, frame):
-                    for b in frame or (data,):  # a frame of bundles, or one
+                frame = decode_frame(data) or [data]  # a frame of bundles, or one
+                first = decode(frame[0])
+                pacer = self.pacer
+                now = None if pacer is None else pacer.add(src, first.sample, frame)
+                if now is None:  # not paced: all of it at once
+                    drv.on_link(src, first, len(frame[0]))
+                    for b in frame[1:]:
                         drv.on_link(src, decode(b), len(b))
+                elif now:
+                    drv.on_link(src, first, len(frame[0]))
                 self.unreported = True
             elif kind == "ack":
                 self.held.ack(uint(unpack(data, "ack"), "k0"))
@@ -471,7 +486,8 @@ class _Loop:
             if self.exact_from is not None and k >= self.exact_from:
                 self.announce(self.exact_from * dt)
                 self.exact_from = None
-        self.publish(now)  # what the steps produced (lock-step cores)
+        if stepped and (self.rt.lockstep or isinstance(self.drv, EpochDriver)):
+            self.publish(now)  # what the steps produced (a lock-step core's, an epoch's)
         drv = self.drv
         if self.unreported and not stepped and isinstance(drv, EpochDriver) and drv.wall is None:
             # Idle, with bundles in since the last report: a parked sender's kill waits for
