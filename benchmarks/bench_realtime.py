@@ -6,9 +6,10 @@ Run (as root, so the nodes get SCHED_FIFO; say the load, ``uptime``, with every 
 
 1. The paper example and examples/ring-multihop.toml at 1 kHz, wall clock: per agent the
    deadline misses (a step more than 2 ms after its sample time), the plant-to-estimate
-   latency p50/p99/max and the late messages; per process the CPU share of a core and the
-   wake-ups per sample (voluntary context switches of all its threads, /proc), both measured
-   by this script from outside over the run's middle (start-up excluded).
+   latency p50/p99/max and the late messages; per process the CPU share of a core (split
+   into its Python threads and Zenoh's runtime threads, and the part spent in the kernel)
+   and the wake-ups per sample (voluntary context switches of all its threads), all read
+   from /proc by this script over the run's middle (start-up excluded).
 2. Generated N = 4, 8, 16 (``fdo generate``): the sample rates 1000, 500, 250, 100 Hz tried
    from the top; the first that meets the criteria (0 late messages, at most 1 % deadline
    misses per agent, latency p99 at most 2 ms) is the row of the table.
@@ -31,8 +32,6 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
-
-import psutil
 
 from fdo.config.scenario import Scenario, load_scenario
 from fdo.config.tomlwrite import dumps
@@ -58,18 +57,53 @@ def example(name: str) -> dict[str, Any]:
     return tomllib.loads((ROOT / "examples" / f"{name}.toml").read_text())
 
 
-def _switches(pid: int) -> int:
-    """Voluntary context switches of every thread of ``pid``: one per sleep, so per wake-up."""
-    n = 0
+#: Zenoh's runtime threads are named for their pool (rx-0, tx-0, acc-0, net-0, app-0 ...);
+#: the others are the node's Python threads (main and zenoh-python's callback threads).
+ZENOH_THREADS = ("rx-", "tx-", "acc-", "net-", "app-")
+
+
+@dataclass
+class Threads:
+    """CPU seconds of a process's threads by kind, and its voluntary context switches."""
+
+    python: float = 0.0
+    zenoh: float = 0.0
+    system: float = 0.0  # of both kinds, in the kernel
+    switches: int = 0
+
+    def __sub__(self, o: Threads) -> Threads:
+        return Threads(
+            self.python - o.python,
+            self.zenoh - o.zenoh,
+            self.system - o.system,
+            self.switches - o.switches,
+        )
+
+
+def _threads(pid: int) -> Threads:
+    """Every thread of ``pid`` from /proc: CPU by kind; a voluntary switch is a wake-up."""
+    tck = os.sysconf("SC_CLK_TCK")
+    out = Threads()
     try:
         for task in os.listdir(f"/proc/{pid}/task"):
-            with open(f"/proc/{pid}/task/{task}/status") as fh:
+            base = f"/proc/{pid}/task/{task}"
+            with open(f"{base}/comm") as fh:
+                comm = fh.read().strip()
+            with open(f"{base}/stat") as fh:
+                f = fh.read().rsplit(")", 1)[1].split()
+            user, system = int(f[11]) / tck, int(f[12]) / tck
+            if comm.startswith(ZENOH_THREADS):
+                out.zenoh += user + system
+            else:
+                out.python += user + system
+            out.system += system
+            with open(f"{base}/status") as fh:
                 for line in fh:
                     if line.startswith("voluntary_ctxt_switches"):
-                        n += int(line.split()[1])
-    except OSError:
+                        out.switches += int(line.split()[1])
+    except OSError:  # a thread (or the process) gone between the reads
         pass
-    return n
+    return out
 
 
 @dataclass
@@ -84,7 +118,7 @@ class Sampler:
     skip: float
     span: float
     started: bool = False
-    snaps: list[tuple[float, dict[str, tuple[float, int]]]] = field(default_factory=list)
+    snaps: list[tuple[float, dict[str, Threads]]] = field(default_factory=list)
 
     def __call__(self, sw: Swarm) -> None:
         if self.started or not float(sw.status.get("t", 0.0) or 0.0) > 0.0:
@@ -98,24 +132,23 @@ class Sampler:
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(RT["priority"] + 10))
         for wait in (self.skip, self.span):
             time.sleep(wait)
-            snap = {}
-            for name, pid in pids.items():
-                try:
-                    ct = psutil.Process(pid).cpu_times()
-                except psutil.Error:
-                    continue
-                snap[name] = (ct.user + ct.system, _switches(pid))
-            self.snaps.append((time.time(), snap))
+            self.snaps.append((time.time(), {n: _threads(pid) for n, pid in pids.items()}))
 
     def per_process(self, rate: float) -> dict[str, tuple[float, float]]:
         """Per process: (CPU share of one core, wake-ups per sample)."""
+        return {k: (t.python + t.zenoh, t.switches / rate) for k, t in self.per_second().items()}
+
+    def per_second(self) -> dict[str, Threads]:
+        """Per process, its threads' CPU seconds (and switches) per second of the window."""
         if len(self.snaps) < 2:
             return {}
         (w0, a), (w1, b) = self.snaps
         dw = w1 - w0
-        return {
-            k: ((b[k][0] - a[k][0]) / dw, (b[k][1] - a[k][1]) / (dw * rate)) for k in a if k in b
-        }
+        out = {}
+        for k in a.keys() & b.keys():
+            d = b[k] - a[k]
+            out[k] = Threads(d.python / dw, d.zenoh / dw, d.system / dw, round(d.switches / dw))
+        return dict(sorted(out.items()))
 
 
 @dataclass
@@ -129,6 +162,7 @@ class Result:
     worst_max: float
     max_error: float
     procs: dict[str, tuple[float, float]]
+    threads: dict[str, Threads] = field(default_factory=dict)
 
     @property
     def ok(self) -> bool:
@@ -163,6 +197,7 @@ def run_wall(sc: Scenario, out: Path, rate: float) -> tuple[Result, dict[str, An
             default=float("nan"),
         ),
         procs=smp.per_process(rate),
+        threads=smp.per_second(),
     )
     return res, m
 
@@ -196,10 +231,17 @@ def examples_at_1khz(tmp: Path, duration: float) -> None:
         tl = m["plant"]["tick_late_ms"]
         print(f"plant tick lateness p50 {tl['p50']:.3f} ms, p99 {tl['p99']:.3f} ms")
         print(f"max error after the fixed time {r.max_error:.1e}; meets the criteria: {r.ok}")
-        print("| process | CPU (share of a core) | wake-ups per sample |")
-        print("|---|---|---|")
+        print(
+            "| process | CPU (share of a core) | in Python threads | in Zenoh's threads | "
+            "of which in the kernel | wake-ups per sample |"
+        )
+        print("|---|---|---|---|---|---|")
         for pname, (cpu, wk) in r.procs.items():
-            print(f"| {pname} | {cpu:.1%} | {wk:.1f} |")
+            t = r.threads[pname]
+            print(
+                f"| {pname} | {cpu:.1%} | {t.python:.1%} | {t.zenoh:.1%} | {t.system:.1%} | "
+                f"{wk:.1f} |"
+            )
 
 
 def highest_rates(tmp: Path, sizes: list[int], duration: float) -> None:
