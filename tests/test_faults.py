@@ -26,7 +26,7 @@ from fdo.engine.inprocess import run_scenario
 from fdo.engine.record import RunRecord
 from fdo.errors import InputError, RunError
 from fdo.net.launcher import SwarmOptions, swarm_up
-from fdo.net.nodes.held import Held, Histogram, Journal, add_range, ranges_of
+from fdo.net.nodes.held import RESEND_AFTER, Held, Histogram, Journal, add_range, ranges_of
 from fdo.study.metrics import CONVERGED, error_norms, evaluate
 from fdo.topology import obsv
 from fdo.topology.replan import Replanner
@@ -737,6 +737,23 @@ def test_held_batches_are_bounded_and_say_what_they_gave_up() -> None:
     add_range(h.given_up, 0, 50)
     assert h.given_up == [[0, 50], [100, 310]]
     assert ranges_of(np.array([1, 1, 0, 1, 0, 0, 1], dtype=bool)) == [[0, 2], [3, 4], [6, 7]]
+
+
+def test_an_unacknowledged_batch_is_sent_again_with_a_doubling_wait() -> None:
+    # A resend on the recorder's token can be lost (through a router, the recorder's
+    # subscription may not be back yet): the node sends it again unasked, ever more rarely.
+    h = Held(1000)
+    h.add(0, 100, b"b0", now=0.0)
+    h.add(100, 100, b"b100", now=1.0)
+    assert h.overdue(RESEND_AFTER - 0.1) == []
+    assert h.overdue(RESEND_AFTER) == [b"b0"]
+    assert h.overdue(RESEND_AFTER + 1.0) == [b"b100"]
+    h.ack(100)
+    # Then after twice the wait, and twice that: b0 at 2 + 4 = 6, then at 6 + 8 = 14.
+    sent = [t for t in range(0, 40) if h.overdue(float(t))]
+    assert sent == [6, 14, 30]  # the wait doubles: 4, 8, 16 (RESEND_MAX)
+    h.ack(0)
+    assert h.overdue(1e9) == [] and h.again == {}
 
 
 def test_the_journal_replays_whole_records_of_its_own_run(tmp_path: Path) -> None:

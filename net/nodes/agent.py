@@ -62,6 +62,8 @@ INPUTS_ENV = "FDO_INPUTS"
 #: the router this long after (s); the router's own loss takes every token, and the session
 #: may report some of them before it drops the router.
 ROUTER_SETTLE = 0.05
+#: How often to send again what the recorder has not acknowledged (s; net/nodes/held.py).
+RESEND_CHECK = 2.0
 #: Wall clock: how often (samples) to ask whether anybody listens to the per-sample estimates.
 XHAT_RECHECK = 256
 
@@ -188,6 +190,7 @@ class _Loop:
         #: Estimate batches the recorder has not journaled yet (bounded: $FDO_HOLD_SAMPLES).
         self.held = Held(hold_bound())
         self.stats_msg: bytes | None = None  # the final counters, sent again to a new recorder
+        self.resend_at = time.time() + RESEND_CHECK  # when to look for unacknowledged batches
         self.lag = Histogram()  # per-step latencies, streamed (wall clock)
         self.bad_inputs = 0
         self.outputs = -1  # m_i, the length of y_i (main's)
@@ -256,6 +259,12 @@ class _Loop:
         return on
 
     def tick(self, now: float) -> None:
+        if now >= self.resend_at:  # what the recorder may have missed (net/nodes/held.py)
+            self.resend_at = now + RESEND_CHECK
+            for p in self.held.overdue():
+                self.est_pub.put(p)
+            if self.stats_msg is not None:  # not acknowledged: again until told to stop
+                self.stats_pub.put(self.stats_msg)
         if self.pacer is not None and self.pacer:
             rt = self.rt
             for src, b in self.pacer.take(rt.observed + 1, rt.observed >= self.drv.K - 1):

@@ -2,11 +2,13 @@
 
 **Held batches (agents, plant).** A node keeps every batch it sent to the recorder (estimates,
 true states) until the recorder acknowledges it, and sends them all again whenever the
-recorder's liveliness token comes up (a restarted recorder, or one reached again after a
-router loss). The buffer is bounded: at most ``bound`` samples are held; beyond it the oldest
-batch is dropped and its sample range is remembered as *given up* (a few integers per range),
-which the node tells the recorder with every later batch and its final counters. The recorder
-can then stop waiting for those samples, and metrics.json names every range it never got.
+recorder's liveliness token comes up (a restarted recorder, or one reached again after a router
+loss), and any batch unacknowledged for ``RESEND_AFTER`` seconds (then twice as long, and so
+on): a batch sent again just as the recorder came back can be lost too. The buffer is bounded:
+at most ``bound`` samples are held; beyond it the oldest batch is dropped and its sample range
+is remembered as *given up* (a few integers per range), which the node tells the recorder with
+every later batch and its final counters. The recorder can then stop waiting for those samples,
+and metrics.json names every range it never got.
 
 **The journal (recorder).** The recorder appends every batch and final-counter message it
 accepts to ``<out>/recorder.journal`` *before* it acknowledges it, and a recorder started
@@ -39,6 +41,10 @@ from fdo.engine.record import Latency
 
 #: Samples a node holds unacknowledged by default (10 s at 1 kHz, 100 s at 100 Hz).
 HOLD_SAMPLES = 10_000
+#: A batch unacknowledged this long is sent again unasked (s); the wait then doubles, up to
+#: ``RESEND_MAX``.
+RESEND_AFTER = 2.0
+RESEND_MAX = 16.0
 #: Overrides the agents' bound (samples); a test makes it small to see samples given up.
 HOLD_ENV = "FDO_HOLD_SAMPLES"
 
@@ -86,22 +92,45 @@ class Held:
         self.samples = 0
         #: Sample ranges dropped unacknowledged: the recorder may never get them.
         self.given_up: list[Range] = []
+        #: k0 -> (when to send it again unasked, the wait after that) (:meth:`overdue`).
+        self.again: dict[int, tuple[float, float]] = {}
 
-    def add(self, k0: int, n: int, payload: bytes) -> None:
-        """Hold batch ``[k0, k0 + n)`` (as sent: ``payload``) until :meth:`ack`."""
+    def add(self, k0: int, n: int, payload: bytes, now: float | None = None) -> None:
+        """Hold batch ``[k0, k0 + n)`` (as sent: ``payload``, at ``now``) until :meth:`ack`."""
         self.batches[k0] = (n, payload)
+        self.again[k0] = ((time.monotonic() if now is None else now) + RESEND_AFTER, RESEND_AFTER)
         self.samples += n
         while self.samples > self.bound and self.batches:
             old = next(iter(self.batches))
             m, _ = self.batches.pop(old)
+            self.again.pop(old, None)
             self.samples -= m
             add_range(self.given_up, old, old + m)
 
     def ack(self, k0: int) -> None:
         """The recorder journaled the batch starting at ``k0`` (unknown: nothing happens)."""
         got = self.batches.pop(k0, None)
+        self.again.pop(k0, None)
         if got is not None:
             self.samples -= got[0]
+
+    def overdue(self, now: float | None = None) -> list[bytes]:
+        """The batches unacknowledged for their wait, oldest first, to send again now; each
+        one's next wait doubles (up to :data:`RESEND_MAX`).
+
+        A batch sent again because the recorder's token came up can still be lost: a
+        recorder reached again through a router may not have its subscription back at the
+        router yet. Nothing else would send it again, and the recorder would wait for it
+        to the end; asking with :meth:`overdue` now and then closes that gap.
+        """
+        t = time.monotonic() if now is None else now
+        out = []
+        for k0, (when, wait) in self.again.items():
+            if t >= when:
+                nxt = min(2.0 * wait, RESEND_MAX)
+                self.again[k0] = (t + nxt, nxt)
+                out.append(self.batches[k0][1])
+        return out
 
     def pending(self) -> list[bytes]:
         """Every held batch, oldest first (to send again)."""

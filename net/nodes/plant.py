@@ -33,7 +33,7 @@ from fdo.net.nodes.common import (
     realtime_start,
     settle,
 )
-from fdo.net.nodes.held import HOLD_SAMPLES, Held, Histogram, Outage
+from fdo.net.nodes.held import HOLD_SAMPLES, RESEND_AFTER, Held, Histogram, Outage
 from fdo.net.prom import NodeMetrics
 from fdo.net.protocol import ProtocolError, arr, pack, unpack
 from fdo.net.transport import Transport, ZenohOptions
@@ -185,6 +185,8 @@ def main(cfg: NodeConfig, zopts: ZenohOptions, up_timeout: float = 60.0) -> int:
                 rows = []
             if k % 64 == 0:  # wall clock too: the recorder's acks
                 _drain(ev, progress, alive, 0.0)
+                for p in alive.held.overdue():  # lost on the way (net/nodes/held.py)
+                    truth_pub.put(p)
                 if outage is not None:
                     outage.done(min(progress.values()))
         while outage is not None and outage.held:  # the run ended while the router was gone
@@ -204,8 +206,13 @@ def main(cfg: NodeConfig, zopts: ZenohOptions, up_timeout: float = 60.0) -> int:
         alive.stats = [stats_msg]
         stats_pub.put(stats_msg)
         log("plant", "all samples published")
+        again = time.monotonic() + RESEND_AFTER
         while not _drain(ev, progress, alive, 0.5):
-            pass
+            if time.monotonic() >= again:  # not acknowledged: again until told to stop
+                again = time.monotonic() + RESEND_AFTER
+                for p in alive.held.overdue():
+                    truth_pub.put(p)
+                stats_pub.put(stats_msg)
         metrics.close()
     return 0
 
