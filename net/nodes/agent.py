@@ -259,7 +259,9 @@ class _Loop:
         return on
 
     def tick(self, now: float) -> None:
-        if now >= self.resend_at:  # what the recorder may have missed (net/nodes/held.py)
+        # Wall clock: what the recorder may have missed (net/nodes/held.py). In virtual time
+        # nothing is lost this way, and a recorder slow to acknowledge would get it all twice.
+        if self.drv.wall is not None and now >= self.resend_at:
             self.resend_at = now + RESEND_CHECK
             for p in self.held.overdue():
                 self.est_pub.put(p)

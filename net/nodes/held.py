@@ -3,12 +3,12 @@
 **Held batches (agents, plant).** A node keeps every batch it sent to the recorder (estimates,
 true states) until the recorder acknowledges it, and sends them all again whenever the
 recorder's liveliness token comes up (a restarted recorder, or one reached again after a router
-loss), and any batch unacknowledged for ``RESEND_AFTER`` seconds (then twice as long, and so
-on): a batch sent again just as the recorder came back can be lost too. The buffer is bounded:
-at most ``bound`` samples are held; beyond it the oldest batch is dropped and its sample range
-is remembered as *given up* (a few integers per range), which the node tells the recorder with
-every later batch and its final counters. The recorder can then stop waiting for those samples,
-and metrics.json names every range it never got.
+loss), and (wall clock) any batch unacknowledged for ``RESEND_AFTER`` seconds (then twice as
+long, and so on): a batch sent again just as the recorder came back can be lost too. The buffer
+is bounded: at most ``bound`` samples are held; beyond it the oldest batch is dropped and its
+sample range is remembered as *given up* (a few integers per range), which the node tells the
+recorder with every later batch and its final counters. The recorder can then stop waiting for
+those samples, and metrics.json names every range it never got.
 
 **The journal (recorder).** The recorder appends every batch and final-counter message it
 accepts to ``<out>/recorder.journal`` *before* it acknowledges it, and a recorder started

@@ -185,7 +185,7 @@ def main(cfg: NodeConfig, zopts: ZenohOptions, up_timeout: float = 60.0) -> int:
                 rows = []
             if k % 64 == 0:  # wall clock too: the recorder's acks
                 _drain(ev, progress, alive, 0.0)
-                for p in alive.held.overdue():  # lost on the way (net/nodes/held.py)
+                for p in alive.held.overdue() if wall else ():  # lost (net/nodes/held.py)
                     truth_pub.put(p)
                 if outage is not None:
                     outage.done(min(progress.values()))
@@ -208,7 +208,7 @@ def main(cfg: NodeConfig, zopts: ZenohOptions, up_timeout: float = 60.0) -> int:
         log("plant", "all samples published")
         again = time.monotonic() + RESEND_AFTER
         while not _drain(ev, progress, alive, 0.5):
-            if time.monotonic() >= again:  # not acknowledged: again until told to stop
+            if wall and time.monotonic() >= again:  # unacknowledged: again until the stop
                 again = time.monotonic() + RESEND_AFTER
                 for p in alive.held.overdue():
                     truth_pub.put(p)
