@@ -85,24 +85,30 @@ def _threads(pid: int) -> Threads:
     tck = os.sysconf("SC_CLK_TCK")
     out = Threads()
     try:
-        for task in os.listdir(f"/proc/{pid}/task"):
-            base = f"/proc/{pid}/task/{task}"
+        tasks = os.listdir(f"/proc/{pid}/task")
+    except OSError:  # the process is gone
+        return out
+    for task in tasks:
+        base = f"/proc/{pid}/task/{task}"
+        try:
             with open(f"{base}/comm") as fh:
                 comm = fh.read().strip()
             with open(f"{base}/stat") as fh:
                 f = fh.read().rsplit(")", 1)[1].split()
-            user, system = int(f[11]) / tck, int(f[12]) / tck
-            if comm.startswith(ZENOH_THREADS):
-                out.zenoh += user + system
-            else:
-                out.python += user + system
-            out.system += system
             with open(f"{base}/status") as fh:
-                for line in fh:
-                    if line.startswith("voluntary_ctxt_switches"):
-                        out.switches += int(line.split()[1])
-    except OSError:  # a thread (or the process) gone between the reads
-        pass
+                vol = next(
+                    (int(ln.split()[1]) for ln in fh if ln.startswith("voluntary_ctxt_switches")),
+                    0,
+                )
+        except OSError:  # this thread ended between the listing and the reads
+            continue
+        user, system = int(f[11]) / tck, int(f[12]) / tck
+        if comm.startswith(ZENOH_THREADS):
+            out.zenoh += user + system
+        else:
+            out.python += user + system
+        out.system += system
+        out.switches += vol
     return out
 
 
