@@ -74,7 +74,7 @@ def test_counted_ranks_equal_svd_ranks(seed: int) -> None:
     # A refusal is always safe (the SVD path decides): what must hold is that a count, when
     # made, is right. Draws with two eigenvalues close together are refused (seed 476 below).
     assume(masks is not None)
-    assert masks is not None
+    assert masks is not None  # (for the type checker: assume does not narrow)
     for o, m in zip(obs, masks, strict=True):
         assert m.bit_count() == o.n_i
     for k in range(1, len(obs) + 1):

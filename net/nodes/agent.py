@@ -36,7 +36,7 @@ from fdo.net.nodes.common import (
     realtime_start,
     settle,
 )
-from fdo.net.nodes.held import Held, Histogram, hold_bound
+from fdo.net.nodes.held import RESEND_AFTER, Held, Histogram, hold_bound
 from fdo.net.prom import NodeMetrics
 from fdo.net.protocol import Keys, ProtocolError, arr, finite, pack, uint, unarr, unpack
 from fdo.net.transport import Handler, Publisher, Transport, ZenohOptions, wait_matched
@@ -62,8 +62,6 @@ INPUTS_ENV = "FDO_INPUTS"
 #: the router this long after (s); the router's own loss takes every token, and the session
 #: may report some of them before it drops the router.
 ROUTER_SETTLE = 0.05
-#: How often to send again what the recorder has not acknowledged (s; net/nodes/held.py).
-RESEND_CHECK = 2.0
 #: Wall clock: how often (samples) to ask whether anybody listens to the per-sample estimates.
 XHAT_RECHECK = 256
 
@@ -190,7 +188,7 @@ class _Loop:
         #: Estimate batches the recorder has not journaled yet (bounded: $FDO_HOLD_SAMPLES).
         self.held = Held(hold_bound())
         self.stats_msg: bytes | None = None  # the final counters, sent again to a new recorder
-        self.resend_at = time.time() + RESEND_CHECK  # when to look for unacknowledged batches
+        self.resend_at = time.time() + RESEND_AFTER  # when to look for unacknowledged batches
         self.lag = Histogram()  # per-step latencies, streamed (wall clock)
         self.bad_inputs = 0
         self.outputs = -1  # m_i, the length of y_i (main's)
@@ -262,7 +260,7 @@ class _Loop:
         # Wall clock: what the recorder may have missed (net/nodes/held.py). In virtual time
         # nothing is lost this way, and a recorder slow to acknowledge would get it all twice.
         if self.drv.wall is not None and now >= self.resend_at:
-            self.resend_at = now + RESEND_CHECK
+            self.resend_at = now + RESEND_AFTER
             for p in self.held.overdue():
                 self.est_pub.put(p)
             if self.stats_msg is not None:  # not acknowledged: again until told to stop
