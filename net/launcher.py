@@ -39,7 +39,7 @@ from fdo.config.faults import Fault
 from fdo.config.scenario import Scenario
 from fdo.errors import InputError, Interrupted, RunError
 from fdo.net import netns, security, wirebytes
-from fdo.net.nodes.common import FAULT_LEASE_MS, REALTIME_ENV
+from fdo.net.nodes.common import FAULT_LEASE_MS, LIFE_ENV, REALTIME_ENV
 from fdo.net.protocol import ROUTER_PORT, Keys, ProtocolError, pack, unpack
 from fdo.net.transport import Transport, ZenohOptions
 from fdo.net.zygote import Forked, Zygote
@@ -373,18 +373,20 @@ class Swarm:
         # wall-clock fault schedule runs on) must find the subscriptions declared.
         self.tr.token(self.keys.alive("launcher", 0))
 
-    def spawn(self, p: Proc, mode: str) -> None:
+    def spawn(self, p: Proc, mode: str, extra: dict[str, str] | None = None) -> None:
         """Start ``p``'s process in its own session, logging to its log: forked from the
-        zygote where there is one (net/zygote.py), else a fresh interpreter."""
+        zygote where there is one (net/zygote.py), else a fresh interpreter. ``extra``: more
+        environment for this process alone."""
+        env = self.env if extra is None else {**self.env, **extra}
         if self.zygote is not None and p.argv[:3] == [self.opts.python, "-m", "fdo"]:
-            p.popen = self.zygote.spawn(p.argv[3:], p.log, mode == "ab", self.env)
+            p.popen = self.zygote.spawn(p.argv[3:], p.log, mode == "ab", env)
             return
         with p.log.open(mode) as fh:
             p.popen = subprocess.Popen(
                 p.argv,
                 stdout=fh,
                 stderr=subprocess.STDOUT,
-                env=self.env,
+                env=env,
                 start_new_session=True,
                 stdin=subprocess.DEVNULL,
             )
@@ -392,9 +394,10 @@ class Swarm:
     def procs_by_name(self, name: str) -> Proc:
         return next(p for p in self.procs if p.name == name)
 
-    def respawn(self, p: Proc) -> None:
-        """A scheduled restart: the same command line again, appending to the same log."""
-        self.spawn(p, "ab")
+    def respawn(self, p: Proc, k: int) -> None:
+        """A scheduled restart at sample ``k``: the same command line again, appending to the
+        same log; an agent is told ``k`` (:data:`~fdo.net.nodes.common.LIFE_ENV`)."""
+        self.spawn(p, "ab", {LIFE_ENV: str(k)} if p.role == "agent" else None)
 
     def _on_alive(self, key: str, up: bool) -> None:  # on a Zenoh thread: no Zenoh calls
         role, ident = Keys.tail(key, 2)
@@ -684,7 +687,7 @@ class FaultRunner:
             # as a restart (config/faults.py); the plant waits for a new process's token.
             _signal_group(p.popen, signal.SIGKILL)
             p.popen.wait(timeout=5)
-            self.sw.respawn(p)
+            self.sw.respawn(p, f.k)
             p.fault = None
         elif sig is not None:
             _signal_group(p.popen, sig)
@@ -693,7 +696,7 @@ class FaultRunner:
             if p.popen.poll() is None:  # a restart of a running process: kill it first
                 _signal_group(p.popen, signal.SIGKILL)
                 p.popen.wait(timeout=5)
-            self.sw.respawn(p)
+            self.sw.respawn(p, f.k)
             p.fault = None
             if p.role == "recorder":  # the new one reports from scratch and needs the info
                 self.sw.status, self.sw.info_sent, self.sw.written = {}, False, None

@@ -345,6 +345,58 @@ def test_virtual_swarm_stop_and_cont_are_bit_identical_to_simulate(tmp_path: Pat
     assert m.to_dict()["faults"] == json.loads(json.dumps(want["faults"]))
 
 
+def gone_and_back(gone: int) -> tuple[tuple[float, str, str], ...]:
+    """Agent ``gone`` killed for good at 1.0 s; agent 1 killed at 1.2 s and started again at
+    1.5 s. Agent 1's offline plan sends to agent 4 and takes rows from agent 2."""
+    return ((1.0, "kill", f"agent {gone}"), (1.2, "kill", "agent 1"), (1.5, "restart", "agent 1"))
+
+
+def test_virtual_swarm_restart_while_another_is_gone_is_bit_identical(tmp_path: Path) -> None:
+    """The restarted process waits only for the links of its new life's plan (before: for
+    agent 4's subscriber, and the run ended 30 s later with a TimeoutError)."""
+    sc = kill_at(tmp_path, 4.0, *gone_and_back(4))
+    out = tmp_path / "run"
+    m = swarm_up(sc, out, SwarmOptions(figures=False)).to_dict()
+    ref = run_scenario(sc)
+    tr = np.load(out / "trace.npz")
+    assert np.array_equal(tr["xhat"].view(np.uint64), ref.xhat.view(np.uint64))
+    want = evaluate(sc, ref, kalman=False).to_dict()
+    assert m["faults"] == json.loads(json.dumps(want["faults"]))
+    # Not a comparison of two empty runs: the three agents left complete the state.
+    err = error_norms(ref.xhat, ref.x)
+    assert np.max(err[:3, -100:]) < threshold(ref) and np.isnan(err[3, -100:]).all()
+
+
+def test_wall_clock_restart_while_another_is_gone_learns_the_loss(tmp_path: Path) -> None:
+    """The new process of agent 1 saw agent 2 go from nobody: the survivors tell it again
+    when it is back (net/nodes/agent.py ``retell``), with their sighting's time, and it plans
+    without agent 2 from a quantum after its rejoin. Before, it kept agent 2 in its view, and
+    it and both survivors stayed without an estimate to the end."""
+    sc = wall_kill_at(tmp_path, 5.0, *gone_and_back(2))
+    out = tmp_path / "run"
+    with CpuSteal() as steal:
+        m = swarm_up(sc, out, SwarmOptions(clock="wall", figures=False)).to_dict()
+    log = (out / "logs" / "agent-1.log").read_text()
+    (line,) = [ln for ln in log.splitlines() if "outputs resume at sample" in ln]
+    k_r = int(line.split("outputs resume at sample ")[1].split()[0])
+    agents = {a["id"]: a for a in m["agents"]}
+    seen = {v[2] for i in (3, 4) for v in agents[i]["views"] if v[0] == 2 and not v[1]}
+    (told,) = [v for v in agents[1]["views"] if v[0] == 2]  # its new life's only change
+    assert not told[1] and told[2] in seen and told[3] > k_r, (told, seen, k_r)
+    (k_back,) = {v[3] for i in (3, 4) for v in agents[i]["views"] if v[0] == 1 and v[1]}
+    _real_time(m, steal)
+    tr = np.load(out / "trace.npz")
+    err = error_norms(tr["xhat"], tr["x"])
+    # Agent 1 back in the survivors' plan at k_back: every member's rows a route's delay later
+    # (the plan of the view {1, 3, 4} relays agent 4's rows to agent 3 through agent 1: two
+    # edges of 0.27 s).
+    back = m["faults"][2]
+    assert back["long_routes"] == {"4 -> 1 -> 3": pytest.approx(2 * PAPER_DELAY)}
+    after = err[[0, 2, 3], k_back + round(2 * PAPER_DELAY / sc.dt) + 10 :]
+    assert after.size and not np.isnan(after).any(), np.isnan(after).sum(axis=1)
+    assert np.max(after) < m["convergence_threshold"], np.max(after, axis=1)
+
+
 def test_wall_clock_kill_is_seen_within_100_ms_and_replanned(tmp_path: Path) -> None:
     sc = wall_kill_at(tmp_path, 2.6, (1.6, "kill", "agent 2"))
     with CpuSteal() as steal:
@@ -533,7 +585,10 @@ def test_wall_clock_a_continued_agent_rejoins_and_spreads_no_false_loss(tmp_path
     with CpuSteal() as steal:
         m = swarm_up(sc, out, SwarmOptions(clock="wall", figures=False)).to_dict()
     log = (out / "logs" / "agent-2.log").read_text()
-    assert log.count("] up:") == 1 and "token losses not news" in log, log
+    # No live agent taken for gone. Whether its session saw the peers' leases run out at all
+    # depends on whether, on waking, Zenoh reads their keepalives before it checks the leases
+    # (if it does, there is nothing to take for news: once in nine runs here).
+    assert log.count("] up:") == 1 and not any(f"agent {j} gone" in log for j in (1, 3, 4)), log
     (line,) = [ln for ln in log.splitlines() if "outputs resume at sample" in ln]
     k_exact = int(line.split("outputs resume at sample ")[1].split()[0]) + sc.k_delta
     for a in m["agents"]:

@@ -15,6 +15,7 @@ from collections.abc import Callable
 import numpy as np
 
 from fdo.config.design import load_plan_for, method_for
+from fdo.config.faults import alive_at
 from fdo.config.scenario import Scenario, load_scenario
 from fdo.engine.badmsg import y_fault
 from fdo.engine.driver import AgentDriver, WallPolicy
@@ -25,6 +26,7 @@ from fdo.engine.traffic import EdgeCount
 from fdo.engine.wire import WireError, decode, encode
 from fdo.net.lookahead import Holder, Pacer, decode_frame, lookahead, wall_cap
 from fdo.net.nodes.common import (
+    LIFE_ENV,
     Events,
     NodeConfig,
     ThreadProfiles,
@@ -137,9 +139,13 @@ def main(cfg: NodeConfig, i: int, zopts: ZenohOptions) -> int:
         loop.lease = zopts.lease_ms / 1e3
         if zopts.mode == "client":  # through a router: its loss takes every token at once
             loop.connected = lambda: bool(tr.peers())
-        # Up only once everyone this agent publishes to listens: the first message counts.
+        # Up only once everyone this agent publishes to listens: the first message counts. A
+        # restarted process waits for the links of its new life's plan only (a peer gone by
+        # then never listens), and in wall clock not once outputs flow: the run goes on, and
+        # the others tell it who is gone (retell).
         wait_matched(
-            [pubs[j] for j in rt.out_links] + [est_pub, prog_pub, stats_pub], lambda: ev.stopping
+            [pubs[j] for j in links_at(sc, drv, life_start())] + [est_pub, prog_pub, stats_pub],
+            lambda: ev.stopping or (wall and drv.t0 is not None),
         )
         declare_alive(tr, keys.alive("agent", i))
         log(f"agent {i}", f"up: receives from {sorted(rt.inbound)}, relays {sorted(rt.relays)}")
@@ -149,6 +155,24 @@ def main(cfg: NodeConfig, i: int, zopts: ZenohOptions) -> int:
         loop.metrics.close()
         profiles.dump()
     return 0
+
+
+def life_start() -> int:
+    """The sample this process's life starts at: :data:`LIFE_ENV`, set by the launcher on a
+    scheduled restart (0 when unset)."""
+    raw = os.environ.get(LIFE_ENV, "") or "0"
+    if not raw.isdigit():
+        raise ValueError(f"${LIFE_ENV}: expected a sample index, found {raw!r}")
+    return int(raw)
+
+
+def links_at(sc: Scenario, drv: Driver, k: int) -> list[int]:
+    """The out-links of the plan in force at sample ``k``, to agents alive then by the
+    schedule."""
+    rt = drv.rt
+    if isinstance(drv, EpochDriver):
+        rt = next(d.rt for ep, d in reversed(drv.epochs) if ep.start <= k)  # epoch 0 at 0
+    return [j for j in rt.out_links if alive_at(sc.faults, j, k)]
 
 
 def frames(sc: Scenario, adjacency: Adjacency, i: int, wall: bool) -> tuple[Holder, Pacer | None]:
@@ -362,10 +386,15 @@ class _Loop:
                         pass  # the router's loss or return (router mode), not an agent's
                     elif up != b"1" and not self.cut_off(float(when)):
                         self.seen(int(j), False, t, "seen")  # (cut off: this one was gone)
+                    elif up == b"1" and int(j) != self.i:
+                        self.retell()  # perhaps a new process: it saw no loss
             elif kind == "view" and self.views is not None:
                 d = unpack(data, "view")
-                if int(d["i"]) != self.i:
-                    self.seen(int(d["agent"]), bool(d["up"]), float(d["t"]), f"told by {d['i']}")
+                teller, about = int(d["i"]), int(d["agent"])
+                if teller != self.i:
+                    self.seen(about, bool(d["up"]), float(d["t"]), f"told by {teller}")
+                if teller == about != self.i and d["up"]:  # an agent back: it knows of no loss
+                    self.retell()
             elif kind == "signal":
                 return True
         except (WireError, ProtocolError) as e:
@@ -402,6 +431,18 @@ class _Loop:
             f"agent {j} {'back' if up else 'gone'} ({how}, plant time {t:.4f} s): "
             f"view {sorted(ep.vp.alive)} from sample {ep.start}",
         )
+
+    def retell(self) -> None:
+        """Tell the others again of every agent gone from this view, with the plant time of
+        its first sighting: a restarted process starts with everyone in its view, and the
+        news of a loss from before it started reached it from nobody. The others already
+        hold these changes (:meth:`~fdo.engine.faults.Views.change` returns ``None``)."""
+        if self.views is None or self.view_pub is None:
+            return
+        newest = {j: (up, t) for j, up, t, _ in self.views.log}
+        for j, (up, t) in sorted(newest.items()):
+            if not up and j not in self.views.alive:
+                self.view_pub.put(pack("view", i=self.i, agent=j, up=False, t=t))
 
     def cut_off(self, when: float) -> bool:
         """Wall clock: whether a token loss seen at wall time ``when`` is this process's own

@@ -37,6 +37,10 @@ if TYPE_CHECKING:
 CLOCKS = ("virtual", "wall")
 #: The SCHED_FIFO priority a node asks for (set by the launcher in wall clock; unset: none).
 REALTIME_ENV = "FDO_RT_PRIORITY"
+#: The sample a restarted agent's process starts its new life at (set by the launcher on a
+#: scheduled restart; unset: the run's start). It waits only for the links of that sample's
+#: plan: a peer gone by then never listens.
+LIFE_ENV = "FDO_LIFE_START"
 
 
 @dataclass
