@@ -244,6 +244,9 @@ class Swarm:
         self.written: str | None = None
         self.info_sent = False
         self.tr: Transport | None = None
+        #: Called once with this swarm when its session is open, before the launcher's token
+        #: lets the plant start: what it subscribes to then sees the run from its first sample.
+        self.on_session: Callable[[Swarm], None] | None = None
         self.net: netns.Net | None = None
         self.zygote: Zygote | None = None
         self.env = dict(
@@ -369,6 +372,8 @@ class Swarm:
         self.tr.watch(self.keys.base + "/alive/**", self._on_alive)
         if self.sc.faults:
             self.faults.subscribe(self.tr)
+        if self.on_session is not None:
+            self.on_session(self)
         # Last: the plant starts once it sees this token, and the start message (t0, which a
         # wall-clock fault schedule runs on) must find the subscriptions declared.
         self.tr.token(self.keys.alive("launcher", 0))
@@ -729,14 +734,16 @@ def swarm_up(
     out: Path,
     opts: SwarmOptions,
     on_status: Callable[[Swarm], None] | None = None,
+    on_session: Callable[[Swarm], None] | None = None,
 ) -> RunMetrics:
     """Run the whole swarm; returns its metrics (metrics.json). Raises RunError when a process
-    fails."""
+    fails. ``on_status`` is called with the swarm every poll of the run, ``on_session`` once
+    the launcher's session is open and before the plant may start (:attr:`Swarm.on_session`)."""
     if opts.netns:
         # Kernel objects outlive a killed launcher: make SIGTERM unwind (and tear down) too.
         with sigterm_interrupts():
-            return _swarm_up(sc, out, opts, on_status)
-    return _swarm_up(sc, out, opts, on_status)
+            return _swarm_up(sc, out, opts, on_status, on_session)
+    return _swarm_up(sc, out, opts, on_status, on_session)
 
 
 def _swarm_up(
@@ -744,6 +751,7 @@ def _swarm_up(
     out: Path,
     opts: SwarmOptions,
     on_status: Callable[[Swarm], None] | None = None,
+    on_session: Callable[[Swarm], None] | None = None,
 ) -> RunMetrics:
     for n, f in enumerate(sc.faults, 1):
         if f.target == "router" and not (opts.router or opts.netns):
@@ -760,6 +768,7 @@ def _swarm_up(
                 field=f"fault[{n}].target",
             )
     sw = Swarm(sc, out, opts)
+    sw.on_session = on_session
     sw.start_zygote()
     try:
         wiring = sw.plan_and_wire()

@@ -39,7 +39,9 @@ class _Tap:
     def __call__(self, sw: Swarm) -> None:
         if self.armed or sw.tr is None:
             return
-        self.armed = True  # before the plant starts: nodes take seconds to come up
+        # Before the launcher's token lets the plant start (swarm_up's on_session): armed at
+        # the first status poll instead, it once missed the plant's first 1000 samples.
+        self.armed = True
         for key in (sw.keys.link("*", "*"), f"{sw.keys.base}/y/*"):
             sw.tr.subscribe(key, self.on)
 
@@ -52,7 +54,7 @@ def test_virtual_lookahead_sends_frames_and_stays_bit_identical(tmp_path: Path) 
     # The paper example: every edge has the constant delay 0.27 s, so D = 270 samples.
     sc = short_file(tmp_path, "paper", 3.0)
     tap = _Tap()
-    m = swarm_up(sc, tmp_path / "run", SwarmOptions(figures=False), on_status=tap).to_dict()
+    m = swarm_up(sc, tmp_path / "run", SwarmOptions(figures=False), on_session=tap).to_dict()
     ref = run_scenario(sc, "kernel")
     xhat = np.load(tmp_path / "run" / "trace.npz")["xhat"]
     assert np.array_equal(xhat.view(np.uint64), ref.xhat.view(np.uint64))
