@@ -62,6 +62,16 @@ def compose_cmd(
     """Containers: a router, one service per agent, the plant and the recorder (one image)."""
     sc = load_scenario(scenario)
     warn(sc.warnings)
+    if sc.faults:
+        # The nodes plan by the schedule, and only fdo swarm up's launcher carries it out:
+        # under compose nobody would kill or restart anything (a restart's sample would wait
+        # for a new process forever).
+        raise InputError(
+            "expected no [[fault]] schedule in a container deployment: only fdo swarm up "
+            "carries one out (it sends the signals and restarts the processes)",
+            source=str(scenario),
+            field="fault[1]",
+        )
     if not run:
         make = stack_yaml if stack else compose_yaml
         text = make(sc, out.parent if out is not None else Path.cwd())

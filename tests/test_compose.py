@@ -192,6 +192,17 @@ def test_compose_refuses_a_bad_scenario(tmp_path: Path) -> None:
     assert "tau_bar" in r.stderr and r.stderr.strip().count("\n") == 0
 
 
+def test_compose_refuses_a_fault_schedule_naming_it() -> None:
+    """Nobody would carry it out in containers: one line naming the field, exit 2."""
+    for args in ([], ["--stack"], ["--run", "--out", "unused"]):
+        r = run_fdo("compose", str(example("paper-kill")), *args)
+        assert r.returncode == 2, r.stderr
+        assert r.stdout == ""
+        line = r.stderr.strip()
+        assert line.count("\n") == 0 and "paper-kill.toml: fault[1]: " in line, line
+        assert "fdo swarm up" in line
+
+
 @pytest.mark.slow
 def test_router_healthcheck_passes_only_while_a_router_listens() -> None:
     d = _load(COMPOSE)
