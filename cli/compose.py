@@ -64,8 +64,8 @@ def compose_cmd(
     warn(sc.warnings)
     if sc.faults:
         # The nodes plan by the schedule, and only fdo swarm up's launcher carries it out:
-        # under compose nobody would kill or restart anything (a restart's sample would wait
-        # for a new process forever).
+        # under compose nobody would kill or restart anything (in virtual time a restart's
+        # sample would wait for a new process forever).
         raise InputError(
             "expected no [[fault]] schedule in a container deployment: only fdo swarm up "
             "carries one out (it sends the signals and restarts the processes)",
