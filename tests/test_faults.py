@@ -371,7 +371,7 @@ def test_wall_clock_restart_while_another_is_gone_learns_the_loss(tmp_path: Path
     """The new process of agent 1 saw agent 2 go from nobody: the survivors tell it again
     when it is back (net/nodes/agent.py ``retell``), with their sighting's time, and it plans
     without agent 2 from a quantum after its rejoin. Before, it kept agent 2 in its view, and
-    it and both survivors stayed without an estimate to the end."""
+    it and agent 3 stayed without an estimate to the end."""
     sc = wall_kill_at(tmp_path, 5.0, *gone_and_back(2))
     out = tmp_path / "run"
     with CpuSteal() as steal:
