@@ -808,7 +808,7 @@ def test_an_unacknowledged_batch_is_sent_again_with_a_doubling_wait() -> None:
     sent = [t for t in range(0, 40) if h.overdue(float(t))]
     assert sent == [6, 14, 30]  # the wait doubles: 4, 8, 16 (RESEND_MAX)
     h.ack(0)
-    assert h.overdue(1e9) == [] and h.again == {}
+    assert h.overdue(1e9) == [] and h.pending() == []
 
 
 def test_the_journal_replays_whole_records_of_its_own_run(tmp_path: Path) -> None:

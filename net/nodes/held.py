@@ -88,29 +88,27 @@ class Held:
 
     def __init__(self, bound: int) -> None:
         self.bound = bound
-        self.batches: dict[int, tuple[int, bytes]] = {}  # k0 -> (samples, payload), in order
+        #: k0 -> (samples, payload, when to send it again unasked, the wait after that), in
+        #: order (:meth:`overdue`).
+        self.batches: dict[int, tuple[int, bytes, float, float]] = {}
         self.samples = 0
         #: Sample ranges dropped unacknowledged: the recorder may never get them.
         self.given_up: list[Range] = []
-        #: k0 -> (when to send it again unasked, the wait after that) (:meth:`overdue`).
-        self.again: dict[int, tuple[float, float]] = {}
 
     def add(self, k0: int, n: int, payload: bytes, now: float | None = None) -> None:
         """Hold batch ``[k0, k0 + n)`` (as sent: ``payload``, at ``now``) until :meth:`ack`."""
-        self.batches[k0] = (n, payload)
-        self.again[k0] = ((time.monotonic() if now is None else now) + RESEND_AFTER, RESEND_AFTER)
+        t = time.monotonic() if now is None else now
+        self.batches[k0] = (n, payload, t + RESEND_AFTER, RESEND_AFTER)
         self.samples += n
         while self.samples > self.bound and self.batches:
             old = next(iter(self.batches))
-            m, _ = self.batches.pop(old)
-            self.again.pop(old, None)
+            m = self.batches.pop(old)[0]
             self.samples -= m
             add_range(self.given_up, old, old + m)
 
     def ack(self, k0: int) -> None:
         """The recorder journaled the batch starting at ``k0`` (unknown: nothing happens)."""
         got = self.batches.pop(k0, None)
-        self.again.pop(k0, None)
         if got is not None:
             self.samples -= got[0]
 
@@ -125,16 +123,16 @@ class Held:
         """
         t = time.monotonic() if now is None else now
         out = []
-        for k0, (when, wait) in self.again.items():
+        for k0, (n, payload, when, wait) in self.batches.items():
             if t >= when:
                 nxt = min(2.0 * wait, RESEND_MAX)
-                self.again[k0] = (t + nxt, nxt)
-                out.append(self.batches[k0][1])
+                self.batches[k0] = (n, payload, t + nxt, nxt)
+                out.append(payload)
         return out
 
     def pending(self) -> list[bytes]:
         """Every held batch, oldest first (to send again)."""
-        return [p for _, p in self.batches.values()]
+        return [b[1] for b in self.batches.values()]
 
 
 class Journal:
