@@ -275,6 +275,10 @@ class EpochDriver:
             e -= 1
         return e
 
+    def rt_at(self, k: int) -> AgentRuntime:
+        """The runtime of the epoch in force at sample ``k``."""
+        return self.epochs[self._epoch_of(k)][1].rt
+
     def alive_at(self, k: int) -> bool:
         """This agent's process runs at sample ``k`` (by its own schedule)."""
         last_death = max((g for g in self._gone if g <= k), default=-1)

@@ -169,9 +169,7 @@ def life_start() -> int:
 def links_at(sc: Scenario, drv: Driver, k: int) -> list[int]:
     """The out-links of the plan in force at sample ``k``, to agents alive then by the
     schedule."""
-    rt = drv.rt
-    if isinstance(drv, EpochDriver):
-        rt = next(d.rt for ep, d in reversed(drv.epochs) if ep.start <= k)  # epoch 0 at 0
+    rt = drv.rt_at(k) if isinstance(drv, EpochDriver) else drv.rt
     return [j for j in rt.out_links if alive_at(sc.faults, j, k)]
 
 
