@@ -17,6 +17,10 @@ members' newest rows (:meth:`fdo.agent.fixed_time.KernelAgent.retarget`).
 after; the survivors' view drops it at ``k_f`` (detection at the scheduled sample). A
 restarted (or continued) agent starts fresh kernel filters at ``k_r``; they are exact from
 ``k_r + k_delta``, and it rejoins the view there: the others return to its plan only then.
+
+**Wall clock** (:class:`Views`): the views come from liveliness, in every run whose method can
+re-plan (:func:`replan_refusal`), with or without a schedule; a loss no scheduled fault explains
+is recorded as ``action = "died"`` (:func:`unscheduled_losses`).
 """
 
 from __future__ import annotations
@@ -31,7 +35,7 @@ import numpy as np
 
 from fdo.agent.core import CoreStats, Method, MethodFlow
 from fdo.agent.fixed_time import KernelAgent, KernelMethod
-from fdo.config.faults import Fault
+from fdo.config.faults import Fault, alive_at
 from fdo.config.scenario import Scenario
 from fdo.engine.badmsg import by_kind_of
 from fdo.engine.bus import Bus
@@ -58,8 +62,10 @@ __all__ = [
     "driver_for",
     "drivers_for",
     "fault_events",
+    "replan_refusal",
     "run_faults",
     "schedule_for",
+    "unscheduled_losses",
 ]
 
 
@@ -182,6 +188,13 @@ class Schedule:
     def event(self, f: Fault, k: int) -> FaultEvent:
         """The record of fault ``f`` whose view change starts at sample ``k`` (virtual)."""
         ep = next(e for e in reversed(self.epochs) if e.start <= k)
+        detected = f.k * self.dt if f.agent is not None else None
+        return self.record(ep, f.at, f.action, f.target, detected, k)
+
+    def record(
+        self, ep: Epoch, at: float, action: str, target: str, detected: float | None, k: int
+    ) -> FaultEvent:
+        """The record of a fault whose view change starts epoch ``ep`` at sample ``k``."""
         dt = self.dt
         long_routes = {
             " -> ".join(map(str, fl.route)): route_ticks(self.netem, fl.route, dt) * dt
@@ -189,10 +202,10 @@ class Schedule:
             if (fl.dest, fl.origin) in ep.bounds
         }
         return FaultEvent(
-            at=f.at,
-            action=f.action,
-            target=f.target,
-            detected_at=f.k * dt if f.agent is not None else None,
+            at=at,
+            action=action,
+            target=target,
+            detected_at=detected,
             survivors=tuple(sorted(ep.vp.complete)),
             partial={i: u.tolist() for i, u in sorted(ep.vp.unseen.items())},
             long_routes=long_routes,
@@ -458,6 +471,35 @@ class EpochDriver:
         return [r for _, d in self.epochs for r in d.rt.netem_rows]
 
 
+def replan_refusal(sc: Scenario, method: Method) -> InputError | None:
+    """Why the views of ``sc`` cannot re-plan with ``method`` (``None``: they can).
+
+    Re-planning designs minimal plans of the kernel method with the ``fresh``
+    reconstruction; the other methods and a fused plan have no re-plan.
+    """
+    src = str(sc.path)
+    if not isinstance(method, KernelMethod):
+        return InputError(
+            f"expected --method kernel with a [[fault]] schedule, found {method.name}",
+            source=src,
+            field="fault",
+        )
+    if sc.reconstruction != "fresh":
+        return InputError(
+            'expected reconstruction = "fresh" with a [[fault]] schedule (a re-plan swaps the '
+            f"rows each agent stacks), found {sc.reconstruction!r}",
+            source=src,
+            field="observer.reconstruction",
+        )
+    if sc.fuse:
+        return InputError(
+            "expected no [plan] fuse with a [[fault]] schedule (re-planning designs minimal plans)",
+            source=src,
+            field="plan.fuse",
+        )
+    return None
+
+
 def schedule_for(sc: Scenario, method: Method, faults: Sequence[Fault] | None = None) -> Schedule:
     """The epochs of ``sc``'s fault schedule (or of ``faults``) for the kernel method.
 
@@ -465,28 +507,12 @@ def schedule_for(sc: Scenario, method: Method, faults: Sequence[Fault] | None = 
     ------
     InputError
         If the method is not the kernel method, the reconstruction is not ``fresh`` or the
-        plan is fused (re-planning designs minimal plans).
+        plan is fused (:func:`replan_refusal`).
     """
-    src = str(sc.path)
-    if not isinstance(method, KernelMethod):
-        raise InputError(
-            f"expected --method kernel with a [[fault]] schedule, found {method.name}",
-            source=src,
-            field="fault",
-        )
-    if sc.reconstruction != "fresh":
-        raise InputError(
-            'expected reconstruction = "fresh" with a [[fault]] schedule (a re-plan swaps the '
-            f"rows each agent stacks), found {sc.reconstruction!r}",
-            source=src,
-            field="observer.reconstruction",
-        )
-    if sc.fuse:
-        raise InputError(
-            "expected no [plan] fuse with a [[fault]] schedule (re-planning designs minimal plans)",
-            source=src,
-            field="plan.fuse",
-        )
+    refusal = replan_refusal(sc, method)
+    if refusal is not None:
+        raise refusal
+    assert isinstance(method, KernelMethod)
     rp = Replanner(sc.A, sc.C, sc.adjacency, method.plan.objective)
     fs = sc.faults if faults is None else faults
     return Schedule(method, fs, rp, sc.netem, sc.tau_bar, sc.dt)
@@ -635,8 +661,51 @@ def fault_events(
         for f in sc.faults
         if f.agent is None
     ]
+    if wall:
+        for ev in unscheduled_losses(sc, sched, agents):
+            ev.replanned_at = replanned_at(ev, agents, sc.dt)
+            events.append(ev)
     events.sort(key=lambda e: e.at)
     return events
+
+
+def unscheduled_losses(
+    sc: Scenario, sched: Schedule, agents: Sequence[AgentRecord]
+) -> list[FaultEvent]:
+    """Wall clock: the agents lost outside the schedule (``action = "died"``), from the views.
+
+    A loss no scheduled kill or stop explains is an agent whose process died (or was cut
+    off) on its own. Its ``at`` and ``detected_at`` are the plant time of the first sighting
+    in any agent's view; its view change starts at the earliest epoch an agent started for
+    it; the survivors are those that can complete the state in the view without it (and
+    without every agent lost before).
+    """
+
+    def scheduled(j: int, t: float) -> bool:
+        return any(f.agent == j and f.leaves and t >= f.at - 0.01 for f in sc.faults)
+
+    seen = [(j, up, t, k) for a in agents for j, up, t, k in a.views]
+    backs = [(j, t) for j, up, t, _ in seen if up]
+    # One loss per agent and absence: sightings of the same loss by several agents merge.
+    losses: dict[tuple[int, int], list[tuple[float, int]]] = {}
+    for j, up, t, k in sorted(seen, key=lambda e: e[2]):
+        if up or scheduled(j, t):
+            continue
+        n = sum(1 for jb, tb in backs if jb == j and tb < t)
+        losses.setdefault((j, n), []).append((t, k))
+    out = []
+    gone: set[int] = set()
+    for (j, _), sightings in sorted(losses.items(), key=lambda e: min(e[1])):
+        t = min(t for t, _ in sightings)
+        k = min(k for _, k in sightings)
+        gone.add(j)
+        alive = frozenset(
+            i
+            for i in range(1, sched.replanner.N + 1)
+            if i not in gone and alive_at(sc.faults, i, min(k, sc.K - 1))
+        )
+        out.append(sched.record(sched.epoch(k, alive), t, "died", f"agent {j}", t, k))
+    return out
 
 
 def run_faults(sc: Scenario, method: Method, progress: Progress | None = None) -> RunRecord:

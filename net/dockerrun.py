@@ -27,12 +27,14 @@ import sys
 import tempfile
 import time
 import zipfile
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from fdo.config.design import design, method_for
 from fdo.config.scenario import Scenario, load_scenario
+from fdo.engine.faults import replan_refusal
 from fdo.errors import InputError, Interrupted, RunError
 from fdo.net.compose import (
     RUN_DIR,
@@ -314,29 +316,47 @@ def _exit_code(docker: str, cid: str) -> int:
 
 
 def _follow(
-    docker: str, label: str, services: list[str], timeout: float, out: Path, strip: str = ""
-) -> dict[str, _Box]:
-    """Show each container's state as it changes; return once the recorder has exited.
+    docker: str,
+    label: str,
+    services: list[str],
+    timeout: float,
+    out: Path,
+    strip: str = "",
+    failover: bool = False,
+) -> tuple[dict[str, _Box], list[str]]:
+    """Show each container's state as it changes; return once the recorder has exited, with
+    the agents lost on the way.
 
-    A node that exits non-zero before the recorder ends the wait too (the run cannot finish);
-    on a timeout every container's log is saved in ``out/logs`` before giving up.
+    A node that exits non-zero before the recorder ends the wait too (the run cannot finish),
+    except, with ``failover`` (wall clock, a method that re-plans), an agent that had been up
+    (healthy): the others re-plan without it and the recorder completes without it. On a
+    timeout every container's log is saved in ``out/logs`` before giving up.
     """
     t_end = time.time() + timeout
     shown: dict[str, str] = {}
+    healthy: set[str] = set()
+    lost: list[str] = []
     while True:
         boxes = _containers(docker, label, strip)
         for s in services:
             now = _shown(boxes.get(s))
+            if now == "running (healthy)":
+                healthy.add(s)
             if shown.get(s) != now:
                 shown[s] = now
                 say(f"  {s:<10} {now}")
         rec = boxes.get("recorder")
         if rec is not None and rec.state in ("exited", "dead"):
-            return boxes
+            return boxes, lost
         for b in boxes.values():
             done = b.state in ("exited", "dead") and b.service != "recorder"
-            if done and _exit_code(docker, b.id) != 0:
-                return boxes
+            if not done or b.service in lost or _exit_code(docker, b.id) == 0:
+                continue
+            if failover and b.service.startswith("agent-") and b.service in healthy:
+                lost.append(b.service)
+                say(f"  {b.service} was lost during the run: the others go on without it")
+                continue
+            return boxes, lost
         if time.time() > t_end:
             _save_logs(docker, boxes, out)
             raise RunError(f"the recorder had not finished after {timeout:g} s")
@@ -351,12 +371,16 @@ def _save_logs(docker: str, boxes: dict[str, _Box], out: Path) -> None:
         (logs / f"{s}.log").write_text(r.stdout + r.stderr)
 
 
-def _collect(docker: str, boxes: dict[str, _Box], run: str, out: Path) -> int:
-    """Copy the recorder's run directory to ``out``; returns the recorder's exit code."""
+def _collect(
+    docker: str, boxes: dict[str, _Box], run: str, out: Path, lost: Sequence[str] = ()
+) -> int:
+    """Copy the recorder's run directory to ``out``; returns the recorder's exit code.
+    ``lost``: agents the run went on without (:func:`_follow`), not failures."""
     failed = [
         b.service
         for b in boxes.values()
         if b.service != "recorder"
+        and b.service not in lost
         and b.state in ("exited", "dead")
         and _exit_code(docker, b.id) != 0
     ]
@@ -371,8 +395,18 @@ def _collect(docker: str, boxes: dict[str, _Box], run: str, out: Path) -> int:
     if r.returncode != 0:
         say(f"no run directory to copy ({_last_line(r.stderr)})")
         return code or 1
+    if lost:
+        say(f'lost during the run: {", ".join(lost)} (metrics.json: faults, action "died")')
     say(f"recorder exited {code}; outputs in {out}")
     return code
+
+
+def _failover(sc: Scenario, opts: RunOptions) -> bool:
+    """Whether the agents re-plan around a peer lost during the run (wall clock, a method
+    that re-plans: docs/network.md, "Unscheduled deaths")."""
+    if opts.clock != "wall":
+        return False
+    return replan_refusal(sc, method_for(sc, design(sc), opts.method)) is None
 
 
 def _env(opts: RunOptions, run: str) -> dict[str, str]:
@@ -408,8 +442,10 @@ def compose_run(sc: Scenario, out: Path, opts: RunOptions) -> int:
                 raise RunError(f"compose up failed: {_last_line(r.stderr)}")
             services = ["router", *(f"agent-{i}" for i in range(1, sc.N + 1)), "plant", "recorder"]
             label = f"com.docker.compose.project={project}"
-            boxes = _follow(eng.docker, label, services, opts.timeout, out)
-            return _collect(eng.docker, boxes, run, out)
+            boxes, lost = _follow(
+                eng.docker, label, services, opts.timeout, out, failover=_failover(sc, opts)
+            )
+            return _collect(eng.docker, boxes, run, out, lost)
     except KeyboardInterrupt:
         raise Interrupted("the compose run was stopped and torn down") from None
     finally:
@@ -468,8 +504,10 @@ def stack_run(sc: Scenario, out: Path, opts: RunOptions) -> int:
                 raise RunError(f"docker stack deploy failed: {_last_line(r.stderr)}")
             services = ["router", *(f"agent-{i}" for i in range(1, sc.N + 1)), "plant", "recorder"]
             label = f"com.docker.stack.namespace={name}"
-            boxes = _follow(eng.docker, label, services, opts.timeout, out, f"{name}_")
-            return _collect(eng.docker, boxes, run, out)
+            boxes, lost = _follow(
+                eng.docker, label, services, opts.timeout, out, f"{name}_", _failover(sc, opts)
+            )
+            return _collect(eng.docker, boxes, run, out, lost)
     except KeyboardInterrupt:
         raise Interrupted("the stack was stopped and removed") from None
     finally:

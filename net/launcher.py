@@ -34,9 +34,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from fdo.config.design import design, save_plan
+from fdo.config.design import design, method_for, save_plan
 from fdo.config.faults import Fault
 from fdo.config.scenario import Scenario
+from fdo.engine.faults import replan_refusal
 from fdo.errors import InputError, Interrupted, RunError
 from fdo.net import netns, security, wirebytes
 from fdo.net.nodes.common import FAULT_LEASE_MS, LIFE_ENV, REALTIME_ENV
@@ -259,6 +260,10 @@ class Swarm:
         if opts.clock == "wall" and opts.rt_priority > 0:  # each node asks, notes a refusal
             self.env[REALTIME_ENV] = str(opts.rt_priority)
         self.faults = FaultRunner(self)
+        #: Wall clock with re-planning (:meth:`plan_and_wire`): an agent that dies outside the
+        #: schedule once up is survived; ``died`` says which, how and when (plant time).
+        self.failover = False
+        self.died: list[dict[str, Any]] = []
 
     def plan_and_wire(self) -> Wiring:
         sc, out = self.sc, self.out
@@ -267,6 +272,11 @@ class Swarm:
         plan = design(sc)
         self.plan_path = out / "plan.json"
         save_plan(sc, plan, self.plan_path)
+        # Wall clock: the agents re-plan around a peer lost outside the schedule too.
+        self.failover = (
+            self.opts.clock == "wall"
+            and replan_refusal(sc, method_for(sc, plan, self.opts.method)) is None
+        )
         if self.opts.netns:
             w = self._netns_wiring()
         elif self.opts.router:
@@ -370,7 +380,7 @@ class Swarm:
         self.ctl = self.tr.publisher(self.keys.ctl)
         self.tr.subscribe(self.keys.status, self._on_status)
         self.tr.watch(self.keys.base + "/alive/**", self._on_alive)
-        if self.sc.faults:
+        if self.sc.faults or self.failover:  # failover: the plant time of a loss (died)
             self.faults.subscribe(self.tr)
         if self.on_session is not None:
             self.on_session(self)
@@ -439,7 +449,9 @@ class Swarm:
         for p in self.procs:
             assert p.popen is not None
             code = p.popen.poll()
-            if p.fault is not None:  # the schedule's doing
+            if p.fault is not None:  # the schedule's doing (or a loss already survived)
+                continue
+            if code is not None and self._survived(p):
                 continue
             if code == 0 and self.written is None:
                 # Told to stop by the recorder: its "written" status (batched) may come just
@@ -450,6 +462,23 @@ class Swarm:
             if code is not None and (code != 0 or self.written is None):
                 return p
         return None
+
+    def _survived(self, p: Proc) -> bool:
+        """Wall clock: agent ``p``, up once and now exited before the run was written, is
+        lost: the others see its token go and re-plan without it, and the recorder completes
+        without it. Said once here; the run goes on."""
+        if not (self.failover and p.role == "agent" and self.written is None):
+            return False
+        if not any(r == "agent" and i == p.id and up for r, i, up, _ in self.alive_log):
+            return False  # it never came up: a failed start, not a failed node
+        p.fault = "died"
+        why = describe_exit(p)
+        t0 = self.faults.t0
+        # When the launcher noticed (it polls every 50 ms), in plant time.
+        seen = time.time() - t0 if t0 is not None else None
+        self.died.append({"agent": p.id, "exit": why, "noticed_at": seen})
+        print(f"fdo: {why}; the others go on without it (wall clock)", file=sys.stderr)
+        return True
 
     def all_exited(self, include_router: bool = False) -> bool:
         """Whether every node has exited (a router serves until it is stopped)."""
@@ -496,6 +525,7 @@ class Swarm:
                 links=links,
                 agent_sent=agent_sent,
                 faults=self.faults.carried_out(),
+                died=self.died,
                 wire_method=wirebytes.METHOD
                 if wire is not None
                 else "not measured (all traffic through one router: links do not separate edges)",

@@ -27,6 +27,7 @@ from prometheus_client.parser import text_string_to_metric_families
 from fdo.config.scenario import Scenario
 from fdo.engine.inprocess import run_scenario
 from fdo.net import dockerrun
+from fdo.study.metrics import error_norms
 from tests.helpers import ROOT, run_fdo, short_file
 
 # The first build (base, wheelhouse, image) takes minutes on a loaded machine.
@@ -251,6 +252,62 @@ def test_compose_run_of_a_multihop_example_is_bit_identical(image: str, tmp_path
     print(f"compose run (ring-multihop): {time.time() - t0:.1f} s", file=sys.stderr)
     m = _assert_same_as_simulate(sc, out)
     assert sum(a["relayed"] for a in m["agents"]) > 0  # multi-hop routes: relays did happen
+
+
+class _Killer(threading.Thread):
+    """``docker kill`` one service's container ``after`` seconds past the plant's start (its
+    log line ``all N agents up``), in the first compose project named ``prefix...``."""
+
+    def __init__(self, prefix: str, service: str, after: float) -> None:
+        super().__init__(daemon=True)
+        self.prefix, self.service, self.after = prefix, service, after
+        self.killed = False
+        self.stop = False
+
+    def _id(self, service: str) -> str | None:
+        fmt = '{{.ID}} {{.Label "com.docker.compose.project"}}'
+        svc = f"label=com.docker.compose.service={service}"
+        ps = _docker("ps", "--filter", svc, "--format", fmt).stdout.splitlines()
+        return next((ln.split()[0] for ln in ps if self.prefix in ln), None)
+
+    def run(self) -> None:
+        while not self.stop:
+            time.sleep(0.2)
+            plant = self._id("plant")
+            if plant is None or "agents up;" not in _docker("logs", plant).stderr:
+                continue
+            time.sleep(self.after)
+            victim = self._id(self.service)
+            if victim is not None:
+                self.killed = _docker("kill", victim).returncode == 0
+            return
+
+
+def test_compose_wall_clock_run_goes_on_without_a_killed_agent_container(
+    image: str, tmp_path: Path
+) -> None:
+    """``docker kill`` of agent 2's container mid-run (no schedule): the agents in the other
+    containers see its token go and re-plan, the recorder completes without it, and the run
+    exits 0 saying which agent was lost (before: the run ended there, exit 1)."""
+    sc = _short(tmp_path, "paper", 4.0)
+    out = tmp_path / "run"
+    killer = _Killer("fdo-paper-section-v-", "agent-2", 1.0)
+    killer.start()
+    r = run_fdo("compose", str(sc.path), "--run", "--clock", "wall", "--out", str(out), timeout=600)
+    killer.stop = True
+    assert killer.killed, r.stderr
+    assert r.returncode == 0, r.stderr
+    assert "agent-2 was lost during the run" in r.stderr, r.stderr
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["clock"] == "wall"
+    (f,) = m["faults"]
+    assert (f["action"], f["target"], f["survivors"]) == ("died", "agent 2", [1, 3, 4]), f
+    assert f["replanned_at"] is not None, f
+    tr = np.load(out / "trace.npz")
+    err = error_norms(tr["xhat"], tr["x"])
+    after = err[[0, 2, 3], round(f["replanned_at"] / sc.dt) :]
+    assert after.size and not np.isnan(after).any(), np.isnan(after).sum(axis=1)
+    assert np.max(after) < m["convergence_threshold"], np.max(after, axis=1)
 
 
 @pytest.fixture

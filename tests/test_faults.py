@@ -10,7 +10,9 @@ import dataclasses
 import itertools
 import json
 import os
+import time
 from collections.abc import Sequence
+from dataclasses import asdict
 from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
@@ -23,10 +25,12 @@ from fdo.config.scenario import Scenario
 from fdo.engine.bus import Bus
 from fdo.engine.faults import EPOCH_GUARD, EPOCH_QUANTUM, Views, drivers_for, schedule_for
 from fdo.engine.inprocess import run_scenario
-from fdo.engine.record import RunRecord
+from fdo.engine.record import AgentRecord, RunRecord
 from fdo.errors import InputError, RunError
 from fdo.net.launcher import SwarmOptions, swarm_up
 from fdo.net.nodes.held import RESEND_AFTER, Held, Histogram, Journal, add_range, ranges_of
+from fdo.net.nodes.recorder import Collector
+from fdo.net.protocol import arr, pack
 from fdo.study.metrics import CONVERGED, error_norms, evaluate
 from fdo.topology import obsv
 from fdo.topology.replan import Replanner
@@ -370,8 +374,9 @@ def test_virtual_swarm_restart_while_another_is_gone_is_bit_identical(tmp_path: 
 def test_wall_clock_restart_while_another_is_gone_learns_the_loss(tmp_path: Path) -> None:
     """The new process of agent 1 saw agent 2 go from nobody: the survivors tell it again
     when it is back (net/nodes/agent.py ``retell``), with their sighting's time, and it plans
-    without agent 2 from a quantum after its rejoin. Before, it kept agent 2 in its view, and
-    it and agent 3 stayed without an estimate to the end."""
+    without agent 2 (from a quantum after its rejoin, or from that sighting's quantum when the
+    news comes before its first output: either way its filters restart in that view). Before,
+    it kept agent 2 in its view, and it and agent 3 stayed without an estimate to the end."""
     sc = wall_kill_at(tmp_path, 5.0, *gone_and_back(2))
     out = tmp_path / "run"
     with CpuSteal() as steal:
@@ -382,7 +387,7 @@ def test_wall_clock_restart_while_another_is_gone_learns_the_loss(tmp_path: Path
     agents = {a["id"]: a for a in m["agents"]}
     seen = {v[2] for i in (3, 4) for v in agents[i]["views"] if v[0] == 2 and not v[1]}
     (told,) = [v for v in agents[1]["views"] if v[0] == 2]  # its new life's only change
-    assert not told[1] and told[2] in seen and told[3] > k_r, (told, seen, k_r)
+    assert not told[1] and told[2] in seen, (told, seen, k_r)
     (k_back,) = {v[3] for i in (3, 4) for v in agents[i]["views"] if v[0] == 1 and v[1]}
     _real_time(m, steal)
     tr = np.load(out / "trace.npz")
@@ -395,6 +400,59 @@ def test_wall_clock_restart_while_another_is_gone_learns_the_loss(tmp_path: Path
     after = err[[0, 2, 3], k_back + round(2 * PAPER_DELAY / sc.dt) + 10 :]
     assert after.size and not np.isnan(after).any(), np.isnan(after).sum(axis=1)
     assert np.max(after) < m["convergence_threshold"], np.max(after, axis=1)
+
+
+def test_wall_clock_an_agent_lost_outside_any_schedule_is_survived(tmp_path: Path) -> None:
+    """No ``[[fault]]`` at all: agent 2 is killed from outside at plant time 1.2 s. The run
+    goes on (before: the launcher ended it, RunError naming agent 2); the survivors see the
+    token go, re-plan without it and are exact again a route's delay after the new plan's
+    first sample; the recorder completes without agent 2 and the loss is in metrics.json."""
+    sc = wall_kill_at(tmp_path, 3.0)
+    assert not sc.faults
+    killed: list[float] = []
+
+    def kill_agent_2(sw: Any) -> None:
+        p = next(p for p in sw.procs if p.name == "agent 2")
+        t0 = sw.faults.t0  # the plant's start (the launcher listens with failover on)
+        if not killed and t0 is not None and time.time() >= t0 + 1.2 and p.popen is not None:
+            os.killpg(p.popen.pid, 9)
+            killed.append(time.time() - t0)
+
+    out = tmp_path / "run"
+    with CpuSteal() as steal:
+        run = swarm_up(sc, out, SwarmOptions(clock="wall", figures=False), on_status=kill_agent_2)
+    m = run.to_dict()
+    assert killed
+    (died,) = m["died"]
+    assert died["agent"] == 2 and "was killed by SIGKILL" in died["exit"], died
+    (f,) = m["faults"]
+    assert (f["action"], f["target"], f["signalled_at"]) == ("died", "agent 2", None), f
+    assert f["survivors"] == [1, 3, 4] and not f["partial"], f
+    # Liveliness: as for a scheduled kill, a survivor sees the token go within 100 ms.
+    seen = f["detected_at"] - killed[0]
+    print(f"\nloss seen after {seen * 1e3:.1f} ms")
+    _real_time(m, steal)
+    assert 0 <= seen < 0.1, (f, killed)
+    views = {a["id"]: a.get("views") for a in m["agents"] if a["id"] != 2}
+    assert all(v and [(j, up) for j, up, _, _ in v] == [(2, False)] for v in views.values())
+    starts = {v[0][3] for v in views.values()}
+    if len(starts) > 1:  # fair only if every agent heard the news within the guard
+        worst = max(a["latency_ms"]["max"] for a in m["agents"] if a.get("latency_ms"))
+        if worst > EPOCH_GUARD * 1e3:
+            pytest.xfail(f"views split {views}: an agent fell {worst:.0f} ms behind real time")
+    (k_view,) = starts
+    # The plan without agent 2 relays agent 4's rows to agent 3 through agent 1 (two edges).
+    assert f["long_routes"] == {"4 -> 1 -> 3": pytest.approx(2 * PAPER_DELAY)}
+    assert f["replanned_at"] == pytest.approx(k_view * sc.dt + 2 * PAPER_DELAY, abs=0.05), f
+    tr = np.load(out / "trace.npz")
+    err = error_norms(tr["xhat"], tr["x"])
+    after = err[[0, 2, 3], round(f["replanned_at"] / sc.dt) :]
+    assert after.size and not np.isnan(after).any(), np.isnan(after).sum(axis=1)
+    assert np.max(after) < m["convergence_threshold"], np.max(after, axis=1)
+    # What agent 2 had not sent is lost with it, and not waited for.
+    assert np.isnan(err[1, round((killed[0] + 0.3) / sc.dt) :]).all()
+    assert set(m["lost_samples"]["agents"]) == {"1", "3", "4"}
+    assert [a["id"] for a in m["agents"] if a["messages_received"]] == [1, 3, 4]
 
 
 def test_wall_clock_kill_is_seen_within_100_ms_and_replanned(tmp_path: Path) -> None:
@@ -774,6 +832,23 @@ def test_an_unscheduled_plant_death_ends_the_run_naming_it(tmp_path: Path) -> No
 
 
 # --- the pieces: held batches, the journal, streamed percentiles --------------------------
+
+
+def test_the_recorder_does_not_wait_for_an_agent_lost_before_its_report(tmp_path: Path) -> None:
+    """Wall clock: a token gone before the agent's final counters is a lost process (agents
+    leave only after the recorder's stop); one gone after them is a normal exit."""
+    col = Collector(short_file(tmp_path, "paper", 2.0))
+    assert not col.token(2, False, 0.0)  # virtual time: every agent hands over everything
+    col.wall = True
+    assert col.needed.tolist() == [1, 2, 3, 4]
+    assert col.token(2, False, 1.0) and not col.token(2, False, 1.1)
+    assert col.needed.tolist() == [1, 3, 4] and col.gone == {2: 1.0}
+    assert col.token(2, True, 1.5) and col.needed.tolist() == [1, 2, 3, 4]
+    rec, rows = asdict(AgentRecord(3)), arr(np.zeros((0, 5)))
+    col.on("stats", "k", pack("stats", role="agent", id=3, stats=rec, edges_in={}, netem=rows))
+    assert col.reports.tolist() == [0, 0, 1, 0]
+    assert not col.token(3, False, 2.0) and col.needed.tolist() == [1, 2, 3, 4]
+    assert not col.token(9, False, 2.0)  # not an agent of this run
 
 
 def test_held_batches_are_bounded_and_say_what_they_gave_up() -> None:

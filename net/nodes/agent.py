@@ -19,7 +19,14 @@ from fdo.config.faults import alive_at
 from fdo.config.scenario import Scenario, load_scenario
 from fdo.engine.badmsg import y_fault
 from fdo.engine.driver import AgentDriver, WallPolicy
-from fdo.engine.faults import Driver, EpochDriver, Views, driver_for, schedule_for
+from fdo.engine.faults import (
+    Driver,
+    EpochDriver,
+    Views,
+    driver_for,
+    replan_refusal,
+    schedule_for,
+)
 from fdo.engine.record import AgentRecord
 from fdo.engine.runtime import AgentRuntime
 from fdo.engine.traffic import EdgeCount
@@ -27,6 +34,7 @@ from fdo.engine.wire import WireError, decode, encode
 from fdo.net.lookahead import Holder, Pacer, decode_frame, lookahead, wall_cap
 from fdo.net.nodes.common import (
     LIFE_ENV,
+    ROUTER_SETTLE,
     Events,
     NodeConfig,
     ThreadProfiles,
@@ -60,10 +68,6 @@ WATCHDOG = 0.005
 #: receiving thread, and the links back up), "queue" handed to the main thread
 #: (docs/benchmarks.md compares the three).
 INPUTS_ENV = "FDO_INPUTS"
-#: Through a router: a token gone is taken for an agent's loss only if this session still has
-#: the router this long after (s); the router's own loss takes every token, and the session
-#: may report some of them before it drops the router.
-ROUTER_SETTLE = 0.05
 #: Wall clock: how often (samples) to ask whether anybody listens to the per-sample estimates.
 XHAT_RECHECK = 256
 
@@ -80,7 +84,9 @@ def main(cfg: NodeConfig, i: int, zopts: ZenohOptions) -> int:
     wall = cfg.clock == "wall"
     drv: Driver
     views: Views | None = None
-    if sc.faults and wall:  # the view from liveliness; an epoch per change (engine/faults.py)
+    # Wall clock: the view from liveliness, an epoch per change (engine/faults.py), also
+    # without a schedule: a peer that dies on its own is planned around (docs/network.md).
+    if wall and (sc.faults or replan_refusal(sc, method) is None):
         sched = schedule_for(sc, method, faults=())
         drv = EpochDriver(sched.method.core(i), sc.netem, sc.dt, sc.K, sched.epochs, WallPolicy())
         views = Views(sched, drv)
@@ -237,7 +243,7 @@ class _Loop:
         self.stop = threading.Event()
         self.direct_inputs = False  # main's: inputs handled in their callbacks (wall clock)
         self.progress_every = PROGRESS_EVERY if drv.wall is None else PROGRESS_EVERY_WALL
-        self.views: Views | None = None  # wall clock with faults: the view from liveliness
+        self.views: Views | None = None  # wall clock: the view from liveliness
         self.view_pub: Publisher | None = None
         #: Through a router: whether this session has it now (main's), and ``[lost, back]``
         #: plant times of every router loss seen.

@@ -188,6 +188,10 @@ def log(role: str, msg: str) -> None:
 #: about one lease (0.79 s measured at 1 s, docs/network.md); a killed one as soon as its
 #: connection closes. Keep-alives go every lease / 4: 4 tiny messages per second per link.
 FAULT_LEASE_MS = 800
+#: Through a router: a token gone is taken for an agent's loss only if this session still has
+#: the router this long after (s); the router's own loss takes every token, and the session
+#: may report some of them before it drops the router.
+ROUTER_SETTLE = 0.05
 
 
 def fault_lease(sc: Scenario, zopts: ZenohOptions) -> ZenohOptions:

@@ -24,11 +24,12 @@ import numpy as np
 from fdo.config.design import load_plan_for, method_for
 from fdo.config.faults import lifetimes
 from fdo.config.scenario import Scenario, load_scenario
-from fdo.engine.faults import fault_events, schedule_for
+from fdo.engine.faults import fault_events, replan_refusal, schedule_for
 from fdo.engine.record import AgentRecord, RunRecord
 from fdo.engine.traffic import EdgeCount, NetemLog, NetemRow
 from fdo.net import wirebytes
 from fdo.net.nodes.common import (
+    ROUTER_SETTLE,
     Events,
     NodeConfig,
     declare_alive,
@@ -41,7 +42,7 @@ from fdo.net.nodes.common import (
 )
 from fdo.net.nodes.held import Journal, Range, add_range, ranges_of
 from fdo.net.prom import NodeMetrics
-from fdo.net.protocol import ProtocolError, pack, unarr, unpack
+from fdo.net.protocol import Keys, ProtocolError, pack, unarr, unpack
 from fdo.net.transport import Transport, ZenohOptions
 from fdo.study.outputs import write_run
 from fdo.topology.routes import edges as graph_edges
@@ -98,6 +99,9 @@ class Collector:
         self.ends = np.array(
             [max((b for _, b in lifetimes(sc.faults, i, K)), default=0) for i in range(1, N + 1)]
         )
+        #: Wall clock: agents whose token went before their final report (a process that
+        #: died outside the schedule), with the wall time it went; its return takes it out.
+        self.gone: dict[int, float] = {}
         self.life_mask = np.zeros((N, K), dtype=bool)  # the samples of each agent's lives
         for i in range(1, N + 1):
             for a, b in lifetimes(sc.faults, i, K):
@@ -186,6 +190,20 @@ class Collector:
         self.agents[i], self.edges_in[i] = rec, edges
         self.reports[i - 1] = len(lives)
 
+    def token(self, i: int, up: bool, when: float) -> bool:
+        """Agent ``i``'s liveliness token came up or went (wall clock); whether that makes it
+        gone or back. An agent leaves only after the recorder's stop, so a token that goes
+        before its final report is its process lost: the run completes without it (what it
+        had not sent is lost with it, as with a scheduled kill)."""
+        if not self.wall or not 1 <= i <= self.sc.N:
+            return False
+        if up:
+            return self.gone.pop(i, None) is not None
+        if self.reports[i - 1] >= self.lives[i - 1] or i in self.gone:
+            return False
+        self.gone[i] = when
+        return True
+
     @property
     def complete(self) -> bool:
         """Every sample is held or given up, every expected report is in."""
@@ -219,14 +237,15 @@ class Collector:
         """The agents whose every estimate and final counters must come (1-based ids).
 
         Wall clock: an agent the schedule kills, stops or restarts is signalled wherever it
-        is, so what it had not sent is lost, and a new process starts when it is up; the
-        others all (:attr:`late` are waited for a little). Virtual time: every agent (a dying
-        one hands over everything before its end first).
+        is, so what it had not sent is lost, and a new process starts when it is up; an agent
+        :attr:`gone` outside the schedule neither; the others all (:attr:`late` are waited
+        for a little). Virtual time: every agent (a dying one hands over everything before
+        its end first).
         """
         N = self.sc.N
         if not self.wall:
             return np.arange(1, N + 1)
-        hit = {f.agent for f in self.sc.faults if f.agent is not None}
+        hit = {f.agent for f in self.sc.faults if f.agent is not None} | set(self.gone)
         return np.array([i for i in range(1, N + 1) if i not in hit], dtype=np.int64)
 
     @property
@@ -362,6 +381,14 @@ def main(cfg: NodeConfig, out: Path, zopts: ZenohOptions, figures: bool = True) 
         tr.watch(
             keys.alive("launcher", "*"), lambda k, up: ev.put("launcher", k, b"1" if up else b"")
         )
+        if col.wall:  # an agent lost outside the schedule is not waited for (Collector.token)
+            tr.watch(
+                keys.base + "/alive/agent/*",
+                lambda k, up: ev.put("alive", k, b"1" if up else b""),
+            )
+        # Through a router: its loss takes every token at once, and the agents are fine.
+        routed = zopts.mode == "client"
+        losses: list[tuple[float, int]] = []  # (wall time, agent) of tokens gone
         declare_alive(tr, keys.alive("recorder", 0))
         next_status = time.time()
         t_complete: float | None = None
@@ -375,6 +402,13 @@ def main(cfg: NodeConfig, out: Path, zopts: ZenohOptions, figures: bool = True) 
                     return 0
                 if kind == "launcher":
                     launcher_up = bool(data)
+                elif kind == "alive":
+                    i = int(Keys.tail(key, 1)[0])
+                    if data:
+                        if col.token(i, True, time.time()):
+                            log("recorder", f"agent {i} back")
+                    else:  # decided after a settle: the router's loss takes every token
+                        losses.append((time.time(), i))
                 else:
                     try:
                         ctl = col.on(kind, key, data)
@@ -395,6 +429,10 @@ def main(cfg: NodeConfig, out: Path, zopts: ZenohOptions, figures: bool = True) 
                         log("recorder", f"dropped a bad {kind} message on {key}: {e}")
                 item = ev.get(0.0)
             now = time.time()
+            while losses and now >= losses[0][0] + ROUTER_SETTLE:
+                when, i = losses.pop(0)
+                if (not routed or tr.peers()) and col.token(i, False, when):
+                    log("recorder", f"agent {i} gone before its final report: not waited for")
             if now >= next_status:
                 status_pub.put(pack("status", **(st := col.status())))
                 metrics.count(col.x_have)
@@ -412,8 +450,11 @@ def main(cfg: NodeConfig, out: Path, zopts: ZenohOptions, figures: bool = True) 
                 break
         realtime_stop()  # writing the outputs is long work: not at real-time priority
         wall = (t_complete or time.time()) - (t_first or t_start)
-        if sc.faults:  # the schedule in virtual time; the agents' records say when they re-planned
-            sched = schedule_for(sc, method_for(sc, plan, cfg.method))
+        method = method_for(sc, plan, cfg.method)
+        # The schedule in virtual time, the views in wall clock (losses outside the schedule
+        # included); the agents' records say when they re-planned.
+        if sc.faults or (col.wall and replan_refusal(sc, method) is None):
+            sched = schedule_for(sc, method)
             col.faults = fault_events(
                 sc, sched, [col.agents[i] for i in sorted(col.agents)], wall=col.wall
             )
@@ -444,6 +485,8 @@ def main(cfg: NodeConfig, out: Path, zopts: ZenohOptions, figures: bool = True) 
         if any(f.target == "router" for f in sc.faults):  # what each process saw of it
             extra["router_lost"] = col.router_lost
             extra["undelivered_bundles"] = {e: n for e, n in col.undelivered.items() if n}
+        if info and info.get("died"):  # agents lost outside the schedule: how they exited
+            extra["died"] = info["died"]
         if info:
             extra["processes"] = info.get("processes", [])
             extra["wire"] = info.get("wire_method")
