@@ -24,10 +24,8 @@ import numpy as np
 
 from fdo.config.design import design, method_for
 from fdo.config.scenario import Scenario, load_scenario
-from fdo.engine.driver import AgentDriver, WallPolicy
 from fdo.engine.inprocess import run_scenario
-from fdo.engine.runtime import AgentRuntime
-from fdo.net.nodes.agent import _Loop, frames
+from fdo.net.nodes.agent import _Loop, driver_of, frames
 from fdo.net.protocol import Keys, arr, pack
 from fdo.topology.routes import out_neighbours
 
@@ -76,10 +74,10 @@ def run(
         return deliver
 
     for i in range(1, sc.N + 1):
-        rt = AgentRuntime(method.core(i), method.flows(), sc.netem, sc.dt)
-        drv = AgentDriver(rt, sc.K, WallPolicy())
+        drv, views = driver_of(sc, method, i, wall=True)  # as the agent process drives it
         pubs = {j: _Pub(keys.link(i, j), to(j)) for j in out_neighbours(plan.adjacency, i)}
         loop = _Loop(i, drv, pubs, _Pub("est"), _Pub("progress"), _Pub("stats"), time.time())  # type: ignore[arg-type]
+        loop.views = views
         loop.outputs = sc.C[i - 1].shape[0]
         loop.holder, loop.pacer = frames(sc, plan.adjacency, i, wall=True)
         if not paced:

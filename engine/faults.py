@@ -294,6 +294,8 @@ class EpochDriver:
 
     def alive_at(self, k: int) -> bool:
         """This agent's process runs at sample ``k`` (by its own schedule)."""
+        if not self._gone:  # every sample of a wall-clock run without a schedule: no search
+            return True
         last_death = max((g for g in self._gone if g <= k), default=-1)
         last_birth = max((b for b in self._births if b <= k), default=-1)
         return last_death < 0 or last_birth > last_death
@@ -324,6 +326,8 @@ class EpochDriver:
 
     @property
     def done(self) -> bool:
+        if not self._gone:  # asked every tick: the newest epoch ends last
+            return self.epochs[-1][1].done and all(d.done for _, d in self.epochs)
         return all(d.done for _, d in self.epochs) or not self.alive_at(self.K - 1)
 
     @property
@@ -340,6 +344,9 @@ class EpochDriver:
     # --- inputs ---
 
     def on_y(self, k: int, y: Array) -> None:
+        if len(self.epochs) == 1 and not self._gone and not self._births:
+            self.epochs[0][1].on_y(k, y)  # a wall-clock run before any view change
+            return
         if not self.alive_at(k):
             return
         e = self._epoch_of(k)
@@ -399,12 +406,16 @@ class EpochDriver:
     # --- polling ---
 
     def sends(self) -> list[Forward]:
+        if len(self.epochs) == 1:  # asked every tick
+            return self.epochs[0][1].sends()
         out: list[Forward] = []
         for _, d in self.epochs:
             out.extend(d.sends())
         return out
 
     def steps(self, now: float = 0.0) -> list[tuple[int, Array]]:
+        if len(self.epochs) == 1:  # asked every tick
+            return self.epochs[0][1].steps(now)
         out: list[tuple[int, Array]] = []
         while True:
             d = self.epochs[self._cur][1]

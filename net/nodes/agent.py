@@ -14,6 +14,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from fdo.agent.core import Method
 from fdo.config.design import load_plan_for, method_for
 from fdo.config.faults import alive_at
 from fdo.config.scenario import Scenario, load_scenario
@@ -82,19 +83,7 @@ def main(cfg: NodeConfig, i: int, zopts: ZenohOptions) -> int:
         raise ValueError(f"--id: expected an agent id in 1..{sc.N}, found {i}")
     method = method_for(sc, plan, cfg.method)
     wall = cfg.clock == "wall"
-    drv: Driver
-    views: Views | None = None
-    # Wall clock: the view from liveliness, an epoch per change (engine/faults.py), also
-    # without a schedule: a peer that dies on its own is planned around (docs/network.md).
-    if wall and (sc.faults or replan_refusal(sc, method) is None):
-        sched = schedule_for(sc, method, faults=())
-        drv = EpochDriver(sched.method.core(i), sc.netem, sc.dt, sc.K, sched.epochs, WallPolicy())
-        views = Views(sched, drv)
-    elif sc.faults:  # virtual time: one runtime per epoch of the schedule
-        drv = driver_for(schedule_for(sc, method), i, sc.K)
-    else:
-        rt0 = AgentRuntime(method.core(i), method.flows(), sc.netem, sc.dt)
-        drv = AgentDriver(rt0, sc.K, WallPolicy() if wall else None)
+    drv, views = driver_of(sc, method, i, wall)
     rt = drv.rt
     keys = cfg.keys
     ev = Events()
@@ -161,6 +150,24 @@ def main(cfg: NodeConfig, i: int, zopts: ZenohOptions) -> int:
         loop.metrics.close()
         profiles.dump()
     return 0
+
+
+def driver_of(sc: Scenario, method: Method, i: int, wall: bool) -> tuple[Driver, Views | None]:
+    """Agent ``i``'s driver under its clock, and its view from liveliness (wall clock).
+
+    Wall clock: an epoch per view change (engine/faults.py), also without a schedule, so a
+    peer that dies on its own is planned around (docs/network.md, "Unscheduled deaths");
+    without re-planning (another method, a fused plan) one runtime. Virtual time: one
+    runtime per epoch of the schedule, or one runtime.
+    """
+    if wall and (sc.faults or replan_refusal(sc, method) is None):
+        sched = schedule_for(sc, method, faults=())
+        drv = EpochDriver(sched.method.core(i), sc.netem, sc.dt, sc.K, sched.epochs, WallPolicy())
+        return drv, Views(sched, drv)
+    if sc.faults:
+        return driver_for(schedule_for(sc, method), i, sc.K), None
+    rt = AgentRuntime(method.core(i), method.flows(), sc.netem, sc.dt)
+    return AgentDriver(rt, sc.K, WallPolicy() if wall else None), None
 
 
 def life_start() -> int:
@@ -259,7 +266,7 @@ class _Loop:
     def made(self) -> int:
         """The newest sample whose bundles are made, over every epoch's runtime."""
         drv = self.drv
-        if isinstance(drv, EpochDriver):
+        if isinstance(drv, EpochDriver) and len(drv.epochs) > 1:
             return max(d.rt.flushed for _, d in drv.epochs)
         return drv.rt.flushed
 
@@ -346,8 +353,9 @@ class _Loop:
                 y = unarr(d.get("y"), (rows, -1))
                 if self.views is not None and isinstance(drv, EpochDriver):
                     self.rejoin(drv, k0)
+                rt = self.rt
                 for r in range(rows):  # the plant batches outputs in virtual time
-                    fault = y_fault(self.rt, k0 + r, y[r], self.outputs)
+                    fault = y_fault(rt, k0 + r, y[r], self.outputs)
                     if fault is not None:
                         self.drop(kind, key, fault, f"sample {k0 + r!r}")
                         continue
@@ -472,6 +480,8 @@ class _Loop:
         frozen until its session dropped) restart the kernel filters at ``k``; the agent then
         tells the others from when it is exact, and they take it back into their view at the
         first quantum after that (:class:`~fdo.engine.faults.Views`)."""
+        if k <= drv.rt.observed + 1 and k > 0:  # the common case, without the search below
+            return
         newest = max(d.rt.observed for _, d in drv.epochs)
         if k <= newest + 1 or (newest < 0 and k == 0):
             return
@@ -540,8 +550,8 @@ class _Loop:
             if self.exact_from is not None and k >= self.exact_from:
                 self.announce(self.exact_from * dt)
                 self.exact_from = None
-        if stepped and (self.rt.lockstep or isinstance(self.drv, EpochDriver)):
-            self.publish(now)  # what the steps produced (a lock-step core's, an epoch's)
+        if stepped and self.rt.lockstep:
+            self.publish(now)  # what the steps produced (only a lock-step core's flush does)
         drv = self.drv
         if self.unreported and not stepped and isinstance(drv, EpochDriver) and drv.wall is None:
             # Idle, with bundles in since the last report: a parked sender's kill waits for
