@@ -692,8 +692,9 @@ def unscheduled_losses(
     without every agent lost before).
     """
 
-    def scheduled(j: int, t: float) -> bool:
-        return any(f.agent == j and f.leaves and t >= f.at - 0.01 for f in sc.faults)
+    def scheduled(j: int, t: float) -> bool:  # the schedule's last word on j by then: gone
+        last = [f for f in sc.faults if f.agent == j and f.at - 0.01 <= t]
+        return bool(last) and max(last, key=lambda f: f.at).leaves
 
     seen = [(j, up, t, k) for a in agents for j, up, t, k in a.views]
     backs = [(j, t) for j, up, t, _ in seen if up]
