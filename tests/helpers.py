@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pytest
 
 from fdo.config.scenario import Scenario, load_scenario
 from fdo.config.tomlwrite import dumps
@@ -176,6 +177,25 @@ class CpuSteal:
         end = self._read()
         if self._start is not None and end is not None and end[1] > self._start[1]:
             self.share = (end[0] - self._start[0]) / (end[1] - self._start[1])
+
+
+#: A wall-clock run whose agents fell this far behind real time did not run in real time.
+BEHIND_MS = 200.0
+
+
+def real_time_or_xfail(m: dict[str, Any], steal: CpuSteal, frozen: int | None = None) -> None:
+    """xfail (tests/test_swarm.py's rule) when the host did not give the run real time: the
+    bounds after it measure fdo only when every survivor kept up with the plant (``frozen``:
+    an agent whose steps were late by the schedule, stopped and continued)."""
+    worst = max(
+        a["latency_ms"]["max"] for a in m["agents"] if a.get("latency_ms") and a["id"] != frozen
+    )
+    if worst > BEHIND_MS:
+        st = "unknown" if steal.share is None else f"{steal.share:.0%}"
+        pytest.xfail(
+            f"an agent fell {worst:.0f} ms behind real time (load average "
+            f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs, CPU stolen {st})"
+        )
 
 
 def random_system(

@@ -28,7 +28,7 @@ from fdo.config.scenario import Scenario
 from fdo.engine.inprocess import run_scenario
 from fdo.net import dockerrun
 from fdo.study.metrics import error_norms
-from tests.helpers import ROOT, run_fdo, short_file
+from tests.helpers import ROOT, CpuSteal, real_time_or_xfail, run_fdo, short_file
 
 # The first build (base, wheelhouse, image) takes minutes on a loaded machine.
 pytestmark = [pytest.mark.docker, pytest.mark.slow, pytest.mark.timeout(1500)]
@@ -289,11 +289,13 @@ def test_compose_wall_clock_run_goes_on_without_a_killed_agent_container(
     """``docker kill`` of agent 2's container mid-run (no schedule): the agents in the other
     containers see its token go and re-plan, the recorder completes without it, and the run
     exits 0 saying which agent was lost (before: the run ended there, exit 1)."""
-    sc = _short(tmp_path, "paper", 4.0)
+    sc = short_file(tmp_path, "paper", 4.0, {"plant": {"dt": 0.005}})  # 200 Hz: 7 containers
     out = tmp_path / "run"
-    killer = _Killer("fdo-paper-section-v-", "agent-2", 1.0)
+    killer = _Killer("fdo-paper-section-v-", "agent-2", 1.5)
     killer.start()
-    r = run_fdo("compose", str(sc.path), "--run", "--clock", "wall", "--out", str(out), timeout=600)
+    with CpuSteal() as steal:
+        cmd = ["compose", str(sc.path), "--run", "--clock", "wall", "--out", str(out)]
+        r = run_fdo(*cmd, timeout=600)
     killer.stop = True
     assert killer.killed, r.stderr
     assert r.returncode == 0, r.stderr
@@ -302,7 +304,13 @@ def test_compose_wall_clock_run_goes_on_without_a_killed_agent_container(
     assert m["clock"] == "wall"
     (f,) = m["faults"]
     assert (f["action"], f["target"], f["survivors"]) == ("died", "agent 2", [1, 3, 4]), f
+    if f["replanned_at"] is None:
+        # Only if the containers did not keep real time: in one CI run (1 kHz then) an agent
+        # fell 2.9 s behind, and agent 3 stepped its last sample before agent 1 relayed it
+        # the new plan's rows.
+        real_time_or_xfail(m, steal)
     assert f["replanned_at"] is not None, f
+    # From the rebuild on, every member's rows are in: a late block only makes a prediction.
     tr = np.load(out / "trace.npz")
     err = error_norms(tr["xhat"], tr["x"])
     after = err[[0, 2, 3], round(f["replanned_at"] / sc.dt) :]

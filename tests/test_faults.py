@@ -34,7 +34,7 @@ from fdo.net.protocol import arr, pack
 from fdo.study.metrics import CONVERGED, error_norms, evaluate
 from fdo.topology import obsv
 from fdo.topology.replan import Replanner
-from tests.helpers import CpuSteal, run_fdo, short_file
+from tests.helpers import CpuSteal, real_time_or_xfail, run_fdo, short_file
 from tests.test_netns import needs_netns
 
 PAPER_DELAY = 0.27  # every edge of examples/paper.toml
@@ -389,7 +389,7 @@ def test_wall_clock_restart_while_another_is_gone_learns_the_loss(tmp_path: Path
     (told,) = [v for v in agents[1]["views"] if v[0] == 2]  # its new life's only change
     assert not told[1] and told[2] in seen, (told, seen, k_r)
     (k_back,) = {v[3] for i in (3, 4) for v in agents[i]["views"] if v[0] == 1 and v[1]}
-    _real_time(m, steal)
+    real_time_or_xfail(m, steal)
     tr = np.load(out / "trace.npz")
     err = error_norms(tr["xhat"], tr["x"])
     # Agent 1 back in the survivors' plan at k_back: every member's rows a route's delay later
@@ -431,7 +431,7 @@ def test_wall_clock_an_agent_lost_outside_any_schedule_is_survived(tmp_path: Pat
     # Liveliness: as for a scheduled kill, a survivor sees the token go within 100 ms.
     seen = f["detected_at"] - killed[0]
     print(f"\nloss seen after {seen * 1e3:.1f} ms")
-    _real_time(m, steal)
+    real_time_or_xfail(m, steal)
     assert 0 <= seen < 0.1, (f, killed)
     views = {a["id"]: a.get("views") for a in m["agents"] if a["id"] != 2}
     assert all(v and [(j, up) for j, up, _, _ in v] == [(2, False)] for v in views.values())
@@ -474,7 +474,7 @@ def test_wall_clock_kill_is_seen_within_100_ms_and_replanned(tmp_path: Path) -> 
     # (14-33 ms measured on an idle host).
     seen = f["detected_at"] - f["signalled_at"]
     print(f"\nkill seen after {seen * 1e3:.1f} ms")
-    _real_time(m, steal)
+    real_time_or_xfail(m, steal)
     assert seen < 0.1, f
     assert f["replanned_at"] is not None and f["recovered_at"] is not None
     thr = m["convergence_threshold"]
@@ -492,32 +492,13 @@ def test_wall_clock_stop_is_seen_within_1_5_s(tmp_path: Path) -> None:
     assert f["detected_at"] is not None, f
     seen = f["detected_at"] - f["signalled_at"]
     print(f"\nstop seen after {seen:.3f} s")
-    _real_time(m, steal)
+    real_time_or_xfail(m, steal)
     assert seen < 1.5, f
     assert f["recovered_at"] is not None  # the survivors never stopped being exact
     thr = m["convergence_threshold"]
     for a in m["agents"]:
         if a["id"] != 2:
             assert a["max_error_after_recovery"] < thr, a
-
-
-#: A wall-clock run whose agents fell this far behind real time did not run in real time.
-BEHIND_MS = 200.0
-
-
-def _real_time(m: dict[str, Any], steal: CpuSteal, frozen: int | None = None) -> None:
-    """xfail (tests/test_swarm.py's rule) when the host did not give the run real time: the
-    bounds below measure fdo only when every survivor kept up with the plant (``frozen``:
-    an agent whose steps were late by the schedule, stopped and continued)."""
-    worst = max(
-        a["latency_ms"]["max"] for a in m["agents"] if a.get("latency_ms") and a["id"] != frozen
-    )
-    if worst > BEHIND_MS:
-        st = "unknown" if steal.share is None else f"{steal.share:.0%}"
-        pytest.xfail(
-            f"an agent fell {worst:.0f} ms behind real time (load average "
-            f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs, CPU stolen {st})"
-        )
 
 
 def test_a_killed_plant_ends_the_run_with_one_clear_line(tmp_path: Path) -> None:
@@ -562,7 +543,7 @@ def test_wall_clock_restart_rejoins_once_exact(tmp_path: Path) -> None:
     back = m["faults"][1]
     assert back["detected_at"] == pytest.approx(k_exact * sc.dt)
     assert back["replanned_at"] is not None and back["replanned_at"] > k_back * sc.dt
-    _real_time(m, steal)
+    real_time_or_xfail(m, steal)
     tr = np.load(out / "trace.npz")
     err = error_norms(tr["xhat"], tr["x"])
     thr = m["convergence_threshold"]
@@ -653,7 +634,7 @@ def test_wall_clock_a_continued_agent_rejoins_and_spreads_no_false_loss(tmp_path
         if a["id"] != 2:
             assert [v[:2] for v in a["views"]] == [[2, False], [2, True]], a["views"]
             assert a["views"][1][3] >= k_exact
-    _real_time(m, steal, frozen=2)
+    real_time_or_xfail(m, steal, frozen=2)
     tr = np.load(out / "trace.npz")
     err = error_norms(tr["xhat"], tr["x"])
     k_back = m["agents"][0]["views"][1][3]
@@ -674,7 +655,7 @@ def test_wall_clock_recorder_stop_and_cont_lose_no_sample(tmp_path: Path) -> Non
     assert d["lost_samples"]["samples"] == 0, d["lost_samples"]
     tr = np.load(out / "trace.npz")
     assert not np.isnan(tr["x"]).any()
-    _real_time(d, steal)  # an agent behind real time may lack its first rows (NaN) longer
+    real_time_or_xfail(d, steal)  # an agent behind real time may lack its first rows (NaN) longer
     ref = run_scenario(sc)
     for i in range(1, 5):
         got = ~np.isnan(tr["xhat"][i - 1]).any(axis=1)
