@@ -169,7 +169,9 @@ def _assert_same_as_simulate(sc: Scenario, out: Path) -> dict[str, Any]:
 
 
 class _Scraper(threading.Thread):
-    """Scrape agent 1's /metrics once its run is over (its final values, while it lingers)."""
+    """Scrape agent 1's /metrics once its run is over, and again until told to stop: the last
+    scrape holds its final values (it lingers). Bundles due after the last sample still come
+    in after it: one CI run scraped 901 of agent 1's 1001 in-bundles at ``samples == K``."""
 
     def __init__(self, prefix: str, K: int) -> None:
         super().__init__(daemon=True)
@@ -179,7 +181,7 @@ class _Scraper(threading.Thread):
 
     def run(self) -> None:
         fmt = '{{.ID}} {{.Label "com.docker.compose.project"}}'
-        while not self.stop and self.text is None:
+        while not self.stop:
             time.sleep(0.3)
             svc = "label=com.docker.compose.service=agent-1"
             ps = _docker("ps", "--filter", svc, "--format", fmt)
@@ -218,6 +220,7 @@ def test_compose_run_of_the_paper_example_is_bit_identical_and_serves_metrics(
     r = run_fdo("compose", str(sc.path), "--run", "--out", str(out), timeout=600)
     wall = time.time() - t0
     scraper.stop = True
+    scraper.join(timeout=10)
     assert r.returncode == 0, r.stderr
     print(f"compose run (paper, {sc.K} samples): {wall:.1f} s", file=sys.stderr)
     m = _assert_same_as_simulate(sc, out)
