@@ -19,6 +19,9 @@ from fdo.study.figures import plot_errors, plot_states
 from fdo.study.metrics import RunMetrics, error_norms, evaluate
 from fdo.topology.observability import Array
 
+#: The figures of a run directory (``figures=True`` and matplotlib installed).
+FIGURES = ("states.png", "errors.png")
+
 
 def write_run(
     out: Path,
@@ -62,7 +65,7 @@ def write_run(
     if figures:
         fixed = sc.t_delta + sc.tau_bar
         plot_states(
-            out / "states.png",
+            out / FIGURES[0],
             run.t,
             run.x,
             run.xhat,
@@ -73,12 +76,13 @@ def write_run(
         if metrics.kalman is not None:
             curves["centralised Kalman"] = np.linalg.norm(metrics.kalman.xhat - run.x, axis=1)
         plot_errors(
-            out / "errors.png",
+            out / FIGURES[1],
             run.t,
             curves,
             fixed,
             f"{sc.name} ({run.method}): estimation error norms",
-            [(f.at, f"{f.action} {f.target}") for f in sc.faults] or None,
+            # The run's faults as they happened (a loss outside the schedule too).
+            [(f.at, f"{f.action} {f.target}") for f in (run.faults or sc.faults)] or None,
         )
     return metrics
 
@@ -156,4 +160,5 @@ def print_summary(metrics: RunMetrics, out: Path, console: Console | None = None
             )
             + (f"; routes beyond tau_bar: {f['long_routes']}" if f.get("long_routes") else "")
         )
-    con.print(f"outputs in [bold]{out}[/bold] (metrics.json, trace.npz, states.png, errors.png)")
+    files = ["metrics.json", "trace.npz"] + [f for f in FIGURES if (out / f).exists()]
+    con.print(f"outputs in [bold]{out}[/bold] ({', '.join(files)})")
