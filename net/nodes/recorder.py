@@ -403,7 +403,8 @@ def main(cfg: NodeConfig, out: Path, zopts: ZenohOptions, figures: bool = True) 
                 if kind == "launcher":
                     launcher_up = bool(data)
                 elif kind == "alive":
-                    i = int(Keys.tail(key, 1)[0])
+                    tail = Keys.tail(key, 1)[0]
+                    i = int(tail) if tail.isdigit() else 0  # a token of no agent: ignored
                     if data:
                         if col.token(i, True, time.time()):
                             log("recorder", f"agent {i} back")
