@@ -19,7 +19,7 @@ restarted (or continued) agent starts fresh kernel filters at ``k_r``; they are 
 ``k_r + k_delta``, and it rejoins the view there: the others return to its plan only then.
 
 **Wall clock** (:class:`Views`): the views come from liveliness, in every run whose method can
-re-plan (:func:`replan_refusal`), with or without a schedule; a loss no scheduled fault explains
+re-plan (:func:`failover`), with or without a schedule; a loss no scheduled fault explains
 is recorded as ``action = "died"`` (:func:`unscheduled_losses`).
 """
 
@@ -61,6 +61,7 @@ __all__ = [
     "Schedule",
     "driver_for",
     "drivers_for",
+    "failover",
     "fault_events",
     "replan_refusal",
     "run_faults",
@@ -509,6 +510,13 @@ def replan_refusal(sc: Scenario, method: Method) -> InputError | None:
             field="plan.fuse",
         )
     return None
+
+
+def failover(sc: Scenario, method: Method, wall: bool) -> bool:
+    """Whether agents keep a view from liveliness and re-plan around a peer lost outside the
+    schedule: in wall clock, when ``method`` can re-plan (:func:`replan_refusal`). Every
+    process of a run decides by this one rule (docs/network.md, "Unscheduled deaths")."""
+    return wall and replan_refusal(sc, method) is None
 
 
 def schedule_for(sc: Scenario, method: Method, faults: Sequence[Fault] | None = None) -> Schedule:

@@ -34,7 +34,7 @@ from typing import Any
 
 from fdo.config.design import design, method_for
 from fdo.config.scenario import Scenario, load_scenario
-from fdo.engine.faults import replan_refusal
+from fdo.engine.faults import failover
 from fdo.errors import InputError, Interrupted, RunError
 from fdo.net.compose import (
     RUN_DIR,
@@ -404,9 +404,9 @@ def _collect(
 def _failover(sc: Scenario, opts: RunOptions) -> bool:
     """Whether the agents re-plan around a peer lost during the run (wall clock, a method
     that re-plans: docs/network.md, "Unscheduled deaths")."""
-    if opts.clock != "wall":
+    if opts.clock != "wall":  # no plan to design for the answer
         return False
-    return replan_refusal(sc, method_for(sc, design(sc), opts.method)) is None
+    return failover(sc, method_for(sc, design(sc), opts.method), wall=True)
 
 
 def _env(opts: RunOptions, run: str) -> dict[str, str]:

@@ -37,7 +37,7 @@ from typing import Any
 from fdo.config.design import design, method_for, save_plan
 from fdo.config.faults import Fault
 from fdo.config.scenario import Scenario
-from fdo.engine.faults import replan_refusal
+from fdo.engine.faults import failover
 from fdo.errors import InputError, Interrupted, RunError
 from fdo.net import netns, security, wirebytes
 from fdo.net.nodes.common import FAULT_LEASE_MS, LIFE_ENV, REALTIME_ENV
@@ -273,10 +273,8 @@ class Swarm:
         self.plan_path = out / "plan.json"
         save_plan(sc, plan, self.plan_path)
         # Wall clock: the agents re-plan around a peer lost outside the schedule too.
-        self.failover = (
-            self.opts.clock == "wall"
-            and replan_refusal(sc, method_for(sc, plan, self.opts.method)) is None
-        )
+        method = method_for(sc, plan, self.opts.method)
+        self.failover = failover(sc, method, self.opts.clock == "wall")
         if self.opts.netns:
             w = self._netns_wiring()
         elif self.opts.router:

@@ -25,7 +25,7 @@ from fdo.engine.faults import (
     EpochDriver,
     Views,
     driver_for,
-    replan_refusal,
+    failover,
     schedule_for,
 )
 from fdo.engine.record import AgentRecord
@@ -160,7 +160,7 @@ def driver_of(sc: Scenario, method: Method, i: int, wall: bool) -> tuple[Driver,
     without re-planning (another method, a fused plan) one runtime. Virtual time: one
     runtime per epoch of the schedule, or one runtime.
     """
-    if wall and (sc.faults or replan_refusal(sc, method) is None):
+    if failover(sc, method, wall):  # else a schedule that cannot re-plan: schedule_for refuses
         sched = schedule_for(sc, method, faults=())
         drv = EpochDriver(sched.method.core(i), sc.netem, sc.dt, sc.K, sched.epochs, WallPolicy())
         return drv, Views(sched, drv)

@@ -24,7 +24,7 @@ import numpy as np
 from fdo.config.design import load_plan_for, method_for
 from fdo.config.faults import lifetimes
 from fdo.config.scenario import Scenario, load_scenario
-from fdo.engine.faults import fault_events, replan_refusal, schedule_for
+from fdo.engine.faults import failover, fault_events, schedule_for
 from fdo.engine.record import AgentRecord, RunRecord
 from fdo.engine.traffic import EdgeCount, NetemLog, NetemRow
 from fdo.net import wirebytes
@@ -454,7 +454,7 @@ def main(cfg: NodeConfig, out: Path, zopts: ZenohOptions, figures: bool = True) 
         method = method_for(sc, plan, cfg.method)
         # The schedule in virtual time, the views in wall clock (losses outside the schedule
         # included); the agents' records say when they re-planned.
-        if sc.faults or (col.wall and replan_refusal(sc, method) is None):
+        if sc.faults or failover(sc, method, col.wall):
             sched = schedule_for(sc, method)
             col.faults = fault_events(
                 sc, sched, [col.agents[i] for i in sorted(col.agents)], wall=col.wall
