@@ -305,7 +305,7 @@ class EpochDriver:
         """The sample ``g`` at which this process is to leave, once it has stepped and sent
         every sample before ``g`` (virtual time: only then may the launcher kill it, so that
         what it sent is a function of the schedule alone); ``None`` otherwise."""
-        g = next((g for g in self._gone if g > self._life), None)
+        g = next((g for g in self._gone if g > self._life), None) if self._gone else None
         if g is None:
             return None
         for ep, d in self.epochs:

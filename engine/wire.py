@@ -16,6 +16,7 @@ drop them.
 from __future__ import annotations
 
 import math
+import threading
 from dataclasses import dataclass
 from typing import Any
 
@@ -26,9 +27,22 @@ from fdo.agent.core import KIND_X, KIND_Z
 from fdo.engine.badmsg import MAX_BUNDLE_BYTES
 from fdo.topology.observability import Array
 
-__all__ = ["WIRE_VERSION", "Block", "Bundle", "WireError", "decode", "encode"]
+__all__ = ["WIRE_VERSION", "Block", "Bundle", "WireError", "decode", "encode", "packer"]
 
 WIRE_VERSION = 2
+
+#: One packer per thread: ``msgpack.packb`` builds a new ``Packer`` per call, which costs
+#: more than packing one sample's message; a ``Packer`` keeps a buffer, so threads do not
+#: share one.
+_local = threading.local()
+
+
+def packer() -> msgpack.Packer:
+    """This thread's reusable ``msgpack.Packer`` (``use_bin_type``, as every payload here)."""
+    p: msgpack.Packer | None = _local.__dict__.get("packer")
+    if p is None:
+        p = _local.packer = msgpack.Packer(use_bin_type=True)
+    return p
 
 
 class WireError(ValueError):
@@ -63,14 +77,15 @@ class Bundle:
         return sum(b.values.size for b in self.blocks)
 
 
+_F8 = np.dtype("<f8")
+
+
 def encode(b: Bundle) -> bytes:
     blocks = [
-        [x.kind, x.origin, x.sample, list(x.rows), np.ascontiguousarray(x.values, "<f8").tobytes()]
+        [x.kind, x.origin, x.sample, list(x.rows), np.ascontiguousarray(x.values, _F8).tobytes()]
         for x in b.blocks
     ]
-    out: bytes = msgpack.packb(
-        {"v": WIRE_VERSION, "k": b.sample, "q": b.seq, "b": blocks}, use_bin_type=True
-    )
+    out: bytes = packer().pack({"v": WIRE_VERSION, "k": b.sample, "q": b.seq, "b": blocks})
     return out
 
 
@@ -84,7 +99,6 @@ def _nonneg(v: object, what: str) -> int:
     return v
 
 
-_F8 = np.dtype("<f8")
 _INT = {int}
 
 

@@ -58,7 +58,7 @@ from typing import Any
 
 import msgpack
 
-from fdo.engine.wire import WIRE_VERSION, WireError
+from fdo.engine.wire import WIRE_VERSION, WireError, packer
 from fdo.netem import Constant, Netem, due_sample
 from fdo.netem.profiles import RandomWalk, Sine, Trace, Uniform
 
@@ -112,7 +112,7 @@ def wall_cap(D: int, dt: float) -> int:
 
 def encode_frame(bundles: list[bytes]) -> bytes:
     """One wire message holding ``bundles`` (each as :func:`fdo.engine.wire.encode` made it)."""
-    out: bytes = msgpack.packb({"v": WIRE_VERSION, "f": bundles}, use_bin_type=True)
+    out: bytes = packer().pack({"v": WIRE_VERSION, "f": bundles})
     return out
 
 

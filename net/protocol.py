@@ -27,6 +27,7 @@ from typing import Any
 import msgpack
 import numpy as np
 
+from fdo.engine.wire import packer
 from fdo.topology.observability import Array
 
 VERSION = 1
@@ -100,7 +101,7 @@ class ProtocolError(ValueError):
 
 
 def pack(kind: str, **fields: Any) -> bytes:
-    out: bytes = msgpack.packb({"v": VERSION, "m": kind, **fields}, use_bin_type=True)
+    out: bytes = packer().pack({"v": VERSION, "m": kind, **fields})
     return out
 
 
@@ -136,17 +137,63 @@ def finite(d: dict[str, Any], key: str) -> float:
     return float(v)
 
 
+#: The wire's float type as a dtype object (a dtype given as a string is parsed per call).
+F8 = np.dtype("<f8")
+
+
 def arr(a: Array) -> bytes:
-    return np.ascontiguousarray(a, dtype="<f8").tobytes()
+    return np.ascontiguousarray(a, dtype=F8).tobytes()
 
 
 def unarr(b: object, shape: tuple[int, ...]) -> Array:
+    """Float64 bytes as an array of ``shape`` (a copy: its owner may write to it)."""
     if not isinstance(b, bytes):
         raise ProtocolError("expected float64 bytes")
     if len(b) % 8:
         raise ProtocolError(f"expected float64 bytes, found {len(b)} bytes")
-    a = np.frombuffer(b, dtype="<f8").astype(np.float64)
+    a = np.frombuffer(b, F8).astype(np.float64)
     try:
         return a.reshape(shape)
     except ValueError:
         raise ProtocolError(f"expected {shape} values, found {a.size}", "shape") from None
+
+
+def y_message(data: bytes, wall: bool) -> tuple[float | None, int, list[Array]]:
+    """A plant output message ``(t0, k, y)``: ``y`` holds the vectors ``y_i`` of samples
+    ``k .. k + rows - 1`` (``rows`` 1 unless batched, virtual time), read-only views of
+    ``data``; ``t0`` is read only on the wall clock (``None`` otherwise).
+
+    The well-formed message is read in one pass (it comes every sample); anything else takes
+    the field-by-field checks, which name what is wrong.
+
+    Raises
+    ------
+    ProtocolError
+        As :func:`unpack`, :func:`finite`, :func:`uint` and :func:`unarr` would.
+    """
+    try:
+        d = msgpack.unpackb(data, raw=False, strict_map_key=False)
+    except Exception:  # msgpack raises several unrelated types; named below
+        d = None
+    if type(d) is dict:
+        v, k, rows, raw, t0 = d.get("v"), d.get("k"), d.get("rows", 1), d.get("y"), d.get("t0")
+        if (
+            type(v) is int
+            and v == VERSION
+            and d.get("m") == "y"
+            and type(k) is int
+            and k >= 0
+            and type(rows) is int
+            and rows >= 1
+            and type(raw) is bytes
+            and len(raw) % (8 * rows) == 0
+            and (not wall or (type(t0) is float and math.isfinite(t0)))
+        ):
+            y = np.frombuffer(raw, F8)
+            return t0 if wall else None, k, [y] if rows == 1 else list(y.reshape(rows, -1))
+    d = unpack(data, "y")
+    t = finite(d, "t0") if wall else None
+    k, rows = uint(d, "k"), d.get("rows", 1)
+    if type(rows) is not int or rows < 1:
+        raise ProtocolError(f"field 'rows': expected a positive count, found {rows!r}")
+    return t, k, list(unarr(d.get("y"), (rows, -1)))

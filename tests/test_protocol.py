@@ -6,7 +6,19 @@ import msgpack
 import numpy as np
 import pytest
 
-from fdo.net.protocol import PREFIX, VERSION, Keys, ProtocolError, arr, pack, unarr, unpack
+from fdo.net.protocol import (
+    PREFIX,
+    VERSION,
+    Keys,
+    ProtocolError,
+    arr,
+    finite,
+    pack,
+    uint,
+    unarr,
+    unpack,
+    y_message,
+)
 
 
 def test_keys_follow_the_documented_layout() -> None:
@@ -77,3 +89,78 @@ def test_unarr_errors_are_protocol_errors() -> None:
         unarr(np.zeros(5).tobytes(), (2, 3))
     with pytest.raises(ProtocolError, match="found 7 bytes"):
         unarr(b"\x00" * 7, (1,))  # not a whole number of float64s (was a bare ValueError)
+
+
+def _y_strict(data: bytes, wall: bool) -> tuple[float | None, int, list[np.ndarray]]:
+    """The output message read field by field, as the agent read it before ``y_message``."""
+    d = unpack(data, "y")
+    t0 = finite(d, "t0") if wall else None
+    k, rows = uint(d, "k"), d.get("rows", 1)
+    if type(rows) is not int or rows < 1:
+        raise ProtocolError(f"field 'rows': expected a positive count, found {rows!r}")
+    return t0, k, list(unarr(d.get("y"), (rows, -1)))
+
+
+def test_an_output_message_reads_as_the_plant_packed_it() -> None:
+    y = np.array([0.25, -3.5e-7])
+    t0, k, ys = y_message(pack("y", k=17, y=arr(y), t0=1234.5), wall=True)
+    assert (t0, k) == (1234.5, 17) and len(ys) == 1 and np.array_equal(ys[0], y)
+    assert ys[0].dtype == np.float64 and ys[0].shape == (2,)
+    # Virtual time: batched rows, no t0 needed (and none read).
+    block = np.arange(6.0).reshape(3, 2)
+    t0, k, ys = y_message(pack("y", k=40, rows=3, y=arr(block)), wall=False)
+    assert t0 is None and k == 40 and [list(r) for r in ys] == block.tolist()
+
+
+@pytest.mark.parametrize(
+    ("fields", "wall", "match", "kind"),
+    [
+        ({"k": 1, "y": arr(np.ones(2))}, True, "field 't0': expected a number", "schema"),
+        ({"k": 1, "y": arr(np.ones(2)), "t0": float("nan")}, True, "finite", "non_finite"),
+        ({"k": 1, "y": arr(np.ones(2)), "t0": True}, True, "expected a number", "schema"),
+        ({"k": -1, "y": arr(np.ones(2)), "t0": 1.0}, True, "field 'k'", "schema"),
+        ({"k": 1.0, "y": arr(np.ones(2))}, False, "field 'k'", "schema"),
+        ({"k": 1, "rows": 0, "y": arr(np.ones(2))}, False, "field 'rows'", "schema"),
+        ({"k": 1, "rows": True, "y": arr(np.ones(2))}, False, "field 'rows'", "schema"),
+        ({"k": 1, "rows": 3, "y": arr(np.ones(2))}, False, r"\(3, -1\)", "shape"),
+        ({"k": 1, "y": b"\x00" * 12}, False, "found 12 bytes", "schema"),
+        ({"k": 1, "y": [1.0, 2.0]}, False, "expected float64 bytes", "schema"),
+    ],
+)
+def test_a_malformed_output_message_is_named_as_field_by_field(
+    fields: dict[str, object], wall: bool, match: str, kind: str
+) -> None:
+    data = pack("y", **fields)
+    for read in (y_message, _y_strict):
+        with pytest.raises(ProtocolError, match=match) as e:
+            read(data, wall)
+        assert e.value.kind == kind
+
+
+@pytest.mark.parametrize(
+    "data",
+    [
+        b"\xc1",  # not msgpack
+        msgpack.packb([1, 2]),
+        msgpack.packb({"v": 2, "m": "y", "k": 1, "y": b""}),
+        msgpack.packb({"v": True, "m": "y", "k": 1, "y": b""}),
+        pack("ctl", k=1, y=arr(np.ones(1)), t0=1.0),
+    ],
+)
+def test_output_messages_of_another_shape_or_version_are_refused_as_before(data: bytes) -> None:
+    with pytest.raises(ProtocolError) as fast:
+        y_message(data, True)
+    with pytest.raises(ProtocolError) as strict:
+        _y_strict(data, True)
+    assert (str(fast.value), fast.value.kind) == (str(strict.value), strict.value.kind)
+
+
+def test_well_formed_output_messages_read_the_same_both_ways() -> None:
+    rng = np.random.default_rng(5)
+    for rows in (1, 2, 7):
+        block = rng.standard_normal((rows, 3))
+        data = pack("y", k=rows * 11, rows=rows, y=arr(block), t0=99.0)
+        for wall in (True, False):
+            a, b = y_message(data, wall), _y_strict(data, wall)
+            assert a[:2] == b[:2] and len(a[2]) == len(b[2]) == rows
+            assert all(np.array_equal(x, y) for x, y in zip(a[2], b[2], strict=True))

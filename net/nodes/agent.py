@@ -49,7 +49,7 @@ from fdo.net.nodes.common import (
 )
 from fdo.net.nodes.held import RESEND_AFTER, Held, Histogram, hold_bound
 from fdo.net.prom import NodeMetrics
-from fdo.net.protocol import Keys, ProtocolError, arr, finite, pack, uint, unarr, unpack
+from fdo.net.protocol import Keys, ProtocolError, arr, finite, pack, uint, unpack, y_message
 from fdo.net.transport import Handler, Publisher, Transport, ZenohOptions, wait_matched
 from fdo.topology.observability import Array
 from fdo.topology.routes import Adjacency, in_neighbours, out_neighbours
@@ -344,22 +344,18 @@ class _Loop:
         drv = self.drv
         try:
             if kind == "y":
-                d = unpack(data, "y")
-                if drv.wall is not None:
-                    drv.start(finite(d, "t0"))
-                k0, rows = uint(d, "k"), d.get("rows", 1)
-                if type(rows) is not int or rows < 1:
-                    raise ProtocolError(f"field 'rows': expected a positive count, found {rows!r}")
-                y = unarr(d.get("y"), (rows, -1))
+                t0, k0, y = y_message(data, drv.wall is not None)
+                if t0 is not None and drv.t0 is None:
+                    drv.start(t0)
                 if self.views is not None and isinstance(drv, EpochDriver):
                     self.rejoin(drv, k0)
-                rt = self.rt
-                for r in range(rows):  # the plant batches outputs in virtual time
-                    fault = y_fault(rt, k0 + r, y[r], self.outputs)
+                rt = drv.rt
+                for r, yr in enumerate(y, k0):  # the plant batches outputs in virtual time
+                    fault = y_fault(rt, r, yr, self.outputs)
                     if fault is not None:
-                        self.drop(kind, key, fault, f"sample {k0 + r!r}")
+                        self.drop(kind, key, fault, f"sample {r!r}")
                         continue
-                    drv.on_y(k0 + r, y[r])
+                    drv.on_y(r, yr)
             elif kind == "link":
                 src = int(Keys.tail(key, 2)[0])
                 frame = decode_frame(data) or [data]  # a frame of bundles, or one
