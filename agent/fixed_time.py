@@ -111,6 +111,40 @@ def _sends(out: list[tuple[int, tuple[int, ...]]]) -> _Sends:
     return [np.asarray(rows, dtype=np.intp) for rows in groups], per_dest
 
 
+class _Propagators:
+    """``e^{-A m dt}`` by lag ``m``, computed once per system and shared by every agent of
+    one process: the fresh reconstruction of each agent takes its members' rows back by
+    their lags, and under random delays 32 agents met the same few dozen lags (an ``expm``
+    of a 16 x 16 matrix costs about a millisecond here). Every agent gets the same matrix
+    it would have computed, so sharing changes no estimate."""
+
+    _by_system: dict[tuple[bytes, tuple[int, ...], float], _Propagators] = {}
+
+    def __init__(self, A: Array, dt: float) -> None:
+        self.A, self.dt = A, dt
+        self._lag: dict[int, Array] = {}
+
+    @classmethod
+    def of(cls, A: Array, dt: float) -> _Propagators:
+        key = (np.ascontiguousarray(A).tobytes(), A.shape, dt)
+        p = cls._by_system.get(key)
+        if p is None:
+            if len(cls._by_system) >= 64:  # a process that builds many systems (tests)
+                cls._by_system.clear()
+            p = cls._by_system[key] = cls(A.copy(), dt)
+        return p
+
+    def at(self, lag: int) -> Array:
+        """``e^{-A lag dt}`` (read-only: every agent of the system shares it)."""
+        back = self._lag.get(lag)
+        if back is None:
+            if len(self._lag) >= PATTERNS:  # a link down for long: lags keep growing
+                self._lag.clear()
+            back = self._lag[lag] = expm(self.A * (-lag * self.dt))
+            back.flags.writeable = False
+        return back
+
+
 class KernelAgent:
     """One agent ``i`` of the fixed-time distributed observer (Theorem 2).
 
@@ -188,7 +222,7 @@ class KernelAgent:
         self.newest: dict[int, tuple[int, Array]] = {}  # member -> (sample, rows) (fresh)
         self._G: dict[tuple[int, ...], Array] = {}
         self._once: set[tuple[int, ...]] = set()  # patterns of lags solved once, not inverted
-        self._back: dict[int, Array] = {}
+        self._back = _Propagators.of(self.A, self.dt)
         self._rows: dict[tuple[int, int], Array] = {}  # (first row, lag) -> M[a:b] e^{-A lag dt}
         #: Re-planning (engine/faults.py): the next CN set and its first sample, the lag bound
         #: per member (routes longer than tau_bar), the directions this agent cannot see.
@@ -239,13 +273,9 @@ class KernelAgent:
         of a few lags per member)."""
         rows = self._rows.get((a, lag))
         if rows is None:
-            back = self._back.get(lag)
-            if back is None:
-                if len(self._back) >= PATTERNS:  # a link down for long: lags keep growing
-                    self._back.clear()
-                    self._rows.clear()
-                back = self._back[lag] = expm(self.A * (-lag * self.dt))
-            rows = self._rows[(a, lag)] = self.M[a:b] @ back
+            if len(self._rows) >= PATTERNS:  # a link down for long: lags keep growing
+                self._rows.clear()
+            rows = self._rows[(a, lag)] = self.M[a:b] @ self._back.at(lag)
         return rows
 
     def observe(self, k: int, y: Array) -> list[Message]:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import mpmath
 import numpy as np
 import pytest
@@ -109,3 +111,25 @@ def test_z_hat_needs_the_start_up_samples() -> None:
     ch.update(1.0)
     with pytest.raises(RuntimeError):
         ch.z_hat()
+
+
+def test_agents_of_one_system_share_their_propagators_and_get_expm_exactly() -> None:
+    """The fresh reconstruction's ``e^{-A lag dt}`` is computed once per system and lag in a
+    process (engine speed, issue 11): every agent must get what ``expm`` gives it, bit for
+    bit, and nobody may write to the shared matrix."""
+    from fdo.agent.fixed_time import KernelMethod
+
+    sc = load_scenario(example("paper"))
+    plan = design(sc)
+    method = KernelMethod(sc.spec(), plan)
+    a1, a3 = method.core(1), method.core(3)
+    assert a1._back is a3._back  # one table for the system
+    for lag in (0, 1, 270, 271):
+        back = a3._back.at(lag)
+        assert np.array_equal(back, expm(sc.A * (-lag * sc.dt)))
+        assert a1._back.at(lag) is back and not back.flags.writeable
+    # Another system (here the same grid and -A) has its own table.
+    spec = dataclasses.replace(sc.spec(), A=-sc.A)
+    other = KernelMethod(spec, plan).core(1)
+    assert other._back is not a1._back
+    assert np.array_equal(other._back.at(5), expm(sc.A * (5 * sc.dt)))
