@@ -39,6 +39,7 @@ member has sent anything the estimate is NaN.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import ClassVar
 
 import numpy as np
 from scipy.linalg import expm
@@ -118,7 +119,7 @@ class _Propagators:
     of a 16 x 16 matrix costs about a millisecond here). Every agent gets the same matrix
     it would have computed, so sharing changes no estimate."""
 
-    _by_system: dict[tuple[bytes, tuple[int, ...], float], _Propagators] = {}
+    _by_system: ClassVar[dict[tuple[bytes, tuple[int, ...], float], _Propagators]] = {}
 
     def __init__(self, A: Array, dt: float) -> None:
         self.A, self.dt = A, dt
