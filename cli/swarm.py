@@ -17,7 +17,7 @@ from fdo.config.scenario import load_scenario, warn
 from fdo.errors import InputError
 from fdo.net.launcher import Swarm, SwarmOptions, swarm_up
 from fdo.net.netns import check_available as check_netns
-from fdo.net.nodes.common import CLOCKS
+from fdo.net.nodes.common import CLOCKS, RT_MAX
 from fdo.study.outputs import print_summary
 
 app = typer.Typer(help="Run the observer as a swarm of processes.", no_args_is_help=True)
@@ -94,10 +94,30 @@ def up(
     run: Annotated[str | None, typer.Option(help="Run id (default: random).")] = None,
     live: Annotated[bool, typer.Option(help="Show the live view.")] = True,
     figures: Annotated[bool, typer.Option(help="Write the PNG figures.")] = True,
+    rt_priority: Annotated[
+        int,
+        typer.Option(
+            "--rt-priority",
+            help="Wall clock: run every node at SCHED_FIFO priority N (the plant at N + 1), so "
+            "that other load on the host cannot delay a sample; needs root or CAP_SYS_NICE "
+            "(refused, a node runs as usual and the summary says so). 0: ordinary scheduling.",
+        ),
+    ] = 0,
 ) -> None:
     """Plan, start the plant, every agent and the recorder as processes, and collect the run."""
     if clock not in CLOCKS:
         raise InputError(f"expected one of {', '.join(CLOCKS)}, found {clock!r}", field="--clock")
+    if not 0 <= rt_priority <= RT_MAX:
+        raise InputError(
+            f"expected a SCHED_FIFO priority 0-{RT_MAX} (the plant asks one above), "
+            f"found {rt_priority}",
+            field="--rt-priority",
+        )
+    if rt_priority and clock != "wall":
+        raise InputError(
+            "real-time scheduling is for --clock wall (virtual time waits for every message)",
+            field="--rt-priority",
+        )
     checked_method(method)
     sc = load_scenario(scenario)
     warn(sc.warnings)
@@ -111,6 +131,7 @@ def up(
         figures=figures,
         netns=netns,
         secure=secure,
+        rt_priority=rt_priority,
     )
     con = Console(stderr=True)
     if live and con.is_terminal:

@@ -47,6 +47,10 @@ class ProcessStats:
     rss_mb: float
     wall_seconds: float
     uss_mb: float | None = None
+    #: The scheduling the process ran with: ``"fifo:<priority>"`` (real time) or ``"other"``.
+    scheduling: str = "other"
+    #: Why real-time scheduling was refused when it was asked for (``None``: not refused).
+    refused: str | None = None
 
 
 @dataclass

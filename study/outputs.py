@@ -13,6 +13,7 @@ from rich.console import Console
 from rich.table import Table
 
 from fdo.config.scenario import Scenario
+from fdo.engine.driver import DEADLINE
 from fdo.engine.record import RunRecord
 from fdo.study import figures as figs
 from fdo.study.figures import plot_errors, plot_states
@@ -160,5 +161,53 @@ def print_summary(metrics: RunMetrics, out: Path, console: Console | None = None
             )
             + (f"; routes beyond tau_bar: {f['long_routes']}" if f.get("long_routes") else "")
         )
+    for line in realtime_lines(metrics):
+        con.print(line, markup=False, highlight=False)
     files = ["metrics.json", "trace.npz"] + [f for f in FIGURES if (out / f).exists()]
     con.print(f"outputs in [bold]{out}[/bold] ({', '.join(files)})")
+
+
+def realtime_lines(metrics: RunMetrics) -> list[str]:
+    """A wall-clock run's timing in the summary: deadline misses, latency, late messages, and
+    the scheduling every process ran with (a refused ``--rt-priority`` named); none in
+    virtual time, where a step waits for everything it needs."""
+    if metrics.extra.get("clock") != "wall":
+        return []
+    recs = [a.record for a in metrics.agents]
+    misses = [r.deadline_misses for r in recs]
+    lat = [r.latency_ms for r in recs if r.latency_ms is not None]
+    pct = 100.0 * max(misses, default=0) / max(metrics.samples, 1)
+    out = [
+        f"real time: deadline misses (steps later than {DEADLINE * 1e3:g} ms) "
+        f"{min(misses, default=0)}-{max(misses, default=0)} per agent of {metrics.samples} "
+        f"samples (at most {pct:.2g} %)"
+        + (
+            f", latency p50 {max(x.p50 for x in lat):.3g} ms, p99 "
+            f"{max(x.p99 for x in lat):.3g} ms (the worst agent's)"
+            if lat
+            else ""
+        )
+        + f", {sum(r.late_messages for r in recs)} late messages"
+    ]
+    procs = [(f"agent {r.id}", r.process.scheduling, r.process.refused) for r in recs if r.process]
+    for role in ("plant", "recorder"):
+        p = (metrics.extra.get(role) or {}).get("process")
+        if p:
+            procs.append((role, str(p.get("scheduling", "other")), p.get("refused")))
+    refused = [(name, why) for name, _, why in procs if why]
+    fifo = [(name, s.split(":")[1]) for name, s, _ in procs if s.startswith("fifo:")]
+    if fifo:
+        by: dict[str, list[str]] = {}
+        for name, prio in fifo:
+            by.setdefault(prio, []).append(name)
+        out.append(
+            "scheduling: SCHED_FIFO "
+            + "; ".join(f"{prio} ({', '.join(names)})" for prio, names in sorted(by.items()))
+        )
+    if refused:
+        why = sorted({w for _, w in refused})
+        out.append(
+            f"note: real-time scheduling refused for {', '.join(n for n, _ in refused)} "
+            f"({'; '.join(why)}): they ran with ordinary scheduling"
+        )
+    return out

@@ -32,13 +32,21 @@ def example(name: str) -> Path:
 
 
 def run_fdo(
-    *args: str, timeout: float = 120, cwd: Path | None = None
+    *args: str, timeout: float = 120, cwd: Path | None = None, wrap: list[str] | None = None
 ) -> subprocess.CompletedProcess[str]:
-    """Run the real ``fdo`` console script (a fresh process), capturing its output."""
+    """Run the real ``fdo`` console script (a fresh process), capturing its output.
+
+    ``wrap``: a command that runs it (``setpriv ...``: with fewer privileges).
+    """
     exe = Path(sys.executable).parent / "fdo"
     env = dict(os.environ, COLUMNS="200")
     return subprocess.run(
-        [str(exe), *args], capture_output=True, text=True, timeout=timeout, cwd=cwd, env=env
+        [*(wrap or []), str(exe), *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        cwd=cwd,
+        env=env,
     )
 
 

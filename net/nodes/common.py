@@ -37,6 +37,8 @@ if TYPE_CHECKING:
 CLOCKS = ("virtual", "wall")
 #: The SCHED_FIFO priority a node asks for (set by the launcher in wall clock; unset: none).
 REALTIME_ENV = "FDO_RT_PRIORITY"
+#: The highest priority a run may ask for: Linux's SCHED_FIFO tops at 99, the plant asks one up.
+RT_MAX = 98
 #: The sample a restarted agent's process starts its new life at (set by the launcher on a
 #: scheduled restart; unset: the run's start). It waits only for the links of that sample's
 #: plan: a peer gone by then never listens.
@@ -111,9 +113,16 @@ def realtime_start(role: str, offset: int = 0) -> str:
         prio = max(1, int(want) + offset)
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
     except (ValueError, OSError, AttributeError) as e:
-        log(role, f"note: real-time scheduling (SCHED_FIFO {want}) refused ({e}); running as usual")
+        why = f"SCHED_FIFO {want}: {e.strerror if isinstance(e, OSError) else e}"
+        _SCHEDULING[:] = ["other", why]
+        log(role, f"note: real-time scheduling refused ({why}); running as usual")
         return "other"
+    _SCHEDULING[:] = [f"fifo:{prio}", None]
     return f"fifo:{prio}"
+
+
+#: What :func:`realtime_start` got (``[scheduling, why refused]``), for the process's stats.
+_SCHEDULING: list[str | None] = ["other", None]
 
 
 def realtime_stop() -> None:
@@ -174,6 +183,8 @@ def process_stats(t_start: float) -> ProcessStats:
         rss_mb=me.memory_info().rss / 2**20,
         wall_seconds=time.time() - t_start,
         uss_mb=uss,
+        scheduling=_SCHEDULING[0] or "other",
+        refused=_SCHEDULING[1],
     )
 
 
