@@ -66,6 +66,9 @@ class AgentRecord:
     relayed: int = 0
     deadline_misses: int = 0
     latency_ms: Latency | None = None
+    #: Wall clock, a networked agent: how long after its sample time each output arrived
+    #: (the plant's put and the network, before any work of the agent's).
+    arrival_ms: Latency | None = None
     #: Messages and payload bytes handed to the transport (a networked agent only).
     published: tuple[int, int] | None = None
     process: ProcessStats | None = None
@@ -109,6 +112,7 @@ class AgentRecord:
     def from_dict(cls, d: dict[str, Any]) -> AgentRecord:
         """Inverse of :meth:`to_dict` (what an agent process sends the recorder)."""
         lat, proc, pub = d.get("latency_ms"), d.get("process"), d.get("published")
+        came = d.get("arrival_ms")
         return cls(
             id=int(d["id"]),
             messages_received=int(d["messages_received"]),
@@ -119,6 +123,7 @@ class AgentRecord:
             relayed=int(d["relayed"]),
             deadline_misses=int(d["deadline_misses"]),
             latency_ms=Latency(**lat) if lat else None,
+            arrival_ms=Latency(**came) if came else None,
             published=(int(pub[0]), int(pub[1])) if pub else None,
             process=ProcessStats(**proc) if proc else None,
             bad_messages_by_kind={

@@ -162,7 +162,7 @@ def print_summary(metrics: RunMetrics, out: Path, console: Console | None = None
             + (f"; routes beyond tau_bar: {f['long_routes']}" if f.get("long_routes") else "")
         )
     for line in realtime_lines(metrics):
-        con.print(line, markup=False, highlight=False)
+        con.print(line, markup=False, highlight=False, soft_wrap=True)
     files = ["metrics.json", "trace.npz"] + [f for f in FIGURES if (out / f).exists()]
     con.print(f"outputs in [bold]{out}[/bold] ({', '.join(files)})")
 
@@ -176,6 +176,7 @@ def realtime_lines(metrics: RunMetrics) -> list[str]:
     recs = [a.record for a in metrics.agents]
     misses = [r.deadline_misses for r in recs]
     lat = [r.latency_ms for r in recs if r.latency_ms is not None]
+    came = [r.arrival_ms for r in recs if r.arrival_ms is not None]
     pct = 100.0 * max(misses, default=0) / max(metrics.samples, 1)
     out = [
         f"real time: deadline misses (steps later than {DEADLINE * 1e3:g} ms) "
@@ -185,6 +186,12 @@ def realtime_lines(metrics: RunMetrics) -> list[str]:
             f", latency p50 {max(x.p50 for x in lat):.3g} ms, p99 "
             f"{max(x.p99 for x in lat):.3g} ms (the worst agent's)"
             if lat
+            else ""
+        )
+        + (
+            f", of which the outputs' arrival p50 {max(x.p50 for x in came):.3g} ms, p99 "
+            f"{max(x.p99 for x in came):.3g} ms"
+            if came
             else ""
         )
         + f", {sum(r.late_messages for r in recs)} late messages"

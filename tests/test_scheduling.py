@@ -128,3 +128,10 @@ def test_a_refused_priority_is_a_note_and_the_run_goes_on(tmp_path: Path) -> Non
     assert lines["real time"].endswith(f", {late} late messages")
     p99 = max(a["latency_ms"]["p99"] for a in m["agents"])
     assert f"p99 {p99:.3g} ms (the worst agent's)" in lines["real time"]
+    # A step needs its sample's output: no step is earlier than that output's arrival, so no
+    # percentile of the step latency is below the same percentile of the arrival lag.
+    for a in m["agents"]:
+        came, lat = a["arrival_ms"], a["latency_ms"]
+        assert 0 < came["p50"] <= lat["p50"] and came["p99"] <= lat["p99"], (came, lat)
+    c50, c99 = (max(a["arrival_ms"][q] for a in m["agents"]) for q in ("p50", "p99"))
+    assert f"of which the outputs' arrival p50 {c50:.3g} ms, p99 {c99:.3g} ms" in lines["real time"]

@@ -216,6 +216,7 @@ class _Loop:
         t_start: float,
     ) -> None:
         self.i, self.drv = i, drv
+        self.dt = drv.rt.dt
         self.pubs, self.est_pub, self.prog_pub, self.stats_pub = pubs, est_pub, prog_pub, stats_pub
         self.t_start = t_start
         self.est_k0 = 0
@@ -225,6 +226,9 @@ class _Loop:
         self.stats_msg: bytes | None = None  # the final counters, sent again to a new recorder
         self.resend_at = time.time() + RESEND_AFTER  # when to look for unacknowledged batches
         self.lag = Histogram()  # per-step latencies, streamed (wall clock)
+        #: Wall clock: how late each output arrived after its sample time (s), then streamed.
+        self.arrivals: list[float] = []
+        self.arrival = Histogram()
         self.bad_inputs = 0
         self.outputs = -1  # m_i, the length of y_i (main's)
         self.expected: dict[int, int] | None = None
@@ -345,8 +349,10 @@ class _Loop:
         try:
             if kind == "y":
                 t0, k0, y = y_message(data, drv.wall is not None)
-                if t0 is not None and drv.t0 is None:
-                    drv.start(t0)
+                if t0 is not None:
+                    if drv.t0 is None:
+                        drv.start(t0)
+                    self.arrivals.append(time.time() - (drv.t0 or t0) - k0 * self.dt)
                 if self.views is not None and isinstance(drv, EpochDriver):
                     self.rejoin(drv, k0)
                 rt = drv.rt
@@ -585,6 +591,8 @@ class _Loop:
         """The per-run logs since the last call, taken out of the runtimes (bounded memory):
         latencies into the histogram, the netem rows returned (they go to the recorder)."""
         rows = []
+        self.arrival.add(self.arrivals)
+        self.arrivals.clear()
         for d in self.drivers():
             self.lag.add(d.latency)
             d.latency.clear()
@@ -644,6 +652,7 @@ class _Loop:
         rows = self.drain_logs()  # the netem rows not yet sent with an estimate batch
         if drv.wall is not None:
             rec.latency_ms = self.lag.latency()
+            rec.arrival_ms = self.arrival.latency()
         # (Not the per-sample estimates: they reach the wire only if a consumer listens.)
         pubs = [*self.pubs.values(), self.est_pub, self.prog_pub, self.stats_pub]
         rec.bad_messages += self.bad_inputs
