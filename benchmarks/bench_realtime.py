@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import math
 import os
 import subprocess
 import sys
@@ -225,14 +226,17 @@ def examples_at_1khz(tmp: Path, duration: float) -> None:
         sc = scenario(tmp, name, example(name), duration, 1000)
         r, m = run_wall(sc, tmp / f"wall-{name}", 1000)
         print(f"\n{name}: N = {sc.N}, {r.samples} samples ({before} before, {_load()} after)")
-        print("| agent | deadline misses | latency p50 (ms) | p99 (ms) | max (ms) | late |")
-        print("|---|---|---|---|---|---|")
+        print(
+            "| agent | deadline misses | latency p50 (ms) | p99 (ms) | max (ms) | "
+            "output arrival p50 / p99 (ms) | late |"
+        )
+        print("|---|---|---|---|---|---|---|")
         for a in m["agents"]:
-            lat = a["latency_ms"]
+            lat, came = a["latency_ms"], a.get("arrival_ms") or {"p50": math.nan, "p99": math.nan}
             print(
                 f"| {a['id']} | {a['deadline_misses']} ({a['deadline_misses'] / r.samples:.2%}) "
                 f"| {lat['p50']:.3f} | {lat['p99']:.3f} | {lat['max']:.1f} | "
-                f"{a['late_messages']} |"
+                f"{came['p50']:.3f} / {came['p99']:.3f} | {a['late_messages']} |"
             )
         tl = m["plant"]["tick_late_ms"]
         print(f"plant tick lateness p50 {tl['p50']:.3f} ms, p99 {tl['p99']:.3f} ms")
