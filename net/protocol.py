@@ -191,6 +191,11 @@ def y_message(data: bytes, wall: bool) -> tuple[float | None, int, list[Array]]:
         ):
             y = np.frombuffer(raw, F8)
             return t0 if wall else None, k, [y] if rows == 1 else list(y.reshape(rows, -1))
+    return y_message_checked(data, wall)
+
+
+def y_message_checked(data: bytes, wall: bool) -> tuple[float | None, int, list[Array]]:
+    """:func:`y_message` field by field (its values copies): what names a malformed one."""
     d = unpack(data, "y")
     t = finite(d, "t0") if wall else None
     k, rows = uint(d, "k"), d.get("rows", 1)

@@ -12,12 +12,11 @@ from fdo.net.protocol import (
     Keys,
     ProtocolError,
     arr,
-    finite,
     pack,
-    uint,
     unarr,
     unpack,
     y_message,
+    y_message_checked,
 )
 
 
@@ -91,16 +90,6 @@ def test_unarr_errors_are_protocol_errors() -> None:
         unarr(b"\x00" * 7, (1,))  # not a whole number of float64s (was a bare ValueError)
 
 
-def _y_strict(data: bytes, wall: bool) -> tuple[float | None, int, list[np.ndarray]]:
-    """The output message read field by field, as the agent read it before ``y_message``."""
-    d = unpack(data, "y")
-    t0 = finite(d, "t0") if wall else None
-    k, rows = uint(d, "k"), d.get("rows", 1)
-    if type(rows) is not int or rows < 1:
-        raise ProtocolError(f"field 'rows': expected a positive count, found {rows!r}")
-    return t0, k, list(unarr(d.get("y"), (rows, -1)))
-
-
 def test_an_output_message_reads_as_the_plant_packed_it() -> None:
     y = np.array([0.25, -3.5e-7])
     t0, k, ys = y_message(pack("y", k=17, y=arr(y), t0=1234.5), wall=True)
@@ -131,7 +120,7 @@ def test_a_malformed_output_message_is_named_as_field_by_field(
     fields: dict[str, object], wall: bool, match: str, kind: str
 ) -> None:
     data = pack("y", **fields)
-    for read in (y_message, _y_strict):
+    for read in (y_message, y_message_checked):
         with pytest.raises(ProtocolError, match=match) as e:
             read(data, wall)
         assert e.value.kind == kind
@@ -151,7 +140,7 @@ def test_output_messages_of_another_shape_or_version_are_refused_as_before(data:
     with pytest.raises(ProtocolError) as fast:
         y_message(data, True)
     with pytest.raises(ProtocolError) as strict:
-        _y_strict(data, True)
+        y_message_checked(data, True)
     assert (str(fast.value), fast.value.kind) == (str(strict.value), strict.value.kind)
 
 
@@ -161,6 +150,6 @@ def test_well_formed_output_messages_read_the_same_both_ways() -> None:
         block = rng.standard_normal((rows, 3))
         data = pack("y", k=rows * 11, rows=rows, y=arr(block), t0=99.0)
         for wall in (True, False):
-            a, b = y_message(data, wall), _y_strict(data, wall)
+            a, b = y_message(data, wall), y_message_checked(data, wall)
             assert a[:2] == b[:2] and len(a[2]) == len(b[2]) == rows
             assert all(np.array_equal(x, y) for x, y in zip(a[2], b[2], strict=True))
