@@ -30,7 +30,7 @@ from fdo.errors import InputError, RunError
 from fdo.net.launcher import SwarmOptions, swarm_up
 from fdo.net.nodes.held import RESEND_AFTER, Held, Histogram, Journal, add_range, ranges_of
 from fdo.net.nodes.recorder import Collector
-from fdo.net.protocol import arr, pack
+from fdo.net.protocol import ProtocolError, arr, pack
 from fdo.study.metrics import CONVERGED, error_norms, evaluate
 from fdo.topology import obsv
 from fdo.topology.replan import Replanner
@@ -899,3 +899,23 @@ def test_streamed_percentiles_are_within_half_a_bin(scale: float) -> None:
         assert abs(h.percentile(q) - exact) <= half + 1e-9, (q, exact)
     assert h.max == lags.max() and h.n == lags.size
     assert h.latency().max == pytest.approx(lags.max() * 1e3)
+
+
+def test_the_recorder_drops_a_batch_outside_the_run_and_goes_on(tmp_path: Path) -> None:
+    """A batch whose samples are not the run's is a bad message, counted and dropped: sliced
+    in as it came, a one-row block past the end broadcast into nothing and set the newest
+    sample beyond the arrays, and the next status crashed the recorder (IndexError)."""
+    sc = short_file(tmp_path, "paper", 2.0)
+    col = Collector(sc)
+    K, n = sc.K, sc.n
+    row = arr(np.ones((1, n)))
+    for k0, x, nn in [(K, row, n), (K - 1, arr(np.ones((2, n))), n), (-1, row, n), (0, row, n + 1)]:
+        with pytest.raises(ProtocolError):
+            col.on("est", "k", pack("est", i=2, k0=k0, x=x, n=nn, life=0.0))
+        with pytest.raises(ProtocolError):
+            col.on("truth", "k", pack("truth", k0=k0, x=x, n=nn))
+    assert col.newest.tolist() == [-1] * (sc.N + 1) and not col.xhat_mask.any()
+    col.status()  # nothing out of bounds
+    # The last sample itself is the run's.
+    col.on("est", "k", pack("est", i=2, k0=K - 1, x=row, n=n, life=0.0))
+    assert col.newest[2] == K - 1 and col.status()["agents"]["2"]["k"] == K - 1

@@ -42,9 +42,10 @@ from fdo.net.nodes.common import (
 )
 from fdo.net.nodes.held import Journal, Range, add_range, ranges_of
 from fdo.net.prom import NodeMetrics
-from fdo.net.protocol import Keys, ProtocolError, pack, unarr, unpack
+from fdo.net.protocol import Keys, ProtocolError, pack, uint, unarr, unpack
 from fdo.net.transport import Transport, ZenohOptions
 from fdo.study.outputs import write_run
+from fdo.topology.observability import Array
 from fdo.topology.routes import edges as graph_edges
 
 STATUS_EVERY = 0.5
@@ -121,14 +122,28 @@ class Collector:
             m[a:b] = True
         return m
 
+    def _span(self, d: dict[str, Any]) -> tuple[int, Array]:
+        """A batch's first sample and its rows, checked to lie within the run: a slice past
+        the end would be cut short without an error (a one-row block even broadcasts into an
+        empty one), and a negative start would count from the end."""
+        k0, n = uint(d, "k0"), d.get("n")
+        if n != self.sc.n:
+            raise ProtocolError(f"field 'n': expected {self.sc.n} states, found {n!r}", "shape")
+        block = unarr(d.get("x"), (-1, self.sc.n))
+        if k0 + block.shape[0] > self.sc.K:
+            raise ProtocolError(
+                f"samples {k0}..{k0 + block.shape[0] - 1} outside the run's 0..{self.sc.K - 1}",
+                "future",
+            )
+        return k0, block
+
     def on(self, kind: str, key: str, data: bytes) -> dict[str, Any] | None:
         """Take one message; returns a control message when it is one."""
         sc = self.sc
         self.ack = None
         if kind == "truth":
             d = unpack(data, "truth")
-            k0, n = int(d["k0"]), int(d["n"])
-            block = unarr(d["x"], (-1, n))
+            k0, block = self._span(d)
             self.x[k0 : k0 + block.shape[0]] = block
             self.x_mask[k0 : k0 + block.shape[0]] = True
             self.newest[0] = max(self.newest[0], k0 + block.shape[0] - 1)
@@ -136,10 +151,10 @@ class Collector:
             self.ack = ("plant", 0, k0)
         elif kind == "est":
             d = unpack(data, "est")
-            i, k0 = int(d["i"]), int(d["k0"])
+            i = int(d["i"])
             if not 1 <= i <= sc.N:
                 raise ValueError(f"field 'i': expected an agent id in 1..{sc.N}, found {i}")
-            block = unarr(d["x"], (-1, int(d["n"])))
+            k0, block = self._span(d)
             self.xhat[i - 1, k0 : k0 + block.shape[0]] = block
             self.xhat_mask[i - 1, k0 : k0 + block.shape[0]] = True
             self.newest[i] = max(self.newest[i], k0 + block.shape[0] - 1)
