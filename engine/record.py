@@ -66,8 +66,8 @@ class AgentRecord:
     relayed: int = 0
     deadline_misses: int = 0
     latency_ms: Latency | None = None
-    #: Wall clock, a networked agent: how long after its sample time each output arrived
-    #: (the plant's put and the network, before any work of the agent's).
+    #: Wall clock, a networked agent: how long after its sample time each output was taken up
+    #: (the plant's put, the network, the wake-up, a wait behind the agent's earlier samples).
     arrival_ms: Latency | None = None
     #: Messages and payload bytes handed to the transport (a networked agent only).
     published: tuple[int, int] | None = None

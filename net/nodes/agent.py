@@ -226,7 +226,7 @@ class _Loop:
         self.stats_msg: bytes | None = None  # the final counters, sent again to a new recorder
         self.resend_at = time.time() + RESEND_AFTER  # when to look for unacknowledged batches
         self.lag = Histogram()  # per-step latencies, streamed (wall clock)
-        #: Wall clock: how late each output arrived after its sample time (s), then streamed.
+        #: Wall clock: how late after its sample time each output is taken up (s), streamed.
         self.arrivals: list[float] = []
         self.arrival = Histogram()
         self.bad_inputs = 0
