@@ -211,6 +211,11 @@ def realtime_lines(metrics: RunMetrics) -> list[str]:
             "scheduling: SCHED_FIFO "
             + "; ".join(f"{prio} ({', '.join(names)})" for prio, names in sorted(by.items()))
         )
+    if not fifo and not refused and max(misses, default=0) > 0.01 * metrics.samples:
+        out.append(
+            "hint: --rt-priority 10 (root or CAP_SYS_NICE) runs every node at SCHED_FIFO, so "
+            "that other load on the host cannot delay a sample"
+        )
     if refused:
         why = sorted({w for _, w in refused})
         out.append(

@@ -44,7 +44,8 @@ def test_a_priority_outside_its_range_or_in_virtual_time_is_one_line_and_exit_2(
 
 def _lines(text: str) -> dict[str, str]:
     return {
-        m.group(1): m.group(0) for m in re.finditer(r"^(real time|scheduling|note):.*$", text, re.M)
+        m.group(1): m.group(0)
+        for m in re.finditer(r"^(real time|scheduling|note|hint):.*$", text, re.M)
     }
 
 
@@ -88,6 +89,11 @@ def test_every_node_runs_at_sched_fifo_when_asked(tmp_path: Path) -> None:
     m0 = swarm_up(sc, tmp_path / "run0", SwarmOptions(clock="wall", figures=False))
     assert {a.record.process.scheduling for a in m0.agents if a.record.process} == {"other"}
     assert m0.extra["plant"]["process"]["scheduling"] == "other"
+    # The summary points to the option when more than 1 % of the steps were late.
+    late = max(a.record.deadline_misses for a in m0.agents) > 0.01 * m0.samples
+    lines0 = realtime_lines(m0)
+    assert any(line.startswith("hint: --rt-priority") for line in lines0) == late
+    assert not any(line.startswith(("scheduling:", "note:")) for line in lines0)
 
 
 @pytest.mark.slow
@@ -117,7 +123,7 @@ def test_a_refused_priority_is_a_note_and_the_run_goes_on(tmp_path: Path) -> Non
         f"note: real-time scheduling refused for {', '.join(names)} ({why}): "
         "they ran with ordinary scheduling"
     )
-    assert "scheduling" not in lines
+    assert "scheduling" not in lines and "hint" not in lines  # asked for, and refused
     # The timing line is the metrics' own numbers.
     misses = [a["deadline_misses"] for a in m["agents"]]
     late = sum(a["late_messages"] for a in m["agents"])
