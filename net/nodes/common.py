@@ -113,7 +113,7 @@ def realtime_start(role: str, offset: int = 0) -> str:
         prio = max(1, int(want) + offset)
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
     except (ValueError, OSError, AttributeError) as e:
-        why = f"SCHED_FIFO {want}: {e.strerror if isinstance(e, OSError) else e}"
+        why = f"SCHED_FIFO {want}: {(e.strerror if isinstance(e, OSError) else None) or e}"
         _SCHEDULING[:] = ["other", why]
         log(role, f"note: real-time scheduling refused ({why}); running as usual")
         return "other"
