@@ -415,8 +415,9 @@ def test_wall_clock_an_agent_lost_outside_any_schedule_is_survived(tmp_path: Pat
         p = next(p for p in sw.procs if p.name == "agent 2")
         t0 = sw.faults.t0  # the plant's start (the launcher listens with failover on)
         if not killed and t0 is not None and time.time() >= t0 + 1.2 and p.popen is not None:
+            at = time.time() - t0  # before the signal: nothing can see the loss earlier
             os.killpg(p.popen.pid, 9)
-            killed.append(time.time() - t0)
+            killed.append(at)
 
     out = tmp_path / "run"
     with CpuSteal() as steal:
