@@ -209,7 +209,10 @@ def realtime_lines(metrics: RunMetrics) -> list[str]:
             by.setdefault(prio, []).append(name)
         out.append(
             "scheduling: SCHED_FIFO "
-            + "; ".join(f"{prio} ({', '.join(names)})" for prio, names in sorted(by.items()))
+            + "; ".join(
+                f"{prio} ({', '.join(names)})"
+                for prio, names in sorted(by.items(), key=lambda kv: int(kv[0]))
+            )
         )
     if not fifo and not refused and max(misses, default=0) > 0.01 * metrics.samples:
         out.append(

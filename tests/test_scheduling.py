@@ -19,7 +19,7 @@ from fdo.net.nodes.common import RT_MAX
 from fdo.study.outputs import realtime_lines
 from tests.helpers import example, run_fdo, short_file, variant_file
 
-PRIO = 7
+PRIO = 9  # the plant at 10: the summary orders priorities as numbers
 #: The paper example at 200 Hz for 2 s: the run itself is not what is tested, so it is cheap.
 FAST = {"plant": {"dt": 0.005}}
 
