@@ -383,7 +383,11 @@ class EpochDriver:
         rt.observed = rt.flushed = k - 1
         rt.k = k
         self._cur = max(self._cur, e)
-        self._retargeted = e
+        # A scheduled restart is born in an epoch whose view lacks it (the plan of the view
+        # that has it back re-targets it later). A process that learnt of a view change before
+        # its first output (wall clock) is born in that view, itself in it: its fresh core
+        # must take that plan now, or it keeps the offline plan's members to the end.
+        self._retargeted = e - 1 if e > 0 and self.id in self.epochs[e][0].vp.alive else e
 
     def _retarget(self, ep: Epoch) -> None:
         me = self.id

@@ -23,7 +23,14 @@ import pytest
 from fdo.config.design import design, method_for
 from fdo.config.scenario import Scenario
 from fdo.engine.bus import Bus
-from fdo.engine.faults import EPOCH_GUARD, EPOCH_QUANTUM, Views, drivers_for, schedule_for
+from fdo.engine.faults import (
+    EPOCH_GUARD,
+    EPOCH_QUANTUM,
+    EpochDriver,
+    Views,
+    drivers_for,
+    schedule_for,
+)
 from fdo.engine.inprocess import run_scenario
 from fdo.engine.record import AgentRecord, RunRecord
 from fdo.errors import InputError, RunError
@@ -920,3 +927,26 @@ def test_the_recorder_drops_a_batch_outside_the_run_and_goes_on(tmp_path: Path) 
     # The last sample itself is the run's.
     col.on("est", "k", pack("est", i=2, k0=K - 1, x=row, n=n, life=0.0))
     assert col.newest[2] == K - 1 and col.status()["agents"]["2"]["k"] == K - 1
+
+
+def test_a_process_born_into_a_new_view_takes_its_plan(tmp_path: Path) -> None:
+    """Wall clock: agent 1's new process hears of agent 2's loss (its view from sample 625)
+    before its first output, which comes at sample 1043: its fresh core must follow the plan
+    of that view from when it is exact. Before, it kept the offline plan, whose member
+    agent 2 never sent again: agent 1 had no estimate to the end of the run (CI, 2026-12-17)."""
+    from fdo.net.nodes.agent import driver_of
+
+    sc = short_file(tmp_path, "paper", 3.0)
+    method = method_for(sc, design(sc), "kernel")
+    drv, views = driver_of(sc, method, 1, wall=True)
+    assert views is not None and isinstance(drv, EpochDriver)
+    ep = views.change(2, False, 0.6)  # told before any output of this process
+    assert ep is not None and ep.vp.alive == frozenset({1, 3, 4})
+    exact = drv.reborn(1043)  # its outputs begin (net/nodes/agent.py rejoin)
+    drv.on_y(1043, np.zeros(sc.C[0].shape[0]))
+    core = drv.core
+    assert exact == 1043 + sc.spec().k_delta
+    # The re-plan of that view, from the first sample the fresh filters are exact at.
+    assert core.replanning == max(ep.start, exact)
+    assert core._pending[0].members == list(ep.vp.plan.agent(1).cn)
+    assert 2 not in core._pending[0].members and 2 in core.members  # offline plan until then
