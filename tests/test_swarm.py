@@ -25,6 +25,7 @@ from fdo.config.scenario import Scenario
 from fdo.engine.inprocess import run_scenario
 from fdo.errors import RunError
 from fdo.net.launcher import SwarmOptions, swarm_up
+from fdo.net.lookahead import WALL_MARGIN, lookahead, wall_cap
 from tests.helpers import CpuSteal, edge, interruptible, short_file
 
 pytestmark = pytest.mark.slow
@@ -99,22 +100,27 @@ def test_wall_clock_run_is_exact_with_no_late_message(tmp_path: Path) -> None:
         assert a["latency_ms"]["p50"] > 0 and "deadline_misses" in a
     print("\nwall clock:", [(a["id"], a["deadline_misses"], a["latency_ms"]) for a in m["agents"]])
     late = [a["late_messages"] for a in m["agents"]]
-    # Every sample estimated once a member's first block is in: on time, from t_delta + tau_bar
-    # on (a member's first block late leaves the estimates before it NaN: nothing to predict
-    # from yet; seen once, 104 samples, with 582 late messages on that agent).
     missing = [a["missing_after_fixed_time"] for a in m["agents"]]
-    assert not any(missing) or any(late), missing
-    if any(late):
-        # Keeping 1 kHz with six Python processes on two cores is issue 11's work. With its
-        # levers in (frames within the link's delay, inputs handled where they land, opt-in
-        # SCHED_FIFO) the paper example still saw 2-6 late messages per agent in 10 s at
-        # FIFO under load 13-15 on 2026-12-16 (docs/benchmarks.md, "Real time"), so a late
-        # message here is reported, not yet a failure.
+    # A block is late only if its sender fell behind real time by more than the link's slack:
+    # a link holds a bundle H samples and it is due D samples after it was made
+    # (net/lookahead.py), so lateness needs a lag of (D - H) dt less the transit. Below that
+    # lag a late message, or a sample without an estimate, is fdo's fault; above it the host
+    # did not give the run real time (seen on a loaded host: 826 late messages, issue 11).
+    slack = min(
+        (D - (wall_cap(D, sc.dt) if D > 1 else 0)) * sc.dt
+        for i, j in zip(*np.nonzero(sc.adjacency), strict=True)
+        if (D := lookahead(sc.netem, int(i) + 1, int(j) + 1, sc.dt)) > 0
+    )
+    assert slack == pytest.approx(0.135)  # the paper's 0.27 s: half of it to spare
+    behind = max(a["latency_ms"]["max"] for a in m["agents"]) / 1e3
+    if behind > slack - WALL_MARGIN:
         st = "unknown" if steal.share is None else f"{steal.share:.0%}"
         pytest.xfail(
-            f"late messages per agent {late}, estimates missing after the fixed time {missing} "
-            f"(CPU stolen by the host: {st}); issue 11"
+            f"an agent fell {behind * 1e3:.0f} ms behind real time, past the links' slack "
+            f"({slack * 1e3:.0f} ms); late messages {late}, missing {missing} (CPU stolen: {st})"
         )
+    assert late == [0] * sc.N
+    assert missing == [0] * sc.N
 
 
 def test_lossy_edges_degrade_but_never_stop(tmp_path: Path) -> None:
