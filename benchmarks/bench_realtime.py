@@ -81,6 +81,15 @@ class Threads:
         )
 
 
+def _running(pid: int) -> bool:
+    """Whether ``pid`` still runs: an ended thread's CPU time leaves /proc with it."""
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().rsplit(")", 1)[1].split()[0] not in ("Z", "X")
+    except OSError:
+        return False
+
+
 def _threads(pid: int) -> Threads:
     """Every thread of ``pid`` from /proc: CPU by kind; a voluntary switch is a wake-up."""
     tck = os.sysconf("SC_CLK_TCK")
@@ -137,9 +146,17 @@ class Sampler:
     def _run(self, pids: dict[str, int]) -> None:
         with contextlib.suppress(OSError):  # this thread only: the nodes keep their own policy
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(RT["priority"] + 10))
-        for wait in (self.skip, self.span):
-            time.sleep(wait)
-            self.snaps.append((time.time(), {n: _threads(pid) for n, pid in pids.items()}))
+        time.sleep(self.skip)
+        self.snaps.append((time.time(), {n: _threads(pid) for n, pid in pids.items()}))
+        # The second snapshot is the last one taken while every node still ran: a short run
+        # whose plant started late ends inside the window, and a gone process reads as 0.
+        end = time.time() + self.span
+        while time.time() < end:
+            time.sleep(min(0.05, max(0.0, end - time.time())))
+            snap = {n: _threads(pid) for n, pid in pids.items()}
+            if not all(_running(pid) for pid in pids.values()):
+                break
+            self.snaps[1:] = [(time.time(), snap)]
 
     def per_process(self, rate: float) -> dict[str, tuple[float, float]]:
         """Per process: (CPU share of one core, wake-ups per sample)."""
@@ -149,7 +166,7 @@ class Sampler:
         """Per process, its threads' CPU seconds (and switches) per second of the window."""
         if len(self.snaps) < 2:
             return {}
-        (w0, a), (w1, b) = self.snaps
+        (w0, a), (w1, b) = self.snaps[0], self.snaps[-1]
         dw = w1 - w0
         out = {}
         for k in a.keys() & b.keys():
@@ -286,18 +303,14 @@ def highest_rates(tmp: Path, sizes: list[int], duration: float) -> None:
         if best is None and last is None:
             print(f"| {N} | none of {RATES} | | | | | {_load()} |")
             continue
-        if best is None:
-            assert last is not None
-            print(
-                f"| {N} | none of {RATES}; at {last.rate:g} Hz: | {max(last.misses)} / "
-                f"{last.samples} | {last.p50:.2f} / {last.p99:.2f} | | | {_load()} |"
-            )
-            continue
-        agents = [c for k, (c, _) in best.procs.items() if k.startswith("agent")]
-        plant = best.procs.get("plant", (float("nan"), 0.0))[0]
+        shown = best if best is not None else last
+        assert shown is not None
+        agents = [c for k, (c, _) in shown.procs.items() if k.startswith("agent")]
+        plant = shown.procs.get("plant", (float("nan"), 0.0))[0]
+        head = f"{best.rate:g}" if best is not None else f"none of {RATES}; at {shown.rate:g} Hz:"
         print(
-            f"| {N} | {best.rate:g} | {max(best.misses)} / {best.samples} | {best.p50:.2f} / "
-            f"{best.p99:.2f} | {max(agents, default=float('nan')):.0%} | {plant:.0%} | "
+            f"| {N} | {head} | {max(shown.misses)} / {shown.samples} | {shown.p50:.2f} / "
+            f"{shown.p99:.2f} | {max(agents, default=float('nan')):.0%} | {plant:.0%} | "
             f"{_load()} |"
         )
 
