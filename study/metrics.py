@@ -460,7 +460,9 @@ def fault_metrics(run: RunRecord, thr: float) -> tuple[list[dict[str, Any]], dic
     A fault's ``recovered_at`` is the first ``t_k >= at`` from which every survivor's error
     (``survivors``: alive after it and able to complete the state) stays below the
     convergence threshold ``thr`` until the next fault (or the end of the run); ``None`` if
-    that never holds (a noisy run is never exact: read ``max_error_after_recovery``).
+    that never holds (a noisy run is never exact: read ``max_error_after_recovery``), and for
+    a fault at or after the last sample (a wall-clock run behind real time sees losses past
+    its end: nothing is left to recover in).
     ``max_error_after_recovery`` of an agent that runs at the end is ``max e_k`` from the last
     agent fault's ``recovered_at`` on (its ``replanned_at`` if it never recovers).
     """
@@ -475,7 +477,7 @@ def fault_metrics(run: RunRecord, thr: float) -> tuple[list[dict[str, Any]], dic
         d = ev.to_dict()
         d.pop("k_view", None)
         k0 = ks[n]
-        k1 = next((k for k in ks[n + 1 :] if k > k0), K)
+        k1 = min(next((k for k in ks[n + 1 :] if k > k0), K), K)
         rec: float | None = None
         surv = [i - 1 for i in ev.survivors]
         if surv and k1 > k0:
@@ -487,7 +489,7 @@ def fault_metrics(run: RunRecord, thr: float) -> tuple[list[dict[str, Any]], dic
                 rec = float(t[k0 + bad[-1] + 1])
         d["recovered_at"] = rec
         out.append(d)
-        if surv:
+        if surv and k0 < K:  # a fault past the end leaves the last recovery as it was
             when = rec if rec is not None else ev.replanned_at
             settle = round(when / dt) if when is not None else None
     after: dict[int, float] = {}

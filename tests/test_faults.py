@@ -27,6 +27,7 @@ from fdo.engine.faults import (
     EPOCH_GUARD,
     EPOCH_QUANTUM,
     EpochDriver,
+    FaultEvent,
     Views,
     drivers_for,
     schedule_for,
@@ -157,6 +158,26 @@ def test_kill_survivors_stay_exact_and_replan(killed: tuple[Scenario, RunRecord]
         else:
             assert a["max_error_after_recovery"] < thr
         assert a["bad_messages"] == 0
+
+
+def test_a_loss_seen_after_the_run_ends_is_reported_not_a_crash(
+    killed: tuple[Scenario, RunRecord],
+) -> None:
+    # A wall-clock swarm far behind real time sees tokens go at plant times past its last
+    # sample (seen with fdo generate 16 at 500 Hz: the recorder died writing metrics.json).
+    sc, run = killed
+    before = evaluate(sc, run, kalman=False).to_dict()
+    late = [
+        FaultEvent(sc.duration + d, "died", f"agent {j}", sc.duration + d, survivors=(1, 3, 4))
+        for d, j in ((0.5, 3), (0.8, 4))
+    ]
+    m = evaluate(sc, dataclasses.replace(run, faults=[*run.faults, *late]), kalman=False)
+    got = m.to_dict()
+    assert [f["recovered_at"] for f in got["faults"]] == [1.5, None, None]
+    # What was recovered within the run stays what it was.
+    assert [a["max_error_after_recovery"] for a in got["agents"]] == [
+        a["max_error_after_recovery"] for a in before["agents"]
+    ]
 
 
 def test_kill_with_noise_stays_bounded(tmp_path: Path) -> None:
