@@ -701,14 +701,17 @@ def unscheduled_losses(
     off) on its own. Its ``at`` and ``detected_at`` are the plant time of the first sighting
     in any agent's view; its view change starts at the earliest epoch an agent started for
     it; the survivors are those that can complete the state in the view without it (and
-    without every agent lost before).
+    without every agent lost before). A loss seen after the run's last sample is none of the
+    run's: no plan can change for it, and it is what a swarm behind real time sees of the
+    first agents to finish and leave (a process lost before its final report is the
+    recorder's to say: net/nodes/recorder.py ``token``).
     """
 
     def scheduled(j: int, t: float) -> bool:  # the schedule's last word on j by then: gone
         last = [f for f in sc.faults if f.agent == j and f.at - 0.01 <= t]
         return bool(last) and max(last, key=lambda f: f.at).leaves
 
-    seen = [(j, up, t, k) for a in agents for j, up, t, k in a.views]
+    seen = [(j, up, t, k) for a in agents for j, up, t, k in a.views if k < sc.K]
     backs = [(j, t) for j, up, t, _ in seen if up]
     # One loss per agent and absence: sightings of the same loss by several agents merge.
     losses: dict[tuple[int, int], list[tuple[float, int]]] = {}

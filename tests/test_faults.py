@@ -30,6 +30,7 @@ from fdo.engine.faults import (
     FaultEvent,
     Views,
     drivers_for,
+    fault_events,
     schedule_for,
 )
 from fdo.engine.inprocess import run_scenario
@@ -178,6 +179,21 @@ def test_a_loss_seen_after_the_run_ends_is_reported_not_a_crash(
     assert [a["max_error_after_recovery"] for a in got["agents"]] == [
         a["max_error_after_recovery"] for a in before["agents"]
     ]
+
+
+def test_a_token_lost_after_the_last_sample_is_no_fault_of_the_run(tmp_path: Path) -> None:
+    # Agents 3 and 4 seen gone by the others: 3 within the run, 4 only at a plant time past
+    # its end (a swarm behind real time, as the first agents to finish leave).
+    sc = short_file(tmp_path, "paper", 2.0)
+    method = method_for(sc, design(sc), "kernel")
+    sched = schedule_for(sc, method, faults=())
+    k3, k4 = 1250, sc.K + 150
+    agents = [
+        AgentRecord(id=i, views=[(3, False, k3 * sc.dt, k3), (4, False, k4 * sc.dt, k4)])
+        for i in (1, 2)
+    ]
+    (ev,) = fault_events(sc, sched, agents, wall=True)
+    assert (ev.action, ev.target, ev.at, ev.k_view) == ("died", "agent 3", k3 * sc.dt, k3)
 
 
 def test_kill_with_noise_stays_bounded(tmp_path: Path) -> None:
