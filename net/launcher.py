@@ -741,6 +741,16 @@ def _signal_group(popen: subprocess.Popen[bytes] | Forked, sig: int) -> None:
         os.killpg(popen.pid, sig)
 
 
+def _waiting(out: Path) -> str:
+    """``"; the recorder still waits for ..."``: its newest such log line, if it wrote one."""
+    try:
+        lines = (out / "logs" / "recorder.log").read_text(errors="replace").splitlines()
+    except OSError:
+        return ""
+    said = [ln.split("still waiting for ", 1)[1] for ln in lines if "still waiting for " in ln]
+    return f"; the recorder still waits for {said[-1]}" if said else ""
+
+
 def describe_exit(p: Proc) -> str:
     assert p.popen is not None
     code = p.popen.returncode
@@ -829,7 +839,8 @@ def _swarm_up(
             elif limit is None and now > t_seen + opts.stall:
                 raise RunError(
                     f"the run made no progress for {opts.stall:g} s (plant time "
-                    f"{sw.status.get('t', 0.0):g} s of {sc.duration:g} s; see {out}/logs)"
+                    f"{sw.status.get('t', 0.0):g} s of {sc.duration:g} s{_waiting(out)}; "
+                    f"see {out}/logs)"
                 )
             if sw.written is not None and not sw.all_exited():
                 _wait_exit(sw, STOP_GRACE + 3.0)

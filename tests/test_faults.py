@@ -36,7 +36,7 @@ from fdo.engine.faults import (
 from fdo.engine.inprocess import run_scenario
 from fdo.engine.record import AgentRecord, RunRecord
 from fdo.errors import InputError, RunError
-from fdo.net.launcher import SwarmOptions, swarm_up
+from fdo.net.launcher import SwarmOptions, _waiting, swarm_up
 from fdo.net.nodes.held import RESEND_AFTER, Held, Histogram, Journal, add_range, ranges_of
 from fdo.net.nodes.recorder import Collector
 from fdo.net.protocol import ProtocolError, arr, pack
@@ -875,6 +875,36 @@ def test_the_recorder_does_not_wait_for_an_agent_lost_before_its_report(tmp_path
     assert col.reports.tolist() == [0, 0, 1, 0]
     assert not col.token(3, False, 2.0) and col.needed.tolist() == [1, 2, 3, 4]
     assert not col.token(9, False, 2.0)  # not an agent of this run
+
+
+def test_an_incomplete_recording_says_what_it_waits_for(tmp_path: Path) -> None:
+    # What recorder.log says every so often of a run that does not complete (and the
+    # launcher's "no progress" error repeats), from the recorder's own masks.
+    sc = short_file(tmp_path, "paper", 2.0)
+    col = Collector(sc)
+    assert sc.K == 2001
+    col.on("truth", "k", pack("truth", k0=0, x=arr(np.zeros((1000, sc.n))), n=sc.n))
+    none = arr(np.zeros((0, 5)))
+    for i, (k0, k1) in ((1, (0, 500)), (2, (0, 2001)), (3, (0, 1990)), (4, (10, 2001))):
+        x = arr(np.zeros((k1 - k0, sc.n)))
+        col.on("est", "k", pack("est", i=i, k0=k0, x=x, n=sc.n, life=0.0, netem=none))
+    rec = asdict(AgentRecord(2))
+    col.on("stats", "k", pack("stats", role="agent", id=2, stats=rec, edges_in={}, netem=none))
+    assert col.waiting() == (
+        "true states samples 1000..2000; agent 1's estimates samples 500..2000; "
+        "agent 3's estimates samples 1990..2000; agent 4's estimates samples 0..9; "
+        "the final counters of agents [1, 3, 4]; the plant's final counters"
+    )
+    col.wall = True
+    assert col.token(3, False, 1.0)  # lost before its report: no longer waited for
+    assert "agent 3" not in col.waiting() and "agents [1, 4];" in col.waiting()
+    logs = tmp_path / "run" / "logs"
+    assert _waiting(tmp_path / "run") == ""  # no log yet
+    logs.mkdir(parents=True)
+    (logs / "recorder.log").write_text(
+        f"t [recorder] still waiting for a\nt [recorder] still waiting for {col.waiting()}\n"
+    )
+    assert _waiting(tmp_path / "run") == f"; the recorder still waits for {col.waiting()}"
 
 
 def test_held_batches_are_bounded_and_say_what_they_gave_up() -> None:

@@ -51,6 +51,9 @@ from fdo.topology.routes import edges as graph_edges
 STATUS_EVERY = 0.5
 #: The recorder's journal, in the run directory until the run is written.
 JOURNAL = "recorder.journal"
+#: Seconds between log lines that say what an incomplete recording still waits for, once
+#: the plant has sent its final counters (a run that hangs says why in recorder.log).
+WAITING_EVERY = 10.0
 #: How long to wait for the launcher's measurements once everything else is in.
 INFO_TIMEOUT = 15.0
 #: Wall clock: once the rest is in, how long to wait for a restarted agent's counters (s).
@@ -234,6 +237,27 @@ class Collector:
             and self.plant_stats is not None
         )
 
+    def waiting(self) -> str:
+        """What the recording still waits for, in words (``""`` when complete): the samples
+        of the truth and of each needed agent not held or given up, and the final counters
+        not in."""
+        need = self.needed
+        parts = []
+        truth = ranges_of(~(self.x_mask | self._mask(0)))
+        if truth:
+            parts.append(f"true states {_spans(truth)}")
+        for i in need:
+            covered = self.xhat_mask[i - 1] | self._mask(i)
+            gap = ranges_of(self.life_mask[i - 1] & ~covered)
+            if gap:
+                parts.append(f"agent {i}'s estimates {_spans(gap)}")
+        reports = [int(i) for i in need if self.reports[i - 1] < self.lives[i - 1]]
+        if reports:
+            parts.append(f"the final counters of agents {reports}")
+        if self.plant_stats is None:
+            parts.append("the plant's final counters")
+        return "; ".join(parts)
+
     def lost(self) -> dict[str, Any]:
         """The samples missing from the recording (``[a, b)`` ranges) and what the nodes said
         they gave up: ``truth`` (the plant's), and per agent that the run needs (its lives'
@@ -406,6 +430,7 @@ def main(cfg: NodeConfig, out: Path, zopts: ZenohOptions, figures: bool = True) 
         losses: list[tuple[float, int]] = []  # (wall time, agent) of tokens gone
         declare_alive(tr, keys.alive("recorder", 0))
         next_status = time.time()
+        next_waiting = 0.0
         t_complete: float | None = None
         info: dict[str, Any] | None = None
         t_first: float | None = None
@@ -454,6 +479,10 @@ def main(cfg: NodeConfig, out: Path, zopts: ZenohOptions, figures: bool = True) 
                 metrics.count(col.x_have)
                 metrics.errors(st)
                 next_status = now + STATUS_EVERY
+            if col.plant_stats is not None and now >= next_waiting and not col.complete:
+                if next_waiting > 0:  # the first time is the plant's end: give it a while
+                    log("recorder", f"still waiting for {col.waiting()}")
+                next_waiting = now + WAITING_EVERY
             if col.complete:
                 if t_complete is None:
                     t_complete = now
@@ -520,6 +549,12 @@ def main(cfg: NodeConfig, out: Path, zopts: ZenohOptions, figures: bool = True) 
         time.sleep(0.2)  # let the stop leave before the session closes
         metrics.close()
     return 0
+
+
+def _spans(rs: list[list[int]]) -> str:
+    """Sample ranges ``[a, b)`` as ``a..b-1``, the first few of them."""
+    shown = ", ".join(f"{a}..{b - 1}" if b - a > 1 else f"{a}" for a, b in rs[:3])
+    return f"samples {shown}" + (f" and {len(rs) - 3} more ranges" if len(rs) > 3 else "")
 
 
 def _rows(b: object) -> list[NetemRow]:
