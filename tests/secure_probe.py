@@ -104,14 +104,6 @@ def _ca_only(pki: Path) -> Path:
 def intruder(a: argparse.Namespace) -> None:
     keys = Keys(a.run)
     ca_only = _ca_only(a.pki)
-    # Sessions that must not get in: TLS without a certificate, and plain TCP.
-    nocert = {
-        e: Transport(ZenohOptions(connect=[e], listen=[], config_file=ca_only)) for e in a.connect
-    }
-    plain = {
-        e: Transport(ZenohOptions(connect=["tcp/" + e.split("/", 1)[1]], listen=[]))
-        for e in a.connect
-    }
     got: Counter[str] = Counter()
     lock = threading.Lock()
 
@@ -134,6 +126,25 @@ def intruder(a: argparse.Namespace) -> None:
         peers = len(tr.peers())
         with lock:
             received = dict(got)  # before the puts below, which its own subscribers would see
+        # Sessions that must not get in, tried while the run is live (first, they could
+        # outlast a short run on a fast host): TLS without a certificate, and plain TCP.
+        t_refused = time.time()
+        nocert = {
+            e: Transport(ZenohOptions(connect=[e], listen=[], config_file=ca_only))
+            for e in a.connect
+        }
+        plain = {
+            e: Transport(ZenohOptions(connect=["tcp/" + e.split("/", 1)[1]], listen=[]))
+            for e in a.connect
+        }
+        time.sleep(1.0)  # their handshakes, refused or not
+        refused = {
+            "nocert": {e: len(t.peers()) for e, t in nocert.items()},
+            "plain": {e: len(t.peers()) for e, t in plain.items()},
+        }
+        with lock:  # outputs still came: the nodes were up while they refused
+            live = got[keys.y(3)] > received.get(keys.y(3), 0)
+        t_refused = time.time() - t_refused
         forged = []
         for v in a.victim:  # agent 1's link keys: a valid message from 1, wrong values
             src, dst = (int(x) for x in v.split(":"))
@@ -156,8 +167,9 @@ def intruder(a: argparse.Namespace) -> None:
             "peers": peers,
             "puts": puts,
             "received": received,
-            "nocert": {e: len(t.peers()) for e, t in nocert.items()},
-            "plain": {e: len(t.peers()) for e, t in plain.items()},
+            **refused,
+            "live_while_refusing": live,
+            "refusing_s": t_refused,
         }
     for t in [*nocert.values(), *plain.values()]:
         t.close()

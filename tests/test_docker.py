@@ -77,11 +77,14 @@ def image() -> str:
     if _docker("image", "inspect", base).returncode != 0:
         if shutil.which("mmdebstrap") is None:
             pytest.skip(f"no base image {base} and no mmdebstrap to make it")
-        mk = subprocess.Popen(MMDEBSTRAP, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL)
-        imp = subprocess.run(
-            ["docker", "import", "-", base], stdin=mk.stdout, capture_output=True, timeout=1200
-        )
-        assert mk.wait(timeout=60) == 0 and imp.returncode == 0, imp.stderr
+        # As a context manager: the pipe is closed after (else a ResourceWarning, an error
+        # under this suite's filterwarnings, on the first run of a fresh machine).
+        with subprocess.Popen(MMDEBSTRAP, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL) as mk:
+            imp = subprocess.run(
+                ["docker", "import", "-", base], stdin=mk.stdout, capture_output=True, timeout=1200
+            )
+            made = mk.wait(timeout=60)
+        assert made == 0 and imp.returncode == 0, imp.stderr
     wheels = ROOT / "wheels"
     r = subprocess.run(
         # The wheelhouse in the clone is the only cache (no pip cache outside it).

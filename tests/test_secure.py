@@ -153,7 +153,7 @@ def test_agent_certificate_cannot_act_for_others(tmp_path: Path, acl: bool) -> N
     seen: dict[str, Any] = json.loads(wout)
     b = keys.base
     # No certificate, or no TLS: no session at all.
-    assert rep["nocert"] == {ep: 0} and rep["plain"] == {ep: 0}
+    assert rep["nocert"] == {ep: 0} and rep["plain"] == {ep: 0} and rep["live_while_refusing"]
     # With the certificate: connected, and the run's data flows to it where its role allows.
     assert rep["peers"] == 1 and rep["received"].get(f"{b}/y/3", 0) > 0
     # Positive controls: what agent 3 may publish and declare arrives.
@@ -187,9 +187,10 @@ def _listen_endpoints(launcher: psutil.Process, n: int, timeout: float = 60) -> 
 @pytest.mark.slow
 def test_secure_swarm_refuses_an_intruder_and_stays_exact(tmp_path: Path) -> None:
     """A live secure run of the paper example under attack: bit-identical, exact, refused."""
-    # Long enough to stay live while the intruder tries every endpoint three ways: with the
-    # virtual clock's lookahead frames an 8 s run is over in about 3 s.
-    sc = _short(tmp_path, 40.0)
+    # Long enough to stay live while the intruder tries every endpoint three ways (its 12
+    # refused sessions take about 7 s to open): with the virtual clock's lookahead frames an
+    # 8 s run is over in about 3 s, and in about 1 s on a fast host.
+    sc = _short(tmp_path, 60.0)
     out = tmp_path / "run"
     exe = Path(sys.executable).parent / "fdo"
     swarm = subprocess.Popen(
@@ -218,6 +219,8 @@ def test_secure_swarm_refuses_an_intruder_and_stays_exact(tmp_path: Path) -> Non
     # Every endpoint is TLS, and none lets in a session without a certificate or without TLS.
     assert all(e.startswith("tls/127.0.0.1:") for e in eps)
     assert rep["nocert"] == dict.fromkeys(eps, 0) and rep["plain"] == dict.fromkeys(eps, 0)
+    assert rep["live_while_refusing"], rep  # refused by nodes that were up, not by a run over
+    print(f"\nrefusals tried in {rep['refusing_s']:.2f} s while the run was live")
     # Agent 3's certificate reached every node while the run was live, yet never the truth.
     assert rep["peers"] == len(eps) and rep["received"].get(f"{b}/y/3", 0) > 0
     assert rep["received"].get(f"{b}/truth", 0) == 0
