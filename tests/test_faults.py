@@ -37,7 +37,15 @@ from fdo.engine.inprocess import run_scenario
 from fdo.engine.record import AgentRecord, RunRecord
 from fdo.errors import InputError, RunError
 from fdo.net.launcher import SwarmOptions, _waiting, swarm_up
-from fdo.net.nodes.held import RESEND_AFTER, Held, Histogram, Journal, add_range, ranges_of
+from fdo.net.nodes.held import (
+    RESEND_AFTER,
+    Held,
+    Histogram,
+    Journal,
+    Outage,
+    add_range,
+    ranges_of,
+)
 from fdo.net.nodes.recorder import Collector
 from fdo.net.protocol import ProtocolError, arr, pack
 from fdo.study.metrics import CONVERGED, error_norms, evaluate
@@ -994,6 +1002,75 @@ def test_the_recorder_drops_a_batch_outside_the_run_and_goes_on(tmp_path: Path) 
     # The last sample itself is the run's.
     col.on("est", "k", pack("est", i=2, k0=K - 1, x=row, n=n, life=0.0))
     assert col.newest[2] == K - 1 and col.status()["agents"]["2"]["k"] == K - 1
+
+
+class _Put:
+    """A publisher that keeps what is put."""
+
+    def __init__(self) -> None:
+        self.sent: list[bytes] = []
+
+    def put(self, data: bytes) -> None:
+        self.sent.append(data)
+
+    def matched(self) -> bool:
+        return False
+
+
+def test_outputs_held_through_a_router_loss_wait_until_their_agent_is_reachable() -> None:
+    # Held outputs leave, in order, only once their agent is reachable again (``ready``: the
+    # plant asks for its publisher matched and its token back), not as soon as the router is.
+    up = {"router": True, "agent": False}
+    losses: list[int] = []
+    out = Outage(lambda: up["router"], 100, lambda pub: up["agent"], lambda: losses.append(1))
+    pub = _Put()
+    assert out.offer(0, 0.0, [(pub, b"0")]) == [(pub, b"0")]  # no loss: straight through
+    out.suspect, up["router"] = True, False  # a token went, and the router is gone
+    assert out.offer(1, 0.001, [(pub, b"1")]) == [] and losses == [1]
+    up["router"] = True
+    assert out.offer(2, 0.002, [(pub, b"2")]) == []  # back, but the agent not reachable yet
+    up["agent"] = True
+    sent = out.offer(3, 0.003, [(pub, b"3")])
+    assert [m for _, m in sent] == [b"0", b"1", b"2", b"3"]  # 0 again: it may have been lost
+    assert out.offer(4, 0.004, [(pub, b"4")]) == [(pub, b"4")] and losses == [1]
+    # A token's loss told before the session drops the router from its peers: still asked
+    # on the next ticks (before: once, and the loss went unseen, its outputs into the void).
+    out.suspect = True
+    assert out.offer(5, 0.005, [(pub, b"5")]) == [(pub, b"5")]  # the router still listed
+    up["router"] = False
+    assert out.offer(6, 0.006, [(pub, b"6")]) == [] and losses == [1, 1]
+
+
+def test_outputs_resuming_after_a_gap_label_each_batch_and_give_up_the_gap(
+    tmp_path: Path,
+) -> None:
+    """Wall clock, agent 1's loop: its outputs stop after sample 149 and resume at 400 (a
+    freeze, or a router's return whose held outputs were lost on the way). The estimates it
+    had not sent go in a batch of their own (before: the rows after the gap were appended to
+    them, labelled as the samples that followed 149), and the samples it never estimated are
+    given up, so the recorder does not wait for them (before: it waited to the end)."""
+    from fdo.net.nodes.agent import _Loop, driver_of
+    from fdo.net.protocol import unarr, unpack
+
+    sc = short_file(tmp_path, "paper", 1.5)
+    method = method_for(sc, design(sc), "kernel")
+    drv, views = driver_of(sc, method, 1, wall=True)
+    est = _Put()
+    pubs = {j: _Put() for j in (3, 4)}
+    loop = _Loop(1, drv, pubs, est, _Put(), _Put(), 0.0)  # type: ignore[arg-type]
+    loop.views, loop.outputs = views, sc.C[0].shape[0]
+    t0 = 1000.0
+    for k in [*range(150), *range(400, 520)]:
+        loop.handle("y", "y/1", pack("y", k=k, y=arr(np.full(2, float(k))), t0=t0))
+        loop.tick(t0 + k * sc.dt + 5e-4)
+    batches = [unpack(b, "est") for b in est.sent]
+    spans = [(int(d["k0"]), unarr(d["x"], (-1, sc.n)).shape[0]) for d in batches]
+    assert spans == [(0, 100), (100, 50), (400, 100)]
+    assert batches[-1]["given_up"] == [[150, 400]]
+    col = Collector(sc)
+    for b in est.sent:
+        col.on("est", "est/1", b)
+    assert "agent 1's estimates samples 500..1500; agent 2's" in col.waiting()
 
 
 def test_a_process_born_into_a_new_view_takes_its_plan(tmp_path: Path) -> None:

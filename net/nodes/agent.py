@@ -47,7 +47,7 @@ from fdo.net.nodes.common import (
     realtime_start,
     settle,
 )
-from fdo.net.nodes.held import RESEND_AFTER, Held, Histogram, hold_bound
+from fdo.net.nodes.held import RESEND_AFTER, Held, Histogram, add_range, hold_bound
 from fdo.net.prom import NodeMetrics
 from fdo.net.protocol import Keys, ProtocolError, arr, finite, pack, uint, unpack, y_message
 from fdo.net.transport import Handler, Publisher, Transport, ZenohOptions, wait_matched
@@ -488,7 +488,14 @@ class _Loop:
         if k <= newest + 1 or (newest < 0 and k == 0):
             return
         self.resumed = time.time()
+        if self.est_rows:  # a batch holds consecutive samples: the ones before the gap go now
+            self.flush_est()
+        first = drv.rt.k  # the first sample this process had not stepped
         exact = drv.reborn(k)
+        if newest >= 0 and first < k:
+            # Its own outputs skipped (a freeze, or a router's return whose held outputs were
+            # lost on the way): never estimated, so the recorder must not wait for them.
+            add_range(self.held.given_up, first, k)
         t = exact * self.rt.dt
         log(
             f"agent {self.i}",

@@ -254,10 +254,11 @@ class Outage:
 
     A put with no router to take it is dropped silently, and an agent cannot step a sample
     whose output never came. So every tick's puts are offered here: while the session has
-    no router (``connected()`` false, asked only after a liveliness token went or while
-    holding), they are held. When it is back, each agent's outputs leave, oldest first and
-    before the new ones, once the router knows that agent's subscriber again (its publisher
-    is matched; the clients reconnect one by one, and a put before that is dropped too), or
+    no router (``connected()`` false, asked for :data:`SUSPECT_WATCH` after a liveliness
+    token went, and while holding), they are held. When it is back, each agent's outputs
+    leave, oldest first and before the new ones, once that agent can be reached again
+    (``ready``; the plant asks for its publisher matched and the agent's liveliness token
+    back: the clients reconnect one by one, and a put before that is dropped too), or
     :data:`MATCH_WAIT` after the router's return at the latest. The ticks after the newest
     sample every agent has reported done leave again too (they may have gone into the void
     before the loss showed, and a loaded host can take long to show it); an agent counts the
@@ -268,10 +269,20 @@ class Outage:
     connected : whether the session has a router now.
     bound : ticks held at most (and remembered for sending again); holding one more raises
         :class:`OverflowError` (the run cannot deliver every output, and says so).
+    ready : whether a publisher's subscriber can be reached again (default: it is matched).
+    on_loss : called once when a loss begins (what ``ready`` compares with comes from then).
     """
 
-    def __init__(self, connected: Callable[[], bool], bound: int) -> None:
+    def __init__(
+        self,
+        connected: Callable[[], bool],
+        bound: int,
+        ready: Callable[[Any], bool] | None = None,
+        on_loss: Callable[[], None] | None = None,
+    ) -> None:
         self.connected = connected
+        self.ready = ready or _listened
+        self.on_loss = on_loss
         self.recent: deque[tuple[int, Puts]] = deque(maxlen=max(1, bound))
         self.held: list[tuple[int, Puts]] = []
         self.bound = bound
@@ -280,6 +291,7 @@ class Outage:
         self.log: list[list[float | None]] = []
         self._lost = False
         self._back = 0.0  # time.monotonic() of the router's return
+        self._watch = 0.0  # until when a token's loss has the router asked about (monotonic)
 
     def done(self, k: int) -> None:
         """Every agent has reported sample ``k`` done: no need to send it again."""
@@ -288,14 +300,19 @@ class Outage:
 
     def offer(self, k: int, t: float, puts: Puts) -> Puts:
         """What to put now of tick ``k``'s ``puts`` (plant time ``t``)."""
-        if not (self.suspect or self.held):
+        if self.suspect:  # asked for a while: a token's loss can come before the session
+            self.suspect = False  # drops the router from its peers (seen: 1 run in 25)
+            self._watch = time.monotonic() + SUSPECT_WATCH
+        if not self.held and (self._watch == 0.0 or time.monotonic() >= self._watch):
+            self._watch = 0.0
             self.recent.append((k, puts))
             return puts
-        self.suspect = False
         if not self.connected():
             if not self._lost:
                 self._lost = True
                 self.log.append([t, None])
+                if self.on_loss is not None:
+                    self.on_loss()
                 self.held = list(self.recent) + self.held
                 self.recent.clear()
             if puts:
@@ -320,7 +337,7 @@ class Outage:
             for pub, msg in tick:
                 r = ready.get(id(pub))
                 if r is None:
-                    r = ready[id(pub)] = late or _listened(pub)
+                    r = ready[id(pub)] = late or self.ready(pub)
                 (out if r else keep).append((pub, msg))
             if keep:
                 rest.append((kk, keep))
@@ -328,6 +345,9 @@ class Outage:
         return out
 
 
+#: Wall clock: after a liveliness token goes, how long the plant asks every tick whether its
+#: session still has the router (s).
+SUSPECT_WATCH = 0.5
 #: Wall clock: after the router's return, how long held outputs wait for their agent's
 #: subscriber to be known again before they leave anyway (s).
 MATCH_WAIT = 5.0

@@ -36,7 +36,7 @@ from fdo.net.nodes.common import (
 from fdo.net.nodes.held import HOLD_SAMPLES, RESEND_AFTER, Held, Histogram, Outage
 from fdo.net.prom import NodeMetrics
 from fdo.net.protocol import ProtocolError, arr, pack, unpack
-from fdo.net.transport import Transport, ZenohOptions
+from fdo.net.transport import Publisher, Transport, ZenohOptions
 
 #: Virtual clock: how many samples the plant may run ahead of the slowest agent (more than a
 #: link's lookahead, 270 samples on the paper example, so that frames can fill).
@@ -83,7 +83,23 @@ def main(cfg: NodeConfig, zopts: ZenohOptions, up_timeout: float = 60.0) -> int:
         # Wall clock through a router: outputs held while it is gone (net/nodes/held.py).
         outage = None
         if wall and zopts.mode == "client":
-            outage = Outage(lambda: bool(tr.peers()), HOLD_SAMPLES)
+            token = {id(p): keys.alive("agent", i) for i, p in ypubs.items()}
+            ups_at_loss: dict[str, int] = {}
+
+            def reachable(pub: Publisher) -> bool:
+                # Matched, and the agent's token back at the plant: its session is through
+                # the router again (a put before the router routes to it is dropped, and the
+                # agent would resume at a later output with fresh filters).
+                key = token.get(id(pub))
+                back = key is None or (key in alive and alive.ups[key] > ups_at_loss.get(key, 0))
+                return back and pub.matched()
+
+            outage = Outage(
+                lambda: bool(tr.peers()),
+                HOLD_SAMPLES,
+                reachable,
+                lambda: ups_at_loss.update(alive.ups),
+            )
 
         def on_alive(k: str, up: bool) -> None:  # a Zenoh thread: no Zenoh calls
             if outage is not None and not up:
