@@ -222,18 +222,25 @@ class Collector:
         self.gone[i] = when
         return True
 
+    def _pending(self) -> tuple[np.ndarray, dict[int, np.ndarray], list[int]]:
+        """What is neither held nor given up yet: the truth's samples, each needed agent's
+        samples of its lives, and the needed agents whose final counters are not all in."""
+        need = self.needed
+        truth = ~(self.x_mask | self._mask(0))
+        gaps = {
+            int(i): self.life_mask[i - 1] & ~(self.xhat_mask[i - 1] | self._mask(i)) for i in need
+        }
+        reports = [int(i) for i in need if self.reports[i - 1] < self.lives[i - 1]]
+        return truth, gaps, reports
+
     @property
     def complete(self) -> bool:
         """Every sample is held or given up, every expected report is in."""
-        need = self.needed
-        if not bool(np.all(self.x_mask | self._mask(0))):
-            return False
-        for i in need:
-            covered = self.xhat_mask[i - 1] | self._mask(i)
-            if not bool(np.all(covered[self.life_mask[i - 1]])):
-                return False
+        truth, gaps, reports = self._pending()
         return (
-            all(self.reports[i - 1] >= self.lives[i - 1] for i in need)
+            not truth.any()
+            and not any(g.any() for g in gaps.values())
+            and not reports
             and self.plant_stats is not None
         )
 
@@ -241,17 +248,11 @@ class Collector:
         """What the recording still waits for, in words (``""`` when complete): the samples
         of the truth and of each needed agent not held or given up, and the final counters
         not in."""
-        need = self.needed
-        parts = []
-        truth = ranges_of(~(self.x_mask | self._mask(0)))
-        if truth:
-            parts.append(f"true states {_spans(truth)}")
-        for i in need:
-            covered = self.xhat_mask[i - 1] | self._mask(i)
-            gap = ranges_of(self.life_mask[i - 1] & ~covered)
-            if gap:
-                parts.append(f"agent {i}'s estimates {_spans(gap)}")
-        reports = [int(i) for i in need if self.reports[i - 1] < self.lives[i - 1]]
+        truth, gaps, reports = self._pending()
+        parts = [f"true states {_spans(ranges_of(truth))}"] if truth.any() else []
+        for i, g in gaps.items():
+            if g.any():
+                parts.append(f"agent {i}'s estimates {_spans(ranges_of(g))}")
         if reports:
             parts.append(f"the final counters of agents {reports}")
         if self.plant_stats is None:
