@@ -636,7 +636,10 @@ def test_swarm_counts_bad_messages_by_kind(tmp_path: Path) -> None:
     rt = _runtimes(sc, "kernel")[1]
     src = rt.in_links[0]
     o = next(o for o in rt.origins.values() if o.path[-2] == src)
-    good = Block(o.kind, o.origin, 500, o.in_rows, np.zeros(len(o.in_rows)))
+    # Sample 1900 of 2001, as the output junk below: still ahead of the link when the junk
+    # lands (at 500, a fast host had already carried newer bundles: "reordered" instead).
+    k = 1900
+    good = Block(o.kind, o.origin, k, o.in_rows, np.zeros(len(o.in_rows)))
     stranger = next(j for j in range(1, sc.N + 1) if j != 1 and j not in rt.in_links)
     link_junk = {
         "link.malformed": b"\xc1",
@@ -644,10 +647,10 @@ def test_swarm_counts_bad_messages_by_kind(tmp_path: Path) -> None:
         "link.schema": msgpack.packb({"v": 2, "k": -1, "q": 0, "b": []}),
         "link.oversized": b"\x00" * (MAX_BUNDLE_BYTES + 1),
         "link.non_finite": encode(
-            Bundle(500, 0, (replace(good, values=np.full(len(o.in_rows), np.nan)),))
+            Bundle(k, 0, (replace(good, values=np.full(len(o.in_rows), np.nan)),))
         ),
-        "link.shape": encode(Bundle(500, 0, (replace(good, values=np.zeros(1), rows=(99,)),))),
-        "link.unknown_origin": encode(Bundle(500, 0, (replace(good, origin=1),))),
+        "link.shape": encode(Bundle(k, 0, (replace(good, values=np.zeros(1), rows=(99,)),))),
+        "link.unknown_origin": encode(Bundle(k, 0, (replace(good, origin=1),))),
         "link.future": encode(Bundle(2**62, 0, (good,))),
     }
     y_junk = {
@@ -668,7 +671,7 @@ def test_swarm_counts_bad_messages_by_kind(tmp_path: Path) -> None:
         link = sw.tr.publisher(sw.keys.link(src, 1))
         for data in link_junk.values():
             link.put(data)
-        sw.tr.publisher(sw.keys.link(stranger, 1)).put(encode(Bundle(500, 0, (good,))))
+        sw.tr.publisher(sw.keys.link(stranger, 1)).put(encode(Bundle(k, 0, (good,))))
         y = sw.tr.publisher(sw.keys.y(1))
         for data in y_junk.values():
             y.put(data)
