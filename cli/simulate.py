@@ -14,7 +14,9 @@ from fdo.config.design import checked_method
 from fdo.config.scenario import Scenario, load_scenario, warn
 from fdo.engine.inprocess import run_scenario
 from fdo.engine.record import RunRecord
+from fdo.study.figures import available
 from fdo.study.outputs import print_summary, write_run
+from fdo.study.painter import Painter
 
 #: Runs with more agent-steps than this get a progress bar.
 PROGRESS_ABOVE = 20_000
@@ -50,6 +52,10 @@ def simulate_cmd(
     """Run every agent in one process (virtual time) and write trace, metrics and figures."""
     sc = load_scenario(scenario)
     warn(sc.warnings)
-    run = _run_with_progress(sc, method)
-    metrics = write_run(out, sc, run, "simulate", figures=figures)
+    if not (figures and available()):
+        metrics = write_run(out, sc, _run_with_progress(sc, method), "simulate", figures=figures)
+    else:  # matplotlib is imported on the other core while the run goes on
+        with Painter() as painter:
+            run = _run_with_progress(sc, method)
+            metrics = write_run(out, sc, run, "simulate", figures=figures, painter=painter)
     print_summary(metrics, out)

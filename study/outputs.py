@@ -16,8 +16,8 @@ from fdo.config.scenario import Scenario
 from fdo.engine.driver import DEADLINE
 from fdo.engine.record import RunRecord
 from fdo.study import figures as figs
-from fdo.study.figures import plot_errors, plot_states
 from fdo.study.metrics import RunMetrics, error_norms, evaluate
+from fdo.study.painter import FIGURE_JOBS, Painter
 from fdo.topology.observability import Array
 
 #: The figures of a run directory (``figures=True`` and matplotlib installed).
@@ -33,15 +33,28 @@ def write_run(
     figures: bool = True,
     reference: tuple[Array, dict[str, float]] | None = None,
     steady: tuple[float, float] | None = None,
+    painter: Painter | None = None,
 ) -> RunMetrics:
     """Evaluate ``run`` and write every output into ``out``; returns the metrics.
 
     ``engine`` names the engine in metrics.json; ``extra`` adds top-level keys (what only a
     swarm knows); ``reference`` is the centralised Kalman reference when the caller has it
     already (a comparison runs several methods on one trajectory); ``steady`` the
-    steady-state window in seconds.
+    steady-state window in seconds. With a ``painter`` (:mod:`fdo.study.painter`) the
+    figures are drawn by its process while the metrics are computed here.
     """
     out.mkdir(parents=True, exist_ok=True)
+    if figures and not figs.available():  # the slim image: everything but the PNGs
+        figures = False
+        print(f"fdo: figures {figs.NO_MATPLOTLIB}", file=sys.stderr)
+        no_figures = True
+    else:
+        no_figures = False
+    draw = painter.draw if painter is not None else _draw_here
+    fixed = sc.t_delta + sc.tau_bar
+    if figures:  # needs nothing of the metrics: drawn while they are computed
+        title = f"{sc.name} ({run.method}): true states and every agent's estimate"
+        draw("states", out / FIGURES[0], run.t, run.x, run.xhat, fixed, title)
     # zlib lets go of the GIL: the trace compresses (0.8 s at N = 32) while the metrics run.
     with ThreadPoolExecutor(1) as pool:
         trace = pool.submit(
@@ -56,27 +69,17 @@ def write_run(
         trace.result()
     metrics.engine = engine
     metrics.extra.update(extra or {})
-    if figures and not figs.available():  # the slim image: everything but the PNGs
-        figures = False
+    if no_figures:
         metrics.extra["figures"] = figs.NO_MATPLOTLIB
-        print(f"fdo: figures {figs.NO_MATPLOTLIB}", file=sys.stderr)
     (out / "metrics.json").write_text(
         json.dumps(metrics.to_dict(), indent=1, allow_nan=False, default=_jsonable) + "\n"
     )
     if figures:
-        fixed = sc.t_delta + sc.tau_bar
-        plot_states(
-            out / FIGURES[0],
-            run.t,
-            run.x,
-            run.xhat,
-            fixed,
-            f"{sc.name} ({run.method}): true states and every agent's estimate",
-        )
         curves = {f"agent {i + 1}": e for i, e in enumerate(error_norms(run.xhat, run.x))}
         if metrics.kalman is not None:
             curves["centralised Kalman"] = np.linalg.norm(metrics.kalman.xhat - run.x, axis=1)
-        plot_errors(
+        draw(
+            "errors",
             out / FIGURES[1],
             run.t,
             curves,
@@ -85,7 +88,13 @@ def write_run(
             # The run's faults as they happened (a loss outside the schedule too).
             [(f.at, f"{f.action} {f.target}") for f in (run.faults or sc.faults)] or None,
         )
+        if painter is not None:
+            painter.wait()
     return metrics
+
+
+def _draw_here(name: str, *args: Any) -> None:
+    FIGURE_JOBS[name](*args)
 
 
 def _jsonable(v: object) -> object:

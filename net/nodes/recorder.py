@@ -15,6 +15,7 @@ measurements (per-link wire bytes, the process list), then writes exactly what
 from __future__ import annotations
 
 import time
+from contextlib import nullcontext
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
@@ -44,7 +45,9 @@ from fdo.net.nodes.held import Journal, Range, add_range, ranges_of
 from fdo.net.prom import NodeMetrics
 from fdo.net.protocol import Keys, ProtocolError, pack, uint, unarr, unpack
 from fdo.net.transport import Transport, ZenohOptions
+from fdo.study.figures import available
 from fdo.study.outputs import write_run
+from fdo.study.painter import Painter
 from fdo.topology.observability import Array
 from fdo.topology.routes import edges as graph_edges
 
@@ -380,6 +383,16 @@ class Collector:
 
 def main(cfg: NodeConfig, out: Path, zopts: ZenohOptions, figures: bool = True) -> int:
     die_with_parent()
+    # Virtual clock: matplotlib is imported beside the run. Wall clock: only once it is over,
+    # so that no import takes a core from the agents while they keep time.
+    early = figures and available() and cfg.clock != "wall"
+    with Painter() if early else nullcontext() as painter:
+        return _record(cfg, out, zopts, figures, painter)
+
+
+def _record(
+    cfg: NodeConfig, out: Path, zopts: ZenohOptions, figures: bool, painter: Painter | None
+) -> int:
     t_start = time.time()
     sc = load_scenario(cfg.scenario, kernels_of=())
     plan = load_plan_for(sc, cfg.plan)
@@ -540,7 +553,11 @@ def main(cfg: NodeConfig, out: Path, zopts: ZenohOptions, figures: bool = True) 
         if check is not None:
             extra["wire"] = wirebytes.ESTIMATE.format(c=wirebytes.FRAMING[cfg.clock])
             extra["wire_check"] = check
-        write_run(out, sc, run, "swarm", extra, figures=figures)
+        if painter is None and figures and available():  # beside the metrics, all the same
+            with Painter() as late:
+                write_run(out, sc, run, "swarm", extra, figures=figures, painter=late)
+        else:
+            write_run(out, sc, run, "swarm", extra, figures=figures, painter=painter)
         journal.close(remove=True)  # the run is written: nothing left to replay
         status_pub.put(pack("status", **col.status(), written=str(out)))
         log("recorder", f"wrote {out}")
