@@ -7,7 +7,9 @@ is shared: compare medians, and runs taken at the same load):
   seconds (``run_method``, what metrics.json calls ``wall_seconds``) and the CPU microseconds
   per agent step (one sample of one agent: its core, its runtime and its share of the bus);
 - ``fdo generate 32 --duration 3``: every phase of ``fdo simulate`` in this process (load,
-  design, plant and sensors, engine, metrics and files, figures), the target being the
+  design, plant and sensors, engine, metrics and files, figures), then the outputs once more
+  as ``fdo simulate`` writes them, with the figures drawn by a process of their own
+  (:mod:`fdo.study.painter`, started with the run), in wall seconds; the target is the
   whole command under 6 s (add the CLI's imports, about 0.6 s, measured from outside).
 
 - ``--only runtime``: the paper example again with every core replaced by a replay of its
@@ -36,6 +38,7 @@ from fdo.config.scenario import Scenario, load_scenario
 from fdo.engine.inprocess import run_method
 from fdo.engine.record import RunRecord
 from fdo.study.outputs import write_run
+from fdo.study.painter import Painter
 from fdo.topology.observability import Array
 
 EXAMPLE = Path(__file__).resolve().parent.parent / "examples" / "paper.toml"
@@ -144,10 +147,12 @@ def runtime_only(repeat: int) -> None:
 def generated(repeat: int, N: int = 32, duration: float = 3.0) -> None:
     """Every phase of ``fdo simulate`` of ``fdo generate N --duration D`` in this process."""
     phases: dict[str, list[float]] = {}
+    painted: list[float] = []  # wall s of the outputs as fdo simulate writes them
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / f"generated-{N}.toml"
         path.write_text(generate_scenario(N, seed=0, duration=duration))
         for r in range(repeat):
+            painter = Painter()  # started with the run, as fdo simulate starts it
             c: Clock = time.process_time
             t = [c()]
             sc = load_scenario(path)
@@ -166,13 +171,26 @@ def generated(repeat: int, N: int = 32, duration: float = 3.0) -> None:
             names = ("load", "design", "plant + sensors", "engine", "metrics + files", "figures")
             for name, a, b in zip(names, t, t[1:], strict=False):
                 phases.setdefault(name, []).append(b - a)
+            with painter:
+                w0 = time.perf_counter()
+                write_run(Path(tmp) / f"painted{r}", sc, run, figures=True, painter=painter)
+                painted.append(time.perf_counter() - w0)
     steps = sc.K * sc.N
     print(f"fdo generate {N} --duration {duration:g}, fdo simulate's phases, CPU s ({_load()}):")
     for name, v in phases.items():
         print(f"  {name:16s} median {statistics.median(v):7.3f}, least {min(v):7.3f}")
     total = sum(statistics.median(v) for v in phases.values())
     eng = statistics.median(phases["engine"])
-    print(f"  {'total':16s} median {total:7.3f}   (target: the whole command < 6 s)")
+    print(f"  {'total':16s} median {total:7.3f}")
+    outs = statistics.median(painted)
+    ahead = (
+        total - statistics.median(phases["metrics + files"]) - statistics.median(phases["figures"])
+    )
+    print(
+        f"  outputs with the figure process (fdo simulate's way): wall median {outs:.3f},"
+        f" least {min(painted):.3f}; total that way {ahead + outs:.3f}"
+        " (target: the whole command < 6 s)"
+    )
     print(f"  engine CPU per agent step: {eng / steps * 1e6:.1f} us ({sc.K} samples x {sc.N})")
 
 

@@ -19,6 +19,7 @@ from __future__ import annotations
 import contextlib
 import os
 import pickle
+import signal
 import subprocess
 import sys
 import traceback
@@ -159,6 +160,8 @@ def serve(jobs: IO[bytes], replies: IO[bytes]) -> None:
 
 
 def _main() -> None:
+    # Ctrl-C reaches the whole process group: the sender decides (its exit closes our stdin).
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     # A real-time parent (the wall-clock recorder) must not hand its priority on.
     with contextlib.suppress(OSError):
         os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
