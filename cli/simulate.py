@@ -22,11 +22,13 @@ from fdo.study.painter import Painter
 PROGRESS_ABOVE = 20_000
 
 
-def _run_with_progress(sc: Scenario, method: str, show_progress: bool = True) -> RunRecord:
+def _run_with_progress(
+    sc: Scenario, method: str, show_progress: bool = True, workers: int = 1
+) -> RunRecord:
     """Run ``method`` in process, with a progress bar on stderr for long runs."""
     checked_method(method)
     if not show_progress or sc.K * sc.N < PROGRESS_ABOVE:
-        return run_scenario(sc, method)
+        return run_scenario(sc, method, workers=workers)
     with Progress(
         TextColumn("[bold]simulate[/bold] {task.description}"),
         BarColumn(),
@@ -40,7 +42,7 @@ def _run_with_progress(sc: Scenario, method: str, show_progress: bool = True) ->
         def tick(k: int) -> None:
             prog.update(task, completed=k + 1, t=k * sc.dt)
 
-        return run_scenario(sc, method, tick)
+        return run_scenario(sc, method, tick, workers)
 
 
 def simulate_cmd(
@@ -48,14 +50,22 @@ def simulate_cmd(
     out: Annotated[Path, typer.Option("--out", "-o", help="Run directory for the outputs.")],
     method: Annotated[str, typer.Option(help=f"Estimator: {', '.join(METHODS)}.")] = "kernel",
     figures: Annotated[bool, typer.Option(help="Write the PNG figures.")] = True,
+    workers: Annotated[
+        int,
+        typer.Option(
+            min=1,
+            help="Processes to spread the agents over (the same estimates for any number).",
+        ),
+    ] = 1,
 ) -> None:
     """Run every agent in one process (virtual time) and write trace, metrics and figures."""
     sc = load_scenario(scenario)
     warn(sc.warnings)
     if not (figures and available()):
-        metrics = write_run(out, sc, _run_with_progress(sc, method), "simulate", figures=figures)
+        run = _run_with_progress(sc, method, workers=workers)
+        metrics = write_run(out, sc, run, "simulate", figures=figures)
     else:  # matplotlib is imported on the other core while the run goes on
         with Painter() as painter:
-            run = _run_with_progress(sc, method)
+            run = _run_with_progress(sc, method, workers=workers)
             metrics = write_run(out, sc, run, "simulate", figures=figures, painter=painter)
     print_summary(metrics, out)

@@ -84,7 +84,7 @@ def test_a_figure_that_fails_in_the_painter_is_an_error_with_its_traceback(
     _, run = paper_run
     with Painter() as p:
         p.draw("states", tmp_path / "no" / "such" / "dir.png", run.t, run.x, run.xhat, 1.0, "t")
-        with pytest.raises(PainterError, match="(?s)states: .*FileNotFoundError"):
+        with pytest.raises(PainterError, match=r"(?s)states: .*FileNotFoundError"):
             p.wait()
         assert p.alive  # one failed figure does not end the process
         p.draw("states", tmp_path / "ok.png", run.t, run.x, run.xhat, 1.0, "t")

@@ -1,0 +1,140 @@
+"""The in-process engine over several worker processes: the very run of one process."""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fdo.agent.core import EstimatorCore, Message, Method, MethodFlow
+from fdo.config.design import design, method_for
+from fdo.config.generate import generate_scenario
+from fdo.config.scenario import Scenario, load_scenario
+from fdo.engine.inprocess import run_method, run_scenario
+from fdo.engine.parallel import groups_of
+from fdo.engine.record import RunRecord
+from fdo.topology.observability import Array
+from tests.helpers import run_fdo, short_file
+
+
+def test_groups_are_contiguous_balanced_and_cover_every_agent() -> None:
+    assert groups_of(7, 3) == [[1, 2, 3], [4, 5], [6, 7]]
+    assert groups_of(4, 9) == [[1], [2], [3], [4]]  # never an empty group
+    assert groups_of(5, 1) == [[1, 2, 3, 4, 5]]
+    for N in range(1, 20):
+        for w in range(1, 6):
+            gs = groups_of(N, w)
+            assert [i for g in gs for i in g] == list(range(1, N + 1))
+            assert max(map(len, gs)) - min(map(len, gs)) <= 1
+
+
+def _same(a: RunRecord, b: RunRecord) -> None:
+    assert np.array_equal(a.xhat, b.xhat, equal_nan=True)
+    assert [r.to_dict() for r in a.agents] == [r.to_dict() for r in b.agents]
+    assert a.edges == b.edges
+    na, nb = a.netem.arrays(), b.netem.arrays()
+    assert na.keys() == nb.keys() and all(np.array_equal(na[k], nb[k]) for k in na)
+
+
+def _generated(tmp: Path, N: int) -> Scenario:
+    f = tmp / f"generated-{N}.toml"
+    f.write_text(generate_scenario(N, seed=4, duration=1.3))
+    return load_scenario(f)
+
+
+@pytest.mark.parametrize(
+    ("case", "method", "workers"),
+    [
+        ("paper", "kernel", 2),
+        ("ring-multihop", "kernel", 3),  # relays across groups, zero-delay hops
+        ("paper", "luenberger", 2),  # lock-step cores: each step waits for the last
+        ("generated", "kernel", 3),
+    ],
+)
+def test_workers_give_the_run_of_one_process_to_the_last_bit(
+    tmp_path: Path, case: str, method: str, workers: int
+) -> None:
+    sc = _generated(tmp_path, 10) if case == "generated" else short_file(tmp_path, case, 1.6)
+    one = run_scenario(sc, method)
+    many = run_scenario(sc, method, workers=workers)
+    _same(many, one)
+    owner = {i: g for g, ids in enumerate(groups_of(sc.N, workers)) for i in ids}
+    across = sum(e.messages for (u, v), e in many.edges.items() if owner[u] != owner[v])
+    assert across > 500  # bundles crossed between the processes, and counted the same
+
+
+@dataclass
+class _Dying:
+    """A core that fails (or makes its process exit) at one sample."""
+
+    inner: EstimatorCore
+    at: int
+    how: str
+
+    @property
+    def id(self) -> int:
+        return self.inner.id
+
+    @property
+    def stats(self) -> object:
+        return self.inner.stats
+
+    def observe(self, k: int, y: Array) -> list[Message]:
+        if k == self.at:
+            if self.how == "exit":
+                os._exit(3)
+            raise ValueError("a core failed on purpose")
+        return self.inner.observe(k, y)
+
+    def estimate(self, k: int, inbox: Sequence[Message]) -> Array:
+        return self.inner.estimate(k, inbox)
+
+
+@dataclass
+class _DyingMethod:
+    inner: Method
+    victim: int
+    how: str
+    name: str = "kernel"
+
+    def flows(self) -> list[MethodFlow]:
+        return self.inner.flows()
+
+    def core(self, i: int) -> EstimatorCore:
+        c = self.inner.core(i)
+        return _Dying(c, 600, self.how) if i == self.victim else c  # type: ignore[return-value]
+
+
+@pytest.mark.parametrize(
+    ("how", "said"),
+    [
+        ("raise", r"(?s)engine worker 1 failed:.*ValueError: a core failed on purpose"),
+        ("exit", r"engine worker 1 (exited with code 3|ended before the run did)"),
+    ],
+)
+def test_a_failing_worker_is_a_clear_error_not_a_hang(tmp_path: Path, how: str, said: str) -> None:
+    sc = short_file(tmp_path, "paper", 1.6)
+    m = _DyingMethod(method_for(sc, design(sc), "kernel"), victim=sc.N, how=how)
+    X = sc.plant().trajectory(sc.K)
+    Y = sc.sensors().record(X)
+    with pytest.raises(RuntimeError, match=said):
+        run_method(m, X, Y, sc.netem, sc.dt, sc.adjacency, workers=2)
+
+
+def test_fdo_simulate_with_workers_writes_the_same_trace(tmp_path: Path) -> None:
+    sc = short_file(tmp_path, "ring-multihop", 1.6)
+    traces = []
+    for w in ("1", "2"):
+        out = tmp_path / f"w{w}"
+        r = run_fdo("simulate", str(sc.path), "--out", str(out), "--no-figures", "--workers", w)
+        assert r.returncode == 0, r.stderr
+        traces.append(np.load(out / "trace.npz"))
+    assert traces[0].files == traces[1].files
+    for k in traces[0].files:
+        assert np.array_equal(traces[0][k], traces[1][k], equal_nan=True), k
+    r = run_fdo("simulate", str(sc.path), "--out", str(tmp_path / "w0"), "--workers", "0")
+    assert r.returncode == 2 and "--workers" in r.stderr
