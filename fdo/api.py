@@ -47,7 +47,10 @@ def design(sc: Scenario, objective: Objective = "paper") -> Plan:
 
 
 def simulate(
-    scenario: Scenario | str | Path, method: str = "kernel", duration: float | None = None
+    scenario: Scenario | str | Path,
+    method: str = "kernel",
+    duration: float | None = None,
+    workers: int = 1,
 ) -> Run:
     """Run ``method`` with every agent in this process (virtual time).
 
@@ -59,6 +62,9 @@ def simulate(
         ``"kernel"`` (the paper's observer), ``"luenberger"`` or ``"finite-time"``.
     duration
         Plant time to run (s); default: the scenario's.
+    workers
+        Processes to spread the agents over (``fdo simulate --workers``): the same estimates
+        and counts for any number.
 
     Returns
     -------
@@ -69,7 +75,9 @@ def simulate(
     sc = scenario if isinstance(scenario, Scenario) else _load(scenario)
     if duration is not None:
         sc = sc.with_duration(duration)
-    return Run(sc, run_scenario(sc, method))
+    if workers < 1:
+        raise ValueError(f"workers: expected an integer >= 1, found {workers!r}")
+    return Run(sc, run_scenario(sc, method, workers=workers))
 
 
 @dataclass

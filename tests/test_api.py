@@ -73,3 +73,20 @@ def test_the_wheel_holds_one_top_level_name(tmp_path: Path) -> None:
     for pkg in ("agent", "agent/baselines", "topology", "engine", "net/nodes", "cli", "study"):
         assert f"fdo/{pkg}/__init__.py" in names, pkg
     assert "fdo/engine/runtime.py" in names and "fdo/__main__.py" in names
+
+
+def test_simulate_over_workers_is_the_same_run() -> None:
+    one = fdo.simulate(example("ring-multihop"), duration=1.5)
+    two = fdo.simulate(example("ring-multihop"), duration=1.5, workers=2)
+    assert np.array_equal(one.xhat, two.xhat, equal_nan=True)
+    assert _wall_only(one, two)
+    with pytest.raises(ValueError, match="workers"):
+        fdo.simulate(example("paper"), duration=1.5, workers=0)
+
+
+def _wall_only(a: fdo.Run, b: fdo.Run) -> bool:
+    """Whether two runs' metrics differ in the engine's wall seconds only."""
+    da, db = a.metrics.to_dict(), b.metrics.to_dict()
+    da.pop("wall_seconds", None)
+    db.pop("wall_seconds", None)
+    return da == db
