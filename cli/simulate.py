@@ -58,9 +58,13 @@ def simulate_cmd(
         ),
     ] = 1,
 ) -> None:
-    """Run every agent in one process (virtual time) and write trace, metrics and figures."""
+    """Run every agent in one process (virtual time) and write trace, metrics and figures.
+
+    ``--workers W`` spreads the agents over W processes (the same estimates and counts)."""
     sc = load_scenario(scenario)
     warn(sc.warnings)
+    if workers > 1 and sc.faults:
+        warn(["--workers: a run with [[faults]] runs in one process (its epochs re-plan all)"])
     if not (figures and available()):
         run = _run_with_progress(sc, method, workers=workers)
         metrics = write_run(out, sc, run, "simulate", figures=figures)

@@ -5,7 +5,7 @@ hop by hop to the agents' runtimes, which apply netem, relay and count exactly a
 an agent process; then every agent steps with the messages due at that sample. It is the
 same code an agent process runs (:mod:`fdo.engine.runtime`, :mod:`fdo.engine.driver`), only
 the bytes stay in memory, so a virtual-time swarm agrees with it to the last bit. The loop
-itself is :meth:`fdo.engine.parallel.Group.run`: one group of every agent here, or the agents
+itself is :meth:`fdo.engine.parallel.Group.run`: one group of every agent, or the agents
 split among worker processes with the same result.
 """
 

@@ -1,23 +1,25 @@
-"""The in-process engine on several cores: the agents split among worker processes.
+"""The in-process engine's loop, and the same loop over several cores.
 
-``fdo simulate --workers W`` runs the agents of ids ``1 .. N`` in ``W`` contiguous groups: the
-first in the calling process, each other one in a child (``python -m fdo.engine.parallel``).
-Every group drives its agents exactly as :func:`fdo.engine.inprocess.run_method` does, sample
-by sample over its own in-memory bus; a bundle for an agent of another group goes there
-encoded as on the wire (:mod:`fdo.engine.wire`, its length the payload size the receiver
-counts). Nothing else is shared: a runtime's outcome is a pure function of the bundles it is
-given, whatever order they come in (the property a virtual-clock swarm relies on), so the run
-is bit-identical to the one-process engine and to the swarm.
+:meth:`Group.run` drives a group of agents sample by sample over its own in-memory bus: every
+agent gets its output and emits its bundles, the bus delivers them hop by hop, every agent
+steps with what is due. :func:`fdo.engine.inprocess.run_method` runs one group of every
+agent. ``fdo simulate --workers W`` runs the ids ``1 .. N`` in ``W`` contiguous groups, the
+first in the calling process and each other one in a child (``python -m
+fdo.engine.parallel``); a bundle for an agent of another group goes there encoded as on the
+wire (:mod:`fdo.engine.wire`, its length the payload size the receiver counts). Nothing else
+is shared: a runtime's outcome is a pure function of the bundles it is given, whatever order
+they come in (what a virtual-clock swarm relies on too), so the run is bit-identical for any
+``W``, and to the swarm.
 
-**Between groups.** Each pair of groups shares a socket pair; a reader thread per socket
-hands incoming frames to the group's one queue, so no send ever waits on the peer's sends.
-A group sends what it produced for the others every :data:`EVERY` samples, whenever it must
-wait, and at once to a group that says it waits; it waits only when one of its agents cannot
-step without a bundle from another group. A group stays within :data:`AHEAD` samples of
-the slowest (a receiver drops a bundle more than :data:`~fdo.engine.badmsg.HORIZON` samples
-ahead of it). At the end every group
-tells the others it is done and keeps taking their bundles until all are: a bundle nobody
-needs any more is still counted by its receiver, as in one process.
+**Between groups.** Each pair of groups shares a socket pair, driven without blocking from
+the group's own thread (:class:`_Peers`), so two groups sending to each other never wait on
+each other. A group sends what it produced for the others every :data:`EVERY` samples,
+whenever it must wait, and at once to a group that says it waits; it waits only when one of
+its agents cannot step without a bundle from another group. It stays within :data:`AHEAD`
+samples of the slowest (a receiver drops a bundle more than
+:data:`~fdo.engine.badmsg.HORIZON` samples ahead of it). At the end every group tells the
+others it is done and keeps taking their bundles until all are: a bundle nobody needs any
+more is still counted by its receiver, as in one process.
 """
 
 from __future__ import annotations
@@ -231,7 +233,9 @@ class Group:
         ]
         by_id = {d.rt.id: d for d in drivers}
         est = {i: np.full((self.K, self.n), np.nan) for i in self.ids}
-        order = [(d, list(self.Y[d.rt.id]), list(est[d.rt.id])) for d in drivers]
+        # Outputs as a list of rows (a 2-D index per sample costs more than the loop around it);
+        # estimates written into each agent's (K, n) array.
+        order = [(d, list(self.Y[d.rt.id]), est[d.rt.id]) for d in drivers]
         q: deque[tuple[int, int, Any, int]] = deque()
         size = PayloadSizes()
         owner, me = self.owner, self.me
@@ -261,6 +265,13 @@ class Group:
                     xhat[kk] = x
                 if d.pending:
                     post(d.rt.id, d.sends())
+
+        def settle() -> None:  # before waiting: every step and delivery this group can do
+            while True:
+                step_all()
+                if not q:
+                    return
+                drain()
 
         def take(frames: list[tuple[int, Any]]) -> None:
             assert peers is not None
@@ -302,10 +313,11 @@ class Group:
             step_all()
             if peers is not None:
                 while any(d.rt.k <= k for d in drivers):  # waits on another group's bundle
+                    settle()
+                    if all(d.rt.k > k for d in drivers):
+                        break
                     peers.flush(k, waiting=True)
                     take(peers.frames(True, alive))
-                    step_all()
-                    drain()
                 if k % EVERY == 0 or peers.waiting:
                     peers.flush(k)
             if progress is not None and (k % 100 == 0 or k == self.K - 1):
@@ -313,10 +325,11 @@ class Group:
         if peers is not None:
             last = self.K - 1
             while not all(d.done and d.rt.flushed >= last for d in drivers):
+                settle()
+                if all(d.done and d.rt.flushed >= last for d in drivers):
+                    break
                 peers.flush(self.K, waiting=True)
                 take(peers.frames(True, alive))
-                step_all()
-                drain()
             peers.flush(self.K)
             for g in peers.socks:
                 peers.tell(g, "done", me)

@@ -62,6 +62,12 @@ def test_workers_give_the_run_of_one_process_to_the_last_bit(
     one = run_scenario(sc, method)
     many = run_scenario(sc, method, workers=workers)
     _same(many, one)
+    # ... and both are the run itself: every estimate there after the fixed time, exact for
+    # the kernel method (the examples are noise-free), as one process was before workers.
+    k = sc.k_delta + sc.D
+    assert np.isfinite(one.xhat[:, k:]).all()
+    if method == "kernel":
+        assert np.abs(one.xhat[:, k:] - one.x[None, k:]).max() < 1e-6
     owner = {i: g for g, ids in enumerate(groups_of(sc.N, workers)) for i in ids}
     across = sum(e.messages for (u, v), e in many.edges.items() if owner[u] != owner[v])
     assert across > 500  # bundles crossed between the processes, and counted the same
@@ -138,3 +144,12 @@ def test_fdo_simulate_with_workers_writes_the_same_trace(tmp_path: Path) -> None
         assert np.array_equal(traces[0][k], traces[1][k], equal_nan=True), k
     r = run_fdo("simulate", str(sc.path), "--out", str(tmp_path / "w0"), "--workers", "0")
     assert r.returncode == 2 and "--workers" in r.stderr
+
+
+def test_a_run_with_faults_says_it_runs_in_one_process(tmp_path: Path) -> None:
+    sc = short_file(tmp_path, "paper-kill", 3.0)
+    r = run_fdo(
+        "simulate", str(sc.path), "--out", str(tmp_path / "o"), "--no-figures", "--workers", "2"
+    )
+    assert r.returncode == 0, r.stderr
+    assert "--workers: a run with [[faults]] runs in one process" in r.stderr
