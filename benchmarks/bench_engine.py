@@ -16,7 +16,9 @@ is shared: compare medians, and runs taken at the same load):
   own messages and estimates, so what is left is the delivery engine alone (runtimes,
   drivers, bus: what the pre-refactor engine did in about 0.3 s).
 
-``--repeat R`` runs each R times and prints the median and the least of each figure.
+``--repeat R`` runs each R times and prints the median and the least of each figure;
+``--workers W`` also times the generated run's engine over W processes (``fdo simulate
+--workers``), in wall seconds.
 """
 
 from __future__ import annotations
@@ -144,10 +146,11 @@ def runtime_only(repeat: int) -> None:
     print(f"  cores replayed: median {statistics.median(cpus):.3f}, least {min(cpus):.3f} s CPU")
 
 
-def generated(repeat: int, N: int = 32, duration: float = 3.0) -> None:
+def generated(repeat: int, N: int = 32, duration: float = 3.0, workers: int = 1) -> None:
     """Every phase of ``fdo simulate`` of ``fdo generate N --duration D`` in this process."""
     phases: dict[str, list[float]] = {}
     painted: list[float] = []  # wall s of the outputs as fdo simulate writes them
+    spread: list[float] = []  # wall s of the engine over `workers` processes
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / f"generated-{N}.toml"
         path.write_text(generate_scenario(N, seed=0, duration=duration))
@@ -175,6 +178,9 @@ def generated(repeat: int, N: int = 32, duration: float = 3.0) -> None:
                 w0 = time.perf_counter()
                 write_run(Path(tmp) / f"painted{r}", sc, run, figures=True, painter=painter)
                 painted.append(time.perf_counter() - w0)
+            if workers > 1:  # wall seconds: the other groups' CPU is their processes'
+                many = run_method(m, X, Y, sc.netem, sc.dt, sc.adjacency, workers=workers)
+                spread.append(many.wall_seconds)
     steps = sc.K * sc.N
     print(f"fdo generate {N} --duration {duration:g}, fdo simulate's phases, CPU s ({_load()}):")
     for name, v in phases.items():
@@ -192,19 +198,25 @@ def generated(repeat: int, N: int = 32, duration: float = 3.0) -> None:
         " (target: the whole command < 6 s)"
     )
     print(f"  engine CPU per agent step: {eng / steps * 1e6:.1f} us ({sc.K} samples x {sc.N})")
+    if spread:
+        print(
+            f"  engine over {workers} worker processes (--workers): wall median"
+            f" {statistics.median(spread):.3f}, least {min(spread):.3f}"
+        )
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--only", choices=("paper", "generated", "runtime"))
+    ap.add_argument("--workers", type=int, default=1, help="also time the engine over W processes")
     a = ap.parse_args()
     if a.only in (None, "paper"):
         paper(a.repeat)
     if a.only in (None, "runtime"):
         runtime_only(a.repeat)
     if a.only in (None, "generated"):
-        generated(a.repeat)
+        generated(a.repeat, workers=a.workers)
 
 
 if __name__ == "__main__":

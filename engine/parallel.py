@@ -57,7 +57,9 @@ __all__ = ["AHEAD", "Group", "GroupResult", "groups_of", "run_groups"]
 #: Samples a group may run ahead of the slowest other group.
 AHEAD = HORIZON // 4
 #: Samples between the frames a group sends unasked (it sends at once to a group that waits).
-EVERY = 32
+#: Every sample: a frame costs less than the waits that fewer frames make (32 samples: 1.1 s
+#: of waiting in a 32-agent run of 3 s here, against 0.2-0.6 s).
+EVERY = 1
 #: Seconds a group waits for a frame before it checks that its peers' processes still run.
 _POLL = 1.0
 #: Socket buffer sizes asked for (bytes): a frame of 32 samples' bundles fits at once.
