@@ -44,12 +44,10 @@ def write_run(
     figures are drawn by its process while the metrics are computed here.
     """
     out.mkdir(parents=True, exist_ok=True)
-    if figures and not figs.available():  # the slim image: everything but the PNGs
+    skipped = figures and not figs.available()  # the slim image: everything but the PNGs
+    if skipped:
         figures = False
         print(f"fdo: figures {figs.NO_MATPLOTLIB}", file=sys.stderr)
-        no_figures = True
-    else:
-        no_figures = False
     draw = painter.draw if painter is not None else _draw_here
     fixed = sc.t_delta + sc.tau_bar
     if figures:  # needs nothing of the metrics: drawn while they are computed
@@ -69,7 +67,7 @@ def write_run(
         trace.result()
     metrics.engine = engine
     metrics.extra.update(extra or {})
-    if no_figures:
+    if skipped:
         metrics.extra["figures"] = figs.NO_MATPLOTLIB
     (out / "metrics.json").write_text(
         json.dumps(metrics.to_dict(), indent=1, allow_nan=False, default=_jsonable) + "\n"
