@@ -102,7 +102,6 @@ class _Peers:
     def __init__(self, me: int, socks: dict[int, socket.socket]) -> None:
         self.me = me
         self.socks = socks
-        self.by_fd = {sk.fileno(): g for g, sk in socks.items()}
         self.sel = selectors.DefaultSelector()
         for g, sk in socks.items():
             sk.setblocking(False)
