@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from contextlib import nullcontext
 from pathlib import Path
 from typing import Annotated
 
@@ -65,11 +66,8 @@ def simulate_cmd(
     warn(sc.warnings)
     if workers > 1 and sc.faults:
         warn(["--workers: a run with [[faults]] runs in one process (its epochs re-plan all)"])
-    if not (figures and available()):
+    # Figures: matplotlib is imported by the painter's process while the run goes on.
+    with Painter() if figures and available() else nullcontext() as painter:
         run = _run_with_progress(sc, method, workers=workers)
-        metrics = write_run(out, sc, run, "simulate", figures=figures)
-    else:  # matplotlib is imported on the other core while the run goes on
-        with Painter() as painter:
-            run = _run_with_progress(sc, method, workers=workers)
-            metrics = write_run(out, sc, run, "simulate", figures=figures, painter=painter)
+        metrics = write_run(out, sc, run, "simulate", figures=figures, painter=painter)
     print_summary(metrics, out)

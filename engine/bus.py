@@ -68,6 +68,13 @@ class Bus:
         for f in fwds:
             self._q.append((src, f.dst, f.msg, size(f.msg)))
 
+    def arrived(self, src: int, dst: int, b: Bundle, nbytes: int) -> None:
+        """Put a bundle that came from another process (``nbytes``: its encoded length)."""
+        self._q.append((src, dst, b, nbytes))
+
+    def __len__(self) -> int:
+        return len(self._q)
+
     def pop(self) -> tuple[int, int, Bundle, int] | None:
         """The oldest bundle in flight ``(src, dst, bundle, encoded size)``, or ``None``."""
         return self._q.popleft() if self._q else None

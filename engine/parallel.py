@@ -13,8 +13,10 @@ they come in (what a virtual-clock swarm relies on too), so the run is bit-ident
 
 **Between groups.** Each pair of groups shares a socket pair, driven without blocking from
 the group's own thread (:class:`_Peers`), so two groups sending to each other never wait on
-each other. A group sends what it produced for the others every :data:`EVERY` samples,
-whenever it must wait, and at once to a group that says it waits; it waits only when one of
+each other. A group sends what it produced for the others at the end of every sample
+(a frame costs less than the waits that fewer frames make: one every 32 samples left a
+32-agent run of 3 s 1.1 s of waiting here, against 0.2-0.6 s), whenever it must wait, and at
+once to a group that says it waits; it waits only when one of
 its agents cannot step without a bundle from another group. It stays within :data:`AHEAD`
 samples of the slowest (a receiver drops a bundle more than
 :data:`~fdo.engine.badmsg.HORIZON` samples ahead of it). At the end every group tells the
@@ -32,7 +34,6 @@ import subprocess
 import sys
 import time
 import traceback
-from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -42,7 +43,7 @@ import numpy as np
 
 from fdo.agent.core import Method
 from fdo.engine.badmsg import HORIZON
-from fdo.engine.bus import PayloadSizes
+from fdo.engine.bus import Bus
 from fdo.engine.driver import AgentDriver
 from fdo.engine.hops import HopTable
 from fdo.engine.record import AgentRecord
@@ -56,10 +57,6 @@ __all__ = ["AHEAD", "Group", "GroupResult", "groups_of", "run_groups"]
 
 #: Samples a group may run ahead of the slowest other group.
 AHEAD = HORIZON // 4
-#: Samples between the frames a group sends unasked (it sends at once to a group that waits).
-#: Every sample: a frame costs less than the waits that fewer frames make (32 samples: 1.1 s
-#: of waiting in a 32-agent run of 3 s here, against 0.2-0.6 s).
-EVERY = 1
 #: Seconds a group waits for a frame before it checks that its peers' processes still run.
 _POLL = 1.0
 #: Socket buffer sizes asked for (bytes): a frame of 32 samples' bundles fits at once.
@@ -237,24 +234,23 @@ class Group:
         # Outputs as a list of rows (a 2-D index per sample costs more than the loop around it);
         # estimates written into each agent's (K, n) array.
         order = [(d, list(self.Y[d.rt.id]), est[d.rt.id]) for d in drivers]
-        q: deque[tuple[int, int, Any, int]] = deque()
-        size = PayloadSizes()
+        bus = Bus()
         owner, me = self.owner, self.me
-        stray: list[str] = []
 
         def post(src: int, fwds: Sequence[Forward]) -> None:
+            if peers is None:  # one group: every link is on this bus
+                bus.post(src, fwds)
+                return
             for f in fwds:
                 g = owner[f.dst]
                 if g == me:
-                    q.append((src, f.dst, f.msg, size(f.msg)))
-                elif peers is None:
-                    raise RuntimeError(f"agent {f.dst} is in no group")
+                    bus.post(src, (f,))
                 else:
                     peers.send(g, src, f.dst, encode(f.msg))
 
         def drain() -> None:
-            while q:
-                src, dst, lm, nbytes = q.popleft()
+            while (item := bus.pop()) is not None:
+                src, dst, lm, nbytes = item
                 d = by_id[dst]
                 d.on_link(src, lm, nbytes)
                 if d.pending:
@@ -270,7 +266,7 @@ class Group:
         def settle() -> None:  # before waiting: every step and delivery this group can do
             while True:
                 step_all()
-                if not q:
+                if not bus:
                     return
                 drain()
 
@@ -286,8 +282,7 @@ class Group:
                     if f[2]:
                         peers.waiting.add(g)
                     for src, dst, data in f[3]:
-                        b = decode(data)
-                        q.append((src, dst, b, len(data)))
+                        bus.arrived(src, dst, decode(data), len(data))
                 elif f[0] == "done":
                     peers.done.add(g)
                 elif f[0] == "result":
@@ -295,7 +290,7 @@ class Group:
                 elif f[0] == "error":
                     raise RuntimeError(f"engine worker {g} failed:\n{f[1]}")
                 else:
-                    stray.append(str(f[0]))
+                    raise RuntimeError(f"engine worker {g} sent a frame of unknown kind {f[0]!r}")
             drain()
 
         for k in range(self.K):
@@ -319,8 +314,7 @@ class Group:
                         break
                     peers.flush(k, waiting=True)
                     take(peers.frames(True, alive))
-                if k % EVERY == 0 or peers.waiting:
-                    peers.flush(k)
+                peers.flush(k)
             if progress is not None and (k % 100 == 0 or k == self.K - 1):
                 progress(k)
         if peers is not None:
@@ -339,13 +333,11 @@ class Group:
             if me == 0:  # the caller: every other group's result, sent after its "done"
                 while len(peers.results) < len(peers.socks):
                     take(peers.frames(True, alive))
-            if any(d.pending for d in drivers) or q:
+            if any(d.pending for d in drivers) or bus:
                 raise RuntimeError("an agent sent a bundle after it was done")
         stuck = [d.rt.id for d in drivers if not d.done]
         if stuck:  # every message due by k was sent by k: an agent that cannot step is a bug
             raise RuntimeError(f"agents {stuck} could not step every sample")
-        if stray:
-            raise RuntimeError(f"engine worker frames of unknown kinds: {sorted(set(stray))}")
         return GroupResult(
             xhat=est,
             agents={d.rt.id: AgentRecord.of(d) for d in drivers},
