@@ -3,10 +3,11 @@
 :meth:`Group.run` drives a group of agents sample by sample over its own in-memory bus: every
 agent gets its output and emits its bundles, the bus delivers them hop by hop, every agent
 steps with what is due. :func:`fdo.engine.inprocess.run_method` runs one group of every
-agent. ``fdo simulate --workers W`` runs the ids ``1 .. N`` in ``W`` contiguous groups, the
-first in the calling process and each other one in a child (``python -m
-fdo.engine.parallel``); a bundle for an agent of another group goes there encoded as on the
-wire (:mod:`fdo.engine.wire`, its length the payload size the receiver counts). Nothing else
+agent. ``fdo simulate --workers W`` runs the ids ``1 .. N`` in ``W`` groups that cut few of the
+run's links (:mod:`fdo.engine.partition`), the first in the calling process and each other
+one in a child (``python -m fdo.engine.parallel``); a bundle for an agent of another group
+goes there encoded as on the wire (:mod:`fdo.engine.wire`, its length the payload size the
+receiver counts). Nothing else
 is shared: a runtime's outcome is a pure function of the bundles it is given, whatever order
 they come in (what a virtual-clock swarm relies on too), so the run is bit-identical for any
 ``W``, and to the swarm.
@@ -46,6 +47,7 @@ from fdo.engine.badmsg import HORIZON
 from fdo.engine.bus import Bus
 from fdo.engine.driver import AgentDriver
 from fdo.engine.hops import HopTable
+from fdo.engine.partition import groups_of
 from fdo.engine.record import AgentRecord
 from fdo.engine.runtime import AgentRuntime, Forward
 from fdo.engine.traffic import EdgeCount, NetemRow
@@ -53,7 +55,7 @@ from fdo.engine.wire import decode, encode
 from fdo.netem import Netem
 from fdo.topology.observability import Array
 
-__all__ = ["AHEAD", "Group", "GroupResult", "groups_of", "run_groups"]
+__all__ = ["AHEAD", "Group", "GroupResult", "run_groups"]
 
 #: Samples a group may run ahead of the slowest other group.
 AHEAD = HORIZON // 4
@@ -63,18 +65,6 @@ _POLL = 1.0
 _SOCKBUF = 1 << 22
 
 Progress = Callable[[int], None]
-
-
-def groups_of(N: int, workers: int) -> list[list[int]]:
-    """Agent ids ``1 .. N`` in ``workers`` contiguous groups of sizes differing by at most 1."""
-    w = max(1, min(workers, N))
-    q, r = divmod(N, w)
-    out, i = [], 1
-    for g in range(w):
-        size = q + (g < r)
-        out.append(list(range(i, i + size)))
-        i += size
-    return out
 
 
 @dataclass
@@ -357,7 +347,7 @@ def run_groups(
     progress: Progress | None = None,
 ) -> GroupResult:
     """Run every agent in ``workers`` groups (module docstring); their results merged."""
-    gs = groups_of(len(Y), workers)
+    gs = groups_of(len(Y), workers, method.flows())
     owner = {i: g for g, ids in enumerate(gs) for i in ids}
 
     def group(g: int) -> Group:

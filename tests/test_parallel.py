@@ -15,13 +15,13 @@ from fdo.config.design import design, method_for
 from fdo.config.generate import generate_scenario
 from fdo.config.scenario import Scenario, load_scenario
 from fdo.engine.inprocess import run_method, run_scenario
-from fdo.engine.parallel import groups_of
+from fdo.engine.partition import cut_weight, groups_of, link_weights
 from fdo.engine.record import RunRecord
 from fdo.topology.observability import Array
 from tests.helpers import run_fdo, short_file
 
 
-def test_groups_are_contiguous_balanced_and_cover_every_agent() -> None:
+def test_groups_without_flows_are_contiguous_balanced_and_cover_every_agent() -> None:
     assert groups_of(7, 3) == [[1, 2, 3], [4, 5], [6, 7]]
     assert groups_of(4, 9) == [[1], [2], [3], [4]]  # never an empty group
     assert groups_of(5, 1) == [[1, 2, 3, 4, 5]]
@@ -30,6 +30,38 @@ def test_groups_are_contiguous_balanced_and_cover_every_agent() -> None:
             gs = groups_of(N, w)
             assert [i for g in gs for i in g] == list(range(1, N + 1))
             assert max(map(len, gs)) - min(map(len, gs)) <= 1
+
+
+def _flows(edges: Sequence[tuple[int, int]], period: int = 1) -> list[MethodFlow]:
+    return [MethodFlow(u, v, (u, v), 1, 0, "z", period=period) for u, v in edges]
+
+
+def test_groups_cut_the_fewest_links_the_flows_use() -> None:
+    # Two cliques with interleaved ids (odd, even): contiguous halves cut 8 of their 12
+    # undirected links; the odd and the even ids cut none, and are the only split that doesn't.
+    odd, even = [1, 3, 5, 7], [2, 4, 6, 8]
+    edges = [(u, v) for c in (odd, even) for u in c for v in c if u != v]
+    flows = _flows(edges)
+    assert cut_weight(groups_of(8, 2), link_weights(flows)) == 16  # both directions
+    assert groups_of(8, 2, flows) == [odd, even]
+    # A flow relayed over two hops uses both links; a link shared by flows is one bundle per
+    # sample, at the fastest flow's rate.
+    relayed = [
+        MethodFlow(1, 3, (1, 2, 3), 2, 0, "z"),
+        MethodFlow(2, 3, (2, 3), 1, 0, "z", period=4),
+    ]
+    assert link_weights(relayed) == {(1, 2): 1.0, (2, 3): 1.0}
+    assert link_weights(_flows([(1, 2)], period=4)) == {(1, 2): 0.25}
+    # Any graph: balanced groups of every agent, never a larger cut than contiguous ranges.
+    rng = np.random.default_rng(7)
+    for N, w in [(9, 2), (16, 3), (25, 4)]:
+        pairs = {(int(u), int(v)) for u, v in rng.integers(1, N + 1, size=(3 * N, 2)) if u != v}
+        flows = _flows(sorted(pairs))
+        gs = groups_of(N, w, flows)
+        assert sorted(i for g in gs for i in g) == list(range(1, N + 1))
+        assert max(map(len, gs)) - min(map(len, gs)) <= 1
+        weights = link_weights(flows)
+        assert cut_weight(gs, weights) < cut_weight(groups_of(N, w), weights)
 
 
 def _same(a: RunRecord, b: RunRecord) -> None:
@@ -68,9 +100,15 @@ def test_workers_give_the_run_of_one_process_to_the_last_bit(
     assert np.isfinite(one.xhat[:, k:]).all()
     if method == "kernel":
         assert np.abs(one.xhat[:, k:] - one.x[None, k:]).max() < 1e-6
-    owner = {i: g for g, ids in enumerate(groups_of(sc.N, workers)) for i in ids}
+    flows = method_for(sc, design(sc), method).flows()
+    owner = {i: g for g, ids in enumerate(groups_of(sc.N, workers, flows)) for i in ids}
     across = sum(e.messages for (u, v), e in many.edges.items() if owner[u] != owner[v])
-    assert across > 500  # bundles crossed between the processes, and counted the same
+    # Bundles crossed between the processes, and were counted the same: at least one per
+    # sample from its start on every link between groups that carries an origin's own rows
+    # every sample (relayed blocks may share those bundles).
+    direct = {(f.origin, f.dest): f.start for f in flows if len(f.route) == 2 and f.period == 1}
+    cut = [start for (u, v), start in direct.items() if owner[u] != owner[v]]
+    assert cut and across >= sum(sc.K - start for start in cut)
 
 
 @dataclass
@@ -124,7 +162,9 @@ class _DyingMethod:
 )
 def test_a_failing_worker_is_a_clear_error_not_a_hang(tmp_path: Path, how: str, said: str) -> None:
     sc = short_file(tmp_path, "paper", 1.6)
-    m = _DyingMethod(method_for(sc, design(sc), "kernel"), victim=sc.N, how=how)
+    inner = method_for(sc, design(sc), "kernel")
+    victim = groups_of(sc.N, 2, inner.flows())[1][0]  # an agent of the child's group
+    m = _DyingMethod(inner, victim=victim, how=how)
     X = sc.plant().trajectory(sc.K)
     Y = sc.sensors().record(X)
     with pytest.raises(RuntimeError, match=said):
