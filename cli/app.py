@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+import importlib
 import os
 import sys
 import traceback
@@ -14,11 +15,62 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import typer
+import typer.main
+from typer.core import TyperGroup
 
 from fdo.errors import InputError, Interrupted, RunError
 
+#: Every command, in the order of ``fdo --help``: its module under ``fdo.cli`` and the function
+#: (or sub-app) there. A module is imported when its command runs or a help lists it, so that
+#: ``fdo simulate`` does not import what only the network commands use (Zenoh, the launcher,
+#: cryptography, psutil: 0.18 s of the CLI's 1.0 s start-up here).
+COMMANDS: dict[str, tuple[str, str]] = {
+    "plan": ("plan", "plan"),
+    "simulate": ("simulate", "simulate_cmd"),
+    "swarm": ("swarm", "app"),
+    "compare": ("compare", "compare_cmd"),
+    "generate": ("generate", "generate_cmd"),
+    "plant": ("nodes", "plant_cmd"),
+    "agent": ("nodes", "agent_cmd"),
+    "recorder": ("nodes", "recorder_cmd"),
+    "router": ("nodes", "router_cmd"),
+    "compose": ("compose", "compose_cmd"),
+    "tune": ("tune", "tune_cmd"),
+}
+
+
+@functools.cache
+def load_command(name: str) -> Any:
+    """The click command ``fdo NAME`` (of typer's own click: typer 0.29 vendors it), built once."""
+    module, attr = COMMANDS[name]
+    obj = getattr(importlib.import_module(f"fdo.cli.{module}"), attr)
+    cmd: Any
+    if isinstance(obj, typer.Typer):  # a group of its own (fdo swarm ...)
+        cmd = typer.main.get_group(obj)
+    else:
+        one = typer.Typer()
+        one.command(name)(obj)
+        cmd = typer.main.get_command(one)
+    cmd.name = name
+    return cmd
+
+
+class _Commands(TyperGroup):
+    """The root group: the commands of :data:`COMMANDS`, each loaded when it is asked for."""
+
+    def list_commands(self, ctx: Any) -> list[str]:
+        return [*super().list_commands(ctx), *COMMANDS]
+
+    def get_command(self, ctx: Any, cmd_name: str) -> Any:
+        cmd = super().get_command(ctx, cmd_name)
+        if cmd is None and cmd_name in COMMANDS:
+            cmd = load_command(cmd_name)
+        return cmd
+
+
 app = typer.Typer(
     name="fdo",
+    cls=_Commands,
     help=(
         "Fixed-time convergent distributed observers of linear systems, "
         "on a real network (Eclipse Zenoh).\n\n"
@@ -37,25 +89,6 @@ def _root(
     debug: bool = typer.Option(False, "--debug", help="Show tracebacks on errors."),
 ) -> None:
     _state["debug"] = debug
-
-
-def _register() -> None:
-    from fdo.cli import compare, compose, generate, nodes, plan, simulate, swarm, tune
-
-    app.command("plan")(plan.plan)
-    app.command("simulate")(simulate.simulate_cmd)
-    app.add_typer(swarm.app, name="swarm")
-    app.command("compare")(compare.compare_cmd)
-    app.command("generate")(generate.generate_cmd)
-    app.command("plant")(nodes.plant_cmd)
-    app.command("agent")(nodes.agent_cmd)
-    app.command("recorder")(nodes.recorder_cmd)
-    app.command("router")(nodes.router_cmd)
-    app.command("compose")(compose.compose_cmd)
-    app.command("tune")(tune.tune_cmd)
-
-
-_register()
 
 
 @functools.cache

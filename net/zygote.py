@@ -252,11 +252,11 @@ def _warm() -> None:
     """Parse each node's command line once: typer imports its coercion code (pydantic) then."""
     import fdo.cli.app
 
-    group = fdo.cli.app.command()
-    commands = getattr(group, "commands", {})
+    fdo.cli.app.command()
     for role, args in NODE_ARGS.items():
+        cmd = fdo.cli.app.load_command(role)  # kept: the forked node finds it built
         with contextlib.suppress(Exception):
-            commands[role].make_context(role, list(args), resilient_parsing=True)
+            cmd.make_context(role, list(args), resilient_parsing=True)
 
 
 def serve() -> None:
