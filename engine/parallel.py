@@ -28,6 +28,7 @@ more is still counted by its receiver, as in one process.
 from __future__ import annotations
 
 import contextlib
+import gc
 import pickle
 import selectors
 import socket
@@ -35,7 +36,7 @@ import subprocess
 import sys
 import time
 import traceback
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -57,6 +58,9 @@ from fdo.topology.observability import Array
 
 __all__ = ["AHEAD", "Group", "GroupResult", "run_groups"]
 
+#: Allocations between two collections of the youngest generation during a run (Python's
+#: default is 700).
+GC_YOUNG = 20_000
 #: Samples a group may run ahead of the slowest other group.
 AHEAD = HORIZON // 4
 #: Seconds a group waits for a frame before it checks that its peers' processes still run.
@@ -65,6 +69,27 @@ _POLL = 1.0
 _SOCKBUF = 1 << 22
 
 Progress = Callable[[int], None]
+
+
+@contextlib.contextmanager
+def few_collections(young: int = GC_YOUNG) -> Iterator[None]:
+    """The garbage collector for a run: what exists before it frozen, and a larger youngest
+    generation while it lasts (both as they were after, unless something was frozen before).
+
+    A run allocates millions of small objects that hold no cycles (bundles, blocks, messages,
+    rows of counts); at Python's default the collector went through them 968 times in a
+    3 s run of ``fdo generate 32``, 0.6 s of the engine's 9 s, and six of those passes went
+    through everything alive, the run's arrays and tables included.
+    """
+    threshold, frozen = gc.get_threshold(), gc.get_freeze_count()
+    gc.freeze()
+    gc.set_threshold(max(young, threshold[0]), *threshold[1:])
+    try:
+        yield
+    finally:
+        gc.set_threshold(*threshold)
+        if not frozen:  # else the caller's own freeze, which cannot be told apart: left so
+            gc.unfreeze()
 
 
 @dataclass
@@ -213,6 +238,12 @@ class Group:
         alive: Callable[[], None] = lambda: None,
     ) -> GroupResult:
         """Drive this group's agents through every sample (module docstring)."""
+        with few_collections():
+            return self._run(peers, progress, alive)
+
+    def _run(
+        self, peers: _Peers | None, progress: Progress | None, alive: Callable[[], None]
+    ) -> GroupResult:
         flows = self.method.flows()
         hops = HopTable(self.netem, self.dt)
         drivers = [

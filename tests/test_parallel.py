@@ -193,3 +193,19 @@ def test_a_run_with_faults_says_it_runs_in_one_process(tmp_path: Path) -> None:
     )
     assert r.returncode == 0, r.stderr
     assert "--workers: a run with [[faults]] runs in one process" in r.stderr
+
+
+def test_a_run_collects_less_often_and_leaves_the_collector_as_it_was() -> None:
+    import gc
+
+    from fdo.engine.parallel import GC_YOUNG, few_collections
+
+    gc.unfreeze()  # whatever an earlier test in this process froze
+    before = gc.get_threshold()
+    with few_collections():
+        assert gc.get_threshold() == (max(GC_YOUNG, before[0]), *before[1:])
+        assert gc.get_freeze_count() > 0  # what existed before the run is not traversed
+    assert gc.get_threshold() == before and gc.get_freeze_count() == 0
+    with pytest.raises(ValueError), few_collections():  # a failing run too
+        raise ValueError
+    assert gc.get_threshold() == before and gc.get_freeze_count() == 0
