@@ -10,8 +10,8 @@ the same groups.
 
 The search is Kernighan-Lin's exchange: from the contiguous groups, swap the pair of agents
 in two groups that lowers the cut most, while one does. A swap's gain comes from each
-agent's weight towards each group, kept up to date, so a pass over all pairs costs
-``O(N^2)`` and no cut is recomputed.
+agent's weight towards each group, kept up to date (no cut is recomputed), and is looked
+for among the agents that gain most on their own, so a round costs ``O(N log N)``.
 """
 
 from __future__ import annotations
@@ -22,8 +22,11 @@ from fdo.agent.core import MethodFlow
 
 __all__ = ["cut_weight", "groups_of", "link_weights"]
 
-#: Passes of exchanges at most (each pass makes the best swap of every pair of groups).
-PASSES = 64
+#: Rounds of exchanges at most, per agent (each round makes the best swap of every pair of
+#: groups; the search stops at the first round without one).
+SWAPS_PER_AGENT = 4
+#: Agents of each group among which a round looks for its swap.
+CANDIDATES = 24
 
 
 def link_weights(flows: Sequence[MethodFlow]) -> dict[tuple[int, int], float]:
@@ -70,15 +73,19 @@ def groups_of(N: int, workers: int, flows: Sequence[MethodFlow] = ()) -> list[li
     for u, nbrs in adj.items():
         for v, x in nbrs.items():
             to[u][owner[v]] += x
-    for _ in range(PASSES):
+    for _ in range(SWAPS_PER_AGENT * N):
         moved = False
         for ga in range(w):
             for gb in range(ga + 1, w):
+                # The best swap is among the agents that gain most from moving alone (a pair's
+                # own link only lowers a gain): the first CANDIDATES of each side.
+                side_a = sorted(groups[ga], key=lambda a: to[a][ga] - to[a][gb])[:CANDIDATES]
+                side_b = sorted(groups[gb], key=lambda b: to[b][gb] - to[b][ga])[:CANDIDATES]
                 best, pair = 1e-12, None
-                for a in groups[ga]:
+                for a in side_a:
                     ta = to[a]
                     da = ta[gb] - ta[ga]
-                    for b in groups[gb]:
+                    for b in side_b:
                         tb = to[b]
                         gain = da + tb[ga] - tb[gb] - 2.0 * adj[a].get(b, 0.0)
                         if gain > best:
