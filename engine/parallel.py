@@ -7,10 +7,9 @@ agent. ``fdo simulate --workers W`` runs the ids ``1 .. N`` in ``W`` groups that
 run's links (:mod:`fdo.engine.partition`), the first in the calling process and each other
 one in a child (``python -m fdo.engine.parallel``); a bundle for an agent of another group
 goes there encoded as on the wire (:mod:`fdo.engine.wire`, its length the payload size the
-receiver counts). Nothing else
-is shared: a runtime's outcome is a pure function of the bundles it is given, whatever order
-they come in (what a virtual-clock swarm relies on too), so the run is bit-identical for any
-``W``, and to the swarm.
+receiver counts). Nothing else is shared: a runtime's outcome is a pure function of the
+bundles it is given, whatever order they come in (what a virtual-clock swarm relies on too),
+so the run is bit-identical for any ``W``, and to the swarm.
 
 **Between groups.** Each pair of groups shares a socket pair, driven without blocking from
 the group's own thread (:class:`_Peers`), so two groups sending to each other never wait on
