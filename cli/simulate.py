@@ -55,7 +55,10 @@ def simulate_cmd(
         int,
         typer.Option(
             min=1,
-            help="Processes to spread the agents over (the same estimates for any number).",
+            help=(
+                "Processes to spread the agents over (the same estimates for any number); "
+                "on 2 cores it pays from about 16 agents, below that start-up costs more."
+            ),
         ),
     ] = 1,
 ) -> None:

@@ -64,7 +64,9 @@ def simulate(
         Plant time to run (s); default: the scenario's.
     workers
         Processes to spread the agents over (``fdo simulate --workers``): the same estimates
-        and counts for any number.
+        and counts for any number. On two cores it pays from about 16 agents (generate 16:
+        0.90x the time, generate 32: 0.85-0.89x); below that a worker's start-up costs more
+        than it saves (the paper example: 1.25x).
 
     Returns
     -------
