@@ -2,11 +2,10 @@
 
 Every bundle between two groups is encoded, framed, sent over a socket and decoded again,
 and a group that needs one waits for the other; a bundle within a group is a reference on
-the group's bus. So the groups are the ones that cut the fewest links the run uses: on
+the group's bus. So the groups are chosen to cut few of the links the run uses: on
 ``fdo generate 32`` contiguous halves of the ids cut 65 % of the run's bundles, a cut found
 here 23 %. The groups keep sizes that differ by at most one (each agent costs about the same
-per sample), and the split depends on the flows alone, so every process of a run computes
-the same groups.
+per sample), and the split depends on the flows alone: the same scenario, the same groups.
 
 The search is Kernighan-Lin's exchange: from the contiguous groups, swap the pair of agents
 in two groups that lowers the cut most, while one does. A swap's gain comes from each
@@ -49,9 +48,9 @@ def cut_weight(groups: Sequence[Sequence[int]], weights: dict[tuple[int, int], f
 def groups_of(N: int, workers: int, flows: Sequence[MethodFlow] = ()) -> list[list[int]]:
     """Agent ids ``1 .. N`` in ``min(workers, N)`` groups of sizes differing by at most 1.
 
-    Without ``flows``: contiguous ranges of ids. With them: the groups that cut the fewest
-    bundles per sample, as the exchange search above finds them (each group's ids sorted, the
-    groups in order of their first id).
+    Without ``flows``: contiguous ranges of ids. With them: the groups the exchange search
+    above ends at, which cut no more bundles per sample than the ranges (a local optimum, not
+    always the least cut); each group's ids sorted, the groups in order of their first id.
     """
     w = max(1, min(workers, N))
     q, r = divmod(N, w)
