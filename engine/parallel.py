@@ -71,7 +71,7 @@ Progress = Callable[[int], None]
 
 
 @contextlib.contextmanager
-def few_collections(young: int = GC_YOUNG) -> Iterator[None]:
+def few_collections() -> Iterator[None]:
     """The garbage collector for a run: what exists before it frozen, and a larger youngest
     generation while it lasts (both as they were after, unless something was frozen before).
 
@@ -82,7 +82,7 @@ def few_collections(young: int = GC_YOUNG) -> Iterator[None]:
     """
     threshold, frozen = gc.get_threshold(), gc.get_freeze_count()
     gc.freeze()
-    gc.set_threshold(max(young, threshold[0]), *threshold[1:])
+    gc.set_threshold(max(GC_YOUNG, threshold[0]), *threshold[1:])
     try:
         yield
     finally:

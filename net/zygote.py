@@ -252,7 +252,7 @@ def _warm() -> None:
     """Parse each node's command line once: typer imports its coercion code (pydantic) then."""
     import fdo.cli.app
 
-    fdo.cli.app.command()
+    fdo.cli.app.command()  # the root group, built once here: every forked node reuses it
     for role, args in NODE_ARGS.items():
         cmd = fdo.cli.app.load_command(role)  # kept: the forked node finds it built
         with contextlib.suppress(Exception):
