@@ -6,7 +6,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint setup clean
+.PHONY: demo test lint setup clean fast
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -18,6 +18,10 @@ setup: $(STAMP)
 
 demo: $(STAMP)
 	$(BIN)/fdo swarm up examples/paper.toml --out runs/paper
+
+# Optional: the per-sample modules compiled with mypyc (fdo/compiled.py), about a minute.
+fast: $(STAMP)
+	$(BIN)/fdo compiled build
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

@@ -22,6 +22,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from fdo.agent.rate import RatePolicy
+from fdo.compiled import by_fields
 from fdo.topology.observability import Array
 
 __all__ = [
@@ -140,6 +141,9 @@ class SystemSpec:
     baselines: dict[str, dict[str, Any]] = field(default_factory=dict)
     seed: int = 0
     rate: tuple[RatePolicy, ...] = ()
+
+    def __reduce__(self) -> tuple[Any, tuple[Any, ...]]:
+        return by_fields(self)
 
     def rate_of(self, i: int) -> RatePolicy:
         """Agent ``i``'s sending policy (every sample unless the scenario says otherwise)."""

@@ -39,7 +39,7 @@ member has sent anything the estimate is NaN.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import numpy as np
 from scipy.linalg import expm
@@ -635,6 +635,10 @@ class KernelMethod:
     def __init__(self, spec: SystemSpec, plan: Plan) -> None:
         self.spec = spec
         self.plan = plan
+
+    def __reduce__(self) -> tuple[Any, tuple[Any, ...]]:
+        # Rebuilt from what it is made of: a compiled class has no __dict__ (fdo.compiled).
+        return KernelMethod, (self.spec, self.plan)
 
     def flows(self) -> list[MethodFlow]:
         """One ``"z"`` stream per plan flow: ``|rows|`` floats per sample from ``k_delta`` on.

@@ -36,6 +36,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "router": ("nodes", "router_cmd"),
     "compose": ("compose", "compose_cmd"),
     "tune": ("tune", "tune_cmd"),
+    "compiled": ("compiled", "compiled_cmd"),
 }
 
 

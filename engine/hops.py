@@ -54,7 +54,7 @@ class HopTable:
         self.dt = dt
         self._fixed: dict[tuple[int, int], float | None] = {}
         self._fixed_lag: dict[tuple[int, int], int] = {}
-        self._const: dict[tuple[int, int], tuple[float, bool, int | None]] = {}
+        self._constant: dict[tuple[int, int], tuple[float, bool, int | None]] = {}
         self._by_block: _Blocks[list[tuple[float, bool, int | None]]] = _Blocks()
         self._lag_by_block: _Blocks[NDArray[np.int64]] = _Blocks()
 
@@ -78,12 +78,12 @@ class HopTable:
     def transit(self, u: int, v: int, t: int) -> tuple[float, bool, int | None]:
         """``(delay, lost, lag)`` of the bundle sent on ``u -> v`` at sample ``t``: what a
         receiver needs of every bundle, in one look-up (:meth:`hop` and :meth:`lag`)."""
-        got = self._const.get((u, v))
+        got = self._constant.get((u, v))
         if got is not None:
             return got
         d = self.fixed(u, v)
         if d is not None:
-            got = self._const[(u, v)] = (d, False, self.lag(u, v, t))
+            got = self._constant[(u, v)] = (d, False, self.lag(u, v, t))
             return got
         return self._random(u, v, t)
 

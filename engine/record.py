@@ -51,6 +51,8 @@ class ProcessStats:
     scheduling: str = "other"
     #: Why real-time scheduling was refused when it was asked for (``None``: not refused).
     refused: str | None = None
+    #: The per-sample modules it ran: ``"compiled"`` (:mod:`fdo.compiled`) or ``"python"``.
+    core: str = "python"
 
 
 @dataclass

@@ -18,7 +18,12 @@ The packages (each also a top-level folder of the source tree; docs/architecture
 
 from typing import TYPE_CHECKING, Any
 
+from fdo import compiled
 from fdo.errors import InputError, RunError
+
+# Before any other module of the package: the per-sample modules come from a compiled build
+# when there is one made from these very sources (fdo.compiled; pure Python otherwise).
+compiled.use()
 
 if TYPE_CHECKING:
     from fdo.api import Run, design, load_scenario, simulate

@@ -416,7 +416,7 @@ def evaluate(
         AgentMetrics(rec, Accuracy.of(run.xhat[i], x, t, k_fixed, thr, win))
         for i, rec in enumerate(run.agents)
     ]
-    extra: dict[str, Any] = {}
+    extra: dict[str, Any] = {"core": _core(run)}
     if run.faults:
         faults, after = fault_metrics(run, thr)
         extra["faults"] = faults
@@ -452,6 +452,17 @@ def evaluate(
         kalman=km,
         extra=extra,
     )
+
+
+def _core(run: RunRecord) -> str:
+    """Which per-sample modules ran (:mod:`fdo.compiled`): the agents' own word in a swarm,
+    this process's in process; ``"mixed"`` when the agents differ."""
+    from fdo import compiled
+
+    cores = {a.process.core for a in run.agents if a.process is not None}
+    if not cores:
+        return "compiled" if compiled.active() else "python"
+    return cores.pop() if len(cores) == 1 else "mixed"
 
 
 def fault_metrics(run: RunRecord, thr: float) -> tuple[list[dict[str, Any]], dict[int, float]]:

@@ -26,6 +26,7 @@ from typing import TYPE_CHECKING, Any
 
 import psutil
 
+from fdo import compiled
 from fdo.engine.record import ProcessStats
 from fdo.net.protocol import Keys
 from fdo.net.transport import Transport, ZenohOptions
@@ -185,6 +186,7 @@ def process_stats(t_start: float) -> ProcessStats:
         uss_mb=uss,
         scheduling=_SCHEDULING[0] or "other",
         refused=_SCHEDULING[1],
+        core="compiled" if compiled.active() else "python",
     )
 
 

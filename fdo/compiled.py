@@ -1,0 +1,305 @@
+"""An optional compiled build of the per-sample path (mypyc), used only with its own sources.
+
+The modules of :data:`MODULES` (the estimator cores, the delivery runtime, the wire and the
+agent's framing) run each sample of every agent. Compiled by mypyc into C extensions they
+compute the same floating-point operations in the same order, so a run is bit-identical to
+the pure-Python one; what changes is the interpreter's overhead per call.
+
+Build it (a C compiler, Python's headers, mypy and setuptools; about a minute)::
+
+    make fast                      # or: fdo compiled build
+
+Nothing else is needed to use it: ``import fdo`` looks for a build in :func:`build_dir`
+(``fdo/_compiled`` beside the package, or ``$FDO_COMPILED_DIR``) and imports the compiled
+modules from it only if it was built by this Python from exactly these sources. Any edit
+to any file of the package makes the build stale: the pure-Python modules are imported,
+with one line on standard error, until it is built again. Because a build is never mixed
+with other sources, an edited module is never shadowed by an old extension, and a compiled
+module never calls into an old copy of another. ``FDO_COMPILED=0`` ignores any build.
+
+``fdo compiled status`` says whether a build is used and why not; ``fdo compiled clean``
+removes it. :func:`active` tells a program which it runs (``metrics.json`` records it as
+``core``).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.abc
+import importlib.machinery
+import importlib.util
+import json
+import os
+import sys
+import sysconfig
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from types import ModuleType
+from typing import Any
+
+__all__ = [
+    "MODULES",
+    "Build",
+    "BuildError",
+    "active",
+    "build",
+    "build_dir",
+    "by_fields",
+    "clean",
+    "status",
+    "use",
+]
+
+#: The modules compiled: what every sample of every agent runs, in both engines.
+MODULES = (
+    "fdo.agent.core",
+    "fdo.agent.fixed_time",
+    "fdo.agent.kernel",
+    "fdo.engine.badmsg",
+    "fdo.engine.bus",
+    "fdo.engine.driver",
+    "fdo.engine.hops",
+    "fdo.engine.runtime",
+    "fdo.engine.traffic",
+    "fdo.engine.wire",
+    "fdo.net.lookahead",
+    "fdo.net.protocol",
+)
+
+PACKAGE = Path(__file__).resolve().parent
+MANIFEST = "manifest.json"
+EXT = sysconfig.get_config_var("EXT_SUFFIX") or ".so"
+
+# What the type checker is told about the untyped libraries (pyproject.toml's overrides):
+# mypyc type-checks the whole package before it compiles.
+_MYPY_INI = """[mypy]
+python_version = {version}
+[mypy-zenoh,zenoh.*,matplotlib,matplotlib.*,msgpack,msgpack.*,scipy,scipy.*]
+ignore_missing_imports = True
+"""
+
+_SETUP = """from setuptools import setup
+from mypyc.build import mypycify
+
+setup(name="fdo-compiled", ext_modules=mypycify(["--config-file", "mypy.ini", *{files!r}],
+      opt_level="3"), py_modules=[], packages=[])
+"""
+
+
+def by_fields(obj: Any) -> tuple[Any, tuple[Any, ...]]:
+    """``__reduce__`` for a dataclass of :data:`MODULES`: rebuilt through ``__init__``.
+
+    pickle's default fills a new object's ``__dict__``, and a compiled class has none: a
+    method sent to an engine worker (``fdo simulate --workers``), or the counts sent back,
+    would arrive without their fields.
+    """
+    import dataclasses
+
+    return type(obj), tuple(getattr(obj, f.name) for f in dataclasses.fields(obj) if f.init)
+
+
+class BuildError(RuntimeError):
+    """The compiled build could not be made (the message says what is missing)."""
+
+
+@dataclass(frozen=True)
+class Build:
+    """A build on disk: where it is, what it was built from, and whether it can be used."""
+
+    path: Path
+    usable: bool
+    reason: str
+
+
+def build_dir() -> Path:
+    """Where the build lives: ``$FDO_COMPILED_DIR``, or ``_compiled`` in the package."""
+    env = os.environ.get("FDO_COMPILED_DIR")
+    return Path(env) if env else PACKAGE / "_compiled"
+
+
+def _sources(root: Path) -> list[Path]:
+    """Every ``.py`` file of the package under ``root``, its subpackages' links followed."""
+    out: list[Path] = []
+    for d, dirs, files in os.walk(root, followlinks=True):
+        dirs[:] = sorted(x for x in dirs if x not in ("__pycache__", "_compiled"))
+        out += (Path(d) / f for f in files if f.endswith(".py"))
+    return sorted(out)
+
+
+def _stats(root: Path) -> dict[str, list[int]]:
+    return {
+        str(p.relative_to(root)): [(s := p.stat()).st_size, s.st_mtime_ns] for p in _sources(root)
+    }
+
+
+def _fingerprint(root: Path) -> str:
+    h = hashlib.sha256()
+    for p in _sources(root):
+        h.update(str(p.relative_to(root)).encode() + b"\0" + p.read_bytes() + b"\0")
+    return h.hexdigest()
+
+
+def _check(path: Path) -> tuple[Build, dict[str, object]]:
+    meta: dict[str, object] = {}
+    man = path / MANIFEST
+    if not man.is_file():
+        return Build(path, False, f"no build in {path}"), meta
+    try:
+        meta = json.loads(man.read_text())
+        if meta.get("python") != sys.implementation.cache_tag or meta.get("ext") != EXT:
+            return Build(path, False, f"built for another Python ({meta.get('python')})"), meta
+        if meta.get("stats") != _stats(PACKAGE) and meta.get("sources") != _fingerprint(PACKAGE):
+            return Build(path, False, "built from other sources (a file of fdo changed)"), meta
+        files = meta.get("files")
+        if not isinstance(files, dict) or not all(
+            (path / str(f)).is_file() for f in files.values()
+        ):
+            return Build(path, False, "a compiled file is missing"), meta
+    except (OSError, ValueError, TypeError) as e:
+        return Build(path, False, f"unreadable manifest ({e})"), meta
+    return Build(path, True, f"compiled, built {meta.get('built')}"), meta
+
+
+def status() -> Build:
+    """The build in :func:`build_dir`, and whether :func:`use` would import it."""
+    if os.environ.get("FDO_COMPILED") == "0":
+        return Build(build_dir(), False, "FDO_COMPILED=0")
+    return _check(build_dir())[0]
+
+
+class _Finder(importlib.abc.MetaPathFinder):
+    """Imports the named modules from their compiled files, and nothing else."""
+
+    def __init__(self, files: dict[str, Path]) -> None:
+        self.files = files
+
+    def find_spec(
+        self, fullname: str, path: Sequence[str] | None, target: ModuleType | None = None
+    ) -> importlib.machinery.ModuleSpec | None:
+        file = self.files.get(fullname)
+        if file is None:
+            return None
+        loader = importlib.machinery.ExtensionFileLoader(fullname, str(file))
+        return importlib.util.spec_from_file_location(fullname, file, loader=loader)
+
+
+_used: Build | None = None
+
+
+def use() -> Build:
+    """Import :data:`MODULES` from the build if it is usable (``import fdo`` calls this).
+
+    A stale build is reported once on standard error; a missing one silently means pure
+    Python. Modules imported before this call stay as they are.
+    """
+    global _used
+    if _used is not None:
+        return _used
+    if os.environ.get("FDO_COMPILED") == "0":
+        _used = Build(build_dir(), False, "FDO_COMPILED=0")
+        return _used
+    b, meta = _check(build_dir())
+    if b.usable and isinstance(files := meta.get("files"), dict):
+        sys.meta_path.insert(0, _Finder({m: b.path / str(f) for m, f in files.items()}))
+    elif (b.path / MANIFEST).exists():
+        print(
+            f"fdo: not using the compiled core in {b.path}: {b.reason}; pure Python "
+            "(rebuild it: make fast, or fdo compiled build)",
+            file=sys.stderr,
+        )
+    _used = b
+    return b
+
+
+def active() -> bool:
+    """Whether this process runs the compiled modules (the runtime's own file says)."""
+    from fdo.engine import runtime
+
+    return not str(getattr(runtime, "__file__", "")).endswith(".py")
+
+
+def build(out: Path | None = None, log: Path | None = None) -> Build:
+    """Compile :data:`MODULES` from the package's current sources into ``out``.
+
+    The sources are copied (links resolved) to a scratch directory and built there with
+    ``setup.py build_ext --inplace``, so nothing is written beside the sources; ``out``
+    (default :func:`build_dir`) is replaced only when the build succeeded.
+    """
+    import shutil
+    import subprocess
+    import tempfile
+    import time
+
+    out = out or build_dir()
+    if shutil.which(os.environ.get("CC", "cc")) is None:
+        raise BuildError("no C compiler: install one (Debian: apt-get install gcc)")
+    if not (Path(sysconfig.get_paths()["include"]) / "Python.h").is_file():
+        raise BuildError("no Python.h: install Python's headers (Debian: python3-dev)")
+    for mod in ("mypyc", "setuptools"):
+        if importlib.util.find_spec(mod) is None:
+            raise BuildError(f"no {mod}: pip install 'fdo[fast]' (mypy and setuptools)")
+    before = _stats(PACKAGE)
+    fingerprint = _fingerprint(PACKAGE)
+    with tempfile.TemporaryDirectory(prefix="fdo-compiled-") as tmp:
+        src = Path(tmp)
+        shutil.copytree(
+            PACKAGE,
+            src / "fdo",
+            ignore=shutil.ignore_patterns("__pycache__", "_compiled", "*.so"),
+        )
+        files = [str(Path(*m.split(".")).with_suffix(".py")) for m in MODULES]
+        (src / "mypy.ini").write_text(
+            _MYPY_INI.format(version="{}.{}".format(*sys.version_info[:2]))
+        )
+        (src / "setup.py").write_text(_SETUP.format(files=files))
+        t0 = time.monotonic()
+        done = subprocess.run(
+            [sys.executable, "setup.py", "build_ext", "--inplace"],
+            cwd=src,
+            capture_output=True,
+            text=True,
+            env={**os.environ, "FDO_COMPILED": "0"},
+        )
+        if log is not None:
+            log.write_text(done.stdout + done.stderr)
+        if done.returncode != 0:
+            tail = "\n".join((done.stdout + done.stderr).strip().splitlines()[-15:])
+            raise BuildError(f"mypyc failed (exit {done.returncode}):\n{tail}")
+        groups = [p.name for p in src.glob(f"*__mypyc{EXT}")]
+        if len(groups) != 1:
+            raise BuildError(f"expected one mypyc library in the build, found {groups}")
+        new = out.with_name(out.name + ".new")
+        shutil.rmtree(new, ignore_errors=True)
+        new.mkdir(parents=True)
+        names = {groups[0][: -len(EXT)]: groups[0]}
+        names |= {m: str(Path(*m.split("."))) + EXT for m in MODULES}
+        for f in names.values():
+            (new / f).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(src / f, new / f)
+    if _stats(PACKAGE) != before:
+        shutil.rmtree(new, ignore_errors=True)
+        raise BuildError("the sources changed while they were being compiled: build again")
+    manifest = {
+        "python": sys.implementation.cache_tag,
+        "ext": EXT,
+        "sources": fingerprint,
+        "stats": before,
+        "files": names,
+        "built": time.strftime("%Y-%m-%d %H:%M:%S"),
+        "seconds": round(time.monotonic() - t0, 1),
+    }
+    (new / MANIFEST).write_text(json.dumps(manifest, indent=1))
+    shutil.rmtree(out, ignore_errors=True)
+    new.rename(out)
+    return _check(out)[0]
+
+
+def clean(out: Path | None = None) -> bool:
+    """Remove the build; whether there was one."""
+    import shutil
+
+    out = out or build_dir()
+    had = out.exists()
+    shutil.rmtree(out, ignore_errors=True)
+    return had
