@@ -26,7 +26,7 @@ from fdo.config.design import design, method_for
 from fdo.config.scenario import Scenario, load_scenario
 from fdo.engine.inprocess import run_scenario
 from fdo.net.nodes.agent import _Loop, driver_of, frames
-from fdo.net.protocol import Keys, arr, pack
+from fdo.net.protocol import Keys, arr, pack, unarr, unpack
 from fdo.topology.routes import out_neighbours
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -76,13 +76,13 @@ def run(
     for i in range(1, sc.N + 1):
         drv, views = driver_of(sc, method, i, wall=True)  # as the agent process drives it
         pubs = {j: _Pub(keys.link(i, j), to(j)) for j in out_neighbours(plan.adjacency, i)}
-        loop = _Loop(i, drv, pubs, _Pub("est"), _Pub("progress"), _Pub("stats"), time.time())  # type: ignore[arg-type]
+        est_pub = _Pub("est", _keeper(est[i]))
+        loop = _Loop(i, drv, pubs, est_pub, _Pub("progress"), _Pub("stats"), time.time())  # type: ignore[arg-type]
         loop.views = views
         loop.outputs = sc.C[i - 1].shape[0]
         loop.holder, loop.pacer = frames(sc, plan.adjacency, i, wall=True)
         if not paced:
             loop.pacer = None
-        loop.flush_est = _keeper(loop, est[i])  # type: ignore[method-assign]
         loops[i] = loop
     plant, sensors = sc.plant(), sc.sensors()
     t0 = 1000.0
@@ -113,15 +113,15 @@ def run(
     return c_loop, c_pack, xhat, loops
 
 
-def _keeper(loop: _Loop, out: list[np.ndarray]) -> Any:
-    """Keep the estimates a batch would send (the recorder's part), and drain the logs."""
+def _keeper(out: list[np.ndarray]) -> Any:
+    """The recorder's part: the estimates of each batch the loop sends, kept in order."""
 
-    def flush() -> None:
-        out.extend(loop.est_rows)
-        loop.est_rows = []
-        loop.drain_logs()
+    def keep(key: str, data: bytes) -> None:
+        d = unpack(data, "est")
+        assert d["k0"] == len(out), (d["k0"], len(out))
+        out.extend(unarr(d["x"], (-1, d["n"])))
 
-    return flush
+    return keep
 
 
 def main() -> None:

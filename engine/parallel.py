@@ -5,7 +5,7 @@ agent gets its output and emits its bundles, the bus delivers them hop by hop, e
 steps with what is due. :func:`fdo.engine.inprocess.run_method` runs one group of every
 agent. ``fdo simulate --workers W`` runs the ids ``1 .. N`` in ``W`` groups that cut few of the
 run's links (:mod:`fdo.engine.partition`), the first in the calling process and each other
-one in a child (``python -m fdo.engine.parallel``); a bundle for an agent of another group
+one in a child (``python -m fdo.engine.worker``); a bundle for an agent of another group
 goes there encoded as on the wire (:mod:`fdo.engine.wire`, its length the payload size the
 receiver counts). Nothing else is shared: a runtime's outcome is a pure function of the
 bundles it is given, whatever order they come in (what a virtual-clock swarm relies on too),
@@ -52,6 +52,7 @@ from fdo.engine.record import AgentRecord
 from fdo.engine.runtime import AgentRuntime, Forward
 from fdo.engine.traffic import EdgeCount, NetemRow
 from fdo.engine.wire import decode, encode
+from fdo.errors import RunError
 from fdo.netem import Netem
 from fdo.topology.observability import Array
 
@@ -295,7 +296,7 @@ class Group:
             for g, f in frames:
                 if f is None:
                     if g not in peers.done:
-                        raise RuntimeError(f"engine worker {g} ended before the run did")
+                        raise RunError(f"engine worker {g} ended before the run did")
                     continue
                 if f[0] == "b":
                     peers.progress[g] = f[1]
@@ -308,9 +309,9 @@ class Group:
                 elif f[0] == "result":
                     peers.results[g] = f[1]
                 elif f[0] == "error":
-                    raise RuntimeError(f"engine worker {g} failed:\n{f[1]}")
+                    raise RunError(f"engine worker {g} failed:\n{f[1]}")
                 else:
-                    raise RuntimeError(f"engine worker {g} sent a frame of unknown kind {f[0]!r}")
+                    raise RunError(f"engine worker {g} sent a frame of unknown kind {f[0]!r}")
             drain()
 
         for k in range(self.K):
@@ -394,7 +395,7 @@ def run_groups(
             ends = {h: pairs[min(g, h), max(g, h)][int(g > h)] for h in range(len(gs)) if h != g}
             fds = ",".join(f"{h}:{sk.fileno()}" for h, sk in ends.items())
             procs[g] = subprocess.Popen(
-                [sys.executable, "-m", "fdo.engine.parallel", fds],
+                [sys.executable, "-m", "fdo.engine.worker", fds],
                 pass_fds=[sk.fileno() for sk in ends.values()],
             )
         for (a, b), (sa, sb) in pairs.items():  # each child holds its own copies now
@@ -410,7 +411,7 @@ def run_groups(
         def alive() -> None:
             for g, p in procs.items():
                 if p.poll() is not None:
-                    raise RuntimeError(
+                    raise RunError(
                         f"engine worker {g} exited with code {p.returncode} before the run ended"
                     )
 
@@ -456,7 +457,8 @@ def _recv_job(sk: socket.socket) -> Group:
     return job
 
 
-def _child(fds: str) -> int:
+def child(fds: str) -> int:
+    """A worker's life (``python -m fdo.engine.worker FDS``): its group, run; exit status."""
     socks = {
         int(h): socket.socket(fileno=int(fd)) for h, fd in (x.split(":") for x in fds.split(","))
     }
@@ -472,7 +474,3 @@ def _child(fds: str) -> int:
     finally:
         peers.close()
     return 0
-
-
-if __name__ == "__main__":
-    sys.exit(_child(sys.argv[1]))

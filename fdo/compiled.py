@@ -59,11 +59,15 @@ MODULES = (
     "fdo.engine.badmsg",
     "fdo.engine.bus",
     "fdo.engine.driver",
+    "fdo.engine.faults",
     "fdo.engine.hops",
+    "fdo.engine.parallel",
     "fdo.engine.runtime",
     "fdo.engine.traffic",
     "fdo.engine.wire",
     "fdo.net.lookahead",
+    "fdo.net.nodes.agent",
+    "fdo.net.nodes.held",
     "fdo.net.protocol",
 )
 

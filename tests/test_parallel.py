@@ -17,6 +17,7 @@ from fdo.config.scenario import Scenario, load_scenario
 from fdo.engine.inprocess import run_method, run_scenario
 from fdo.engine.partition import cut_weight, groups_of, link_weights
 from fdo.engine.record import RunRecord
+from fdo.errors import RunError
 from fdo.topology.observability import Array
 from tests.helpers import run_fdo, short_file
 
@@ -167,7 +168,7 @@ def test_a_failing_worker_is_a_clear_error_not_a_hang(tmp_path: Path, how: str, 
     m = _DyingMethod(inner, victim=victim, how=how)
     X = sc.plant().trajectory(sc.K)
     Y = sc.sensors().record(X)
-    with pytest.raises(RuntimeError, match=said):
+    with pytest.raises(RunError, match=said):
         run_method(m, X, Y, sc.netem, sc.dt, sc.adjacency, workers=2)
 
 
