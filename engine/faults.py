@@ -61,6 +61,7 @@ __all__ = [
     "Schedule",
     "driver_for",
     "drivers_for",
+    "epoch_start",
     "failover",
     "fault_events",
     "replan_refusal",
@@ -548,6 +549,27 @@ EPOCH_QUANTUM = 0.25
 EPOCH_GUARD = 0.05
 
 
+def epoch_start(
+    t: float, dt: float, flushed: int, last: int, replace_last_ok: Callable[[], bool]
+) -> int:
+    """The first sample of the epoch of a change seen at plant time ``t``.
+
+    ``flushed``: the newest sample this agent has sent; ``last``: the first sample of its
+    newest epoch, which the new one may replace only where ``replace_last_ok()`` says so.
+    """
+    q = max(1, round(EPOCH_QUANTUM / dt))
+    guard = round(EPOCH_GUARD / dt)
+    # From t alone, which every agent shares (the first detector's time travels with the
+    # news): an agent's own progress only decides whether it can still start there. A rule
+    # taking max(t, progress) split the views whenever t fell just before quantum - guard.
+    k = -(-(int(t / dt) + guard) // q) * q
+    if k <= flushed:  # the news came later than the guard: too late for that quantum
+        k = -(-(flushed + 1 + guard) // q) * q
+    if k < last or (k == last and not replace_last_ok()):
+        k = -(-(last + 1) // q) * q  # an epoch has begun there: the next quantum
+    return k
+
+
 class Views:
     """One agent's membership view in wall time, from liveliness, and the epochs it starts.
 
@@ -576,20 +598,10 @@ class Views:
 
     def _start(self, t: float) -> int:
         """The first sample of the epoch of a change seen at plant time ``t``."""
-        dt = self.sched.dt
-        q = max(1, round(EPOCH_QUANTUM / dt))
-        guard = round(EPOCH_GUARD / dt)
-        # From t alone, which every agent shares (the first detector's time travels with the
-        # news): an agent's own progress only decides whether it can still start there. A rule
-        # taking max(t, progress) split the views whenever t fell just before quantum - guard.
-        k = -(-(int(t / dt) + guard) // q) * q
-        flushed = self.drv.epochs[-1][1].rt.flushed
-        if k <= flushed:  # the news came later than the guard: too late for that quantum
-            k = -(-(flushed + 1 + guard) // q) * q
-        last = self.drv.epochs[-1][0].start
-        if k < last or (k == last and not self.drv.replace_last_ok()):
-            k = -(-(last + 1) // q) * q  # an epoch has begun there: the next quantum
-        return k
+        last_ep, last_drv = self.drv.epochs[-1]
+        return epoch_start(
+            t, self.sched.dt, last_drv.rt.flushed, last_ep.start, self.drv.replace_last_ok
+        )
 
     def change(self, j: int, up: bool, t: float) -> Epoch | None:
         """Agent ``j``'s token appeared (``up``) or went, first seen at plant time ``t`` (by

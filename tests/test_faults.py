@@ -14,7 +14,6 @@ import time
 from collections.abc import Sequence
 from dataclasses import asdict
 from pathlib import Path
-from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -28,8 +27,8 @@ from fdo.engine.faults import (
     EPOCH_QUANTUM,
     EpochDriver,
     FaultEvent,
-    Views,
     drivers_for,
+    epoch_start,
     fault_events,
     schedule_for,
 )
@@ -337,13 +336,8 @@ def test_wall_clock_views_start_where_the_first_sighting_says(tmp_path: Path) ->
     sched = schedule_for(sc, method_for(sc, design(sc), "kernel"))
     q, guard = round(EPOCH_QUANTUM / sc.dt), round(EPOCH_GUARD / sc.dt)
 
-    def start(t: float, flushed: int) -> int:
-        ep0 = SimpleNamespace(start=0)
-        drv = SimpleNamespace(
-            id=1, epochs=[(ep0, SimpleNamespace(rt=SimpleNamespace(flushed=flushed)))]
-        )
-        drv.replace_last_ok = lambda: True
-        return Views(sched, drv)._start(t)  # type: ignore[arg-type]
+    def start(t: float, flushed: int) -> int:  # an agent whose only epoch began at 0
+        return epoch_start(t, sched.dt, flushed, 0, lambda: True)
 
     t = 1.7005
     want = -(-(int(t / sc.dt) + guard) // q) * q
