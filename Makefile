@@ -28,8 +28,10 @@ lint: $(STAMP)
 	$(BIN)/ruff format --check .
 	$(BIN)/mypy
 
+# FDO_COMPILED=0: the suite tests the pure-Python modules whatever a local make fast left
+# behind (tests/test_compiled.py makes and tests a compiled build of its own).
 test: lint
-	$(BIN)/pytest
+	FDO_COMPILED=0 $(BIN)/pytest
 
 clean:
 	rm -rf $(VENV) runs
