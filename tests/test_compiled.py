@@ -20,7 +20,6 @@ import numpy as np
 import pytest
 
 from fdo import compiled
-from fdo.engine.inprocess import run_scenario
 from fdo.net.launcher import SwarmOptions, swarm_up
 from tests.helpers import ROOT, short_file
 
@@ -190,15 +189,15 @@ def test_a_virtual_swarm_of_compiled_agents_is_simulate_to_the_bit(
     build: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     sc = short_file(tmp_path, "paper", 2.0)
-    ref = run_scenario(sc, "kernel")  # this process: pure Python
-    assert not compiled.active()
+    assert sc.path is not None
+    pure = _simulate(sc.path, tmp_path / "pure", _env(None))  # a process of pure Python
     monkeypatch.setenv("FDO_COMPILED_DIR", str(build))
     monkeypatch.delenv("FDO_COMPILED", raising=False)
     m = swarm_up(sc, tmp_path / "run", SwarmOptions(figures=False)).to_dict()
     assert m["core"] == "compiled"
     assert {a["process"]["core"] for a in m["agents"]} == {"compiled"}
     tr = np.load(tmp_path / "run" / "trace.npz")
-    assert tr["xhat"].tobytes() == ref.xhat.tobytes()
+    assert tr["xhat"].tobytes() == pure["xhat"].tobytes()
 
 
 def test_the_manifest_fingerprints_the_package_that_is_imported(build: Path) -> None:
