@@ -16,13 +16,12 @@ the estimates agree to the last bit:
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Any, Protocol
 
 import numpy as np
 
 from fdo.agent.rate import RatePolicy
-from fdo.compiled import by_fields
 from fdo.topology.observability import Array
 
 __all__ = [
@@ -143,7 +142,9 @@ class SystemSpec:
     rate: tuple[RatePolicy, ...] = ()
 
     def __reduce__(self) -> tuple[Any, tuple[Any, ...]]:
-        return by_fields(self)
+        # Through __init__: pickle would set the fields one by one, which a frozen class
+        # refuses once compiled (fdo.compiled; a method sent to an engine worker is pickled).
+        return SystemSpec, tuple(getattr(self, f.name) for f in fields(self))
 
     def rate_of(self, i: int) -> RatePolicy:
         """Agent ``i``'s sending policy (every sample unless the scenario says otherwise)."""

@@ -637,7 +637,8 @@ class KernelMethod:
         self.plan = plan
 
     def __reduce__(self) -> tuple[Any, tuple[Any, ...]]:
-        # Rebuilt from what it is made of: a compiled class has no __dict__ (fdo.compiled).
+        # Rebuilt from what it is made of: compiled (fdo.compiled), the class cannot be made
+        # without its __init__ arguments, as pickle would by default.
         return KernelMethod, (self.spec, self.plan)
 
     def flows(self) -> list[MethodFlow]:

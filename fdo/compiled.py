@@ -36,7 +36,6 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from types import ModuleType
-from typing import Any
 
 __all__ = [
     "MODULES",
@@ -45,7 +44,6 @@ __all__ = [
     "active",
     "build",
     "build_dir",
-    "by_fields",
     "clean",
     "status",
     "use",
@@ -89,18 +87,6 @@ from mypyc.build import mypycify
 setup(name="fdo-compiled", ext_modules=mypycify(["--config-file", "mypy.ini", *{files!r}],
       opt_level="3"), py_modules=[], packages=[])
 """
-
-
-def by_fields(obj: Any) -> tuple[Any, tuple[Any, ...]]:
-    """``__reduce__`` for a dataclass of :data:`MODULES`: rebuilt through ``__init__``.
-
-    pickle's default fills a new object's ``__dict__``, and a compiled class has none: a
-    method sent to an engine worker (``fdo simulate --workers``), or the counts sent back,
-    would arrive without their fields.
-    """
-    import dataclasses
-
-    return type(obj), tuple(getattr(obj, f.name) for f in dataclasses.fields(obj) if f.init)
 
 
 class BuildError(RuntimeError):
