@@ -144,7 +144,7 @@ class SystemSpec:
     def __reduce__(self) -> tuple[Any, tuple[Any, ...]]:
         # Through __init__: pickle would set the fields one by one, which a frozen class
         # refuses once compiled (fdo.compiled; a method sent to an engine worker is pickled).
-        return SystemSpec, tuple(getattr(self, f.name) for f in fields(self))
+        return SystemSpec, tuple(getattr(self, f.name) for f in fields(self) if f.init)
 
     def rate_of(self, i: int) -> RatePolicy:
         """Agent ``i``'s sending policy (every sample unless the scenario says otherwise)."""
