@@ -95,7 +95,7 @@ class BuildError(RuntimeError):
 
 @dataclass(frozen=True)
 class Build:
-    """A build on disk: where it is, what it was built from, and whether it can be used."""
+    """A build on disk: where it is, whether :func:`use` may import it, and why (not)."""
 
     path: Path
     usable: bool
@@ -151,11 +151,16 @@ def _check(path: Path) -> tuple[Build, dict[str, object]]:
     return Build(path, True, f"compiled, built {meta.get('built')}"), meta
 
 
+def _found() -> tuple[Build, dict[str, object] | None]:
+    """The build in :func:`build_dir` and its manifest (``None``: ignored, FDO_COMPILED=0)."""
+    if os.environ.get("FDO_COMPILED") == "0":
+        return Build(build_dir(), False, "FDO_COMPILED=0"), None
+    return _check(build_dir())
+
+
 def status() -> Build:
     """The build in :func:`build_dir`, and whether :func:`use` would import it."""
-    if os.environ.get("FDO_COMPILED") == "0":
-        return Build(build_dir(), False, "FDO_COMPILED=0")
-    return _check(build_dir())[0]
+    return _found()[0]
 
 
 class _Finder(importlib.abc.MetaPathFinder):
@@ -186,13 +191,11 @@ def use() -> Build:
     global _used
     if _used is not None:
         return _used
-    if os.environ.get("FDO_COMPILED") == "0":
-        _used = Build(build_dir(), False, "FDO_COMPILED=0")
-        return _used
-    b, meta = _check(build_dir())
-    if b.usable and isinstance(files := meta.get("files"), dict):
+    b, meta = _found()
+    files = meta.get("files") if meta is not None else None
+    if b.usable and isinstance(files, dict):
         sys.meta_path.insert(0, _Finder({m: b.path / str(f) for m, f in files.items()}))
-    elif (b.path / MANIFEST).exists():
+    elif meta is not None and (b.path / MANIFEST).exists():  # not when FDO_COMPILED=0
         print(
             f"fdo: not using the compiled core in {b.path}: {b.reason}; pure Python "
             "(rebuild it: make fast, or fdo compiled build)",
@@ -209,7 +212,7 @@ def active() -> bool:
     return not str(getattr(runtime, "__file__", "")).endswith(".py")
 
 
-def build(out: Path | None = None, log: Path | None = None) -> Build:
+def build(out: Path | None = None) -> Build:
     """Compile :data:`MODULES` from the package's current sources into ``out``.
 
     The sources are copied (links resolved) to a scratch directory and built there with
@@ -251,8 +254,6 @@ def build(out: Path | None = None, log: Path | None = None) -> Build:
             text=True,
             env={**os.environ, "FDO_COMPILED": "0"},
         )
-        if log is not None:
-            log.write_text(done.stdout + done.stderr)
         if done.returncode != 0:
             tail = "\n".join((done.stdout + done.stderr).strip().splitlines()[-15:])
             raise BuildError(f"mypyc failed (exit {done.returncode}):\n{tail}")
