@@ -53,7 +53,8 @@ def write_run(
     if figures:  # needs nothing of the metrics: drawn while they are computed
         title = f"{sc.name} ({run.method}): true states and every agent's estimate"
         draw("states", out / FIGURES[0], run.t, run.x, run.xhat, fixed, title)
-    # zlib lets go of the GIL: the trace compresses (0.8 s at N = 32) while the metrics run.
+    # zlib lets go of the GIL: the trace compresses (0.4-0.8 s at N = 32) while the metrics run,
+    # and while the errors figure is drawn (it needs the metrics' Kalman curve, not the trace).
     with ThreadPoolExecutor(1) as pool:
         trace = pool.submit(
             np.savez_compressed,
@@ -64,6 +65,20 @@ def write_run(
             **run.netem.arrays(),
         )
         metrics = evaluate(sc, run, reference=reference, steady=steady)
+        if figures:
+            curves = {f"agent {i + 1}": e for i, e in enumerate(error_norms(run.xhat, run.x))}
+            if metrics.kalman is not None:
+                curves["centralised Kalman"] = np.linalg.norm(metrics.kalman.xhat - run.x, axis=1)
+            draw(
+                "errors",
+                out / FIGURES[1],
+                run.t,
+                curves,
+                fixed,
+                f"{sc.name} ({run.method}): estimation error norms",
+                # The run's faults as they happened (a loss outside the schedule too).
+                [(f.at, f"{f.action} {f.target}") for f in (run.faults or sc.faults)] or None,
+            )
         trace.result()
     metrics.engine = engine
     metrics.extra.update(extra or {})
@@ -72,22 +87,8 @@ def write_run(
     (out / "metrics.json").write_text(
         json.dumps(metrics.to_dict(), indent=1, allow_nan=False, default=_jsonable) + "\n"
     )
-    if figures:
-        curves = {f"agent {i + 1}": e for i, e in enumerate(error_norms(run.xhat, run.x))}
-        if metrics.kalman is not None:
-            curves["centralised Kalman"] = np.linalg.norm(metrics.kalman.xhat - run.x, axis=1)
-        draw(
-            "errors",
-            out / FIGURES[1],
-            run.t,
-            curves,
-            fixed,
-            f"{sc.name} ({run.method}): estimation error norms",
-            # The run's faults as they happened (a loss outside the schedule too).
-            [(f.at, f"{f.action} {f.target}") for f in (run.faults or sc.faults)] or None,
-        )
-        if painter is not None:
-            painter.wait()
+    if painter is not None and figures:
+        painter.wait()
     return metrics
 
 

@@ -169,6 +169,10 @@ def _main() -> None:
     os.dup2(2, 1)  # what the child prints goes to stderr, never into a reply
     sys.stdout = sys.stderr
     serve(sys.stdin.buffer, replies)
+    # Every figure is written and every reply flushed: the interpreter's teardown (matplotlib's
+    # modules, 0.15-0.25 s here) would only keep the sender waiting in close().
+    sys.stderr.flush()
+    os._exit(0)
 
 
 if __name__ == "__main__":
