@@ -6,8 +6,11 @@ steps with what is due. :func:`fdo.engine.inprocess.run_method` runs one group o
 agent. ``fdo simulate --workers W`` runs the ids ``1 .. N`` in ``W`` groups that cut few of the
 run's links (:mod:`fdo.engine.partition`), the first in the calling process and each other
 one in a child (``python -m fdo.engine.worker``); a bundle for an agent of another group
-goes there encoded as on the wire (:mod:`fdo.engine.wire`, its length the payload size the
-receiver counts). Nothing else is shared: a runtime's outcome is a pure function of the
+goes there as its fields and raw float64 bytes (:func:`_flat`), with its length on the wire
+(:mod:`fdo.engine.wire`), which the receiver counts. It is not re-checked the way a bundle
+off the network is: it was made by this run's own runtimes, and the strict decode was a
+third of what a second group added to the run (0.5 s of 1.5 s at ``fdo generate 32``).
+Nothing else is shared: a runtime's outcome is a pure function of the
 bundles it is given, whatever order they come in (what a virtual-clock swarm relies on too),
 so the run is bit-identical for any ``W``, and to the swarm.
 
@@ -44,14 +47,14 @@ import numpy as np
 
 from fdo.agent.core import Method
 from fdo.engine.badmsg import HORIZON
-from fdo.engine.bus import Bus
+from fdo.engine.bus import Bus, PayloadSizes
 from fdo.engine.driver import AgentDriver
 from fdo.engine.hops import HopTable
 from fdo.engine.partition import groups_of
 from fdo.engine.record import AgentRecord
 from fdo.engine.runtime import AgentRuntime, Forward
 from fdo.engine.traffic import EdgeCount, NetemRow
-from fdo.engine.wire import decode, encode
+from fdo.engine.wire import Block, Bundle
 from fdo.errors import RunError
 from fdo.netem import Netem
 from fdo.topology.observability import Array
@@ -69,6 +72,29 @@ _POLL = 1.0
 _SOCKBUF = 1 << 22
 
 Progress = Callable[[int], None]
+
+_F8 = np.dtype("<f8")
+
+
+def _flat(b: Bundle) -> list[Any]:
+    """A bundle as msgpack takes it: ``[sample, seq, [[kind, origin, sample, rows, bytes]]]``."""
+    return [
+        b.sample,
+        b.seq,
+        [
+            [x.kind, x.origin, x.sample, x.rows, np.ascontiguousarray(x.values, _F8).tobytes()]
+            for x in b.blocks
+        ],
+    ]
+
+
+def _unflat(f: list[Any]) -> Bundle:
+    """The bundle :func:`_flat` made (values: read-only views of the bytes, as decoded)."""
+    return Bundle(
+        f[0],
+        f[1],
+        tuple(Block(k, o, s, tuple(r), np.frombuffer(v, _F8)) for k, o, s, r, v in f[2]),
+    )
 
 
 @contextlib.contextmanager
@@ -123,15 +149,17 @@ class _Peers:
             self.sel.register(sk, selectors.EVENT_READ, g)
         self._tx: dict[int, bytearray] = {g: bytearray() for g in socks}
         self._rx: dict[int, bytearray] = {g: bytearray() for g in socks}
-        self.out: dict[int, list[tuple[int, int, bytes]]] = {g: [] for g in socks}
+        self.out: dict[int, list[tuple[int, int, int, list[Any]]]] = {g: [] for g in socks}
         self.progress = dict.fromkeys(socks, 0)  # the newest sample each peer has begun
         self.done: set[int] = set()
         self.closed: set[int] = set()
         self.results: dict[int, bytes] = {}
         self.waiting: set[int] = set()  # peers that wait on a bundle and have not had ours since
 
-    def send(self, g: int, src: int, dst: int, data: bytes) -> None:
-        self.out[g].append((src, dst, data))
+    def send(self, g: int, src: int, dst: int, nbytes: int, bundle: list[Any]) -> None:
+        """Queue ``bundle`` (:func:`_flat`) for ``dst`` in group ``g``; ``nbytes``: its length
+        on the wire."""
+        self.out[g].append((src, dst, nbytes, bundle))
 
     def flush(self, k: int, waiting: bool = False) -> None:
         """Send every peer what it is owed, the sample this group is at and whether it waits."""
@@ -256,6 +284,7 @@ class Group:
         # estimates written into each agent's (K, n) array.
         order = [(d, list(self.Y[d.rt.id]), est[d.rt.id]) for d in drivers]
         bus = Bus()
+        sizes = PayloadSizes()
         owner, me = self.owner, self.me
 
         def post(src: int, fwds: Sequence[Forward]) -> None:
@@ -267,7 +296,7 @@ class Group:
                 if g == me:
                     bus.post(src, (f,))
                 else:
-                    peers.send(g, src, f.dst, encode(f.msg))
+                    peers.send(g, src, f.dst, sizes(f.msg), _flat(f.msg))
 
         def drain() -> None:
             while (item := bus.pop()) is not None:
@@ -302,8 +331,8 @@ class Group:
                     peers.progress[g] = f[1]
                     if f[2]:
                         peers.waiting.add(g)
-                    for src, dst, data in f[3]:
-                        bus.arrived(src, dst, decode(data), len(data))
+                    for src, dst, nbytes, bundle in f[3]:
+                        bus.arrived(src, dst, _unflat(bundle), nbytes)
                 elif f[0] == "done":
                     peers.done.add(g)
                 elif f[0] == "result":
