@@ -34,6 +34,7 @@ __all__ = [
     "MethodFlow",
     "SystemSpec",
     "nan_vector",
+    "phase_of",
     "samples",
 ]
 
@@ -232,6 +233,28 @@ class Method(Protocol):
     def core(self, i: int) -> EstimatorCore:
         """A fresh core for agent ``i`` (1-based)."""
         ...
+
+
+def phase_of(key: int, period: int) -> int:
+    """Where in a cycle of ``period`` samples the periodic work keyed ``key`` falls.
+
+    .. math:: \\lfloor \\operatorname{frac}(key \\cdot \\varphi^{-1}) \\, period \\rfloor
+
+    (Fibonacci hashing, in 16-bit integers): consecutive keys land far apart. An agent's
+    periodic work (the kernel's tables, the hop table's schedule, the estimate batches) runs
+    at such a phase of its own: at one phase for all, every agent of a wall-clock swarm did
+    it in the same millisecond, and on two cores the last of them missed its deadline.
+
+    Parameters
+    ----------
+    key : what the work belongs to (an agent id, or one combined with a channel or origin).
+    period : the cycle's length in samples.
+
+    Returns
+    -------
+    An integer in ``[0, period)``.
+    """
+    return (key * 40503 % 65536) * period // 65536
 
 
 def nan_vector(n: int) -> Array:

@@ -45,8 +45,16 @@ import numpy as np
 from scipy.linalg import expm
 from scipy.linalg.lapack import dgesv, dgetrf, dgetri
 
-from fdo.agent.core import KIND_Z, CoreStats, Message, MethodFlow, SystemSpec, nan_vector
-from fdo.agent.kernel import KernelChannel
+from fdo.agent.core import (
+    KIND_Z,
+    CoreStats,
+    Message,
+    MethodFlow,
+    SystemSpec,
+    nan_vector,
+    phase_of,
+)
+from fdo.agent.kernel import CHUNK, KernelChannel
 from fdo.agent.rate import Trigger
 from fdo.topology import AgentPlan, Flow, Plan
 from fdo.topology.observability import Array
@@ -190,9 +198,10 @@ class KernelAgent:
                     spec.omega_bar[i - 1],
                     spec.dt,
                     spec.interpolation,
+                    phase_of(i * 13 + c, CHUNK),  # its tables at a sample of its own
                 ),
             )
-            for ch in ap.channels
+            for c, ch in enumerate(ap.channels)
         ]
         self.own_rows = list(ap.own_rows)
         self.members = list(ap.cn)

@@ -48,14 +48,16 @@ from scipy.linalg.lapack import dgesv
 from fdo.topology.observability import Array
 
 __all__ = [
+    "CHUNK",
     "KernelChannel",
     "interval_weights",
 ]
 
 #: Nodes used for the interpolation weights (Gauss-Legendre on one sample interval).
 _GL_POINTS = 16
-#: Steps of e^{-k omega_bar t} and Gamma(t) tabulated at a time.
-_CHUNK = 1024
+#: Steps of e^{-k omega_bar t} and Gamma(t) tabulated at a time (0.2-0.3 ms for order 4-5;
+#: 1024 at a time was 0.9-1.3 ms at one sample, a wall-clock deadline missed).
+CHUNK = 256
 #: Length of the ring buffer of samples (d of them are copied every _YBUF - d steps).
 _YBUF = 4096
 
@@ -120,6 +122,9 @@ class KernelChannel:
     interpolation : ``"cubic"`` (default) or ``"linear"`` between samples. The cubic needs
         four samples: the first three intervals are integrated once ``y_3`` is in, through
         ``y_0 .. y_3``, so ``z_hat`` is available from the fourth sample on.
+    phase : the tables of ``e_k`` and ``Gamma`` are made for :data:`CHUNK` samples at a time,
+        from the samples ``m = phase mod CHUNK`` (:func:`fdo.agent.core.phase_of`); the values
+        are those of any other phase, bit for bit (each is a function of ``m dt`` alone).
 
     A step is a few numpy calls (the arithmetic is tiny, the calls are not): per chunk of
     samples the steady weights are tabulated already multiplied by ``e_k(t_{m-1})``, beside
@@ -139,8 +144,10 @@ class KernelChannel:
         omega_bar: float,
         dt: float,
         interpolation: str = "cubic",
+        phase: int = 0,
     ) -> None:
         r = int(np.asarray(a).size)
+        self.phase = phase % CHUNK
         self.r = r
         self.dt = dt
         om = np.asarray(omega[:r], dtype=np.float64)
@@ -206,8 +213,8 @@ class KernelChannel:
 
     def _tabulate(self, m: int) -> None:
         """Tabulate the chunk of steps holding sample ``m``."""
-        c0 = m - m % _CHUNK
-        t = np.arange(c0 - 1, c0 + _CHUNK, dtype=np.float64) * self.dt
+        c0 = m - (m - self.phase) % CHUNK
+        t = np.arange(c0 - 1, c0 + CHUNK, dtype=np.float64) * self.dt
         e = np.exp(-np.outer(t, self.kwbar))  # e_k(t_{c0-1}) .. e_k(t_{c0+CHUNK-1})
         self._gamma = np.einsum("hqk,mk->mhq", self.G, e[1:])
         if self._scalar:
@@ -220,7 +227,7 @@ class KernelChannel:
 
     def _row(self, m: int) -> int:
         j = m - self._chunk0
-        if not 0 <= j < _CHUNK:
+        if not 0 <= j < CHUNK:
             self._tabulate(m)
             j = m - self._chunk0
         return j
@@ -243,7 +250,7 @@ class KernelChannel:
         d = self.deg
         if m > d:
             j = m - self._chunk0
-            if not 0 <= j < _CHUNK:
+            if not 0 <= j < CHUNK:
                 self._tabulate(m)
                 j = m - self._chunk0
             self._j = j

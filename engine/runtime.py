@@ -52,7 +52,7 @@ from itertools import pairwise
 
 import numpy as np
 
-from fdo.agent.core import EstimatorCore, Message, MethodFlow
+from fdo.agent.core import EstimatorCore, Message, MethodFlow, phase_of
 from fdo.engine.badmsg import HORIZON
 from fdo.engine.hops import BLOCK, HopTable
 from fdo.engine.traffic import EdgeCount, NetemRow
@@ -126,6 +126,8 @@ class _Expect:
     #: Event-triggered origin: ``due`` holds what has arrived (by due tick), and the in-link's
     #: watermark says whether more may come (module docstring).
     event: bool = False
+    #: Random paths: where in a hop-table block this path's samples are filed (``_schedule``).
+    phase: int = 0
 
 
 def _take(pos: Index, have: tuple[int, ...]) -> Index | None:
@@ -293,7 +295,10 @@ class AgentRuntime:
             tm = self.timing(path, 0)
             assert tm is not None
             offset = tm
-        return _Expect(path, offset, start, period=period, event=event, upto=start - 1)
+        # Each (agent, origin) files a block of samples at its own phase (0.3-0.6 ms each in
+        # a ring's agent; a key shared by two only puts their work at one sample).
+        phase = phase_of(self.id * 13 + path[0], BLOCK)
+        return _Expect(path, offset, start, period=period, event=event, upto=start - 1, phase=phase)
 
     def _watermark_ok(self, src: int, a: int) -> bool:
         """Whether nothing sent at ``a`` or before on ``src -> self`` is still coming."""
@@ -485,10 +490,10 @@ class AgentRuntime:
             e.now.append(heapq.heappop(e.due)[1])
 
     def _schedule(self, e: _Expect, k: int, use_forward: bool) -> None:
-        """File the samples from ``e.next_s`` to the end of ``k``'s hop-table block under
-        the tick each is due at (in order of sample within a tick, as a heap of
-        ``(tick, sample)`` would give them)."""
-        end = (k // BLOCK + 1) * BLOCK
+        """File the samples from ``e.next_s`` to the end of ``k``'s hop-table block (shifted
+        by ``e.phase``) under the tick each is due at (in order of sample within a tick, as a
+        heap of ``(tick, sample)`` would give them)."""
+        end = ((k + e.phase) // BLOCK + 1) * BLOCK - e.phase
         ss = np.arange(e.next_s, end, e.period)
         A, F = self.hops.timings(e.path, ss)
         ticks = e.ticks

@@ -1043,7 +1043,7 @@ def test_outputs_resuming_after_a_gap_label_each_batch_and_give_up_the_gap(
     had not sent go in a batch of their own (before: the rows after the gap were appended to
     them, labelled as the samples that followed 149), and the samples it never estimated are
     given up, so the recorder does not wait for them (before: it waited to the end)."""
-    from fdo.net.nodes.agent import _Loop, driver_of
+    from fdo.net.nodes.agent import EST_BATCH, _Loop, driver_of
     from fdo.net.protocol import unarr, unpack
 
     sc = short_file(tmp_path, "paper", 1.5)
@@ -1059,12 +1059,25 @@ def test_outputs_resuming_after_a_gap_label_each_batch_and_give_up_the_gap(
         loop.tick(t0 + k * sc.dt + 5e-4)
     batches = [unpack(b, "est") for b in est.sent]
     spans = [(int(d["k0"]), unarr(d["x"], (-1, sc.n)).shape[0]) for d in batches]
-    assert spans == [(0, 100), (100, 50), (400, 100)]
+    # A batch ends at the agent's own phase (every EST_BATCH samples) or before the gap.
+    ends = [k for k in range(520) if (k + loop.est_phase) % EST_BATCH == EST_BATCH - 1]
+    want, a = [], 0
+    for k in [*ends, 149]:
+        if a <= k < 150:
+            want.append((a, k + 1 - a))
+            a = k + 1
+    a = 400
+    for k in ends:
+        if 400 <= k < 519:
+            want.append((a, k + 1 - a))
+            a = k + 1
+    assert spans == sorted(set(want)) and len(want) >= 4
     assert batches[-1]["given_up"] == [[150, 400]]
     col = Collector(sc)
     for b in est.sent:
         col.on("est", "est/1", b)
-    assert "agent 1's estimates samples 500..1500; agent 2's" in col.waiting()
+    sent_to = spans[-1][0] + spans[-1][1]
+    assert f"agent 1's estimates samples {sent_to}..1500; agent 2's" in col.waiting()
 
 
 def test_a_process_born_into_a_new_view_takes_its_plan(tmp_path: Path) -> None:

@@ -133,3 +133,28 @@ def test_agents_of_one_system_share_their_propagators_and_get_expm_exactly() -> 
     other = KernelMethod(spec, plan).core(1)
     assert other._back is not a1._back
     assert np.array_equal(other._back.at(5), expm(sc.A * (5 * sc.dt)))
+
+
+@pytest.mark.parametrize("r", [1, 2, 4])
+def test_the_phase_of_a_channels_tables_changes_no_bit(r: int) -> None:
+    """Tables made from other samples (the phases that spread the agents' work over time)
+    give the very same integrals and estimates, across several table boundaries."""
+    from fdo.agent.kernel import CHUNK
+
+    rng = np.random.default_rng(r)
+    a = -rng.random(r)
+    y = rng.standard_normal(3 * CHUNK + 17)
+    runs = []
+    for phase in (0, 1, CHUNK // 3, CHUNK - 1):
+        ch = KernelChannel(a, [1.0, 2.0, 3.0, 4.0, 5.0], 2.0, 1e-3, phase=phase)
+        states, zs = [], []
+        for v in y:
+            ch.update(v)
+            states.append(ch.state.copy())
+            if ch.m >= 3:
+                zs.append(ch.z_hat())
+        runs.append((np.array(states), np.array(zs)))
+    for s, z in runs[1:]:
+        assert np.array_equal(s, runs[0][0])
+        assert np.array_equal(z, runs[0][1])
+    assert runs[0][1].shape[0] == y.size - 3 and np.isfinite(runs[0][1]).all()

@@ -14,7 +14,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from fdo.agent.core import Method
+from fdo.agent.core import Method, phase_of
 from fdo.config.design import load_plan_for, method_for
 from fdo.config.faults import alive_at
 from fdo.config.scenario import Scenario, load_scenario
@@ -221,6 +221,8 @@ class _Loop:
         self.t_start = t_start
         self.est_k0 = 0
         self.est_rows: list[Array] = []
+        # Batches at this agent's own phase (a batch and the recorder's ack: 0.2-0.3 ms).
+        self.est_phase = phase_of(i, EST_BATCH)
         #: Estimate batches the recorder has not journaled yet (bounded: $FDO_HOLD_SAMPLES).
         self.held = Held(hold_bound())
         self.stats_msg: bytes | None = None  # the final counters, sent again to a new recorder
@@ -552,7 +554,11 @@ class _Loop:
             if not self.est_rows:  # a restarted process's first estimate is not sample 0
                 self.est_k0 = k
             self.est_rows.append(x)
-            if len(self.est_rows) >= EST_BATCH or k == K - 1:
+            if (
+                (k + self.est_phase) % EST_BATCH == EST_BATCH - 1
+                or len(self.est_rows) >= EST_BATCH
+                or k == K - 1
+            ):
                 self.flush_est()
             if k % self.progress_every == 0 or k == K - 1:
                 self.progress(k)
