@@ -19,6 +19,7 @@ from typing import Generic, TypeVar
 import numpy as np
 from numpy.typing import NDArray
 
+from fdo.agent.core import phase_of
 from fdo.netem import Constant, Netem, due_sample
 from fdo.netem.model import TICK_TOL
 
@@ -57,6 +58,17 @@ class HopTable:
         self._constant: dict[tuple[int, int], tuple[float, bool, int | None]] = {}
         self._by_block: _Blocks[list[tuple[float, bool, int | None]]] = _Blocks()
         self._lag_by_block: _Blocks[NDArray[np.int64]] = _Blocks()
+        # Block b of edge (u, v) holds the samples from b BLOCK - shift on: every edge draws
+        # at a sample of its own (at one for all, each agent of a swarm drew its edges'
+        # next blocks in the same millisecond).
+        self._shift: dict[tuple[int, int], int] = {}
+
+    def shift(self, u: int, v: int) -> int:
+        """Where edge ``u -> v``'s blocks start (a sample ``b BLOCK - shift``)."""
+        got = self._shift.get((u, v))
+        if got is None:
+            got = self._shift[(u, v)] = phase_of(u * 13 + v, BLOCK)
+        return got
 
     def fixed(self, u: int, v: int) -> float | None:
         """The edge's delay if it is constant and lossless (the same for every bundle)."""
@@ -134,10 +146,11 @@ class HopTable:
             return np.full(t.shape, self.lag(u, v, 0), dtype=np.int64)
         if t.size == 0:
             return t
-        lo, hi = int(t.min()) // BLOCK, int(t.max()) // BLOCK
+        sh = self.shift(u, v)
+        lo, hi = (int(t.min()) + sh) // BLOCK, (int(t.max()) + sh) // BLOCK
         parts = [self._lag_block(u, v, c, keep) for c in range(lo, hi + 1)]
         lags = parts[0] if len(parts) == 1 else np.concatenate(parts)
-        return lags[t - lo * BLOCK]
+        return lags[t + (sh - lo * BLOCK)]
 
     def _lag_block(self, u: int, v: int, b: int, keep: bool) -> NDArray[np.int64]:
         by_edge = self._lag_by_block.get(b)
@@ -149,12 +162,13 @@ class HopTable:
         return lags
 
     def _random(self, u: int, v: int, t: int) -> tuple[float, bool, int | None]:
-        b = t // BLOCK
+        i = t + self.shift(u, v)
+        b = i // BLOCK
         tick = self._by_block.at(b)
         got = tick.get((u, v))
         if got is None:
             got = tick[(u, v)] = self._block(u, v, b)
-        return got[t - b * BLOCK]
+        return got[i - b * BLOCK]
 
     def _block(self, u: int, v: int, b: int) -> list[tuple[float, bool, int | None]]:
         """Every hop of edge ``u -> v`` in block ``b``, as :meth:`transit` gives it."""
@@ -168,8 +182,10 @@ class HopTable:
         self, u: int, v: int, b: int
     ) -> tuple[NDArray[np.float64], NDArray[np.bool_], NDArray[np.int64]]:
         """``(delay, lost, lag)`` of the BLOCK hops of block ``b`` in one vectorised draw
-        (lag -1 where lost)."""
-        delay, lost = self.netem.edge_hops(u, v, np.arange(b * BLOCK, (b + 1) * BLOCK), self.dt)
+        (lag -1 where lost; before sample 0, the first block holds sample 0's)."""
+        first = b * BLOCK - self.shift(u, v)
+        ts = np.arange(first, first + BLOCK).clip(0)
+        delay, lost = self.netem.edge_hops(u, v, ts, self.dt)
         # due_sample(t, d, dt) - t, elementwise: the same double operations.
         lag = np.maximum(0, np.ceil(delay / self.dt - TICK_TOL)).astype(np.int64)
         return delay, lost, np.where(lost, -1, lag)
