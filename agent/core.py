@@ -27,6 +27,10 @@ from fdo.topology.observability import Array
 __all__ = [
     "KIND_X",
     "KIND_Z",
+    "TAG_BATCHES",
+    "TAG_HOPS",
+    "TAG_SCHEDULE",
+    "TAG_TABLES",
     "CoreStats",
     "EstimatorCore",
     "Message",
@@ -235,26 +239,36 @@ class Method(Protocol):
         ...
 
 
-def phase_of(key: int, period: int) -> int:
-    """Where in a cycle of ``period`` samples the periodic work keyed ``key`` falls.
+#: Tags of the periodic work :func:`phase_of` spreads: the kernel's tables, the runtime's
+#: schedule of an origin's blocks, a hop table's draws of an edge, the estimate batches.
+TAG_TABLES, TAG_SCHEDULE, TAG_HOPS, TAG_BATCHES = 1, 2, 3, 4
 
-    .. math:: \\lfloor \\operatorname{frac}(key \\cdot \\varphi^{-1}) \\, period \\rfloor
 
-    (Fibonacci hashing, in 16-bit integers): consecutive keys land far apart. An agent's
-    periodic work (the kernel's tables, the hop table's schedule, the estimate batches) runs
-    at such a phase of its own: at one phase for all, every agent of a wall-clock swarm did
-    it in the same millisecond, and on two cores the last of them missed its deadline.
+def phase_of(*key: int, period: int) -> int:
+    """Where in a cycle of ``period`` samples the periodic work named ``key`` falls.
+
+    .. math:: \\lfloor \\operatorname{frac}(h(key) \\cdot \\varphi^{-1}) \\, period \\rfloor
+
+    with ``h`` a polynomial hash of the key's integers (Fibonacci hashing, in 32 bits).
+    An agent's periodic work (the kernel's tables, the hop table's blocks and schedule, the
+    estimate batches) runs at such a phase of its own: at one phase for all, every agent of
+    a wall-clock swarm did it in the same millisecond, and on two cores the last of them
+    missed its deadline. Keys begin with a tag of what the work is, so that two kinds of
+    work of one agent do not fall together.
 
     Parameters
     ----------
-    key : what the work belongs to (an agent id, or one combined with a channel or origin).
+    key : integers naming the work (a tag, an agent id, a channel, an origin, an edge).
     period : the cycle's length in samples.
 
     Returns
     -------
     An integer in ``[0, period)``.
     """
-    return (key * 40503 % 65536) * period // 65536
+    h = 0
+    for x in key:
+        h = (h * 1_000_003 + x) & 0xFFFFFFFF
+    return (h * 2_654_435_769 & 0xFFFFFFFF) * period >> 32
 
 
 def nan_vector(n: int) -> Array:

@@ -47,6 +47,7 @@ from scipy.linalg.lapack import dgesv, dgetrf, dgetri
 
 from fdo.agent.core import (
     KIND_Z,
+    TAG_TABLES,
     CoreStats,
     Message,
     MethodFlow,
@@ -198,7 +199,7 @@ class KernelAgent:
                     spec.omega_bar[i - 1],
                     spec.dt,
                     spec.interpolation,
-                    phase_of(i * 13 + c, CHUNK),  # its tables at a sample of its own
+                    phase_of(TAG_TABLES, i, c, period=CHUNK),  # its tables at a sample of its own
                 ),
             )
             for c, ch in enumerate(ap.channels)

@@ -19,7 +19,7 @@ from typing import Generic, TypeVar
 import numpy as np
 from numpy.typing import NDArray
 
-from fdo.agent.core import phase_of
+from fdo.agent.core import TAG_HOPS, phase_of
 from fdo.netem import Constant, Netem, due_sample
 from fdo.netem.model import TICK_TOL
 
@@ -48,26 +48,30 @@ class HopTable:
         The network model.
     dt
         The sample period (s); a hop of sample ``t`` leaves at plant time ``t dt``.
+    owner
+        The agent whose table this is (0: shared by a process's agents); it only moves the
+        samples at which blocks are drawn, never a value.
     """
 
-    def __init__(self, netem: Netem, dt: float) -> None:
+    def __init__(self, netem: Netem, dt: float, owner: int = 0) -> None:
         self.netem = netem
         self.dt = dt
+        self.owner = owner
         self._fixed: dict[tuple[int, int], float | None] = {}
         self._fixed_lag: dict[tuple[int, int], int] = {}
         self._constant: dict[tuple[int, int], tuple[float, bool, int | None]] = {}
         self._by_block: _Blocks[list[tuple[float, bool, int | None]]] = _Blocks()
         self._lag_by_block: _Blocks[NDArray[np.int64]] = _Blocks()
-        # Block b of edge (u, v) holds the samples from b BLOCK - shift on: every edge draws
-        # at a sample of its own (at one for all, each agent of a swarm drew its edges'
-        # next blocks in the same millisecond).
+        # Block b of edge (u, v) holds the samples from b BLOCK - shift on: every edge of every
+        # agent draws at a sample of its own (at one for all, each agent of a swarm drew its
+        # edges' next blocks in the same millisecond).
         self._shift: dict[tuple[int, int], int] = {}
 
     def shift(self, u: int, v: int) -> int:
         """Where edge ``u -> v``'s blocks start (a sample ``b BLOCK - shift``)."""
         got = self._shift.get((u, v))
         if got is None:
-            got = self._shift[(u, v)] = phase_of(u * 13 + v, BLOCK)
+            got = self._shift[(u, v)] = phase_of(TAG_HOPS, self.owner, u, v, period=BLOCK)
         return got
 
     def fixed(self, u: int, v: int) -> float | None:

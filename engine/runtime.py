@@ -52,7 +52,7 @@ from itertools import pairwise
 
 import numpy as np
 
-from fdo.agent.core import EstimatorCore, Message, MethodFlow, phase_of
+from fdo.agent.core import TAG_SCHEDULE, EstimatorCore, Message, MethodFlow, phase_of
 from fdo.engine.badmsg import HORIZON
 from fdo.engine.hops import BLOCK, HopTable
 from fdo.engine.traffic import EdgeCount, NetemRow
@@ -169,7 +169,7 @@ class AgentRuntime:
         self.netem = netem
         self.dt = dt
         self.flows = list(flows)
-        self.hops = hops if hops is not None else HopTable(netem, dt)
+        self.hops = hops if hops is not None else HopTable(netem, dt, core.id)
         # Every origin's tree, as the union of its flows' routes (tree paths).
         self.tree_rows: dict[int, dict[tuple[int, int], set[int]]] = defaultdict(dict)
         self.parent: dict[int, dict[int, int]] = defaultdict(dict)
@@ -297,7 +297,7 @@ class AgentRuntime:
             offset = tm
         # Each (agent, origin) files a block of samples at its own phase (0.3-0.6 ms each in
         # a ring's agent; a key shared by two only puts their work at one sample).
-        phase = phase_of(self.id * 13 + path[0], BLOCK)
+        phase = phase_of(TAG_SCHEDULE, self.id, path[0], period=BLOCK)
         return _Expect(path, offset, start, period=period, event=event, upto=start - 1, phase=phase)
 
     def _watermark_ok(self, src: int, a: int) -> bool:

@@ -14,7 +14,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from fdo.agent.core import Method, phase_of
+from fdo.agent.core import TAG_BATCHES, Method, phase_of
 from fdo.config.design import load_plan_for, method_for
 from fdo.config.faults import alive_at
 from fdo.config.scenario import Scenario, load_scenario
@@ -222,7 +222,7 @@ class _Loop:
         self.est_k0 = 0
         self.est_rows: list[Array] = []
         # Batches at this agent's own phase (a batch and the recorder's ack: 0.2-0.3 ms).
-        self.est_phase = phase_of(i, EST_BATCH)
+        self.est_phase = phase_of(TAG_BATCHES, i, period=EST_BATCH)
         #: Estimate batches the recorder has not journaled yet (bounded: $FDO_HOLD_SAMPLES).
         self.held = Held(hold_bound())
         self.stats_msg: bytes | None = None  # the final counters, sent again to a new recorder
