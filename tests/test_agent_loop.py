@@ -41,3 +41,40 @@ def test_pacing_a_starved_agent_s_frames_changes_nothing(tmp_path: Path, burst: 
     assert _counts(lp) == _counts(lw)
     # The starved agent's frames came late: the others counted it (the case is exercised).
     assert sum(late for late, _ in _counts(lw)) > 0
+
+
+@pytest.mark.parametrize("example", ["paper", "ring-multihop"])
+def test_the_agents_periodic_work_falls_at_samples_of_their_own(
+    tmp_path: Path, example: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The kernel channels' tables and the estimate batches come every so many samples;
+    when every agent made them at the same sample, the last of them on two cores missed its
+    deadline (docs/benchmarks.md, fourteenth session). No more than half of the agents now
+    do one kind at one sample, and the estimates are the same."""
+    from fdo.agent.kernel import KernelChannel
+    from fdo.net.nodes.agent import _Loop
+
+    work: dict[str, dict[int, set[int]]] = {"tables": {}, "batches": {}}
+    tab, flush = KernelChannel._tabulate, _Loop.flush_est
+
+    def tabulate(self: KernelChannel, m: int) -> None:
+        work["tables"].setdefault(m, set()).add(id(self))
+        tab(self, m)
+
+    def flush_est(self: _Loop) -> None:
+        work["batches"].setdefault(self.est_k0 + len(self.est_rows) - 1, set()).add(self.i)
+        flush(self)
+
+    monkeypatch.setattr(KernelChannel, "_tabulate", tabulate)
+    monkeypatch.setattr(_Loop, "flush_est", flush_est)
+    sc = short_file(tmp_path, example, 3.0)
+    _, _, xhat, loops = run(sc)
+    channels = {id(ch): i for i, lp in loops.items() for _, ch in lp.rt.core.channels}
+    start, end = 8, sc.K - 1  # the start-up and the last sample: every agent, by definition
+    for kind, at in work.items():
+        for k, who in at.items():
+            agents = {channels[c] for c in who} if kind == "tables" else who
+            if start < k < end:
+                assert len(agents) <= sc.N // 2, (kind, k, agents)
+    assert len(work["tables"]) > 3 * sc.K // 256 and len(work["batches"]) >= 3 * sc.K // 100
+    assert np.array_equal(xhat.view(np.uint64), run_scenario(sc, "kernel").xhat.view(np.uint64))
