@@ -51,6 +51,7 @@ def test_the_agents_periodic_work_falls_at_samples_of_their_own(
     when every agent made them at the same sample, the last of them on two cores missed its
     deadline (docs/benchmarks.md, fourteenth session). No more than half of the agents now
     do one kind at one sample, and the estimates are the same."""
+    from fdo.agent.fixed_time import KernelAgent
     from fdo.agent.kernel import KernelChannel
     from fdo.net.nodes.agent import _Loop
 
@@ -69,7 +70,10 @@ def test_the_agents_periodic_work_falls_at_samples_of_their_own(
     monkeypatch.setattr(_Loop, "flush_est", flush_est)
     sc = short_file(tmp_path, example, 3.0)
     _, _, xhat, loops = run(sc)
-    channels = {id(ch): i for i, lp in loops.items() for _, ch in lp.rt.core.channels}
+    cores = {i: lp.rt.core for i, lp in loops.items()}
+    kernel = {i: c for i, c in cores.items() if isinstance(c, KernelAgent)}
+    assert kernel.keys() == cores.keys()
+    channels = {id(ch): i for i, c in kernel.items() for _, ch in c.channels}
     start, end = 8, sc.K - 1  # the start-up and the last sample: every agent, by definition
     for kind, at in work.items():
         for k, who in at.items():
