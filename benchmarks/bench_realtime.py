@@ -127,8 +127,9 @@ class Sampler:
     """CPU time and wake-ups of every node process, between two instants of the run.
 
     The first snapshot is taken ``skip`` seconds (wall) after the recorder first reports plant
-    time, the second ``span`` seconds after it (start-up and the end left out), by a thread of
-    its own at real-time priority when permitted, so that busy nodes cannot delay its reads.
+    time or an estimate, the second ``span`` seconds after it (start-up and the end left out),
+    by a thread of its own at real-time priority when permitted, so that busy nodes cannot
+    delay its reads.
     """
 
     skip: float
@@ -137,7 +138,13 @@ class Sampler:
     snaps: list[tuple[float, dict[str, Threads]]] = field(default_factory=list)
 
     def __call__(self, sw: Swarm) -> None:
-        if self.started or not float(sw.status.get("t", 0.0) or 0.0) > 0.0:
+        st = sw.status
+        # Under way once the recorder has plant time or any estimate: at 100 Hz the first
+        # truth batch (250 samples) comes after a 2 s try, and the table read nan.
+        going = float(st.get("t", 0.0) or 0.0) > 0.0 or any(
+            int(a.get("k", -1)) >= 0 for a in (st.get("agents") or {}).values()
+        )
+        if self.started or not going:
             return
         self.started = True
         pids = {p.name: p.popen.pid for p in sw.procs if p.popen is not None and p.role != "router"}
