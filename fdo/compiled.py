@@ -18,8 +18,7 @@ with other sources, an edited module is never shadowed by an old extension, and 
 module never calls into an old copy of another. ``FDO_COMPILED=0`` ignores any build.
 
 ``fdo compiled status`` says whether a build is used and why not; ``fdo compiled clean``
-removes it. :func:`active` tells a program which it runs (``metrics.json`` records it as
-``core``).
+removes it. :func:`active` tells a program which it runs (``metrics.json`` records :func:`core`).
 """
 
 from __future__ import annotations
@@ -45,6 +44,7 @@ __all__ = [
     "build",
     "build_dir",
     "clean",
+    "core",
     "status",
     "use",
 ]
@@ -210,6 +210,12 @@ def active() -> bool:
     from fdo.engine import runtime
 
     return not str(getattr(runtime, "__file__", "")).endswith(".py")
+
+
+def core() -> str:
+    """What this process runs, as metrics.json's ``core`` says it: ``"compiled"`` or
+    ``"python"``."""
+    return "compiled" if active() else "python"
 
 
 def build(out: Path | None = None) -> Build:

@@ -461,7 +461,7 @@ def _core(run: RunRecord) -> str:
 
     cores = {a.process.core for a in run.agents if a.process is not None}
     if not cores:
-        return "compiled" if compiled.active() else "python"
+        return compiled.core()
     return cores.pop() if len(cores) == 1 else "mixed"
 
 

@@ -1061,17 +1061,17 @@ def test_outputs_resuming_after_a_gap_label_each_batch_and_give_up_the_gap(
     spans = [(int(d["k0"]), unarr(d["x"], (-1, sc.n)).shape[0]) for d in batches]
     # A batch ends at the agent's own phase (every EST_BATCH samples) or before the gap.
     ends = [k for k in range(520) if (k + loop.est_phase) % EST_BATCH == EST_BATCH - 1]
-    want, a = [], 0
-    for k in [*ends, 149]:
-        if a <= k < 150:
-            want.append((a, k + 1 - a))
+
+    def cut(a: int, last: list[int]) -> list[tuple[int, int]]:  # batches from a, ending at last
+        out = []
+        for k in last:
+            out.append((a, k + 1 - a))
             a = k + 1
-    a = 400
-    for k in ends:
-        if 400 <= k < 519:
-            want.append((a, k + 1 - a))
-            a = k + 1
-    assert spans == sorted(set(want)) and len(want) >= 4
+        return out
+
+    want = cut(0, [k for k in ends if k < 149] + [149])
+    want += cut(400, [k for k in ends if 400 <= k < 519])
+    assert spans == want and len(want) >= 4
     assert batches[-1]["given_up"] == [[150, 400]]
     col = Collector(sc)
     for b in est.sent:

@@ -186,7 +186,7 @@ def process_stats(t_start: float) -> ProcessStats:
         uss_mb=uss,
         scheduling=_SCHEDULING[0] or "other",
         refused=_SCHEDULING[1],
-        core="compiled" if compiled.active() else "python",
+        core=compiled.core(),
     )
 
 
