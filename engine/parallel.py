@@ -54,7 +54,7 @@ from fdo.engine.partition import groups_of
 from fdo.engine.record import AgentRecord
 from fdo.engine.runtime import AgentRuntime, Forward
 from fdo.engine.traffic import EdgeCount, NetemRow
-from fdo.engine.wire import Block, Bundle
+from fdo.engine.wire import Block, Bundle, block_fields
 from fdo.errors import RunError
 from fdo.netem import Netem
 from fdo.topology.observability import Array
@@ -77,15 +77,9 @@ _F8 = np.dtype("<f8")
 
 
 def _flat(b: Bundle) -> list[Any]:
-    """A bundle as msgpack takes it: ``[sample, seq, [[kind, origin, sample, rows, bytes]]]``."""
-    return [
-        b.sample,
-        b.seq,
-        [
-            [x.kind, x.origin, x.sample, x.rows, np.ascontiguousarray(x.values, _F8).tobytes()]
-            for x in b.blocks
-        ],
-    ]
+    """A bundle as msgpack takes it: ``[sample, seq, blocks]`` (the blocks as on the wire,
+    :func:`~fdo.engine.wire.block_fields`)."""
+    return [b.sample, b.seq, block_fields(b)]
 
 
 def _unflat(f: list[Any]) -> Bundle:

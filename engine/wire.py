@@ -27,7 +27,16 @@ from fdo.agent.core import KIND_X, KIND_Z
 from fdo.engine.badmsg import MAX_BUNDLE_BYTES
 from fdo.topology.observability import Array
 
-__all__ = ["WIRE_VERSION", "Block", "Bundle", "WireError", "decode", "encode", "packer"]
+__all__ = [
+    "WIRE_VERSION",
+    "Block",
+    "Bundle",
+    "WireError",
+    "block_fields",
+    "decode",
+    "encode",
+    "packer",
+]
 
 WIRE_VERSION = 2
 
@@ -80,11 +89,16 @@ class Bundle:
 _F8 = np.dtype("<f8")
 
 
-def encode(b: Bundle) -> bytes:
-    blocks = [
+def block_fields(b: Bundle) -> list[list[Any]]:
+    """The bundle's blocks as msgpack takes them: ``[kind, origin, sample, rows, bytes]``."""
+    return [
         [x.kind, x.origin, x.sample, list(x.rows), np.ascontiguousarray(x.values, _F8).tobytes()]
         for x in b.blocks
     ]
+
+
+def encode(b: Bundle) -> bytes:
+    blocks = block_fields(b)
     out: bytes = packer().pack({"v": WIRE_VERSION, "k": b.sample, "q": b.seq, "b": blocks})
     return out
 
