@@ -126,14 +126,14 @@ def test_every_service_command_is_a_valid_fdo_invocation() -> None:
         roles.add(args[0])
         if args[0] in ("agent", "plant", "recorder"):
             assert ctx.params["mode"] == "client"
-            assert ctx.params["connect"] == ["tcp/router:7447"]
+            assert list(ctx.params["connect"]) == ["tcp/router:7447"]
             assert svc["depends_on"] == {"router": {"condition": "service_healthy"}}
             assert ctx.params["plan"] is None  # each node designs the plan itself
             assert ctx.params["metrics_port"] == 9464
         if args[0] == "agent":
             assert name == f"agent-{ctx.params['id']}"
         if args[0] == "router":
-            assert ctx.params["listen"] == ["tcp/0.0.0.0:7447"]
+            assert list(ctx.params["listen"]) == ["tcp/0.0.0.0:7447"]
     assert roles == {"router", "agent", "plant", "recorder"}
     agents = sorted(n for n in services if n.startswith("agent-"))
     assert agents == [f"agent-{i}" for i in range(1, 5)]
@@ -284,7 +284,7 @@ def test_stack_file(tmp_path: Path) -> None:
         # A finished node must not be restarted; the recorder runs where it can be copied.
         assert svc["deploy"]["restart_policy"]["condition"] == "none"
         assert svc["configs"] == [{"source": "scenario", "target": str(ctx.params["scenario"])}]
-        assert ctx.params["connect"] == ["tcp/router:7447"]
+        assert list(ctx.params["connect"]) == ["tcp/router:7447"]
     assert d["services"]["recorder"]["deploy"]["placement"] == {
         "constraints": ["node.role == manager"]
     }

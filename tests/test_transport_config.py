@@ -43,7 +43,7 @@ def test_to_args_round_trips_through_the_node_command_line(opts: ZenohOptions) -
 def test_to_args_carries_the_config_file(tmp_path: Path) -> None:
     f = tmp_path / "z.json5"
     ctx = parse_fdo(["plant", "s.toml", "--plan", "p.json", *ZenohOptions(config_file=f).to_args()])
-    assert ctx.params["zenoh_config"] == f
+    assert Path(ctx.params["zenoh_config"]) == f
 
 
 def test_make_config_sets_the_documented_keys() -> None:
