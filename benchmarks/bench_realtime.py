@@ -20,7 +20,6 @@ Run (as root, so the nodes get SCHED_FIFO; say the load, ``uptime``, with every 
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import math
 import os
@@ -122,14 +121,20 @@ def _threads(pid: int) -> Threads:
     return out
 
 
+def _snapshot(pids: dict[str, int]) -> tuple[float, dict[str, Threads]]:
+    """Every node's threads now, stamped at the middle of the reads."""
+    t0 = time.time()
+    snap = {n: _threads(pid) for n, pid in pids.items()}
+    return (t0 + time.time()) / 2, snap
+
+
 @dataclass
 class Sampler:
     """CPU time and wake-ups of every node process, between two instants of the run.
 
     The first snapshot is taken ``skip`` seconds (wall) after the recorder first reports plant
     time or an estimate, the second ``span`` seconds after it (start-up and the end left out),
-    by a thread of its own at real-time priority when permitted, so that busy nodes cannot
-    delay its reads.
+    by a thread of its own at ordinary priority, so that its reads never delay a node.
     """
 
     skip: float
@@ -151,19 +156,22 @@ class Sampler:
         threading.Thread(target=self._run, args=(pids,), daemon=True).start()
 
     def _run(self, pids: dict[str, int]) -> None:
-        with contextlib.suppress(OSError):  # this thread only: the nodes keep their own policy
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(RT["priority"] + 10))
+        # At ordinary priority: a snapshot reads three files for each of about 100 threads
+        # (a few ms of CPU). Taken every 50 ms at real-time priority above the nodes', as it
+        # was until the fifteenth session, it stalled the nodes it measured: every agent's
+        # outputs came up to 20 ms late every 60 ms, all through the window.
         time.sleep(self.skip)
-        self.snaps.append((time.time(), {n: _threads(pid) for n, pid in pids.items()}))
-        # The second snapshot is the last one taken while every node still ran: a short run
-        # whose plant started late ends inside the window, and a gone process reads as 0.
+        self.snaps.append(_snapshot(pids))
         end = time.time() + self.span
+        # In between, only whether every node still runs (one small read per process): a
+        # node that ended inside the window leaves no second snapshot, and the table nan.
         while time.time() < end:
             time.sleep(min(0.05, max(0.0, end - time.time())))
-            snap = {n: _threads(pid) for n, pid in pids.items()}
             if not all(_running(pid) for pid in pids.values()):
-                break
-            self.snaps[1:] = [(time.time(), snap)]
+                return
+        snap = _snapshot(pids)
+        if all(_running(pid) for pid in pids.values()):
+            self.snaps.append(snap)
 
     def per_process(self, rate: float) -> dict[str, tuple[float, float]]:
         """Per process: (CPU share of one core, wake-ups per sample)."""
