@@ -35,14 +35,18 @@ minimum delay ``D`` (and the plant's window, through which it makes samples). A 
 constant-delay link therefore never waits for a held bundle; on a variable one it may, at most
 until the sender makes ``a + D - 1``.
 
-**The wall clock leans on the same delay.** There a bundle of sample ``a`` is used at step
-``a + D`` at the earliest, which runs at wall time ``t0 + (a + D) dt``. A sender may hold it
-until it has made sample ``a + H - 1`` with ``H = min(D - M, D // 2)`` and
-``M = ceil(WALL_MARGIN / dt)``: the frame leaves at about ``t0 + (a + H) dt``, at least half
-the delay and ``WALL_MARGIN`` before its first block is due, so a block becomes late by being
-held only if the sender lags by that much (then the run is lost anyway). A link with
-``H <= 1`` sends every bundle at once, as before. On the paper example that turns one message
-per edge per sample into one per 135 samples, with 135 ms to spare: the per-message cost of
+**The wall clock leans on each bundle's own delay.** There a bundle of sample ``a`` is used
+at step ``A = a + h`` at the earliest, ``h`` its hop's samples (the netem draw is a function
+of edge and sample, so the sender knows it: :meth:`fdo.engine.hops.HopTable.lag`), and that
+step runs at wall time ``t0 + A dt``. A sender may hold it until it has made sample
+``a + H - 1`` with ``H = min(h - M, h // 2)`` and ``M = ceil(WALL_MARGIN / dt)``: the frame
+leaves at about ``t0 + (a + H) dt``, at least half the delay and ``WALL_MARGIN`` before that
+bundle is due, so a block becomes late by being held only if the sender lags by that much
+(then the run is lost anyway). A frame leaves when its most urgent bundle must; a bundle
+with ``H <= 1`` leaves at once, and everything held with it. On the paper example (constant
+0.27 s) that turns one message per edge per sample into one per 135 samples, with 135 ms to
+spare; on the ring example's uniform 10-50 ms into about one per 3 samples, each bundle
+leaving at least 10 ms before it is due, as a 10 ms one does unheld. The per-message cost of
 zenoh-python (about 0.1 ms of CPU per side, docs/benchmarks.md) is what the frames save.
 (A margin of 5 ms, tried first, made blocks late whenever a loaded host delayed a sender
 by more: the late blocks then left estimates undefined until the next frame.)
@@ -70,8 +74,10 @@ __all__ = [
     "decode_frame",
     "encode_frame",
     "lookahead",
+    "max_lag",
     "min_delay",
     "wall_cap",
+    "wall_margin",
 ]
 
 #: Virtual clock: output samples per plant message.
@@ -104,10 +110,25 @@ def lookahead(netem: Netem, src: int, dst: int, dt: float) -> int:
     return due_sample(0, d, dt) if math.isfinite(d) else 0
 
 
+def max_lag(netem: Netem, src: int, dst: int, dt: float) -> int:
+    """``ceil(d_max / dt)``: samples within which anything sent on ``src -> dst`` arrives
+    (the profile's bound)."""
+    return due_sample(0, netem.model(src, dst).profile.bound, dt)
+
+
+def wall_margin(dt: float) -> int:
+    """``M = ceil(WALL_MARGIN / dt)``: samples a held bundle leaves before it is due, at least."""
+    return math.ceil(WALL_MARGIN / dt - 1e-9)
+
+
+def _hold(h: int, M: int) -> int:
+    return max(1, min(h - M, h // 2))
+
+
 def wall_cap(D: int, dt: float) -> int:
-    """Wall clock: the samples a link may hold, ``min(D - ceil(WALL_MARGIN / dt), D // 2)``
-    (at least 1)."""
-    return max(1, min(D - math.ceil(WALL_MARGIN / dt - 1e-9), D // 2))
+    """Wall clock: the samples a bundle due ``D`` samples after it is sent may be held,
+    ``min(D - ceil(WALL_MARGIN / dt), D // 2)`` (at least 1)."""
+    return _hold(D, wall_margin(dt))
 
 
 def encode_frame(bundles: list[bytes]) -> bytes:
@@ -141,46 +162,63 @@ def decode_frame(data: bytes) -> list[bytes] | None:
 
 @dataclass
 class _Held:
-    cap: int  # max(D, 1): ship once the sender has made sample first + cap - 1
-    first: int = -1
+    cap: int  # the samples a bundle of unknown delay is held: max(D, 1) (virtual clock)
+    ship: int = -1  # ship once the sender has made this sample (while bundles are held)
     bundles: list[bytes] = field(default_factory=list)
 
 
 class Holder:
-    """Per out-link bundles held back under the lookahead rule (virtual clock).
+    """Per out-link bundles held back under the lookahead rule.
 
     Parameters
     ----------
     caps
-        Per destination, ``max(D, 1)`` with ``D`` the link's :func:`lookahead`.
+        Per destination, the samples a bundle may be held when its own delay is not given:
+        ``max(D, 1)`` with ``D`` the link's :func:`lookahead` (virtual clock), or
+        :func:`wall_cap` of it.
     last
         The run's last sample ``K - 1``: once it is made, everything leaves.
     first_alone
         Send each link's first bundle at once (wall clock): until a member's first rows are
         in, the receiver has no estimate at all, whereas a later block that is late only
         makes an estimate a prediction.
+    margin
+        Wall clock: :func:`wall_margin`. A bundle added with its hop's samples ``h`` is then
+        held ``min(h - margin, h // 2)`` samples at most (at least 1), not its link's cap.
     """
 
-    def __init__(self, caps: dict[int, int], last: int, first_alone: bool = False) -> None:
+    def __init__(
+        self,
+        caps: dict[int, int],
+        last: int,
+        first_alone: bool = False,
+        margin: int | None = None,
+    ) -> None:
         self.links = {dst: _Held(max(1, c)) for dst, c in caps.items()}
         self.last = last
         self.first_alone = set(caps) if first_alone else set()
+        self.margin = margin
 
-    def add(self, dst: int, sample: int, data: bytes) -> None:
-        """Hold the encoded bundle of ``sample`` for ``dst``."""
+    def add(self, dst: int, sample: int, data: bytes, lag: int | None = None) -> None:
+        """Hold the encoded bundle of ``sample`` for ``dst``, due ``lag`` samples later
+        (``None``: unknown or lost, so the link's cap holds)."""
         h = self.links[dst]
-        if not h.bundles:
-            h.first = sample
-        h.bundles.append(data)
         if dst in self.first_alone:
             self.first_alone.discard(dst)
-            h.first = -(h.cap + 1)  # due at once
+            at = sample  # at once
+        elif lag is None or self.margin is None:
+            at = sample + h.cap - 1
+        else:
+            at = sample + _hold(lag, self.margin) - 1
+        if not h.bundles or at < h.ship:
+            h.ship = at
+        h.bundles.append(data)
 
     def due(self, made: int) -> list[tuple[int, bytes]]:
         """Frames to send now that the bundles of samples ``<= made`` are made."""
         out = []
         for dst, h in self.links.items():
-            if h.bundles and (made >= h.first + h.cap - 1 or made >= self.last):
+            if h.bundles and (made >= h.ship or made >= self.last):
                 out.append((dst, encode_frame(h.bundles)))
                 h.bundles = []
         return out
@@ -205,8 +243,8 @@ class Pacer:
     Parameters
     ----------
     links
-        Per source, ``(H, D)``: the samples its frames hold at most (:func:`wall_cap`) and
-        the in-link's :func:`lookahead`.
+        Per source, ``(H, D)``: the samples its frames hold at most (:func:`wall_cap` of
+        its :func:`max_lag`) and the in-link's :func:`lookahead`.
     """
 
     def __init__(self, links: dict[int, tuple[int, int]]) -> None:

@@ -51,6 +51,10 @@ def test_the_agents_periodic_work_falls_at_samples_of_their_own(
     when every agent made them at the same sample, the last of them on two cores missed its
     deadline (docs/benchmarks.md, fourteenth session). No more than half of the agents now
     do one kind at one sample, and the estimates are the same."""
+    from fdo import compiled
+
+    if compiled.active():  # its classes are C types: nothing here can be patched
+        pytest.skip("the compiled build is in use (FDO_COMPILED=0 runs this test)")
     from fdo.agent.fixed_time import KernelAgent
     from fdo.agent.kernel import KernelChannel
     from fdo.net.nodes.agent import _Loop

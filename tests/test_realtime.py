@@ -1,8 +1,8 @@
 """Issue 11 over the network: lookahead frames in virtual time, estimates per sample in wall time.
 
-Both tests run the real processes and count what really crossed Zenoh: the lookahead test
-subscribes (through the launcher's own session) to every link and output key of the run and
-decodes every wire message; the consumer test runs examples/consumer.py as its own process.
+The tests run the real processes and count what really crossed Zenoh: the lookahead tests
+subscribe (through the launcher's own session) to every link and output key of the run and
+decode every wire message; the consumer test runs examples/consumer.py as its own process.
 """
 
 from __future__ import annotations
@@ -19,10 +19,11 @@ import msgpack
 import numpy as np
 import pytest
 
+from fdo.engine.hops import HopTable
 from fdo.engine.inprocess import run_scenario
 from fdo.engine.wire import decode
 from fdo.net.launcher import Swarm, SwarmOptions, swarm_up
-from fdo.net.lookahead import decode_frame, lookahead
+from fdo.net.lookahead import WALL_MARGIN, decode_frame, lookahead
 from tests.helpers import ROOT, short_file
 
 pytestmark = pytest.mark.slow
@@ -94,6 +95,55 @@ def test_virtual_lookahead_sends_frames_and_stays_bit_identical(tmp_path: Path) 
             ks += range(d["k"], d["k"] + d.get("rows", 1))
         assert ks == list(range(sc.K))
         assert len(ys) * 20 <= sc.K
+
+
+def test_wall_clock_ring_frames_each_bundle_within_its_own_delay(tmp_path: Path) -> None:
+    # The ring's hops are uniform in [10, 50] ms, each bundle its own: no link-wide lookahead
+    # beyond 10 samples, so a bundle is held by its own delay (net/lookahead.py).
+    sc = short_file(tmp_path, "ring-multihop", 3.0)
+    tap = _Tap()
+    m = swarm_up(
+        sc, tmp_path / "run", SwarmOptions(clock="wall", figures=False), on_session=tap
+    ).to_dict()
+    for a in m["agents"]:
+        assert a["max_error_after_fixed_time"] <= 1e-6
+    print("\nring, wall clock: late", [a["late_messages"] for a in m["agents"]])
+    M = math.ceil(WALL_MARGIN / sc.dt - 1e-9)
+    hops = HopTable(sc.netem, sc.dt)
+    for e in m["edges"]:
+        s, d = e["src"], e["dst"]
+        wire = tap.msgs.get(f"fdo/@v1/{m['run']}/link/{s}/{d}", [])
+        inner = [b for f in wire for b in (decode_frame(f) or [f])]
+        assert len(inner) == e["messages"] > 0
+        assert sum(len(b) for b in inner) == e["payload_bytes"]
+        samples = [decode(b).sample for b in inner]
+        assert samples == sorted(samples)
+
+        # The schedule as the rule states it, the sender one sample ahead at a time: bundle a,
+        # due lag(a) samples later, must leave once a + max(1, min(lag - M, lag // 2)) - 1
+        # is made, and the held bundles leave together when the first of them must. A sender
+        # behind real time makes several samples at once and can only merge frames.
+        lags = {a: hops.lag(s, d, a) for a in samples}
+        floor = lookahead(sc.netem, s, d, sc.dt)  # a lost bundle: the link's minimum delay
+        frames = _frames_by_rule(
+            samples, {a: floor if h is None else h for a, h in lags.items()}, M
+        )
+        print(f"link {s} -> {d}: {len(inner)} bundles, {len(wire)} wire messages (rule: {frames})")
+        assert len(wire) <= frames
+        assert 2 * len(wire) < len(inner)  # unheld, a message per bundle
+
+
+def _frames_by_rule(samples: list[int], lags: dict[int, int], M: int) -> int:
+    """Wire messages for bundles of ``samples`` due ``lags`` later, the first one alone."""
+    frames, due = 1, None
+    for a in samples[1:]:
+        if due is not None and a > due:  # made at a sample that sends nothing
+            frames, due = frames + 1, None
+        latest = a + max(1, min(lags[a] - M, lags[a] // 2)) - 1
+        due = latest if due is None else min(due, latest)
+        if a >= due:
+            frames, due = frames + 1, None
+    return frames + (due is not None)
 
 
 def test_consumer_receives_every_agents_estimate_every_sample(tmp_path: Path) -> None:

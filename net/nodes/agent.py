@@ -32,7 +32,15 @@ from fdo.engine.record import AgentRecord
 from fdo.engine.runtime import AgentRuntime
 from fdo.engine.traffic import EdgeCount
 from fdo.engine.wire import WireError, decode, encode
-from fdo.net.lookahead import Holder, Pacer, decode_frame, lookahead, wall_cap
+from fdo.net.lookahead import (
+    Holder,
+    Pacer,
+    decode_frame,
+    lookahead,
+    max_lag,
+    wall_cap,
+    wall_margin,
+)
 from fdo.net.nodes.common import (
     LIFE_ENV,
     ROUTER_SETTLE,
@@ -187,19 +195,21 @@ def links_at(sc: Scenario, drv: Driver, k: int) -> list[int]:
 
 
 def frames(sc: Scenario, adjacency: Adjacency, i: int, wall: bool) -> tuple[Holder, Pacer | None]:
-    """Agent ``i``'s frames: out-links' bundles held within each link's delay, and (wall
-    clock) in-links' frames handed to the runtime a few bundles a tick (net/lookahead.py).
+    """Agent ``i``'s frames: out-links' bundles held within their delays, and (wall clock)
+    in-links' frames handed to the runtime a few bundles a tick (net/lookahead.py).
 
     Every out-link of the graph: a re-plan (faults) may route over new ones.
     """
-    caps = {j: lookahead(sc.netem, i, j, sc.dt) for j in out_neighbours(adjacency, i)}
-    if wall:
-        caps = {j: wall_cap(D, sc.dt) for j, D in caps.items()}
-    holder = Holder(caps, sc.K - 1, first_alone=wall)
+    dt = sc.dt
+    caps = {j: lookahead(sc.netem, i, j, dt) for j in out_neighbours(adjacency, i)}
     if not wall:
-        return holder, None
-    ins = {j: lookahead(sc.netem, j, i, sc.dt) for j in in_neighbours(adjacency, i)}
-    return holder, Pacer({j: (wall_cap(D, sc.dt), D) for j, D in ins.items()})
+        return Holder(caps, sc.K - 1), None
+    caps = {j: wall_cap(D, dt) for j, D in caps.items()}
+    holder = Holder(caps, sc.K - 1, first_alone=True, margin=wall_margin(dt))
+    ins = in_neighbours(adjacency, i)
+    return holder, Pacer(
+        {j: (wall_cap(max_lag(sc.netem, j, i, dt), dt), lookahead(sc.netem, j, i, dt)) for j in ins}
+    )
 
 
 class _Loop:
@@ -341,8 +351,14 @@ class _Loop:
             for f in self.drv.sends():
                 self.pubs[f.dst].put(encode(f.msg))
             return
-        for f in self.drv.sends():
-            holder.add(f.dst, f.msg.sample, encode(f.msg))
+        if holder.margin is None:
+            for f in self.drv.sends():
+                holder.add(f.dst, f.msg.sample, encode(f.msg))
+        else:  # wall clock: each bundle held within its own hop's delay
+            i, hops = self.i, self.rt.hops
+            for f in self.drv.sends():
+                a = f.msg.sample
+                holder.add(f.dst, a, encode(f.msg), hops.lag(i, f.dst, a))
         for dst, frame in holder.due(self.made()):
             self.pubs[dst].put(frame)
 
