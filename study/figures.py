@@ -82,6 +82,7 @@ def plot_states(
     plt = _plt(path is not None)
     from matplotlib.collections import LineCollection
     from matplotlib.lines import Line2D
+    from matplotlib.ticker import NullLocator
 
     n = x.shape[1]
     cols = 2 if n > 1 else 1
@@ -90,7 +91,8 @@ def plot_states(
     below = len(show) + 1 > PANEL_LEGEND  # the legend goes under the panels
     legend_h = 0.2 * -(-(len(show) + 1) // 8) + 0.2 if below else 0.0  # inches
     height = 2.2 * rows + legend_h
-    fig, axes = plt.subplots(rows, cols, figsize=(10, height), sharex=True, squeeze=False)
+    # One time span for all, not a shared axis: shared axes share one tick locator too.
+    fig, axes = plt.subplots(rows, cols, figsize=(10, height), squeeze=False)
     fig.subplots_adjust(
         left=0.9 / 10,
         right=1 - 0.2 / 10,
@@ -113,8 +115,15 @@ def plot_states(
         lo, hi = np.nanmin(x[:, j]), np.nanmax(x[:, j])
         pad = 0.5 * max(hi - lo, 1e-3)
         ax.set_ylim(lo - pad, hi + pad)
-    for ax in axes[-1]:
-        ax.set_xlabel("t (s)")
+        ax.set_xlim(t[0], t[-1])
+    for j in range(n):
+        ax = axes[j // cols][j % cols]
+        if j + cols < n:  # the panel below shares this time axis and shows it
+            # No ticks at all: matplotlib makes each tick's lines and text at draw time (a
+            # third of a 16-panel figure's 1.1 s), and these were never labelled anyway.
+            ax.xaxis.set_major_locator(NullLocator())
+        else:  # the lowest panel of its column (above an empty slot too)
+            ax.set_xlabel("t (s)")
     for j in range(n, rows * cols):
         axes[j // cols][j % cols].axis("off")
     handles = [Line2D([], [], color="black", lw=2.0)] + [
