@@ -115,7 +115,8 @@ def plot_states(
         lo, hi = np.nanmin(x[:, j]), np.nanmax(x[:, j])
         pad = 0.5 * max(hi - lo, 1e-3)
         ax.set_ylim(lo - pad, hi + pad)
-        ax.set_xlim(t[0], t[-1])
+        if t.size > 1:
+            ax.set_xlim(t[0], t[-1])
     for j in range(n):
         ax = axes[j // cols][j % cols]
         if j + cols < n:  # the panel below shares this time axis and shows it
