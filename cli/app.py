@@ -42,7 +42,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
 
 @functools.cache
 def load_command(name: str) -> Any:
-    """The click command ``fdo NAME`` (of typer's own click: typer 0.29 vendors it), built once."""
+    """The click command ``fdo NAME`` (typer's own click from 0.26 on), built once."""
     module, attr = COMMANDS[name]
     obj = getattr(importlib.import_module(f"fdo.cli.{module}"), attr)
     cmd: Any
