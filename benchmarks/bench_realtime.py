@@ -9,7 +9,8 @@ Run (as root, so the nodes get SCHED_FIFO; say the load, ``uptime``, with every 
    latency p50/p99/max and the late messages; per process the CPU share of a core (split
    into its Python threads and Zenoh's runtime threads, and the part spent in the kernel)
    and the wake-ups per sample (voluntary context switches of all its threads), all read
-   from /proc by this script over the run's middle (start-up excluded).
+   from /proc by this script from the fixed time (when the agents start sending) to 0.7 of
+   the run, or over its middle for a long run.
 2. Generated N = 4, 8, 16 (``fdo generate``): the sample rates 1000, 500, 250, 100 Hz tried
    from the top; the first that meets the criteria (0 late messages, at most 1 % deadline
    misses per agent, latency p99 at most 2 ms) is the row of the table.
@@ -210,7 +211,12 @@ class Result:
 
 def run_wall(sc: Scenario, out: Path, rate: float) -> tuple[Result, dict[str, Any]]:
     """One wall-clock swarm run, measured."""
-    smp = Sampler(0.2 * sc.duration, 0.5 * sc.duration)
+    # From the fixed time on: before it the agents send nothing, and a window that began at
+    # 0.2 of a 3 s run took 40 % of its samples from that quieter part (13-19 % per agent in
+    # the paper's 3 s runs, compiled, where 10 s runs, all past it, read 18-23 %).
+    d = sc.duration
+    skip = max(0.2 * d, sc.t_delta + sc.tau_bar)
+    smp = Sampler(skip, max(0.1 * d, 0.7 * d - skip))
     m = swarm_up(
         sc,
         out,
@@ -383,7 +389,7 @@ def main() -> None:
         if "paper" in parts:
             examples_at_1khz(tmp, 3.0 if args.quick else 10.0)
         if "gen" in parts:
-            highest_rates(tmp, [int(s) for s in args.sizes.split(",")], 2.0 if args.quick else 5.0)
+            highest_rates(tmp, [int(s) for s in args.sizes.split(",")], 3.0 if args.quick else 5.0)
         if "consumer" in parts:
             consumer_latency(tmp, 3.0 if args.quick else 5.0)
 
