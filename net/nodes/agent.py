@@ -351,14 +351,12 @@ class _Loop:
             for f in self.drv.sends():
                 self.pubs[f.dst].put(encode(f.msg))
             return
-        if holder.margin is None:
-            for f in self.drv.sends():
-                holder.add(f.dst, f.msg.sample, encode(f.msg))
-        else:  # wall clock: each bundle held within its own hop's delay
-            i, hops = self.i, self.rt.hops
-            for f in self.drv.sends():
-                a = f.msg.sample
-                holder.add(f.dst, a, encode(f.msg), hops.lag(i, f.dst, a))
+        # Wall clock: each bundle held within its own hop's delay (the runtime knows it).
+        hops = None if holder.margin is None else self.rt.hops
+        for f in self.drv.sends():
+            a = f.msg.sample
+            lag = None if hops is None else hops.lag(self.i, f.dst, a)
+            holder.add(f.dst, a, encode(f.msg), lag)
         for dst, frame in holder.due(self.made()):
             self.pubs[dst].put(frame)
 
