@@ -1,17 +1,23 @@
 # Two entry points, both self-contained on a fresh machine with Python >= 3.11:
 #   make demo   set up .venv and run the paper-example swarm
 #   make test   set up .venv and run lint, types and the whole test suite
+# The development toolchain is locked (requirements/dev.lock, made by make lock); the
+# runtime dependencies stay ranges in pyproject.toml. make test-latest tries the newest
+# releases those ranges allow, in a venv of its own.
 PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+LOCK := requirements/dev.lock
+LATEST := .venv-latest
 
-.PHONY: demo test lint setup clean fast
+.PHONY: demo test lint setup clean fast lock test-latest
 
-$(STAMP): pyproject.toml
+# The build backend comes from the lock too (no build isolation): nothing unpinned is installed.
+$(STAMP): pyproject.toml $(LOCK)
 	$(PYTHON) -m venv $(VENV)
-	$(BIN)/pip install --quiet --upgrade pip
-	$(BIN)/pip install --quiet -e '.[dev]'
+	$(BIN)/pip install --quiet -c $(LOCK) pip setuptools
+	$(BIN)/pip install --quiet --no-build-isolation -c $(LOCK) -e '.[dev]'
 	touch $(STAMP)
 
 setup: $(STAMP)
@@ -33,5 +39,23 @@ lint: $(STAMP)
 test: lint
 	FDO_COMPILED=0 $(BIN)/pytest
 
+# Refresh the lock to the newest releases pyproject.toml allows (then run make test).
+lock: $(STAMP)
+	$(BIN)/uv pip compile --universal --python-version 3.11 --upgrade --quiet \
+		pyproject.toml requirements/tools.in --extra dev -o $(LOCK)
+
+# Drift by name: the newest allowed releases, unlocked, through lint, types and the unit tests
+# (no swarms of processes). Reported, not blocking: make test is what must pass.
+test-latest:
+	rm -rf $(LATEST)
+	$(PYTHON) -m venv $(LATEST)
+	$(LATEST)/bin/pip install --quiet --upgrade pip
+	$(LATEST)/bin/pip install --quiet --upgrade -e '.[dev]'
+	@$(LATEST)/bin/pip list --format=freeze | grep -iE '^(numpy|scipy|mypy|ruff|pytest|eclipse-zenoh|typer)=' | tr '\n' ' '; echo
+	$(LATEST)/bin/ruff check .
+	$(LATEST)/bin/ruff format --check .
+	$(LATEST)/bin/mypy
+	FDO_COMPILED=0 $(LATEST)/bin/pytest -q -m 'not slow and not netns and not docker'
+
 clean:
-	rm -rf $(VENV) runs
+	rm -rf $(VENV) $(LATEST) runs

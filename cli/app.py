@@ -92,6 +92,11 @@ def _root(
     _state["debug"] = debug
 
 
+def debug() -> bool:
+    """Whether ``fdo --debug`` was given: commands then show what they would otherwise sum up."""
+    return _state["debug"]
+
+
 @functools.cache
 def command() -> Any:
     """The click command of :data:`app`, built once: typer builds it anew on every call, about

@@ -8,6 +8,7 @@ from typing import Annotated
 import typer
 
 from fdo import compiled
+from fdo.cli.app import debug
 from fdo.errors import RunError
 
 
@@ -33,6 +34,8 @@ def compiled_cmd(
         try:
             b = compiled.build()
         except compiled.BuildError as e:
+            if debug() and e.detail:
+                typer.echo(e.detail, err=True)
             raise RunError(f"compiled build: {e}") from None
         typer.echo(f"done: {b.reason}; new processes use it")
     elif action is Action.status:

@@ -57,7 +57,8 @@ def plan(
     # One comparison line: the paper rule against the bandwidth objective, and back.
     other_obj: Objective = "paper" if obj == "bandwidth" else "bandwidth"
     other = design(dataclasses.replace(sc, fuse=False), other_obj)
-    extra = plan_extra(sc, p) | {"comparison": {other.objective: _totals(other)}}
+    extra: dict[str, Any] = plan_extra(sc, p)
+    extra["comparison"] = {other.objective: _totals(other)}
     acc = accuracy(sc, obj) if sc.output_noise.bound > 0 or sc.fuse else None
     if acc is not None:
         extra["accuracy"] = acc

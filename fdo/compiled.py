@@ -29,6 +29,7 @@ import importlib.machinery
 import importlib.util
 import json
 import os
+import re
 import sys
 import sysconfig
 from collections.abc import Sequence
@@ -90,7 +91,34 @@ setup(name="fdo-compiled", ext_modules=mypycify(["--config-file", "mypy.ini", *{
 
 
 class BuildError(RuntimeError):
-    """The compiled build could not be made (the message says what is missing)."""
+    """The compiled build could not be made (the message says what is missing).
+
+    ``detail`` holds the compiler's whole output where there was one (``fdo --debug`` shows it).
+    """
+
+    def __init__(self, message: str, detail: str = "") -> None:
+        super().__init__(message)
+        self.detail = detail
+
+
+_ERROR_LINE = re.compile(r"^(?P<path>[\w./-]+\.py):(?P<line>\d+):(?:\d+:)? error: (?P<msg>.*)$")
+
+
+def failure_summary(output: str) -> str:
+    """One line naming the first module mypyc (or its type check) failed in, and what it said.
+
+    ``output`` is the build's standard output and error together; without a ``path:line: error:``
+    line in it, the last line of the output is given instead.
+    """
+    errors = [m for line in output.splitlines() if (m := _ERROR_LINE.match(line.strip()))]
+    if not errors:
+        lines = output.strip().splitlines()
+        return lines[-1] if lines else "no output"
+    first = errors[0]
+    module = first["path"].removesuffix(".py").replace("/", ".")
+    msg = first["msg"] if len(first["msg"]) <= 160 else first["msg"][:157] + "..."
+    more = f" ({len(errors)} errors in all)" if len(errors) > 1 else ""
+    return f"{module}, line {first['line']}: {msg}{more}"
 
 
 @dataclass(frozen=True)
@@ -261,8 +289,13 @@ def build(out: Path | None = None) -> Build:
             env={**os.environ, "FDO_COMPILED": "0"},
         )
         if done.returncode != 0:
-            tail = "\n".join((done.stdout + done.stderr).strip().splitlines()[-15:])
-            raise BuildError(f"mypyc failed (exit {done.returncode}):\n{tail}")
+            output = done.stdout + done.stderr
+            raise BuildError(
+                f"mypyc failed in {failure_summary(output)}; fdo runs pure Python as before "
+                "(fix the module or install the locked toolchain: make setup; "
+                "fdo --debug compiled build shows mypyc's output)",
+                detail=output,
+            )
         groups = [p.name for p in src.glob(f"*__mypyc{EXT}")]
         if len(groups) != 1:
             raise BuildError(f"expected one mypyc library in the build, found {groups}")

@@ -24,6 +24,7 @@ from __future__ import annotations
 import json
 import os
 import re
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -89,8 +90,14 @@ def project_name(sc: Scenario) -> str:
     return re.sub(r"[^a-z0-9_-]+", "-", f"fdo-{sc.name}".lower()).strip("-")
 
 
-def compose_dict(sc: Scenario, project_dir: Path) -> dict[str, Any]:
-    """The compose file as a mapping; paths on the host are relative to ``project_dir``."""
+def compose_dict(
+    sc: Scenario, project_dir: Path, env: Mapping[str, str] | None = None
+) -> dict[str, Any]:
+    """The compose file as a mapping; paths on the host are relative to ``project_dir``.
+
+    ``env`` is added to every node's environment (``fdo compose --run`` gives the host's
+    BLAS choice: :func:`fdo.net.dockerrun.host_blas_env`).
+    """
     src = Path(os.path.relpath(sc.path.resolve().parent, project_dir.resolve())).as_posix()
     src = src if src.startswith(".") else f"./{src}"
     volumes = [f"{src}:{SCENARIO_DIR}:ro", f"{VOLUME}:{RUN_DIR}"]
@@ -113,7 +120,7 @@ def compose_dict(sc: Scenario, project_dir: Path) -> dict[str, Any]:
             "image": IMAGE,
             "build": ".",
             "command": command,
-            "environment": _environment(),
+            "environment": _environment() | dict(env or {}),
             "volumes": volumes,
             "depends_on": {"router": {"condition": "service_healthy"}},
             "healthcheck": {
@@ -126,7 +133,7 @@ def compose_dict(sc: Scenario, project_dir: Path) -> dict[str, Any]:
     return {"services": services, "volumes": {VOLUME: {}}}
 
 
-def compose_yaml(sc: Scenario, project_dir: Path) -> str:
+def compose_yaml(sc: Scenario, project_dir: Path, env: Mapping[str, str] | None = None) -> str:
     """The compose file's text, with a header saying how it was made and how to run it."""
     rel = Path(os.path.relpath(sc.path.resolve(), project_dir.resolve())).as_posix()
     p = project_name(sc)
@@ -140,15 +147,17 @@ def compose_yaml(sc: Scenario, project_dir: Path) -> str:
         "# Parameters: FDO_CLOCK (virtual|wall), FDO_RUN (run id), FDO_METHOD, FDO_IMAGE,\n"
         f"# {LINGER_ENV} (s to keep serving metrics on :{METRICS_PORT} after the run).\n"
     )
-    return head + _emit(compose_dict(sc, project_dir), 0)
+    return head + _emit(compose_dict(sc, project_dir, env), 0)
 
 
 #: The stack's overlay network (attachable: a node outside the stack can join the run).
 NETWORK = "fdo"
 
 
-def stack_dict(sc: Scenario, project_dir: Path) -> dict[str, Any]:
-    """The stack file (``docker stack deploy``) as a mapping.
+def stack_dict(
+    sc: Scenario, project_dir: Path, env: Mapping[str, str] | None = None
+) -> dict[str, Any]:
+    """The stack file (``docker stack deploy``) as a mapping (``env`` as in :func:`compose_dict`).
 
     The scenario travels as a swarm config (no host path on any node); the run directory is
     the recorder container's own ``/run/fdo``, copied out with ``docker cp`` after the run;
@@ -175,7 +184,7 @@ def stack_dict(sc: Scenario, project_dir: Path) -> dict[str, Any]:
         services[name] = {
             "image": IMAGE,
             "command": command,
-            "environment": _environment(),
+            "environment": _environment() | dict(env or {}),
             "configs": config,
             "networks": [NETWORK],
             "deploy": deploy,

@@ -409,6 +409,21 @@ def _failover(sc: Scenario, opts: RunOptions) -> bool:
     return failover(sc, method_for(sc, design(sc), opts.method), wall=True)
 
 
+def host_blas_env() -> dict[str, str]:
+    """This host's OpenBLAS kernel settings (``OPENBLAS_CORETYPE``, ``OPENBLAS_L2_SIZE``, ...).
+
+    A container's OpenBLAS picks its kernel from the CPU; a host that forces one (some
+    processors need it) computes the last bits differently. ``--run`` hands the host's
+    settings to every node so that a container run equals ``fdo simulate`` on this host bit
+    for bit. The thread count is the image's own (one thread, as the launcher's nodes).
+    """
+    return {
+        k: v
+        for k, v in sorted(os.environ.items())
+        if k.startswith("OPENBLAS_") and k != "OPENBLAS_NUM_THREADS"
+    }
+
+
 def _env(opts: RunOptions, run: str) -> dict[str, str]:
     return dict(
         os.environ,
@@ -433,7 +448,7 @@ def compose_run(sc: Scenario, out: Path, opts: RunOptions) -> int:
         with sigterm_interrupts():
             staged = _stage(sc, tmp)
             file = tmp / "docker-compose.yml"
-            file.write_text(compose_yaml(staged, tmp))
+            file.write_text(compose_yaml(staged, tmp, host_blas_env()))
             base = [*eng.compose, "-p", project, "-f", str(file)]
             env = _env(opts, run)
             say(f"{' '.join([Path(eng.compose[0]).name, *eng.compose[1:]])} project {project}")
@@ -490,7 +505,7 @@ def stack_run(sc: Scenario, out: Path, opts: RunOptions) -> int:
     try:
         with sigterm_interrupts():
             staged = _stage(sc, tmp)
-            d = stack_dict(staged, tmp)
+            d = stack_dict(staged, tmp, host_blas_env())
             d["configs"]["scenario"]["name"] = f"{name}-scenario"  # one config per run
             file = tmp / "stack.yml"
             file.write_text(_emit(d, 0))

@@ -117,6 +117,30 @@ def test_build_without_a_compiler_is_one_clear_line(tmp_path: Path) -> None:
     assert not (tmp_path / "b").exists()
 
 
+def test_a_failed_build_is_summed_up_by_its_first_module(tmp_path: Path) -> None:
+    """What mypy prints for two type errors in a module: the summary names the module, the
+    first error's line and what it said, and how many there were."""
+    pkg = tmp_path / "fdo" / "agent"
+    pkg.mkdir(parents=True)
+    for d in (tmp_path / "fdo", pkg):
+        (d / "__init__.py").write_text("")
+    (pkg / "bad.py").write_text("x: int = 'a'\n\ny: str = 1\n")
+    r = subprocess.run(
+        [sys.executable, "-m", "mypy", "--no-incremental", "fdo/agent/bad.py"],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+    )
+    assert r.returncode == 1
+    line = compiled.failure_summary(r.stdout + r.stderr)
+    assert line.startswith("fdo.agent.bad, line 1: Incompatible types in assignment"), line
+    assert line.endswith("(2 errors in all)")
+    assert "\n" not in line
+    assert compiled.failure_summary("gcc: fatal error\nerror: command failed\n") == (
+        "error: command failed"
+    )
+
+
 @pytest.fixture(scope="module")
 def build(tmp_path_factory: pytest.TempPathFactory) -> Path:
     if shutil.which("cc") is None:

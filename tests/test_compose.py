@@ -259,6 +259,32 @@ def test_node_healthcheck_marker(tmp_path: Path, monkeypatch: pytest.MonkeyPatch
     assert os.path.isabs(READY_FILE)
 
 
+def test_run_hands_the_host_blas_choice_to_every_node(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A host that forces an OpenBLAS kernel gets the same kernel in its containers (the
+    thread count stays the image's); a host that forces none adds nothing."""
+    from fdo.net.compose import stack_dict
+    from fdo.net.dockerrun import host_blas_env
+
+    sc = load_scenario(example("paper"))
+    for k in [k for k in os.environ if k.startswith("OPENBLAS_")]:
+        monkeypatch.delenv(k)
+    assert host_blas_env() == {}
+    monkeypatch.setenv("OPENBLAS_CORETYPE", "Haswell")
+    monkeypatch.setenv("OPENBLAS_L2_SIZE", "262144")
+    monkeypatch.setenv("OPENBLAS_NUM_THREADS", "4")
+    blas = host_blas_env()
+    assert blas == {"OPENBLAS_CORETYPE": "Haswell", "OPENBLAS_L2_SIZE": "262144"}
+    for d in (compose_dict(sc, tmp_path, blas), stack_dict(sc, tmp_path, blas)):
+        nodes = {k: v for k, v in d["services"].items() if k != "router"}
+        assert len(nodes) == sc.N + 2
+        for svc in nodes.values():
+            assert svc["environment"]["OPENBLAS_CORETYPE"] == "Haswell"
+            assert svc["environment"]["OPENBLAS_L2_SIZE"] == "262144"
+            assert "OPENBLAS_NUM_THREADS" not in svc["environment"]
+
+
 def test_stack_file(tmp_path: Path) -> None:
     out = tmp_path / "stack.yml"
     r = run_fdo("compose", str(example("ring-multihop")), "--stack", "--out", str(out))

@@ -73,6 +73,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from fdo.agent.baselines import options as opt
 from fdo.agent.baselines.fullstate import (
@@ -128,8 +129,8 @@ class FiniteTimeDesign:
     l: Array  # (nz,) chain gains
     ex: Array  # (nz,) chain exponents
     a: Array  # (nz,) the a_{r-1-q} of each chain coordinate
-    row_of: Array  # (nz,) the output row feeding each chain coordinate (int)
-    head: Array  # (nz,) the position of its chain's z_hat_0 in s (int)
+    row_of: NDArray[np.int64]  # (nz,) the output row feeding each chain coordinate
+    head: NDArray[np.int64]  # (nz,) the position of its chain's z_hat_0 in s
     shift: Array  # (nz, nz) z_hat_{q+1} within each chain
 
     @property
@@ -156,7 +157,9 @@ def design_agent(
     T = ob.T_alpha
     X_z = basis.T @ np.linalg.pinv(T @ basis.T)
     X = np.hstack([X_z, U.T])
-    parts: dict[str, list[Array]] = {k: [] for k in ("l", "ex", "a", "row", "head")}
+    parts: dict[str, list[Array]] = {k: [] for k in ("l", "ex", "a")}
+    rows: list[NDArray[np.int64]] = []
+    heads: list[NDArray[np.int64]] = []
     chain_poles = []
     nz = T.shape[0]
     shift = np.zeros((nz, nz))
@@ -172,8 +175,8 @@ def design_agent(
         parts["l"].append(chain_gains(p))
         parts["ex"].append(chain_exponents(alpha, r))
         parts["a"].append(np.asarray(ch.a[::-1], dtype=np.float64))
-        parts["row"].append(np.full(r, ch.row, dtype=np.float64))
-        parts["head"].append(np.full(r, off, dtype=np.float64))
+        rows.append(np.full(r, ch.row, dtype=np.int64))
+        heads.append(np.full(r, off, dtype=np.int64))
         shift[off : off + r - 1, off + 1 : off + r] = np.eye(r - 1)
         off += r
     return FiniteTimeDesign(
@@ -185,8 +188,8 @@ def design_agent(
         l=np.concatenate(parts["l"]),
         ex=np.concatenate(parts["ex"]),
         a=np.concatenate(parts["a"]),
-        row_of=np.concatenate(parts["row"]).astype(np.int64),
-        head=np.concatenate(parts["head"]).astype(np.int64),
+        row_of=np.concatenate(rows),
+        head=np.concatenate(heads),
         shift=shift,
     )
 
