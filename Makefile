@@ -32,7 +32,7 @@ fast: $(STAMP)
 lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
-	$(BIN)/mypy
+	$(BIN)/python -m tools.typecheck
 
 # FDO_COMPILED=0: the suite tests the pure-Python modules whatever a local make fast left
 # behind (tests/test_compiled.py makes and tests a compiled build of its own).
@@ -54,7 +54,7 @@ test-latest:
 	@$(LATEST)/bin/pip list --format=freeze | grep -iE '^(numpy|scipy|mypy|ruff|pytest|eclipse-zenoh|typer)=' | tr '\n' ' '; echo
 	$(LATEST)/bin/ruff check .
 	$(LATEST)/bin/ruff format --check .
-	$(LATEST)/bin/mypy
+	$(LATEST)/bin/python -m tools.typecheck
 	FDO_COMPILED=0 $(LATEST)/bin/pytest -q -m 'not slow and not netns and not docker'
 
 clean:

@@ -136,25 +136,65 @@ def build_dir() -> Path:
     return Path(env) if env else PACKAGE / "_compiled"
 
 
-def _sources(root: Path) -> list[Path]:
-    """Every ``.py`` file of the package under ``root``, its subpackages' links followed."""
-    out: list[Path] = []
-    for d, dirs, files in os.walk(root, followlinks=True):
-        dirs[:] = sorted(x for x in dirs if x not in ("__pycache__", "_compiled"))
-        out += (Path(d) / f for f in files if f.endswith(".py"))
-    return sorted(out)
+#: The subpackages kept outside ``fdo/`` in a checkout (the design's top-level folders,
+#: mapped by pyproject.toml's ``package-dir``); in an installed wheel they lie inside it.
+OUTSIDE = ("fdo.agent", "fdo.plant", "fdo.netem", "fdo.topology")
 
 
-def _stats(root: Path) -> dict[str, list[int]]:
-    return {
-        str(p.relative_to(root)): [(s := p.stat()).st_size, s.st_mtime_ns] for p in _sources(root)
-    }
+def source_tree() -> dict[str, Path]:
+    """Every ``.py`` file of the package: its path in the package tree (``fdo/agent/kernel.py``)
+    and where it lies (``agent/kernel.py`` in a checkout, the same in a wheel).
+
+    The subpackages are located without being imported (their specs only), so this works
+    before :func:`use` has put the compiled modules in place.
+    """
+    roots = {Path("fdo"): PACKAGE}
+    for name in OUTSIDE:
+        spec = importlib.util.find_spec(name)
+        locs = list(spec.submodule_search_locations or []) if spec is not None else []
+        if locs and not Path(locs[0]).resolve().is_relative_to(PACKAGE):
+            roots[Path(*name.split("."))] = Path(locs[0]).resolve()
+    out: dict[str, Path] = {}
+    for rel, root in roots.items():
+        for d, dirs, files in os.walk(root):
+            dirs[:] = sorted(x for x in dirs if x not in ("__pycache__", "_compiled"))
+            for f in files:
+                if f.endswith(".py"):
+                    p = Path(d) / f
+                    out[(rel / p.relative_to(root)).as_posix()] = p
+    return dict(sorted(out.items()))
 
 
-def _fingerprint(root: Path) -> str:
+def stage(dest: Path) -> dict[str, Path]:
+    """The package's sources laid out under ``dest`` as the wheel lays them (``dest/fdo/...``),
+    as hard links where the file system allows (copies elsewhere); returns what
+    :func:`source_tree` gave. What mypy and mypyc read: they follow file paths, not
+    ``package-dir``."""
+    import shutil
+
+    tree = source_tree()
+    for rel, p in tree.items():
+        target = dest / rel
+        target.parent.mkdir(parents=True, exist_ok=True)
+        if target.exists():
+            if target.stat().st_ino == p.stat().st_ino:
+                continue
+            target.unlink()
+        try:
+            os.link(p, target)
+        except OSError:
+            shutil.copy2(p, target)
+    return tree
+
+
+def _stats(tree: dict[str, Path]) -> dict[str, list[int]]:
+    return {rel: [(s := p.stat()).st_size, s.st_mtime_ns] for rel, p in tree.items()}
+
+
+def _fingerprint(tree: dict[str, Path]) -> str:
     h = hashlib.sha256()
-    for p in _sources(root):
-        h.update(str(p.relative_to(root)).encode() + b"\0" + p.read_bytes() + b"\0")
+    for rel, p in tree.items():
+        h.update(rel.removeprefix("fdo/").encode() + b"\0" + p.read_bytes() + b"\0")
     return h.hexdigest()
 
 
@@ -167,7 +207,8 @@ def _check(path: Path) -> tuple[Build, dict[str, object]]:
         meta = json.loads(man.read_text())
         if meta.get("python") != sys.implementation.cache_tag or meta.get("ext") != EXT:
             return Build(path, False, f"built for another Python ({meta.get('python')})"), meta
-        if meta.get("stats") != _stats(PACKAGE) and meta.get("sources") != _fingerprint(PACKAGE):
+        tree = source_tree()
+        if meta.get("stats") != _stats(tree) and meta.get("sources") != _fingerprint(tree):
             return Build(path, False, "built from other sources (a file of fdo changed)"), meta
         files = meta.get("files")
         if not isinstance(files, dict) or not all(
@@ -266,15 +307,14 @@ def build(out: Path | None = None) -> Build:
     for mod in ("mypyc", "setuptools"):
         if importlib.util.find_spec(mod) is None:
             raise BuildError(f"no {mod}: pip install 'fdo[fast]' (mypy and setuptools)")
-    before = _stats(PACKAGE)
-    fingerprint = _fingerprint(PACKAGE)
+    tree = source_tree()
+    before = _stats(tree)
+    fingerprint = _fingerprint(tree)
     with tempfile.TemporaryDirectory(prefix="fdo-compiled-") as tmp:
         src = Path(tmp)
-        shutil.copytree(
-            PACKAGE,
-            src / "fdo",
-            ignore=shutil.ignore_patterns("__pycache__", "_compiled", "*.so"),
-        )
+        for rel, p in tree.items():
+            (src / rel).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(p, src / rel)
         files = [str(Path(*m.split(".")).with_suffix(".py")) for m in MODULES]
         (src / "mypy.ini").write_text(
             _MYPY_INI.format(version="{}.{}".format(*sys.version_info[:2]))
@@ -307,7 +347,7 @@ def build(out: Path | None = None) -> Build:
         for f in names.values():
             (new / f).parent.mkdir(parents=True, exist_ok=True)
             shutil.copy2(src / f, new / f)
-    if _stats(PACKAGE) != before:
+    if _stats(source_tree()) != before:
         shutil.rmtree(new, ignore_errors=True)
         raise BuildError("the sources changed while they were being compiled: build again")
     manifest = {

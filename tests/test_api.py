@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import importlib
 import re
+import subprocess
+import sys
 import zipfile
 from pathlib import Path
 
@@ -90,3 +93,19 @@ def _wall_only(a: fdo.Run, b: fdo.Run) -> bool:
     da.pop("wall_seconds", None)
     db.pop("wall_seconds", None)
     return da == db
+
+
+def test_the_checkout_has_one_path_per_module() -> None:
+    """No symbolic links in the tree, and the design's top-level folders import only as
+    fdo.*: from the checkout's root, a bare ``import topology`` is refused by name."""
+    files = subprocess.run(
+        ["git", "ls-files", "-s"], cwd=ROOT, capture_output=True, text=True, check=True
+    ).stdout.splitlines()
+    assert files and not [f for f in files if f.startswith("120000")]
+    for pkg in ("agent", "plant", "netem", "topology"):
+        r = subprocess.run(
+            [sys.executable, "-c", f"import {pkg}"], cwd=ROOT, capture_output=True, text=True
+        )
+        assert r.returncode == 1 and f"import fdo.{pkg}, not {pkg}" in r.stderr, r.stderr
+        mod = importlib.import_module(f"fdo.{pkg}")
+        assert Path(mod.__file__ or "").parent == ROOT / pkg

@@ -49,8 +49,8 @@ def _manifest(path: Path, **change: object) -> Path:
     m: dict[str, object] = {
         "python": sys.implementation.cache_tag,
         "ext": compiled.EXT,
-        "sources": compiled._fingerprint(compiled.PACKAGE),
-        "stats": compiled._stats(compiled.PACKAGE),
+        "sources": compiled._fingerprint(compiled.source_tree()),
+        "stats": compiled._stats(compiled.source_tree()),
         "files": {},
         "built": "test",
     }
@@ -89,7 +89,7 @@ def test_a_build_that_does_not_match_is_not_imported(
 
 
 def test_sources_are_compared_by_content_when_their_times_differ(tmp_path: Path) -> None:
-    touched = {f: [size, t + 1] for f, (size, t) in compiled._stats(compiled.PACKAGE).items()}
+    touched = {f: [size, t + 1] for f, (size, t) in compiled._stats(compiled.source_tree()).items()}
     # The same bytes with other times (a fresh checkout of the same commit): usable.
     assert compiled._check(_manifest(tmp_path / "b", stats=touched))[0].usable
     # Other bytes: not, whatever the times say.
@@ -227,7 +227,7 @@ def test_a_virtual_swarm_of_compiled_agents_is_simulate_to_the_bit(
 def test_the_manifest_fingerprints_the_package_that_is_imported(build: Path) -> None:
     man = json.loads((build / compiled.MANIFEST).read_text())
     assert (ROOT / "fdo").resolve() == compiled.PACKAGE
-    assert man["sources"] == compiled._fingerprint(compiled.PACKAGE)
+    assert man["sources"] == compiled._fingerprint(compiled.source_tree())
     # The compiled modules and the one library mypyc puts them in.
     (lib,) = set(man["files"]) - set(compiled.MODULES)
     assert lib.endswith("__mypyc") and set(compiled.MODULES) <= set(man["files"])

@@ -1,5 +1,12 @@
 """Offline design: per-agent observability, CN sets (Algorithm 1), rows ``T*``, routes, the plan."""
 
+# One path per module: this folder is the package fdo.topology (pyproject.toml's package-dir),
+# never a top-level "topology" imported from a checkout's root as a second copy.
+if __name__ != "fdo.topology":
+    raise ImportError(
+        f"import fdo.topology, not {__name__} (the folder is a part of the package fdo)"
+    )
+
 from fdo.topology.cnsets import NoComplementarySet, choose_cn_sets
 from fdo.topology.observability import (
     AgentObservability,
