@@ -22,7 +22,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from fdo.agent.rate import RatePolicy
-from fdo.topology.observability import Array
+from fdo.types import Array
 
 __all__ = [
     "KIND_X",

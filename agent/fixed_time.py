@@ -58,7 +58,7 @@ from fdo.agent.core import (
 from fdo.agent.kernel import CHUNK, KernelChannel
 from fdo.agent.rate import Trigger
 from fdo.topology import AgentPlan, Flow, Plan
-from fdo.topology.observability import Array
+from fdo.types import Array
 
 __all__ = [
     "HISTORY",

@@ -28,7 +28,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.linalg import expm, solve_discrete_are
 
-from fdo.topology.observability import Array
+from fdo.types import Array
 
 __all__ = [
     "default_covariances",

@@ -45,7 +45,7 @@ from math import comb
 import numpy as np
 from scipy.linalg.lapack import dgesv
 
-from fdo.topology.observability import Array
+from fdo.types import Array
 
 __all__ = [
     "CHUNK",

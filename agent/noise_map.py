@@ -23,8 +23,8 @@ from scipy.linalg import expm
 
 from fdo.agent.fixed_time import wls_solver
 from fdo.agent.kernel import KernelChannel
-from fdo.topology.observability import Array
 from fdo.topology.plan import AgentPlan, Plan
+from fdo.types import Array
 
 __all__ = [
     "EVERY",

@@ -39,7 +39,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import block_diag, expm
 
-from fdo.topology.observability import Array
+from fdo.types import Array
 
 __all__ = ["MAX_HEARTBEAT", "TRIGGERS", "RatePolicy", "Trigger"]
 

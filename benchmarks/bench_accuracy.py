@@ -52,7 +52,7 @@ from fdo.config.scenario import OutputNoise, Scenario
 from fdo.config.scenario import load_scenario as _load
 from fdo.engine.inprocess import run_scenario
 from fdo.study.metrics import evaluate, kalman_reference
-from fdo.topology.observability import Array
+from fdo.types import Array
 
 CLEAN = "examples/paper.toml"
 NOISY = "examples/paper-noisy.toml"

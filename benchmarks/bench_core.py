@@ -26,7 +26,7 @@ from fdo.agent.kernel import KernelChannel
 from fdo.config.design import design
 from fdo.config.scenario import Scenario, load_scenario
 from fdo.engine.inprocess import run_method
-from fdo.topology.observability import Array
+from fdo.types import Array
 
 EXAMPLE = "examples/paper.toml"
 DURATION = 10.0

@@ -41,7 +41,7 @@ from fdo.engine.inprocess import run_method
 from fdo.engine.record import RunRecord
 from fdo.study.outputs import write_run
 from fdo.study.painter import Painter
-from fdo.topology.observability import Array
+from fdo.types import Array
 
 EXAMPLE = Path(__file__).resolve().parent.parent / "examples" / "paper.toml"
 

@@ -31,7 +31,7 @@ from fdo.study.metrics import RunMetrics, error_norms, evaluate
 from fdo.study.outputs import write_run
 from fdo.topology import Plan
 from fdo.topology.cnsets import Objective
-from fdo.topology.observability import Array
+from fdo.types import Array
 
 __all__ = ["Run", "design", "load_scenario", "simulate"]
 

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import expm
 
-from fdo.topology.observability import Array
+from fdo.types import Array
 
 __all__ = [
     "NOISE_BLOCK",

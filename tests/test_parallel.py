@@ -18,7 +18,7 @@ from fdo.engine.inprocess import run_method, run_scenario
 from fdo.engine.partition import cut_weight, groups_of, link_weights
 from fdo.engine.record import RunRecord
 from fdo.errors import RunError
-from fdo.topology.observability import Array
+from fdo.types import Array
 from tests.helpers import run_fdo, short_file
 
 

@@ -51,12 +51,12 @@ from fdo.topology.modes import modal_masks
 from fdo.topology.observability import (
     RANK_TOL,
     AgentObservability,
-    Array,
     extend_basis,
     pivot_rows,
     unit_rows,
 )
 from fdo.topology.routes import Adjacency, hops_to, out_lists, shortest_route
+from fdo.types import Array
 
 #: ``paper``: Algorithm 1 (fewest CN members); ``float-hops``: per agent, fewest rows x hops;
 #: ``bandwidth``: fewest floats on the edges with shared delivery, jointly (topology/joint.py).

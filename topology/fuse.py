@@ -49,8 +49,8 @@ import dataclasses
 
 import numpy as np
 
-from fdo.topology.observability import Array
 from fdo.topology.plan import Flow, Plan
+from fdo.types import Array
 
 __all__ = [
     "MIN_GAIN",

@@ -56,12 +56,12 @@ from fdo.topology.observability import (
     RANK_TOL,
     TIE_TOL,
     AgentObservability,
-    Array,
     extend_basis,
     unit_rows,
 )
 from fdo.topology.routes import Adjacency
 from fdo.topology.trees import bfs_parents
+from fdo.types import Array
 
 __all__ = ["JOINT_BUDGET", "JointResult", "joint_cn_sets", "shared_cost"]
 

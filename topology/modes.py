@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from fdo.topology.observability import Array
+from fdo.types import Array
 
 __all__ = ["COND_MAX", "IN_TOL", "OUT_TOL", "SEP_MIN", "modal_masks"]
 

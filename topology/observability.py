@@ -26,7 +26,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import NDArray
+
+from fdo.types import Array
 
 __all__ = [
     "RANK_TOL",
@@ -44,7 +45,6 @@ __all__ = [
     "unobservable_direction",
 ]
 
-Array = NDArray[np.float64]
 
 #: Relative tolerance below which a residual counts as "adds no rank".
 RANK_TOL = 1e-9

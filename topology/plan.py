@@ -21,9 +21,10 @@ from typing import Any
 import numpy as np
 
 from fdo.topology.cnsets import DEFAULT_BUDGET, Objective, choose_cn_sets
-from fdo.topology.observability import Array, Channel, agent_observability
+from fdo.topology.observability import Channel, agent_observability
 from fdo.topology.routes import Adjacency, edges
 from fdo.topology.trees import OriginTree, out_tree, shared_loads
+from fdo.types import Array
 
 __all__ = [
     "PLAN_VERSION",

@@ -26,10 +26,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from fdo.topology.cnsets import NoComplementarySet, Objective, _choose_rows, choose_cn_sets
-from fdo.topology.observability import RANK_TOL, Array, agent_observability, orthonormal_rows
+from fdo.topology.observability import RANK_TOL, agent_observability, orthonormal_rows
 from fdo.topology.plan import AgentPlan, Flow, Plan
 from fdo.topology.routes import Adjacency, hops_to
 from fdo.topology.trees import out_tree
+from fdo.types import Array
 
 __all__ = ["Replanner", "ViewPlan", "restrict"]
 

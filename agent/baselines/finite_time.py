@@ -73,7 +73,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
 from fdo.agent.baselines import options as opt
 from fdo.agent.baselines.fullstate import (
@@ -86,8 +85,9 @@ from fdo.agent.baselines.fullstate import (
 )
 from fdo.agent.baselines.options import number_option, option_error, pole_set
 from fdo.agent.core import SystemSpec
-from fdo.topology.observability import Array, Channel, agent_observability
+from fdo.topology.observability import Channel, agent_observability
 from fdo.topology.routes import in_neighbours
+from fdo.types import Array, IntArray
 
 __all__ = [
     "SECTION",
@@ -129,8 +129,8 @@ class FiniteTimeDesign:
     l: Array  # (nz,) chain gains
     ex: Array  # (nz,) chain exponents
     a: Array  # (nz,) the a_{r-1-q} of each chain coordinate
-    row_of: NDArray[np.int64]  # (nz,) the output row feeding each chain coordinate
-    head: NDArray[np.int64]  # (nz,) the position of its chain's z_hat_0 in s
+    row_of: IntArray  # (nz,) the output row feeding each chain coordinate
+    head: IntArray  # (nz,) the position of its chain's z_hat_0 in s
     shift: Array  # (nz, nz) z_hat_{q+1} within each chain
 
     @property
@@ -158,8 +158,8 @@ def design_agent(
     X_z = basis.T @ np.linalg.pinv(T @ basis.T)
     X = np.hstack([X_z, U.T])
     parts: dict[str, list[Array]] = {k: [] for k in ("l", "ex", "a")}
-    rows: list[NDArray[np.int64]] = []
-    heads: list[NDArray[np.int64]] = []
+    rows: list[IntArray] = []
+    heads: list[IntArray] = []
     chain_poles = []
     nz = T.shape[0]
     shift = np.zeros((nz, nz))

@@ -38,8 +38,8 @@ import numpy as np
 from fdo.agent.baselines.options import hold_option, number_option, poles_option, x0_range_option
 from fdo.agent.core import KIND_X, CoreStats, Message, MethodFlow, SystemSpec
 from fdo.topology import Plan
-from fdo.topology.observability import Array
 from fdo.topology.routes import edges, in_neighbours, is_strongly_connected, out_neighbours
+from fdo.types import Array
 
 __all__ = [
     "STAGES_CUBIC",

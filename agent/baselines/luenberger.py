@@ -66,7 +66,8 @@ from fdo.agent.baselines.fullstate import (
 )
 from fdo.agent.baselines.options import number_option, pole_set
 from fdo.agent.core import SystemSpec
-from fdo.topology.observability import RANK_TOL, Array, obsv, pivot_rows
+from fdo.topology.observability import RANK_TOL, obsv, pivot_rows
+from fdo.types import Array
 
 __all__ = [
     "Decomposition",

@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from fdo.topology.observability import Array
+from fdo.types import Array
 
 __all__ = [
     "FINITE_TIME",

@@ -15,7 +15,7 @@ from fdo.config.design import checked_method
 from fdo.config.scenario import Scenario, load_scenario, warn
 from fdo.errors import InputError
 from fdo.study.metrics import RunMetrics
-from fdo.topology.observability import Array
+from fdo.types import Array
 
 
 def compare_cmd(

@@ -36,9 +36,10 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from fdo.topology.observability import Array, observable_basis
+from fdo.topology.observability import observable_basis
 from fdo.topology.plan import build_plan
 from fdo.topology.routes import Adjacency
+from fdo.types import Array
 
 #: Fixed by the brief: the kernel observer's parameters and the sample period.
 T_DELTA = 1.0

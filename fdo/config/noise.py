@@ -18,9 +18,9 @@ from fdo.config.scenario import Scenario
 from fdo.netem import check_routes
 from fdo.topology import Plan
 from fdo.topology.fuse import fuse_plan, weight_schedule
-from fdo.topology.observability import Array
 from fdo.topology.routes import hops_to
 from fdo.topology.trees import out_tree
+from fdo.types import Array
 
 
 def output_var(sc: Scenario) -> float:

@@ -32,11 +32,11 @@ from fdo.netem.profiles import OPTIONAL_FIELDS, PROFILE_FIELDS, TEXT_FIELDS
 from fdo.plant import Disturbance, Plant, Sensors
 from fdo.topology.observability import (
     AgentObservability,
-    Array,
     agent_observability,
     observable_basis,
     unobservable_direction,
 )
+from fdo.types import Array
 
 # --- the schema ---------------------------------------------------------------------------
 # A dict maps allowed keys to sub-schemas; a list means "array of tables of this schema";

@@ -32,7 +32,7 @@ from dataclasses import dataclass
 
 from fdo.engine.runtime import AgentRuntime, Forward
 from fdo.engine.wire import Bundle
-from fdo.topology.observability import Array
+from fdo.types import Array
 
 __all__ = ["DEADLINE", "GRACE", "AgentDriver", "WallPolicy"]
 

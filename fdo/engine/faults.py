@@ -47,9 +47,9 @@ from fdo.engine.wire import Bundle
 from fdo.errors import InputError
 from fdo.netem import Netem
 from fdo.netem.model import route_ticks
-from fdo.topology.observability import Array
 from fdo.topology.replan import Replanner, ViewPlan
 from fdo.topology.routes import edges as graph_edges
+from fdo.types import Array
 
 Progress = Callable[[int], None]
 

@@ -23,9 +23,9 @@ from fdo.engine.parallel import run_groups
 from fdo.engine.record import RunRecord
 from fdo.engine.traffic import EdgeCount, NetemLog
 from fdo.netem import Netem
-from fdo.topology.observability import Array
 from fdo.topology.routes import Adjacency
 from fdo.topology.routes import edges as graph_edges
+from fdo.types import Array
 
 __all__ = ["run_method", "run_scenario"]
 

@@ -57,7 +57,7 @@ from fdo.engine.traffic import EdgeCount, NetemRow
 from fdo.engine.wire import Block, Bundle, block_fields
 from fdo.errors import RunError
 from fdo.netem import Netem
-from fdo.topology.observability import Array
+from fdo.types import Array
 
 __all__ = ["AHEAD", "Group", "GroupResult", "run_groups"]
 

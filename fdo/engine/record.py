@@ -15,7 +15,7 @@ import numpy as np
 from fdo.engine.badmsg import by_kind
 from fdo.engine.driver import AgentDriver
 from fdo.engine.traffic import EdgeCount, NetemLog
-from fdo.topology.observability import Array
+from fdo.types import Array
 
 __all__ = ["AgentRecord", "Latency", "ProcessStats", "RunRecord"]
 

@@ -58,7 +58,7 @@ from fdo.engine.hops import BLOCK, HopTable
 from fdo.engine.traffic import EdgeCount, NetemRow
 from fdo.engine.wire import Block, Bundle
 from fdo.netem import Netem
-from fdo.topology.observability import Array
+from fdo.types import Array
 
 __all__ = ["AgentRuntime", "Forward"]
 

@@ -25,7 +25,7 @@ import numpy as np
 
 from fdo.agent.core import KIND_X, KIND_Z
 from fdo.engine.badmsg import MAX_BUNDLE_BYTES
-from fdo.topology.observability import Array
+from fdo.types import Array
 
 __all__ = [
     "WIRE_VERSION",

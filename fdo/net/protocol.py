@@ -28,7 +28,7 @@ import msgpack
 import numpy as np
 
 from fdo.engine.wire import packer
-from fdo.topology.observability import Array
+from fdo.types import Array
 
 VERSION = 1
 PREFIX = "fdo/@v1"

@@ -21,7 +21,7 @@ from fdo.config.tomlwrite import dumps
 from fdo.engine.inprocess import run_method
 from fdo.study.metrics import EdgeMetrics, RunMetrics, kalman_run
 from fdo.study.outputs import write_run
-from fdo.topology.observability import Array
+from fdo.types import Array
 
 #: The noisy variant runs at least this long, so that every method has settled in the window
 #: the steady-state RMS is taken over (the last half: 10-20 s; issue 14).

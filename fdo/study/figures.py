@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from fdo.topology.observability import Array
+from fdo.types import Array
 
 #: Why a run directory has no figures when matplotlib is absent (the container image).
 NO_MATPLOTLIB = "skipped: matplotlib is not installed (pip install 'fdo[figures]')"

@@ -25,7 +25,7 @@ from fdo.agent.kalman import default_covariances, kalman_filter
 from fdo.config.scenario import Scenario
 from fdo.engine.record import AgentRecord, RunRecord
 from fdo.engine.traffic import EdgeCount
-from fdo.topology.observability import Array
+from fdo.types import Array
 
 __all__ = [
     "CONVERGED",

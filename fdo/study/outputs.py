@@ -18,7 +18,7 @@ from fdo.engine.record import RunRecord
 from fdo.study import figures as figs
 from fdo.study.metrics import RunMetrics, error_norms, evaluate
 from fdo.study.painter import FIGURE_JOBS, Painter
-from fdo.topology.observability import Array
+from fdo.types import Array
 
 #: The figures of a run directory (``figures=True`` and matplotlib installed).
 FIGURES = ("states.png", "errors.png")

@@ -59,8 +59,8 @@ from fdo.net.nodes.held import RESEND_AFTER, Held, Histogram, add_range, hold_bo
 from fdo.net.prom import NodeMetrics
 from fdo.net.protocol import Keys, ProtocolError, arr, finite, pack, uint, unpack, y_message
 from fdo.net.transport import Handler, Publisher, Transport, ZenohOptions, wait_matched
-from fdo.topology.observability import Array
 from fdo.topology.routes import Adjacency, in_neighbours, out_neighbours
+from fdo.types import Array
 
 #: Estimates per batch sent to the recorder.
 EST_BATCH = 100

@@ -48,8 +48,8 @@ from fdo.net.transport import Transport, ZenohOptions
 from fdo.study.figures import available
 from fdo.study.outputs import write_run
 from fdo.study.painter import Painter
-from fdo.topology.observability import Array
 from fdo.topology.routes import edges as graph_edges
+from fdo.types import Array
 
 STATUS_EVERY = 0.5
 #: The recorder's journal, in the run directory until the run is written.
