@@ -16,26 +16,35 @@ The packages (each also a top-level folder of the source tree; docs/architecture
 - :mod:`fdo.config` scenarios, :mod:`fdo.net` the processes on Zenoh, :mod:`fdo.cli` the CLI.
 """
 
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING as _TYPE_CHECKING
+from typing import Any as _Any
 
-from fdo import compiled
+from fdo import compiled as _compiled
 from fdo.errors import InputError, RunError
 
 # Before any other module of the package: the per-sample modules come from a compiled build
 # when there is one made from these very sources (fdo.compiled; pure Python otherwise).
-compiled.use()
+_compiled.use()
 
-if TYPE_CHECKING:
+if _TYPE_CHECKING:
     from fdo.api import Run, design, load_scenario, simulate
+
+#: The names the notebook API (:mod:`fdo.api`) lends this package, imported on first use.
+_API = ("Run", "design", "load_scenario", "simulate")
 
 __all__ = ["InputError", "Run", "RunError", "design", "load_scenario", "simulate"]
 
 
-def __getattr__(name: str) -> Any:
+def __getattr__(name: str) -> _Any:
     # The API pulls in numpy, scipy and the engine: a node process (python -m fdo) that
     # never uses it should not pay for it at start-up.
-    if name in ("Run", "design", "load_scenario", "simulate"):
+    if name in _API:
         from fdo import api
 
         return getattr(api, name)
     raise AttributeError(f"module 'fdo' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    # What a notebook's completion and dir(fdo) offer: the public names, not the imports.
+    return sorted(__all__)

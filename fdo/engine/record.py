@@ -135,6 +135,13 @@ class AgentRecord:
             views=[(int(j), bool(u), float(t), int(k)) for j, u, t, k in d.get("views", [])],
         )
 
+    def __repr__(self) -> str:
+        return (
+            f"AgentRecord(agent {self.id}: {self.messages_received} messages, "
+            f"{self.floats_received} floats received, {self.bad_messages} bad, "
+            f"{self.late_messages} late, {self.relayed} relayed)"
+        )
+
 
 @dataclass
 class RunRecord:
@@ -151,3 +158,39 @@ class RunRecord:
     y: list[Array] = field(default_factory=list)  # each agent's outputs (K, m_i)
     #: The fault schedule as it happened (engine/faults.py FaultEvent), in time order.
     faults: list[Any] = field(default_factory=list)
+
+    def __repr__(self) -> str:
+        K, n = self.x.shape
+        span = f", {self.t[0]:g}-{self.t[-1]:g} s" if K else ""
+        faults = f", {len(self.faults)} fault event(s)" if self.faults else ""
+        return (
+            f"RunRecord({self.method}, {len(self.agents)} agents, {K} samples of n = {n}"
+            f"{span}, {len(self.edges)} edges{faults})"
+        )
+
+    def _repr_html_(self) -> str:
+        from html import escape
+
+        cols = ("agent", "messages received", "floats received", "bad", "late", "relayed")
+        head = "".join(f"<th>{c}</th>" for c in cols)
+        body = "".join(
+            "<tr>"
+            + "".join(
+                f"<td>{v}</td>"
+                for v in (
+                    a.id,
+                    a.messages_received,
+                    a.floats_received,
+                    a.bad_messages,
+                    a.late_messages,
+                    a.relayed,
+                )
+            )
+            + "</tr>"
+            for a in self.agents
+        )
+        cap = escape(repr(self))
+        return (
+            f"<table><caption>{cap}</caption><thead><tr>{head}</tr></thead>"
+            f"<tbody>{body}</tbody></table>"
+        )

@@ -121,6 +121,17 @@ class AgentMetrics:
             faulted,
         )
 
+    def __repr__(self) -> str:
+        a = self.accuracy
+        return (
+            f"AgentMetrics(agent {self.id}: max error after the fixed time "
+            f"{_num(a.max_error_after_fixed_time)}, converged at "
+            f"{_num(a.convergence_time, 's')}, steady-state RMS {_num(a.rms_steady)})"
+        )
+
+    def _repr_html_(self) -> str:
+        return _html_table(_AGENT_COLUMNS, [_agent_row(self)])
+
 
 @dataclass(frozen=True)
 class EdgeMetrics:
@@ -346,6 +357,41 @@ class RunMetrics:
             extra={k: v for k, v in d.items() if k not in known},
         )
 
+    def __repr__(self) -> str:
+        worst_max = _worst(a.accuracy.max_error_after_fixed_time for a in self.agents)
+        worst_rms = _worst(a.accuracy.rms_steady for a in self.agents)
+        a, b = self.steady_window
+        return (
+            f"RunMetrics({self.scenario.get('name', '?')}, {self.method}, N = {self.N}, "
+            f"n = {self.n}, {self.samples} samples; worst agent: max error after "
+            f"t_delta + tau_bar = {self.fixed_time:g} s {_num(worst_max)}, steady-state RMS "
+            f"over [{a:g}, {b:g}) s {_num(worst_rms)}; "
+            f"{self.totals.floats_per_sending_sample:g} floats per sending sample)"
+        )
+
+    def _repr_html_(self) -> str:
+        a, b = self.steady_window
+        rows = [_agent_row(m) for m in self.agents]
+        if self.kalman is not None:
+            k = self.kalman.accuracy
+            rows.append(
+                [
+                    "centralised Kalman",
+                    _num(k.max_error_after_fixed_time),
+                    _num(k.convergence_time, "s"),
+                    _num(k.rms_steady),
+                    "-",
+                    "-",
+                ]
+            )
+        caption = (
+            f"{self.scenario.get('name', '?')}, {self.method}: N = {self.N}, n = {self.n}, "
+            f"{self.samples} samples of {self.dt:g} s; fixed time {self.fixed_time:g} s; "
+            f"steady-state window [{a:g}, {b:g}) s; "
+            f"{self.totals.floats_per_sending_sample:g} floats per sending sample"
+        )
+        return _html_table(_AGENT_COLUMNS, rows, caption)
+
 
 def _rms(v: Array) -> float:
     with np.errstate(over="ignore"):  # a diverged estimate's rms is inf, not a crash
@@ -510,3 +556,48 @@ def fault_metrics(run: RunRecord, thr: float) -> tuple[list[dict[str, Any]], dic
             if tail.size and not np.isnan(tail[-1]):
                 after[i + 1] = float(np.nanmax(tail))
     return out, after
+
+
+#: The columns of a notebook's table of agents (:meth:`RunMetrics._repr_html_`).
+_AGENT_COLUMNS = (
+    "agent",
+    "max error after fixed time",
+    "convergence time",
+    "steady-state RMS",
+    "messages received",
+    "bad messages",
+)
+
+
+def _num(v: float | None, unit: str = "") -> str:
+    if v is None:
+        return "none"
+    return f"{v:.3g}{' ' + unit if unit else ''}"
+
+
+def _worst(values: Any) -> float | None:
+    # "none" where any agent has no value: a missing estimate is the worst case
+    vs = list(values)
+    return None if not vs or any(v is None for v in vs) else max(vs)
+
+
+def _agent_row(m: AgentMetrics) -> list[str]:
+    a = m.accuracy
+    return [
+        str(m.id),
+        _num(a.max_error_after_fixed_time),
+        _num(a.convergence_time, "s"),
+        _num(a.rms_steady),
+        str(m.record.messages_received),
+        str(m.record.bad_messages),
+    ]
+
+
+def _html_table(columns: tuple[str, ...], rows: list[list[str]], caption: str = "") -> str:
+    """A plain HTML table (a notebook renders it; every cell escaped)."""
+    from html import escape
+
+    head = "".join(f"<th>{escape(c)}</th>" for c in columns)
+    body = "".join("<tr>" + "".join(f"<td>{escape(c)}</td>" for c in row) + "</tr>" for row in rows)
+    cap = f"<caption>{escape(caption)}</caption>" if caption else ""
+    return f"<table>{cap}<thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
