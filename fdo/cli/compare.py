@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import sys
 import time
 from pathlib import Path
 from typing import Annotated
@@ -14,6 +15,7 @@ from rich.console import Console
 from fdo.config.design import checked_method
 from fdo.config.scenario import Scenario, load_scenario, warn
 from fdo.errors import InputError
+from fdo.study import figures
 from fdo.study.metrics import RunMetrics
 from fdo.types import Array
 
@@ -71,6 +73,8 @@ def compare_cmd(
         raise InputError(
             f"expected a number > 0, found {noisy_duration:g}", field="--noisy-duration"
         )
+    if not figures.available():  # the slim install: the report's tables, not its PNGs
+        print(f"fdo: figures {figures.NO_MATPLOTLIB}", file=sys.stderr)
     cases = variants_of(sc, out, noisy_duration) if variants else [("scenario", sc.name, sc)]
     engine: Engine = _swarm_engine if swarm else in_process
     runs = []

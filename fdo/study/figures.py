@@ -38,6 +38,9 @@ def available() -> bool:
 
 
 def _plt(headless: bool) -> Any:
+    if not available():
+        # A figure handed to the caller cannot be skipped: say what to install, in one line.
+        raise ModuleNotFoundError(f"figures {NO_MATPLOTLIB}", name="matplotlib")
     import matplotlib
 
     if headless:  # writing files: no display needed; a notebook keeps its own backend
@@ -79,6 +82,8 @@ def plot_states(
     in inches (the text is known), where a tight layout would measure every tick label.
     Writes ``path`` (PNG); with ``path=None`` returns the matplotlib Figure instead.
     """
+    if path is not None and not available():
+        return None  # a run directory without matplotlib: no PNG (the caller says so)
     plt = _plt(path is not None)
     from matplotlib.collections import LineCollection
     from matplotlib.lines import Line2D
@@ -152,6 +157,8 @@ def plot_errors(
     ``faults``: ``(time, label)`` of each scheduled fault, marked by a red line.
     Writes ``path`` (PNG); with ``path=None`` returns the matplotlib Figure instead.
     """
+    if path is not None and not available():
+        return None  # a run directory without matplotlib: no PNG (the caller says so)
     plt = _plt(path is not None)
     fig, ax = plt.subplots(figsize=(10, 4))
     fig.subplots_adjust(left=0.9 / 10, right=1 - 0.2 / 10, bottom=0.55 / 4, top=1 - 0.4 / 4)
@@ -198,6 +205,8 @@ def plot_rate_tradeoff(
     title : the figure's title.
     headless : draw without a display.
     """
+    if path is not None and not available():
+        return None  # a report without matplotlib: no PNG (the caller says so)
     plt = _plt(headless)
     fig, ax = plt.subplots(figsize=(7.5, 4.5))
     b0, r0 = base

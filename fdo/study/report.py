@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 
 from fdo.study.compare import Variant, bandwidth, ratios
-from fdo.study.figures import _plt, plot_rate_tradeoff, plot_states
+from fdo.study.figures import NO_MATPLOTLIB, _plt, available, plot_rate_tradeoff, plot_states
 from fdo.study.rates import RateStudy, rate_table
 
 HOW = {
@@ -41,6 +41,8 @@ def _errors(r: Any) -> np.ndarray:
 
 def fig_agent_states(path: Path, v: Variant, agent: int = 1) -> None:
     """Paper Fig. 1: the states and one agent's estimates, kernel against Luenberger."""
+    if not available():
+        return
     plt = _plt(True)
     sc = v.scenario
     any_r = next(iter(v.results.values()))
@@ -80,6 +82,8 @@ def fig_agent_states(path: Path, v: Variant, agent: int = 1) -> None:
 
 def fig_method_errors(path: Path, v: Variant) -> None:
     """Paper Figs. 2-3: every method's error norm (one thin line per agent), Kalman dashed."""
+    if not available():
+        return
     plt = _plt(True)
     sc = v.scenario
     fig, ax = plt.subplots(figsize=(10, 4.2))
@@ -282,7 +286,9 @@ def rate_section(out: Path, study: RateStudy) -> list[str]:
         "predict the newest rows forward with e^{A (t - s)} (docs/scenario.md, `[rate]`). "
         "Payload bytes are every edge's bundles over the whole run, markers included.",
         "",
-        "![payload bytes against steady-state RMS](fig_rates.png)",
+        "![payload bytes against steady-state RMS](fig_rates.png)"
+        if available()
+        else f"Figure {NO_MATPLOTLIB}.",
         "",
         *rate_table(study),
         "",
@@ -362,6 +368,9 @@ def write_report(
             f"{v.scenario.reconstruction} reconstruction)"
         )
     lines += ["", "## Figures", ""]
+    if not available():  # the slim install: the tables without the PNGs, said so
+        figs = []
+        lines += [f"Figures {NO_MATPLOTLIB}.", ""]
     for f, cap in figs:
         lines += [f"![{cap}]({f})", "", f"*{cap}.*", ""]
     lines += ["## Accuracy", ""]
