@@ -1,6 +1,6 @@
 # Two entry points, both self-contained on a fresh machine with Python >= 3.11:
 #   make demo   set up .venv and run the paper-example swarm
-#   make test   set up .venv and run lint, types and the whole test suite
+#   make test   set up .venv and run lint, types, the docs build and the whole test suite
 # The development toolchain is locked (requirements/dev.lock, made by make lock); the
 # runtime dependencies stay ranges in pyproject.toml. make test-latest tries the newest
 # releases those ranges allow, in a venv of its own.
@@ -11,7 +11,7 @@ STAMP := $(VENV)/.installed
 LOCK := requirements/dev.lock
 LATEST := .venv-latest
 
-.PHONY: demo test lint setup clean fast lock test-latest
+.PHONY: demo test lint docs setup clean fast lock test-latest
 
 # The build backend comes from the lock too (no build isolation): nothing unpinned is installed.
 $(STAMP): pyproject.toml $(LOCK)
@@ -35,9 +35,14 @@ lint: $(STAMP)
 	$(BIN)/python -m tools.typecheck
 	$(BIN)/python -m tools.check_words
 
+# The API reference and docs/*.md as one site (Sphinx, numpydoc, MyST), offline, every warning an
+# error: a docstring that does not render fails the build. Open build/docs/index.html.
+docs: $(STAMP)
+	$(BIN)/sphinx-build -W -q -b html docs build/docs
+
 # FDO_COMPILED=0: the suite tests the pure-Python modules whatever a local make fast left
 # behind (tests/test_compiled.py makes and tests a compiled build of its own).
-test: lint
+test: lint docs
 	FDO_COMPILED=0 $(BIN)/pytest
 
 # Refresh the lock to the newest releases pyproject.toml allows (then run make test).

@@ -17,8 +17,7 @@ refused), then one of :data:`KINDS`:
 ``duplicate``       a bundle (or output sample) this agent already has, or a block twice in one
 ``reordered``       older than the newest bundle on its link (Zenoh delivers a link in order)
 ``stale``           a block before its origin starts, or one the agent has already used
-``future``          a sample further ahead than :data:`HORIZON` (no state
-                    is kept for it), or a block newer than the bundle that carries it
+``future``          a sample more than :data:`HORIZON` ahead, or a block newer than its bundle
 ``rejected``        (``core.``) a message a core refused (a runtime check should catch it first)
 
 A well-formed message forged with plausible content cannot be told from a real one (the real
