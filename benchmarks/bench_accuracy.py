@@ -67,7 +67,7 @@ OLD = ([1.0, 2.0, 3.0, 4.0, 5.0], 2.0)
 
 
 def load_scenario(path: str) -> Scenario:
-    """The scenario in the paper's fixed-lag form: these tables predate issue 14 (bench_beyond)."""
+    """The scenario in the paper's fixed-lag form (bench_beyond compares it with the fresh one)."""
     return dataclasses.replace(_load(path), reconstruction="fixed-lag")
 
 

@@ -1,4 +1,4 @@
-"""An agent process's Python work per output, without Zenoh (issue 11).
+"""An agent process's Python work per output, without Zenoh.
 
 Run: ``.venv/bin/python -m benchmarks.bench_agent_loop [--scenario examples/paper.toml]
 [--duration 5] [--repeat 3]``.

@@ -1,4 +1,4 @@
-"""The baselines' tuning sweep on the noisy delayed paper example (issue 14, item 5).
+"""The baselines' tuning sweep on the noisy delayed paper example.
 
 ``python -m benchmarks.bench_baselines [--quick]`` runs each baseline for 20 s on
 ``examples/paper-noisy.toml`` (constant 0.27 s delay, the paper's noise, seed 0) over a small

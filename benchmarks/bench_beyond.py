@@ -1,4 +1,4 @@
-"""Issue 14: the noisy paper example, 20 s, window [10, 20] s, against the centralised Kalman.
+"""The noisy paper example, 20 s, window [10, 20] s, against the centralised Kalman.
 
 ``python -m benchmarks.bench_beyond [TUNED.toml] [--seeds N]`` prints a markdown table
 (docs/accuracy.md quotes it): per kernel parameters (shipped, tuned), plan (minimal, fused)

@@ -14,7 +14,7 @@ is shared: compare medians, and runs taken at the same load):
 
 - ``--only runtime``: the paper example again with every core replaced by a replay of its
   own messages and estimates, so what is left is the delivery engine alone (runtimes,
-  drivers, bus: what the pre-refactor engine did in about 0.3 s).
+  drivers, bus).
 
 ``--repeat R`` runs each R times and prints the median and the least of each figure;
 ``--workers W`` also times the generated run's engine over W processes (``fdo simulate

@@ -1,4 +1,4 @@
-"""Bandwidth against steady-state accuracy at reduced and event-triggered rates (issue 10 item 4).
+"""Bandwidth against steady-state accuracy at reduced and event-triggered rates.
 
 ``python -m benchmarks.bench_rate [SCENARIO] [--duration S] [--quick]`` runs the kernel method
 in process on the noisy case (default ``examples/paper-noisy.toml``, 20 s, steady-state RMS of

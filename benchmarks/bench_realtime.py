@@ -158,9 +158,9 @@ class Sampler:
 
     def _run(self, pids: dict[str, int]) -> None:
         # At ordinary priority: a snapshot reads three files for each of about 100 threads
-        # (a few ms of CPU). Taken every 50 ms at real-time priority above the nodes', as it
-        # was until the fifteenth session, it stalled the nodes it measured: every agent's
-        # outputs came up to 20 ms late every 60 ms, all through the window.
+        # (a few ms of CPU). Taken every 50 ms at real-time priority above the nodes', it
+        # would stall the nodes it measures: every agent's outputs came up to 20 ms late every
+        # 60 ms, all through the window.
         time.sleep(self.skip)
         self.snaps.append(_snapshot(pids))
         end = time.time() + self.span

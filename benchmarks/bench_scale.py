@@ -5,7 +5,7 @@ Run: ``.venv/bin/python -m benchmarks.bench_scale [--sizes 25 32 64] [--duration
 For each size, ``fdo generate N --seed 0 --duration D`` run as a virtual-clock swarm
 (N + 2 processes): the whole command's wall time, bundles per used edge per sample (at most
 one), wire messages (the lookahead frames), payload and wire bytes (wire at most 1.3x
-payload is issue 10's target at N = 25), peak RSS per process, the largest error after the
+payload is the target at N = 25), peak RSS per process, the largest error after the
 fixed time, and whether the estimates are bit-identical to ``fdo simulate``; the CPU of
 every process (nodes are forked from one zygote unless ``--no-fork``).
 """

@@ -1,10 +1,10 @@
 """Shared relays on generated networks: floats per sample against Luenberger and the bound.
 
 For each size and seed (``fdo generate N --seed S``) and each objective -- ``paper``
-(Algorithm 1), ``float-hops`` (per agent, fewest rows x hops: the old bandwidth objective)
+(Algorithm 1), ``float-hops`` (per agent, fewest rows x hops, chosen agent by agent)
 and ``bandwidth`` (joint: fewest floats on the edges as the swarm sends them) -- prints the
 floats per sample the swarm sends with shared delivery (each origin's rows cross an edge
-once), the first version's unicast relaying, a Luenberger-type observer (n on every edge)
+once), per-flow unicast relaying of the same rows, a Luenberger-type observer (n on every edge)
 and the inflow bound ``sum_i (n - n_i)`` below which no delivery of every sample can go;
 also the edges in use (at most one bundle each per sample), ``exact`` (paper: every CN set
 proven minimum-size; float-hops: always; bandwidth: the joint plan proven optimal, by the
