@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pytest
 
-from fdo.study.figures import NO_MATPLOTLIB
+from fdo.study.figures import NO_FIGURE, NO_MATPLOTLIB
 from tests.helpers import variant_file
 
 HIDE = '''\
@@ -111,7 +111,22 @@ def test_swarm_up_virtual_clock(tmp_path: Path, env: dict[str, str]) -> None:
     r = _fdo(env, "swarm", "up", str(sc), "--out", str(out), "--clock", "virtual")
     assert r.returncode == 0, r.stdout + r.stderr
     assert "Traceback" not in r.stderr
-    assert NOTE in r.stdout + r.stderr or NO_MATPLOTLIB in (out / "metrics.json").read_text()
     assert _pngs(out) == []
     m = json.loads((out / "metrics.json").read_text())
     assert m["figures"] == NO_MATPLOTLIB
+
+
+def test_a_figure_asked_for_says_what_to_install(tmp_path: Path, env: dict[str, str]) -> None:
+    # In a notebook nothing can be skipped: the call fails, in one line that names the extra.
+    code = (
+        "import fdo\n"
+        f"run = fdo.simulate({str(variant_file(tmp_path, 'paper', 1.5))!r})\n"
+        "for plot in (run.plot_errors, run.plot_states):\n"
+        "    try:\n"
+        "        plot()\n"
+        "    except ModuleNotFoundError as e:\n"
+        "        print(e.name, e)\n"
+    )
+    r = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.splitlines() == [f"matplotlib {NO_FIGURE}"] * 2

@@ -11,6 +11,8 @@ from fdo.types import Array
 
 #: Why a run directory has no figures when matplotlib is absent (the container image).
 NO_MATPLOTLIB = "skipped: matplotlib is not installed (pip install 'fdo[figures]')"
+#: Why a figure asked for by a caller (``Run.plot_errors()``) cannot be drawn.
+NO_FIGURE = "drawing a figure needs matplotlib, which is not installed (pip install 'fdo[figures]')"
 #: Points drawn per curve at most: the figures are 1100 pixels wide, so more points only
 #: cost drawing time (a 32-agent run draws 500 curves of 3000 samples).
 MAX_POINTS = 1000
@@ -40,7 +42,7 @@ def available() -> bool:
 def _plt(headless: bool) -> Any:
     if not available():
         # A figure handed to the caller cannot be skipped: say what to install, in one line.
-        raise ModuleNotFoundError(f"figures {NO_MATPLOTLIB}", name="matplotlib")
+        raise ModuleNotFoundError(NO_FIGURE, name="matplotlib")
     import matplotlib
 
     if headless:  # writing files: no display needed; a notebook keeps its own backend
