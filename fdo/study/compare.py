@@ -19,7 +19,7 @@ from fdo.config.design import design, method_for
 from fdo.config.scenario import Scenario, load_scenario
 from fdo.config.tomlwrite import dumps
 from fdo.engine.inprocess import run_method
-from fdo.study.metrics import EdgeMetrics, RunMetrics, kalman_run
+from fdo.study.metrics import EdgeMetrics, KalmanMetrics, RunMetrics, reference_set
 from fdo.study.outputs import write_run
 from fdo.types import Array
 
@@ -72,6 +72,8 @@ class Variant:
     results: dict[str, MethodResult] = field(default_factory=dict)
     kalman: dict[str, Any] | None = None
     kalman_xhat: Array | None = None
+    #: The other centralised references (random-walk, white-noise model), as metrics.json's.
+    references: list[dict[str, Any]] = field(default_factory=list)
 
 
 def variants_of(
@@ -130,7 +132,9 @@ def run_variant(
     """Every method on one scenario; each method's run directory is ``out/<key>/<method>``."""
     v = Variant(key, title, sc)
     plan = design(sc)
-    _, xk, cov = kalman_run(sc)
+    X = sc.plant().trajectory(sc.K)
+    every = reference_set(sc, X, sc.sensors().record(X), slice(sc.K // 2, sc.K))
+    xk, cov = next(iter(every.values()))
     for name in methods:
         m = method_for(sc, plan, name)
         if progress is not None:
@@ -143,6 +147,11 @@ def run_variant(
     first = next(iter(v.results.values())).metrics.kalman
     v.kalman = {**cov, **(first.to_dict() if first is not None else {})}
     v.kalman_xhat = xk
+    r0 = next(iter(v.results.values()))
+    v.references = [
+        KalmanMetrics.alongside(label, p, xh, X, r0.t, r0.metrics).to_dict()
+        for label, (xh, p) in list(every.items())[1:]
+    ]
     return v
 
 

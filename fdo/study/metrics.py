@@ -16,12 +16,14 @@ whole run; ``floats_per_sending_sample`` over the samples from the edge's first 
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import numpy as np
 
-from fdo.agent.kalman import default_covariances, kalman_filter
+from fdo.agent import reference as refs
+from fdo.agent.kalman import kalman_filter
 from fdo.config.scenario import Scenario
 from fdo.engine.record import AgentRecord, RunRecord
 from fdo.engine.traffic import EdgeCount
@@ -39,6 +41,7 @@ __all__ = [
     "evaluate",
     "kalman_reference",
     "kalman_run",
+    "reference_set",
 ]
 
 #: Relative threshold of the convergence time.
@@ -247,15 +250,38 @@ class Totals:
 
 @dataclass(frozen=True)
 class KalmanMetrics:
-    """The centralised Kalman filter on all outputs (no delay): the accuracy reference."""
+    """A centralised Kalman filter on all outputs (no delay), labelled by its model
+    (:mod:`fdo.agent.reference`): the accuracy references."""
 
-    q: float
-    r: float
+    model: str
+    params: dict[str, float]
     accuracy: Accuracy
     xhat: Array = field(repr=False, compare=False)
 
     def to_dict(self) -> dict[str, Any]:
-        return {"q": self.q, "r": self.r, **asdict(self.accuracy)}
+        return {"model": self.model, **self.params, **asdict(self.accuracy)}
+
+    @classmethod
+    def alongside(
+        cls, model: str, params: dict[str, float], xhat: Array, x: Array, t: Array, m: RunMetrics
+    ) -> KalmanMetrics:
+        """The reference ``xhat`` of the trajectory ``x`` measured as the run ``m`` was (its
+        fixed time, threshold and steady window)."""
+        k_fixed = round(m.fixed_time / m.dt)
+        win = slice(round(m.steady_window[0] / m.dt), round(m.steady_window[1] / m.dt))
+        acc = Accuracy.of(xhat, x, t, k_fixed, m.convergence_threshold, win)
+        return cls(model, params, acc, xhat)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any], n: int) -> KalmanMetrics:
+        """Inverse of :meth:`to_dict` (the estimates are not in metrics.json: empty)."""
+        acc = Accuracy(**{k: d[k] for k in Accuracy.__dataclass_fields__})
+        params = {
+            k: float(v)
+            for k, v in d.items()
+            if k not in Accuracy.__dataclass_fields__ and k != "model"
+        }
+        return cls(str(d.get("model", refs.WHITE_NOISE)), params, acc, np.empty((0, n)))
 
 
 @dataclass
@@ -281,6 +307,7 @@ class RunMetrics:
     wall_seconds: float
     engine: str = "simulate"
     kalman: KalmanMetrics | None = None
+    references: list[KalmanMetrics] = field(default_factory=list)
     extra: dict[str, Any] = field(default_factory=dict)
 
     def agent(self, i: int) -> AgentMetrics:
@@ -309,6 +336,8 @@ class RunMetrics:
         }
         if self.kalman is not None:
             out["kalman"] = self.kalman.to_dict()
+        if self.references:
+            out["references"] = [k.to_dict() for k in self.references]
         out.update(self.extra)
         return out
 
@@ -319,10 +348,8 @@ class RunMetrics:
         K, dur = int(d["samples"]), float(d["duration"])
         edges = [EdgeMetrics.from_dict(e, K, dur) for e in d["edges"]]
         kal = d.get("kalman")
-        km = None
-        if kal is not None:
-            acc = Accuracy(**{k: kal[k] for k in Accuracy.__dataclass_fields__})
-            km = KalmanMetrics(float(kal["q"]), float(kal["r"]), acc, np.empty((0, int(d["n"]))))
+        km = None if kal is None else KalmanMetrics.from_dict(kal, int(d["n"]))
+        others = [KalmanMetrics.from_dict(r, int(d["n"])) for r in d.get("references", [])]
         known = set(cls.__dataclass_fields__) - {"extra"}
         return cls(
             scenario=d["scenario"],
@@ -343,6 +370,7 @@ class RunMetrics:
             wall_seconds=float(d["wall_seconds"]),
             engine=d.get("engine", "simulate"),
             kalman=km,
+            references=others,
             extra={k: v for k, v in d.items() if k not in known},
         )
 
@@ -353,23 +381,53 @@ def _rms(v: Array) -> float:
 
 
 def kalman_run(sc: Scenario) -> tuple[Array, Array, dict[str, float]]:
-    """``(X, x_kalman, (q, r))``: ``sc``'s plant trajectory and :func:`kalman_reference` on
+    """``(X, x_kalman, params)``: ``sc``'s plant trajectory and :func:`kalman_reference` on
     the outputs its sensors record of it."""
     X = sc.plant().trajectory(sc.K)
-    xk, cov = kalman_reference(sc, X, sc.sensors().record(X))
-    return X, xk, cov
+    xk, params = kalman_reference(sc, X, sc.sensors().record(X))
+    return X, xk, params
+
+
+def _r(sc: Scenario) -> float | None:
+    r = sc.baselines.get("kalman", {}).get("r")
+    return None if r is None else float(r)
 
 
 def kalman_reference(sc: Scenario, X: Array, Y: list[Array]) -> tuple[Array, dict[str, float]]:
-    """The centralised Kalman filter on all outputs, no delay: estimates and ``(q, r)``."""
+    """The model-matched centralised Kalman filter on all outputs, no delay
+    (:func:`fdo.agent.reference.model_matched`): estimates and parameters."""
+    m = refs.model_matched(
+        sc.A, np.vstack(sc.C), sc.dt, sc.process_noise, sc.output_noise.bound, refs.P0
+    )
+    r = _r(sc)
+    if r is not None:
+        m = dataclasses.replace(m, R=max(r, refs.R_FLOOR) * np.eye(m.R.shape[0]))
+    xk = kalman_filter(m, np.hstack(Y)).xhat
+    return xk, {"r": float(m.R[0, 0]), "p0": refs.P0}
+
+
+def reference_set(
+    sc: Scenario, X: Array, Y: list[Array], window: slice
+) -> dict[str, tuple[Array, dict[str, float]]]:
+    """Every centralised reference of :mod:`fdo.agent.reference` in one pass, by label: the
+    model-matched filter, the random-walk filter with ``q`` tuned on ``window`` (oracle),
+    and the white-noise-model filter (``[baselines.kalman]``'s ``q`` is its own; its ``r``
+    every filter's)."""
     kal = sc.baselines.get("kalman", {})
-    pn = sc.process_noise
-    q, r = default_covariances(sc.dt, sc.output_noise.bound, pn.kind, pn.amplitude, pn.bound)
-    q = float(kal.get("q", q))
-    r = float(kal.get("r", r))
-    C = np.vstack(sc.C)
-    xk = kalman_filter(sc.A, C, np.hstack(Y), sc.dt, q, r)
-    return xk, {"q": q, "r": r}
+    q = kal.get("q")
+    got = refs.references(
+        sc.A,
+        np.vstack(sc.C),
+        sc.dt,
+        sc.process_noise,
+        sc.output_noise.bound,
+        np.hstack(Y)[None],
+        X[None],
+        [window],
+        q_white=None if q is None else float(q),
+        r=_r(sc),
+    )
+    return {label: (v[0][0][0], v[0][1]) for label, v in got.items()}
 
 
 def _first_samples(run: RunRecord) -> dict[tuple[int, int], int]:
@@ -397,9 +455,12 @@ def evaluate(
     run
         The run's record (either engine).
     kalman
-        Also evaluate the centralised Kalman reference (needs the outputs ``run.y``).
+        Also evaluate the centralised references (need the outputs ``run.y``): the
+        model-matched filter as ``kalman``, the random-walk (``q`` tuned on the steady
+        window) and white-noise-model filters as ``references``.
     reference
-        The Kalman reference ``(x_hat, {"q", "r"})`` when the caller has it already.
+        The model-matched reference ``(x_hat, params)`` when the caller has it already (then
+        the other two are the caller's to evaluate).
     steady
         The steady-state window ``[t_a, t_b)`` in seconds; default: the last half of the run.
     """
@@ -426,11 +487,20 @@ def evaluate(
         EdgeMetrics.of(e, c, K, sc.duration, first.get(e)) for e, c in sorted(run.edges.items())
     ]
     km = None
+    others: list[KalmanMetrics] = []
     if kalman and (run.y or reference is not None):
         try:
-            xk, cov = reference if reference is not None else kalman_reference(sc, x, run.y)
-            km = KalmanMetrics(cov["q"], cov["r"], Accuracy.of(xk, x, t, k_fixed, thr, win), xk)
-        except (ValueError, np.linalg.LinAlgError) as e:  # the Riccati solver gave up
+            got = (
+                {refs.MODEL_MATCHED: reference}
+                if reference is not None
+                else reference_set(sc, x, run.y, win)
+            )
+            ms = [
+                KalmanMetrics(label, p, Accuracy.of(xk, x, t, k_fixed, thr, win), xk)
+                for label, (xk, p) in got.items()
+            ]
+            km, others = ms[0], ms[1:]
+        except (ValueError, np.linalg.LinAlgError) as e:  # a singular innovation covariance
             extra["kalman_unavailable"] = str(e).split(";")[0]
     return RunMetrics(
         scenario={"name": sc.name, "hash": sc.hash, "path": str(sc.path)},
@@ -450,6 +520,7 @@ def evaluate(
         totals=Totals.of(edges),
         wall_seconds=run.wall_seconds,
         kalman=km,
+        references=others,
         extra=extra,
     )
 

@@ -103,7 +103,7 @@ def fig_method_errors(path: Path, v: Variant) -> None:
             color="black",
             ls="--",
             lw=1,
-            label="centralised Kalman (all outputs, no delay)",
+            label="model-matched centralised Kalman (all outputs, no delay)",
         )
     ax.axvline(
         sc.t_delta + sc.tau_bar,
@@ -156,13 +156,22 @@ def accuracy_table(v: Variant) -> list[str]:
                 f"| {name} | {a.id} | {_g(acc.convergence_time, '.3f')} | "
                 f"{_g(acc.max_error_after_fixed_time)} | {_g(acc.rms_steady)} |"
             )
-    if v.kalman:
-        k = v.kalman
+    for k in _references(v):
         lines.append(
-            f"| centralised Kalman | all outputs | {_g(k.get('convergence_time'), '.3f')} | "
+            f"| centralised Kalman, {k.get('model', 'white-noise model')}{_q(k)} | all outputs | "
+            f"{_g(k.get('convergence_time'), '.3f')} | "
             f"{_g(k.get('max_error_after_fixed_time'))} | {_g(k.get('rms_steady'))} |"
         )
     return lines
+
+
+def _references(v: Variant) -> list[dict[str, Any]]:
+    """The centralised references of a variant, the model-matched filter first."""
+    return ([v.kalman] if v.kalman else []) + v.references
+
+
+def _q(k: dict[str, Any]) -> str:
+    return f" (q = {k['q']:.0e})" if "q" in k else ""
 
 
 def bandwidth_table(v: Variant, bw: dict[str, Any]) -> list[str]:
@@ -214,9 +223,16 @@ def findings(variants: list[Variant]) -> list[str]:
                 f"- {v.title}: **{name}**: largest error after {ft:g} s over all agents "
                 f"{worst:.2e}; steady-state RMS per agent " + ", ".join(_g(x) for x in rms) + "."
             )
-        if v.kalman:
+        refs = _references(v)
+        if refs:
             out.append(
-                f"- {v.title}: centralised Kalman reference RMS {_g(v.kalman.get('rms_steady'))}."
+                f"- {v.title}: centralised Kalman references' steady-state RMS (all outputs, "
+                "no delay): "
+                + ", ".join(
+                    f"{k.get('model', 'white-noise model')}{_q(k)} {_g(k.get('rms_steady'))}"
+                    for k in refs
+                )
+                + "."
             )
         out += _advantage(v)
     return out
