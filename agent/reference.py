@@ -57,6 +57,7 @@ __all__ = [
     "model_matched_estimates",
     "random_walk_grid",
     "random_walk_tuned",
+    "reference_estimates",
     "references",
     "white_noise",
 ]
@@ -236,37 +237,31 @@ def _padded(model: StateSpace, nz: int) -> tuple[Array, Array, Array]:
     return Phi, Q, P0
 
 
-def references(
+def reference_estimates(
     A: Array,
     C: Array,
     dt: float,
     dist: Disturbance,
     output_bound: float,
     Y: Array,
-    X: Array,
-    windows: list[slice],
     q_white: float | None = None,
     r: float | None = None,
     grid: Array = Q_GRID,
-) -> dict[str, list[tuple[Array, dict[str, float]]]]:
-    """Every reference on ``S`` records in one pass (the module docstring).
+) -> tuple[Array, dict[str, float], Array, dict[str, float], Array]:
+    """The model-matched, white-noise-model and every random-walk filter in one pass.
 
     Parameters
     ----------
     A, C, dt, dist, output_bound : as :func:`model_matched`.
     Y : the stacked outputs, ``(S, K, m)``.
-    X : the true states, ``(S, K, n)`` (the random-walk filter's tuning needs them).
-    windows : the sample ranges the random-walk filter is tuned on, each separately (one
-        ``q`` for all records).
     q_white : the white-noise-model filter's ``q`` (default: the disturbance's power).
     r : output noise variance of every filter (default ``b_y^2 / 3``).
     grid : the random-walk filter's candidate ``q``.
 
     Returns
     -------
-    ``{label: [(xhat (S, K, n), params), ...]}``: one entry for the model-matched and the
-    white-noise-model filters, one per window for the random-walk filter (whose params hold
-    its ``q`` and ``q_at_grid_top``, 1.0 when the best ``q`` is the grid's largest).
+    ``(xhat_mm (S, K, n), params_mm, xhat_white (S, K, n), params_white, xhat_grid (G, S,
+    K, n))``; ``params`` hold ``r``, ``p0`` and the white model's ``q``.
     """
     n = A.shape[0]
     q0, r0 = white_noise_covariances(dt, output_bound, dist.kind, dist.amplitude, dist.bound)
@@ -284,16 +279,49 @@ def references(
     Phi, Qs, P0s = (np.stack(a) for a in zip(*rows, strict=True))
     H = np.hstack([C, np.zeros((C.shape[0], nz - n))])
     xhat, *_ = kalman_filter_batch(Phi, H, Qs, mm.R, P0s, Y, n)
-    out: dict[str, list[tuple[Array, dict[str, float]]]] = {
-        MODEL_MATCHED: [(xhat[0], {"r": rr, "p0": P0})],
-        RANDOM_WALK: [],
-        WHITE_NOISE: [(xhat[1], {"q": qw, "r": rr, "p0": P0})],
-    }
-    g = xhat[2:]
+    return (
+        xhat[0],
+        {"r": rr, "p0": P0},
+        xhat[1],
+        {"q": qw, "r": rr, "p0": P0},
+        xhat[2:],
+    )
+
+
+def references(
+    A: Array,
+    C: Array,
+    dt: float,
+    dist: Disturbance,
+    output_bound: float,
+    Y: Array,
+    X: Array,
+    windows: list[slice],
+    q_white: float | None = None,
+    r: float | None = None,
+    grid: Array = Q_GRID,
+) -> dict[str, list[tuple[Array, dict[str, float]]]]:
+    """Every reference on ``S`` records in one pass (the module docstring).
+
+    Parameters
+    ----------
+    A, C, dt, dist, output_bound, Y, q_white, r, grid : as :func:`reference_estimates`.
+    X : the true states, ``(S, K, n)`` (the random-walk filter's tuning needs them).
+    windows : the sample ranges the random-walk filter is tuned on, each separately (one
+        ``q`` for all records).
+
+    Returns
+    -------
+    ``{label: [(xhat (S, K, n), params), ...]}``: one entry for the model-matched and the
+    white-noise-model filters, one per window for the random-walk filter (whose params hold
+    its ``q`` and ``q_at_grid_top``, 1.0 when the best ``q`` is the grid's largest).
+    """
+    x_mm, p_mm, x_wn, p_wn, g = reference_estimates(
+        A, C, dt, dist, output_bound, Y, q_white, r, grid
+    )
+    rw = []
     for w in windows:
         b = best_on(g, X, w)
         top = float(b == len(grid) - 1)
-        out[RANDOM_WALK].append(
-            (g[b], {"q": float(grid[b]), "r": rr, "p0": P0, "q_at_grid_top": top})
-        )
-    return out
+        rw.append((g[b], {"q": float(grid[b]), "r": p_mm["r"], "p0": P0, "q_at_grid_top": top}))
+    return {MODEL_MATCHED: [(x_mm, p_mm)], RANDOM_WALK: rw, WHITE_NOISE: [(x_wn, p_wn)]}

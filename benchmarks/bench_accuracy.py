@@ -33,6 +33,16 @@ the agent's, through the same fixed ``e^{A tau_bar} M_i^{-1}``. That bounds the 
 for any ``omega_h``, ``omega_bar``.
 
 ``--quick`` skips ``dt = 1e-4`` and the expected-RMS columns and uses fewer seeds.
+
+``--references [--seeds N]`` prints only table R instead: every agent's RMS over the
+centralised references' (fdo.agent.reference: model-matched, random-walk with ``q`` tuned on
+the window over all seeds, white-noise model), as a mean per-seed ratio with its 95 %
+confidence interval (Student's t over ``N`` seeds, default 32), on the transient window
+``[t_delta + tau_bar, 10]`` s and the steady window ``[10, 20]`` s of 20 s runs of
+``examples/paper-noisy.toml`` and ``examples/paper-noisy-tuned.toml`` as shipped (fresh
+reconstruction, minimal plan). RMS is the metrics' ``rms_steady``, per component:
+``sqrt(mean_{k, j} e_kj^2)`` (the error norm's RMS is ``sqrt(n)`` times it). The seeds run
+one after another in this process; the references take the seeds four at a time.
 """
 
 from __future__ import annotations
@@ -44,13 +54,15 @@ from typing import Any
 
 import numpy as np
 from scipy.linalg import expm
+from scipy.stats import t as student
 
+from fdo.agent import reference as kref
 from fdo.agent.kernel import KernelChannel
 from fdo.agent.noise_map import block_diag_series, channel_cov
-from fdo.config.design import design
+from fdo.config.design import design, method_for
 from fdo.config.scenario import OutputNoise, Scenario
 from fdo.config.scenario import load_scenario as _load
-from fdo.engine.inprocess import run_scenario
+from fdo.engine.inprocess import run_method, run_scenario
 from fdo.study.metrics import evaluate, kalman_reference
 from fdo.types import Array
 
@@ -290,7 +302,114 @@ def table_analysis(refs: list[float]) -> None:
     print(f"| bound | {cells} |")
 
 
+# --- R: against the centralised references -----------------------------------------------
+
+TUNED = "examples/paper-noisy-tuned.toml"
+#: Seeds whose references are filtered in one pass (memory: 14 filters x 4 x 20001 x 6).
+CHUNK = 4
+
+
+def _ci(r: Array) -> str:
+    """``mean [lo, hi]`` of per-seed ratios: Student's t 95 % interval of the mean."""
+    m = float(np.mean(r))
+    h = float(student.ppf(0.975, r.size - 1) * np.std(r, ddof=1) / np.sqrt(r.size))
+    return f"{m:.2f} [{m - h:.2f}, {m + h:.2f}]"
+
+
+def table_references(seeds: list[int]) -> None:
+    """Table R (module docstring)."""
+    scs = {
+        "paper-noisy": _load(NOISY).with_duration(20.0),
+        "paper-noisy-tuned": _load(TUNED).with_duration(20.0),
+    }
+    base = scs["paper-noisy"]
+    dt, K = base.dt, base.K
+    k0 = round((base.t_delta + base.tau_bar) / dt)
+    wins = {
+        f"[{k0 * dt:g}, 10]": slice(k0, round(10.0 / dt)),
+        "[10, 20]": slice(round(10.0 / dt), K),
+    }
+    plans = {name: design(sc) for name, sc in scs.items()}
+    C = np.vstack(base.C)
+    G = kref.Q_GRID.size
+    agent_ms = {name: np.zeros((len(seeds), sc.N, len(wins))) for name, sc in scs.items()}
+    ref_ms = {r: np.zeros((len(seeds), len(wins))) for r in (kref.MODEL_MATCHED, kref.WHITE_NOISE)}
+    grid_ms = np.zeros((G, len(seeds), len(wins)))
+    t0 = time.perf_counter()
+
+    def ms(xh: Array, x: Array, w: slice) -> Array:
+        return np.asarray(np.mean((xh[..., w, :] - x[..., w, :]) ** 2, axis=(-1, -2)))
+
+    for c in range(0, len(seeds), CHUNK):
+        part = seeds[c : c + CHUNK]
+        Xs, Ys = [], []
+        for j, s in enumerate(part, start=c):
+            sc_s = dataclasses.replace(base, seed=s)
+            X = sc_s.plant().trajectory(K)
+            Y = sc_s.sensors().record(X)
+            Xs.append(X)
+            Ys.append(np.hstack(Y))
+            for name, sc in scs.items():
+                sc_k = dataclasses.replace(sc, seed=s)
+                m = method_for(sc_k, plans[name], "kernel")
+                run = run_method(m, X, Y, sc_k.netem, dt, sc_k.adjacency)
+                for i in range(sc.N):
+                    agent_ms[name][j, i] = [ms(run.xhat[i], X, w) for w in wins.values()]
+            print(f"seed {s}: agents done ({time.perf_counter() - t0:.0f} s)", file=sys.stderr)
+        Xa, Ya = np.array(Xs), np.array(Ys)
+        pn = base.process_noise
+        x_mm, _, x_wn, p_wn, x_g = kref.reference_estimates(
+            base.A, C, dt, pn, base.output_noise.bound, Ya
+        )
+        sl = slice(c, c + len(part))
+        for wi, w in enumerate(wins.values()):
+            ref_ms[kref.MODEL_MATCHED][sl, wi] = ms(x_mm, Xa, w)
+            ref_ms[kref.WHITE_NOISE][sl, wi] = ms(x_wn, Xa, w)
+            grid_ms[:, sl, wi] = ms(x_g, Xa[None], w)
+        print(f"seeds {part}: references done ({time.perf_counter() - t0:.0f} s)", file=sys.stderr)
+    best = np.argmin(grid_ms.mean(axis=1), axis=0)  # per window, pooled over the seeds
+    rw = np.stack([grid_ms[best[wi], :, wi] for wi in range(len(wins))], axis=1)
+    refs_all = {**ref_ms, kref.RANDOM_WALK: rw}
+    print(
+        f"\n### R. Against the centralised references ({len(seeds)} seeds "
+        f"{seeds[0]}..{seeds[-1]}, 20 s runs, dt = {dt:g} s)\n"
+    )
+    print("| reference | window | RMS, mean over seeds | q |")
+    print("|---|---|---|---|")
+    for label, v in refs_all.items():
+        for wi, wname in enumerate(wins):
+            q = (
+                f"{kref.Q_GRID[best[wi]]:.0e} (grid 0, 1e-14 .. 1e-4)"
+                if label == kref.RANDOM_WALK
+                else (f"{p_wn['q']:.1e}" if label == kref.WHITE_NOISE else "-")
+            )
+            print(f"| {label} | {wname} | {np.mean(np.sqrt(v[:, wi])):.3e} | {q} |")
+    print(
+        "\nEach cell: mean over seeds of agent RMS / reference RMS (same seed), "
+        "[95 % confidence interval].\n"
+    )
+    print(
+        "| scenario | window | agent | agent RMS | / model-matched | / random-walk, q tuned "
+        "| / white-noise model |"
+    )
+    print("|---|---|---|---|---|---|---|")
+    for name, a in agent_ms.items():
+        for wi, wname in enumerate(wins):
+            for i in range(a.shape[1]):
+                ra = np.sqrt(a[:, i, wi])
+                cells = " | ".join(
+                    _ci(ra / np.sqrt(refs_all[r][:, wi]))
+                    for r in (kref.MODEL_MATCHED, kref.RANDOM_WALK, kref.WHITE_NOISE)
+                )
+                print(f"| {name} | {wname} | {i + 1} | {np.mean(ra):.3e} | {cells} |")
+    print(f"\n({time.perf_counter() - t0:.0f} s)")
+
+
 def main() -> None:
+    if "--references" in sys.argv[1:]:
+        n = int(sys.argv[sys.argv.index("--seeds") + 1]) if "--seeds" in sys.argv else 32
+        table_references(list(range(n)))
+        return
     quick = "--quick" in sys.argv[1:]
     t0 = time.perf_counter()
     table_dt(quick)
