@@ -1,4 +1,4 @@
-"""The kernel observer under noise: each agent's RMS against its expectation, and Kalman.
+"""The kernel observer under noise: each agent's RMS against its expectation, and the reference.
 
 Run with ``-s`` to see the numbers (they are in the assertion messages too). The expected
 mean square error of agent ``i`` over the metric's window (the last half of the run) is
@@ -14,8 +14,9 @@ expected one then lies, with probability ``1 - 2 P``, within
 ``sqrt(chi2_nu(P) / nu) .. sqrt(chi2_nu(1 - P) / nu)`` (:func:`_spread`, ``P = 1e-3``): for
 one 2.5 s window 0.06 .. 2.46, for six 0.48 .. 1.59. The spread is that wide because the
 window still holds the start-up (docs/accuracy.md, section D: one realisation scatters from
-2x to 8x the Kalman RMS). The Kalman reference (the centralised filter on all outputs, no
-delay) is printed as the yardstick; its ratio is what docs/accuracy.md reports.
+2x to 8x the white-noise-model filter's RMS). The model-matched Kalman reference (the
+centralised filter on all outputs, no delay, with the sine disturbance as oscillator states:
+fdo.agent.reference) is printed as the yardstick; docs/accuracy.md reports the ratios.
 """
 
 from __future__ import annotations
@@ -25,11 +26,12 @@ import dataclasses
 import numpy as np
 from scipy.stats import chi2
 
+from fdo.agent import reference as refs
+from fdo.agent.kalman import kalman_filter_batch
 from fdo.config.design import design
 from fdo.config.noise import expected_noise_rms
 from fdo.config.scenario import OutputNoise, ProcessNoise, Scenario, load_scenario
 from fdo.engine.inprocess import run_scenario
-from fdo.study.metrics import kalman_run
 from tests.helpers import example
 
 #: Probability of each tail of the spread (a correct estimator fails a seed that rarely).
@@ -79,17 +81,23 @@ def _measured_rms(sc: Scenario, seeds: list[int]) -> np.ndarray:
 
 
 def _kalman_rms(sc: Scenario, seeds: list[int]) -> float:
-    out = []
+    """The model-matched reference's RMS over the window, pooled over ``seeds`` (one pass)."""
+    Xs, Ys = [], []
     for s in seeds:
-        X, xk, _ = kalman_run(dataclasses.replace(sc, seed=s))
-        out.append(_ms(xk, X))
-    return float(np.sqrt(np.mean(out)))
+        sc_s = dataclasses.replace(sc, seed=s)
+        X = sc_s.plant().trajectory(sc.K)
+        Xs.append(X)
+        Ys.append(np.hstack(sc_s.sensors().record(X)))
+    m = refs.model_matched(sc.A, np.vstack(sc.C), sc.dt, sc.process_noise, sc.output_noise.bound)
+    xk, *_ = kalman_filter_batch(m.Phi, m.H, m.Q[None], m.R, m.P0, np.array(Ys), sc.n)
+    return float(np.sqrt(np.mean([_ms(x, X) for x, X in zip(xk[0], Xs, strict=True)])))
 
 
 def _table(label: str, got: np.ndarray, exp: np.ndarray, ref: float) -> str:
-    lines = [f"{label}: Kalman reference RMS {ref:.3e}"]
+    lines = [f"{label}: model-matched Kalman RMS {ref:.3e}"]
     lines += [
-        f"  agent {i}: RMS {g:.3e}, expected {e:.3e} (ratio {g / e:.2f}), {g / ref:.2f} x Kalman"
+        f"  agent {i}: RMS {g:.3e}, expected {e:.3e} (ratio {g / e:.2f}), "
+        f"{g / ref:.2f} x model-matched"
         for i, (g, e) in enumerate(zip(got, exp, strict=True), 1)
     ]
     return "\n".join(lines)
