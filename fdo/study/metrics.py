@@ -412,7 +412,11 @@ def reference_set(
     """Every centralised reference of :mod:`fdo.agent.reference` in one pass, by label: the
     model-matched filter, the random-walk filter with ``q`` tuned on ``window`` (oracle),
     and the white-noise-model filter (``[baselines.kalman]``'s ``q`` is its own; its ``r``
-    every filter's)."""
+    every filter's). A noise-free scenario gets the model-matched filter alone: the others
+    measure what a wrong noise model costs, of which such a run has nothing to show, at the
+    price of a dozen more filters over the run."""
+    if not sc.noisy:
+        return {refs.MODEL_MATCHED: kalman_reference(sc, X, Y)}
     kal = sc.baselines.get("kalman", {})
     q = kal.get("q")
     got = refs.references(
