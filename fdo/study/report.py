@@ -171,7 +171,7 @@ def _references(v: Variant) -> list[dict[str, Any]]:
 
 
 def _q(k: dict[str, Any]) -> str:
-    return f" (q = {k['q']:.0e})" if "q" in k else ""
+    return f" (q = {k['q']:.2g})" if "q" in k else ""
 
 
 def bandwidth_table(v: Variant, bw: dict[str, Any]) -> list[str]:
