@@ -7,8 +7,8 @@ A. the noise-free error floor, ``max_i max_{t >= t_delta + tau_bar} |x_hat_i - x
 B. against the kernel parameters (the same ``omega_h``, ``omega_bar`` for every agent): the
    noise-free floor, ``cond Gamma(t_delta)`` of the order-5 channel, the steady-state RMS of
    every agent on ``examples/paper-noisy.toml`` (its one noise realisation) beside the
-   centralised Kalman reference of ``fdo.study.metrics.evaluate``, and the *expected* RMS of the
-   worst agent (below);
+   model-matched centralised Kalman reference of ``fdo.study.metrics.evaluate``, and the
+   *expected* RMS of the worst agent (below);
 C. the parameters shipped in ``examples/paper-noisy.toml`` on the scenario's noise and on
    other noise seeds, and the same parameters noise-free on ``examples/paper.toml``;
 D. old against shipped parameters: the expected RMS split into its deterministic part (the
@@ -106,7 +106,7 @@ def rms(m: dict[str, Any]) -> list[float]:
 
 
 def kalman_rms(sc: Scenario) -> float:
-    """Steady-state RMS of the centralised Kalman reference (the metric's last half)."""
+    """Steady-state RMS of the model-matched Kalman reference (the metric's last half)."""
     X = sc.plant().trajectory(sc.K)
     Y = sc.sensors().record(X)
     xk, _ = kalman_reference(sc, X, Y)
@@ -218,12 +218,12 @@ def table_dt(quick: bool) -> None:
 def table_params(quick: bool, ref: float) -> None:
     clean, noisy = load_scenario(CLEAN), load_scenario(NOISY)
     print(
-        "\n### B. Against the kernel parameters (every agent the same; Kalman reference RMS "
+        "\n### B. Against the kernel parameters (every agent the same; model-matched Kalman RMS "
         f"{ref:.2e} on this noise, 3x = {3 * ref:.2e})\n"
     )
     print(
         "| omega_h | omega_bar | noise-free floor | cond Gamma(t_delta) | "
-        "RMS agent 1 | 2 | 3 | 4 | worst / Kalman | expected RMS, worst agent |"
+        "RMS agent 1 | 2 | 3 | 4 | worst / model-matched | expected RMS, worst agent |"
     )
     print("|---|---|---|---|---|---|---|---|---|---|")
     for name, om in OMEGA_SETS.items():
@@ -247,7 +247,7 @@ def table_shipped(quick: bool) -> list[float]:
     same = with_params(clean, noisy.omega, noisy.omega_bar)
     fl = floor(kernel_metrics(same))
     print(f"\nnoise-free floor with these parameters on {CLEAN}: {fl:.1e}")
-    print("\n| noise seed | Kalman RMS | RMS agent 1 | 2 | 3 | 4 | worst / Kalman |")
+    print("\n| noise seed | model-matched RMS | RMS agent 1 | 2 | 3 | 4 | worst / model-matched |")
     print("|---|---|---|---|---|---|---|")
     refs, runs = [], []
     for seed in range(4 if quick else 8):
@@ -269,9 +269,9 @@ def table_analysis(refs: list[float]) -> None:
     k = float(np.sqrt(np.mean(np.square(refs))))
     print(
         "\n### D. Expected RMS (no seed), its parts, and the bound for unbiased estimates "
-        f"(Kalman, pooled over {len(refs)} seeds: {k:.2e})\n"
+        f"(model-matched Kalman, pooled over {len(refs)} seeds: {k:.2e})\n"
     )
-    print("| parameters | agent | expected RMS | disturbance part | noise part | / Kalman |")
+    print("| parameters | agent | expected RMS | disturbance part | noise part | / model-matched |")
     print("|---|---|---|---|---|---|")
     shipped = (noisy.omega, noisy.omega_bar)
     for label, (om, wb) in (
