@@ -36,7 +36,7 @@ from fdo.topology.observability import (
     observable_basis,
     unobservable_direction,
 )
-from fdo.types import Array
+from fdo.types import Array, IntArray
 
 # --- the schema ---------------------------------------------------------------------------
 # A dict maps allowed keys to sub-schemas; a list means "array of tables of this schema";
@@ -116,7 +116,7 @@ class Scenario:
     hash: str
     A: Array
     C: list[Array]
-    adjacency: np.ndarray[Any, np.dtype[np.int64]]
+    adjacency: IntArray
     t_delta: float
     omega: list[list[float]]  # per agent (override or default)
     omega_bar: list[float]
@@ -362,16 +362,33 @@ def _profile(ctx: _Ctx, fld: str, spec: dict[str, Any], base: Path) -> Any:
         raise InputError(msg, source=ctx.source, field=fld) from None
 
 
-# --- loading ------------------------------------------------------------------------------
+# --- loading: one parser per section, called in the order the checks are documented -------
 
 
 def load_scenario(path: Path | str, kernels_of: Collection[int] | None = None) -> Scenario:
     """Read and validate a scenario file.
 
-    ``kernels_of`` limits the checks of the kernel parameters against each agent's
-    observability (the costly part at scale) to those agents; None checks every agent. A
-    node process checks its own agent only: the launcher, ``fdo plan`` or ``fdo compose``
-    checked the whole file before the plan it runs was made.
+    Each section has a parser of its own (``_system``, ``_agents``, ``_graph``, ``_plant``,
+    ``_observer``, ``_network``, ``_noise``; ``[rate]`` and ``[[fault]]`` in
+    :mod:`fdo.config.rate` and :mod:`fdo.config.faults`). The order they run in is part of
+    the format: a file with several faults reports the first of that order.
+
+    Parameters
+    ----------
+    path : the scenario file.
+    kernels_of : the agents whose kernel parameters are checked against their observability
+        (the costly part at scale); None checks every agent. A node process checks its own
+        agent only: the launcher, ``fdo plan`` or ``fdo compose`` checked the whole file
+        before the plan it runs was made.
+
+    Returns
+    -------
+    The validated :class:`Scenario`.
+
+    Raises
+    ------
+    InputError
+        One line naming the file and the field.
     """
     path = Path(path)
     src = str(path)
@@ -386,14 +403,57 @@ def load_scenario(path: Path | str, kernels_of: Collection[int] | None = None) -
         raise InputError(f"malformed TOML: {e}", source=src) from None
     _walk_finite(ctx, doc, "")
     _check(ctx, SCHEMA, doc, "")
-    warnings: list[str] = []
 
-    A = np.asarray(doc["system"]["A"], dtype=np.float64)
+    A = _system(ctx, doc["system"])
+    C, warnings = _agents(ctx, doc["agent"], A.shape[0])
+    adjacency = _graph(ctx, doc["graph"], len(C))
+    _observable(ctx, A, C)
+    pl = _plant(ctx, doc["plant"], A.shape[0])
+    kern = _observer(ctx, doc["observer"], doc["agent"], A, C, pl, kernels_of)
+    tau_bar, netem = _network(ctx, doc.get("network", {"tau_bar": 0.0}), adjacency, pl, path)
+    output_noise, process_noise = _noise(ctx, doc.get("noise", {}))
+
+    return Scenario(
+        name=str(doc["name"]),
+        path=path,
+        hash=hashlib.sha256(raw_bytes).hexdigest()[:16],
+        A=A,
+        C=C,
+        adjacency=adjacency,
+        t_delta=kern.t_delta,
+        omega=kern.omega,
+        omega_bar=kern.omega_bar,
+        interpolation=kern.interpolation,
+        tau_bar=tau_bar,
+        netem=netem,
+        dt=pl.dt,
+        duration=pl.duration,
+        x0=pl.x0,
+        seed=pl.seed,
+        output_noise=output_noise,
+        process_noise=process_noise,
+        baselines=dict(doc.get("baselines", {})),
+        description=str(doc.get("description", "")),
+        warnings=warnings,
+        doc=doc,
+        reconstruction=kern.reconstruction,
+        fuse=bool(doc.get("plan", {}).get("fuse", False)),
+        rate=rate_policies(doc, src),
+        faults=parse_faults(doc.get("fault", []), len(C), pl.duration, pl.dt, src),
+    )
+
+
+def _system(ctx: _Ctx, sec: dict[str, Any]) -> Array:
+    """``[system]``: the state matrix ``A``, square."""
+    A = np.asarray(sec["A"], dtype=np.float64)
     if A.shape[0] != A.shape[1]:
         raise ctx.fail("system.A", "a square matrix", f"{A.shape[0]}x{A.shape[1]}")
-    n = A.shape[0]
+    return A
 
-    agents = doc["agent"]
+
+def _agents(ctx: _Ctx, agents: list[dict[str, Any]], n: int) -> tuple[list[Array], list[str]]:
+    """``[[agent]]``: each agent's non-zero ``C_i`` of ``n`` columns, and a warning per pair of
+    identical ones (the paper assumes they differ; a run still makes sense)."""
     if not agents:
         raise ctx.fail("agent", "at least one [[agent]]", "none")
     C: list[Array] = []
@@ -404,17 +464,19 @@ def load_scenario(path: Path | str, kernels_of: Collection[int] | None = None) -
         if not np.any(Ci):
             raise ctx.fail(f"agent[{i}].C", "a non-zero matrix", "all zeros")
         C.append(Ci)
-    N = len(C)
-    for i in range(N):
-        for j in range(i + 1, N):
-            if C[i].shape == C[j].shape and np.array_equal(C[i], C[j]):
-                warnings.append(
-                    f"{src}: agent[{i + 1}].C and agent[{j + 1}].C are identical "
-                    "(the paper assumes the C_i differ)"
-                )
+    warnings = [
+        f"{ctx.source}: agent[{i + 1}].C and agent[{j + 1}].C are identical "
+        "(the paper assumes the C_i differ)"
+        for i in range(len(C))
+        for j in range(i + 1, len(C))
+        if C[i].shape == C[j].shape and np.array_equal(C[i], C[j])
+    ]
+    return C, warnings
 
-    adj_raw = doc["graph"]["adjacency"]
-    adjf = np.asarray(adj_raw, dtype=np.float64)
+
+def _graph(ctx: _Ctx, sec: dict[str, Any], N: int) -> IntArray:
+    """``[graph]``: the 0/1 ``N x N`` adjacency, without self-loops."""
+    adjf = np.asarray(sec["adjacency"], dtype=np.float64)
     if adjf.shape != (N, N):
         raise ctx.fail(
             "graph.adjacency", f"{N}x{N} (one row per agent)", f"{adjf.shape[0]}x{adjf.shape[1]}"
@@ -426,7 +488,11 @@ def load_scenario(path: Path | str, kernels_of: Collection[int] | None = None) -
     if np.any(np.diag(adjacency)):
         k = int(np.flatnonzero(np.diag(adjacency))[0])
         raise ctx.fail(f"graph.adjacency[{k}][{k}]", "0 on the diagonal (no self-loops)", 1)
+    return adjacency
 
+
+def _observable(ctx: _Ctx, A: Array, C: list[Array]) -> None:
+    """The agents together observe the whole state: ``(A, [C_1; ...; C_N])`` observable."""
     Ctot = np.vstack(C)
     try:
         with np.errstate(over="raise", invalid="raise"):
@@ -434,58 +500,85 @@ def load_scenario(path: Path | str, kernels_of: Collection[int] | None = None) -
     except (FloatingPointError, np.linalg.LinAlgError):
         big = float(np.max(np.abs(A)))
         raise ctx.fail("system.A", "entries whose products float64 can hold", big) from None
-    if rank < n:
+    if rank < A.shape[0]:
         direction = unobservable_direction(A, Ctot)
         vs = "[" + ", ".join(f"{x:.3g}" for x in direction) + "]"
         raise InputError(
             f"(A, C) is not observable: no agent sees the direction x = {vs}",
-            source=src,
+            source=ctx.source,
             field="agent[*].C",
         )
 
-    pl = doc["plant"]
-    dt = float(pl["dt"])
+
+@dataclass(frozen=True)
+class _PlantSection:
+    dt: float
+    duration: float
+    seed: int
+    x0: Array
+
+
+def _plant(ctx: _Ctx, sec: dict[str, Any], n: int) -> _PlantSection:
+    """``[plant]``: the sample period, the run's length (whole samples), the seed and ``x0``
+    (drawn from the seed, uniform in ``[-1, 1]^n``, when the file gives none)."""
+    dt = float(sec["dt"])
     _positive(ctx, "plant.dt", dt)
-    duration = float(pl["duration"])
+    duration = float(sec["duration"])
     _positive(ctx, "plant.duration", duration)
     _multiple_of(ctx, "plant.duration", duration, dt)
-    seed = int(pl.get("seed", 0))
+    seed = int(sec.get("seed", 0))
     if seed < 0:
         raise ctx.fail("plant.seed", "an integer >= 0", seed)
     x0: Array
-    if "x0" in pl:
-        x0 = np.asarray(pl["x0"], dtype=np.float64)
+    if "x0" in sec:
+        x0 = np.asarray(sec["x0"], dtype=np.float64)
         if x0.shape != (n,):
             raise ctx.fail("plant.x0", f"{n} values", len(x0))
     else:
         x0 = np.asarray(np.random.default_rng(seed).uniform(-1.0, 1.0, n), dtype=np.float64)
+    return _PlantSection(dt, duration, seed, x0)
 
-    ob = doc["observer"]
-    t_delta = float(ob["t_delta"])
+
+@dataclass(frozen=True)
+class _Kernels:
+    t_delta: float
+    omega: list[list[float]]
+    omega_bar: list[float]
+    interpolation: str
+    reconstruction: str
+
+
+def _observer(
+    ctx: _Ctx,
+    sec: dict[str, Any],
+    agents: list[dict[str, Any]],
+    A: Array,
+    C: list[Array],
+    pl: _PlantSection,
+    kernels_of: Collection[int] | None,
+) -> _Kernels:
+    """``[observer]`` and each ``[[agent]]``'s own ``omega`` / ``omega_bar``: the kernels.
+
+    The per-agent checks against the observability (enough distinct ``omega``, a
+    ``Gamma(t_delta)`` invertible in float64) run for the agents of ``kernels_of`` (all when
+    None); between the two comes the plant's growth over the run, which ``Gamma`` presumes.
+    """
+    dt = pl.dt
+    t_delta = float(sec["t_delta"])
     _positive(ctx, "observer.t_delta", t_delta)
     _multiple_of(ctx, "observer.t_delta", t_delta, dt)
-    if interpolation_raw(ob) == "cubic" and t_delta < 3 * dt * (1 - 1e-9):
+    if interpolation_raw(sec) == "cubic" and t_delta < 3 * dt * (1 - 1e-9):
         raise ctx.fail(
             "observer.t_delta", f"at least 3 dt = {3 * dt:g} (the cubic start-up)", t_delta
         )
-    if t_delta >= duration:
-        raise ctx.fail("observer.t_delta", f"less than plant.duration = {duration:g}", t_delta)
-    omega_bar_default = float(ob["omega_bar"])
+    if t_delta >= pl.duration:
+        raise ctx.fail("observer.t_delta", f"less than plant.duration = {pl.duration:g}", t_delta)
+    omega_bar_default = float(sec["omega_bar"])
     _positive(ctx, "observer.omega_bar", omega_bar_default)
-    interpolation = str(ob.get("interpolation", "cubic"))
-    if interpolation not in INTERPOLATIONS:
-        raise ctx.fail(
-            "observer.interpolation",
-            f"one of {', '.join(INTERPOLATIONS)}",
-            _describe(interpolation),
-        )
-    reconstruction = str(ob.get("reconstruction", "fresh"))
-    if reconstruction not in RECONSTRUCTIONS:
-        raise ctx.fail(
-            "observer.reconstruction",
-            f"one of {', '.join(RECONSTRUCTIONS)}",
-            _describe(reconstruction),
-        )
+    interpolation = _one_of(ctx, "observer.interpolation", interpolation_raw(sec), INTERPOLATIONS)
+    reconstruction = _one_of(
+        ctx, "observer.reconstruction", str(sec.get("reconstruction", "fresh")), RECONSTRUCTIONS
+    )
     omegas: list[list[float]] = []
     omega_bars: list[float] = []
     checked = range(1, len(agents) + 1) if kernels_of is None else kernels_of
@@ -493,7 +586,7 @@ def load_scenario(path: Path | str, kernels_of: Collection[int] | None = None) -
         if "omega" in ag:
             om, fld = [float(w) for w in ag["omega"]], f"agent[{i}].omega"
         else:
-            om, fld = [float(w) for w in ob["omega"]], "observer.omega"
+            om, fld = [float(w) for w in sec["omega"]], "observer.omega"
         if i in checked:
             _omega(ctx, fld, om, _representable(ctx, A, Ci, i).max_order)
         wb = float(ag.get("omega_bar", omega_bar_default))
@@ -501,33 +594,43 @@ def load_scenario(path: Path | str, kernels_of: Collection[int] | None = None) -
         omegas.append(om)
         omega_bars.append(wb)
 
-    _growth(ctx, A, duration, dt)
+    _growth(ctx, A, pl.duration, dt)
     for i, (ag, Ci, om, wb) in enumerate(zip(agents, C, omegas, omega_bars, strict=True), 1):
         if i not in checked:
             continue
         own = "omega" in ag or "omega_bar" in ag
         fld = f"agent[{i}].omega_bar" if own else "observer.omega_bar"
         _gamma_conditioned(ctx, fld, A, Ci, i, om, wb, t_delta, dt, interpolation)
+    return _Kernels(t_delta, omegas, omega_bars, interpolation, reconstruction)
 
-    net = doc.get("network", {"tau_bar": 0.0})
-    tau_bar = float(net["tau_bar"])
+
+def _one_of(ctx: _Ctx, fld: str, v: str, allowed: tuple[str, ...]) -> str:
+    if v not in allowed:
+        raise ctx.fail(fld, f"one of {', '.join(allowed)}", _describe(v))
+    return v
+
+
+def _network(
+    ctx: _Ctx, sec: dict[str, Any], adjacency: IntArray, pl: _PlantSection, path: Path
+) -> tuple[float, Netem]:
+    """``[network]``: the delay bound ``tau_bar`` and the emulated links, a default model
+    (delay profile, loss, burst) and ``[[network.edge]]`` overrides of graph edges.
+    Profiles that read files name them relative to the scenario's folder."""
+    dt = pl.dt
+    tau_bar = float(sec["tau_bar"])
     _positive(ctx, "network.tau_bar", tau_bar, allow_zero=True)
     _multiple_of(ctx, "network.tau_bar", tau_bar, dt)
     base = path.parent
-    loss = float(net.get("loss", 0.0))
-    if not 0 <= loss < 1:
-        raise ctx.fail("network.loss", "a probability in [0, 1)", loss)
+    loss = _loss(ctx, "network.loss", float(sec.get("loss", 0.0)))
     default_delay = (
-        _profile(ctx, "network.delay", net["delay"], base)
-        if "delay" in net
+        _profile(ctx, "network.delay", sec["delay"], base)
+        if "delay" in sec
         else make_profile("constant", {"value": 0.0}, base)
     )
-    burst = int(net.get("burst", 1))
-    if not 1 <= burst <= MAX_SAMPLES:
-        raise ctx.fail("network.burst", f"a whole number of samples in 1..{MAX_SAMPLES}", burst)
-    default = EdgeModel(default_delay, loss, burst)
+    burst = _burst(ctx, "network.burst", int(sec.get("burst", 1)))
+    N = adjacency.shape[0]
     overrides: dict[tuple[int, int], EdgeModel] = {}
-    for e_i, edge in enumerate(net.get("edge", []), 1):
+    for e_i, edge in enumerate(sec.get("edge", []), 1):
         fld = f"network.edge[{e_i}]"
         s, d = int(edge["src"]), int(edge["dst"])
         for key, node in (("src", s), ("dst", d)):
@@ -537,50 +640,34 @@ def load_scenario(path: Path | str, kernels_of: Collection[int] | None = None) -
             raise ctx.fail(fld, "an edge of graph.adjacency", f"{s} -> {d}, which is not one")
         if (s, d) in overrides:
             raise ctx.fail(fld, "one override per edge", f"a second one for {s} -> {d}")
-        el = float(edge.get("loss", loss))
-        if not 0 <= el < 1:
-            raise ctx.fail(f"{fld}.loss", "a probability in [0, 1)", el)
-        eb = int(edge.get("burst", burst))
-        if not 1 <= eb <= MAX_SAMPLES:
-            raise ctx.fail(f"{fld}.burst", f"a whole number of samples in 1..{MAX_SAMPLES}", eb)
+        el = _loss(ctx, f"{fld}.loss", float(edge.get("loss", loss)))
+        eb = _burst(ctx, f"{fld}.burst", int(edge.get("burst", burst)))
         prof = (
             _profile(ctx, f"{fld}.delay", edge["delay"], base) if "delay" in edge else default_delay
         )
         overrides[(s, d)] = EdgeModel(prof, el, eb)
-    netem = Netem(default=default, edges=overrides, seed=seed)
+    return tau_bar, Netem(
+        default=EdgeModel(default_delay, loss, burst), edges=overrides, seed=pl.seed
+    )
 
-    noise = doc.get("noise", {})
-    out_spec = noise.get("output", {"kind": "none"})
-    output_noise = _output_noise(ctx, out_spec)
-    process_noise = _process_noise(ctx, noise.get("process", {"kind": "none"}))
 
-    return Scenario(
-        name=str(doc["name"]),
-        path=path,
-        hash=hashlib.sha256(raw_bytes).hexdigest()[:16],
-        A=A,
-        C=C,
-        adjacency=adjacency,
-        t_delta=t_delta,
-        omega=omegas,
-        omega_bar=omega_bars,
-        interpolation=interpolation,
-        tau_bar=tau_bar,
-        netem=netem,
-        dt=dt,
-        duration=duration,
-        x0=x0,
-        seed=seed,
-        output_noise=output_noise,
-        process_noise=process_noise,
-        baselines=dict(doc.get("baselines", {})),
-        description=str(doc.get("description", "")),
-        warnings=warnings,
-        doc=doc,
-        reconstruction=reconstruction,
-        fuse=bool(doc.get("plan", {}).get("fuse", False)),
-        rate=rate_policies(doc, src),
-        faults=parse_faults(doc.get("fault", []), N, duration, dt, src),
+def _loss(ctx: _Ctx, fld: str, p: float) -> float:
+    if not 0 <= p < 1:
+        raise ctx.fail(fld, "a probability in [0, 1)", p)
+    return p
+
+
+def _burst(ctx: _Ctx, fld: str, b: int) -> int:
+    if not 1 <= b <= MAX_SAMPLES:
+        raise ctx.fail(fld, f"a whole number of samples in 1..{MAX_SAMPLES}", b)
+    return b
+
+
+def _noise(ctx: _Ctx, sec: dict[str, Any]) -> tuple[OutputNoise, ProcessNoise]:
+    """``[noise]``: ``output`` (on every ``y_i``) and ``process`` (the plant's ``d_x``)."""
+    return (
+        _output_noise(ctx, sec.get("output", {"kind": "none"})),
+        _process_noise(ctx, sec.get("process", {"kind": "none"})),
     )
 
 
