@@ -68,11 +68,18 @@ OLD = ([1.0, 2.0, 3.0, 4.0, 5.0], 2.0)
 
 def load_scenario(path: str) -> Scenario:
     """The scenario in the paper's fixed-lag form: these tables predate issue 14 (bench_beyond)."""
-    return dataclasses.replace(_load(path), reconstruction="fixed-lag")
+    return dataclasses.replace(
+        (sc_ := _load(path)), system=dataclasses.replace(sc_.system, reconstruction="fixed-lag")
+    )
 
 
 def with_params(sc: Scenario, omega: list[list[float]], omega_bar: list[float]) -> Scenario:
-    return dataclasses.replace(sc, omega=[list(w) for w in omega], omega_bar=list(omega_bar))
+    return dataclasses.replace(
+        sc,
+        system=dataclasses.replace(
+            sc.system, omega=tuple(tuple(w) for w in omega), omega_bar=tuple(omega_bar)
+        ),
+    )
 
 
 def common(sc: Scenario, omega: list[float], omega_bar: float) -> Scenario:
@@ -198,7 +205,9 @@ def table_dt(quick: bool) -> None:
     for dt in [1e-2, 1e-3] + ([] if quick else [1e-4]):
         row = []
         for interp in ("linear", "cubic"):
-            sc = dataclasses.replace(base, dt=dt, interpolation=interp)
+            sc = dataclasses.replace(
+                base, system=dataclasses.replace(base.system, dt=dt, interpolation=interp)
+            )
             row.append(floor(kernel_metrics(sc)))
         print(f"| {dt:g} | {sc.K} | {row[0]:.1e} | {row[1]:.1e} |", flush=True)
 
@@ -239,7 +248,7 @@ def table_shipped(quick: bool) -> list[float]:
     print("|---|---|---|---|---|---|---|")
     refs, runs = [], []
     for seed in range(4 if quick else 8):
-        sc = dataclasses.replace(noisy, seed=seed)
+        sc = dataclasses.replace(noisy, system=dataclasses.replace(noisy.system, seed=seed))
         refs.append(kalman_rms(sc))
         runs.append(rms(kernel_metrics(sc)))
         mark = " (the scenario's)" if seed == noisy.seed else ""

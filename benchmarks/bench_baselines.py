@@ -70,7 +70,10 @@ def main() -> None:
         for n, opts in enumerate(grid[:2] if quick else grid):
             bl = {k: dict(v) for k, v in base.baselines.items()}
             bl[SECTION[method]] = {**bl.get(SECTION[method], {}), **opts}
-            r = rms(dataclasses.replace(base, baselines=bl), method)
+            r = rms(
+                dataclasses.replace(base, system=dataclasses.replace(base.system, baselines=bl)),
+                method,
+            )
             label = "default" if n == 0 else ", ".join(f"{k} = {v}" for k, v in opts.items())
             cells = " | ".join(f"{x:.2e}" for x in r)
             print(f"| {method} | {label} | {cells} | {max(r):.2e} | {max(r) / k_tuned:.1f} |")

@@ -34,7 +34,9 @@ def _half_ms(a: np.ndarray, x: np.ndarray) -> float:
 def kalman_ms(sc: Scenario, seeds: list[int]) -> float:
     out = []
     for s in seeds:
-        X, xk, _ = kalman_run(dataclasses.replace(sc, seed=s))
+        X, xk, _ = kalman_run(
+            dataclasses.replace(sc, system=dataclasses.replace(sc.system, seed=s))
+        )
         out.append(_half_ms(xk, X))
     return float(np.mean(out))
 
@@ -46,7 +48,9 @@ def row(sc: Scenario, seeds: list[int], k: float) -> str:
     exp = [np.sqrt(n * n + _half_ms(det.xhat[i], det.x)) / np.sqrt(k) for i, n in enumerate(nz)]
     ms = np.zeros(sc.N)
     for s in seeds:
-        run = run_scenario(dataclasses.replace(sc, seed=s), "kernel")
+        run = run_scenario(
+            dataclasses.replace(sc, system=dataclasses.replace(sc.system, seed=s)), "kernel"
+        )
         ms += [_half_ms(run.xhat[i], run.x) for i in range(sc.N)]
     got = np.sqrt(ms / len(seeds) / k)
     cells = " | ".join(f"{e:.2f} / {g:.2f}" for e, g in zip(exp, got, strict=True))
@@ -70,7 +74,9 @@ def main() -> None:
     for label, sc in (("shipped", shipped), ("tuned", tuned)):
         for fuse in (False, True):
             for rec in ("fixed-lag", "fresh"):
-                s = dataclasses.replace(sc, fuse=fuse, reconstruction=rec)
+                s = dataclasses.replace(
+                    sc, fuse=fuse, system=dataclasses.replace(sc.system, reconstruction=rec)
+                )
                 plan = "fused" if fuse else "minimal"
                 print(f"| {label} | {plan} | {rec} | {row(s, seeds, k)}", flush=True)
     print(f"\n({time.perf_counter() - t0:.0f} s)")

@@ -69,14 +69,22 @@ def parse_fdo(args: list[str]) -> Any:
 
 
 def short(name: str, duration: float, **overrides: Any) -> Scenario:
-    """Example ``name`` run for ``duration`` seconds, with ``Scenario`` fields replaced.
+    """Example ``name`` run for ``duration`` seconds, with fields of ``Scenario`` or of its
+    ``system`` replaced.
 
     ``overrides`` go through ``dataclasses.replace`` (an unknown field is a TypeError).
     """
     import dataclasses
 
+    from fdo.agent.core import SystemSpec
+
     sc = load_scenario(example(name)).with_duration(duration)
-    return dataclasses.replace(sc, **overrides) if overrides else sc
+    own = {f.name for f in dataclasses.fields(SystemSpec)}
+    system = {k: v for k, v in overrides.items() if k in own}
+    rest = {k: v for k, v in overrides.items() if k not in own}
+    if system:
+        rest["system"] = dataclasses.replace(sc.system, **system)
+    return dataclasses.replace(sc, **rest) if rest else sc
 
 
 def _merge(doc: dict[str, Any], extra: dict[str, Any]) -> None:

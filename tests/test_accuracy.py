@@ -42,7 +42,12 @@ def _clean(sc: Scenario) -> Scenario:
 def test_fused_plans_are_exact_without_noise(name: str, reconstruction: str) -> None:
     """Weighted least squares over extra rows: exact after t_delta + tau_bar (3 s runs)."""
     sc = load_scenario(example(name))
-    sc = dataclasses.replace(_clean(sc), duration=3.0, fuse=True, reconstruction=reconstruction)
+    sc = dataclasses.replace(
+        (sc_ := _clean(sc)),
+        duration=3.0,
+        fuse=True,
+        system=dataclasses.replace(sc_.system, reconstruction=reconstruction),
+    )
     plan = design(sc)
     assert plan.fuse and all(a.M.shape[0] >= sc.n for a in plan.agents)
     run = run_scenario(sc, "kernel")
@@ -158,7 +163,9 @@ def _mc_noise_rms(sc: Scenario) -> list[float]:
     h = sc.K // 2
     per = []
     for s in SEEDS:
-        run = run_scenario(dataclasses.replace(sc, seed=s), "kernel")
+        run = run_scenario(
+            dataclasses.replace(sc, system=dataclasses.replace(sc.system, seed=s)), "kernel"
+        )
         per.append([np.mean((run.xhat[i, h:] - run.x[h:]) ** 2) for i in range(sc.N)])
     return [float(v) for v in np.sqrt(np.mean(per, axis=0))]
 
@@ -168,7 +175,12 @@ def test_noise_map_against_monte_carlo_and_tuning_helps() -> None:
     base = load_scenario(example("paper-noisy"))
     sc = dataclasses.replace(base, duration=20.0, process_noise=ProcessNoise())
     res = tune(sc, grid=((0.25, 1.0), (0.5,), (0.25, 1.0)))
-    tuned = dataclasses.replace(sc, omega=res.omega, omega_bar=res.omega_bar)
+    tuned = dataclasses.replace(
+        sc,
+        system=dataclasses.replace(
+            sc.system, omega=tuple(tuple(w) for w in res.omega), omega_bar=tuple(res.omega_bar)
+        ),
+    )
     lines = []
     mc = {}
     for label, s in (("shipped", sc), ("tuned", tuned)):

@@ -139,7 +139,9 @@ def test_delay_free_error_reaches_the_floor(free_run: RunRecord, linear_run: Run
     assert max_error(free_run, 5.0) < 1e-4
     assert max_error(free_run, 5.0) < 1e-2 * max_error(linear_run, 5.0)
     sc = short("paper-delay-free", 8.0)
-    coarse = run_scenario(dataclasses.replace(sc, dt=2 * sc.dt), "finite-time")
+    coarse = run_scenario(
+        dataclasses.replace(sc, system=dataclasses.replace(sc.system, dt=2 * sc.dt)), "finite-time"
+    )
     fine, wide = _late_error(free_run), _late_error(coarse)
     ratio = float(np.median(wide) / np.median(fine))
     print(f"\nfloor after 6 s (median): {np.median(fine):.2e}, at 2 dt {np.median(wide):.2e}")

@@ -73,7 +73,12 @@ def _measured_rms(sc: Scenario, seeds: list[int]) -> np.ndarray:
     """Per agent, the RMS over the window pooled over ``seeds`` (all their samples)."""
     ms = [
         [_ms(r.xhat[i], r.x) for i in range(sc.N)]
-        for r in (run_scenario(dataclasses.replace(sc, seed=s), "kernel") for s in seeds)
+        for r in (
+            run_scenario(
+                dataclasses.replace(sc, system=dataclasses.replace(sc.system, seed=s)), "kernel"
+            )
+            for s in seeds
+        )
     ]
     return np.sqrt(np.mean(ms, axis=0))
 
@@ -81,7 +86,9 @@ def _measured_rms(sc: Scenario, seeds: list[int]) -> np.ndarray:
 def _kalman_rms(sc: Scenario, seeds: list[int]) -> float:
     out = []
     for s in seeds:
-        X, xk, _ = kalman_run(dataclasses.replace(sc, seed=s))
+        X, xk, _ = kalman_run(
+            dataclasses.replace(sc, system=dataclasses.replace(sc.system, seed=s))
+        )
         out.append(_ms(xk, X))
     return float(np.sqrt(np.mean(out)))
 
@@ -119,7 +126,12 @@ def test_pooled_over_noise_seeds() -> None:
     """Six seeds (nu = 15): the shipped and the old kernels each within their spread, and
     the shipped ones better, as their expectations say (7.2e-3 against 1.6e-2, agent 1)."""
     sc = load_scenario(example("paper-noisy"))
-    old_sc = dataclasses.replace(sc, omega=[OLD[0]] * sc.N, omega_bar=[OLD[1]] * sc.N)
+    old_sc = dataclasses.replace(
+        sc,
+        system=dataclasses.replace(
+            sc.system, omega=(tuple(OLD[0]),) * sc.N, omega_bar=(OLD[1],) * sc.N
+        ),
+    )
     lo, hi = _spread(sc, len(SEEDS))
     assert _spread(old_sc, len(SEEDS)) == (lo, hi)  # the same slowest kernel, omega = 1
     ref = _kalman_rms(sc, SEEDS)

@@ -23,7 +23,10 @@ EXACT = ["paper", "paper-delay-free", "ring-multihop", "leader-not-strongly-conn
 @pytest.mark.parametrize("name", EXACT)
 def test_exact_after_the_fixed_time(name: str) -> None:
     """The paper's fixed-lag form: nothing before t_delta + tau_bar, exact from then on."""
-    sc = dataclasses.replace(load_scenario(example(name)), reconstruction="fixed-lag")
+    sc = dataclasses.replace(
+        (sc_ := load_scenario(example(name))),
+        system=dataclasses.replace(sc_.system, reconstruction="fixed-lag"),
+    )
     run = run_scenario(sc, "kernel")
     k_fixed = round((sc.t_delta + sc.tau_bar) / sc.dt)
     err = np.linalg.norm(run.xhat - run.x[None], axis=2)

@@ -109,43 +109,29 @@ ProcessNoise = Disturbance
 @dataclass(frozen=True)
 class Scenario:
     """A validated experiment (immutable: variants are made by :meth:`with_duration` or
-    ``dataclasses.replace``, never by editing a loaded one or the file's text)."""
+    ``dataclasses.replace``, never by editing a loaded one or the file's text).
+
+    ``system`` is what the estimator cores see (the linear system, the graph, the kernels'
+    and the baselines' parameters, the sending policies); the rest is the experiment around
+    it: the emulated network, the run's length and start, the noise and the fault schedule.
+    A variant of the system is ``dataclasses.replace(sc, system=dataclasses.replace(
+    sc.system, ...))``.
+    """
 
     name: str
     path: Path
     hash: str
-    A: Array
-    C: list[Array]
-    adjacency: IntArray
-    t_delta: float
-    omega: list[list[float]]  # per agent (override or default)
-    omega_bar: list[float]
-    interpolation: str
-    tau_bar: float
+    system: SystemSpec
     netem: Netem
-    dt: float
     duration: float
     x0: Array
-    seed: int
     output_noise: OutputNoise
     process_noise: ProcessNoise
-    baselines: dict[str, dict[str, Any]] = field(default_factory=dict)
     description: str = ""
     warnings: list[str] = field(default_factory=list)
     doc: dict[str, Any] = field(default_factory=dict)  # the file as parsed (to derive variants)
-    reconstruction: str = "fresh"  # [observer] reconstruction: "fresh" | "fixed-lag"
     fuse: bool = False  # [plan] fuse: more rows than the minimum, weighted least squares
-    #: [rate] / [[agent]] send_every: each agent's sending policy; () = every sample.
-    rate: tuple[RatePolicy, ...] = ()
     faults: tuple[Fault, ...] = ()  # [[fault]]: the fault schedule, by time (config/faults.py)
-
-    @property
-    def n(self) -> int:
-        return int(self.A.shape[0])
-
-    @property
-    def N(self) -> int:
-        return len(self.C)
 
     def with_duration(self, seconds: float) -> Scenario:
         """This scenario run for ``seconds`` instead, checked as ``plant.duration`` is on loading.
@@ -162,11 +148,12 @@ class Scenario:
         A new :class:`Scenario`; this one is unchanged.
         """
         ctx = _Ctx(str(self.path))
+        sys_ = self.system
         _positive(ctx, "plant.duration", seconds)
-        _multiple_of(ctx, "plant.duration", seconds, self.dt)
-        if self.t_delta >= seconds:
+        _multiple_of(ctx, "plant.duration", seconds, sys_.dt)
+        if sys_.t_delta >= seconds:
             raise ctx.fail(
-                "plant.duration", f"more than observer.t_delta = {self.t_delta:g}", seconds
+                "plant.duration", f"more than observer.t_delta = {sys_.t_delta:g}", seconds
             )
         doc = copy.deepcopy(self.doc)
         doc.setdefault("plant", {})["duration"] = float(seconds)
@@ -175,51 +162,104 @@ class Scenario:
     @property
     def K(self) -> int:
         """Number of samples, ``t_k = k dt`` for ``k = 0 .. K-1`` (both ends of the run)."""
-        return samples(self.duration, self.dt) + 1
-
-    @property
-    def k_delta(self) -> int:
-        return samples(self.t_delta, self.dt)
-
-    @property
-    def D(self) -> int:
-        """``tau_bar`` in samples."""
-        return samples(self.tau_bar, self.dt)
+        return samples(self.duration, self.system.dt) + 1
 
     @property
     def fixed_time(self) -> float:
         """The fixed-time bound: ``t_delta + tau_bar + (m - 1) dt`` with ``m`` the largest gap
         between an agent's sends (``send_every``, or the heartbeat when event-triggered)."""
-        gap = max((p.max_gap for p in self.rate), default=1)
-        return self.t_delta + self.tau_bar + (gap - 1) * self.dt
+        sys_ = self.system
+        gap = max((p.max_gap for p in sys_.rate), default=1)
+        return sys_.t_delta + sys_.tau_bar + (gap - 1) * sys_.dt
 
     @property
     def noisy(self) -> bool:
+        """Whether the run has output or process noise."""
         return self.output_noise.bound > 0 or self.process_noise.kind != "none"
 
-    def spec(self) -> SystemSpec:
-        """What the estimator cores need (they never see files)."""
-        return SystemSpec(
-            A=self.A,
-            C=tuple(self.C),
-            adjacency=self.adjacency,
-            dt=self.dt,
-            t_delta=self.t_delta,
-            tau_bar=self.tau_bar,
-            omega=tuple(tuple(w) for w in self.omega),
-            omega_bar=tuple(self.omega_bar),
-            interpolation=self.interpolation,
-            reconstruction=self.reconstruction,
-            baselines=self.baselines,
-            seed=self.seed,
-            rate=self.rate,
-        )
-
     def plant(self) -> Plant:
-        return Plant(self.A, self.dt, self.x0, self.process_noise, self.seed)
+        """The plant of the run (``x0``, the process noise, the system's seed)."""
+        sys_ = self.system
+        return Plant(sys_.A, sys_.dt, self.x0, self.process_noise, sys_.seed)
 
     def sensors(self) -> Sensors:
-        return Sensors(self.C, self.output_noise.bound, self.seed)
+        """The agents' sensors (the output noise, the system's seed)."""
+        return Sensors(self.system.C, self.output_noise.bound, self.system.seed)
+
+    # Read-through views of the system's fields, in the types the flat Scenario had, for
+    # callers that do not name ``system`` yet (tools/rewrite_scenario_fields.py moves them).
+
+    def spec(self) -> SystemSpec:
+        """What the estimator cores need (they never see files): :attr:`system`."""
+        return self.system
+
+    @property
+    def A(self) -> Array:
+        return self.system.A
+
+    @property
+    def C(self) -> list[Array]:
+        return list(self.system.C)
+
+    @property
+    def adjacency(self) -> IntArray:
+        return self.system.adjacency
+
+    @property
+    def dt(self) -> float:
+        return self.system.dt
+
+    @property
+    def t_delta(self) -> float:
+        return self.system.t_delta
+
+    @property
+    def tau_bar(self) -> float:
+        return self.system.tau_bar
+
+    @property
+    def omega(self) -> list[list[float]]:
+        return [list(w) for w in self.system.omega]
+
+    @property
+    def omega_bar(self) -> list[float]:
+        return list(self.system.omega_bar)
+
+    @property
+    def interpolation(self) -> str:
+        return self.system.interpolation
+
+    @property
+    def reconstruction(self) -> str:
+        return self.system.reconstruction
+
+    @property
+    def baselines(self) -> dict[str, dict[str, Any]]:
+        return self.system.baselines
+
+    @property
+    def seed(self) -> int:
+        return self.system.seed
+
+    @property
+    def rate(self) -> tuple[RatePolicy, ...]:
+        return self.system.rate
+
+    @property
+    def n(self) -> int:
+        return self.system.n
+
+    @property
+    def N(self) -> int:
+        return self.system.N
+
+    @property
+    def k_delta(self) -> int:
+        return self.system.k_delta
+
+    @property
+    def D(self) -> int:
+        return self.system.D
 
 
 # --- generic checks ---------------------------------------------------------------------
@@ -413,32 +453,35 @@ def load_scenario(path: Path | str, kernels_of: Collection[int] | None = None) -
     tau_bar, netem = _network(ctx, doc.get("network", {"tau_bar": 0.0}), adjacency, pl, path)
     output_noise, process_noise = _noise(ctx, doc.get("noise", {}))
 
+    system = SystemSpec(
+        A=A,
+        C=tuple(C),
+        adjacency=adjacency,
+        dt=pl.dt,
+        t_delta=kern.t_delta,
+        tau_bar=tau_bar,
+        omega=tuple(tuple(w) for w in kern.omega),
+        omega_bar=tuple(kern.omega_bar),
+        interpolation=kern.interpolation,
+        reconstruction=kern.reconstruction,
+        baselines=dict(doc.get("baselines", {})),
+        seed=pl.seed,
+        rate=rate_policies(doc, src),
+    )
     return Scenario(
         name=str(doc["name"]),
         path=path,
         hash=hashlib.sha256(raw_bytes).hexdigest()[:16],
-        A=A,
-        C=C,
-        adjacency=adjacency,
-        t_delta=kern.t_delta,
-        omega=kern.omega,
-        omega_bar=kern.omega_bar,
-        interpolation=kern.interpolation,
-        tau_bar=tau_bar,
+        system=system,
         netem=netem,
-        dt=pl.dt,
         duration=pl.duration,
         x0=pl.x0,
-        seed=pl.seed,
         output_noise=output_noise,
         process_noise=process_noise,
-        baselines=dict(doc.get("baselines", {})),
         description=str(doc.get("description", "")),
         warnings=warnings,
         doc=doc,
-        reconstruction=kern.reconstruction,
         fuse=bool(doc.get("plan", {}).get("fuse", False)),
-        rate=rate_policies(doc, src),
         faults=parse_faults(doc.get("fault", []), len(C), pl.duration, pl.dt, src),
     )
 

@@ -52,10 +52,12 @@ def cond_gamma(a: np.ndarray, omega: list[float], omega_bar: float, t: float, dt
 
 
 def _with(sc: Scenario, i: int, omega: list[float], omega_bar: float) -> Scenario:
-    om = [list(w) for w in sc.omega]
-    wb = list(sc.omega_bar)
-    om[i - 1], wb[i - 1] = omega, omega_bar
-    return dataclasses.replace(sc, omega=om, omega_bar=wb)
+    om = list(sc.system.omega)
+    wb = list(sc.system.omega_bar)
+    om[i - 1], wb[i - 1] = tuple(omega), omega_bar
+    return dataclasses.replace(
+        sc, system=dataclasses.replace(sc.system, omega=tuple(om), omega_bar=tuple(wb))
+    )
 
 
 def worst(sc: Scenario) -> tuple[float, list[float]]:
