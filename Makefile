@@ -33,6 +33,7 @@ lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
 	$(BIN)/python -m tools.typecheck
+	$(BIN)/python -m tools.layers
 
 # FDO_COMPILED=0: the suite tests the pure-Python modules whatever a local make fast left
 # behind (tests/test_compiled.py makes and tests a compiled build of its own).

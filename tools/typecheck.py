@@ -19,14 +19,23 @@ ROOT = Path(__file__).resolve().parents[1]
 VIEW = ROOT / "build" / "typecheck"
 
 
-def main(argv: list[str]) -> int:
+def stage() -> dict[str, Path]:
+    """Lay the package out under :data:`VIEW` as the wheel does; its files by staged path.
+
+    Files the checkout no longer has leave the view too (a stale module would be checked).
+    """
     tree = compiled.stage(VIEW)
-    for p in sorted((VIEW / "fdo").rglob("*.py"), reverse=True):  # files the sources lost
+    for p in sorted((VIEW / "fdo").rglob("*.py"), reverse=True):
         if p.relative_to(VIEW).as_posix() not in tree:
             p.unlink()
     for d in sorted((VIEW / "fdo").rglob("*"), reverse=True):
         if d.is_dir() and not any(d.iterdir()):
             shutil.rmtree(d)
+    return tree
+
+
+def main(argv: list[str]) -> int:
+    tree = stage()
     back = {f"build/typecheck/{rel}": p.relative_to(ROOT).as_posix() for rel, p in tree.items()}
     r = subprocess.run(
         [sys.executable, "-m", "mypy", *argv], cwd=ROOT, capture_output=True, text=True
