@@ -13,13 +13,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from scipy.linalg import block_diag, expm
 
 from fdo.config.design import design, method_for
-from fdo.config.noise import expected_noise_rms, z_cov
+from fdo.config.noise import expected_noise_rms, steady_z_cov, z_cov
 from fdo.config.scenario import OutputNoise, ProcessNoise, Scenario, load_scenario
 from fdo.config.tuning import tune
 from fdo.engine.inprocess import run_scenario
-from fdo.topology import read_plan
+from fdo.topology import Plan, read_plan
 from fdo.topology.fuse import MIN_GAIN, weight_schedule
 from tests.helpers import EXAMPLES, example, run_fdo
 
@@ -58,13 +59,63 @@ def test_fused_plans_are_exact_without_noise(name: str, reconstruction: str) -> 
     assert err.max() <= 1e-6
 
 
-def test_the_fused_paper_plan_takes_agent_4s_row_for_agent_1() -> None:
-    """Agent 1 gets one float more (agent 4's second row); its noise drops by over 3x."""
+def _greedy_by_brute_force(sc: Scenario, minimal: Plan) -> dict[int, dict[int, tuple[int, ...]]]:
+    """The rows fuse_plan's rule takes, derived without it, for a one-hop ``tau_bar``.
+
+    The rule (topology/fuse.py): from the minimal rows, add the one row whose set has the
+    least ``f = tr(E (M^T W M)^{-1} E^T)`` (``W`` the inverse block-diagonal covariance), as
+    long as it cuts ``sqrt f`` by ``MIN_GAIN``. Candidates are the rows of the agents whose
+    route arrives within ``tau_bar``: with a constant delay of ``tau_bar`` per edge, the
+    in-neighbours. ``f`` is formed here from the stacked matrices, and every set one row
+    larger is tried.
+    """
+    adj = sc.system.adjacency
+    lag = expm(sc.system.A * sc.system.tau_bar)
+    B = np.linalg.inv(lag) if sc.system.reconstruction == "fresh" else np.eye(sc.system.n)
+    E = np.eye(sc.system.n) if sc.system.reconstruction == "fresh" else lag
+    T = {ap.id: ap.T_alpha for ap in minimal.agents}
+    Sigma = steady_z_cov(sc, minimal)
+
+    def f(i: int, rows: dict[int, tuple[int, ...]]) -> float:
+        members = sorted(j for j in rows if rows[j])
+        M = np.vstack([T[i], *(T[j][list(rows[j])] @ B for j in members)])
+        W = np.linalg.inv(
+            block_diag(Sigma[i], *(Sigma[j][np.ix_(rows[j], rows[j])] for j in members))
+        )
+        return float(np.trace(E @ np.linalg.inv(M.T @ W @ M) @ E.T))
+
+    out = {}
+    for ap in minimal.agents:
+        i, rows = ap.id, dict(ap.rows)
+        senders = [j for j in range(1, sc.system.N + 1) if adj[j - 1, i - 1]]
+        while True:
+            larger = [
+                {**rows, j: (*rows.get(j, ()), r)}
+                for j in senders
+                for r in range(T[j].shape[0])
+                if r not in rows.get(j, ())
+            ]
+            if not larger:
+                break
+            best = min(larger, key=lambda rs: f(i, rs))
+            if not np.sqrt(f(i, best)) <= (1 - MIN_GAIN) * np.sqrt(f(i, rows)):
+                break
+            rows = best
+        out[i] = rows
+    return out
+
+
+def test_the_fused_paper_plan_takes_the_rows_its_rule_chooses() -> None:
+    """Agent 1 gets one float more; its noise drops by over 3x, the others' stay."""
     sc = dataclasses.replace(load_scenario(example("paper-noisy")), fuse=True)
     fused, minimal = design(sc), design(dataclasses.replace(sc, fuse=False))
-    assert [a.inflow_floats for a in minimal.agents] == [4, 1, 5, 1]
-    assert [a.inflow_floats for a in fused.agents] == [5, 1, 5, 1]
-    assert fused.agent(1).rows == {2: (0, 1, 2, 3), 4: (1,)}
+    expected = _greedy_by_brute_force(sc, minimal)
+    assert {a.id: a.rows for a in fused.agents} == expected
+    extra = [
+        sum(map(len, expected[a.id].values())) - sum(map(len, a.rows.values()))
+        for a in minimal.agents
+    ]
+    assert extra == [1, 0, 0, 0]  # what the tolerance MIN_GAIN lets through here
     a, b = expected_noise_rms(sc, minimal), expected_noise_rms(sc, fused)
     print("\nexpected noise RMS, minimal:", a, "fused:", b)
     assert b[0] < a[0] / 3
