@@ -16,7 +16,7 @@ LATEST := .venv-latest
 # The build backend comes from the lock too (no build isolation): nothing unpinned is installed.
 $(STAMP): pyproject.toml $(LOCK)
 	$(PYTHON) -m venv $(VENV)
-	$(BIN)/pip install --quiet -c $(LOCK) pip setuptools
+	$(BIN)/pip install --quiet -c $(LOCK) pip setuptools uv
 	$(BIN)/pip install --quiet --no-build-isolation -c $(LOCK) -e '.[dev]'
 	touch $(STAMP)
 
@@ -34,6 +34,7 @@ lint: $(STAMP)
 	$(BIN)/ruff format --check .
 	$(BIN)/python -m tools.typecheck
 	$(BIN)/python -m tools.check_words
+	$(BIN)/python -m tools.layers
 
 # The API reference and docs/*.md as one site (Sphinx, numpydoc, MyST), offline, every warning an
 # error: a docstring that does not render fails the build. Open build/docs/index.html.

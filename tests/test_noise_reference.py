@@ -75,7 +75,12 @@ def _measured_rms(sc: Scenario, seeds: list[int]) -> np.ndarray:
     """Per agent, the RMS over the window pooled over ``seeds`` (all their samples)."""
     ms = [
         [_ms(r.xhat[i], r.x) for i in range(sc.N)]
-        for r in (run_scenario(dataclasses.replace(sc, seed=s), "kernel") for s in seeds)
+        for r in (
+            run_scenario(
+                dataclasses.replace(sc, system=dataclasses.replace(sc.system, seed=s)), "kernel"
+            )
+            for s in seeds
+        )
     ]
     return np.sqrt(np.mean(ms, axis=0))
 
@@ -84,7 +89,7 @@ def _kalman_rms(sc: Scenario, seeds: list[int]) -> float:
     """The model-matched reference's RMS over the window, pooled over ``seeds`` (one pass)."""
     Xs, Ys = [], []
     for s in seeds:
-        sc_s = dataclasses.replace(sc, seed=s)
+        sc_s = dataclasses.replace(sc, system=dataclasses.replace(sc.system, seed=s))
         X = sc_s.plant().trajectory(sc.K)
         Xs.append(X)
         Ys.append(np.hstack(sc_s.sensors().record(X)))
@@ -127,7 +132,12 @@ def test_pooled_over_noise_seeds() -> None:
     """Six seeds (nu = 15): the shipped and the old kernels each within their spread, and
     the shipped ones better, as their expectations say (7.2e-3 against 1.6e-2, agent 1)."""
     sc = load_scenario(example("paper-noisy"))
-    old_sc = dataclasses.replace(sc, omega=[OLD[0]] * sc.N, omega_bar=[OLD[1]] * sc.N)
+    old_sc = dataclasses.replace(
+        sc,
+        system=dataclasses.replace(
+            sc.system, omega=(tuple(OLD[0]),) * sc.N, omega_bar=(OLD[1],) * sc.N
+        ),
+    )
     lo, hi = _spread(sc, len(SEEDS))
     assert _spread(old_sc, len(SEEDS)) == (lo, hi)  # the same slowest kernel, omega = 1
     ref = _kalman_rms(sc, SEEDS)
