@@ -28,13 +28,18 @@ agent process run the very same code.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Protocol
 
+from fdo.engine.badmsg import by_kind
+from fdo.engine.record import AgentRecord, Latency
 from fdo.engine.runtime import AgentRuntime, Forward
+from fdo.engine.traffic import EdgeCount, NetemRow
 from fdo.engine.wire import Bundle
 from fdo.types import Array
 
-__all__ = ["DEADLINE", "GRACE", "AgentDriver", "WallPolicy"]
+__all__ = ["DEADLINE", "GRACE", "AgentDriver", "Driver", "WallPolicy"]
 
 #: Wall clock: how long after its sample time a step waits for blocks still due (s).
 GRACE = 0.001
@@ -48,6 +53,96 @@ class WallPolicy:
 
     grace: float = GRACE
     deadline: float = DEADLINE
+
+
+class Driver(Protocol):
+    """What an engine or an agent process drives: one agent under a clock.
+
+    :class:`AgentDriver` is one runtime; :class:`fdo.engine.epoch_driver.EpochDriver` is one
+    runtime per epoch of a membership view around one core. A caller feeds inputs, polls
+    sends and steps, and reads the counts through this interface alone, whichever it holds.
+    """
+
+    K: int
+    t0: float | None
+    wall: WallPolicy | None
+
+    @property
+    def rt(self) -> AgentRuntime:
+        """The runtime that steps next."""
+        ...
+
+    @property
+    def pending(self) -> bool:
+        """Whether :meth:`sends` has bundles to publish."""
+        ...
+
+    @property
+    def done(self) -> bool:
+        """Whether every sample this agent steps is stepped."""
+        ...
+
+    @property
+    def reports_idle(self) -> bool:
+        """Whether an idle agent must report the bundles it took in (a virtual-time fault
+        schedule: a parked sender's kill waits for its receivers' counts)."""
+        ...
+
+    def start(self, t0: float) -> None:
+        """Wall clock: sample ``k`` is due at ``t0 + k dt``."""
+        ...
+
+    def on_y(self, k: int, y: Array) -> None:
+        """This agent's output of sample ``k``."""
+        ...
+
+    def on_link(self, src: int, b: Bundle, nbytes: int) -> None:
+        """A bundle from in-neighbour ``src`` (``nbytes`` on the wire)."""
+        ...
+
+    def sends(self) -> list[Forward]:
+        """Bundles to publish now."""
+        ...
+
+    def steps(self, now: float = 0.0) -> list[tuple[int, Array]]:
+        """Every step that may run now, ``(k, x_hat_i(t_k))`` each."""
+        ...
+
+    def timeout(self, now: float, idle: float = 0.05) -> float:
+        """Seconds until there is something to do without a new input."""
+        ...
+
+    def rt_at(self, k: int) -> AgentRuntime:
+        """The runtime in force at sample ``k``."""
+        ...
+
+    def parts(self) -> Sequence[AgentDriver]:
+        """The one-runtime drivers this driver is made of, oldest first."""
+        ...
+
+    def edges(self) -> dict[int, EdgeCount]:
+        """Traffic per in-link, counted by this receiver."""
+        ...
+
+    def expected_in(self, K: int) -> dict[int, int]:
+        """Bundles each in-link brings over samples ``< K``."""
+        ...
+
+    def sent(self) -> dict[int, int]:
+        """Bundles sent on each out-link."""
+        ...
+
+    def netem_rows(self) -> list[NetemRow]:
+        """The netem log of every in-link."""
+        ...
+
+    def parked_at(self) -> int | None:
+        """The sample at which this process is to leave once all before it is sent."""
+        ...
+
+    def record(self) -> AgentRecord:
+        """What this agent counted."""
+        ...
 
 
 class AgentDriver:
@@ -150,3 +245,46 @@ class AgentDriver:
         if rt.k < self.K and rt.observed >= rt.k:
             t = min(t, self.t0 + rt.k * rt.dt + self.wall.grace)
         return max(0.0, t - now)
+
+    # --- the counts (one runtime: its own) ---
+
+    @property
+    def reports_idle(self) -> bool:
+        return False  # no schedule parks a sender
+
+    def rt_at(self, k: int) -> AgentRuntime:
+        return self.rt
+
+    def parts(self) -> Sequence[AgentDriver]:
+        return (self,)
+
+    def edges(self) -> dict[int, EdgeCount]:
+        return self.rt.edges
+
+    def expected_in(self, K: int) -> dict[int, int]:
+        return self.rt.expected_in(K)
+
+    def sent(self) -> dict[int, int]:
+        return dict(self.rt.seq)
+
+    def netem_rows(self) -> list[NetemRow]:
+        return self.rt.netem_rows
+
+    def parked_at(self) -> int | None:
+        return None
+
+    def record(self) -> AgentRecord:
+        """The counters of this agent (the same in every engine)."""
+        rt, st = self.rt, self.rt.core.stats
+        return AgentRecord(
+            id=rt.id,
+            messages_received=st.messages,
+            floats_received=st.floats,
+            bad_messages=st.bad_messages + rt.bad,
+            stale_estimates=st.stale_estimates,
+            late_messages=rt.late,
+            relayed=rt.relayed,
+            deadline_misses=self.deadline_misses,
+            latency_ms=Latency.of(self.latency) if self.wall is not None else None,
+            bad_messages_by_kind=by_kind(rt),
+        )

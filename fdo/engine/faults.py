@@ -54,7 +54,6 @@ from fdo.types import Array
 Progress = Callable[[int], None]
 
 __all__ = [
-    "Driver",
     "Epoch",
     "EpochDriver",
     "FaultEvent",
@@ -294,6 +293,16 @@ class EpochDriver:
         """The runtime of the epoch in force at sample ``k``."""
         return self.epochs[self._epoch_of(k)][1].rt
 
+    def parts(self) -> Sequence[AgentDriver]:
+        """Each epoch's driver, oldest first."""
+        return [d for _, d in self.epochs]
+
+    @property
+    def reports_idle(self) -> bool:
+        """Virtual time: the launcher kills a parked sender once its receivers count every
+        bundle it sent, and no step may come to carry that count."""
+        return self.wall is None
+
     def alive_at(self, k: int) -> bool:
         """This agent's process runs at sample ``k`` (by its own schedule)."""
         if not self._gone:  # every sample of a wall-clock run without a schedule: no search
@@ -312,7 +321,7 @@ class EpochDriver:
         for ep, d in self.epochs:
             if ep.start < g == d.K:
                 rt = d.rt
-                return g if rt.k >= g and rt.flushed >= g - 1 and not d._out else None
+                return g if rt.k >= g and rt.flushed >= g - 1 and not d.pending else None
         return None
 
     def expected_in(self, K: int) -> dict[int, int]:
@@ -410,6 +419,11 @@ class EpochDriver:
         d.on_link(src, b, nbytes)
 
     # --- polling ---
+
+    @property
+    def pending(self) -> bool:
+        """Whether :meth:`sends` has bundles to publish."""
+        return any(d.pending for _, d in self.epochs)
 
     def sends(self) -> list[Forward]:
         if len(self.epochs) == 1:  # asked every tick
@@ -814,7 +828,3 @@ def replanned_at(ev: FaultEvent, agents: Sequence[AgentRecord], dt: float) -> fl
             return None
         ks.append(k)
     return max(ks) * dt if ks else None
-
-
-#: Either driver (an agent process drives one or the other the same way).
-Driver = AgentDriver | EpochDriver

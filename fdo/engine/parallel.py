@@ -384,7 +384,7 @@ class Group:
             raise RuntimeError(f"agents {stuck} could not step every sample")
         return GroupResult(
             xhat=est,
-            agents={d.rt.id: AgentRecord.of(d) for d in drivers},
+            agents={d.rt.id: d.record() for d in drivers},
             edges={d.rt.id: dict(d.rt.edges) for d in drivers},
             netem_rows={d.rt.id: d.rt.netem_rows for d in drivers},
         )

@@ -12,8 +12,6 @@ from typing import Any
 
 import numpy as np
 
-from fdo.engine.badmsg import by_kind
-from fdo.engine.driver import AgentDriver
 from fdo.engine.traffic import EdgeCount, NetemLog
 from fdo.types import Array
 
@@ -80,23 +78,6 @@ class AgentRecord:
     switched: list[tuple[int, int]] = field(default_factory=list)
     #: Wall clock: membership changes seen, ``(agent, up, plant time, first epoch sample)``.
     views: list[tuple[int, bool, float, int]] = field(default_factory=list)
-
-    @classmethod
-    def of(cls, d: AgentDriver) -> AgentRecord:
-        """The counters of a driven agent (the same in every engine)."""
-        rt, st = d.rt, d.rt.core.stats
-        return cls(
-            id=rt.id,
-            messages_received=st.messages,
-            floats_received=st.floats,
-            bad_messages=st.bad_messages + rt.bad,
-            stale_estimates=st.stale_estimates,
-            late_messages=rt.late,
-            relayed=rt.relayed,
-            deadline_misses=d.deadline_misses,
-            latency_ms=Latency.of(d.latency) if d.wall is not None else None,
-            bad_messages_by_kind=by_kind(rt),
-        )
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)

@@ -19,16 +19,8 @@ from fdo.config.design import load_plan_for, method_for
 from fdo.config.faults import alive_at
 from fdo.config.scenario import Scenario, load_scenario
 from fdo.engine.badmsg import y_fault
-from fdo.engine.driver import AgentDriver, WallPolicy
-from fdo.engine.faults import (
-    Driver,
-    EpochDriver,
-    Views,
-    driver_for,
-    failover,
-    schedule_for,
-)
-from fdo.engine.record import AgentRecord
+from fdo.engine.driver import AgentDriver, Driver, WallPolicy
+from fdo.engine.faults import EpochDriver, Views, driver_for, failover, schedule_for
 from fdo.engine.runtime import AgentRuntime
 from fdo.engine.traffic import EdgeCount
 from fdo.engine.wire import WireError, decode, encode
@@ -190,8 +182,7 @@ def life_start() -> int:
 def links_at(sc: Scenario, drv: Driver, k: int) -> list[int]:
     """The out-links of the plan in force at sample ``k``, to agents alive then by the
     schedule."""
-    rt = drv.rt_at(k) if isinstance(drv, EpochDriver) else drv.rt
-    return [j for j in rt.out_links if alive_at(sc.faults, j, k)]
+    return [j for j in drv.rt_at(k).out_links if alive_at(sc.faults, j, k)]
 
 
 def frames(sc: Scenario, adjacency: Adjacency, i: int, wall: bool) -> tuple[Holder, Pacer | None]:
@@ -281,10 +272,7 @@ class _Loop:
 
     def made(self) -> int:
         """The newest sample whose bundles are made, over every epoch's runtime."""
-        drv = self.drv
-        if isinstance(drv, EpochDriver) and len(drv.epochs) > 1:
-            return max(d.rt.flushed for _, d in drv.epochs)
-        return drv.rt.flushed
+        return max(d.rt.flushed for d in self.drv.parts())
 
     def direct(self, kind: str) -> Handler:
         """A subscriber callback that handles ``kind`` where it lands, on the Zenoh thread.
@@ -369,8 +357,8 @@ class _Loop:
                     if drv.t0 is None:
                         drv.start(t0)
                     self.arrivals.append(time.time() - (drv.t0 or t0) - k0 * self.dt)
-                if self.views is not None and isinstance(drv, EpochDriver):
-                    self.rejoin(drv, k0)
+                if self.views is not None:
+                    self.rejoin(self.views.drv, k0)
                 rt = drv.rt
                 for r, yr in enumerate(y, k0):  # the plant batches outputs in virtual time
                     fault = y_fault(rt, r, yr, self.outputs)
@@ -480,11 +468,11 @@ class _Loop:
         once on its side, and its newest output is older than half a lease by then (by its
         sample time: outputs still buffered from before the freeze are no sign of life)."""
         drv = self.drv
-        if drv.t0 is None or drv.done or not isinstance(drv, EpochDriver):
+        if drv.t0 is None or drv.done or self.views is None:
             return False
         if when < self.resumed + self.lease:  # just back: the peers' leases ran out here
             return True
-        newest = max(d.rt.observed for _, d in drv.epochs)
+        newest = max(d.rt.observed for d in drv.parts())
         quiet = when - (drv.t0 + newest * self.rt.dt)
         if newest >= 0 and quiet > self.lease / 2:
             if not self.isolated_logged:
@@ -500,7 +488,7 @@ class _Loop:
         first quantum after that (:class:`~fdo.engine.faults.Views`)."""
         if k <= drv.rt.observed + 1 and k > 0:  # the common case, without the search below
             return
-        newest = max(d.rt.observed for _, d in drv.epochs)
+        newest = max(d.rt.observed for d in drv.parts())
         if k <= newest + 1 or (newest < 0 and k == 0):
             return
         self.resumed = time.time()
@@ -546,14 +534,10 @@ class _Loop:
         return False
 
     def misses(self) -> int:
-        drv = self.drv
-        if isinstance(drv, EpochDriver):
-            return sum(d.deadline_misses for _, d in drv.epochs)
-        return drv.deadline_misses
+        return sum(d.deadline_misses for d in self.drv.parts())
 
     def edges(self) -> dict[int, EdgeCount]:
-        drv = self.drv
-        return drv.edges() if isinstance(drv, EpochDriver) else drv.rt.edges
+        return self.drv.edges()
 
     def advance(self, now: float) -> None:
         K = self.drv.K
@@ -582,12 +566,12 @@ class _Loop:
         if stepped and self.rt.lockstep:
             self.publish(now)  # what the steps produced (only a lock-step core's flush does)
         drv = self.drv
-        if self.unreported and not stepped and isinstance(drv, EpochDriver) and drv.wall is None:
+        if self.unreported and not stepped and drv.reports_idle:
             # Idle, with bundles in since the last report: a parked sender's kill waits for
             # this count (net/launcher.py FaultRunner), and no step may come to carry it (the
             # plant holds the restart's sample until the sender is gone).
             self.progress(self.k_reported)
-        if isinstance(drv, EpochDriver) and not self.parked:
+        if not self.parked:
             g = drv.parked_at()
             if g is not None:  # all of this life is sent: report, then wait to be killed
                 self.parked = True
@@ -610,17 +594,13 @@ class _Loop:
         self.prog_pub.put(pack("progress", i=self.i, k=k, edges=edges))
         self.k_reported, self.unreported = max(self.k_reported, k), False
 
-    def drivers(self) -> list[AgentDriver]:
-        drv = self.drv
-        return [d for _, d in drv.epochs] if isinstance(drv, EpochDriver) else [drv]
-
     def drain_logs(self) -> Array:
         """The per-run logs since the last call, taken out of the runtimes (bounded memory):
         latencies into the histogram, the netem rows returned (they go to the recorder)."""
         rows = []
         self.arrival.add(self.arrivals)
         self.arrivals.clear()
-        for d in self.drivers():
+        for d in self.drv.parts():
             self.lag.add(d.latency)
             d.latency.clear()
             rows += d.rt.netem_rows
@@ -656,16 +636,11 @@ class _Loop:
         if self.done_at is None:
             self.done_at = time.time()
         if self.expected is None:
-            self.expected = (
-                drv.expected_in(drv.K)
-                if isinstance(drv, EpochDriver)
-                else (drv.rt.expected_in(drv.K))
-            )
+            self.expected = drv.expected_in(drv.K)
         got = {s: e.messages for s, e in self.edges().items()}
         drained = all(got.get(s, 0) >= n for s, n in self.expected.items())
         # Event-triggered links: the last watermark is in.
-        rts = [d.rt for _, d in drv.epochs] if isinstance(drv, EpochDriver) else [drv.rt]
-        drained = drained and all(rt.complete(drv.K) for rt in rts)
+        drained = drained and all(d.rt.complete(drv.K) for d in drv.parts())
         # Wall clock: what has not come within 1 s of the end is not coming.
         if not drained and not (drv.wall is not None and time.time() > self.done_at + 1.0):
             return
@@ -675,7 +650,7 @@ class _Loop:
         """Send this agent's counters to the recorder (once)."""
         drv = self.drv
         self.reported = True
-        rec = drv.record() if isinstance(drv, EpochDriver) else AgentRecord.of(drv)
+        rec = drv.record()
         rows = self.drain_logs()  # the netem rows not yet sent with an estimate batch
         if drv.wall is not None:
             rec.latency_ms = self.lag.latency()
@@ -686,8 +661,7 @@ class _Loop:
         # What this agent handed to Zenoh: messages (+1, this stats message) and payload bytes.
         rec.published = (sum(p.sent for p in pubs) + 1, sum(p.bytes for p in pubs))
         rec.process = process_stats(self.t_start)
-        rt_or_drv = drv if isinstance(drv, EpochDriver) else drv.rt
-        expected = rt_or_drv.expected_in(drv.K)
+        expected = drv.expected_in(drv.K)
         got = {s: e.messages for s, e in self.edges().items()}
         edges_in = {
             str(s): {
