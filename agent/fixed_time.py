@@ -235,7 +235,7 @@ class KernelAgent:
         self._once: set[tuple[int, ...]] = set()  # patterns of lags solved once, not inverted
         self._back = _Propagators.of(self.A, self.dt)
         self._rows: dict[tuple[int, int], Array] = {}  # (first row, lag) -> M[a:b] e^{-A lag dt}
-        #: Re-planning (engine/faults.py): the next CN set and its first sample, the lag bound
+        #: Re-planning (engine/membership.py): the next CN set and its first sample, the lag bound
         #: per member (routes longer than tau_bar), the directions this agent cannot see.
         #: Both in order of first sample: an engine may announce the next re-plan before this
         #: core has stepped into the one before it (outputs run ahead of steps).
@@ -467,7 +467,7 @@ class KernelAgent:
             G = self._G_at(lags)
         return G.dot(v)  # type: ignore[no-any-return]
 
-    # --- re-planning (engine/faults.py) ---------------------------------------------------
+    # --- re-planning (engine/membership.py) -----------------------------------------------
 
     @property
     def replanning(self) -> int | None:
@@ -549,7 +549,7 @@ class KernelAgent:
         ap = nx.ap
         self.members, self.member_rows = nx.members, nx.member_rows
         self.M, self.W = ap.M, ap.weights
-        self._wsched, self._w_next = [], _NEVER  # re-plans are minimal (engine/faults.py)
+        self._wsched, self._w_next = [], _NEVER  # re-plans are minimal (engine/membership.py)
         self.unseen = nx.unseen if nx.unseen is not None and nx.unseen.shape[0] else None
         Minv = wls_solver(ap.M, ap.weights)
         self.Minv = _blind(Minv, ap.M) if self.unseen is not None else Minv

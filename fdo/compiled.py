@@ -58,7 +58,7 @@ MODULES = (
     "fdo.engine.badmsg",
     "fdo.engine.bus",
     "fdo.engine.driver",
-    "fdo.engine.faults",
+    "fdo.engine.epoch_driver",
     "fdo.engine.hops",
     "fdo.engine.parallel",
     "fdo.engine.runtime",

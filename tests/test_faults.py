@@ -22,17 +22,9 @@ import pytest
 from fdo.config.design import design, method_for
 from fdo.config.scenario import Scenario
 from fdo.engine.bus import Bus
-from fdo.engine.faults import (
-    EPOCH_GUARD,
-    EPOCH_QUANTUM,
-    EpochDriver,
-    FaultEvent,
-    drivers_for,
-    epoch_start,
-    fault_events,
-    schedule_for,
-)
+from fdo.engine.epoch_driver import EpochDriver, drivers_for
 from fdo.engine.inprocess import run_scenario
+from fdo.engine.membership import EPOCH_GUARD, EPOCH_QUANTUM, epoch_start, schedule_for
 from fdo.engine.record import AgentRecord, RunRecord
 from fdo.errors import InputError, RunError
 from fdo.net.launcher import SwarmOptions, _waiting, swarm_up
@@ -47,6 +39,7 @@ from fdo.net.nodes.held import (
 )
 from fdo.net.nodes.recorder import Collector
 from fdo.net.protocol import ProtocolError, arr, pack
+from fdo.study.faults import FaultEvent, fault_events
 from fdo.study.metrics import CONVERGED, error_norms, evaluate
 from fdo.topology import obsv
 from fdo.topology.replan import Replanner
@@ -286,7 +279,7 @@ def test_faults_need_the_kernel_method(tmp_path: Path) -> None:
 
 
 def _outputs_ahead(sc: Scenario, cuts: Sequence[int]) -> np.ndarray:
-    """The in-process loop of run_faults, but every agent gets the outputs up to the next
+    """The in-process loop (engine/parallel.py), but every agent gets the outputs up to the next
     cut before it steps (as a swarm's plant runs ahead of slow relays): estimates only.
     A cut lies between a death and its restart (the swarm kills a process only once it
     has stepped and sent all it had to: parked)."""

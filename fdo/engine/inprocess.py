@@ -6,7 +6,9 @@ an agent process; then every agent steps with the messages due at that sample. I
 same code an agent process runs (:mod:`fdo.engine.runtime`, :mod:`fdo.engine.driver`), only
 the bytes stay in memory, so a virtual-time swarm agrees with it to the last bit. The loop
 itself is :meth:`fdo.engine.parallel.Group.run`: one group of every agent, or the agents
-split among worker processes with the same result.
+split among worker processes with the same result. A run with a fault schedule is the same
+loop over epoch drivers (:mod:`fdo.engine.epoch_driver`) in one group; its faults as they
+happened are :func:`fdo.study.faults.fault_events`.
 """
 
 from __future__ import annotations
@@ -19,10 +21,12 @@ import numpy as np
 from fdo.agent.core import Method
 from fdo.config.design import design, method_for
 from fdo.config.scenario import Scenario
+from fdo.engine.membership import Schedule, schedule_for
 from fdo.engine.parallel import run_groups
 from fdo.engine.record import RunRecord
 from fdo.engine.traffic import EdgeCount, NetemLog
 from fdo.netem import Netem
+from fdo.study.faults import fault_events
 from fdo.topology.routes import Adjacency
 from fdo.topology.routes import edges as graph_edges
 from fdo.types import Array
@@ -41,6 +45,8 @@ def run_method(
     adjacency: Adjacency,
     progress: Progress | None = None,
     workers: int = 1,
+    schedule: Schedule | None = None,
+    end: int | None = None,
 ) -> RunRecord:
     """Run ``method`` on the recorded trajectory ``X`` with outputs ``Y`` (one array per agent).
 
@@ -57,10 +63,15 @@ def run_method(
     workers
         Processes to spread the agents over (:mod:`fdo.engine.parallel`); the estimates and
         counts are the same for any number.
+    schedule
+        A fault schedule's epochs (:mod:`fdo.engine.membership`): an agent that is gone gets
+        no outputs and sends nothing. Such a run stays in one process.
+    end
+        The samples run (the plant's end): every estimate from there on is NaN.
     """
     t_start = time.perf_counter()
     K, n = X.shape
-    res = run_groups(method, Y, netem, dt, K, n, workers, progress)
+    res = run_groups(method, Y, netem, dt, K, n, workers, progress, schedule, end)
     ids = sorted(res.xhat)
     edges = {e: EdgeCount() for e in graph_edges(adjacency)}
     for i in ids:
@@ -83,12 +94,22 @@ def run_scenario(
     sc: Scenario, method: str = "kernel", progress: Progress | None = None, workers: int = 1
 ) -> RunRecord:
     """Design the plan, record the plant and its outputs, and run ``method`` in process
-    (over ``workers`` processes, :mod:`fdo.engine.parallel`; a run with faults in one)."""
-    m = method_for(sc, design(sc), method)
-    if sc.faults:  # epochs and re-planning (engine/faults.py)
-        from fdo.engine.faults import run_faults
+    (over ``workers`` processes, :mod:`fdo.engine.parallel`; a run with faults in one).
 
-        return run_faults(sc, m, progress)
+    Raises
+    ------
+    InputError
+        If ``sc`` has a fault schedule that ``method`` cannot re-plan for
+        (:func:`fdo.engine.membership.replan_refusal`).
+    """
+    m = method_for(sc, design(sc), method)
+    sched = schedule_for(sc, m) if sc.faults else None
     X = sc.plant().trajectory(sc.K)
     Y = sc.sensors().record(X)
-    return run_method(m, X, Y, sc.netem, sc.dt, sc.adjacency, progress, workers)
+    if sched is None:
+        return run_method(m, X, Y, sc.netem, sc.dt, sc.adjacency, progress, workers)
+    plant_end = [f.k for f in sc.faults if f.target == "plant" and f.action == "kill"]
+    end = min(plant_end, default=sc.K)
+    run = run_method(m, X, Y, sc.netem, sc.dt, sc.adjacency, progress, 1, sched, end)
+    run.faults = fault_events(sc, sched, run.agents)
+    return run

@@ -48,8 +48,10 @@ import numpy as np
 from fdo.agent.core import Method
 from fdo.engine.badmsg import HORIZON
 from fdo.engine.bus import Bus, PayloadSizes
-from fdo.engine.driver import AgentDriver
+from fdo.engine.driver import AgentDriver, Driver
+from fdo.engine.epoch_driver import driver_for
 from fdo.engine.hops import HopTable
+from fdo.engine.membership import Schedule
 from fdo.engine.partition import groups_of
 from fdo.engine.record import AgentRecord
 from fdo.engine.runtime import AgentRuntime, Forward
@@ -252,6 +254,10 @@ class Group:
     n: int
     owner: dict[int, int]  # agent id -> its group
     me: int = 0
+    #: A fault schedule's epochs (one group only): each agent an epoch driver.
+    schedule: Schedule | None = None
+    #: The samples run: ``K``, or fewer where the plant's end cuts the run short.
+    end: int | None = None
 
     def run(
         self,
@@ -266,12 +272,8 @@ class Group:
     def _run(
         self, peers: _Peers | None, progress: Progress | None, alive: Callable[[], None]
     ) -> GroupResult:
-        flows = self.method.flows()
-        hops = HopTable(self.netem, self.dt)
-        drivers = [
-            AgentDriver(AgentRuntime(self.method.core(i), flows, self.netem, self.dt, hops), self.K)
-            for i in self.ids
-        ]
+        drivers = self._drivers()
+        end = self.K if self.end is None else self.end
         by_id = {d.rt.id: d for d in drivers}
         est = {i: np.full((self.K, self.n), np.nan) for i in self.ids}
         # Outputs as a list of rows (a 2-D index per sample costs more than the loop around it);
@@ -337,7 +339,7 @@ class Group:
                     raise RunError(f"engine worker {g} sent a frame of unknown kind {f[0]!r}")
             drain()
 
-        for k in range(self.K):
+        for k in range(end):
             if peers is not None:
                 take(peers.frames(False, alive))
                 if peers.waiting:
@@ -359,7 +361,7 @@ class Group:
                     peers.flush(k, waiting=True)
                     take(peers.frames(True, alive))
                 peers.flush(k)
-            if progress is not None and (k % 100 == 0 or k == self.K - 1):
+            if progress is not None and (k % 100 == 0 or k == end - 1):
                 progress(k)
         if peers is not None:
             last = self.K - 1
@@ -380,14 +382,25 @@ class Group:
             if any(d.pending for d in drivers) or bus:
                 raise RuntimeError("an agent sent a bundle after it was done")
         stuck = [d.rt.id for d in drivers if not d.done]
-        if stuck:  # every message due by k was sent by k: an agent that cannot step is a bug
+        if stuck and end == self.K:  # every message due by k was sent by k: a bug
             raise RuntimeError(f"agents {stuck} could not step every sample")
         return GroupResult(
             xhat=est,
             agents={d.rt.id: d.record() for d in drivers},
-            edges={d.rt.id: dict(d.rt.edges) for d in drivers},
-            netem_rows={d.rt.id: d.rt.netem_rows for d in drivers},
+            edges={d.rt.id: dict(d.edges()) for d in drivers},
+            netem_rows={d.rt.id: d.netem_rows() for d in drivers},
         )
+
+    def _drivers(self) -> list[Driver]:
+        """One driver per agent of the group: over the schedule's epochs, or one runtime."""
+        if self.schedule is not None:
+            return [driver_for(self.schedule, i, self.K) for i in self.ids]
+        flows = self.method.flows()
+        hops = HopTable(self.netem, self.dt)
+        return [
+            AgentDriver(AgentRuntime(self.method.core(i), flows, self.netem, self.dt, hops), self.K)
+            for i in self.ids
+        ]
 
 
 def run_groups(
@@ -399,13 +412,20 @@ def run_groups(
     n: int,
     workers: int,
     progress: Progress | None = None,
+    schedule: Schedule | None = None,
+    end: int | None = None,
 ) -> GroupResult:
-    """Run every agent in ``workers`` groups (module docstring); their results merged."""
-    gs = groups_of(len(Y), workers, method.flows())
+    """Run every agent in ``workers`` groups (module docstring); their results merged.
+
+    ``schedule``: a fault schedule's epochs, run in one group whatever ``workers`` says;
+    ``end``: the samples run, where the plant's end comes before ``K``.
+    """
+    gs = groups_of(len(Y), 1 if schedule is not None else workers, method.flows())
     owner = {i: g for g, ids in enumerate(gs) for i in ids}
 
     def group(g: int) -> Group:
-        return Group(method, gs[g], {i: Y[i - 1] for i in gs[g]}, netem, dt, K, n, owner, g)
+        Yg = {i: Y[i - 1] for i in gs[g]}
+        return Group(method, gs[g], Yg, netem, dt, K, n, owner, g, schedule, end)
 
     if len(gs) == 1:
         return group(0).run(None, progress)

@@ -74,7 +74,7 @@ class AgentRecord:
     process: ProcessStats | None = None
     #: ``bad_messages`` by ``channel.kind`` (:mod:`fdo.engine.badmsg`); the values sum to it.
     bad_messages_by_kind: dict[str, int] = field(default_factory=dict)
-    #: Re-plans (engine/faults.py): ``(first sample of the plan, first step rebuilt with it)``.
+    #: Re-plans (engine/membership.py): ``(first sample of the plan, first step rebuilt with it)``.
     switched: list[tuple[int, int]] = field(default_factory=list)
     #: Wall clock: membership changes seen, ``(agent, up, plant time, first epoch sample)``.
     views: list[tuple[int, bool, float, int]] = field(default_factory=list)
@@ -130,5 +130,5 @@ class RunRecord:
     netem: NetemLog
     wall_seconds: float
     y: list[Array] = field(default_factory=list)  # each agent's outputs (K, m_i)
-    #: The fault schedule as it happened (engine/faults.py FaultEvent), in time order.
+    #: The fault schedule as it happened (study/faults.py FaultEvent), in time order.
     faults: list[Any] = field(default_factory=list)

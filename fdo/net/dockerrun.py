@@ -34,7 +34,7 @@ from typing import Any
 
 from fdo.config.design import design, method_for
 from fdo.config.scenario import Scenario, load_scenario
-from fdo.engine.faults import failover
+from fdo.engine.membership import failover
 from fdo.errors import InputError, Interrupted, RunError
 from fdo.net.compose import (
     RUN_DIR,

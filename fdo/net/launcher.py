@@ -37,7 +37,7 @@ from typing import Any
 from fdo.config.design import design, method_for, save_plan
 from fdo.config.faults import Fault
 from fdo.config.scenario import Scenario
-from fdo.engine.faults import failover
+from fdo.engine.membership import failover
 from fdo.errors import InputError, Interrupted, RunError
 from fdo.net import netns, security, wirebytes
 from fdo.net.nodes.common import FAULT_LEASE_MS, LIFE_ENV, REALTIME_ENV

@@ -20,7 +20,8 @@ from fdo.config.faults import alive_at
 from fdo.config.scenario import Scenario, load_scenario
 from fdo.engine.badmsg import y_fault
 from fdo.engine.driver import AgentDriver, Driver, WallPolicy
-from fdo.engine.faults import EpochDriver, Views, driver_for, failover, schedule_for
+from fdo.engine.epoch_driver import EpochDriver, driver_for
+from fdo.engine.membership import Views, failover, schedule_for
 from fdo.engine.runtime import AgentRuntime
 from fdo.engine.traffic import EdgeCount
 from fdo.engine.wire import WireError, decode, encode
@@ -155,7 +156,7 @@ def main(cfg: NodeConfig, i: int, zopts: ZenohOptions) -> int:
 def driver_of(sc: Scenario, method: Method, i: int, wall: bool) -> tuple[Driver, Views | None]:
     """Agent ``i``'s driver under its clock, and its view from liveliness (wall clock).
 
-    Wall clock: an epoch per view change (engine/faults.py), also without a schedule, so a
+    Wall clock: an epoch per view change (engine/membership.py), also without a schedule, so a
     peer that dies on its own is planned around (docs/network.md, "Unscheduled deaths");
     without re-planning (another method, a fused plan) one runtime. Virtual time: one
     runtime per epoch of the schedule, or one runtime.
@@ -454,7 +455,7 @@ class _Loop:
         """Tell the others again of every agent gone from this view, with the plant time of
         its first sighting: a restarted process starts with everyone in its view, and the
         news of a loss from before it started reached it from nobody. The others already
-        hold these changes (:meth:`~fdo.engine.faults.Views.change` returns ``None``)."""
+        hold these changes (:meth:`~fdo.engine.membership.Views.change` returns ``None``)."""
         if self.views is None or self.view_pub is None:
             return
         newest = {j: (up, t) for j, up, t, _ in self.views.log}
@@ -485,7 +486,7 @@ class _Loop:
         """Wall clock: outputs that resume after a gap (this process started late, or was
         frozen until its session dropped) restart the kernel filters at ``k``; the agent then
         tells the others from when it is exact, and they take it back into their view at the
-        first quantum after that (:class:`~fdo.engine.faults.Views`)."""
+        first quantum after that (:class:`~fdo.engine.membership.Views`)."""
         if k <= drv.rt.observed + 1 and k > 0:  # the common case, without the search below
             return
         newest = max(d.rt.observed for d in drv.parts())

@@ -25,7 +25,7 @@ import numpy as np
 from fdo.config.design import load_plan_for, method_for
 from fdo.config.faults import lifetimes
 from fdo.config.scenario import Scenario, load_scenario
-from fdo.engine.faults import failover, fault_events, schedule_for
+from fdo.engine.membership import failover, schedule_for
 from fdo.engine.record import AgentRecord, RunRecord
 from fdo.engine.traffic import EdgeCount, NetemLog, NetemRow
 from fdo.net import wirebytes
@@ -45,6 +45,7 @@ from fdo.net.nodes.held import Journal, Range, add_range, ranges_of
 from fdo.net.prom import NodeMetrics
 from fdo.net.protocol import Keys, ProtocolError, pack, uint, unarr, unpack
 from fdo.net.transport import Transport, ZenohOptions
+from fdo.study.faults import fault_events
 from fdo.study.figures import available
 from fdo.study.outputs import write_run
 from fdo.study.painter import Painter
@@ -97,7 +98,7 @@ class Collector:
         self.steps = np.array(
             [sum(b - a for a, b in lifetimes(sc.faults, i, K)) for i in range(1, N + 1)]
         )
-        self.faults: list[Any] = []  # the run's fault events (engine/faults.py)
+        self.faults: list[Any] = []  # the run's fault events (study/faults.py)
         self.wall = False
         self.reports = np.zeros(N, dtype=np.int64)  # final counters received, per agent
         # Every life of an agent's process reports its own (virtual time: a dying one too).
