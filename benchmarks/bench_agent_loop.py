@@ -25,7 +25,7 @@ import numpy as np
 from fdo.config.design import design, method_for
 from fdo.config.scenario import Scenario, load_scenario
 from fdo.engine.inprocess import run_scenario
-from fdo.net.nodes.agent import _Loop, driver_of, frames
+from fdo.net.nodes.agent import Publishers, _Loop, driver_of, frames
 from fdo.net.protocol import Keys, arr, pack, unarr, unpack
 from fdo.topology.routes import out_neighbours
 
@@ -77,13 +77,18 @@ def run(
         drv, views = driver_of(sc, method, i, wall=True)  # as the agent process drives it
         pubs = {j: _Pub(keys.link(i, j), to(j)) for j in out_neighbours(plan.adjacency, i)}
         est_pub = _Pub("est", _keeper(est[i]))
-        loop = _Loop(i, drv, pubs, est_pub, _Pub("progress"), _Pub("stats"), time.time())  # type: ignore[arg-type]
-        loop.views = views
-        loop.outputs = sc.C[i - 1].shape[0]
-        loop.holder, loop.pacer = frames(sc, plan.adjacency, i, wall=True)
-        if not paced:
-            loop.pacer = None
-        loops[i] = loop
+        outs = Publishers(pubs, est_pub, _Pub("progress"), _Pub("stats"))  # type: ignore[arg-type]
+        holder, pacer = frames(sc, plan.adjacency, i, wall=True)
+        loops[i] = _Loop(
+            i,
+            drv,
+            outs,
+            time.time(),
+            outputs=sc.C[i - 1].shape[0],
+            holder=holder,
+            pacer=pacer if paced else None,
+            views=views,
+        )
     plant, sensors = sc.plant(), sc.sensors()
     t0 = 1000.0
     c_pack = c_loop = 0.0

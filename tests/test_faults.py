@@ -1036,7 +1036,7 @@ def test_outputs_resuming_after_a_gap_label_each_batch_and_give_up_the_gap(
     had not sent go in a batch of their own (before: the rows after the gap were appended to
     them, labelled as the samples that followed 149), and the samples it never estimated are
     given up, so the recorder does not wait for them (before: it waited to the end)."""
-    from fdo.net.nodes.agent import EST_BATCH, _Loop, driver_of
+    from fdo.net.nodes.agent import EST_BATCH, Publishers, _Loop, driver_of
     from fdo.net.protocol import unarr, unpack
 
     sc = short_file(tmp_path, "paper", 1.5)
@@ -1044,8 +1044,8 @@ def test_outputs_resuming_after_a_gap_label_each_batch_and_give_up_the_gap(
     drv, views = driver_of(sc, method, 1, wall=True)
     est = _Put()
     pubs = {j: _Put() for j in (3, 4)}
-    loop = _Loop(1, drv, pubs, est, _Put(), _Put(), 0.0)  # type: ignore[arg-type]
-    loop.views, loop.outputs = views, sc.C[0].shape[0]
+    outs = Publishers(pubs, est, _Put(), _Put())  # type: ignore[arg-type]
+    loop = _Loop(1, drv, outs, 0.0, outputs=sc.C[0].shape[0], views=views)
     t0 = 1000.0
     for k in [*range(150), *range(400, 520)]:
         loop.handle("y", "y/1", pack("y", k=k, y=arr(np.full(2, float(k))), t0=t0))

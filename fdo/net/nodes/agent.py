@@ -11,6 +11,7 @@ import os
 import threading
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -93,25 +94,40 @@ def main(cfg: NodeConfig, i: int, zopts: ZenohOptions) -> int:
         realtime_start(f"agent {i}")
     with Transport(fault_lease(sc, zopts)) as tr:
         # Wall clock: every message leaves at once. Virtual: let Zenoh batch (throughput).
-        pubs = {
-            j: tr.publisher(keys.link(i, j), express=wall)
-            for j in out_neighbours(plan.adjacency, i)
-        }
-        est_pub = tr.publisher(keys.est(i), express=False)
-        # Wall clock: the estimate of every sample for consumers (nobody listening costs a put).
-        xhat_pub = tr.publisher(keys.xhat(i), express=True) if wall else None
-        prog_pub = tr.publisher(keys.progress(i), express=wall)
-        stats_pub = tr.publisher(keys.stats("agent", i), express=False)
-        loop = _Loop(i, drv, pubs, est_pub, prog_pub, stats_pub, t_start)
-        loop.xhat_pub = xhat_pub
-        loop.outputs = sc.C[i - 1].shape[0]
-        loop.holder, loop.pacer = frames(sc, plan.adjacency, i, wall)
+        outs = Publishers(
+            links={
+                j: tr.publisher(keys.link(i, j), express=wall)
+                for j in out_neighbours(plan.adjacency, i)
+            },
+            est=tr.publisher(keys.est(i), express=False),
+            progress=tr.publisher(keys.progress(i), express=wall),
+            stats=tr.publisher(keys.stats("agent", i), express=False),
+            # Wall clock: every sample's estimate for consumers (nobody listening costs a put).
+            xhat=tr.publisher(keys.xhat(i), express=True) if wall else None,
+            # What one agent sees, it tells the others (not every agent hears every token).
+            view=tr.publisher(keys.view(i), express=True) if views is not None else None,
+        )
         # Wall clock: inputs are handled in their subscriber callbacks (no hand-over to main).
         mode = os.environ.get(INPUTS_ENV, "callback") if wall else "queue"
+        holder, pacer = frames(sc, plan.adjacency, i, wall)
+        loop = _Loop(
+            i,
+            drv,
+            outs,
+            t_start,
+            outputs=sc.C[i - 1].shape[0],
+            holder=holder,
+            pacer=pacer,
+            views=views,
+            direct_inputs=mode != "queue",
+            lease=zopts.lease_ms / 1e3,
+            # Through a router: its loss takes every token at once.
+            connected=(lambda: bool(tr.peers())) if zopts.mode == "client" else None,
+            metrics=NodeMetrics(cfg.metrics_port, "agent", i),
+        )
         profiles = ThreadProfiles(f"agent-{i}")
         inputs = ev.handler if mode == "queue" else (lambda kind: profiles.wrap(loop.direct(kind)))
         net_thread = mode == "network"
-        loop.direct_inputs = mode != "queue"
         tr.subscribe(keys.y(i), inputs("y"), net_thread)
         tr.subscribe(keys.link("*", i), inputs("link"), net_thread)
         tr.subscribe(keys.ctl, ev.handler("ctl"))
@@ -121,31 +137,24 @@ def main(cfg: NodeConfig, i: int, zopts: ZenohOptions) -> int:
         tr.watch(
             keys.alive("recorder", "*"), lambda k, up: ev.put("recorder", k, b"1" if up else b"")
         )
-        view_pub = None
         if views is not None:
             # Stamped in the callback: when Zenoh told, not when this loop got round to it.
             tr.watch(
                 keys.base + "/alive/agent/*",
                 lambda k, up: ev.put("alive", k, f"{int(up)} {time.time()!r}".encode()),
             )
-            # What one agent sees, it tells the others (not every agent hears every token).
             tr.subscribe(keys.view("*"), ev.handler("view"))
-            view_pub = tr.publisher(keys.view(i), express=True)
-        loop.views, loop.view_pub = views, view_pub
-        loop.lease = zopts.lease_ms / 1e3
-        if zopts.mode == "client":  # through a router: its loss takes every token at once
-            loop.connected = lambda: bool(tr.peers())
         # Up only once everyone this agent publishes to listens: the first message counts. A
         # restarted process waits for the links of its new life's plan only (a peer gone by
         # then never listens), and in wall clock not once outputs flow: the run goes on, and
         # the others tell it who is gone (retell).
         wait_matched(
-            [pubs[j] for j in links_at(sc, drv, life_start())] + [est_pub, prog_pub, stats_pub],
+            [outs.links[j] for j in links_at(sc, drv, life_start())]
+            + [outs.est, outs.progress, outs.stats],
             lambda: ev.stopping or (wall and drv.t0 is not None),
         )
         declare_alive(tr, keys.alive("agent", i))
         log(f"agent {i}", f"up: receives from {sorted(rt.inbound)}, relays {sorted(rt.relays)}")
-        loop.metrics = NodeMetrics(cfg.metrics_port, "agent", i)
         settle()
         loop.run(ev)
         loop.metrics.close()
@@ -204,23 +213,67 @@ def frames(sc: Scenario, adjacency: Adjacency, i: int, wall: bool) -> tuple[Hold
     )
 
 
+@dataclass(frozen=True)
+class Publishers:
+    """Where an agent's messages go: its out-links, the recorder's, the plant's, the peers'."""
+
+    links: dict[int, Publisher]
+    est: Publisher
+    progress: Publisher
+    stats: Publisher
+    #: Wall clock: every sample's estimate, for whoever listens.
+    xhat: Publisher | None = None
+    #: Wall clock with re-planning: the membership changes this agent tells the others.
+    view: Publisher | None = None
+
+
 class _Loop:
-    """Moves bytes between Zenoh and the driver; every decision is the driver's."""
+    """Moves bytes between Zenoh and the driver; every decision is the driver's.
+
+    Parameters
+    ----------
+    i, drv : the agent and its driver.
+    outs : its publishers.
+    t_start : when the process started (wall time, s): names this life to the recorder.
+    outputs : ``m_i``, the length of ``y_i`` (a message of another length is dropped).
+    holder, pacer : out-links' frames and (wall clock) in-links' pacing (net/lookahead.py).
+    views : wall clock with re-planning: the view from liveliness.
+    direct_inputs : inputs are handled in their subscriber callbacks (wall clock).
+    lease : the Zenoh lease (s).
+    connected : through a router: whether this process has it now.
+    metrics : the Prometheus endpoint (off by default).
+    """
 
     def __init__(
         self,
         i: int,
         drv: Driver,
-        pubs: dict[int, Publisher],
-        est_pub: Publisher,
-        prog_pub: Publisher,
-        stats_pub: Publisher,
+        outs: Publishers,
         t_start: float,
+        *,
+        outputs: int,
+        holder: Holder | None = None,
+        pacer: Pacer | None = None,
+        views: Views | None = None,
+        direct_inputs: bool = False,
+        lease: float = 2.0,
+        connected: Callable[[], bool] | None = None,
+        metrics: NodeMetrics | None = None,
     ) -> None:
         self.i, self.drv = i, drv
         self.dt = drv.rt.dt
-        self.pubs, self.est_pub, self.prog_pub, self.stats_pub = pubs, est_pub, prog_pub, stats_pub
+        self.pubs, self.est_pub = outs.links, outs.est
+        self.prog_pub, self.stats_pub = outs.progress, outs.stats
+        self.xhat_pub, self.view_pub = outs.xhat, outs.view
         self.t_start = t_start
+        self.outputs = outputs
+        self.holder = holder
+        self.pacer = pacer
+        self.views = views
+        self.direct_inputs = direct_inputs
+        self.lease = lease
+        self.connected = connected
+        self.metrics = metrics if metrics is not None else NodeMetrics(None, "agent")
         self.est_k0 = 0
         self.est_rows: list[Array] = []
         # Batches at this agent's own phase (a batch and the recorder's ack: 0.2-0.3 ms).
@@ -234,12 +287,10 @@ class _Loop:
         self.arrivals: list[float] = []
         self.arrival = Histogram()
         self.bad_inputs = 0
-        self.outputs = -1  # m_i, the length of y_i (main's)
         self.expected: dict[int, int] | None = None
         self.reported = False
         self.parked = False  # a scheduled death: everything before it is sent and reported
-        #: Wall clock: the Zenoh lease (s), and when outputs last resumed after a gap (s).
-        self.lease = 2.0
+        #: Wall clock: when outputs last resumed after a gap (s).
         self.resumed = -float("inf")
         self.isolated_logged = False
         #: Wall clock, after a rejoin: the sample from which the fresh filters are exact,
@@ -249,22 +300,24 @@ class _Loop:
         self.unreported = False
         self.k_reported = -1
         self.done_at: float | None = None
-        self.metrics = NodeMetrics(None, "agent")  # main's, with --metrics-port
-        self.xhat_pub: Publisher | None = None  # main's, in wall clock
         self.xhat_on = False  # whether a consumer listens to xhat_pub (asked every so often)
-        self.holder: Holder | None = None  # main's: frames per link (net/lookahead.py)
-        self.pacer: Pacer | None = None  # main's, wall clock: frames in, a few bundles a tick
         self.lock = threading.Lock()  # the driver's state: Zenoh threads and the main thread
         self.stop = threading.Event()
-        self.direct_inputs = False  # main's: inputs handled in their callbacks (wall clock)
         self.progress_every = PROGRESS_EVERY if drv.wall is None else PROGRESS_EVERY_WALL
-        self.views: Views | None = None  # wall clock: the view from liveliness
-        self.view_pub: Publisher | None = None
-        #: Through a router: whether this session has it now (main's), and ``[lost, back]``
-        #: plant times of every router loss seen.
-        self.connected: Callable[[], bool] | None = None
+        #: Through a router: ``[lost, back]`` plant times of every router loss seen.
         self.router_lost: list[list[float | None]] = []
         self.gone: list[tuple[float, int, float]] = []  # (wall time told, agent, plant time)
+        #: What each kind of input does; ``True`` from a handler ends the loop.
+        self.handlers: dict[str, Callable[[str, bytes], bool]] = {
+            "y": self.on_y,
+            "link": self.on_link,
+            "ack": self.on_ack,
+            "recorder": self.on_recorder,
+            "ctl": self.on_ctl,
+            "signal": self.on_signal,
+        }
+        if views is not None:
+            self.handlers |= {"alive": self.on_alive, "view": self.on_view}
 
     @property
     def rt(self) -> AgentRuntime:
@@ -350,76 +403,108 @@ class _Loop:
             self.pubs[dst].put(frame)
 
     def handle(self, kind: str, key: str, data: bytes) -> bool:
-        drv = self.drv
+        """One input of ``kind``; whether it ends the loop. A bad one is counted and dropped."""
+        on = self.handlers.get(kind)
+        if on is None:
+            return False
         try:
-            if kind == "y":
-                t0, k0, y = y_message(data, drv.wall is not None)
-                if t0 is not None:
-                    if drv.t0 is None:
-                        drv.start(t0)
-                    self.arrivals.append(time.time() - (drv.t0 or t0) - k0 * self.dt)
-                if self.views is not None:
-                    self.rejoin(self.views.drv, k0)
-                rt = drv.rt
-                for r, yr in enumerate(y, k0):  # the plant batches outputs in virtual time
-                    fault = y_fault(rt, r, yr, self.outputs)
-                    if fault is not None:
-                        self.drop(kind, key, fault, f"sample {r!r}")
-                        continue
-                    drv.on_y(r, yr)
-            elif kind == "link":
-                src = int(Keys.tail(key, 2)[0])
-                frame = decode_frame(data) or [data]  # a frame of bundles, or one
-                first = decode(frame[0])
-                pacer = self.pacer
-                now = None if pacer is None else pacer.add(src, first.sample, frame)
-                if now is None:  # not paced: all of it at once
-                    drv.on_link(src, first, len(frame[0]))
-                    for b in frame[1:]:
-                        drv.on_link(src, decode(b), len(b))
-                elif now:
-                    drv.on_link(src, first, len(frame[0]))
-                self.unreported = True
-            elif kind == "ack":
-                self.held.ack(uint(unpack(data, "ack"), "k0"))
-            elif kind == "recorder" and data:  # a recorder (back) up: what it may lack
-                for p in self.held.pending():
-                    self.est_pub.put(p)
-                if self.stats_msg is not None:
-                    self.stats_pub.put(self.stats_msg)
-            elif kind == "ctl":
-                d = unpack(data, "ctl")
-                if d.get("cmd") == "stop":
-                    return True
-                if d.get("cmd") == "start" and drv.wall is not None:
-                    drv.start(finite(d, "t0"))
-            elif kind == "alive" and self.views is not None:
-                role, j = Keys.tail(key, 2)
-                if role == "agent" and drv.t0 is not None:
-                    up, when = data.split()
-                    t = float(when) - drv.t0
-                    # A token back is no rejoin: the agent says when it is exact (rejoin).
-                    if self.connected is not None and up != b"1":
-                        self.gone.append((time.time(), int(j), t))  # decided after a settle
-                    elif self.router_change(up == b"1", t):
-                        pass  # the router's loss or return (router mode), not an agent's
-                    elif up != b"1" and not self.cut_off(float(when)):
-                        self.seen(int(j), False, t, "seen")  # (cut off: this one was gone)
-                    elif up == b"1" and int(j) != self.i:
-                        self.retell()  # perhaps a new process: it saw no loss
-            elif kind == "view" and self.views is not None:
-                d = unpack(data, "view")
-                teller, about = int(d["i"]), int(d["agent"])
-                if teller != self.i:
-                    self.seen(about, bool(d["up"]), float(d["t"]), f"told by {teller}")
-                if teller == about != self.i and d["up"]:  # an agent back: it knows of no loss
-                    self.retell()
-            elif kind == "signal":
-                return True
+            return on(key, data)
         except (WireError, ProtocolError) as e:
             self.drop(kind, key, e.kind, str(e))
         except (KeyError, ValueError, TypeError) as e:
             self.drop(kind, key, "schema", str(e))
+        return False
+
+    def on_y(self, key: str, data: bytes) -> bool:
+        """Outputs of this agent (the plant batches them in virtual time)."""
+        drv = self.drv
+        t0, k0, y = y_message(data, drv.wall is not None)
+        if t0 is not None:
+            if drv.t0 is None:
+                drv.start(t0)
+            self.arrivals.append(time.time() - (drv.t0 or t0) - k0 * self.dt)
+        if self.views is not None:
+            self.rejoin(self.views.drv, k0)
+        rt = drv.rt
+        for r, yr in enumerate(y, k0):
+            fault = y_fault(rt, r, yr, self.outputs)
+            if fault is not None:
+                self.drop("y", key, fault, f"sample {r!r}")
+                continue
+            drv.on_y(r, yr)
+        return False
+
+    def on_link(self, key: str, data: bytes) -> bool:
+        """A frame of bundles from an in-neighbour (or one bundle)."""
+        drv = self.drv
+        src = int(Keys.tail(key, 2)[0])
+        frame = decode_frame(data) or [data]
+        first = decode(frame[0])
+        pacer = self.pacer
+        now = None if pacer is None else pacer.add(src, first.sample, frame)
+        if now is None:  # not paced: all of it at once
+            drv.on_link(src, first, len(frame[0]))
+            for b in frame[1:]:
+                drv.on_link(src, decode(b), len(b))
+        elif now:
+            drv.on_link(src, first, len(frame[0]))
+        self.unreported = True
+        return False
+
+    def on_ack(self, key: str, data: bytes) -> bool:
+        """The recorder journaled a batch of estimates."""
+        self.held.ack(uint(unpack(data, "ack"), "k0"))
+        return False
+
+    def on_recorder(self, key: str, data: bytes) -> bool:
+        """A recorder's token came (``data``) or went: one (back) up gets what it may lack."""
+        if data:
+            for p in self.held.pending():
+                self.est_pub.put(p)
+            if self.stats_msg is not None:
+                self.stats_pub.put(self.stats_msg)
+        return False
+
+    def on_ctl(self, key: str, data: bytes) -> bool:
+        """The launcher's ``stop``, or (wall clock) its ``start`` with the plant's ``t0``."""
+        d = unpack(data, "ctl")
+        if d.get("cmd") == "stop":
+            return True
+        if d.get("cmd") == "start" and self.drv.wall is not None:
+            self.drv.start(finite(d, "t0"))
+        return False
+
+    def on_signal(self, key: str, data: bytes) -> bool:
+        """SIGTERM or SIGINT: stop."""
+        return True
+
+    def on_alive(self, key: str, data: bytes) -> bool:
+        """An agent's liveliness token came or went (``"<up> <wall time>"``)."""
+        drv = self.drv
+        role, j = Keys.tail(key, 2)
+        if role != "agent" or drv.t0 is None:
+            return False
+        up, when = data.split()
+        t = float(when) - drv.t0
+        # A token back is no rejoin: the agent says when it is exact (rejoin).
+        if self.connected is not None and up != b"1":
+            self.gone.append((time.time(), int(j), t))  # decided after a settle
+        elif self.router_change(up == b"1", t):
+            pass  # the router's loss or return (router mode), not an agent's
+        elif up != b"1" and not self.cut_off(float(when)):
+            self.seen(int(j), False, t, "seen")  # (cut off: this one was gone)
+        elif up == b"1" and int(j) != self.i:
+            self.retell()  # perhaps a new process: it saw no loss
+        return False
+
+    def on_view(self, key: str, data: bytes) -> bool:
+        """Another agent's word of a membership change."""
+        d = unpack(data, "view")
+        teller, about = int(d["i"]), int(d["agent"])
+        if teller != self.i:
+            self.seen(about, bool(d["up"]), float(d["t"]), f"told by {teller}")
+        if teller == about != self.i and d["up"]:  # an agent back: it knows of no loss
+            self.retell()
         return False
 
     def link(self, src: int, b: bytes) -> None:
