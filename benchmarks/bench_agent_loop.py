@@ -24,6 +24,7 @@ import numpy as np
 
 from fdo.config.design import design, method_for
 from fdo.config.scenario import Scenario, load_scenario
+from fdo.engine.clock import Clock
 from fdo.engine.inprocess import run_scenario
 from fdo.net.nodes.agent import Publishers, _Loop, driver_of, frames
 from fdo.net.protocol import Keys, arr, pack, unarr, unpack
@@ -74,11 +75,11 @@ def run(
         return deliver
 
     for i in range(1, sc.N + 1):
-        drv, views = driver_of(sc, method, i, wall=True)  # as the agent process drives it
+        drv, views = driver_of(sc, method, i, Clock.wall())  # as the agent process drives it
         pubs = {j: _Pub(keys.link(i, j), to(j)) for j in out_neighbours(plan.adjacency, i)}
         est_pub = _Pub("est", _keeper(est[i]))
         outs = Publishers(pubs, est_pub, _Pub("progress"), _Pub("stats"))  # type: ignore[arg-type]
-        holder, pacer = frames(sc, plan.adjacency, i, wall=True)
+        holder, pacer = frames(sc, plan.adjacency, i, Clock.wall())
         loops[i] = _Loop(
             i,
             drv,

@@ -22,6 +22,7 @@ import pytest
 from fdo.config.design import design, method_for
 from fdo.config.scenario import Scenario
 from fdo.engine.bus import Bus
+from fdo.engine.clock import Clock
 from fdo.engine.epoch_driver import EpochDriver, drivers_for
 from fdo.engine.inprocess import run_scenario
 from fdo.engine.membership import EPOCH_GUARD, EPOCH_QUANTUM, epoch_start, schedule_for
@@ -192,7 +193,7 @@ def test_a_token_lost_after_the_last_sample_is_no_fault_of_the_run(tmp_path: Pat
         AgentRecord(id=i, views=[(3, False, k3 * sc.dt, k3), (4, False, k4 * sc.dt, k4)])
         for i in (1, 2)
     ]
-    (ev,) = fault_events(sc, sched, agents, wall=True)
+    (ev,) = fault_events(sc, sched, agents, Clock.wall())
     assert (ev.action, ev.target, ev.at, ev.k_view) == ("died", "agent 3", k3 * sc.dt, k3)
 
 
@@ -1041,7 +1042,7 @@ def test_outputs_resuming_after_a_gap_label_each_batch_and_give_up_the_gap(
 
     sc = short_file(tmp_path, "paper", 1.5)
     method = method_for(sc, design(sc), "kernel")
-    drv, views = driver_of(sc, method, 1, wall=True)
+    drv, views = driver_of(sc, method, 1, Clock.wall())
     est = _Put()
     pubs = {j: _Put() for j in (3, 4)}
     outs = Publishers(pubs, est, _Put(), _Put())  # type: ignore[arg-type]
@@ -1082,7 +1083,7 @@ def test_a_process_born_into_a_new_view_takes_its_plan(tmp_path: Path) -> None:
 
     sc = short_file(tmp_path, "paper", 3.0)
     method = method_for(sc, design(sc), "kernel")
-    drv, views = driver_of(sc, method, 1, wall=True)
+    drv, views = driver_of(sc, method, 1, Clock.wall())
     assert views is not None and isinstance(drv, EpochDriver)
     ep = views.change(2, False, 0.6)  # told before any output of this process
     assert ep is not None and ep.vp.alive == frozenset({1, 3, 4})

@@ -29,30 +29,17 @@ agent process run the very same code.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
 from typing import Protocol
 
 from fdo.engine.badmsg import by_kind
+from fdo.engine.clock import VIRTUAL, Clock
 from fdo.engine.record import AgentRecord, Latency
 from fdo.engine.runtime import AgentRuntime, Forward
 from fdo.engine.traffic import EdgeCount, NetemRow
 from fdo.engine.wire import Bundle
 from fdo.types import Array
 
-__all__ = ["DEADLINE", "GRACE", "AgentDriver", "Driver", "WallPolicy"]
-
-#: Wall clock: how long after its sample time a step waits for blocks still due (s).
-GRACE = 0.001
-#: Wall clock: a step processed later than this after its sample time is a deadline miss (s).
-DEADLINE = 0.002
-
-
-@dataclass(frozen=True)
-class WallPolicy:
-    """The wall clock's two tolerances (seconds after a sample's time)."""
-
-    grace: float = GRACE
-    deadline: float = DEADLINE
+__all__ = ["AgentDriver", "Driver"]
 
 
 class Driver(Protocol):
@@ -65,7 +52,7 @@ class Driver(Protocol):
 
     K: int
     t0: float | None
-    wall: WallPolicy | None
+    clock: Clock
 
     @property
     def rt(self) -> AgentRuntime:
@@ -154,15 +141,16 @@ class AgentDriver:
         The agent's runtime.
     K
         Samples in the run (the driver stops sending and stepping after ``K``).
-    wall
-        The wall-clock policy, or ``None`` for virtual time.
+    clock
+        Virtual time or the wall clock (:mod:`fdo.engine.clock`).
     """
 
-    def __init__(self, rt: AgentRuntime, K: int, wall: WallPolicy | None = None) -> None:
+    def __init__(self, rt: AgentRuntime, K: int, clock: Clock = VIRTUAL) -> None:
         self.rt = rt
         self.K = K
         rt.end = K - 1  # links of event-triggered rows carry a last bundle then (watermarks)
-        self.wall = wall
+        self.clock = clock
+        self._wall = clock.policy  # asked at every input and step: one attribute, not two
         self.t0: float | None = None
         self._out: list[Forward] = []
         self.deadline_misses = 0
@@ -190,12 +178,12 @@ class AgentDriver:
 
     def on_link(self, src: int, b: Bundle, nbytes: int) -> None:
         self.rt.on_link(src, b, nbytes)
-        if self.wall is None and self.rt.relays:  # a relayed block may complete a bundle
+        if self._wall is None and self.rt.relays:  # a relayed block may complete a bundle
             self._flush()
 
     def _flush(self) -> None:
         rt, last = self.rt, self.K - 1
-        if self.wall is None:
+        if self._wall is None:
             while rt.flushed < last and rt.can_flush():
                 self._out.extend(rt.flush())
         else:
@@ -219,31 +207,31 @@ class AgentDriver:
             if rt.lockstep:  # a lock-step core observes the next sample only now
                 rt.observe_ready()
                 self._flush()
-            if self.wall is not None:
+            if self._wall is not None:
                 assert self.t0 is not None
                 lag = now - (self.t0 + k * rt.dt)
                 self.latency.append(lag)
-                if lag > self.wall.deadline:
+                if lag > self._wall.deadline:
                     self.deadline_misses += 1
             out.append((k, x))
         return out
 
     def _may_step(self, now: float) -> bool:
         rt = self.rt
-        if self.wall is None:
+        if self._wall is None:
             return rt.ready()
         if rt.observed < rt.k or self.t0 is None:
             return False
-        return rt.missing(rt.k) == 0 or now >= self.t0 + rt.k * rt.dt + self.wall.grace
+        return rt.missing(rt.k) == 0 or now >= self.t0 + rt.k * rt.dt + self._wall.grace
 
     def timeout(self, now: float, idle: float = 0.05) -> float:
         """Seconds until the driver has something to do without a new input (at most ``idle``)."""
-        if self.wall is None or self.t0 is None:
+        if self._wall is None or self.t0 is None:
             return idle
         rt = self.rt
         t = now + idle
         if rt.k < self.K and rt.observed >= rt.k:
-            t = min(t, self.t0 + rt.k * rt.dt + self.wall.grace)
+            t = min(t, self.t0 + rt.k * rt.dt + self._wall.grace)
         return max(0.0, t - now)
 
     # --- the counts (one runtime: its own) ---
@@ -285,6 +273,6 @@ class AgentDriver:
             late_messages=rt.late,
             relayed=rt.relayed,
             deadline_misses=self.deadline_misses,
-            latency_ms=Latency.of(self.latency) if self.wall is not None else None,
+            latency_ms=Latency.of(self.latency) if self._wall is not None else None,
             bad_messages_by_kind=by_kind(rt),
         )

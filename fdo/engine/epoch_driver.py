@@ -16,7 +16,8 @@ from collections.abc import Sequence
 from fdo.agent.core import CoreStats
 from fdo.agent.fixed_time import KernelAgent
 from fdo.engine.badmsg import by_kind_of
-from fdo.engine.driver import AgentDriver, WallPolicy
+from fdo.engine.clock import VIRTUAL, Clock
+from fdo.engine.driver import AgentDriver
 from fdo.engine.membership import Epoch, Schedule
 from fdo.engine.record import AgentRecord, Latency
 from fdo.engine.runtime import AgentRuntime, Forward
@@ -31,15 +32,15 @@ __all__ = ["EpochDriver", "driver_for", "drivers_for"]
 class EpochDriver:
     """One agent across epochs: an :class:`AgentDriver` per epoch around one core.
 
-    The driver interface (``on_y``, ``on_link``, ``sends``, ``steps``, ``done``, ``start``,
-    ``timeout``) is :class:`AgentDriver`'s, so an engine drives either the same way.
+    It is a :class:`~fdo.engine.driver.Driver`, as :class:`AgentDriver` is, so an engine or
+    an agent process drives either the same way.
 
     Parameters
     ----------
     core : the agent's kernel core (kept across epochs).
     netem, dt, K : as for :class:`AgentRuntime` and :class:`AgentDriver`.
     epochs : the epochs known in advance (virtual time: the whole schedule).
-    wall : the wall-clock policy, or ``None``.
+    clock : virtual time or the wall clock.
     dead : samples at which this agent's process stops (it sends nothing from there on).
     births : samples at which its process restarts with fresh kernel filters.
     """
@@ -51,7 +52,7 @@ class EpochDriver:
         dt: float,
         K: int,
         epochs: Sequence[Epoch],
-        wall: WallPolicy | None = None,
+        clock: Clock = VIRTUAL,
         dead: Sequence[int] = (),
         births: Sequence[int] = (),
     ) -> None:
@@ -60,7 +61,7 @@ class EpochDriver:
         self.netem = netem
         self.dt = dt
         self.K = K
-        self.wall = wall
+        self.clock = clock
         self.epochs: list[tuple[Epoch, AgentDriver]] = []
         self.ignored = 0  # bundles of a sender outside the view of their epoch
         self._switched: list[tuple[int, int]] = []  # earlier lives' re-plans
@@ -86,7 +87,7 @@ class EpochDriver:
         if ep.start > 0:
             rt.observed = rt.flushed = ep.start - 1
             rt.k = ep.start
-        d = AgentDriver(rt, self.K, self.wall)
+        d = AgentDriver(rt, self.K, self.clock)
         if self.t0 is not None:
             d.start(self.t0)
         self.epochs.append((ep, d))
@@ -135,7 +136,7 @@ class EpochDriver:
     def reports_idle(self) -> bool:
         """Virtual time: the launcher kills a parked sender once its receivers count every
         bundle it sent, and no step may come to carry that count."""
-        return self.wall is None
+        return not self.clock.is_wall
 
     def alive_at(self, k: int) -> bool:
         """This agent's process runs at sample ``k`` (by its own schedule)."""
@@ -306,7 +307,7 @@ class EpochDriver:
             late_messages=sum(rt.late for rt in rts),
             relayed=sum(rt.relayed for rt in rts),
             deadline_misses=sum(d.deadline_misses for _, d in self.epochs),
-            latency_ms=Latency.of(lat) if self.wall is not None else None,
+            latency_ms=Latency.of(lat) if self.clock.is_wall else None,
             switched=self._switched + self.core.switched,
             views=list(self.views),
             bad_messages_by_kind=by_kind_of(rts, st.bad_messages),
@@ -336,7 +337,7 @@ class EpochDriver:
         return [r for _, d in self.epochs for r in d.rt.netem_rows]
 
 
-def driver_for(sched: Schedule, i: int, K: int, wall: WallPolicy | None = None) -> EpochDriver:
+def driver_for(sched: Schedule, i: int, K: int, clock: Clock = VIRTUAL) -> EpochDriver:
     """Agent ``i``'s :class:`EpochDriver`, every epoch of the schedule known in advance."""
     return EpochDriver(
         sched.method.core(i),
@@ -344,12 +345,12 @@ def driver_for(sched: Schedule, i: int, K: int, wall: WallPolicy | None = None) 
         sched.dt,
         K,
         sched.epochs,
-        wall,
+        clock,
         dead=sched.deaths.get(i, ()),
         births=sched.births.get(i, ()),
     )
 
 
-def drivers_for(sched: Schedule, K: int, wall: WallPolicy | None = None) -> list[EpochDriver]:
+def drivers_for(sched: Schedule, K: int, clock: Clock = VIRTUAL) -> list[EpochDriver]:
     """One :class:`EpochDriver` per agent."""
-    return [driver_for(sched, i, K, wall) for i in range(1, sched.replanner.N + 1)]
+    return [driver_for(sched, i, K, clock) for i in range(1, sched.replanner.N + 1)]

@@ -29,6 +29,7 @@ from fdo.agent.core import Method, MethodFlow
 from fdo.agent.fixed_time import KernelMethod
 from fdo.config.faults import Fault
 from fdo.config.scenario import Scenario
+from fdo.engine.clock import Clock
 from fdo.errors import InputError
 from fdo.netem import Netem
 from fdo.netem.model import route_ticks
@@ -164,11 +165,11 @@ def replan_refusal(sc: Scenario, method: Method) -> InputError | None:
     return None
 
 
-def failover(sc: Scenario, method: Method, wall: bool) -> bool:
+def failover(sc: Scenario, method: Method, clock: Clock) -> bool:
     """Whether agents keep a view from liveliness and re-plan around a peer lost outside the
     schedule: in wall clock, when ``method`` can re-plan (:func:`replan_refusal`). Every
     process of a run decides by this one rule (docs/network.md, "Unscheduled deaths")."""
-    return wall and replan_refusal(sc, method) is None
+    return clock.is_wall and replan_refusal(sc, method) is None
 
 
 def schedule_for(sc: Scenario, method: Method, faults: Sequence[Fault] | None = None) -> Schedule:

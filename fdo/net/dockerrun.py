@@ -34,6 +34,7 @@ from typing import Any
 
 from fdo.config.design import design, method_for
 from fdo.config.scenario import Scenario, load_scenario
+from fdo.engine.clock import Clock
 from fdo.engine.membership import failover
 from fdo.errors import InputError, Interrupted, RunError
 from fdo.net.compose import (
@@ -406,7 +407,7 @@ def _failover(sc: Scenario, opts: RunOptions) -> bool:
     that re-plans: docs/network.md, "Unscheduled deaths")."""
     if opts.clock != "wall":  # no plan to design for the answer
         return False
-    return failover(sc, method_for(sc, design(sc), opts.method), wall=True)
+    return failover(sc, method_for(sc, design(sc), opts.method), Clock.wall())
 
 
 def host_blas_env() -> dict[str, str]:

@@ -37,6 +37,7 @@ from typing import Any
 from fdo.config.design import design, method_for, save_plan
 from fdo.config.faults import Fault
 from fdo.config.scenario import Scenario
+from fdo.engine.clock import Clock
 from fdo.engine.membership import failover
 from fdo.errors import InputError, Interrupted, RunError
 from fdo.net import netns, security, wirebytes
@@ -274,7 +275,7 @@ class Swarm:
         save_plan(sc, plan, self.plan_path)
         # Wall clock: the agents re-plan around a peer lost outside the schedule too.
         method = method_for(sc, plan, self.opts.method)
-        self.failover = failover(sc, method, self.opts.clock == "wall")
+        self.failover = failover(sc, method, Clock.parse(self.opts.clock))
         if self.opts.netns:
             w = self._netns_wiring()
         elif self.opts.router:

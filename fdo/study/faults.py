@@ -15,6 +15,7 @@ from typing import Any
 
 from fdo.config.faults import Fault, alive_at
 from fdo.config.scenario import Scenario
+from fdo.engine.clock import VIRTUAL, Clock
 from fdo.engine.membership import Epoch, Schedule
 from fdo.engine.record import AgentRecord
 from fdo.netem.model import route_ticks
@@ -91,15 +92,17 @@ def event_of(
 
 
 def fault_events(
-    sc: Scenario, sched: Schedule, agents: Sequence[AgentRecord], wall: bool = False
+    sc: Scenario, sched: Schedule, agents: Sequence[AgentRecord], clock: Clock = VIRTUAL
 ) -> list[FaultEvent]:
     """The run's faults as they happened, in time order (other processes' included).
 
-    Virtual time: detection at the scheduled sample. Wall clock (``wall``): ``detected_at``
+    Virtual time: detection at the scheduled sample. Wall clock (``clock``): ``detected_at``
     is the plant time at which the first survivor saw the target's liveliness token go (or
     come back), and the view change starts at the earliest epoch an agent started for it
-    (:class:`Views`). ``replanned_at`` comes from the agents' records in both.
+    (:class:`~fdo.engine.membership.Views`). ``replanned_at`` comes from the agents' records
+    in both.
     """
+    wall = clock.is_wall
     events = []
     for f, k in sched.events:
         ev = scheduled_event(sched, f, k)

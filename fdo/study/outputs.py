@@ -13,7 +13,7 @@ from rich.console import Console
 from rich.table import Table
 
 from fdo.config.scenario import Scenario
-from fdo.engine.driver import DEADLINE
+from fdo.engine.clock import DEADLINE
 from fdo.engine.record import RunRecord
 from fdo.study import figures as figs
 from fdo.study.metrics import RunMetrics, error_norms, evaluate

@@ -20,7 +20,8 @@ from fdo.config.design import load_plan_for, method_for
 from fdo.config.faults import alive_at
 from fdo.config.scenario import Scenario, load_scenario
 from fdo.engine.badmsg import y_fault
-from fdo.engine.driver import AgentDriver, Driver, WallPolicy
+from fdo.engine.clock import Clock
+from fdo.engine.driver import AgentDriver, Driver
 from fdo.engine.epoch_driver import EpochDriver, driver_for
 from fdo.engine.membership import Views, failover, schedule_for
 from fdo.engine.runtime import AgentRuntime
@@ -84,8 +85,9 @@ def main(cfg: NodeConfig, i: int, zopts: ZenohOptions) -> int:
     if not 1 <= i <= sc.N:
         raise ValueError(f"--id: expected an agent id in 1..{sc.N}, found {i}")
     method = method_for(sc, plan, cfg.method)
-    wall = cfg.clock == "wall"
-    drv, views = driver_of(sc, method, i, wall)
+    clock = Clock.parse(cfg.clock)
+    wall = clock.is_wall
+    drv, views = driver_of(sc, method, i, clock)
     rt = drv.rt
     keys = cfg.keys
     ev = Events()
@@ -109,7 +111,7 @@ def main(cfg: NodeConfig, i: int, zopts: ZenohOptions) -> int:
         )
         # Wall clock: inputs are handled in their subscriber callbacks (no hand-over to main).
         mode = os.environ.get(INPUTS_ENV, "callback") if wall else "queue"
-        holder, pacer = frames(sc, plan.adjacency, i, wall)
+        holder, pacer = frames(sc, plan.adjacency, i, clock)
         loop = _Loop(
             i,
             drv,
@@ -162,7 +164,7 @@ def main(cfg: NodeConfig, i: int, zopts: ZenohOptions) -> int:
     return 0
 
 
-def driver_of(sc: Scenario, method: Method, i: int, wall: bool) -> tuple[Driver, Views | None]:
+def driver_of(sc: Scenario, method: Method, i: int, clock: Clock) -> tuple[Driver, Views | None]:
     """Agent ``i``'s driver under its clock, and its view from liveliness (wall clock).
 
     Wall clock: an epoch per view change (engine/membership.py), also without a schedule, so a
@@ -170,14 +172,14 @@ def driver_of(sc: Scenario, method: Method, i: int, wall: bool) -> tuple[Driver,
     without re-planning (another method, a fused plan) one runtime. Virtual time: one
     runtime per epoch of the schedule, or one runtime.
     """
-    if failover(sc, method, wall):  # else a schedule that cannot re-plan: schedule_for refuses
+    if failover(sc, method, clock):  # else a schedule that cannot re-plan: schedule_for refuses
         sched = schedule_for(sc, method, faults=())
-        drv = EpochDriver(sched.method.core(i), sc.netem, sc.dt, sc.K, sched.epochs, WallPolicy())
+        drv = EpochDriver(sched.method.core(i), sc.netem, sc.dt, sc.K, sched.epochs, clock)
         return drv, Views(sched, drv)
     if sc.faults:
         return driver_for(schedule_for(sc, method), i, sc.K), None
     rt = AgentRuntime(method.core(i), method.flows(), sc.netem, sc.dt)
-    return AgentDriver(rt, sc.K, WallPolicy() if wall else None), None
+    return AgentDriver(rt, sc.K, clock), None
 
 
 def life_start() -> int:
@@ -195,7 +197,7 @@ def links_at(sc: Scenario, drv: Driver, k: int) -> list[int]:
     return [j for j in drv.rt_at(k).out_links if alive_at(sc.faults, j, k)]
 
 
-def frames(sc: Scenario, adjacency: Adjacency, i: int, wall: bool) -> tuple[Holder, Pacer | None]:
+def frames(sc: Scenario, adjacency: Adjacency, i: int, clock: Clock) -> tuple[Holder, Pacer | None]:
     """Agent ``i``'s frames: out-links' bundles held within their delays, and (wall clock)
     in-links' frames handed to the runtime a few bundles a tick (net/lookahead.py).
 
@@ -203,7 +205,7 @@ def frames(sc: Scenario, adjacency: Adjacency, i: int, wall: bool) -> tuple[Hold
     """
     dt = sc.dt
     caps = {j: lookahead(sc.netem, i, j, dt) for j in out_neighbours(adjacency, i)}
-    if not wall:
+    if not clock.is_wall:
         return Holder(caps, sc.K - 1), None
     caps = {j: wall_cap(D, dt) for j, D in caps.items()}
     holder = Holder(caps, sc.K - 1, first_alone=True, margin=wall_margin(dt))
@@ -303,7 +305,7 @@ class _Loop:
         self.xhat_on = False  # whether a consumer listens to xhat_pub (asked every so often)
         self.lock = threading.Lock()  # the driver's state: Zenoh threads and the main thread
         self.stop = threading.Event()
-        self.progress_every = PROGRESS_EVERY if drv.wall is None else PROGRESS_EVERY_WALL
+        self.progress_every = PROGRESS_EVERY_WALL if drv.clock.is_wall else PROGRESS_EVERY
         #: Through a router: ``[lost, back]`` plant times of every router loss seen.
         self.router_lost: list[list[float | None]] = []
         self.gone: list[tuple[float, int, float]] = []  # (wall time told, agent, plant time)
@@ -352,7 +354,7 @@ class _Loop:
     def tick(self, now: float) -> None:
         # Wall clock: what the recorder may have missed (net/nodes/held.py). In virtual time
         # nothing is lost this way, and a recorder slow to acknowledge would get it all twice.
-        if self.drv.wall is not None and now >= self.resend_at:
+        if self.drv.clock.is_wall and now >= self.resend_at:
             self.resend_at = now + RESEND_AFTER
             for p in self.held.overdue():
                 self.est_pub.put(p)
@@ -375,7 +377,8 @@ class _Loop:
     def run(self, ev: Events) -> None:
         drv, dt = self.drv, self.rt.dt
         # Inputs handled in callbacks: wake only for steps that no input will trigger.
-        watchdog = self.direct_inputs and drv.wall is not None and dt <= drv.wall.grace
+        wall = drv.clock.policy
+        watchdog = self.direct_inputs and wall is not None and dt <= wall.grace
         while not self.stop.is_set():
             timeout = drv.timeout(time.time())
             item = ev.get(max(timeout, WATCHDOG) if watchdog and drv.t0 is not None else timeout)
@@ -418,7 +421,7 @@ class _Loop:
     def on_y(self, key: str, data: bytes) -> bool:
         """Outputs of this agent (the plant batches them in virtual time)."""
         drv = self.drv
-        t0, k0, y = y_message(data, drv.wall is not None)
+        t0, k0, y = y_message(data, drv.clock.is_wall)
         if t0 is not None:
             if drv.t0 is None:
                 drv.start(t0)
@@ -470,7 +473,7 @@ class _Loop:
         d = unpack(data, "ctl")
         if d.get("cmd") == "stop":
             return True
-        if d.get("cmd") == "start" and self.drv.wall is not None:
+        if d.get("cmd") == "start" and self.drv.clock.is_wall:
             self.drv.start(finite(d, "t0"))
         return False
 
@@ -728,7 +731,7 @@ class _Loop:
         # Event-triggered links: the last watermark is in.
         drained = drained and all(d.rt.complete(drv.K) for d in drv.parts())
         # Wall clock: what has not come within 1 s of the end is not coming.
-        if not drained and not (drv.wall is not None and time.time() > self.done_at + 1.0):
+        if not drained and not (drv.clock.is_wall and time.time() > self.done_at + 1.0):
             return
         self.report()
 
@@ -738,7 +741,7 @@ class _Loop:
         self.reported = True
         rec = drv.record()
         rows = self.drain_logs()  # the netem rows not yet sent with an estimate batch
-        if drv.wall is not None:
+        if drv.clock.is_wall:
             rec.latency_ms = self.lag.latency()
             rec.arrival_ms = self.arrival.latency()
         # (Not the per-sample estimates: they reach the wire only if a consumer listens.)

@@ -25,6 +25,7 @@ import numpy as np
 from fdo.config.design import load_plan_for, method_for
 from fdo.config.faults import lifetimes
 from fdo.config.scenario import Scenario, load_scenario
+from fdo.engine.clock import Clock
 from fdo.engine.membership import failover, schedule_for
 from fdo.engine.record import AgentRecord, RunRecord
 from fdo.engine.traffic import EdgeCount, NetemLog, NetemRow
@@ -513,11 +514,10 @@ def _record(
         method = method_for(sc, plan, cfg.method)
         # The schedule in virtual time, the views in wall clock (losses outside the schedule
         # included); the agents' records say when they re-planned.
-        if sc.faults or failover(sc, method, col.wall):
+        clock = Clock.wall() if col.wall else Clock.virtual()
+        if sc.faults or failover(sc, method, clock):
             sched = schedule_for(sc, method)
-            col.faults = fault_events(
-                sc, sched, [col.agents[i] for i in sorted(col.agents)], wall=col.wall
-            )
+            col.faults = fault_events(sc, sched, [col.agents[i] for i in sorted(col.agents)], clock)
             done = list(info.get("faults") or []) if info else []
             for fe in col.faults:  # when the launcher really sent each signal
                 what = (fe.target, fe.action)
