@@ -11,6 +11,7 @@ import copy
 import os
 import subprocess
 import sys
+import time
 import tomllib
 from pathlib import Path
 from typing import Any
@@ -21,6 +22,7 @@ import pytest
 from fdo.config.scenario import Scenario, load_scenario
 from fdo.config.tomlwrite import dumps
 from fdo.engine.record import RunRecord
+from fdo.study.metrics import CONVERGED
 
 ROOT = Path(__file__).resolve().parent.parent
 EXAMPLES = ROOT / "examples"
@@ -157,53 +159,118 @@ def max_error(run: RunRecord, t: float) -> float:
     return float(np.abs(run.xhat[:, sample(run, t)] - run.x[sample(run, t)]).max())
 
 
+#: The delay of every edge of examples/paper.toml (s).
+PAPER_DELAY = 0.27
+
+
+def kill_at(tmp: Path, duration: float, *faults: tuple[float, str, str]) -> Scenario:
+    """The paper example for ``duration`` seconds with ``[[fault]]`` ``(at, action, target)``."""
+    extra: dict[str, Any] = {"fault": [{"at": at, "action": a, "target": t} for at, a, t in faults]}
+    return short_file(tmp, "paper", duration, extra)
+
+
+#: The wall-clock fault runs sample at 500 Hz: at 1 kHz the paper example's swarm needs about
+#: the two cores of this host by itself (docs/benchmarks.md), agents fall behind real time
+#: and the run measures the host; at 500 Hz it keeps up.
+WALL_DT = 0.002
+
+
+def wall_kill_at(tmp: Path, duration: float, *faults: tuple[float, str, str]) -> Scenario:
+    """:func:`kill_at` at :data:`WALL_DT`."""
+    extra: dict[str, Any] = {
+        "fault": [{"at": at, "action": a, "target": t} for at, a, t in faults],
+        "plant": {"dt": WALL_DT},
+    }
+    return short_file(tmp, "paper", duration, extra)
+
+
+def rank(M: np.ndarray) -> int:
+    """The numerical rank of ``M`` (tolerance relative to its largest entry)."""
+    return int(np.linalg.matrix_rank(M, tol=1e-9 * max(1.0, float(np.abs(M).max()))))
+
+
+def threshold(run: RunRecord) -> float:
+    """The error below which an estimate of ``run`` counts as converged."""
+    return CONVERGED * float(np.max(np.linalg.norm(run.x, axis=1)))
+
+
+def pids_of(name: str, pids: set[int]) -> Any:
+    """A swarm ``on_status`` callback that adds the pids of the processes named ``name``."""
+
+    def watch(sw: Any) -> None:
+        pids.update(p.popen.pid for p in sw.procs if p.name == name and p.popen)
+
+    return watch
+
+
 class CpuSteal:
-    """The share of CPU time the hypervisor took from this VM while a block ran (Linux).
+    """CPU time the hypervisor took from this VM while a block ran (Linux ``/proc/stat``).
 
     A wall-clock run needs the CPU time it was sized for: on this 2-core VM six processes at
     1 kHz use most of both cores, so when the host steals a large share (seen at 50 %), no
     code keeps real time and a real-time assertion would measure the host, not fdo.
+
+    ``stolen``: seconds stolen over every CPU (the ``steal`` counter, the eighth field of the
+    ``cpu`` line, in clock ticks); ``elapsed``: wall seconds of the block; ``share``: stolen
+    over the CPU time the block's elapsed time held (``elapsed`` times the CPUs). All three
+    stay ``None`` where the counter cannot be read.
     """
 
     def __init__(self) -> None:
+        self.stolen: float | None = None
+        self.elapsed: float | None = None
         self.share: float | None = None
+        self._start: tuple[float, float] | None = None
 
     @staticmethod
-    def _read() -> tuple[int, int] | None:
+    def _read() -> float | None:
+        """Seconds stolen so far, over every CPU (``None``: no counter here)."""
         try:
             f = Path("/proc/stat").read_text().split("\n")[0].split()
         except OSError:
             return None
-        v = [int(x) for x in f[1:]]
-        return (v[7] if len(v) > 7 else 0), sum(v[:8])
+        if len(f) < 9 or f[0] != "cpu":
+            return None
+        return int(f[8]) / os.sysconf("SC_CLK_TCK")
 
     def __enter__(self) -> CpuSteal:
-        self._start = self._read()
+        steal = self._read()
+        self._start = None if steal is None else (steal, time.monotonic())
         return self
 
     def __exit__(self, *exc: object) -> None:
-        end = self._read()
-        if self._start is not None and end is not None and end[1] > self._start[1]:
-            self.share = (end[0] - self._start[0]) / (end[1] - self._start[1])
+        steal, now = self._read(), time.monotonic()
+        if self._start is None or steal is None:
+            return
+        self.stolen, self.elapsed = steal - self._start[0], now - self._start[1]
+        if self.elapsed > 0:
+            self.share = self.stolen / (self.elapsed * (os.cpu_count() or 1))
 
 
 #: A wall-clock run whose agents fell this far behind real time did not run in real time.
 BEHIND_MS = 200.0
+#: A run behind real time is the host's doing (xfail) only if the host stole more than this
+#: share of the CPU time the run's elapsed time held; below it, the slowdown is fdo's.
+STEAL_XFAIL = 0.10
 
 
 def real_time_or_xfail(m: dict[str, Any], steal: CpuSteal, frozen: int | None = None) -> None:
-    """xfail (tests/test_swarm.py's rule) when the host did not give the run real time: the
-    bounds after it measure fdo only when every survivor kept up with the plant (``frozen``:
-    an agent whose steps were late by the schedule, stopped and continued)."""
+    """xfail when the host measurably took the run's CPU time: a survivor fell more than
+    :data:`BEHIND_MS` behind the plant and the host stole more than :data:`STEAL_XFAIL` of the
+    CPU time meanwhile (``frozen``: an agent whose steps were late by the schedule, stopped
+    and continued, is not counted). A run behind real time without that much steal is left
+    to the test's own bounds: a slowdown nobody stole is fdo's to answer for."""
     worst = max(
         a["latency_ms"]["max"] for a in m["agents"] if a.get("latency_ms") and a["id"] != frozen
     )
-    if worst > BEHIND_MS:
-        st = "unknown" if steal.share is None else f"{steal.share:.0%}"
-        pytest.xfail(
-            f"an agent fell {worst:.0f} ms behind real time (load average "
-            f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs, CPU stolen {st})"
-        )
+    if worst <= BEHIND_MS or steal.share is None or steal.share <= STEAL_XFAIL:
+        return
+    pytest.xfail(
+        f"an agent fell {worst:.0f} ms behind real time while the host stole "
+        f"{steal.stolen:.2f} s of CPU in {steal.elapsed:.1f} s ({steal.share:.0%} of "
+        f"{os.cpu_count()} CPUs, over the {STEAL_XFAIL:.0%} allowed; load average "
+        f"{os.getloadavg()[0]:.1f})"
+    )
 
 
 def random_system(
