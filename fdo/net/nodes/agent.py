@@ -1,8 +1,9 @@
 """The agent process: its output key in, its estimate out, link messages relayed along routes.
 
-The loop only moves bytes between Zenoh and an :class:`~fdo.engine.driver.AgentDriver`,
-which owns every decision (what to send, relay, wait for, when to step, when a held relay
-leaves): the same code the in-process engine runs, here fed from Zenoh and a real clock.
+The loop only moves bytes between Zenoh and a :class:`~fdo.engine.driver.Driver` (one
+runtime, or one per epoch of a membership view), which owns every decision (what to send,
+relay, wait for, when to step, when a held relay leaves): the same code the in-process
+engine runs, here fed from Zenoh and a real clock.
 """
 
 from __future__ import annotations
