@@ -1,8 +1,9 @@
 """The agent process: its output key in, its estimate out, link messages relayed along routes.
 
-The loop only moves bytes between Zenoh and an :class:`~fdo.engine.driver.AgentDriver`,
-which owns every decision (what to send, relay, wait for, when to step, when a held relay
-leaves): the same code the in-process engine runs, here fed from Zenoh and a real clock.
+The loop only moves bytes between Zenoh and a :class:`~fdo.engine.driver.Driver` (one
+runtime, or one per epoch of a membership view), which owns every decision (what to send,
+relay, wait for, when to step, when a held relay leaves): the same code the in-process
+engine runs, here fed from Zenoh and a real clock.
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ import os
 import threading
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -19,16 +21,10 @@ from fdo.config.design import load_plan_for, method_for
 from fdo.config.faults import alive_at
 from fdo.config.scenario import Scenario, load_scenario
 from fdo.engine.badmsg import y_fault
-from fdo.engine.driver import AgentDriver, WallPolicy
-from fdo.engine.faults import (
-    Driver,
-    EpochDriver,
-    Views,
-    driver_for,
-    failover,
-    schedule_for,
-)
-from fdo.engine.record import AgentRecord
+from fdo.engine.clock import Clock
+from fdo.engine.driver import AgentDriver, Driver
+from fdo.engine.epoch_driver import EpochDriver, driver_for
+from fdo.engine.membership import Views, failover, schedule_for
 from fdo.engine.runtime import AgentRuntime
 from fdo.engine.traffic import EdgeCount
 from fdo.engine.wire import WireError, decode, encode
@@ -90,8 +86,9 @@ def main(cfg: NodeConfig, i: int, zopts: ZenohOptions) -> int:
     if not 1 <= i <= sc.N:
         raise ValueError(f"--id: expected an agent id in 1..{sc.N}, found {i}")
     method = method_for(sc, plan, cfg.method)
-    wall = cfg.clock == "wall"
-    drv, views = driver_of(sc, method, i, wall)
+    clock = Clock.parse(cfg.clock)
+    wall = clock.is_wall
+    drv, views = driver_of(sc, method, i, clock)
     rt = drv.rt
     keys = cfg.keys
     ev = Events()
@@ -100,25 +97,40 @@ def main(cfg: NodeConfig, i: int, zopts: ZenohOptions) -> int:
         realtime_start(f"agent {i}")
     with Transport(fault_lease(sc, zopts)) as tr:
         # Wall clock: every message leaves at once. Virtual: let Zenoh batch (throughput).
-        pubs = {
-            j: tr.publisher(keys.link(i, j), express=wall)
-            for j in out_neighbours(plan.adjacency, i)
-        }
-        est_pub = tr.publisher(keys.est(i), express=False)
-        # Wall clock: the estimate of every sample for consumers (nobody listening costs a put).
-        xhat_pub = tr.publisher(keys.xhat(i), express=True) if wall else None
-        prog_pub = tr.publisher(keys.progress(i), express=wall)
-        stats_pub = tr.publisher(keys.stats("agent", i), express=False)
-        loop = _Loop(i, drv, pubs, est_pub, prog_pub, stats_pub, t_start)
-        loop.xhat_pub = xhat_pub
-        loop.outputs = sc.C[i - 1].shape[0]
-        loop.holder, loop.pacer = frames(sc, plan.adjacency, i, wall)
+        outs = Publishers(
+            links={
+                j: tr.publisher(keys.link(i, j), express=wall)
+                for j in out_neighbours(plan.adjacency, i)
+            },
+            est=tr.publisher(keys.est(i), express=False),
+            progress=tr.publisher(keys.progress(i), express=wall),
+            stats=tr.publisher(keys.stats("agent", i), express=False),
+            # Wall clock: every sample's estimate for consumers (nobody listening costs a put).
+            xhat=tr.publisher(keys.xhat(i), express=True) if wall else None,
+            # What one agent sees, it tells the others (not every agent hears every token).
+            view=tr.publisher(keys.view(i), express=True) if views is not None else None,
+        )
         # Wall clock: inputs are handled in their subscriber callbacks (no hand-over to main).
         mode = os.environ.get(INPUTS_ENV, "callback") if wall else "queue"
+        holder, pacer = frames(sc, plan.adjacency, i, clock)
+        loop = _Loop(
+            i,
+            drv,
+            outs,
+            t_start,
+            outputs=sc.C[i - 1].shape[0],
+            holder=holder,
+            pacer=pacer,
+            views=views,
+            direct_inputs=mode != "queue",
+            lease=zopts.lease_ms / 1e3,
+            # Through a router: its loss takes every token at once.
+            connected=(lambda: bool(tr.peers())) if zopts.mode == "client" else None,
+            metrics=NodeMetrics(cfg.metrics_port, "agent", i),
+        )
         profiles = ThreadProfiles(f"agent-{i}")
         inputs = ev.handler if mode == "queue" else (lambda kind: profiles.wrap(loop.direct(kind)))
         net_thread = mode == "network"
-        loop.direct_inputs = mode != "queue"
         tr.subscribe(keys.y(i), inputs("y"), net_thread)
         tr.subscribe(keys.link("*", i), inputs("link"), net_thread)
         tr.subscribe(keys.ctl, ev.handler("ctl"))
@@ -128,31 +140,24 @@ def main(cfg: NodeConfig, i: int, zopts: ZenohOptions) -> int:
         tr.watch(
             keys.alive("recorder", "*"), lambda k, up: ev.put("recorder", k, b"1" if up else b"")
         )
-        view_pub = None
         if views is not None:
             # Stamped in the callback: when Zenoh told, not when this loop got round to it.
             tr.watch(
                 keys.base + "/alive/agent/*",
                 lambda k, up: ev.put("alive", k, f"{int(up)} {time.time()!r}".encode()),
             )
-            # What one agent sees, it tells the others (not every agent hears every token).
             tr.subscribe(keys.view("*"), ev.handler("view"))
-            view_pub = tr.publisher(keys.view(i), express=True)
-        loop.views, loop.view_pub = views, view_pub
-        loop.lease = zopts.lease_ms / 1e3
-        if zopts.mode == "client":  # through a router: its loss takes every token at once
-            loop.connected = lambda: bool(tr.peers())
         # Up only once everyone this agent publishes to listens: the first message counts. A
         # restarted process waits for the links of its new life's plan only (a peer gone by
         # then never listens), and in wall clock not once outputs flow: the run goes on, and
         # the others tell it who is gone (retell).
         wait_matched(
-            [pubs[j] for j in links_at(sc, drv, life_start())] + [est_pub, prog_pub, stats_pub],
+            [outs.links[j] for j in links_at(sc, drv, life_start())]
+            + [outs.est, outs.progress, outs.stats],
             lambda: ev.stopping or (wall and drv.t0 is not None),
         )
         declare_alive(tr, keys.alive("agent", i))
         log(f"agent {i}", f"up: receives from {sorted(rt.inbound)}, relays {sorted(rt.relays)}")
-        loop.metrics = NodeMetrics(cfg.metrics_port, "agent", i)
         settle()
         loop.run(ev)
         loop.metrics.close()
@@ -160,22 +165,22 @@ def main(cfg: NodeConfig, i: int, zopts: ZenohOptions) -> int:
     return 0
 
 
-def driver_of(sc: Scenario, method: Method, i: int, wall: bool) -> tuple[Driver, Views | None]:
+def driver_of(sc: Scenario, method: Method, i: int, clock: Clock) -> tuple[Driver, Views | None]:
     """Agent ``i``'s driver under its clock, and its view from liveliness (wall clock).
 
-    Wall clock: an epoch per view change (engine/faults.py), also without a schedule, so a
+    Wall clock: an epoch per view change (engine/membership.py), also without a schedule, so a
     peer that dies on its own is planned around (docs/network.md, "Unscheduled deaths");
     without re-planning (another method, a fused plan) one runtime. Virtual time: one
     runtime per epoch of the schedule, or one runtime.
     """
-    if failover(sc, method, wall):  # else a schedule that cannot re-plan: schedule_for refuses
+    if failover(sc, method, clock):  # else a schedule that cannot re-plan: schedule_for refuses
         sched = schedule_for(sc, method, faults=())
-        drv = EpochDriver(sched.method.core(i), sc.netem, sc.dt, sc.K, sched.epochs, WallPolicy())
+        drv = EpochDriver(sched.method.core(i), sc.netem, sc.dt, sc.K, sched.epochs, clock)
         return drv, Views(sched, drv)
     if sc.faults:
         return driver_for(schedule_for(sc, method), i, sc.K), None
     rt = AgentRuntime(method.core(i), method.flows(), sc.netem, sc.dt)
-    return AgentDriver(rt, sc.K, WallPolicy() if wall else None), None
+    return AgentDriver(rt, sc.K, clock), None
 
 
 def life_start() -> int:
@@ -190,11 +195,10 @@ def life_start() -> int:
 def links_at(sc: Scenario, drv: Driver, k: int) -> list[int]:
     """The out-links of the plan in force at sample ``k``, to agents alive then by the
     schedule."""
-    rt = drv.rt_at(k) if isinstance(drv, EpochDriver) else drv.rt
-    return [j for j in rt.out_links if alive_at(sc.faults, j, k)]
+    return [j for j in drv.rt_at(k).out_links if alive_at(sc.faults, j, k)]
 
 
-def frames(sc: Scenario, adjacency: Adjacency, i: int, wall: bool) -> tuple[Holder, Pacer | None]:
+def frames(sc: Scenario, adjacency: Adjacency, i: int, clock: Clock) -> tuple[Holder, Pacer | None]:
     """Agent ``i``'s frames: out-links' bundles held within their delays, and (wall clock)
     in-links' frames handed to the runtime a few bundles a tick (net/lookahead.py).
 
@@ -202,7 +206,7 @@ def frames(sc: Scenario, adjacency: Adjacency, i: int, wall: bool) -> tuple[Hold
     """
     dt = sc.dt
     caps = {j: lookahead(sc.netem, i, j, dt) for j in out_neighbours(adjacency, i)}
-    if not wall:
+    if not clock.is_wall:
         return Holder(caps, sc.K - 1), None
     caps = {j: wall_cap(D, dt) for j, D in caps.items()}
     holder = Holder(caps, sc.K - 1, first_alone=True, margin=wall_margin(dt))
@@ -212,23 +216,67 @@ def frames(sc: Scenario, adjacency: Adjacency, i: int, wall: bool) -> tuple[Hold
     )
 
 
+@dataclass(frozen=True)
+class Publishers:
+    """Where an agent's messages go: its out-links, the recorder's, the plant's, the peers'."""
+
+    links: dict[int, Publisher]
+    est: Publisher
+    progress: Publisher
+    stats: Publisher
+    #: Wall clock: every sample's estimate, for whoever listens.
+    xhat: Publisher | None = None
+    #: Wall clock with re-planning: the membership changes this agent tells the others.
+    view: Publisher | None = None
+
+
 class _Loop:
-    """Moves bytes between Zenoh and the driver; every decision is the driver's."""
+    """Moves bytes between Zenoh and the driver; every decision is the driver's.
+
+    Parameters
+    ----------
+    i, drv : the agent and its driver.
+    outs : its publishers.
+    t_start : when the process started (wall time, s): names this life to the recorder.
+    outputs : ``m_i``, the length of ``y_i`` (a message of another length is dropped).
+    holder, pacer : out-links' frames and (wall clock) in-links' pacing (net/lookahead.py).
+    views : wall clock with re-planning: the view from liveliness.
+    direct_inputs : inputs are handled in their subscriber callbacks (wall clock).
+    lease : the Zenoh lease (s).
+    connected : through a router: whether this process has it now.
+    metrics : the Prometheus endpoint (off by default).
+    """
 
     def __init__(
         self,
         i: int,
         drv: Driver,
-        pubs: dict[int, Publisher],
-        est_pub: Publisher,
-        prog_pub: Publisher,
-        stats_pub: Publisher,
+        outs: Publishers,
         t_start: float,
+        *,
+        outputs: int,
+        holder: Holder | None = None,
+        pacer: Pacer | None = None,
+        views: Views | None = None,
+        direct_inputs: bool = False,
+        lease: float = 2.0,
+        connected: Callable[[], bool] | None = None,
+        metrics: NodeMetrics | None = None,
     ) -> None:
         self.i, self.drv = i, drv
         self.dt = drv.rt.dt
-        self.pubs, self.est_pub, self.prog_pub, self.stats_pub = pubs, est_pub, prog_pub, stats_pub
+        self.pubs, self.est_pub = outs.links, outs.est
+        self.prog_pub, self.stats_pub = outs.progress, outs.stats
+        self.xhat_pub, self.view_pub = outs.xhat, outs.view
         self.t_start = t_start
+        self.outputs = outputs
+        self.holder = holder
+        self.pacer = pacer
+        self.views = views
+        self.direct_inputs = direct_inputs
+        self.lease = lease
+        self.connected = connected
+        self.metrics = metrics if metrics is not None else NodeMetrics(None, "agent")
         self.est_k0 = 0
         self.est_rows: list[Array] = []
         # Batches at this agent's own phase (a batch and the recorder's ack: 0.2-0.3 ms).
@@ -242,12 +290,10 @@ class _Loop:
         self.arrivals: list[float] = []
         self.arrival = Histogram()
         self.bad_inputs = 0
-        self.outputs = -1  # m_i, the length of y_i (main's)
         self.expected: dict[int, int] | None = None
         self.reported = False
         self.parked = False  # a scheduled death: everything before it is sent and reported
-        #: Wall clock: the Zenoh lease (s), and when outputs last resumed after a gap (s).
-        self.lease = 2.0
+        #: Wall clock: when outputs last resumed after a gap (s).
         self.resumed = -float("inf")
         self.isolated_logged = False
         #: Wall clock, after a rejoin: the sample from which the fresh filters are exact,
@@ -257,22 +303,24 @@ class _Loop:
         self.unreported = False
         self.k_reported = -1
         self.done_at: float | None = None
-        self.metrics = NodeMetrics(None, "agent")  # main's, with --metrics-port
-        self.xhat_pub: Publisher | None = None  # main's, in wall clock
         self.xhat_on = False  # whether a consumer listens to xhat_pub (asked every so often)
-        self.holder: Holder | None = None  # main's: frames per link (net/lookahead.py)
-        self.pacer: Pacer | None = None  # main's, wall clock: frames in, a few bundles a tick
         self.lock = threading.Lock()  # the driver's state: Zenoh threads and the main thread
         self.stop = threading.Event()
-        self.direct_inputs = False  # main's: inputs handled in their callbacks (wall clock)
-        self.progress_every = PROGRESS_EVERY if drv.wall is None else PROGRESS_EVERY_WALL
-        self.views: Views | None = None  # wall clock: the view from liveliness
-        self.view_pub: Publisher | None = None
-        #: Through a router: whether this session has it now (main's), and ``[lost, back]``
-        #: plant times of every router loss seen.
-        self.connected: Callable[[], bool] | None = None
+        self.progress_every = PROGRESS_EVERY_WALL if drv.clock.is_wall else PROGRESS_EVERY
+        #: Through a router: ``[lost, back]`` plant times of every router loss seen.
         self.router_lost: list[list[float | None]] = []
         self.gone: list[tuple[float, int, float]] = []  # (wall time told, agent, plant time)
+        #: What each kind of input does; ``True`` from a handler ends the loop.
+        self.handlers: dict[str, Callable[[str, bytes], bool]] = {
+            "y": self.on_y,
+            "link": self.on_link,
+            "ack": self.on_ack,
+            "recorder": self.on_recorder,
+            "ctl": self.on_ctl,
+            "signal": self.on_signal,
+        }
+        if views is not None:
+            self.handlers |= {"alive": self.on_alive, "view": self.on_view}
 
     @property
     def rt(self) -> AgentRuntime:
@@ -281,10 +329,7 @@ class _Loop:
 
     def made(self) -> int:
         """The newest sample whose bundles are made, over every epoch's runtime."""
-        drv = self.drv
-        if isinstance(drv, EpochDriver) and len(drv.epochs) > 1:
-            return max(d.rt.flushed for _, d in drv.epochs)
-        return drv.rt.flushed
+        return max(d.rt.flushed for d in self.drv.parts())
 
     def direct(self, kind: str) -> Handler:
         """A subscriber callback that handles ``kind`` where it lands, on the Zenoh thread.
@@ -310,7 +355,7 @@ class _Loop:
     def tick(self, now: float) -> None:
         # Wall clock: what the recorder may have missed (net/nodes/held.py). In virtual time
         # nothing is lost this way, and a recorder slow to acknowledge would get it all twice.
-        if self.drv.wall is not None and now >= self.resend_at:
+        if self.drv.clock.is_wall and now >= self.resend_at:
             self.resend_at = now + RESEND_AFTER
             for p in self.held.overdue():
                 self.est_pub.put(p)
@@ -333,7 +378,8 @@ class _Loop:
     def run(self, ev: Events) -> None:
         drv, dt = self.drv, self.rt.dt
         # Inputs handled in callbacks: wake only for steps that no input will trigger.
-        watchdog = self.direct_inputs and drv.wall is not None and dt <= drv.wall.grace
+        wall = drv.clock.policy
+        watchdog = self.direct_inputs and wall is not None and dt <= wall.grace
         while not self.stop.is_set():
             timeout = drv.timeout(time.time())
             item = ev.get(max(timeout, WATCHDOG) if watchdog and drv.t0 is not None else timeout)
@@ -361,76 +407,108 @@ class _Loop:
             self.pubs[dst].put(frame)
 
     def handle(self, kind: str, key: str, data: bytes) -> bool:
-        drv = self.drv
+        """One input of ``kind``; whether it ends the loop. A bad one is counted and dropped."""
+        on = self.handlers.get(kind)
+        if on is None:
+            return False
         try:
-            if kind == "y":
-                t0, k0, y = y_message(data, drv.wall is not None)
-                if t0 is not None:
-                    if drv.t0 is None:
-                        drv.start(t0)
-                    self.arrivals.append(time.time() - (drv.t0 or t0) - k0 * self.dt)
-                if self.views is not None and isinstance(drv, EpochDriver):
-                    self.rejoin(drv, k0)
-                rt = drv.rt
-                for r, yr in enumerate(y, k0):  # the plant batches outputs in virtual time
-                    fault = y_fault(rt, r, yr, self.outputs)
-                    if fault is not None:
-                        self.drop(kind, key, fault, f"sample {r!r}")
-                        continue
-                    drv.on_y(r, yr)
-            elif kind == "link":
-                src = int(Keys.tail(key, 2)[0])
-                frame = decode_frame(data) or [data]  # a frame of bundles, or one
-                first = decode(frame[0])
-                pacer = self.pacer
-                now = None if pacer is None else pacer.add(src, first.sample, frame)
-                if now is None:  # not paced: all of it at once
-                    drv.on_link(src, first, len(frame[0]))
-                    for b in frame[1:]:
-                        drv.on_link(src, decode(b), len(b))
-                elif now:
-                    drv.on_link(src, first, len(frame[0]))
-                self.unreported = True
-            elif kind == "ack":
-                self.held.ack(uint(unpack(data, "ack"), "k0"))
-            elif kind == "recorder" and data:  # a recorder (back) up: what it may lack
-                for p in self.held.pending():
-                    self.est_pub.put(p)
-                if self.stats_msg is not None:
-                    self.stats_pub.put(self.stats_msg)
-            elif kind == "ctl":
-                d = unpack(data, "ctl")
-                if d.get("cmd") == "stop":
-                    return True
-                if d.get("cmd") == "start" and drv.wall is not None:
-                    drv.start(finite(d, "t0"))
-            elif kind == "alive" and self.views is not None:
-                role, j = Keys.tail(key, 2)
-                if role == "agent" and drv.t0 is not None:
-                    up, when = data.split()
-                    t = float(when) - drv.t0
-                    # A token back is no rejoin: the agent says when it is exact (rejoin).
-                    if self.connected is not None and up != b"1":
-                        self.gone.append((time.time(), int(j), t))  # decided after a settle
-                    elif self.router_change(up == b"1", t):
-                        pass  # the router's loss or return (router mode), not an agent's
-                    elif up != b"1" and not self.cut_off(float(when)):
-                        self.seen(int(j), False, t, "seen")  # (cut off: this one was gone)
-                    elif up == b"1" and int(j) != self.i:
-                        self.retell()  # perhaps a new process: it saw no loss
-            elif kind == "view" and self.views is not None:
-                d = unpack(data, "view")
-                teller, about = int(d["i"]), int(d["agent"])
-                if teller != self.i:
-                    self.seen(about, bool(d["up"]), float(d["t"]), f"told by {teller}")
-                if teller == about != self.i and d["up"]:  # an agent back: it knows of no loss
-                    self.retell()
-            elif kind == "signal":
-                return True
+            return on(key, data)
         except (WireError, ProtocolError) as e:
             self.drop(kind, key, e.kind, str(e))
         except (KeyError, ValueError, TypeError) as e:
             self.drop(kind, key, "schema", str(e))
+        return False
+
+    def on_y(self, key: str, data: bytes) -> bool:
+        """Outputs of this agent (the plant batches them in virtual time)."""
+        drv = self.drv
+        t0, k0, y = y_message(data, drv.clock.is_wall)
+        if t0 is not None:
+            if drv.t0 is None:
+                drv.start(t0)
+            self.arrivals.append(time.time() - (drv.t0 or t0) - k0 * self.dt)
+        if self.views is not None:
+            self.rejoin(self.views.drv, k0)
+        rt = drv.rt
+        for r, yr in enumerate(y, k0):
+            fault = y_fault(rt, r, yr, self.outputs)
+            if fault is not None:
+                self.drop("y", key, fault, f"sample {r!r}")
+                continue
+            drv.on_y(r, yr)
+        return False
+
+    def on_link(self, key: str, data: bytes) -> bool:
+        """A frame of bundles from an in-neighbour (or one bundle)."""
+        drv = self.drv
+        src = int(Keys.tail(key, 2)[0])
+        frame = decode_frame(data) or [data]
+        first = decode(frame[0])
+        pacer = self.pacer
+        now = None if pacer is None else pacer.add(src, first.sample, frame)
+        if now is None:  # not paced: all of it at once
+            drv.on_link(src, first, len(frame[0]))
+            for b in frame[1:]:
+                drv.on_link(src, decode(b), len(b))
+        elif now:
+            drv.on_link(src, first, len(frame[0]))
+        self.unreported = True
+        return False
+
+    def on_ack(self, key: str, data: bytes) -> bool:
+        """The recorder journaled a batch of estimates."""
+        self.held.ack(uint(unpack(data, "ack"), "k0"))
+        return False
+
+    def on_recorder(self, key: str, data: bytes) -> bool:
+        """A recorder's token came (``data``) or went: one (back) up gets what it may lack."""
+        if data:
+            for p in self.held.pending():
+                self.est_pub.put(p)
+            if self.stats_msg is not None:
+                self.stats_pub.put(self.stats_msg)
+        return False
+
+    def on_ctl(self, key: str, data: bytes) -> bool:
+        """The launcher's ``stop``, or (wall clock) its ``start`` with the plant's ``t0``."""
+        d = unpack(data, "ctl")
+        if d.get("cmd") == "stop":
+            return True
+        if d.get("cmd") == "start" and self.drv.clock.is_wall:
+            self.drv.start(finite(d, "t0"))
+        return False
+
+    def on_signal(self, key: str, data: bytes) -> bool:
+        """SIGTERM or SIGINT: stop."""
+        return True
+
+    def on_alive(self, key: str, data: bytes) -> bool:
+        """An agent's liveliness token came or went (``"<up> <wall time>"``)."""
+        drv = self.drv
+        role, j = Keys.tail(key, 2)
+        if role != "agent" or drv.t0 is None:
+            return False
+        up, when = data.split()
+        t = float(when) - drv.t0
+        # A token back is no rejoin: the agent says when it is exact (rejoin).
+        if self.connected is not None and up != b"1":
+            self.gone.append((time.time(), int(j), t))  # decided after a settle
+        elif self.router_change(up == b"1", t):
+            pass  # the router's loss or return (router mode), not an agent's
+        elif up != b"1" and not self.cut_off(float(when)):
+            self.seen(int(j), False, t, "seen")  # (cut off: this one was gone)
+        elif up == b"1" and int(j) != self.i:
+            self.retell()  # perhaps a new process: it saw no loss
+        return False
+
+    def on_view(self, key: str, data: bytes) -> bool:
+        """Another agent's word of a membership change."""
+        d = unpack(data, "view")
+        teller, about = int(d["i"]), int(d["agent"])
+        if teller != self.i:
+            self.seen(about, bool(d["up"]), float(d["t"]), f"told by {teller}")
+        if teller == about != self.i and d["up"]:  # an agent back: it knows of no loss
+            self.retell()
         return False
 
     def link(self, src: int, b: bytes) -> None:
@@ -466,7 +544,7 @@ class _Loop:
         """Tell the others again of every agent gone from this view, with the plant time of
         its first sighting: a restarted process starts with everyone in its view, and the
         news of a loss from before it started reached it from nobody. The others already
-        hold these changes (:meth:`~fdo.engine.faults.Views.change` returns ``None``)."""
+        hold these changes (:meth:`~fdo.engine.membership.Views.change` returns ``None``)."""
         if self.views is None or self.view_pub is None:
             return
         newest = {j: (up, t) for j, up, t, _ in self.views.log}
@@ -480,11 +558,11 @@ class _Loop:
         once on its side, and its newest output is older than half a lease by then (by its
         sample time: outputs still buffered from before the freeze are no sign of life)."""
         drv = self.drv
-        if drv.t0 is None or drv.done or not isinstance(drv, EpochDriver):
+        if drv.t0 is None or drv.done or self.views is None:
             return False
         if when < self.resumed + self.lease:  # just back: the peers' leases ran out here
             return True
-        newest = max(d.rt.observed for _, d in drv.epochs)
+        newest = max(d.rt.observed for d in drv.parts())
         quiet = when - (drv.t0 + newest * self.rt.dt)
         if newest >= 0 and quiet > self.lease / 2:
             if not self.isolated_logged:
@@ -497,10 +575,10 @@ class _Loop:
         """Wall clock: outputs that resume after a gap (this process started late, or was
         frozen until its session dropped) restart the kernel filters at ``k``; the agent then
         tells the others from when it is exact, and they take it back into their view at the
-        first quantum after that (:class:`~fdo.engine.faults.Views`)."""
+        first quantum after that (:class:`~fdo.engine.membership.Views`)."""
         if k <= drv.rt.observed + 1 and k > 0:  # the common case, without the search below
             return
-        newest = max(d.rt.observed for _, d in drv.epochs)
+        newest = max(d.rt.observed for d in drv.parts())
         if k <= newest + 1 or (newest < 0 and k == 0):
             return
         self.resumed = time.time()
@@ -546,14 +624,10 @@ class _Loop:
         return False
 
     def misses(self) -> int:
-        drv = self.drv
-        if isinstance(drv, EpochDriver):
-            return sum(d.deadline_misses for _, d in drv.epochs)
-        return drv.deadline_misses
+        return sum(d.deadline_misses for d in self.drv.parts())
 
     def edges(self) -> dict[int, EdgeCount]:
-        drv = self.drv
-        return drv.edges() if isinstance(drv, EpochDriver) else drv.rt.edges
+        return self.drv.edges()
 
     def advance(self, now: float) -> None:
         K = self.drv.K
@@ -582,12 +656,12 @@ class _Loop:
         if stepped and self.rt.lockstep:
             self.publish(now)  # what the steps produced (only a lock-step core's flush does)
         drv = self.drv
-        if self.unreported and not stepped and isinstance(drv, EpochDriver) and drv.wall is None:
+        if self.unreported and not stepped and drv.reports_idle:
             # Idle, with bundles in since the last report: a parked sender's kill waits for
             # this count (net/launcher.py FaultRunner), and no step may come to carry it (the
             # plant holds the restart's sample until the sender is gone).
             self.progress(self.k_reported)
-        if isinstance(drv, EpochDriver) and not self.parked:
+        if not self.parked:
             g = drv.parked_at()
             if g is not None:  # all of this life is sent: report, then wait to be killed
                 self.parked = True
@@ -610,17 +684,13 @@ class _Loop:
         self.prog_pub.put(pack("progress", i=self.i, k=k, edges=edges))
         self.k_reported, self.unreported = max(self.k_reported, k), False
 
-    def drivers(self) -> list[AgentDriver]:
-        drv = self.drv
-        return [d for _, d in drv.epochs] if isinstance(drv, EpochDriver) else [drv]
-
     def drain_logs(self) -> Array:
         """The per-run logs since the last call, taken out of the runtimes (bounded memory):
         latencies into the histogram, the netem rows returned (they go to the recorder)."""
         rows = []
         self.arrival.add(self.arrivals)
         self.arrivals.clear()
-        for d in self.drivers():
+        for d in self.drv.parts():
             self.lag.add(d.latency)
             d.latency.clear()
             rows += d.rt.netem_rows
@@ -656,18 +726,13 @@ class _Loop:
         if self.done_at is None:
             self.done_at = time.time()
         if self.expected is None:
-            self.expected = (
-                drv.expected_in(drv.K)
-                if isinstance(drv, EpochDriver)
-                else (drv.rt.expected_in(drv.K))
-            )
+            self.expected = drv.expected_in(drv.K)
         got = {s: e.messages for s, e in self.edges().items()}
         drained = all(got.get(s, 0) >= n for s, n in self.expected.items())
         # Event-triggered links: the last watermark is in.
-        rts = [d.rt for _, d in drv.epochs] if isinstance(drv, EpochDriver) else [drv.rt]
-        drained = drained and all(rt.complete(drv.K) for rt in rts)
+        drained = drained and all(d.rt.complete(drv.K) for d in drv.parts())
         # Wall clock: what has not come within 1 s of the end is not coming.
-        if not drained and not (drv.wall is not None and time.time() > self.done_at + 1.0):
+        if not drained and not (drv.clock.is_wall and time.time() > self.done_at + 1.0):
             return
         self.report()
 
@@ -675,9 +740,9 @@ class _Loop:
         """Send this agent's counters to the recorder (once)."""
         drv = self.drv
         self.reported = True
-        rec = drv.record() if isinstance(drv, EpochDriver) else AgentRecord.of(drv)
+        rec = drv.record()
         rows = self.drain_logs()  # the netem rows not yet sent with an estimate batch
-        if drv.wall is not None:
+        if drv.clock.is_wall:
             rec.latency_ms = self.lag.latency()
             rec.arrival_ms = self.arrival.latency()
         # (Not the per-sample estimates: they reach the wire only if a consumer listens.)
@@ -686,8 +751,7 @@ class _Loop:
         # What this agent handed to Zenoh: messages (+1, this stats message) and payload bytes.
         rec.published = (sum(p.sent for p in pubs) + 1, sum(p.bytes for p in pubs))
         rec.process = process_stats(self.t_start)
-        rt_or_drv = drv if isinstance(drv, EpochDriver) else drv.rt
-        expected = rt_or_drv.expected_in(drv.K)
+        expected = drv.expected_in(drv.K)
         got = {s: e.messages for s, e in self.edges().items()}
         edges_in = {
             str(s): {
