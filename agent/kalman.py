@@ -8,7 +8,7 @@ The filter's model is a sampled linear system
     \\operatorname{Cov} w_k = Q, \\ \\operatorname{Cov} v_k = R, \\ z_0 \\sim (0, P_0),
 
 whose first ``n`` states are the plant's (:class:`StateSpace`; the models themselves, from
-the scenario's declared noise, are in :mod:`fdo.agent.reference`). The recursion is
+the scenario's declared noise, are in :mod:`fdo.study.reference`). The recursion is
 
 .. math::
 
@@ -143,7 +143,7 @@ def kalman_filter(model: StateSpace, Y: Array) -> FilterResult:
 
     Parameters
     ----------
-    model : the filter's model (:mod:`fdo.agent.reference` builds it from a scenario).
+    model : the filter's model (:mod:`fdo.study.reference` builds it from a scenario).
     Y : the outputs by sample, ``(K, m)``, every agent's rows side by side.
 
     Returns
@@ -220,7 +220,7 @@ def white_noise_model(
     so that ``H P H^T + R`` stays invertible on noise-free outputs).
 
     With ``q`` from :func:`white_noise_covariances` this is the white-noise-model filter; with
-    ``q`` tuned on the data it is the random-walk filter (:mod:`fdo.agent.reference`).
+    ``q`` tuned on the data it is the random-walk filter (:mod:`fdo.study.reference`).
 
     Parameters
     ----------

@@ -35,7 +35,7 @@ for any ``omega_h``, ``omega_bar``.
 ``--quick`` skips ``dt = 1e-4`` and the expected-RMS columns and uses fewer seeds.
 
 ``--references [--seeds N]`` prints only table R instead: every agent's RMS over the
-centralised references' (fdo.agent.reference: model-matched, random-walk with ``q`` tuned on
+centralised references' (fdo.study.reference: model-matched, random-walk with ``q`` tuned on
 the window over all seeds, white-noise model), as a mean per-seed ratio with its 95 %
 confidence interval (Student's t over ``N`` seeds, default 32), on the transient window
 ``[t_delta + tau_bar, 10]`` s and the steady window ``[10, 20]`` s of 20 s runs of
@@ -56,13 +56,13 @@ import numpy as np
 from scipy.linalg import expm
 from scipy.stats import t as student
 
-from fdo.agent import reference as kref
 from fdo.agent.kernel import KernelChannel
 from fdo.agent.noise_map import block_diag_series, channel_cov
 from fdo.config.design import design, method_for
 from fdo.config.scenario import OutputNoise, Scenario
 from fdo.config.scenario import load_scenario as _load
 from fdo.engine.inprocess import run_method, run_scenario
+from fdo.study import reference as kref
 from fdo.study.metrics import evaluate, kalman_reference
 from fdo.types import Array
 

@@ -22,11 +22,11 @@ import numpy as np
 from scipy.integrate import quad_vec
 from scipy.linalg import expm, solve_discrete_are
 
-from fdo.agent import reference as refs
 from fdo.agent.kalman import StateSpace, kalman_filter, kalman_filter_batch
 from fdo.config.scenario import OutputNoise, load_scenario
 from fdo.engine.inprocess import run_scenario
 from fdo.plant import Disturbance, Plant, Sensors
+from fdo.study import reference as refs
 from fdo.study.metrics import RunMetrics, evaluate
 from tests.helpers import example
 

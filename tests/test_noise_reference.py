@@ -16,7 +16,7 @@ one 2.5 s window 0.06 .. 2.46, for six 0.48 .. 1.59. The spread is that wide bec
 window still holds the start-up (docs/accuracy.md, section D: one realisation scatters from
 2x to 8x the white-noise-model filter's RMS). The model-matched Kalman reference (the
 centralised filter on all outputs, no delay, with the sine disturbance as oscillator states:
-fdo.agent.reference) is printed as the yardstick; docs/accuracy.md reports the ratios.
+fdo.study.reference) is printed as the yardstick; docs/accuracy.md reports the ratios.
 """
 
 from __future__ import annotations
@@ -26,12 +26,12 @@ import dataclasses
 import numpy as np
 from scipy.stats import chi2
 
-from fdo.agent import reference as refs
 from fdo.agent.kalman import kalman_filter_batch
 from fdo.config.design import design
 from fdo.config.noise import expected_noise_rms
 from fdo.config.scenario import OutputNoise, ProcessNoise, Scenario, load_scenario
 from fdo.engine.inprocess import run_scenario
+from fdo.study import reference as refs
 from tests.helpers import example
 
 #: Probability of each tail of the spread (a correct estimator fails a seed that rarely).

@@ -108,6 +108,11 @@ class EpochDriver:
         """The driver of the epoch that starts last."""
         return self.epochs[-1][1]
 
+    @property
+    def flushed(self) -> int:
+        """The newest sample whose bundles the newest epoch's runtime has sent."""
+        return self.epochs[-1][1].rt.flushed
+
     def log_views(self, log: Sequence[tuple[int, bool, float, int]]) -> None:
         """Wall clock: the membership changes seen so far, for the record."""
         self.views = list(log)

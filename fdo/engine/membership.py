@@ -23,7 +23,7 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from typing import Generic, Protocol, TypeVar
 
 from fdo.agent.core import Method, MethodFlow
 from fdo.agent.fixed_time import KernelMethod
@@ -35,13 +35,11 @@ from fdo.netem import Netem
 from fdo.netem.model import route_ticks
 from fdo.topology.replan import Replanner, ViewPlan
 
-if TYPE_CHECKING:  # the driver holds epochs of this module: a name for its type only
-    from fdo.engine.epoch_driver import EpochDriver
-
 __all__ = [
     "EPOCH_GUARD",
     "EPOCH_QUANTUM",
     "Epoch",
+    "EpochHost",
     "Schedule",
     "Views",
     "epoch_start",
@@ -218,7 +216,35 @@ def epoch_start(
     return k
 
 
-class Views:
+class EpochHost(Protocol):
+    """What :class:`Views` needs of the agent's driver: its epochs, to read and to extend.
+
+    :class:`~fdo.engine.epoch_driver.EpochDriver` is the one implementation; the protocol
+    keeps this module below it (the driver holds epochs of this module).
+    """
+
+    id: int
+    K: int
+
+    @property
+    def newest_epoch(self) -> Epoch: ...
+
+    @property
+    def flushed(self) -> int: ...
+
+    def replace_last_ok(self) -> bool: ...
+
+    def replace_last(self, ep: Epoch) -> None: ...
+
+    def add_epoch(self, ep: Epoch) -> None: ...
+
+    def log_views(self, log: Sequence[tuple[int, bool, float, int]]) -> None: ...
+
+
+H = TypeVar("H", bound=EpochHost)
+
+
+class Views(Generic[H]):
     """One agent's membership view in wall time, from liveliness, and the epochs it starts.
 
     A loss seen at plant time ``t`` starts the epoch of the new view at the first multiple
@@ -237,7 +263,7 @@ class Views:
     drv : the agent's driver, to which each new epoch is added.
     """
 
-    def __init__(self, sched: Schedule, drv: EpochDriver) -> None:
+    def __init__(self, sched: Schedule, drv: H) -> None:
         self.sched = sched
         self.drv = drv
         self.alive = set(range(1, sched.replanner.N + 1))
@@ -248,7 +274,7 @@ class Views:
         """The first sample of the epoch of a change seen at plant time ``t``."""
         drv = self.drv
         return epoch_start(
-            t, self.sched.dt, drv.newest.rt.flushed, drv.newest_epoch.start, drv.replace_last_ok
+            t, self.sched.dt, drv.flushed, drv.newest_epoch.start, drv.replace_last_ok
         )
 
     def change(self, j: int, up: bool, t: float) -> Epoch | None:

@@ -22,11 +22,11 @@ from typing import Any
 
 import numpy as np
 
-from fdo.agent import reference as refs
 from fdo.agent.kalman import kalman_filter
 from fdo.config.scenario import Scenario
 from fdo.engine.record import AgentRecord, RunRecord
 from fdo.engine.traffic import EdgeCount
+from fdo.study import reference as refs
 from fdo.types import Array
 
 __all__ = [
@@ -262,7 +262,7 @@ class Totals:
 @dataclass(frozen=True)
 class KalmanMetrics:
     """A centralised Kalman filter on all outputs (no delay), labelled by its model
-    (:mod:`fdo.agent.reference`): the accuracy references."""
+    (:mod:`fdo.study.reference`): the accuracy references."""
 
     model: str
     params: dict[str, float]
@@ -441,7 +441,7 @@ def _r(sc: Scenario) -> float | None:
 
 def kalman_reference(sc: Scenario, X: Array, Y: list[Array]) -> tuple[Array, dict[str, float]]:
     """The model-matched centralised Kalman filter on all outputs, no delay
-    (:func:`fdo.agent.reference.model_matched`): estimates and parameters."""
+    (:func:`fdo.study.reference.model_matched`): estimates and parameters."""
     m = refs.model_matched(
         sc.A, np.vstack(sc.C), sc.dt, sc.process_noise, sc.output_noise.bound, refs.P0
     )
@@ -455,7 +455,7 @@ def kalman_reference(sc: Scenario, X: Array, Y: list[Array]) -> tuple[Array, dic
 def reference_set(
     sc: Scenario, X: Array, Y: list[Array], window: slice
 ) -> dict[str, tuple[Array, dict[str, float]]]:
-    """Every centralised reference of :mod:`fdo.agent.reference` in one pass, by label: the
+    """Every centralised reference of :mod:`fdo.study.reference` in one pass, by label: the
     model-matched filter, the random-walk filter with ``q`` tuned on ``window`` (oracle),
     and the white-noise-model filter (``[baselines.kalman]``'s ``q`` is its own; its ``r``
     every filter's). A noise-free scenario gets the model-matched filter alone: the others

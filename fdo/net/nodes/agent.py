@@ -165,7 +165,9 @@ def main(cfg: NodeConfig, i: int, zopts: ZenohOptions) -> int:
     return 0
 
 
-def driver_of(sc: Scenario, method: Method, i: int, clock: Clock) -> tuple[Driver, Views | None]:
+def driver_of(
+    sc: Scenario, method: Method, i: int, clock: Clock
+) -> tuple[Driver, Views[EpochDriver] | None]:
     """Agent ``i``'s driver under its clock, and its view from liveliness (wall clock).
 
     Wall clock: an epoch per view change (engine/membership.py), also without a schedule, so a
@@ -257,7 +259,7 @@ class _Loop:
         outputs: int,
         holder: Holder | None = None,
         pacer: Pacer | None = None,
-        views: Views | None = None,
+        views: Views[EpochDriver] | None = None,
         direct_inputs: bool = False,
         lease: float = 2.0,
         connected: Callable[[], bool] | None = None,
