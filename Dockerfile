@@ -40,7 +40,9 @@ COPY . .
 # stays: scipy's array-API layer does `from numpy import *`, which imports it). Bytecode is kept
 # only for what a node imports (written by importing it once, as a node would): the rest of
 # numpy's and scipy's would be 33 MB that no node reads, and compiles in memory should
-# anything else import it. The same imports check that nothing a node needs was dropped.
+# anything else import it. The same imports check that nothing a node needs was dropped; they
+# run from / because /src/fdo, the sources, would shadow the installed package (which maps
+# agent/, plant/, netem/ and topology/ into it).
 # Extension modules come stripped from a host-made wheelhouse (fdo compose --wheels); where
 # this stage has strip, they are stripped here. Never the libraries auditwheel vendored
 # (*.libs/): strip breaks what patchelf rewrote (net/dockerrun.py, strip_wheel).
@@ -58,6 +60,7 @@ RUN set -eu; \
         -o -name '*.cpp' -o -name 'py.typed' \) -type f -delete; \
     if command -v strip >/dev/null; then find "$sp" -name '*.so*' -type f -not -path '*.libs/*' \
         -exec strip --strip-unneeded {} + 2>/dev/null || true; fi; \
+    cd /; \
     /opt/fdo/bin/python -c "import fdo.cli.app, fdo.cli.nodes, fdo.net.nodes.agent, \
 fdo.net.nodes.plant, fdo.net.nodes.recorder, fdo.agent.fixed_time, fdo.agent.kalman, \
 fdo.agent.baselines.luenberger, fdo.agent.baselines.finite_time, fdo.study.outputs, fdo.net.prom, \
