@@ -5,6 +5,6 @@
 if __name__ != "fdo.plant":
     raise ImportError(f"import fdo.plant, not {__name__} (the folder is a part of the package fdo)")
 
-from fdo.plant.dynamics import Disturbance, OutputNoiseStream, Plant, Sensors
+from fdo.plant.dynamics import Disturbance, OutputNoiseStream, Plant, Sensors, zoh
 
-__all__ = ["Disturbance", "OutputNoiseStream", "Plant", "Sensors"]
+__all__ = ["Disturbance", "OutputNoiseStream", "Plant", "Sensors", "zoh"]

@@ -1,6 +1,8 @@
-"""The plant ``x' = A x + d_x``, ``y_i = C_i x + d_y,i``, sampled every ``dt``.
+"""The plant ``x' = A x + B u + d_x``, ``y_i = C_i x + d_y,i``, sampled every ``dt``.
 
-The linear part is discretised exactly, ``x_{k+1} = e^{A dt} x_k + (disturbance term)``:
+The linear part is discretised exactly, ``x_{k+1} = e^{A dt} x_k + G u_k + (disturbance
+term)``, with the known input ``u`` held over each sample interval (zero-order hold) and
+``G = int_0^dt e^{A s} ds B`` from one exponential of the augmented matrix (:func:`zoh`):
 
 - ``sine``: ``d_x(t) = a sin(nu t)`` on every state. With ``u = [sin(nu t), cos(nu t)]``,
   ``u' = [[0, nu], [-nu, 0]] u`` and the pair ``(x, u)`` is linear, so one matrix
@@ -28,12 +30,42 @@ __all__ = [
     "OutputNoiseStream",
     "Plant",
     "Sensors",
+    "zoh",
 ]
 
 #: Samples of output noise drawn at a time (part of the reproducibility contract).
 NOISE_BLOCK = 4096
 _OUTPUT_STREAM = 0x0A7
 _PROCESS_STREAM = 0x9D5
+
+
+def zoh(A: Array, B: Array, dt: float) -> tuple[Array, Array]:
+    """Exact zero-order-hold discretisation of ``x' = A x + B u``.
+
+    .. math:: \\exp\\left(\\begin{bmatrix} A & B \\\\ 0 & 0 \\end{bmatrix} \\Delta t\\right)
+        = \\begin{bmatrix} \\Phi & G \\\\ 0 & I \\end{bmatrix},
+        \\qquad \\Phi = e^{A \\Delta t}, \\quad G = \\int_0^{\\Delta t} e^{A s}\\, ds\\, B,
+
+    so ``x_{k+1} = Phi x_k + G u_k`` for ``u`` constant on ``[t_k, t_{k+1})``. One exponential
+    of the augmented matrix, not ``A^{-1} (Phi - I) B``: that needs ``A`` invertible and loses
+    digits when it is nearly singular.
+
+    Parameters
+    ----------
+    A : state matrix, shape ``(n, n)``.
+    B : input matrix, shape ``(n, q)``.
+    dt : the hold's length (the sampling period).
+
+    Returns
+    -------
+    ``(Phi, G)``, shapes ``(n, n)`` and ``(n, q)``.
+    """
+    n, q = B.shape
+    Aug = np.zeros((n + q, n + q))
+    Aug[:n, :n] = A
+    Aug[:n, n:] = B
+    E = expm(Aug * dt)
+    return np.array(E[:n, :n]), np.array(E[:n, n:])
 
 
 @dataclass(frozen=True)
@@ -53,11 +85,13 @@ class Disturbance:
 class Plant:
     """Exact sampled-data model of the plant, stepped one sample at a time.
 
-    .. math:: x_{k+1} = \\Phi x_k + B_u [\\sin \\nu t_k; \\cos \\nu t_k] \\ \\text{(sine)}
-        \\quad\\text{or}\\quad \\Phi x_k + B_w w_k \\ \\text{(uniform)},
+    .. math:: x_{k+1} = \\Phi x_k + G u_k + B_u [\\sin \\nu t_k; \\cos \\nu t_k] \\ \\text{(sine)}
+        \\quad\\text{or}\\quad \\Phi x_k + G u_k + B_w w_k \\ \\text{(uniform)},
 
-    with ``Phi = e^{A dt}``, ``B_u`` from the exponential of the system augmented by the
-    oscillator ``u' = [[0, nu], [-nu, 0]] u`` and ``B_w = int_0^dt e^{A s} ds``.
+    with ``Phi = e^{A dt}``, ``G = int_0^dt e^{A s} ds B`` (the known input ``u_k`` held on
+    ``[t_k, t_{k+1})``; no term without ``B``), ``B_u`` from the exponential of the system
+    augmented by the oscillator ``u' = [[0, nu], [-nu, 0]] u`` and ``B_w = int_0^dt e^{A s} ds``.
+    All of them are blocks of one exponential of the augmented matrix.
 
     Parameters
     ----------
@@ -67,6 +101,7 @@ class Plant:
     disturbance : the process disturbance ``d_x``.
     seed : seeds the uniform disturbance's generator (its own stream, independent of the
         output noise).
+    B : input matrix, shape ``(n, q)``, or ``None`` for an autonomous plant.
     """
 
     def __init__(
@@ -76,43 +111,76 @@ class Plant:
         x0: Array,
         disturbance: Disturbance = Disturbance(),
         seed: int = 0,
+        B: Array | None = None,
     ) -> None:
         n = A.shape[0]
         self.n = n
         self.dt = dt
         self.dist = disturbance
-        self.Phi = expm(A * dt)
-        if disturbance.kind == "sine":
+        self.B = None if B is None else np.array(B, dtype=np.float64).reshape(n, -1)
+        q = 0 if self.B is None else self.B.shape[1]
+        self.q = q
+        self.G = np.zeros((n, q))
+        if disturbance.kind == "none":
+            self.Phi = expm(A * dt)
+            if self.B is not None:
+                self.Phi, self.G = zoh(A, self.B, dt)
+        elif disturbance.kind == "sine":
             w = disturbance.frequency
-            Aug = np.zeros((n + 2, n + 2))
+            Aug = np.zeros((n + 2 + q, n + 2 + q))
             Aug[:n, :n] = A
             Aug[:n, n] = disturbance.amplitude  # a * sin(nu t) on every state
             Aug[n, n + 1] = w
             Aug[n + 1, n] = -w
+            if self.B is not None:
+                Aug[:n, n + 2 :] = self.B
             E = expm(Aug * dt)
             self.Phi = E[:n, :n]
-            self.Bu = E[:n, n:]  # x_{k+1} = Phi x_k + Bu [sin(w t_k), cos(w t_k)]
+            self.Bu = E[:n, n : n + 2]  # x_{k+1} = Phi x_k + Bu [sin(w t_k), cos(w t_k)]
+            self.G = np.array(E[:n, n + 2 :])
         elif disturbance.kind == "uniform":
-            Aug = np.zeros((2 * n, 2 * n))
+            Aug = np.zeros((2 * n + q, 2 * n + q))
             Aug[:n, :n] = A
-            Aug[:n, n:] = np.eye(n)
+            Aug[:n, n : 2 * n] = np.eye(n)
+            if self.B is not None:
+                Aug[:n, 2 * n :] = self.B
             E = expm(Aug * dt)
             self.Phi = E[:n, :n]
-            self.Bw = E[:n, n:]
+            self.Bw = E[:n, n : 2 * n]
+            self.G = np.array(E[:n, 2 * n :])
             self._rng = np.random.default_rng([seed, _PROCESS_STREAM])
         self.x = np.asarray(x0, dtype=np.float64).copy()
         self.k = 0
 
-    def step(self) -> Array:
-        """Return ``x(t_k)`` and advance to ``k + 1``.
+    def step(self, u: Array | None = None) -> Array:
+        """Return ``x(t_k)`` and advance to ``k + 1`` with ``u`` held over ``[t_k, t_{k+1})``.
+
+        Parameters
+        ----------
+        u : the input ``u_k``, shape ``(q,)``; required when the plant has ``B``, refused
+            when it has not.
 
         Returns
         -------
         ``x(t_k)``, shape ``(n,)``, for the current ``k`` (0 on the first call).
+
+        Raises
+        ------
+        ValueError
+            If ``u`` is missing, given to a plant without ``B``, or of the wrong size.
         """
         x = self.x
         k = self.k
         nxt = self.Phi @ x
+        if self.B is not None:
+            if u is None:
+                raise ValueError(f"u: the plant has an input of size {self.q}, none given")
+            uk = np.asarray(u, dtype=np.float64)
+            if uk.shape != (self.q,):
+                raise ValueError(f"u: expected shape ({self.q},), found {uk.shape}")
+            nxt = nxt + self.G @ uk
+        elif u is not None:
+            raise ValueError("u: the plant has no input matrix B")
         if self.dist.kind == "sine":
             wt = self.dist.frequency * (k * self.dt)
             nxt = nxt + self.Bu @ np.array([np.sin(wt), np.cos(wt)])
@@ -123,18 +191,21 @@ class Plant:
         self.k = k + 1
         return x
 
-    def trajectory(self, count: int) -> Array:
+    def trajectory(self, count: int, U: Array | None = None) -> Array:
         """``x(t_k)`` for ``k = 0 .. count-1`` (the same numbers :meth:`step` streams).
 
         Parameters
         ----------
         count : number of samples ``K``; the plant advances by ``K`` steps.
+        U : the held inputs ``u_k`` by row, shape ``(K, q)`` (a plant with ``B`` only).
 
         Returns
         -------
         ``X``, shape ``(K, n)``, row ``k`` = ``x(t_{k0 + k})`` from the current ``k0``.
         """
-        return np.array([self.step() for _ in range(count)])
+        if U is None:
+            return np.array([self.step() for _ in range(count)])
+        return np.array([self.step(U[j]) for j in range(count)])
 
 
 class OutputNoiseStream:
