@@ -35,6 +35,21 @@ With ``lambda_h = (-1)^{r-1} xi_{h,r} + sum_p a_p (-1)^p xi_{h,p}`` and the row
 ``Gamma(t) z = Lambda(t)`` for all ``t > 0``, and ``z_hat = solve(Gamma, Lambda)`` is exact for
 ``t >= t_delta``. ``lambda_h`` collapses to ``-sum_k c_k chi(k omega_bar - omega_h) I_hk`` with
 ``chi(s) = s^r - sum_p a_p s^p`` the characteristic polynomial, which is how it is computed.
+
+With a known input (``z' = A_z z + b u``, ``b = T_alpha B``, ``u`` held over each sample) the
+identity gains the input's kernel images (docs/inputs.md):
+
+.. math::
+
+    \\Gamma(t) z = \\Lambda(t) + \\mu(t), \\qquad
+    \\mu_h = \\sum_{q=0}^{r-1} (-1)^{r-1-q} [V_{K_h^{(r-1-q)}} b_q u](t)
+        = \\sum_k c_k P_{hk} \\cdot J_{hk},
+
+with ``P_hk = sum_q (-beta_hk)^{r-1-q} b_q`` and ``J_hk = int_0^t e^{-omega_h (t-tau)}
+e^{-k omega_bar tau} u(tau) dtau``, advanced exactly per held sample. The held input also puts
+kinks into ``y`` (``y'`` jumps by ``c B (u_k - u_{k-1})`` at ``t_k``), which the cubic through
+four samples would smooth over; the interpolation is corrected by the exact integral of the
+channel's step response across each kink inside the window (:func:`kink_weights`).
 """
 
 from __future__ import annotations
@@ -45,12 +60,14 @@ from math import comb
 import numpy as np
 from scipy.linalg.lapack import dgesv
 
+from fdo.agent.inputs import step_response
 from fdo.types import Array
 
 __all__ = [
     "CHUNK",
     "KernelChannel",
     "interval_weights",
+    "kink_weights",
 ]
 
 #: Nodes used for the interpolation weights (Gauss-Legendre on one sample interval).
@@ -110,6 +127,59 @@ def interval_weights(omega: Array, kwbar: Array, dt: float, nodes: Array) -> Arr
     return np.asarray(np.einsum("hkg,jg,g->hkj", E, ell, w), dtype=np.float64)
 
 
+def kink_weights(
+    omega: Array, kwbar: Array, dt: float, nodes: Array, A_z: Array, b: Array
+) -> Array:
+    """What a held input's kinks in ``y`` add to one interval's integrals, by input sample.
+
+    On the window ``[nu_0, nu_d]`` (the interpolation nodes, in units of ``dt`` relative to
+    the interval's start) the output is an entire function plus, for each interior node
+    ``kappa``, the step response ``rho_kappa(s) = phi(s - kappa) (u_kappa - u_{kappa-1})``
+    from ``kappa`` on (:func:`fdo.agent.inputs.step_response`). The interpolant reproduces the
+    entire part; of each ``rho_kappa`` it integrates the interpolant of its node values, so
+    the correction is the exact integral minus that:
+
+    .. math:: C_{hk,\\kappa} = \\int_0^{\\Delta t} e^{-\\omega_h (\\Delta t - s)}
+        e^{-k\\bar\\omega s} \\rho_\\kappa(s)\\, ds - \\sum_j W_{hkj} \\rho_\\kappa(\\nu_j),
+
+    by Gauss-Legendre, as :func:`interval_weights` (``rho_kappa`` is entire on the interval).
+    Then ``I_hk <- ... + e_k(t_start) sum_j V[h, k, j] . u_{nu_j}``.
+
+    Parameters
+    ----------
+    omega, kwbar, dt, nodes : as for :func:`interval_weights` (consecutive integers).
+    A_z : the channel's companion matrix, shape ``(r, r)``.
+    b : the input's gain ``T_alpha B``, shape ``(r, q)``.
+
+    Returns
+    -------
+    ``V``, shape ``(r, r + 1, len(nodes) - 1, q)``: weights on the inputs held from the
+    window's nodes ``nu_0 .. nu_{d-1}``.
+    """
+    x, w = _gauss_legendre(_GL_POINTS)
+    sg = 0.5 * (x + 1.0)
+    wg = 0.5 * w * dt
+    nu = np.asarray(nodes, dtype=np.float64)
+    W = interval_weights(omega, kwbar, dt, nu)
+    E = np.exp(-omega[:, None, None] * dt * (1.0 - sg)[None, None, :]) * np.exp(
+        -kwbar[None, :, None] * dt * sg[None, None, :]
+    )  # (r, r+1, G)
+    d = nu.size - 1
+    V = np.zeros((omega.size, kwbar.size, d, b.shape[1]))
+    for jk in range(1, d):
+        kappa = float(nu[jk])
+        C = np.zeros((omega.size, kwbar.size, b.shape[1]))
+        if kappa <= 0.0:  # rho_kappa lives on the whole interval [0, 1]
+            phi = step_response(A_z, b, (sg - kappa) * dt)
+            C += np.einsum("hkg,gl,g->hkl", E, phi, wg)
+        later = nu > kappa
+        phi_nodes = step_response(A_z, b, (nu[later] - kappa) * dt)
+        C -= np.einsum("hkj,jl->hkl", W[:, :, later], phi_nodes)
+        V[:, :, jk] += C
+        V[:, :, jk - 1] -= C
+    return V
+
+
 class KernelChannel:
     """Fixed-time observer of one channel; feed it every sample, read ``z_hat`` after ``t_delta``.
 
@@ -125,6 +195,9 @@ class KernelChannel:
     phase : the tables of ``e_k`` and ``Gamma`` are made for :data:`CHUNK` samples at a time,
         from the samples ``m = phase mod CHUNK`` (:func:`fdo.agent.core.phase_of`); the values
         are those of any other phase, bit for bit (each is a function of ``m dt`` alone).
+    b : the known input's gain in the channel's coordinates, ``T_alpha B``, shape ``(r, q)``;
+        then every :meth:`update` takes the sample's input too. ``None``: no input (the
+        numbers are those of a channel built before inputs existed, bit for bit).
 
     A step is a few numpy calls (the arithmetic is tiny, the calls are not): per chunk of
     samples the steady weights are tabulated already multiplied by ``e_k(t_{m-1})``, beside
@@ -145,8 +218,10 @@ class KernelChannel:
         dt: float,
         interpolation: str = "cubic",
         phase: int = 0,
+        b: Array | None = None,
     ) -> None:
         r = int(np.asarray(a).size)
+        self._a = np.asarray(a, dtype=np.float64)
         self.phase = phase % CHUNK
         self.r = r
         self.dt = dt
@@ -182,7 +257,7 @@ class KernelChannel:
         ]
         self.window: list[float] = []  # the start-up samples (the order-1 path: its window)
         self.m = -1  # index of the newest sample seen
-        self._scalar = r == 1
+        self._scalar = r == 1 and b is None
         self._s = np.zeros(R)  # I_hk, flattened h-major (r >= 2)
         self._ybuf = np.zeros(_YBUF)  # the newest samples (r >= 2), oldest first from _p - d
         self._p = 0
@@ -199,6 +274,39 @@ class KernelChannel:
         self._gamma = np.zeros((0, r, r))
         self._e1: list[float] = []  # e_1(t_{m-1}) (order 1)
         self._g: list[float] = []  # Gamma(t_m) (order 1)
+        self._init_input(om, r, b)
+
+    def _init_input(self, om: Array, r: int, b: Array | None) -> None:
+        """The input's weights and state (docs/inputs.md); nothing without an input."""
+        self.b = None if b is None else np.array(b, dtype=np.float64).reshape(r, -1)
+        q = 0 if self.b is None else self.b.shape[1]
+        self.q = q
+        R, d = r * (r + 1), self.deg
+        self._et = np.zeros((0, R))  # e_k(t_{m-1}) tiled h-major, by the chunk's rows
+        self._J = np.zeros((R, q))  # J_hk = int e^{-omega_h (t - tau)} e_k(tau) u(tau) dtau
+        self._ubuf = np.zeros((_YBUF, q))  # held inputs u_0 .. u_m by their sample (ring)
+        self._uwin: list[Array] = []  # the start-up inputs
+        self._mu = np.zeros((r, R * q))  # mu = _mu J (flattened)
+        self._V: list[Array] = []  # kink corrections, as W: per start-up interval, then steady
+        if self.b is None:
+            return
+        A_z = np.zeros((r, r))
+        A_z[:, 0] = np.asarray(self._a)[::-1]
+        A_z[: r - 1, 1:] += np.eye(r - 1)
+        self._wu = interval_weights(om, self.kwbar, self.dt, np.zeros(1)).reshape(R)
+        # P_hk = sum_q (-beta_hk)^{r-1-q} b_q: mu_h = sum_k c_k P_hk . J_hk.
+        P = np.zeros((r, r + 1, q))
+        for qq in range(r):
+            P += (-self.beta[:, :, None]) ** (r - 1 - qq) * self.b[qq][None, None, :]
+        for h in range(r):
+            blk = self.c[:, None] * P[h]  # (r+1, q)
+            self._mu[h, h * (r + 1) * q : (h + 1) * (r + 1) * q] = blk.reshape(-1)
+        self._V = [
+            kink_weights(
+                om, self.kwbar, self.dt, np.arange(-j, d + 1 - j, dtype=np.float64), A_z, self.b
+            ).reshape(R, d * q)
+            for j in range(d)
+        ]
 
     @property
     def state(self) -> Array:
@@ -223,6 +331,8 @@ class KernelChannel:
         else:
             et = np.tile(e[:-1], (1, self.r))  # (CHUNK, r (r + 1))
             self._we = self.W[self.deg - 1][None, :, :] * et[:, :, None]
+            if self.b is not None:
+                self._et = et
         self._chunk0 = c0
 
     def _row(self, m: int) -> int:
@@ -232,7 +342,7 @@ class KernelChannel:
             j = m - self._chunk0
         return j
 
-    def update(self, y: float) -> None:
+    def update(self, y: float, u: Array | None = None) -> None:
         """Consume sample ``y(t_m)``, ``m = 0, 1, ...``: integrate over ``[t_{m-1}, t_m]``.
 
         .. math:: I_{hk}(t_m) = e^{-\\omega_h \\Delta t} I_{hk}(t_{m-1})
@@ -240,12 +350,29 @@ class KernelChannel:
 
         with ``y`` interpolated through the newest ``d + 1`` samples (``d`` = 3 cubic, 1
         linear). The first ``d`` samples are only stored; the ``(d+1)``-th integrates the
-        first ``d`` intervals at once.
+        first ``d`` intervals at once. With an input, ``I`` also takes the kink corrections
+        of the window's held inputs (:func:`kink_weights`) and ``J`` the held ``u_{m-1}``:
+
+        .. math:: J_{hk}(t_m) = e^{-\\omega_h \\Delta t} J_{hk}(t_{m-1})
+            + e^{-k \\bar\\omega t_{m-1}} w_{hk}\\, u_{m-1}, \\qquad
+            w_{hk} = \\int_0^{\\Delta t} e^{-\\omega_h (\\Delta t - s)} e^{-k\\bar\\omega s} ds.
 
         Parameters
         ----------
         y : the channel's output at ``t_m = m dt`` (samples must be fed without gaps).
+        u : the input ``u_m`` held on ``[t_m, t_{m+1})``, shape ``(q,)``; required with an
+            input, ignored without. ``z_hat(t_m)`` depends on ``u_0 .. u_{m-1}`` only.
+
+        Raises
+        ------
+        ValueError
+            If the channel has an input and ``u`` is ``None``.
         """
+        if self.b is not None:
+            if u is None:
+                raise ValueError(f"u: the channel has an input of size {self.q}, none given")
+            self._update_input(y, u)
+            return
         self.m = m = self.m + 1
         d = self.deg
         if m > d:
@@ -271,16 +398,62 @@ class KernelChannel:
             self._start_up()
             self._j = self._row(m)
 
+    def _update_input(self, y: float, u: Array) -> None:
+        """:meth:`update` of a channel with an input (kept apart: the path without one is
+        the original arithmetic, bit for bit)."""
+        self.m = m = self.m + 1
+        d = self.deg
+        if m > d:
+            j = m - self._chunk0
+            if not 0 <= j < CHUNK:
+                self._tabulate(m)
+                j = m - self._chunk0
+            self._j = j
+            buf, ubuf = self._ybuf, self._ubuf
+            p = self._p + 1
+            if p == _YBUF:
+                buf[:d] = buf[_YBUF - d :]
+                ubuf[:d] = ubuf[_YBUF - d :]
+                p = d
+            buf[p] = y
+            ubuf[p] = u
+            self._p = p
+            et = self._et[j]
+            uwin = ubuf[p - d : p]  # u_{m-d} .. u_{m-1}
+            self._s = (
+                self.decay * self._s
+                + self._we[j].dot(buf[p - d : p + 1])
+                + et * self._V[d - 1].dot(uwin.reshape(-1))
+            )
+            self._J = self.decay[:, None] * self._J + (et * self._wu)[:, None] * uwin[-1][None, :]
+            return
+        self.window.append(float(y))
+        self._uwin.append(np.array(u, dtype=np.float64).reshape(self.q))
+        if m == d:
+            self._start_up()
+            self._j = self._row(m)
+
     def _start_up(self) -> None:
         d = self.deg
         yv = np.asarray(self.window)
         s = np.zeros(self.r * (self.r + 1))
+        if self.b is not None:
+            uv = np.array(self._uwin)  # u_0 .. u_d
+            flat = uv[:d].reshape(-1)
+            J = np.zeros_like(self._J)
         for j in range(d):  # the interval [t_j, t_{j+1}]
             e = np.exp(-self.kwbar * (j * self.dt))
             s = self.decay * s + (self.W[j] @ yv) * np.tile(e, self.r)
+            if self.b is not None:
+                et = np.tile(e, self.r)
+                s = s + et * self._V[j].dot(flat)
+                J = self.decay[:, None] * J + (et * self._wu)[:, None] * uv[j][None, :]
         self._s = s
         self._I0, self._I1 = float(s[0]), float(s[1])
         self._ybuf[: d + 1] = yv
+        if self.b is not None:
+            self._J = J
+            self._ubuf[: d + 1] = uv
         self._p = d
 
     def _step_scalar(self, y: float, e1: float) -> None:
@@ -315,6 +488,33 @@ class KernelChannel:
             np.einsum("k,hk,hkp->hp", self.c, Ik, self.beta[:, :, None] ** p[None, None, :]),
             dtype=np.float64,
         )
+
+    def input_images(self) -> Array:
+        """The input's Volterra images ``xi_u[h, p, l] = [V_{K_h^(p)} u_l](t_m)``, ``p = 0 .. r``.
+
+        .. math:: \\xi^u_{hpl} = \\sum_k c_k \\beta_{hk}^p J_{hkl}(t_m)
+
+        Returns
+        -------
+        ``xi_u``, shape ``(r, r + 1, q)`` (diagnostics; the step itself uses :meth:`mu`).
+        """
+        Jk = self._J.reshape(self.r, self.r + 1, self.q)
+        p = np.arange(self.r + 1)
+        return np.asarray(
+            np.einsum("k,hkl,hkp->hpl", self.c, Jk, self.beta[:, :, None] ** p[None, None, :]),
+            dtype=np.float64,
+        )
+
+    def mu(self) -> Array:
+        """``mu(t_m)``, the input's part of ``Gamma z = Lambda + mu`` (zeros without input).
+
+        .. math:: \\mu_h = \\sum_{q=0}^{r-1} (-1)^{r-1-q} [V_{K_h^{(r-1-q)}} b_q u](t_m)
+
+        Returns
+        -------
+        ``mu``, shape ``(r,)``.
+        """
+        return np.asarray(self._mu @ self._J.reshape(-1), dtype=np.float64)
 
     def lam(self) -> Array:
         """``Lambda(t_m)``, the right-hand side of ``Gamma z = Lambda``.
@@ -362,7 +562,8 @@ class KernelChannel:
         return (self._l0 * self._I0 + self._l1 * self._I1) / self._g[self._j]
 
     def z_hat(self) -> Array:
-        """``z_hat(t_m)``: the solution of ``Gamma(t_m) z = Lambda(t_m)`` (LU, never an inverse).
+        """``z_hat(t_m)``: the solution of ``Gamma(t_m) z = Lambda(t_m) + mu(t_m)`` (LU, never
+        an inverse; ``mu = 0`` without input).
 
         Exact (up to the interpolation of ``y``) for ``t_m >= t_delta``: ``z_hat = z = T_alpha x``.
 
@@ -382,7 +583,10 @@ class KernelChannel:
             raise RuntimeError("z_hat needs at least deg + 1 samples")
         if self._scalar:
             return np.array([self.z_scalar()])
-        _, _, z, info = dgesv(self._gamma[self._j], self.L.dot(self._s))
+        rhs = self.L.dot(self._s)
+        if self.b is not None:
+            rhs = rhs + self._mu.dot(self._J.reshape(-1))
+        _, _, z, info = dgesv(self._gamma[self._j], rhs)
         if info != 0:
             raise np.linalg.LinAlgError(f"Gamma(t) is singular at t = {self.m * self.dt:g}")
         return z  # type: ignore[no-any-return]

@@ -5,9 +5,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from scipy.integrate import solve_ivp
+import sympy as sp
+from scipy.integrate import quad, solve_ivp
 from scipy.signal import cont2discrete
 
+from fdo.agent.kernel import KernelChannel
 from fdo.config.scenario import load_scenario
 from fdo.plant import Disturbance, Plant, zoh
 from tests.helpers import example
@@ -18,15 +20,6 @@ def _paper_system(q: int = 2, seed: int = 11) -> tuple[np.ndarray, np.ndarray]:
     sc = load_scenario(example("paper"))
     B = np.random.default_rng(seed).standard_normal((sc.n, q))
     return sc.A, B
-
-
-def _held(U: np.ndarray, dt: float):
-    """``u(t) = U[floor(t / dt)]``: the continuous input a zero-order hold makes of ``U``."""
-
-    def u(t: float) -> np.ndarray:
-        return U[min(int(np.floor(t / dt + 1e-12)), len(U) - 1)]
-
-    return u
 
 
 def test_zoh_matches_scipy_cont2discrete() -> None:
@@ -87,3 +80,135 @@ def test_an_autonomous_plant_is_unchanged_by_a_zero_input() -> None:
     free = Plant(A, 1e-3, x0).trajectory(300)
     held = Plant(A, 1e-3, x0, B=B).trajectory(300, np.zeros((300, 2)))
     np.testing.assert_allclose(held, free, rtol=1e-12, atol=1e-14)
+
+
+# --- the channel: the input's kernel images and the output's quadrature across kinks ---------
+
+
+def _companion(a: np.ndarray) -> np.ndarray:
+    """The observer companion matrix of ``y^(r) = sum_p a_p y^(p)`` (first column reversed
+    ``a``, ones above the diagonal), written out here rather than taken from the code."""
+    r = a.size
+    Az = np.zeros((r, r))
+    for i in range(r):
+        Az[i, 0] = a[r - 1 - i]
+        if i + 1 < r:
+            Az[i, i + 1] = 1.0
+    return Az
+
+
+def _kernel_derivatives(r: int, w: float, wbar: float):
+    """``K^(p)(t, tau)`` for ``p = 0 .. r``, differentiated symbolically (not by the code)."""
+    t, tau = sp.symbols("t tau")
+    K = sp.exp(-w * (t - tau)) * (1 - sp.exp(-wbar * tau)) ** r
+    return [sp.lambdify((t, tau), sp.diff(K, tau, p), "math") for p in range(r + 1)]
+
+
+def _multisine(tk: np.ndarray) -> np.ndarray:
+    """A two-input multisine sampled at ``tk``: shape ``(len(tk), 2)``."""
+    return np.stack(
+        [np.sin(3.0 * tk) + 0.3 * np.cos(7.0 * tk + 0.4), 0.5 * np.cos(2.0 * tk + 0.3)], axis=1
+    )
+
+
+@pytest.mark.parametrize("r", [1, 3])
+def test_input_images_match_quadrature_of_the_held_input(r: int) -> None:
+    omega, wbar, dt, T = [1.0, 2.0, 3.0][:r], 2.0, 0.05, 1.5
+    M = round(T / dt)
+    tk = np.arange(M + 1) * dt
+    U = _multisine(tk)
+    rng = np.random.default_rng(r)
+    ch = KernelChannel(-rng.random(r), omega, wbar, dt, b=rng.standard_normal((r, 2)))
+    for k in range(M + 1):
+        ch.update(0.0, U[k])
+    xi = ch.input_images()
+    assert xi.shape == (r, r + 1, 2)
+    for h, w in enumerate(omega):
+        for p, Kp in enumerate(_kernel_derivatives(r, w, wbar)):
+            for ell in range(2):
+
+                def f(s: float, Kp=Kp, ell=ell) -> float:
+                    return float(Kp(T, s) * U[min(int(s / dt), M - 1), ell])
+
+                ref, _ = quad(f, 0.0, T, points=tk[1:-1], limit=200, epsabs=1e-14, epsrel=1e-13)
+                assert abs(xi[h, p, ell] - ref) <= 1e-12 * max(1.0, abs(ref)), (h, p, ell)
+
+
+def test_output_images_are_exact_across_the_kinks_of_a_held_input() -> None:
+    # y''' = (input terms): z' = A_z z + b u with A_z nilpotent, so y is a cubic on each hold
+    # interval with kinks at the samples. The cubic through four samples is exact on the
+    # pieces' common continuation; only the kinks can spoil the images.
+    r, omega, wbar, dt, T = 3, [1.0, 2.0, 3.0], 2.0, 0.05, 1.5
+    M = round(T / dt)
+    tk = np.arange(M + 1) * dt
+    U = _multisine(tk)
+    rng = np.random.default_rng(7)
+    b = rng.standard_normal((r, 2))
+    Az = _companion(np.zeros(r))
+    Z = np.zeros((M + 1, r))
+    Z[0] = [0.4, -0.7, 0.9]
+
+    def piece(j: int, s: float) -> np.ndarray:  # z(t_j + s): Taylor series, A_z^3 = 0
+        z, Bu = Z[j], b @ U[j]
+        return z + s * (Az @ z + Bu) + s**2 / 2 * Az @ (Az @ z + Bu) + s**3 / 6 * Az @ Az @ Bu
+
+    for j in range(M):
+        Z[j + 1] = piece(j, dt)
+    with_input = KernelChannel(np.zeros(r), omega, wbar, dt, b=b)
+    blind = KernelChannel(np.zeros(r), omega, wbar, dt)
+    for k in range(M + 1):
+        with_input.update(float(Z[k, 0]), U[k])
+        blind.update(float(Z[k, 0]))
+    worst_with, worst_blind, scale = 0.0, 0.0, 0.0
+    for h, w in enumerate(omega):
+        for p, Kp in enumerate(_kernel_derivatives(r, w, wbar)):
+
+            def f(s: float, Kp=Kp) -> float:
+                j = min(int(s / dt), M - 1)
+                return float(Kp(T, s) * piece(j, s - j * dt)[0])
+
+            ref, _ = quad(f, 0.0, T, points=tk[1:-1], limit=200, epsabs=1e-14, epsrel=1e-13)
+            scale = max(scale, abs(ref))
+            worst_with = max(worst_with, abs(with_input.images()[h, p] - ref))
+            worst_blind = max(worst_blind, abs(blind.images()[h, p] - ref))
+    assert worst_with <= 1e-12 * max(1.0, scale), worst_with
+    assert worst_blind >= 1e-6 * scale, worst_blind  # the kinks matter without the correction
+
+
+@pytest.mark.parametrize("r", [1, 3, 5])
+def test_channel_with_input_recovers_the_canonical_state_from_t_delta(r: int) -> None:
+    rng = np.random.default_rng(20 + r)
+    a = -rng.uniform(0.2, 2.0, r)
+    b = rng.standard_normal((r, 2))
+    dt, T, k_delta = 1e-3, 1.6, 1000
+    tk = np.arange(round(T / dt) + 1) * dt
+    U = _multisine(tk)
+    Z = Plant(_companion(a), dt, rng.uniform(-1.0, 1.0, r), B=b).trajectory(tk.size, U)
+    ch = KernelChannel(a, [1.0, 2.0, 3.0, 4.0, 5.0], 2.0, dt, b=b)
+    worst = 0.0
+    for k in range(tk.size):
+        ch.update(float(Z[k, 0]), U[k])
+        if k >= k_delta:
+            # Gamma z = Lambda + mu on the exact coordinates, and the solve recovers them.
+            res = ch.gamma() @ Z[k] - ch.lam() - ch.mu()
+            assert np.max(np.abs(res)) <= 1e-9 * max(1.0, float(np.max(np.abs(ch.lam()))))
+            worst = max(worst, float(np.max(np.abs(ch.z_hat() - Z[k]))))
+    assert worst <= 1e-8 * float(np.max(np.abs(Z))), worst
+
+
+def test_a_zero_input_gain_gives_the_autonomous_channel() -> None:
+    rng = np.random.default_rng(3)
+    a, y = -rng.random(3), rng.standard_normal(1300)
+    free = KernelChannel(a, [1.0, 2.0, 3.0], 2.0, 1e-3)
+    held = KernelChannel(a, [1.0, 2.0, 3.0], 2.0, 1e-3, b=np.zeros((3, 2)))
+    for k, v in enumerate(y):
+        free.update(float(v))
+        held.update(float(v), rng.standard_normal(2))
+        if k >= 1000:
+            np.testing.assert_allclose(held.z_hat(), free.z_hat(), rtol=1e-13, atol=1e-13)
+
+
+def test_a_channel_with_input_refuses_a_sample_without_it() -> None:
+    ch = KernelChannel(np.array([-1.0]), [1.0], 2.0, 1e-3, b=np.ones((1, 1)))
+    with pytest.raises(ValueError, match=r"^u: "):
+        ch.update(0.0)
