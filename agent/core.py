@@ -129,6 +129,8 @@ class SystemSpec:
     seed : the scenario seed.
     rate : per agent, how often it sends its own rows (:mod:`fdo.agent.rate`); empty:
         every sample.
+    B : the known input's matrix in ``x' = A x + B u``, shape ``(n, q)``, the input held over
+        each sample (:mod:`fdo.agent.inputs`); ``None``: an autonomous plant.
     """
 
     A: Array
@@ -145,6 +147,7 @@ class SystemSpec:
     baselines: dict[str, dict[str, Any]] = field(default_factory=dict)
     seed: int = 0
     rate: tuple[RatePolicy, ...] = ()
+    B: Array | None = None
 
     def __reduce__(self) -> tuple[Any, tuple[Any, ...]]:
         # Through __init__: pickle would set the fields one by one, which a frozen class

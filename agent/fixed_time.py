@@ -55,6 +55,7 @@ from fdo.agent.core import (
     nan_vector,
     phase_of,
 )
+from fdo.agent.inputs import HeldInput
 from fdo.agent.kernel import CHUNK, KernelChannel
 from fdo.agent.rate import Trigger
 from fdo.topology import AgentPlan, Flow, Plan
@@ -190,6 +191,8 @@ class KernelAgent:
         self.k_delta = spec.k_delta
         self.D = spec.D
         self.A = spec.A
+        B = spec.B
+        self.held = None if B is None else HeldInput(spec.A, B, spec.dt)
         self.channels = [
             (
                 ch.row if not ch.inputs else _Mix(ch.inputs),
@@ -200,6 +203,7 @@ class KernelAgent:
                     spec.dt,
                     spec.interpolation,
                     phase_of(TAG_TABLES, i, c, period=CHUNK),  # its tables at a sample of its own
+                    None if B is None else ch.T_alpha @ B,
                 ),
             )
             for c, ch in enumerate(ap.channels)
@@ -221,7 +225,7 @@ class KernelAgent:
         self._own_idx = np.asarray(self.own_rows, dtype=np.intp)
         self._sends = _sends(self.out)
         self._kernels = [ch for _, ch in self.channels]
-        self._scalar = all(ch.r == 1 for ch in self._kernels)
+        self._scalar = B is None and all(ch.r == 1 for ch in self._kernels)
         self.fresh = spec.reconstruction == "fresh"
         self.M, self.W = ap.M, ap.weights
         self.Minv = wls_solver(ap.M, ap.weights)
@@ -289,7 +293,7 @@ class KernelAgent:
             rows = self._rows[(a, lag)] = self.M[a:b] @ self._back.at(lag)
         return rows
 
-    def observe(self, k: int, y: Array) -> list[Message]:
+    def observe(self, k: int, y: Array, u: Array | None = None) -> list[Message]:
         """Feed sample ``k`` of the agent's outputs; the messages it sends for that sample.
 
         Every channel consumes its input (``y[row]``, or the weighted mean of its redundant
@@ -300,15 +304,32 @@ class KernelAgent:
         ----------
         k : the sample index (``t_k = k dt``), consecutive from 0.
         y : the agent's output vector ``y_i(t_k)``, shape ``(p_i,)``.
+        u : the known input ``u_k`` held on ``[t_k, t_{k+1})``, shape ``(q,)``: required when
+            the system has ``B``, ignored when it has not. ``z_hat_i(t_k)`` depends on
+            ``u_0 .. u_{k-1}`` only.
 
         Returns
         -------
         One :class:`~fdo.agent.core.Message` of kind ``"z"`` per consumer (none before
         ``k_delta``).
+
+        Raises
+        ------
+        ValueError
+            If the system has an input and ``u`` is missing, misshapen or out of order.
         """
         yl = y.tolist()  # Python floats: the channels' scalar arithmetic, without numpy scalars
-        for row, ch in self.channels:
-            ch.update(yl[row] if isinstance(row, int) else row(yl))
+        held = self.held
+        if held is None:
+            for row, ch in self.channels:
+                ch.update(yl[row] if isinstance(row, int) else row(yl))
+        else:
+            if u is None:
+                raise ValueError(f"u: the system has an input of size {held.q}, none given")
+            held.push(k, u)
+            uk = np.asarray(u, dtype=np.float64)
+            for row, ch in self.channels:
+                ch.update(yl[row] if isinstance(row, int) else row(yl), uk)
         while self._send_next and k >= self._send_next[0][0]:
             self._sends = self._send_next.pop(0)[1]
             self.out = [(dest, rows) for dest, rows, _ in self._sends[1]]
@@ -415,7 +436,12 @@ class KernelAgent:
         R = self._R.get(k - s)
         if R is None:
             R = self._R_at(k - s)
-        return R.dot(v)  # type: ignore[no-any-return]
+        held = self.held
+        if held is None:
+            return R.dot(v)  # type: ignore[no-any-return]
+        if not k % 256:
+            held.drop_before(s)
+        return R.dot(v) + held.forced(s, k)  # type: ignore[no-any-return]
 
     def _reweight(self, k: int) -> None:
         """Take the scheduled weights in force at sample ``k``; the solves follow them."""
@@ -451,6 +477,8 @@ class KernelAgent:
         ):
             stats.stale_estimates += 1
         v = np.concatenate([own] + [newest[j][1] for j in self.members])
+        if self.held is not None:
+            self._add_forced(k, lags, v)
         G = self._G.get(lags)
         if G is None:
             M = self.M
@@ -466,6 +494,20 @@ class KernelAgent:
                 return x  # type: ignore[no-any-return]
             G = self._G_at(lags)
         return G.dot(v)  # type: ignore[no-any-return]
+
+    def _add_forced(self, k: int, lags: tuple[int, ...], v: Array) -> None:
+        """Move each member's rows by the input over its lag, in place:
+        ``v_j += T*_j e^{-A lag dt} F(k - lag, k)`` (module docstring)."""
+        held = self.held
+        assert held is not None
+        for (_, a, b), lag in zip(self._blocks, lags, strict=True):
+            if lag:
+                v[a:b] += self._rows_back(a, b, lag).dot(held.forced(k - lag, k))
+        if not k % 256:  # the oldest sample a prediction may still start from
+            floor = k - max(lags)
+            for p in self._pending:
+                floor = min(floor, p.start)
+            held.drop_before(floor)
 
     # --- re-planning (engine/faults.py) ---------------------------------------------------
 

@@ -3,13 +3,19 @@ against independent computations."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 import sympy as sp
 from scipy.integrate import quad, solve_ivp
 from scipy.signal import cont2discrete
 
+from fdo.agent.core import Message
+from fdo.agent.fixed_time import KernelMethod
+from fdo.agent.inputs import HeldInput
 from fdo.agent.kernel import KernelChannel
+from fdo.config.design import design
 from fdo.config.scenario import load_scenario
 from fdo.plant import Disturbance, Plant, zoh
 from tests.helpers import example
@@ -212,3 +218,90 @@ def test_a_channel_with_input_refuses_a_sample_without_it() -> None:
     ch = KernelChannel(np.array([-1.0]), [1.0], 2.0, 1e-3, b=np.ones((1, 1)))
     with pytest.raises(ValueError, match=r"^u: "):
         ch.update(0.0)
+
+
+# --- the agent core: local estimates and the prediction over each block's delay ---------------
+
+
+def test_forced_sum_is_the_plant_from_rest() -> None:
+    A, B = _paper_system()
+    dt = 1e-3
+    U = _multisine(np.arange(700) * dt)
+    held = HeldInput(A, B, dt)
+    for k, u in enumerate(U):
+        held.push(k, u)
+    for s, k in ((0, 700), (100, 370), (650, 651), (5, 5)):
+        rest = Plant(A, dt, np.zeros(A.shape[0]), B=B).trajectory(
+            k - s + 1, np.vstack([U[s:k], U[:1]])
+        )
+        np.testing.assert_allclose(held.forced(s, k), rest[-1], rtol=1e-12, atol=1e-14)
+    held.drop_before(300)
+    with pytest.raises(ValueError, match=r"^u: "):
+        held.forced(299, 400)
+    with pytest.raises(ValueError, match=r"^u: "):
+        held.push(5, U[0])
+
+
+def _run_core(
+    reconstruction: str, delay: int, B: np.ndarray | None, duration: float = 1.8
+) -> tuple[np.ndarray, dict[int, np.ndarray], int]:
+    """Drive every agent's core on the paper example (no scenario run, no engine): exact
+    samples of ``y`` and ``u``, each message delivered ``delay`` samples after its sample.
+
+    Returns the true states, each agent's estimates (by row of sample) and the first sample
+    the estimates must be exact from, ``k_delta + D``.
+    """
+    sc = load_scenario(example("paper"))
+    plan = design(sc)
+    spec = dataclasses.replace(sc.spec(), reconstruction=reconstruction, B=B)
+    method = KernelMethod(spec, plan)
+    cores = {i: method.core(i) for i in range(1, spec.N + 1)}
+    K = round(duration / spec.dt)
+    U = _multisine(np.arange(K) * spec.dt)
+    X = Plant(sc.A, sc.dt, sc.x0, B=B).trajectory(K, None if B is None else U)
+    due: dict[int, list[Message]] = {}
+    est = {i: np.full((K, spec.n), np.nan) for i in cores}
+    for k in range(K):
+        for i, core in cores.items():
+            y = spec.C[i - 1] @ X[k]
+            msgs = core.observe(k, y) if B is None else core.observe(k, y, U[k])
+            for m in msgs:
+                due.setdefault(k + delay, []).append(m)
+        inbox = sorted(due.pop(k, []), key=Message.sort_key)
+        for i, core in cores.items():
+            est[i][k] = core.estimate(k, [m for m in inbox if m.dest == i])
+    return X, est, spec.k_delta + spec.D
+
+
+@pytest.mark.parametrize("reconstruction", ["fresh", "fixed-lag"])
+@pytest.mark.parametrize("delay", [0, 270])
+def test_every_agent_is_exact_from_t_delta_plus_tau_bar_with_a_known_input(
+    reconstruction: str, delay: int
+) -> None:
+    A, B = _paper_system()
+    X, est, k0 = _run_core(reconstruction, delay, B)
+    # The input moves the state: without its terms the estimates would be far off.
+    free = Plant(A, 1e-3, X[0]).trajectory(X.shape[0])
+    assert np.max(np.abs(X[k0:] - free[k0:])) > 0.1
+    scale = float(np.max(np.abs(X)))
+    for i, xh in est.items():
+        err = float(np.max(np.abs(xh[k0:] - X[k0:])))
+        assert err <= 1e-8 * scale, (i, reconstruction, delay, err)
+
+
+def test_an_input_system_driven_by_zero_input_is_the_autonomous_observer() -> None:
+    _, B = _paper_system()
+    X0, est0, k0 = _run_core("fresh", 270, None, duration=1.4)
+    zero = np.zeros_like(B)
+    X1, est1, _ = _run_core("fresh", 270, zero, duration=1.4)
+    np.testing.assert_array_equal(X0, X1)
+    for i in est0:
+        np.testing.assert_allclose(est1[i][k0:], est0[i][k0:], rtol=1e-9, atol=1e-10)
+
+
+def test_an_input_system_refuses_a_sample_without_the_input() -> None:
+    sc = load_scenario(example("paper"))
+    spec = dataclasses.replace(sc.spec(), B=_paper_system()[1])
+    core = KernelMethod(spec, design(sc)).core(1)
+    with pytest.raises(ValueError, match=r"^u: "):
+        core.observe(0, spec.C[0] @ sc.x0)
