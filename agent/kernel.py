@@ -437,10 +437,9 @@ class KernelChannel:
         d = self.deg
         yv = np.asarray(self.window)
         s = np.zeros(self.r * (self.r + 1))
-        if self.b is not None:
-            uv = np.array(self._uwin)  # u_0 .. u_d
-            flat = uv[:d].reshape(-1)
-            J = np.zeros_like(self._J)
+        uv = np.array(self._uwin, dtype=np.float64).reshape(len(self._uwin), self.q)  # u_0 .. u_d
+        flat = uv[:d].reshape(-1)
+        J = np.zeros_like(self._J)
         for j in range(d):  # the interval [t_j, t_{j+1}]
             e = np.exp(-self.kwbar * (j * self.dt))
             s = self.decay * s + (self.W[j] @ yv) * np.tile(e, self.r)
