@@ -406,6 +406,8 @@ class KernelAgent:
         """
         if k >= self._w_next:
             self._reweight(k)
+        if self.held is not None and not k % 256:
+            self._prune_held(self.held)
         if self.fresh:
             return self._estimate_fresh(k, inbox)
         if inbox:
@@ -439,8 +441,6 @@ class KernelAgent:
         held = self.held
         if held is None:
             return R.dot(v)  # type: ignore[no-any-return]
-        if not k % 256:
-            held.drop_before(s)
         return R.dot(v) + held.forced(s, k)  # type: ignore[no-any-return]
 
     def _reweight(self, k: int) -> None:
@@ -503,11 +503,23 @@ class KernelAgent:
         for (_, a, b), lag in zip(self._blocks, lags, strict=True):
             if lag:
                 v[a:b] += self._rows_back(a, b, lag).dot(held.forced(k - lag, k))
-        if not k % 256:  # the oldest sample a prediction may still start from
-            floor = k - max(lags)
+
+    def _prune_held(self, held: HeldInput) -> None:
+        """Forget the input samples before the oldest one a prediction may still start from:
+        the newest complete set (fixed-lag: later sets are newer), or the members' newest
+        rows and each pending re-plan's first sample (fresh: rows only get newer; nothing
+        is forgotten while a member has not sent yet)."""
+        if self.fresh:
+            if len(self.newest) < len(self.members):
+                return
+            floor = min([s for s, _ in self.newest.values()], default=held.count)
             for p in self._pending:
                 floor = min(floor, p.start)
-            held.drop_before(floor)
+        elif self.last_good is None:
+            return
+        else:
+            floor = self.last_good[0]
+        held.drop_before(floor)
 
     # --- re-planning (engine/faults.py) ---------------------------------------------------
 

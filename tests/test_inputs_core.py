@@ -12,7 +12,7 @@ from scipy.integrate import quad, solve_ivp
 from scipy.signal import cont2discrete
 
 from fdo.agent.core import Message
-from fdo.agent.fixed_time import KernelMethod
+from fdo.agent.fixed_time import KernelAgent, KernelMethod
 from fdo.agent.inputs import HeldInput
 from fdo.agent.kernel import KernelChannel
 from fdo.config.design import design
@@ -244,12 +244,12 @@ def test_forced_sum_is_the_plant_from_rest() -> None:
 
 def _run_core(
     reconstruction: str, delay: int, B: np.ndarray | None, duration: float = 1.8
-) -> tuple[np.ndarray, dict[int, np.ndarray], int]:
+) -> tuple[np.ndarray, dict[int, np.ndarray], int, dict[int, KernelAgent]]:
     """Drive every agent's core on the paper example (no scenario run, no engine): exact
     samples of ``y`` and ``u``, each message delivered ``delay`` samples after its sample.
 
-    Returns the true states, each agent's estimates (by row of sample) and the first sample
-    the estimates must be exact from, ``k_delta + D``.
+    Returns the true states, each agent's estimates (by row of sample), the first sample
+    the estimates must be exact from (``k_delta + D``) and the cores.
     """
     sc = load_scenario(example("paper"))
     plan = design(sc)
@@ -270,7 +270,7 @@ def _run_core(
         inbox = sorted(due.pop(k, []), key=Message.sort_key)
         for i, core in cores.items():
             est[i][k] = core.estimate(k, [m for m in inbox if m.dest == i])
-    return X, est, spec.k_delta + spec.D
+    return X, est, spec.k_delta + spec.D, cores
 
 
 @pytest.mark.parametrize("reconstruction", ["fresh", "fixed-lag"])
@@ -279,7 +279,7 @@ def test_every_agent_is_exact_from_t_delta_plus_tau_bar_with_a_known_input(
     reconstruction: str, delay: int
 ) -> None:
     A, B = _paper_system()
-    X, est, k0 = _run_core(reconstruction, delay, B)
+    X, est, k0, cores = _run_core(reconstruction, delay, B)
     # The input moves the state: without its terms the estimates would be far off.
     free = Plant(A, 1e-3, X[0]).trajectory(X.shape[0])
     assert np.max(np.abs(X[k0:] - free[k0:])) > 0.1
@@ -287,13 +287,16 @@ def test_every_agent_is_exact_from_t_delta_plus_tau_bar_with_a_known_input(
     for i, xh in est.items():
         err = float(np.max(np.abs(xh[k0:] - X[k0:])))
         assert err <= 1e-8 * scale, (i, reconstruction, delay, err)
+    # The input samples no prediction can start from any more were forgotten.
+    for core in cores.values():
+        assert core.held is not None and core.held.first >= X.shape[0] - 256 - 2 * 270
 
 
 def test_an_input_system_driven_by_zero_input_is_the_autonomous_observer() -> None:
     _, B = _paper_system()
-    X0, est0, k0 = _run_core("fresh", 270, None, duration=1.4)
+    X0, est0, k0, _ = _run_core("fresh", 270, None, duration=1.4)
     zero = np.zeros_like(B)
-    X1, est1, _ = _run_core("fresh", 270, zero, duration=1.4)
+    X1, est1, _, _ = _run_core("fresh", 270, zero, duration=1.4)
     np.testing.assert_array_equal(X0, X1)
     for i in est0:
         np.testing.assert_allclose(est1[i][k0:], est0[i][k0:], rtol=1e-9, atol=1e-10)
