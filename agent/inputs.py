@@ -66,7 +66,8 @@ class HeldInput:
     def __init__(self, A: Array, B: Array, dt: float) -> None:
         self.n, self.q = B.shape
         self.Phi, self.G = zoh(A, B, dt)
-        self._H = self.G[None, :, :].copy()  # e^{A i dt} G, i = 0, 1, ...
+        # [G, e^{A dt} G, e^{2 A dt} G, ...] side by side: F is one product with the window.
+        self._H = self.G.copy()
         self._u = np.zeros((0, self.q))  # u_j for j = first .. first + len - 1
         self.first = 0
         self.count = 0  # samples seen: u_0 .. u_{count-1}
@@ -105,15 +106,16 @@ class HeldInput:
             self.first += cut
 
     def _powers(self, L: int) -> Array:
-        H = self._H
-        while H.shape[0] < L:
-            more = np.empty((_POWERS, self.n, self.q))
-            last = H[-1]
-            for i in range(_POWERS):
-                last = more[i] = self.Phi @ last
-            H = np.concatenate([H, more])
-        self._H = H
-        return H[:L]
+        """``[G, e^{A dt} G, ..., e^{A (L-1) dt} G]``, shape ``(n, L q)``."""
+        H, q = self._H, self.q
+        if H.shape[1] < L * q:
+            more = [H]
+            last = H[:, -q:]
+            for _ in range(max(_POWERS, L - H.shape[1] // q)):
+                last = self.Phi @ last
+                more.append(last)
+            H = self._H = np.hstack(more)
+        return H[:, : L * q]
 
     def forced(self, s: int, k: int) -> Array:
         """``F(s, k) = sum_{j=s}^{k-1} e^{A (k-1-j) dt} G u_j``: the input's part of
@@ -145,5 +147,5 @@ class HeldInput:
                 f"u: samples {s} .. {k - 1} asked for, {self.first} .. {self.count - 1} held"
             )
         a = s - self.first
-        window = self._u[a : a + L][::-1]  # u_{k-1}, ..., u_s against e^{A i dt} G, i = 0 ..
-        return np.asarray(np.einsum("iab,ib->a", self._powers(L), window), dtype=np.float64)
+        window = self._u[a : a + L][::-1].reshape(-1)  # u_{k-1}, ..., u_s
+        return np.asarray(self._powers(L) @ window, dtype=np.float64)
