@@ -288,6 +288,7 @@ class KernelChannel:
         self._uwin: list[Array] = []  # the start-up inputs
         self._mu = np.zeros((r, R * q))  # mu = _mu J (flattened)
         self._V: list[Array] = []  # kink corrections, as W: per start-up interval, then steady
+        self._wu = np.zeros(R)  # w_hk: one held sample's integral, e_k factored out
         if self.b is None:
             return
         A_z = np.zeros((r, r))
