@@ -308,3 +308,36 @@ def test_an_input_system_refuses_a_sample_without_the_input() -> None:
     core = KernelMethod(spec, design(sc)).core(1)
     with pytest.raises(ValueError, match=r"^u: "):
         core.observe(0, spec.C[0] @ sc.x0)
+
+
+def test_linear_interpolation_with_input_is_exact_on_a_piecewise_linear_output() -> None:
+    # y' = b u with u held: y is linear on each interval, which linear interpolation integrates
+    # exactly (its window never crosses a kink), so z_hat = y from t_delta on.
+    dt, b = 1e-3, np.array([[0.8, -1.3]])
+    U = _multisine(np.arange(1300) * dt)
+    y = np.concatenate([[0.3], 0.3 + np.cumsum(U[:-1] @ b[0]) * dt])
+    ch = KernelChannel(np.zeros(1), [1.0], 2.0, dt, "linear", b=b)
+    for k in range(U.shape[0]):
+        ch.update(float(y[k]), U[k])
+        if k >= 1000:
+            assert abs(float(ch.z_hat()[0]) - y[k]) <= 1e-12, k
+
+
+@pytest.mark.parametrize("r", [1, 3])
+def test_the_phase_of_a_channels_tables_changes_no_bit_with_input(r: int) -> None:
+    from fdo.agent.kernel import CHUNK
+
+    rng = np.random.default_rng(40 + r)
+    a, b = -rng.random(r), rng.standard_normal((r, 2))
+    y, U = rng.standard_normal(2 * CHUNK + 9), rng.standard_normal((2 * CHUNK + 9, 2))
+    runs = []
+    for phase in (0, 1, CHUNK // 3, CHUNK - 1):
+        ch = KernelChannel(a, [1.0, 2.0, 3.0], 2.0, 1e-3, phase=phase, b=b)
+        zs = []
+        for k in range(y.size):
+            ch.update(float(y[k]), U[k])
+            if ch.m >= 3:
+                zs.append(ch.z_hat())
+        runs.append(np.array(zs))
+    for z in runs[1:]:
+        assert np.array_equal(z, runs[0])
