@@ -38,7 +38,7 @@ __all__ = [
     "z_cov",
 ]
 
-#: The steady-state window (s) the weights and the expected RMS refer to (issue 14's [10, 20]).
+#: The steady-state window (s) the weights and the expected RMS refer to ([10, 20] s).
 STEADY = (10.0, 20.0)
 #: Covariances are mapped to ``z_hat`` on every 10th sample: they vary slowly, and the
 #: mapping is most of the cost.

@@ -1,4 +1,4 @@
-"""Issue 14: fresh and fused reconstructions stay exact; the noise map predicts the noise.
+"""Fresh and fused reconstructions stay exact; the noise map predicts the noise.
 
 Run with ``-s`` to see the numbers. The expected RMS is computed without any seed from the
 exact linear noise map (agent/noise_map.py) and checked against Monte Carlo runs of the real

@@ -49,7 +49,7 @@ def test_the_agents_periodic_work_falls_at_samples_of_their_own(
 ) -> None:
     """The kernel channels' tables and the estimate batches come every so many samples;
     when every agent made them at the same sample, the last of them on two cores missed its
-    deadline (docs/benchmarks.md, fourteenth session). No more than half of the agents now
+    deadline (docs/benchmarks.md, bench_realtime). No more than half of the agents now
     do one kind at one sample, and the estimates are the same."""
     from fdo import compiled
 

@@ -115,7 +115,7 @@ def test_z_hat_needs_the_start_up_samples() -> None:
 
 def test_agents_of_one_system_share_their_propagators_and_get_expm_exactly() -> None:
     """The fresh reconstruction's ``e^{-A lag dt}`` is computed once per system and lag in a
-    process (engine speed, issue 11): every agent must get what ``expm`` gives it, bit for
+    process (engine speed): every agent must get what ``expm`` gives it, bit for
     bit, and nobody may write to the shared matrix."""
     from fdo.agent.fixed_time import KernelMethod
 

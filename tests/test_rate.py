@@ -1,4 +1,4 @@
-"""Reduced-rate (``send_every = m``) and event-triggered sending (issue 10 item 4).
+"""Reduced-rate (``send_every = m``) and event-triggered sending.
 
 Without noise the received rows predicted forward by ``e^{A (t - s)}`` are exact, so every
 estimate must be exact after the fixed time ``t_delta + tau_bar + (m - 1) dt`` -- here even

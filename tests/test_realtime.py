@@ -1,4 +1,4 @@
-"""Issue 11 over the network: lookahead frames in virtual time, estimates per sample in wall time.
+"""Over the network: lookahead frames in virtual time, estimates per sample in wall time.
 
 The tests run the real processes and count what really crossed Zenoh: the lookahead tests
 subscribe (through the launcher's own session) to every link and output key of the run and
