@@ -29,10 +29,11 @@ from pathlib import Path
 from typing import Any
 
 from fdo.config.scenario import Scenario
-from fdo.net.launcher import NodeArgs, served_wiring
+from fdo.net.nodeargs import NodeArgs
 from fdo.net.prom import DEFAULT_PORT as METRICS_PORT
 from fdo.net.prom import LINGER_ENV
 from fdo.net.protocol import ROUTER_PORT
+from fdo.net.wiring import served_wiring
 
 IMAGE = "${FDO_IMAGE:-fdo:0.1.0}"
 #: Where the scenario's directory is mounted (read-only) in every container.
