@@ -16,7 +16,7 @@ from rich.console import Console
 from fdo.config.scenario import load_scenario, warn
 from fdo.errors import InputError
 from fdo.net.compose import compose_yaml, stack_yaml
-from fdo.net.nodes.common import CLOCKS
+from fdo.net.nodeargs import CLOCKS
 
 
 def compose_cmd(

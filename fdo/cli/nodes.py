@@ -1,23 +1,20 @@
 """The process commands: ``fdo plant``, ``fdo agent``, ``fdo recorder``, ``fdo router``.
 
-Each is a thin wrapper around a typed ``main(config, zenoh_options)`` in net/nodes/, with the
-same Zenoh flags for all of them.
+Each parses its flags into one :class:`~fdo.net.nodeargs.NodeArgs` (the launcher writes the
+same with ``NodeArgs.to_argv``) and runs the node's entry point (net/nodes/entry.py).
 """
 
 from __future__ import annotations
 
 import sys
-import time
 from pathlib import Path
 from typing import Annotated
 
 import typer
 
-from fdo.errors import InputError
-from fdo.net import security
-from fdo.net.nodes.common import CLOCKS, NodeConfig
+from fdo.net.nodeargs import NodeArgs
 from fdo.net.protocol import ROUTER_PORT
-from fdo.net.transport import MODES, ZenohOptions, make_config
+from fdo.net.transport import ZenohOptions
 
 Scenario = Annotated[Path, typer.Argument(help="Scenario file (TOML).")]
 PlanFile = Annotated[
@@ -64,22 +61,8 @@ def _zopts(
     zconfig: Path | None,
     tls: tuple[Path | None, Path | None, Path | None, Path | None] = (None, None, None, None),
 ) -> ZenohOptions:
-    if mode not in MODES:
-        raise InputError(f"expected one of {', '.join(MODES)}, found {mode!r}", field="--mode")
-    if zconfig is not None and not zconfig.is_file():
-        raise InputError("no such file", field="--zenoh-config", source=str(zconfig))
     ca, cert, key, acl = tls
-    flags = {"--tls-ca": ca, "--tls-cert": cert, "--tls-key": key, "--acl": acl}
-    for flag, path in flags.items():
-        if path is not None and not path.is_file():
-            raise InputError("no such file", field=flag, source=str(path))
-    given = [f for f in ("--tls-ca", "--tls-cert", "--tls-key") if flags[f] is not None]
-    if given and len(given) < 3:
-        missing = sorted({"--tls-ca", "--tls-cert", "--tls-key"} - set(given))
-        raise InputError(
-            f"mutual TLS needs all three; missing {', '.join(missing)}", field=given[0]
-        )
-    opts = ZenohOptions(
+    return ZenohOptions(
         mode=mode,
         listen=list(listen or []),
         connect=list(connect or []),
@@ -89,17 +72,6 @@ def _zopts(
         tls_key=key,
         acl_file=acl,
     )
-    if ca is not None and cert is not None and key is not None:
-        why = security.check_identity(security.Identity("", cert, key, ca))
-        if why is not None:
-            flag, msg = why.split(": ", 1)
-            raise InputError(msg, field=flag)
-    if acl is not None:
-        try:
-            make_config(opts)  # builds the configuration only; nothing is opened
-        except ValueError as e:
-            raise InputError(str(e), field="--acl", source=str(acl)) from None
-    return opts
 
 
 ExpectLauncher = Annotated[
@@ -112,28 +84,16 @@ ExpectLauncher = Annotated[
 ]
 
 
-def _cfg(
-    scenario: Path,
-    plan: Path | None,
-    run: str,
-    clock: str,
-    method: str,
-    expect_launcher: bool = False,
-    metrics_port: int | None = None,
-) -> NodeConfig:
-    if metrics_port is not None and not 1 <= metrics_port <= 65535:
-        raise InputError(f"expected a TCP port, found {metrics_port}", field="--metrics-port")
-    if clock not in CLOCKS:
-        raise InputError(f"expected one of {', '.join(CLOCKS)}, found {clock!r}", field="--clock")
-    return NodeConfig(
-        scenario=scenario,
-        plan=plan,
-        run=run,
-        clock=clock,
-        method=method,
-        expect_launcher=expect_launcher,
-        metrics_port=metrics_port,
-    )
+Spec = Annotated[
+    Path | None,
+    typer.Option("--spec", help="The run's decisions (run.json, written by fdo swarm up)."),
+]
+
+
+def _run(args: NodeArgs) -> None:
+    from fdo.net.nodes import entry
+
+    sys.exit(entry.run(args))
 
 
 def agent_cmd(
@@ -152,15 +112,21 @@ def agent_cmd(
     tls_key: TlsKey = None,
     acl: Acl = None,
     metrics_port: MetricsPort = None,
+    spec: Spec = None,
 ) -> None:
     """One agent: its output key in, its reduced estimate out, relaying along CN routes."""
-    from fdo.net.nodes import agent
-
-    sys.exit(
-        agent.main(
-            _cfg(scenario, plan, run, clock, method, metrics_port=metrics_port),
-            id,
-            _zopts(mode, listen, connect, zenoh_config, (tls_ca, tls_cert, tls_key, acl)),
+    _run(
+        NodeArgs(
+            "agent",
+            scenario,
+            plan,
+            run,
+            clock,
+            method,
+            id=id,
+            spec=spec,
+            metrics_port=metrics_port,
+            zenoh=_zopts(mode, listen, connect, zenoh_config, (tls_ca, tls_cert, tls_key, acl)),
         )
     )
 
@@ -181,14 +147,21 @@ def plant_cmd(
     acl: Acl = None,
     expect_launcher: ExpectLauncher = False,
     metrics_port: MetricsPort = None,
+    spec: Spec = None,
 ) -> None:
     """The plant: publishes every agent's output y_i(t_k), and the truth for the recorder."""
-    from fdo.net.nodes import plant
-
-    sys.exit(
-        plant.main(
-            _cfg(scenario, plan, run, clock, method, expect_launcher, metrics_port),
-            _zopts(mode, listen, connect, zenoh_config, (tls_ca, tls_cert, tls_key, acl)),
+    _run(
+        NodeArgs(
+            "plant",
+            scenario,
+            plan,
+            run,
+            clock,
+            method,
+            spec=spec,
+            expect_launcher=expect_launcher,
+            metrics_port=metrics_port,
+            zenoh=_zopts(mode, listen, connect, zenoh_config, (tls_ca, tls_cert, tls_key, acl)),
         )
     )
 
@@ -211,16 +184,23 @@ def recorder_cmd(
     figures: Annotated[bool, typer.Option(help="Write the PNG figures.")] = True,
     expect_launcher: ExpectLauncher = False,
     metrics_port: MetricsPort = None,
+    spec: Spec = None,
 ) -> None:
     """The recorder: collects truth, estimates and counters; writes the run directory."""
-    from fdo.net.nodes import recorder
-
-    sys.exit(
-        recorder.main(
-            _cfg(scenario, plan, run, clock, method, expect_launcher, metrics_port),
-            out,
-            _zopts(mode, listen, connect, zenoh_config, (tls_ca, tls_cert, tls_key, acl)),
+    _run(
+        NodeArgs(
+            "recorder",
+            scenario,
+            plan,
+            run,
+            clock,
+            method,
+            out=out,
+            spec=spec,
             figures=figures,
+            expect_launcher=expect_launcher,
+            metrics_port=metrics_port,
+            zenoh=_zopts(mode, listen, connect, zenoh_config, (tls_ca, tls_cert, tls_key, acl)),
         )
     )
 
@@ -236,25 +216,11 @@ def router_cmd(
     acl: Acl = None,
 ) -> None:
     """A Zenoh router in this process (no zenohd needed): routes between clients and peers."""
-    import signal
-
-    from fdo.net.transport import Transport
-
-    opts = _zopts(
+    zopts = _zopts(
         mode,
         listen or [f"tcp/0.0.0.0:{ROUTER_PORT}"],
         connect,
         zenoh_config,
         (tls_ca, tls_cert, tls_key, acl),
     )
-    stop = {"now": False}
-
-    def on_signal(signum: int, frame: object) -> None:
-        stop["now"] = True
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
-    with Transport(opts):
-        print(f"[router] listening on {', '.join(opts.listen)}", file=sys.stderr, flush=True)
-        while not stop["now"]:
-            time.sleep(0.1)
+    _run(NodeArgs("router", zenoh=zopts))

@@ -17,7 +17,8 @@ from fdo.config.scenario import load_scenario, warn
 from fdo.errors import InputError
 from fdo.net.launcher import Swarm, SwarmOptions, swarm_up
 from fdo.net.netns import check_available as check_netns
-from fdo.net.nodes.common import CLOCKS, RT_MAX
+from fdo.net.nodeargs import CLOCKS
+from fdo.net.nodes.common import RT_MAX
 from fdo.study.outputs import print_summary
 
 app = typer.Typer(help="Run the observer as a swarm of processes.", no_args_is_help=True)

@@ -65,20 +65,24 @@ def _services(sc: Scenario) -> tuple[dict[str, list[str]], str]:
     """Every service's command (without the image's ``fdo`` entrypoint), and the run id."""
     scenario = Path(f"{SCENARIO_DIR}/{sc.path.name}")
     run = f"${{FDO_RUN:-{run_id_default(sc)}}}"
-    na = NodeArgs("fdo", scenario, None, run, "${FDO_CLOCK:-virtual}", "${FDO_METHOD:-kernel}")
+    na = NodeArgs(
+        "agent",
+        scenario,
+        None,
+        run,
+        "${FDO_CLOCK:-virtual}",
+        "${FDO_METHOD:-kernel}",
+        metrics_port=METRICS_PORT,
+    )
     w = served_wiring(sc.N, "router", ROUTER_PORT)
     assert w.router is not None
-    metrics = ["--metrics-port", str(METRICS_PORT)]
-
-    def cmd(argv: list[str]) -> list[str]:
-        return argv[3:]  # NodeArgs starts with "<python> -m fdo"; the image's entrypoint is fdo
-
-    cmds = {"router": cmd(na.argv("router", w.router))}
+    # The image's entrypoint is ``fdo``: a service's command is the node's command line.
+    cmds = {"router": NodeArgs("router", zenoh=w.router).to_argv()}
     for i, z in w.agents.items():
-        cmds[f"agent-{i}"] = cmd(na.argv("agent", z, ident=i)) + metrics
-    cmds["plant"] = cmd(na.argv("plant", w.plant)) + metrics
+        cmds[f"agent-{i}"] = na.with_(id=i, zenoh=z).to_argv()
+    cmds["plant"] = na.with_(role="plant", zenoh=w.plant).to_argv()
     out = Path(f"{RUN_DIR}/{run}")
-    cmds["recorder"] = cmd(na.argv("recorder", w.recorder, out=out)) + metrics
+    cmds["recorder"] = na.with_(role="recorder", out=out, zenoh=w.recorder).to_argv()
     return cmds, run
 
 

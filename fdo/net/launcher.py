@@ -125,14 +125,13 @@ def _swarm_up(
     # failover: the plant time of a loss outside the schedule (Swarm.died)
     listeners = [faults.subscribe] if sc.faults or fail_over else []
     na = NodeArgs(
-        opts.python,
+        "agent",
         sc.path.resolve(),
         plan_path.resolve(),
         sw.run,
         opts.clock,
         opts.method,
-        opts.figures,
-        launcher=True,
+        figures=opts.figures,
     )
     limit = opts.run_timeout
     t_end = time.time() + opts.up_timeout + (limit or 0.0)

@@ -162,7 +162,8 @@ class Swarm:
         failover: bool = False,
         listeners: Sequence[Callable[[Transport], None]] = (),
     ) -> None:
-        """Spawn every node with ``na``'s command lines, then open the launcher's session.
+        """Spawn every node, its command line ``na`` for its role, then open the launcher's
+        session (plant and recorder wait for it).
 
         ``failover``: an agent lost outside the schedule is survived (wall-clock re-planning).
         ``listeners`` subscribe on the session before the launcher's token lets the plant
@@ -170,21 +171,18 @@ class Swarm:
         """
         self.failover = failover
         logs = self.out / "logs"
+        fdo = [self.opts.python, "-m", "fdo"]
         if w.router is not None:
-            self.procs.append(Proc("router", 0, na.argv("router", w.router), logs / "router.log"))
+            argv = NodeArgs("router", zenoh=w.router).to_argv()
+            self.procs.append(Proc("router", 0, fdo + argv, logs / "router.log"))
         for i, z in w.agents.items():
-            self.procs.append(
-                Proc("agent", i, na.argv("agent", z, ident=i), logs / f"agent-{i}.log")
-            )
-        self.procs.append(Proc("plant", 0, na.argv("plant", w.plant), logs / "plant.log"))
-        self.procs.append(
-            Proc(
-                "recorder",
-                0,
-                na.argv("recorder", w.recorder, out=self.out.resolve()),
-                logs / "recorder.log",
-            )
-        )
+            argv = na.with_(role="agent", id=i, zenoh=z).to_argv()
+            self.procs.append(Proc("agent", i, fdo + argv, logs / f"agent-{i}.log"))
+        plant = na.with_(role="plant", expect_launcher=True, zenoh=w.plant)
+        self.procs.append(Proc("plant", 0, fdo + plant.to_argv(), logs / "plant.log"))
+        rec = na.with_(role="recorder", out=self.out.resolve(), expect_launcher=True)
+        argv = rec.with_(zenoh=w.recorder).to_argv()
+        self.procs.append(Proc("recorder", 0, fdo + argv, logs / "recorder.log"))
         listens = w.by_process()
         for p in self.procs:
             p.endpoints = list(listens[(p.role, p.id)].listen)

@@ -5,7 +5,8 @@ A node process spends most of its start-up importing numpy, scipy, Zenoh and fdo
 cores. ``fdo swarm up`` therefore starts one *zygote*, a fresh interpreter that imports the
 node code, freezes its heap (``gc.freeze``, so children share those pages) and then forks
 one child per node on request. Each child is a new session leader writing to its own log,
-runs ``fdo <role> ...`` exactly as a fresh interpreter would, and ends with ``os._exit``.
+runs the node's entry point on its command line (net/nodes/entry.py, what ``fdo <role> ...``
+runs in a fresh interpreter too), and ends with ``os._exit``.
 
 Why forking is safe here: the zygote never opens a Zenoh session (the Zenoh rule is never
 to fork a process holding one) and runs a single thread (it refuses to fork otherwise; one
@@ -37,13 +38,6 @@ __all__ = ["Forked", "Zygote", "serve"]
 
 #: A directory: every forked node writes a cProfile of its run there (``agent-7.prof``).
 PROFILE_ENV = "FDO_PROFILE_DIR"
-#: A command line per node role to warm the zygote's parser with.
-NODE_ARGS = {
-    "agent": ("s.toml", "--id", "1"),
-    "plant": ("s.toml",),
-    "recorder": ("s.toml",),
-    "router": (),
-}
 #: Bytes of argument space the zygote starts with: each fork writes its command line there.
 TITLE_ROOM = 16384
 #: Seconds the launcher waits for the zygote's imports.
@@ -181,7 +175,7 @@ def _child(req: dict[str, Any], wake: tuple[int, int]) -> None:
         os.environ["FDO_PARENT_PID"] = str(os.getppid())  # die with the zygote
         sys.argv = ["fdo", *req["argv"]]
         _name(req["argv"])
-        from fdo.cli.app import main
+        from fdo.net.nodes.entry import main
 
         prof = os.environ.get(PROFILE_ENV)
         try:
@@ -189,10 +183,11 @@ def _child(req: dict[str, Any], wake: tuple[int, int]) -> None:
                 import cProfile
 
                 label = _label(req["argv"])
-                cProfile.runctx("main()", globals(), {"main": main}, f"{prof}/{label}.prof")
+                box: dict[str, Any] = {"main": main, "argv": req["argv"]}
+                cProfile.runctx("code = main(argv)", globals(), box, f"{prof}/{label}.prof")
+                code = int(box.get("code", 1))
             else:
-                main()
-            code = 0
+                code = main(req["argv"])
         except SystemExit as e:
             code = e.code if isinstance(e.code, int) else (0 if e.code is None else 1)
     except BaseException:
@@ -248,29 +243,18 @@ def _reap() -> None:
         _say({"exited": pid, "code": os.waitstatus_to_exitcode(status)})
 
 
-def _warm() -> None:
-    """Parse each node's command line once: typer imports its coercion code (pydantic) then."""
-    import fdo.cli.app
-
-    fdo.cli.app.command()  # the root group, built once here: every forked node reuses it
-    for role, args in NODE_ARGS.items():
-        cmd = fdo.cli.app.load_command(role)  # kept: the forked node finds it built
-        with contextlib.suppress(Exception):
-            cmd.make_context(role, list(args), resilient_parsing=True)
-
-
 def serve() -> None:
     """The zygote's main loop (``python -m fdo.net.zygote``)."""
     from fdo.net.nodes.common import die_with_parent
 
     die_with_parent()
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the launcher ends it by closing stdin
-    import fdo.cli.app
     import fdo.net.nodes.agent
+    import fdo.net.nodes.entry
     import fdo.net.nodes.plant
-    import fdo.net.nodes.recorder  # noqa: F401
+    import fdo.net.nodes.recorder
+    import fdo.net.nodes.router  # noqa: F401
 
-    _warm()
     if _tasks() != 1:
         print(f"zygote: {_tasks()} threads after the imports: will not fork", file=sys.stderr)
         return

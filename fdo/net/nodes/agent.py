@@ -41,11 +41,11 @@ from fdo.net.lookahead import (
     wall_cap,
     wall_margin,
 )
+from fdo.net.nodeargs import NodeArgs
 from fdo.net.nodes.common import (
     LIFE_ENV,
     ROUTER_SETTLE,
     Events,
-    NodeConfig,
     ThreadProfiles,
     declare_alive,
     die_with_parent,
@@ -58,7 +58,7 @@ from fdo.net.nodes.common import (
 from fdo.net.nodes.held import RESEND_AFTER, Held, Histogram, add_range, hold_bound
 from fdo.net.prom import NodeMetrics
 from fdo.net.protocol import Keys, ProtocolError, arr, finite, pack, uint, unpack, y_message
-from fdo.net.transport import Handler, Publisher, Transport, ZenohOptions, wait_matched
+from fdo.net.transport import Handler, Publisher, Transport, wait_matched
 from fdo.topology.routes import Adjacency, in_neighbours, out_neighbours
 from fdo.types import Array
 
@@ -81,8 +81,10 @@ INPUTS_ENV = "FDO_INPUTS"
 XHAT_RECHECK = 256
 
 
-def main(cfg: NodeConfig, i: int, zopts: ZenohOptions) -> int:
-    """Run agent ``i`` until told to stop. Returns the process exit code."""
+def main(cfg: NodeArgs) -> int:
+    """Run agent ``cfg.id`` until told to stop. Returns the process exit code."""
+    assert cfg.id is not None  # NodeArgs.check: an agent has its id
+    i, zopts = cfg.id, cfg.zenoh
     die_with_parent()
     t_start = time.time()
     sc = load_scenario(cfg.scenario, kernels_of=(i,))

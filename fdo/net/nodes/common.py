@@ -1,4 +1,6 @@
-"""What every node process shares: its configuration, an event queue, process hygiene.
+"""What every node process shares: an event queue, process hygiene, real-time scheduling.
+
+Its command line is :class:`fdo.net.nodeargs.NodeArgs`.
 
 Real time (wall clock): :func:`realtime_start` runs before the node opens its Zenoh session,
 so that every thread Zenoh starts inherits the process's scheduling: SCHED_FIFO at the
@@ -20,7 +22,6 @@ import signal
 import sys
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -28,14 +29,12 @@ import psutil
 
 from fdo import compiled
 from fdo.engine.record import ProcessStats
-from fdo.net.protocol import Keys
 from fdo.net.transport import Transport, ZenohOptions
 from fdo.net.zygote import PROFILE_ENV
 
 if TYPE_CHECKING:
     from fdo.config.scenario import Scenario
 
-CLOCKS = ("virtual", "wall")
 #: The SCHED_FIFO priority a node asks for (set by the launcher in wall clock; unset: none).
 REALTIME_ENV = "FDO_RT_PRIORITY"
 #: The highest priority a run may ask for: Linux's SCHED_FIFO tops at 99, the plant asks one up.
@@ -44,23 +43,6 @@ RT_MAX = 98
 #: scheduled restart; unset: the run's start). It waits only for the links of that sample's
 #: plan: a peer gone by then never listens.
 LIFE_ENV = "FDO_LIFE_START"
-
-
-@dataclass
-class NodeConfig:
-    """The arguments every node takes (besides its Zenoh options)."""
-
-    scenario: Path
-    plan: Path | None  # None: design the plan from the scenario (config.design.load_plan_for)
-    run: str
-    clock: str = "virtual"
-    method: str = "kernel"
-    expect_launcher: bool = False  # started by fdo swarm up: wait for it (status, measurements)
-    metrics_port: int | None = None  # serve Prometheus metrics here (net/prom.py)
-
-    @property
-    def keys(self) -> Keys:
-        return Keys(self.run)
 
 
 class Events:

@@ -22,9 +22,9 @@ from fdo.config.design import load_plan_for
 from fdo.config.faults import alive_at, lifetimes
 from fdo.config.scenario import load_scenario
 from fdo.net.lookahead import Y_BATCH
+from fdo.net.nodeargs import NodeArgs
 from fdo.net.nodes.common import (
     Events,
-    NodeConfig,
     declare_alive,
     die_with_parent,
     fault_lease,
@@ -36,7 +36,7 @@ from fdo.net.nodes.common import (
 from fdo.net.nodes.held import HOLD_SAMPLES, RESEND_AFTER, Held, Histogram, Outage
 from fdo.net.prom import NodeMetrics
 from fdo.net.protocol import ProtocolError, arr, pack, unpack
-from fdo.net.transport import Publisher, Transport, ZenohOptions
+from fdo.net.transport import Publisher, Transport
 
 #: Virtual clock: how many samples the plant may run ahead of the slowest agent (more than a
 #: link's lookahead, 270 samples on the paper example, so that frames can fill).
@@ -47,7 +47,9 @@ TRUTH_BATCH = 250
 LEAD_IN = 0.3
 
 
-def main(cfg: NodeConfig, zopts: ZenohOptions, up_timeout: float = 60.0) -> int:
+def main(cfg: NodeArgs, up_timeout: float = 60.0) -> int:
+    """Run the plant until every sample is out and the recorder has them (exit code)."""
+    zopts = cfg.zenoh
     die_with_parent()
     t_start = time.time()
     sc = load_scenario(cfg.scenario, kernels_of=())

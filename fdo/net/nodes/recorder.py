@@ -29,10 +29,10 @@ from fdo.engine.faults import failover, fault_events, schedule_for
 from fdo.engine.record import AgentRecord, RunRecord
 from fdo.engine.traffic import EdgeCount, NetemLog, NetemRow
 from fdo.net import wirebytes
+from fdo.net.nodeargs import NodeArgs
 from fdo.net.nodes.common import (
     ROUTER_SETTLE,
     Events,
-    NodeConfig,
     declare_alive,
     die_with_parent,
     fault_lease,
@@ -381,48 +381,77 @@ class Collector:
         )
 
 
-def main(cfg: NodeConfig, out: Path, zopts: ZenohOptions, figures: bool = True) -> int:
+def main(cfg: NodeArgs) -> int:
+    """Record one run into ``cfg.out`` until it is written or the recorder is told to stop."""
+    assert cfg.out is not None  # NodeArgs.check: a recorder has its run directory
+    out, zopts, figures = cfg.out, cfg.zenoh, cfg.figures
     die_with_parent()
     # Virtual clock: matplotlib is imported beside the run. Wall clock: only once it is over,
     # so that no import takes a core from the agents while they keep time.
     early = figures and available() and cfg.clock != "wall"
     with Painter() if early else nullcontext() as painter:
-        return _record(cfg, out, zopts, figures, painter)
+        rec = Recording(cfg, out)
+        with Transport(fault_lease(rec.sc, zopts)) as tr:
+            rec.open(tr, zopts)
+            if not rec.receive():
+                return 0
+            realtime_stop()  # writing the outputs is long work: not at real-time priority
+            rec.finish(figures, painter)
+    return 0
 
 
-def _record(
-    cfg: NodeConfig, out: Path, zopts: ZenohOptions, figures: bool, painter: Painter | None
-) -> int:
-    t_start = time.time()
-    sc = load_scenario(cfg.scenario, kernels_of=())
-    plan = load_plan_for(sc, cfg.plan)
-    keys = cfg.keys
-    ev = Events()
-    ev.install_signals()
-    col = Collector(sc)
-    col.wall = cfg.clock == "wall"
-    metrics = NodeMetrics(cfg.metrics_port, "recorder")
-    if cfg.clock == "wall":  # a starved recorder would back-pressure every agent's estimates
-        realtime_start("recorder")
-    launcher_up = False
-    out.mkdir(parents=True, exist_ok=True)
-    journal = Journal(out / JOURNAL, cfg.run)
-    for kind, key, data in journal.replayed:  # a restart: what the last recorder accepted
-        try:
-            col.on(kind, key, data)
-        except (ProtocolError, KeyError, ValueError, TypeError):
-            continue
-    if journal.replayed:
-        log(
-            "recorder",
-            f"restarted: {len(journal.replayed)} messages replayed from {journal.path.name}; "
-            f"holding {col.x_have} true states, {int(col.xhat_mask.sum())} estimates",
-        )
-    with Transport(fault_lease(sc, zopts)) as tr:
-        status_pub = tr.publisher(keys.status, express=False)
-        ctl_pub = tr.publisher(keys.ctl)
-        acks = {("agent", i): tr.publisher(keys.ack("agent", i)) for i in range(1, sc.N + 1)}
-        acks[("plant", 0)] = tr.publisher(keys.ack("plant", 0))
+class Recording:
+    """One recorder's run: what it received (:class:`Collector`), its journal, its session.
+
+    :meth:`open` replays the journal and subscribes; :meth:`receive` takes messages until the
+    recording is complete; :meth:`finish` derives the run and writes the run directory.
+    """
+
+    def __init__(self, cfg: NodeArgs, out: Path) -> None:
+        self.t_start = time.time()
+        self.cfg, self.out = cfg, out
+        self.sc = load_scenario(cfg.scenario, kernels_of=())
+        self.plan = load_plan_for(self.sc, cfg.plan)
+        self.keys = cfg.keys
+        self.ev = Events()
+        self.ev.install_signals()
+        self.col = Collector(self.sc)
+        self.col.wall = cfg.clock == "wall"
+        self.metrics = NodeMetrics(cfg.metrics_port, "recorder")
+        if self.col.wall:  # a starved recorder would back-pressure every agent's estimates
+            realtime_start("recorder")
+        out.mkdir(parents=True, exist_ok=True)
+        self.journal = Journal(out / JOURNAL, cfg.run)
+        self.launcher_up = False
+        #: The launcher's measurements (its ``info`` message), once they came.
+        self.info: dict[str, Any] | None = None
+        self.t_first: float | None = None  # the plant's start, as this recorder saw it
+        self.t_complete: float | None = None
+        self.losses: list[tuple[float, int]] = []  # (wall time, agent) of tokens gone
+        self.zopts = ZenohOptions()
+
+    def open(self, tr: Transport, zopts: ZenohOptions) -> None:
+        """Replay the journal, declare the publishers and subscriptions, then the token."""
+        col, keys, journal = self.col, self.keys, self.journal
+        for kind, key, data in journal.replayed:  # a restart: what the last recorder accepted
+            try:
+                col.on(kind, key, data)
+            except (ProtocolError, KeyError, ValueError, TypeError):
+                continue
+        if journal.replayed:
+            log(
+                "recorder",
+                f"restarted: {len(journal.replayed)} messages replayed from {journal.path.name}; "
+                f"holding {col.x_have} true states, {int(col.xhat_mask.sum())} estimates",
+            )
+        self.tr, self.zopts = tr, zopts
+        self.status_pub = tr.publisher(keys.status, express=False)
+        self.ctl_pub = tr.publisher(keys.ctl)
+        self.acks = {
+            ("agent", i): tr.publisher(keys.ack("agent", i)) for i in range(1, self.sc.N + 1)
+        }
+        self.acks[("plant", 0)] = tr.publisher(keys.ack("plant", 0))
+        ev = self.ev
         for kind, key in (
             ("truth", keys.truth),
             ("est", keys.est("*")),
@@ -439,134 +468,164 @@ def _record(
                 keys.base + "/alive/agent/*",
                 lambda k, up: ev.put("alive", k, b"1" if up else b""),
             )
-        # Through a router: its loss takes every token at once, and the agents are fine.
-        routed = zopts.mode == "client"
-        losses: list[tuple[float, int]] = []  # (wall time, agent) of tokens gone
         declare_alive(tr, keys.alive("recorder", 0))
+
+    def receive(self) -> bool:
+        """Take messages until the recording is complete (True) or a stop came (False)."""
         next_status = time.time()
         next_waiting = 0.0
-        t_complete: float | None = None
-        info: dict[str, Any] | None = None
-        t_first: float | None = None
         while True:
-            item = ev.get(0.1)
+            item = self.ev.get(0.1)
             while item is not None:
-                kind, key, data = item
-                if kind == "signal":
-                    return 0
-                if kind == "launcher":
-                    launcher_up = bool(data)
-                elif kind == "alive":
-                    tail = Keys.tail(key, 1)[0]
-                    i = int(tail) if tail.isdigit() else 0  # a token of no agent: ignored
-                    if data:
-                        if col.token(i, True, time.time()):
-                            log("recorder", f"agent {i} back")
-                    else:  # decided after a settle: the router's loss takes every token
-                        losses.append((time.time(), i))
-                else:
-                    try:
-                        ctl = col.on(kind, key, data)
-                        if kind in ("truth", "est", "stats"):  # journaled, then acknowledged
-                            journal.append(kind, key, data)
-                        if col.ack is not None:
-                            role, ident, k0 = col.ack
-                            acks[(role, ident)].put(pack("ack", k0=k0))
-                        if ctl and ctl.get("cmd") == "info":
-                            info = ctl
-                        elif ctl and ctl.get("cmd") == "start":
-                            t_first = time.time()
-                        elif ctl and ctl.get("cmd") == "stop":
-                            return 0
-                    except (ProtocolError, KeyError, ValueError, TypeError) as e:
-                        col.bad += 1
-                        metrics.bad(kind)
-                        log("recorder", f"dropped a bad {kind} message on {key}: {e}")
-                item = ev.get(0.0)
+                if not self._take(*item):
+                    return False
+                item = self.ev.get(0.0)
             now = time.time()
-            while losses and now >= losses[0][0] + ROUTER_SETTLE:
-                when, i = losses.pop(0)
-                if (not routed or tr.peers()) and col.token(i, False, when):
-                    log("recorder", f"agent {i} gone before its final report: not waited for")
+            self._settle_losses(now)
             if now >= next_status:
-                status_pub.put(pack("status", **(st := col.status())))
-                metrics.count(col.x_have)
-                metrics.errors(st)
+                self._publish_status()
                 next_status = now + STATUS_EVERY
+            col = self.col
             if col.plant_stats is not None and now >= next_waiting and not col.complete:
                 if next_waiting > 0:  # the first time is the plant's end: give it a while
                     log("recorder", f"still waiting for {col.waiting()}")
                 next_waiting = now + WAITING_EVERY
-            if col.complete:
-                if t_complete is None:
-                    t_complete = now
-                    status_pub.put(pack("status", **col.status()))
-                if col.late and now < t_complete + LATE_REPORTS:
-                    continue
-                waiting = launcher_up or cfg.expect_launcher
-                if waiting and info is None and now < t_complete + INFO_TIMEOUT:
-                    continue
-                break
-        realtime_stop()  # writing the outputs is long work: not at real-time priority
-        wall = (t_complete or time.time()) - (t_first or t_start)
-        method = method_for(sc, plan, cfg.method)
-        # The schedule in virtual time, the views in wall clock (losses outside the schedule
-        # included); the agents' records say when they re-planned.
-        if sc.faults or failover(sc, method, col.wall):
-            sched = schedule_for(sc, method)
-            col.faults = fault_events(
-                sc, sched, [col.agents[i] for i in sorted(col.agents)], wall=col.wall
-            )
-            done = list(info.get("faults") or []) if info else []
-            for fe in col.faults:  # when the launcher really sent each signal
-                what = (fe.target, fe.action)
-                d = next((d for d in done if (d["target"], d["action"]) == what), None)
-                if d is not None:
-                    done.remove(d)
-                    fe.signalled_at = d.get("signalled_at")
-                    if fe.detected_at is None:  # plant, recorder, router: the launcher saw it
-                        fe.detected_at = d.get("detected_at", d.get("back_at"))
-        run = col.run_record(cfg.method, info.get("wire") if info else None, wall)
-        check = None
-        if info and info.get("agent_sent"):
-            check = col.estimate_wire(
-                run, {int(i): int(b) for i, b in info["agent_sent"].items()}, cfg.clock
-            )
+            if col.complete and self._done_waiting(now):
+                return True
+
+    def _take(self, kind: str, key: str, data: bytes) -> bool:
+        """One event; False when it tells the recorder to stop."""
+        col = self.col
+        if kind == "signal":
+            return False
+        if kind == "launcher":
+            self.launcher_up = bool(data)
+        elif kind == "alive":
+            tail = Keys.tail(key, 1)[0]
+            i = int(tail) if tail.isdigit() else 0  # a token of no agent: ignored
+            if data:
+                if col.token(i, True, time.time()):
+                    log("recorder", f"agent {i} back")
+            else:  # decided after a settle: the router's loss takes every token
+                self.losses.append((time.time(), i))
+            return True
+        else:
+            try:
+                ctl = col.on(kind, key, data)
+                if kind in ("truth", "est", "stats"):  # journaled, then acknowledged
+                    self.journal.append(kind, key, data)
+                if col.ack is not None:
+                    role, ident, k0 = col.ack
+                    self.acks[(role, ident)].put(pack("ack", k0=k0))
+                cmd = ctl.get("cmd") if ctl else None
+                if cmd == "info":
+                    self.info = ctl
+                elif cmd == "start":
+                    self.t_first = time.time()
+                elif cmd == "stop":
+                    return False
+            except (ProtocolError, KeyError, ValueError, TypeError) as e:
+                col.bad += 1
+                self.metrics.bad(kind)
+                log("recorder", f"dropped a bad {kind} message on {key}: {e}")
+        return True
+
+    def _settle_losses(self, now: float) -> None:
+        """Tokens gone long enough ago, with the router still there, are agents lost."""
+        routed = self.zopts.mode == "client"  # through a router: its loss takes every token
+        while self.losses and now >= self.losses[0][0] + ROUTER_SETTLE:
+            when, i = self.losses.pop(0)
+            if (not routed or self.tr.peers()) and self.col.token(i, False, when):
+                log("recorder", f"agent {i} gone before its final report: not waited for")
+
+    def _publish_status(self, **extra: Any) -> None:
+        st = self.col.status()
+        self.status_pub.put(pack("status", **st, **extra))
+        self.metrics.count(self.col.x_have)
+        self.metrics.errors(st)
+
+    def _done_waiting(self, now: float) -> bool:
+        """Complete: whether to write now, or wait a little for late reports and the
+        launcher's measurements."""
+        if self.t_complete is None:
+            self.t_complete = now
+            self.status_pub.put(pack("status", **self.col.status()))
+        if self.col.late and now < self.t_complete + LATE_REPORTS:
+            return False
+        waiting = self.launcher_up or self.cfg.expect_launcher
+        return not (waiting and self.info is None and now < self.t_complete + INFO_TIMEOUT)
+
+    def finish(self, figures: bool, painter: Painter | None) -> None:
+        """The run from what came in: fault events, the record, metrics and files, then stop."""
+        col, cfg, out = self.col, self.cfg, self.out
+        wall = (self.t_complete or time.time()) - (self.t_first or self.t_start)
+        self._fault_events()
+        info = self.info or {}
+        run = col.run_record(cfg.method, info.get("wire"), wall)
+        extra = self._extra(run)
+        if painter is None and figures and available():  # beside the metrics, all the same
+            with Painter() as late:
+                write_run(out, self.sc, run, "swarm", extra, figures=figures, painter=late)
+        else:
+            write_run(out, self.sc, run, "swarm", extra, figures=figures, painter=painter)
+        self.journal.close(remove=True)  # the run is written: nothing left to replay
+        self._publish_status(written=str(out))
+        log("recorder", f"wrote {out}")
+        self.ctl_pub.put(pack("ctl", cmd="stop"))
+        time.sleep(0.2)  # let the stop leave before the session closes
+        self.metrics.close()
+
+    def _fault_events(self) -> None:
+        """The schedule in virtual time, the views in wall clock (losses outside the schedule
+        included), and when the launcher really sent each signal (its record, by the fault's
+        place in the schedule)."""
+        col, sc = self.col, self.sc
+        method = method_for(sc, self.plan, self.cfg.method)
+        if not (sc.faults or failover(sc, method, col.wall)):
+            return
+        col.faults = fault_events(
+            sc, schedule_for(sc, method), [col.agents[i] for i in sorted(col.agents)], col.wall
+        )
+        done = {int(d["fault"]): d for d in (self.info or {}).get("faults") or []}
+        fault_of = {(f.at, f.action, f.target): n for n, f in enumerate(sc.faults)}
+        for fe in col.faults:
+            d = done.get(fault_of.get((fe.at, fe.action, fe.target), -1))
+            if d is not None:
+                fe.signalled_at = d.get("signalled_at")
+                if fe.detected_at is None:  # plant, recorder, router: the launcher saw it
+                    fe.detected_at = d.get("detected_at", d.get("back_at"))
+
+    def _extra(self, run: RunRecord) -> dict[str, Any]:
+        """What metrics.json holds besides the metrics: the processes, the wire, the losses."""
+        col, cfg, info = self.col, self.cfg, self.info
+        secure = self.zopts.secure
         extra: dict[str, Any] = {
             "clock": cfg.clock,
             "run": cfg.run,
             "plant": col.plant_stats,
-            "recorder": {"bad_messages": col.bad, "process": asdict(process_stats(t_start))},
+            "recorder": {
+                "bad_messages": col.bad,
+                "process": asdict(process_stats(self.t_start)),
+            },
             # Told by the launcher; without one (compose), this node's own links say it.
-            "secure": bool(info.get("secure", zopts.secure)) if info else zopts.secure,
+            "secure": bool(info.get("secure", secure)) if info else secure,
             "lost_samples": col.lost(),
         }
-        if any(f.target == "router" for f in sc.faults):  # what each process saw of it
+        if any(f.target == "router" for f in self.sc.faults):  # what each process saw of it
             extra["router_lost"] = col.router_lost
             extra["undelivered_bundles"] = {e: n for e, n in col.undelivered.items() if n}
-        if info and info.get("died"):  # agents lost outside the schedule: how they exited
+        if not info:
+            return extra
+        if info.get("died"):  # agents lost outside the schedule: how they exited
             extra["died"] = info["died"]
-        if info:
-            extra["processes"] = info.get("processes", [])
-            extra["wire"] = info.get("wire_method")
-            extra["agent_links"] = info.get("links")
-        if check is not None:
+        extra["processes"] = info.get("processes", [])
+        extra["wire"] = info.get("wire_method")
+        extra["agent_links"] = info.get("links")
+        if info.get("agent_sent"):
+            sent = {int(i): int(b) for i, b in info["agent_sent"].items()}
+            extra["wire_check"] = col.estimate_wire(run, sent, cfg.clock)
             extra["wire"] = wirebytes.ESTIMATE.format(c=wirebytes.FRAMING[cfg.clock])
-            extra["wire_check"] = check
-        if painter is None and figures and available():  # beside the metrics, all the same
-            with Painter() as late:
-                write_run(out, sc, run, "swarm", extra, figures=figures, painter=late)
-        else:
-            write_run(out, sc, run, "swarm", extra, figures=figures, painter=painter)
-        journal.close(remove=True)  # the run is written: nothing left to replay
-        status_pub.put(pack("status", **col.status(), written=str(out)))
-        log("recorder", f"wrote {out}")
-        ctl_pub.put(pack("ctl", cmd="stop"))
-        metrics.count(col.x_have)
-        metrics.errors(col.status())
-        time.sleep(0.2)  # let the stop leave before the session closes
-        metrics.close()
-    return 0
+        return extra
 
 
 def _spans(rs: list[list[int]]) -> str:
