@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -16,6 +16,9 @@ from fdo.netem import check_routes
 from fdo.topology import NoComplementarySet, Plan, build_plan, read_plan, write_plan
 from fdo.topology.cnsets import DEFAULT_BUDGET, Objective
 from fdo.topology.observability import unit_rows
+
+if TYPE_CHECKING:
+    from fdo.config.runspec import RunSpec
 
 #: Largest condition number of an agent's M_i (1 / float64's epsilon is 4.5e15).
 MAX_COND_M = 1e14
@@ -160,3 +163,22 @@ def method_for(sc: Scenario, plan: Plan, name: str) -> Method:
         if rest and fld.startswith("baselines."):
             raise InputError(rest, source=str(sc.path), field=fld) from None
         raise InputError(msg, source=str(sc.path)) from None
+
+
+def save_design(
+    sc: Scenario, plan: Plan, out: Path, run: str, clock: str, method: str
+) -> tuple[Path, Path, RunSpec]:
+    """Write the plan (``out/plan.json``) and the run's decisions (``out/run.json``, with
+    its hash and the plan file's: :mod:`fdo.config.runspec`).
+
+    Returns
+    -------
+    The plan file, the run spec file and the spec.
+    """
+    from fdo.config import runspec
+
+    plan_file, spec_file = out / "plan.json", out / "run.json"
+    save_plan(sc, plan, plan_file)
+    spec = runspec.derive(sc, plan, run, clock, method, plan_file)
+    runspec.save(spec, spec_file)
+    return plan_file, spec_file, spec

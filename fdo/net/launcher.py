@@ -22,9 +22,9 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
-from fdo.config.design import design, method_for, save_plan
+from fdo.config import runspec
+from fdo.config.design import design, save_design
 from fdo.config.scenario import Scenario
-from fdo.engine.faults import failover
 from fdo.errors import InputError, Interrupted, RunError
 from fdo.net.faultrun import FaultRunner
 from fdo.net.nodeargs import NodeArgs
@@ -44,16 +44,22 @@ __all__ = [
 ]
 
 
-def _plan(sc: Scenario, out: Path, opts: SwarmOptions) -> tuple[Path, bool]:
-    """Design the plan into ``out/plan.json``; returns its path and whether the agents re-plan
-    around a peer lost outside the schedule (wall clock)."""
+def _plan(sc: Scenario, out: Path, opts: SwarmOptions, run: str) -> NodeArgs:
+    """Design the plan and the run's decisions into ``out`` (plan.json, run.json); returns
+    the command line every node shares."""
     out.mkdir(parents=True, exist_ok=True)
     (out / "logs").mkdir(exist_ok=True)
-    plan = design(sc)
-    path = out / "plan.json"
-    save_plan(sc, plan, path)
-    method = method_for(sc, plan, opts.method)
-    return path, failover(sc, method, opts.clock == "wall")
+    plan_file, spec_file, _ = save_design(sc, design(sc), out, run, opts.clock, opts.method)
+    return NodeArgs(
+        "agent",
+        sc.path.resolve(),
+        plan_file.resolve(),
+        run,
+        opts.clock,
+        opts.method,
+        spec=spec_file.resolve(),
+        figures=opts.figures,
+    )
 
 
 def _wire(sw: Swarm) -> Wiring:
@@ -116,28 +122,20 @@ def _swarm_up(
     sw.on_session = on_session
     sw.start_zygote()
     try:
-        plan_path, fail_over = _plan(sc, out, opts)
+        na = _plan(sc, out, opts, sw.run)
+        spec = runspec.load(na.spec or out / "run.json", sc, na.plan)
         wiring = _wire(sw)
     except BaseException:
         sw.stop()
         raise
     faults = sw.faults = FaultRunner(sw)
     # failover: the plant time of a loss outside the schedule (Swarm.died)
-    listeners = [faults.subscribe] if sc.faults or fail_over else []
-    na = NodeArgs(
-        "agent",
-        sc.path.resolve(),
-        plan_path.resolve(),
-        sw.run,
-        opts.clock,
-        opts.method,
-        figures=opts.figures,
-    )
+    listeners = [faults.subscribe] if spec.scheduled or spec.failover else []
     limit = opts.run_timeout
     t_end = time.time() + opts.up_timeout + (limit or 0.0)
     seen, t_seen = _progress(sw, faults), time.time() + opts.up_timeout  # start-up has its own time
     try:
-        sw.start(wiring, na, fail_over, listeners)
+        sw.start(wiring, na, spec.failover, listeners)
         while sw.written is None or not sw.all_exited():
             time.sleep(faults.nap(0.05))
             if on_status is not None:

@@ -17,6 +17,7 @@ import numpy as np
 from fdo.agent.core import TAG_BATCHES, Method, phase_of
 from fdo.config.design import load_plan_for, method_for
 from fdo.config.faults import alive_at
+from fdo.config.runspec import spec_for
 from fdo.config.scenario import Scenario, load_scenario
 from fdo.engine.badmsg import y_fault
 from fdo.engine.driver import AgentDriver, WallPolicy
@@ -91,9 +92,10 @@ def main(cfg: NodeArgs) -> int:
     plan = load_plan_for(sc, cfg.plan)
     if not 1 <= i <= sc.N:
         raise ValueError(f"--id: expected an agent id in 1..{sc.N}, found {i}")
-    method = method_for(sc, plan, cfg.method)
-    wall = cfg.clock == "wall"
-    drv, views = driver_of(sc, method, i, wall)
+    spec = spec_for(sc, plan, cfg.spec, cfg.plan, cfg.run, cfg.clock, cfg.method)
+    method = method_for(sc, plan, spec.method)
+    wall = spec.wall
+    drv, views = driver_of(sc, method, i, wall, spec.failover)
     rt = drv.rt
     keys = cfg.keys
     ev = Events()
@@ -162,7 +164,9 @@ def main(cfg: NodeArgs) -> int:
     return 0
 
 
-def driver_of(sc: Scenario, method: Method, i: int, wall: bool) -> tuple[Driver, Views | None]:
+def driver_of(
+    sc: Scenario, method: Method, i: int, wall: bool, replan: bool | None = None
+) -> tuple[Driver, Views | None]:
     """Agent ``i``'s driver under its clock, and its view from liveliness (wall clock).
 
     Wall clock: an epoch per view change (engine/faults.py), also without a schedule, so a
@@ -170,7 +174,9 @@ def driver_of(sc: Scenario, method: Method, i: int, wall: bool) -> tuple[Driver,
     without re-planning (another method, a fused plan) one runtime. Virtual time: one
     runtime per epoch of the schedule, or one runtime.
     """
-    if failover(sc, method, wall):  # else a schedule that cannot re-plan: schedule_for refuses
+    if replan is None:
+        replan = failover(sc, method, wall)
+    if replan:  # the run's failover (config/runspec.py); else schedule_for refuses
         sched = schedule_for(sc, method, faults=())
         drv = EpochDriver(sched.method.core(i), sc.netem, sc.dt, sc.K, sched.epochs, WallPolicy())
         return drv, Views(sched, drv)

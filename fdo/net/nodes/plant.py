@@ -20,6 +20,7 @@ import numpy as np
 
 from fdo.config.design import load_plan_for
 from fdo.config.faults import alive_at, lifetimes
+from fdo.config.runspec import spec_for
 from fdo.config.scenario import load_scenario
 from fdo.net.lookahead import Y_BATCH
 from fdo.net.nodeargs import NodeArgs
@@ -53,11 +54,14 @@ def main(cfg: NodeArgs, up_timeout: float = 60.0) -> int:
     die_with_parent()
     t_start = time.time()
     sc = load_scenario(cfg.scenario, kernels_of=())
-    load_plan_for(sc, cfg.plan)  # the plant does not need the plan, but refuses a wrong one
+    # The plant needs neither the plan nor the spec, but refuses a wrong one.
+    spec = spec_for(
+        sc, load_plan_for(sc, cfg.plan), cfg.spec, cfg.plan, cfg.run, cfg.clock, cfg.method
+    )
     keys = cfg.keys
     ev = Events()
     ev.install_signals()
-    wall = cfg.clock == "wall"
+    wall = spec.wall
     if wall:
         realtime_start("plant", +1)
     with Transport(fault_lease(sc, zopts)) as tr:
@@ -121,8 +125,8 @@ def main(cfg: NodeArgs, up_timeout: float = 60.0) -> int:
                     log("plant", f"not up after {up_timeout:g} s: {sorted(need - alive)}")
                 return 0 if ev.stopping else 1
         t0 = time.time() + LEAD_IN
-        ctl_pub.put(pack("ctl", cmd="start", t0=t0, clock=cfg.clock))
-        log("plant", f"all {sc.N} agents up; {sc.K} samples, {cfg.clock} clock")
+        ctl_pub.put(pack("ctl", cmd="start", t0=t0, clock=spec.clock))
+        log("plant", f"all {sc.N} agents up; {sc.K} samples, {spec.clock} clock")
         plant, sensors = sc.plant(), sc.sensors()
         reborn: dict[int, list[int]] = {}  # sample -> agents whose new process starts there
         for f in sc.faults:

@@ -24,8 +24,9 @@ import numpy as np
 
 from fdo.config.design import load_plan_for, method_for
 from fdo.config.faults import lifetimes
+from fdo.config.runspec import spec_for
 from fdo.config.scenario import Scenario, load_scenario
-from fdo.engine.faults import failover, fault_events, schedule_for
+from fdo.engine.faults import fault_events, schedule_for
 from fdo.engine.record import AgentRecord, RunRecord
 from fdo.engine.traffic import EdgeCount, NetemLog, NetemRow
 from fdo.net import wirebytes
@@ -412,11 +413,12 @@ class Recording:
         self.cfg, self.out = cfg, out
         self.sc = load_scenario(cfg.scenario, kernels_of=())
         self.plan = load_plan_for(self.sc, cfg.plan)
+        self.spec = spec_for(self.sc, self.plan, cfg.spec, cfg.plan, cfg.run, cfg.clock, cfg.method)
         self.keys = cfg.keys
         self.ev = Events()
         self.ev.install_signals()
         self.col = Collector(self.sc)
-        self.col.wall = cfg.clock == "wall"
+        self.col.wall = self.spec.wall
         self.metrics = NodeMetrics(cfg.metrics_port, "recorder")
         if self.col.wall:  # a starved recorder would back-pressure every agent's estimates
             realtime_start("recorder")
@@ -557,11 +559,11 @@ class Recording:
 
     def finish(self, figures: bool, painter: Painter | None) -> None:
         """The run from what came in: fault events, the record, metrics and files, then stop."""
-        col, cfg, out = self.col, self.cfg, self.out
+        col, out = self.col, self.out
         wall = (self.t_complete or time.time()) - (self.t_first or self.t_start)
         self._fault_events()
         info = self.info or {}
-        run = col.run_record(cfg.method, info.get("wire"), wall)
+        run = col.run_record(self.spec.method, info.get("wire"), wall)
         extra = self._extra(run)
         if painter is None and figures and available():  # beside the metrics, all the same
             with Painter() as late:
@@ -580,9 +582,9 @@ class Recording:
         included), and when the launcher really sent each signal (its record, by the fault's
         place in the schedule)."""
         col, sc = self.col, self.sc
-        method = method_for(sc, self.plan, self.cfg.method)
-        if not (sc.faults or failover(sc, method, col.wall)):
+        if not (self.spec.scheduled or self.spec.failover):
             return
+        method = method_for(sc, self.plan, self.spec.method)
         col.faults = fault_events(
             sc, schedule_for(sc, method), [col.agents[i] for i in sorted(col.agents)], col.wall
         )
@@ -597,11 +599,11 @@ class Recording:
 
     def _extra(self, run: RunRecord) -> dict[str, Any]:
         """What metrics.json holds besides the metrics: the processes, the wire, the losses."""
-        col, cfg, info = self.col, self.cfg, self.info
+        col, info = self.col, self.info
         secure = self.zopts.secure
         extra: dict[str, Any] = {
-            "clock": cfg.clock,
-            "run": cfg.run,
+            "clock": self.spec.clock,
+            "run": self.spec.run,
             "plant": col.plant_stats,
             "recorder": {
                 "bad_messages": col.bad,
@@ -623,8 +625,8 @@ class Recording:
         extra["agent_links"] = info.get("links")
         if info.get("agent_sent"):
             sent = {int(i): int(b) for i, b in info["agent_sent"].items()}
-            extra["wire_check"] = col.estimate_wire(run, sent, cfg.clock)
-            extra["wire"] = wirebytes.ESTIMATE.format(c=wirebytes.FRAMING[cfg.clock])
+            extra["wire_check"] = col.estimate_wire(run, sent, self.spec.clock)
+            extra["wire"] = wirebytes.ESTIMATE.format(c=wirebytes.FRAMING[self.spec.clock])
         return extra
 
 
