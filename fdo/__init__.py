@@ -26,15 +26,15 @@ from fdo.errors import InputError, RunError
 compiled.use()
 
 if TYPE_CHECKING:
-    from fdo.api import Run, design, load_scenario, simulate
+    from fdo.api import Run, design, load_scenario, simulate, swarm
 
-__all__ = ["InputError", "Run", "RunError", "design", "load_scenario", "simulate"]
+__all__ = ["InputError", "Run", "RunError", "design", "load_scenario", "simulate", "swarm"]
 
 
 def __getattr__(name: str) -> Any:
     # The API pulls in numpy, scipy and the engine: a node process (python -m fdo) that
     # never uses it should not pay for it at start-up.
-    if name in ("Run", "design", "load_scenario", "simulate"):
+    if name in ("Run", "design", "load_scenario", "simulate", "swarm"):
         from fdo import api
 
         return getattr(api, name)

@@ -4,11 +4,13 @@
 >>> sc = fdo.load_scenario("examples/paper.toml")
 >>> plan = fdo.design(sc)
 >>> run = fdo.simulate(sc)                      # every agent in process, virtual time
+>>> same = fdo.swarm(sc)                        # every agent its own process  # doctest: +SKIP
 >>> run.metrics.agent(1).accuracy.max_error_after_fixed_time   # doctest: +SKIP
 >>> run.plot_errors()                           # a matplotlib Figure
 
 Everything here is a thin layer over :mod:`fdo.config`, :mod:`fdo.engine` and
-:mod:`fdo.study`; the CLI uses the same functions.
+:mod:`fdo.study`; both runs go through one engine interface (:mod:`fdo.study.engines`),
+which the CLI uses too.
 """
 
 from __future__ import annotations
@@ -24,16 +26,17 @@ from fdo.config.design import checked_method
 from fdo.config.design import design as _design
 from fdo.config.scenario import Scenario
 from fdo.config.scenario import load_scenario as _load
-from fdo.engine.inprocess import run_scenario
+from fdo.config.tomlwrite import dumps
 from fdo.engine.record import RunRecord
 from fdo.study import figures
+from fdo.study.engines import InProcess
 from fdo.study.metrics import RunMetrics, error_norms, evaluate
 from fdo.study.outputs import write_run
 from fdo.topology import Plan
 from fdo.topology.cnsets import Objective
 from fdo.types import Array
 
-__all__ = ["Run", "design", "load_scenario", "simulate"]
+__all__ = ["Run", "design", "load_scenario", "simulate", "swarm"]
 
 
 def load_scenario(path: str | Path) -> Scenario:
@@ -79,7 +82,66 @@ def simulate(
         sc = sc.with_duration(duration)
     if workers < 1:
         raise ValueError(f"workers: expected an integer >= 1, found {workers!r}")
-    return Run(sc, run_scenario(sc, method, workers=workers))
+    return Run(sc, InProcess(workers=workers).run(sc, method))
+
+
+def swarm(
+    scenario: Scenario | str | Path,
+    method: str = "kernel",
+    duration: float | None = None,
+    clock: str = "virtual",
+    out: str | Path | None = None,
+    router: bool = False,
+    figures: bool = False,
+) -> Run:
+    """Run ``method`` as a swarm: every agent, the plant and the recorder its own process
+    over Zenoh on this host (``fdo swarm up``).
+
+    Parameters
+    ----------
+    scenario
+        A scenario, or the path of a scenario file.
+    method
+        The agents' estimator, as for :func:`simulate`.
+    duration
+        Plant time to run (s); default: the scenario's.
+    clock
+        ``"virtual"`` (as fast as the processes go; the estimates equal :func:`simulate`'s
+        bit for bit) or ``"wall"`` (real time).
+    out
+        The run directory (trace.npz, metrics.json, plan.json, run.json, logs); default: a
+        temporary one, removed once read.
+    router
+        Every process a client of one Zenoh router instead of peers.
+    figures
+        Also draw the PNG figures into ``out``.
+
+    Returns
+    -------
+    Run
+        The record of the run, read back from the run directory.
+    """
+    import tempfile
+
+    from fdo.errors import InputError
+    from fdo.net.engine import SwarmEngine
+    from fdo.net.launcher import SwarmOptions
+    from fdo.net.nodeargs import CLOCKS
+
+    checked_method(method)
+    if clock not in CLOCKS:
+        raise InputError(f"expected one of {', '.join(CLOCKS)}, found {clock!r}", field="clock")
+    sc = scenario if isinstance(scenario, Scenario) else _load(scenario)
+    engine = SwarmEngine(SwarmOptions(clock=clock, router=router, figures=figures))
+    with tempfile.TemporaryDirectory(prefix="fdo-swarm-") as tmp:
+        run_dir = Path(out) if out is not None else Path(tmp)
+        run_dir.mkdir(parents=True, exist_ok=True)
+        if duration is not None or sc.duration != _load(sc.path).duration:
+            # The processes read the scenario from a file: it must say this duration.
+            path = run_dir / "scenario.toml"
+            path.write_text(dumps(sc.doc if duration is None else sc.with_duration(duration).doc))
+            sc = _load(path)
+        return Run(sc, engine.run(sc, method, run_dir))
 
 
 @dataclass

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import hashlib
 import importlib
+import json
 import re
 import subprocess
 import sys
@@ -109,3 +111,36 @@ def test_the_checkout_has_one_path_per_module() -> None:
         assert r.returncode == 1 and f"import fdo.{pkg}, not {pkg}" in r.stderr, r.stderr
         mod = importlib.import_module(f"fdo.{pkg}")
         assert Path(mod.__file__ or "").parent == ROOT / pkg
+
+
+def test_swarm_equals_simulate_bit_for_bit(tmp_path: Path) -> None:
+    """``fdo.swarm`` (every agent its own process over Zenoh, virtual clock) and
+    ``fdo.simulate`` return the same kind of Run with the same estimates, bit for bit; the
+    run directory holds the run's decisions (run.json) beside the plan, and the processes
+    ran by them."""
+    sc = fdo.load_scenario(example("paper"))
+    out = tmp_path / "swarm"
+    swarm = fdo.swarm(sc, duration=2.0, out=out)
+    sim = fdo.simulate(sc, duration=2.0)
+    assert isinstance(swarm, fdo.Run) and isinstance(sim, fdo.Run)
+    assert swarm.xhat.shape == sim.xhat.shape == (sc.N, 2001, sc.n)
+    assert np.array_equal(swarm.xhat.view(np.uint64), sim.xhat.view(np.uint64))
+    assert np.array_equal(swarm.x.view(np.uint64), sim.x.view(np.uint64))
+    assert np.array_equal(swarm.t, sim.t)
+    # The counters the agents reported are the in-process engine's too.
+    pairs = zip(swarm.record.agents, sim.record.agents, strict=True)
+    assert all(a.messages_received == b.messages_received for a, b in pairs)
+    assert {e: c.floats for e, c in swarm.record.edges.items()} == {
+        e: c.floats for e, c in sim.record.edges.items()
+    }
+    spec = json.loads((out / "run.json").read_text())
+    assert (spec["clock"], spec["method"], spec["failover"]) == ("virtual", "kernel", False)
+    plan = (out / "plan.json").read_bytes()
+    assert spec["plan_hash"] == hashlib.sha256(plan).hexdigest()
+    worst = swarm.metrics.agent(1).accuracy.max_error_after_fixed_time
+    assert worst is not None and worst < 1e-6
+
+
+def test_swarm_refuses_an_unknown_clock() -> None:
+    with pytest.raises(fdo.InputError, match="clock"):
+        fdo.swarm(example("paper"), clock="cpu", duration=1.5)

@@ -7,15 +7,12 @@ import time
 from pathlib import Path
 from typing import Annotated
 
-import numpy as np
 import typer
 from rich.console import Console
 
 from fdo.config.design import checked_method
-from fdo.config.scenario import Scenario, load_scenario, warn
+from fdo.config.scenario import load_scenario, warn
 from fdo.errors import InputError
-from fdo.study.metrics import RunMetrics
-from fdo.types import Array
 
 
 def compare_cmd(
@@ -57,7 +54,8 @@ def compare_cmd(
     ] = False,
 ) -> None:
     """Compare methods side by side: report.md with the paper's figures, bandwidth.json."""
-    from fdo.study.compare import Engine, in_process, run_variant, variants_of
+    from fdo.study.compare import in_process, run_variant, variants_of
+    from fdo.study.engines import Engine
     from fdo.study.report import write_report
 
     names = [m.strip() for m in methods.split(",") if m.strip()]
@@ -72,7 +70,11 @@ def compare_cmd(
             f"expected a number > 0, found {noisy_duration:g}", field="--noisy-duration"
         )
     cases = variants_of(sc, out, noisy_duration) if variants else [("scenario", sc.name, sc)]
-    engine: Engine = _swarm_engine if swarm else in_process
+    engine: Engine = in_process
+    if swarm:
+        from fdo.net.engine import SwarmEngine
+
+        engine = SwarmEngine()
     runs = []
     for key, title, vsc in cases:
         runs.append(
@@ -110,14 +112,3 @@ def compare_cmd(
         f"report in [bold]{out / 'report.md'}[/bold], bandwidth in "
         f"[bold]{out / 'bandwidth.json'}[/bold]"
     )
-
-
-def _swarm_engine(
-    sc: Scenario, method: str, out: Path, reference: tuple[Array, dict[str, float]]
-) -> tuple[RunMetrics, Array, Array, Array]:
-    """Every method as a real swarm (the Kalman reference comes from the recorder's run)."""
-    from fdo.net.launcher import SwarmOptions, swarm_up
-
-    metrics = swarm_up(sc, out, SwarmOptions(method=method, figures=False))
-    tr = np.load(out / "trace.npz")
-    return metrics, tr["t"], tr["x"], tr["xhat"]

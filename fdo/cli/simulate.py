@@ -13,8 +13,8 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 from fdo.agent.methods import METHODS
 from fdo.config.design import checked_method
 from fdo.config.scenario import Scenario, load_scenario, warn
-from fdo.engine.inprocess import run_scenario
 from fdo.engine.record import RunRecord
+from fdo.study.engines import InProcess
 from fdo.study.figures import available
 from fdo.study.outputs import print_summary, write_run
 from fdo.study.painter import Painter
@@ -29,7 +29,7 @@ def _run_with_progress(
     """Run ``method`` in process, with a progress bar on stderr for long runs."""
     checked_method(method)
     if not show_progress or sc.K * sc.N < PROGRESS_ABOVE:
-        return run_scenario(sc, method, workers=workers)
+        return InProcess(workers=workers).run(sc, method)
     with Progress(
         TextColumn("[bold]simulate[/bold] {task.description}"),
         BarColumn(),
@@ -43,7 +43,7 @@ def _run_with_progress(
         def tick(k: int) -> None:
             prog.update(task, completed=k + 1, t=k * sc.dt)
 
-        return run_scenario(sc, method, tick, workers)
+        return InProcess(workers=workers, progress=tick).run(sc, method)
 
 
 def simulate_cmd(

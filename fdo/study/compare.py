@@ -1,15 +1,16 @@
 """Side-by-side runs of several methods on the same plant trajectory, noise, graph and delays.
 
-The engine comes in as a callable (:data:`Engine`): :func:`in_process` runs every method in
-this process on the same recorded trajectory; the CLI passes a swarm engine for
-``fdo compare --swarm`` (every method as real processes, which regenerate the same trajectory
-and noise from the scenario's seed, and also measure wire bytes). Nothing here imports the
-network shell.
+The engine comes in as an :class:`~fdo.study.engines.Engine`: :data:`in_process` runs every
+method in this process; the CLI passes the swarm engine for ``fdo compare --swarm`` (every
+method as real processes, which regenerate the same trajectory and noise from the scenario's
+seed, and also measure wire bytes). Either writes each method's run directory, whose
+metrics.json :func:`measure` reads. Nothing here imports the network shell.
 """
 
 from __future__ import annotations
 
 import copy
+import json
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -18,9 +19,9 @@ from typing import Any
 from fdo.config.design import design, method_for
 from fdo.config.scenario import Scenario, load_scenario
 from fdo.config.tomlwrite import dumps
-from fdo.engine.inprocess import run_method
+from fdo.engine.record import RunRecord
+from fdo.study.engines import Engine, InProcess
 from fdo.study.metrics import EdgeMetrics, RunMetrics, kalman_run
-from fdo.study.outputs import write_run
 from fdo.types import Array
 
 #: The noisy variant runs at least this long, so that every method has settled in the window
@@ -43,23 +44,21 @@ class MethodResult:
     design: dict[str, Any] | None = None
 
 
-#: An engine runs one method on one scenario into a run directory and returns its metrics
-#: and ``(t, x, xhat)``; ``reference`` is the Kalman reference of the variant's trajectory.
-Engine = Callable[
-    [Scenario, str, Path, tuple[Array, dict[str, float]]],
-    tuple[RunMetrics, Array, Array, Array],
-]
+#: The in-process engine, every method on the scenario's recorded trajectory.
+in_process = InProcess()
 
 
-def in_process(
-    sc: Scenario, method: str, out: Path, reference: tuple[Array, dict[str, float]]
-) -> tuple[RunMetrics, Array, Array, Array]:
-    """The in-process engine as a comparison :data:`Engine`."""
-    m = method_for(sc, design(sc), method)
-    X = sc.plant().trajectory(sc.K)
-    run = run_method(m, X, sc.sensors().record(X), sc.netem, sc.dt, sc.adjacency)
-    metrics = write_run(out, sc, run, "simulate", figures=False, reference=reference)
-    return metrics, run.t, run.x, run.xhat
+def measure(
+    engine: Engine,
+    sc: Scenario,
+    method: str,
+    out: Path,
+    reference: tuple[Array, dict[str, float]] | None = None,
+) -> tuple[RunMetrics, RunRecord]:
+    """Run ``method`` on ``sc`` with ``engine`` into ``out``; its metrics (metrics.json, as
+    the engine wrote them) and its record."""
+    rec = engine.run(sc, method, out, reference)
+    return RunMetrics.from_dict(json.loads((out / "metrics.json").read_text())), rec
 
 
 @dataclass
@@ -135,10 +134,15 @@ def run_variant(
         m = method_for(sc, plan, name)
         if progress is not None:
             progress(f"{key}: {name}")
-        metrics, t, xs, xhat = engine(sc, name, out / key / name, (xk, cov))
+        metrics, rec = measure(engine, sc, name, out / key / name, (xk, cov))
         design_report = getattr(m, "design_report", None)
         v.results[name] = MethodResult(
-            name, metrics, t, xs, xhat, design_report() if callable(design_report) else None
+            name,
+            metrics,
+            rec.t,
+            rec.x,
+            rec.xhat,
+            design_report() if callable(design_report) else None,
         )
     first = next(iter(v.results.values())).metrics.kalman
     v.kalman = {**cov, **(first.to_dict() if first is not None else {})}

@@ -6,7 +6,7 @@ setting: ``send_every = m`` for every ``m`` of :data:`PERIODS`, and the event tr
 (:mod:`fdo.agent.rate`) for every threshold of :data:`THRESHOLDS`. Every setting sees the same
 plant trajectory and noise (the rate changes what is sent, never the plant), so the Kalman
 reference is computed once. Each setting is written as ``out/rates/<key>/scenario.toml`` and
-run by the comparison's :data:`~fdo.study.compare.Engine` (in process or as a swarm).
+run by the comparison's :class:`~fdo.study.engines.Engine` (in process or as a swarm).
 """
 
 from __future__ import annotations
@@ -19,7 +19,8 @@ from typing import Any
 
 from fdo.config.scenario import Scenario, load_scenario
 from fdo.config.tomlwrite import dumps
-from fdo.study.compare import NOISY_DURATION, PAPER_NOISE, Engine, in_process
+from fdo.study.compare import NOISY_DURATION, PAPER_NOISE, in_process, measure
+from fdo.study.engines import Engine
 from fdo.study.metrics import kalman_run
 
 __all__ = [
@@ -204,7 +205,7 @@ def run_rates(
     for key, label, rate, csc in cases:
         if progress is not None:
             progress(f"rates: {label}")
-        m, *_ = engine(csc, "kernel", out / "rates" / key / "kernel", reference)
+        m, _ = measure(engine, csc, "kernel", out / "rates" / key / "kernel", reference)
         study.window = m.steady_window
         tot = m.totals
         study.rows.append(
