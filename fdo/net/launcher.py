@@ -22,8 +22,8 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
-from fdo.config import runspec
 from fdo.config.design import design, save_design
+from fdo.config.runspec import RunSpec
 from fdo.config.scenario import Scenario
 from fdo.errors import InputError, Interrupted, RunError
 from fdo.net.faultrun import FaultRunner
@@ -44,13 +44,13 @@ __all__ = [
 ]
 
 
-def _plan(sc: Scenario, out: Path, opts: SwarmOptions, run: str) -> NodeArgs:
+def _plan(sc: Scenario, out: Path, opts: SwarmOptions, run: str) -> tuple[NodeArgs, RunSpec]:
     """Design the plan and the run's decisions into ``out`` (plan.json, run.json); returns
-    the command line every node shares."""
+    the command line every node shares and the decisions."""
     out.mkdir(parents=True, exist_ok=True)
     (out / "logs").mkdir(exist_ok=True)
-    plan_file, spec_file, _ = save_design(sc, design(sc), out, run, opts.clock, opts.method)
-    return NodeArgs(
+    plan_file, spec_file, spec = save_design(sc, design(sc), out, run, opts.clock, opts.method)
+    na = NodeArgs(
         "agent",
         sc.path.resolve(),
         plan_file.resolve(),
@@ -60,6 +60,7 @@ def _plan(sc: Scenario, out: Path, opts: SwarmOptions, run: str) -> NodeArgs:
         spec=spec_file.resolve(),
         figures=opts.figures,
     )
+    return na, spec
 
 
 def _wire(sw: Swarm) -> Wiring:
@@ -122,8 +123,7 @@ def _swarm_up(
     sw.on_session = on_session
     sw.start_zygote()
     try:
-        na = _plan(sc, out, opts, sw.run)
-        spec = runspec.load(na.spec or out / "run.json", sc, na.plan)
+        na, spec = _plan(sc, out, opts, sw.run)
         wiring = _wire(sw)
     except BaseException:
         sw.stop()
