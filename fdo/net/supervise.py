@@ -25,14 +25,13 @@ from typing import Any
 
 from fdo.config.scenario import Scenario
 from fdo.errors import RunError
-from fdo.net import netns, wirebytes
+from fdo.net import measure, netns
 from fdo.net.nodeargs import NodeArgs
 from fdo.net.nodes.common import FAULT_LEASE_MS, LIFE_ENV, REALTIME_ENV
 from fdo.net.protocol import ROUTER_PORT, Keys, ProtocolError, pack, unpack
 from fdo.net.transport import Transport
 from fdo.net.wiring import Wiring, served_wiring
 from fdo.net.zygote import Forked, Zygote
-from fdo.topology.routes import edges as graph_edges
 
 #: Seconds a process gets to exit after SIGINT before it is killed.
 STOP_GRACE = 2.0
@@ -343,72 +342,13 @@ class Swarm:
         )
 
     def send_info(self, faults: list[dict[str, Any]] | None = None) -> None:
-        """The recorder has everything: measure the links now and hand over the results.
-
-        ``faults``: what the fault runner carried out (:meth:`FaultRunner.carried_out`),
-        handed to the recorder here once.
-        """
+        """The recorder has everything: measure the links now and hand over the results
+        (net/measure.py) with ``faults``, what the fault runner carried out
+        (:meth:`FaultRunner.carried_out`), once."""
         assert self.tr is not None
-        wire: dict[str, int] | None = None
-        links: list[list[int]] | None = None
-        if not (self.opts.router or self.opts.netns) and wirebytes.available():
-            pids = {p.popen.pid: p.id for p in self.procs if p.role == "agent" and p.popen}
-            socks = wirebytes.snapshot()
-            per = wirebytes.per_edge(socks, pids)
-            wire = {f"{s}->{d}": per.get((s, d), 0) for s, d in graph_edges(self.sc.adjacency)}
-            links = [list(p) for p in sorted(wirebytes.agent_links(socks, pids))]
-        agent_sent: dict[str, int] | None = None
-        if self.opts.router and wirebytes.available():
-            pids = {p.popen.pid: p.id for p in self.procs if p.role == "agent" and p.popen}
-            sent = wirebytes.sent_per_process(wirebytes.snapshot(), pids)
-            agent_sent = {str(i): b for i, b in sent.items()}
-        if self.net is not None and wirebytes.available():
-            agent_sent = {str(i): b for i, b in self._netns_sent().items()}
-        processes: list[dict[str, Any]] = [
-            {"role": p.role, "id": p.id, "pid": p.popen.pid if p.popen else None}
-            | {"endpoints": p.endpoints}
-            for p in self.procs
-        ]
-        if self.net is not None:
-            for d in processes:
-                h = self.net.host(d["role"], d["id"])
-                d.update(netns=h.netns, address=h.address)
-        self.ctl.put(
-            pack(
-                "ctl",
-                cmd="info",
-                secure=self.opts.secure,
-                wire=wire,
-                processes=processes,
-                links=links,
-                agent_sent=agent_sent,
-                faults=faults or [],
-                died=self.died,
-                wire_method=wirebytes.METHOD
-                if wire is not None
-                else "not measured (all traffic through one router: links do not separate edges)",
-            )
-        )
+        info = measure.info(self.sc, self.opts, self.procs, self.net)
+        self.ctl.put(pack("ctl", cmd="info", **info, faults=faults or [], died=self.died))
         self.info_sent = True
-
-    def _netns_sent(self) -> dict[int, int]:
-        """Bytes each agent's socket to the router sent (``ss`` run inside its namespace).
-
-        A namespace's sockets are invisible from the root namespace, where this runs.
-        """
-        assert self.net is not None
-        socks: list[wirebytes.Socket] = []
-        for p in self.procs:
-            if p.role == "agent":
-                r = subprocess.run(
-                    [*self.net.exec_prefix("agent", p.id), "ss", "-tinpH", "state", "established"],
-                    capture_output=True,
-                    text=True,
-                    timeout=10,
-                )
-                socks += wirebytes.parse_ss(r.stdout)
-        pids = {p.popen.pid: p.id for p in self.procs if p.role == "agent" and p.popen}
-        return wirebytes.sent_per_process(socks, pids)
 
     def stop(self) -> None:
         """SIGINT every process group, SIGKILL what is left after the grace period."""
