@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from fdo.plant.dynamics import zoh
+from fdo.discrete import zoh
 from fdo.types import Array
 
 __all__ = ["HeldInput", "step_response"]

@@ -27,12 +27,12 @@ from fdo.errors import InputError, RunError
 _compiled.use()
 
 if _TYPE_CHECKING:
-    from fdo.api import Run, design, load_scenario, simulate
+    from fdo.api import Run, design, load_scenario, simulate, swarm
 
 #: The names the notebook API (:mod:`fdo.api`) lends this package, imported on first use.
-_API = ("Run", "design", "load_scenario", "simulate")
+_API = ("Run", "design", "load_scenario", "simulate", "swarm")
 
-__all__ = ["InputError", "Run", "RunError", "design", "load_scenario", "simulate"]
+__all__ = ["InputError", "Run", "RunError", "design", "load_scenario", "simulate", "swarm"]
 
 
 def __getattr__(name: str) -> _Any:

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import expm
 
+from fdo.discrete import zoh
 from fdo.types import Array
 
 __all__ = [
@@ -37,35 +38,6 @@ __all__ = [
 NOISE_BLOCK = 4096
 _OUTPUT_STREAM = 0x0A7
 _PROCESS_STREAM = 0x9D5
-
-
-def zoh(A: Array, B: Array, dt: float) -> tuple[Array, Array]:
-    """Exact zero-order-hold discretisation of ``x' = A x + B u``.
-
-    .. math:: \\exp\\left(\\begin{bmatrix} A & B \\\\ 0 & 0 \\end{bmatrix} \\Delta t\\right)
-        = \\begin{bmatrix} \\Phi & G \\\\ 0 & I \\end{bmatrix},
-        \\qquad \\Phi = e^{A \\Delta t}, \\quad G = \\int_0^{\\Delta t} e^{A s}\\, ds\\, B,
-
-    so ``x_{k+1} = Phi x_k + G u_k`` for ``u`` constant on ``[t_k, t_{k+1})``. One exponential
-    of the augmented matrix, not ``A^{-1} (Phi - I) B``: that needs ``A`` invertible and loses
-    digits when it is nearly singular.
-
-    Parameters
-    ----------
-    A : state matrix, shape ``(n, n)``.
-    B : input matrix, shape ``(n, q)``.
-    dt : the hold's length (the sampling period).
-
-    Returns
-    -------
-    ``(Phi, G)``, shapes ``(n, n)`` and ``(n, q)``.
-    """
-    n, q = B.shape
-    Aug = np.zeros((n + q, n + q))
-    Aug[:n, :n] = A
-    Aug[:n, n:] = B
-    E = expm(Aug * dt)
-    return np.array(E[:n, :n]), np.array(E[:n, n:])
 
 
 @dataclass(frozen=True)

@@ -16,10 +16,10 @@ import pytest
 from fdo.config.design import design, method_for
 from fdo.config.scenario import Scenario
 from fdo.engine.clock import Clock
+from fdo.engine.fault_record import FaultEvent, fault_events
 from fdo.engine.inprocess import run_scenario
 from fdo.engine.membership import schedule_for
 from fdo.engine.record import AgentRecord, RunRecord
-from fdo.study.faults import FaultEvent, fault_events
 from fdo.study.metrics import error_norms, evaluate
 from fdo.topology import obsv
 from tests.helpers import (

@@ -105,7 +105,7 @@ def test_wall_clock_run_is_exact_with_no_late_message(tmp_path: Path) -> None:
     # a link holds a bundle H samples and it is due D samples after it was made
     # (net/lookahead.py), so lateness needs a lag of (D - H) dt less the transit. Below that
     # lag a late message, or a sample without an estimate, is fdo's fault; above it the host
-    # did not give the run real time (seen on a loaded host: 826 late messages, issue 11).
+    # did not give the run real time (seen on a loaded host: 826 late messages).
     slack = min(
         (D - (wall_cap(D, sc.dt) if D > 1 else 0)) * sc.dt
         for i, j in zip(*np.nonzero(sc.adjacency), strict=True)

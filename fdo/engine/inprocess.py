@@ -8,7 +8,7 @@ the bytes stay in memory, so a virtual-time swarm agrees with it to the last bit
 itself is :meth:`fdo.engine.parallel.Group.run`: one group of every agent, or the agents
 split among worker processes with the same result. A run with a fault schedule is the same
 loop over epoch drivers (:mod:`fdo.engine.epoch_driver`) in one group; its faults as they
-happened are :func:`fdo.study.faults.fault_events`.
+happened are :func:`fdo.engine.fault_record.fault_events`.
 """
 
 from __future__ import annotations
@@ -21,12 +21,12 @@ import numpy as np
 from fdo.agent.core import Method
 from fdo.config.design import design, method_for
 from fdo.config.scenario import Scenario
+from fdo.engine.fault_record import fault_events
 from fdo.engine.membership import Schedule, schedule_for
 from fdo.engine.parallel import run_groups
 from fdo.engine.record import RunRecord
 from fdo.engine.traffic import EdgeCount, NetemLog
 from fdo.netem import Netem
-from fdo.study.faults import fault_events
 from fdo.topology.routes import Adjacency
 from fdo.topology.routes import edges as graph_edges
 from fdo.types import Array

@@ -137,7 +137,7 @@ class RunRecord:
     netem: NetemLog
     wall_seconds: float
     y: list[Array] = field(default_factory=list)  # each agent's outputs (K, m_i)
-    #: The fault schedule as it happened (study/faults.py FaultEvent), in time order.
+    #: The fault schedule as it happened (engine/fault_record.py FaultEvent), in time order.
     faults: list[Any] = field(default_factory=list)
 
     def __repr__(self) -> str:

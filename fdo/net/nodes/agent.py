@@ -25,6 +25,7 @@ from fdo.engine.clock import Clock
 from fdo.engine.driver import AgentDriver, Driver
 from fdo.engine.epoch_driver import EpochDriver, driver_for
 from fdo.engine.membership import Views, failover, schedule_for
+from fdo.engine.runspec import spec_for
 from fdo.engine.runtime import AgentRuntime
 from fdo.engine.traffic import EdgeCount
 from fdo.engine.wire import WireError, decode, encode
@@ -37,11 +38,11 @@ from fdo.net.lookahead import (
     wall_cap,
     wall_margin,
 )
+from fdo.net.nodeargs import NodeArgs
 from fdo.net.nodes.common import (
     LIFE_ENV,
     ROUTER_SETTLE,
     Events,
-    NodeConfig,
     ThreadProfiles,
     declare_alive,
     die_with_parent,
@@ -54,7 +55,7 @@ from fdo.net.nodes.common import (
 from fdo.net.nodes.held import RESEND_AFTER, Held, Histogram, add_range, hold_bound
 from fdo.net.prom import NodeMetrics
 from fdo.net.protocol import Keys, ProtocolError, arr, finite, pack, uint, unpack, y_message
-from fdo.net.transport import Handler, Publisher, Transport, ZenohOptions, wait_matched
+from fdo.net.transport import Handler, Publisher, Transport, wait_matched
 from fdo.topology.routes import Adjacency, in_neighbours, out_neighbours
 from fdo.types import Array
 
@@ -77,18 +78,21 @@ INPUTS_ENV = "FDO_INPUTS"
 XHAT_RECHECK = 256
 
 
-def main(cfg: NodeConfig, i: int, zopts: ZenohOptions) -> int:
-    """Run agent ``i`` until told to stop. Returns the process exit code."""
+def main(cfg: NodeArgs) -> int:
+    """Run agent ``cfg.id`` until told to stop. Returns the process exit code."""
+    assert cfg.id is not None  # NodeArgs.check: an agent has its id
+    i, zopts = cfg.id, cfg.zenoh
     die_with_parent()
     t_start = time.time()
     sc = load_scenario(cfg.scenario, kernels_of=(i,))
     plan = load_plan_for(sc, cfg.plan)
     if not 1 <= i <= sc.N:
         raise ValueError(f"--id: expected an agent id in 1..{sc.N}, found {i}")
-    method = method_for(sc, plan, cfg.method)
-    clock = Clock.parse(cfg.clock)
+    spec = spec_for(sc, plan, cfg.spec, cfg.plan, cfg.run, cfg.clock, cfg.method)
+    method = method_for(sc, plan, spec.method)
+    clock = Clock.parse(spec.clock)
     wall = clock.is_wall
-    drv, views = driver_of(sc, method, i, clock)
+    drv, views = driver_of(sc, method, i, clock, spec.failover)
     rt = drv.rt
     keys = cfg.keys
     ev = Events()
@@ -166,7 +170,7 @@ def main(cfg: NodeConfig, i: int, zopts: ZenohOptions) -> int:
 
 
 def driver_of(
-    sc: Scenario, method: Method, i: int, clock: Clock
+    sc: Scenario, method: Method, i: int, clock: Clock, replan: bool | None = None
 ) -> tuple[Driver, Views[EpochDriver] | None]:
     """Agent ``i``'s driver under its clock, and its view from liveliness (wall clock).
 
@@ -175,7 +179,9 @@ def driver_of(
     without re-planning (another method, a fused plan) one runtime. Virtual time: one
     runtime per epoch of the schedule, or one runtime.
     """
-    if failover(sc, method, clock):  # else a schedule that cannot re-plan: schedule_for refuses
+    if replan is None:
+        replan = failover(sc, method, clock)
+    if replan:  # the run's failover (engine/runspec.py); else schedule_for refuses
         sched = schedule_for(sc, method, faults=())
         drv = EpochDriver(sched.method.core(i), sc.netem, sc.dt, sc.K, sched.epochs, clock)
         return drv, Views(sched, drv)
