@@ -110,7 +110,8 @@ class MethodFlow:
 
 @dataclass(frozen=True)
 class SystemSpec:
-    """Everything the cores need of a scenario (the shell builds it; the cores never read files).
+    """Everything the cores need of a scenario: its ``system`` (the loader builds it; the cores
+    never read files).
 
     Attributes
     ----------

@@ -50,6 +50,7 @@ from __future__ import annotations
 import dataclasses
 import sys
 import time
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -85,7 +86,9 @@ def load_scenario(path: str) -> Scenario:
     )
 
 
-def with_params(sc: Scenario, omega: list[list[float]], omega_bar: list[float]) -> Scenario:
+def with_params(
+    sc: Scenario, omega: Sequence[Sequence[float]], omega_bar: Sequence[float]
+) -> Scenario:
     return dataclasses.replace(
         sc,
         system=dataclasses.replace(
@@ -95,7 +98,7 @@ def with_params(sc: Scenario, omega: list[list[float]], omega_bar: list[float]) 
 
 
 def common(sc: Scenario, omega: list[float], omega_bar: float) -> Scenario:
-    return with_params(sc, [omega] * sc.N, [omega_bar] * sc.N)
+    return with_params(sc, [omega] * sc.system.N, [omega_bar] * sc.system.N)
 
 
 def kernel_metrics(sc: Scenario, kalman: bool = False) -> dict[str, Any]:
@@ -169,22 +172,24 @@ def noise_var_x(sc: Scenario, bound: bool = False) -> list[Array]:
     """Per agent, ``tr Cov(x_hat_i(t_k)) / n`` for every sample (NaN where undefined)."""
     plan = design(sc)
     var = sc.output_noise.bound**2 / 3.0
-    K, D, n = sc.K, sc.D, sc.n
-    first = sc.k_delta
+    K, D, n = sc.K, sc.system.D, sc.system.n
+    first = sc.system.k_delta
     zc: dict[int, Array] = {}
     for ap in plan.agents:
         blocks = []
         for chp in ap.channels:
             if bound:
-                blocks.append(unbiased_bound_cov(chp.a, K, var * chp.noise_gain, sc.dt, first))
+                blocks.append(
+                    unbiased_bound_cov(chp.a, K, var * chp.noise_gain, sc.system.dt, first)
+                )
             else:
-                om, wb = list(sc.omega[ap.id - 1]), sc.omega_bar[ap.id - 1]
-                ch = KernelChannel(chp.a, om, wb, sc.dt, sc.interpolation)
+                om, wb = list(sc.system.omega[ap.id - 1]), sc.system.omega_bar[ap.id - 1]
+                ch = KernelChannel(chp.a, om, wb, sc.system.dt, sc.system.interpolation)
                 blocks.append(channel_noise_cov(ch, K, var * chp.noise_gain, first))
         zc[ap.id] = block_diag_series(blocks)
     out = []
     for ap in plan.agents:
-        Rm = expm(sc.A * (D * sc.dt)) @ np.linalg.inv(ap.M)
+        Rm = expm(sc.system.A * (D * sc.system.dt)) @ np.linalg.inv(ap.M)
         parts = [zc[ap.id][:, list(ap.own_rows)][:, :, list(ap.own_rows)]]
         parts += [zc[j][:, list(ap.rows[j])][:, :, list(ap.rows[j])] for j in ap.cn]
         B = block_diag_series(parts)  # Cov of [z_i(own); z*_j ...] at each sample
@@ -239,7 +244,7 @@ def table_params(quick: bool, ref: float) -> None:
         for wb in OMEGA_BARS:
             fl = floor(kernel_metrics(common(clean, om, wb)))
             r = rms(kernel_metrics(common(noisy, om, wb)))
-            cg = cond_gamma(om, wb, clean.t_delta, clean.dt)
+            cg = cond_gamma(om, wb, clean.system.t_delta, clean.system.dt)
             ex = "-" if quick else f"{max(t[0] for t in expected_rms(common(noisy, om, wb))):.2e}"
             cells = " | ".join(f"{x:.2e}" for x in r)
             print(
@@ -251,9 +256,12 @@ def table_params(quick: bool, ref: float) -> None:
 def table_shipped(quick: bool) -> list[float]:
     clean, noisy = load_scenario(CLEAN), load_scenario(NOISY)
     print(f"\n### C. The parameters shipped in {NOISY}\n")
-    for i in range(noisy.N):
-        print(f"- agent {i + 1}: omega = {noisy.omega[i]}, omega_bar = {noisy.omega_bar[i]:g}")
-    same = with_params(clean, noisy.omega, noisy.omega_bar)
+    for i in range(noisy.system.N):
+        print(
+            f"- agent {i + 1}: omega = {noisy.system.omega[i]}, omega_bar = "
+            f"{noisy.system.omega_bar[i]:g}"
+        )
+    same = with_params(clean, noisy.system.omega, noisy.system.omega_bar)
     fl = floor(kernel_metrics(same))
     print(f"\nnoise-free floor with these parameters on {CLEAN}: {fl:.1e}")
     print("\n| noise seed | model-matched RMS | RMS agent 1 | 2 | 3 | 4 | worst / model-matched |")
@@ -263,7 +271,7 @@ def table_shipped(quick: bool) -> list[float]:
         sc = dataclasses.replace(noisy, system=dataclasses.replace(noisy.system, seed=seed))
         refs.append(kalman_rms(sc))
         runs.append(rms(kernel_metrics(sc)))
-        mark = " (the scenario's)" if seed == noisy.seed else ""
+        mark = " (the scenario's)" if seed == noisy.system.seed else ""
         cells = " | ".join(f"{x:.2e}" for x in runs[-1])
         print(f"| {seed}{mark} | {refs[-1]:.2e} | {cells} | {max(runs[-1]) / refs[-1]:.2f} |")
     k = float(np.sqrt(np.mean(np.square(refs))))
@@ -282,9 +290,9 @@ def table_analysis(refs: list[float]) -> None:
     )
     print("| parameters | agent | expected RMS | disturbance part | noise part | / model-matched |")
     print("|---|---|---|---|---|---|")
-    shipped = (noisy.omega, noisy.omega_bar)
+    shipped = (noisy.system.omega, noisy.system.omega_bar)
     for label, (om, wb) in (
-        ("old: 1..5, 2", ([OLD[0]] * noisy.N, [OLD[1]] * noisy.N)),
+        ("old: 1..5, 2", ([OLD[0]] * noisy.system.N, [OLD[1]] * noisy.system.N)),
         ("shipped", shipped),
     ):
         for i, (tot, d, nz) in enumerate(expected_rms(with_params(noisy, om, wb)), 1):
@@ -301,13 +309,13 @@ def table_analysis(refs: list[float]) -> None:
     print("| t (s) | " + " | ".join(f"{t:g}" for t in times) + " |")
     print("|---" * (len(times) + 1) + "|")
     for label, (om, wb) in (
-        ("old: 1..5, 2", ([OLD[0]] * noisy.N, [OLD[1]] * noisy.N)),
+        ("old: 1..5, 2", ([OLD[0]] * noisy.system.N, [OLD[1]] * noisy.system.N)),
         ("shipped", shipped),
     ):
         v = noise_var_x(with_params(noisy, om, wb))[0]
-        cells = " | ".join(f"{np.sqrt(v[round(t / noisy.dt)]):.1e}" for t in times)
+        cells = " | ".join(f"{np.sqrt(v[round(t / noisy.system.dt)]):.1e}" for t in times)
         print(f"| {label} | {cells} |")
-    cells = " | ".join(f"{np.sqrt(bound[0][round(t / noisy.dt)]):.1e}" for t in times)
+    cells = " | ".join(f"{np.sqrt(bound[0][round(t / noisy.system.dt)]):.1e}" for t in times)
     print(f"| bound | {cells} |")
 
 
@@ -332,16 +340,16 @@ def table_references(seeds: list[int]) -> None:
         "paper-noisy-tuned": _load(TUNED).with_duration(20.0),
     }
     base = scs["paper-noisy"]
-    dt, K = base.dt, base.K
-    k0 = round((base.t_delta + base.tau_bar) / dt)
+    dt, K = base.system.dt, base.K
+    k0 = round((base.system.t_delta + base.system.tau_bar) / dt)
     wins = {
         f"[{k0 * dt:g}, 10]": slice(k0, round(10.0 / dt)),
         "[10, 20]": slice(round(10.0 / dt), K),
     }
     plans = {name: design(sc) for name, sc in scs.items()}
-    C = np.vstack(base.C)
+    C = np.vstack(base.system.C)
     G = kref.Q_GRID.size
-    agent_ms = {name: np.zeros((len(seeds), sc.N, len(wins))) for name, sc in scs.items()}
+    agent_ms = {name: np.zeros((len(seeds), sc.system.N, len(wins))) for name, sc in scs.items()}
     ref_ms = {r: np.zeros((len(seeds), len(wins))) for r in (kref.MODEL_MATCHED, kref.WHITE_NOISE)}
     grid_ms = np.zeros((G, len(seeds), len(wins)))
     t0 = time.perf_counter()
@@ -353,22 +361,22 @@ def table_references(seeds: list[int]) -> None:
         part = seeds[c : c + CHUNK]
         Xs, Ys = [], []
         for j, s in enumerate(part, start=c):
-            sc_s = dataclasses.replace(base, seed=s)
+            sc_s = dataclasses.replace(base, system=dataclasses.replace(base.system, seed=s))
             X = sc_s.plant().trajectory(K)
             Y = sc_s.sensors().record(X)
             Xs.append(X)
             Ys.append(np.hstack(Y))
             for name, sc in scs.items():
-                sc_k = dataclasses.replace(sc, seed=s)
+                sc_k = dataclasses.replace(sc, system=dataclasses.replace(sc.system, seed=s))
                 m = method_for(sc_k, plans[name], "kernel")
-                run = run_method(m, X, Y, sc_k.netem, dt, sc_k.adjacency)
-                for i in range(sc.N):
+                run = run_method(m, X, Y, sc_k.netem, dt, sc_k.system.adjacency)
+                for i in range(sc.system.N):
                     agent_ms[name][j, i] = [ms(run.xhat[i], X, w) for w in wins.values()]
             print(f"seed {s}: agents done ({time.perf_counter() - t0:.0f} s)", file=sys.stderr)
         Xa, Ya = np.array(Xs), np.array(Ys)
         pn = base.process_noise
         x_mm, _, x_wn, p_wn, x_g = kref.reference_estimates(
-            base.A, C, dt, pn, base.output_noise.bound, Ya
+            base.system.A, C, dt, pn, base.output_noise.bound, Ya
         )
         sl = slice(c, c + len(part))
         for wi, w in enumerate(wins.values()):

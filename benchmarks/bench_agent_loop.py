@@ -64,7 +64,7 @@ def run(
     keys = Keys("bench")
     loops: dict[int, _Loop] = {}
     now = [0.0]
-    est: dict[int, list[np.ndarray]] = {i: [] for i in range(1, sc.N + 1)}
+    est: dict[int, list[np.ndarray]] = {i: [] for i in range(1, sc.system.N + 1)}
 
     def to(dst: int) -> Any:
         def deliver(key: str, data: bytes) -> None:
@@ -74,7 +74,7 @@ def run(
 
         return deliver
 
-    for i in range(1, sc.N + 1):
+    for i in range(1, sc.system.N + 1):
         drv, views = driver_of(sc, method, i, Clock.wall())  # as the agent process drives it
         pubs = {j: _Pub(keys.link(i, j), to(j)) for j in out_neighbours(plan.adjacency, i)}
         est_pub = _Pub("est", _keeper(est[i]))
@@ -85,7 +85,7 @@ def run(
             drv,
             outs,
             time.time(),
-            outputs=sc.C[i - 1].shape[0],
+            outputs=sc.system.C[i - 1].shape[0],
             holder=holder,
             pacer=pacer if paced else None,
             views=views,
@@ -98,7 +98,7 @@ def run(
         c = time.process_time()
         msgs = [pack("y", k=k, y=arr(y), t0=t0) for y in sensors.sample(k, plant.step())]
         c_pack += time.process_time() - c
-        now[0] = t0 + k * sc.dt + 5e-4
+        now[0] = t0 + k * sc.system.dt + 5e-4
         c = time.process_time()
         for i, msg in enumerate(msgs, 1):
             if i == lagger:
@@ -112,7 +112,7 @@ def run(
             if i == lagger:
                 backlog = []
         c_loop += time.process_time() - c
-    xhat = np.full((sc.N, sc.K, sc.n), np.nan)
+    xhat = np.full((sc.system.N, sc.K, sc.system.n), np.nan)
     for i, rows in est.items():
         if rows:
             xhat[i - 1, : len(rows)] = np.array(rows)
@@ -138,13 +138,14 @@ def main() -> None:
     args = ap.parse_args()
     sc = load_scenario(Path(args.scenario)).with_duration(args.duration)
     ref = run_scenario(sc)
-    k_fix = round(sc.fixed_time / sc.dt) + 1
+    k_fix = round(sc.fixed_time / sc.system.dt) + 1
     for r in range(args.repeat):
         c_loop, c_pack, xhat, _ = run(sc)
         err = float(np.nanmax(np.abs(xhat[:, k_fix:] - ref.xhat[:, k_fix:])))
-        per = c_loop / (sc.N * sc.K) * 1e6
+        per = c_loop / (sc.system.N * sc.K) * 1e6
         print(
-            f"run {r + 1}: {sc.name}, N = {sc.N}, {sc.K} samples: agents' loops {c_loop:.2f} s "
+            f"run {r + 1}: {sc.name}, N = {sc.system.N}, {sc.K} samples: agents' loops "
+            f"{c_loop:.2f} s "
             f"CPU = {per:.1f} us per agent per output; packing outputs {c_pack:.2f} s; "
             f"largest difference from fdo simulate after the fixed time {err:.1e}"
         )

@@ -99,12 +99,15 @@ def _drop(rt: AgentRuntime, src: int, data: bytes, times: int = 5000) -> int:
 
 def bench(name: str) -> None:
     sc = load_scenario(f"examples/{name}.toml").with_duration(DURATION)
-    m = make_method("kernel", sc.spec(), design(sc))
+    m = make_method("kernel", sc.system, design(sc))
     flows = m.flows()
     Y = sc.sensors().record(sc.plant().trajectory(sc.K))
 
     def runtimes() -> dict[int, AgentRuntime]:
-        return {i: AgentRuntime(m.core(i), flows, sc.netem, sc.dt) for i in range(1, sc.N + 1)}
+        return {
+            i: AgentRuntime(m.core(i), flows, sc.netem, sc.system.dt)
+            for i in range(1, sc.system.N + 1)
+        }
 
     sent = _traffic(runtimes, Y, sc.K)
     t, n = best_of(partial(_decode_all, sent))

@@ -53,7 +53,7 @@ SECTION = {"luenberger": "luenberger", "finite-time": "finite_time"}
 def rms(sc: Scenario, method: str) -> list[float]:
     run = run_scenario(sc, method)
     h = sc.K // 2
-    return [float(np.sqrt(np.mean((run.xhat[i, h:] - run.x[h:]) ** 2))) for i in range(sc.N)]
+    return [float(np.sqrt(np.mean((run.xhat[i, h:] - run.x[h:]) ** 2))) for i in range(sc.system.N)]
 
 
 def main() -> None:
@@ -68,7 +68,7 @@ def main() -> None:
     for method, grid in SWEEP.items():
         best: tuple[float, str] | None = None
         for n, opts in enumerate(grid[:2] if quick else grid):
-            bl = {k: dict(v) for k, v in base.baselines.items()}
+            bl = {k: dict(v) for k, v in base.system.baselines.items()}
             bl[SECTION[method]] = {**bl.get(SECTION[method], {}), **opts}
             r = rms(
                 dataclasses.replace(base, system=dataclasses.replace(base.system, baselines=bl)),

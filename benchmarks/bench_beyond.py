@@ -46,12 +46,12 @@ def row(sc: Scenario, seeds: list[int], k: float) -> str:
     nz = expected_noise_rms(sc, plan)
     det = run_scenario(dataclasses.replace(sc, output_noise=OutputNoise()), "kernel")
     exp = [np.sqrt(n * n + _half_ms(det.xhat[i], det.x)) / np.sqrt(k) for i, n in enumerate(nz)]
-    ms = np.zeros(sc.N)
+    ms = np.zeros(sc.system.N)
     for s in seeds:
         run = run_scenario(
             dataclasses.replace(sc, system=dataclasses.replace(sc.system, seed=s)), "kernel"
         )
-        ms += [_half_ms(run.xhat[i], run.x) for i in range(sc.N)]
+        ms += [_half_ms(run.xhat[i], run.x) for i in range(sc.system.N)]
     got = np.sqrt(ms / len(seeds) / k)
     cells = " | ".join(f"{e:.2f} / {g:.2f}" for e, g in zip(exp, got, strict=True))
     return f"{cells} | {max(got):.2f} | {plan.proposed_floats_per_sample} |"

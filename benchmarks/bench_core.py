@@ -103,8 +103,8 @@ def agent_steps(sc: Scenario) -> list[tuple[int, float]]:
     plan = design(sc)
     X = sc.plant().trajectory(sc.K)
     Y = sc.sensors().record(X)
-    meth = _RecordingMethod(KernelMethod(sc.spec(), plan))
-    run_method(meth, X, Y, sc.netem, sc.dt, sc.adjacency)
+    meth = _RecordingMethod(KernelMethod(sc.system, plan))
+    run_method(meth, X, Y, sc.netem, sc.system.dt, sc.system.adjacency)
     out = []
     for rec in meth.recorders:
         inputs = rec.inputs
@@ -115,7 +115,7 @@ def agent_steps(sc: Scenario) -> list[tuple[int, float]]:
             alone: list[Array] = alone,
             inputs: list[tuple[int, Array, list[Message]]] = inputs,
         ) -> None:
-            core = KernelMethod(sc.spec(), plan).core(rec.id)
+            core = KernelMethod(sc.system, plan).core(rec.id)
             alone.clear()
             for k, y, inbox in inputs:
                 core.observe(k, y)
@@ -138,8 +138,8 @@ def whole_run(sc: Scenario) -> dict[str, float]:
         X = sc.plant().trajectory(sc.K)
         Y = sc.sensors().record(X)
         t1 = time.perf_counter()
-        meth = KernelMethod(sc.spec(), plan)
-        run = run_method(meth, X, Y, sc.netem, sc.dt, sc.adjacency)
+        meth = KernelMethod(sc.system, plan)
+        run = run_method(meth, X, Y, sc.netem, sc.system.dt, sc.system.adjacency)
         t2 = time.perf_counter()
         if not parts or t2 - t0 < parts["total"]:
             parts.update(setup=t1 - t0, engine=run.wall_seconds, total=t2 - t0)
@@ -161,7 +161,10 @@ def main() -> None:
         orders = [len(ch.a) for ch in plan.agent(i).channels]
         print(f"  agent {i} (channel orders {orders}): {us:7.2f} us per sample")
     parts = whole_run(sc)
-    print(f"in-process run of {EXAMPLE}, {sc.duration:g} s at {1 / sc.dt:g} Hz ({sc.K} samples):")
+    print(
+        f"in-process run of {EXAMPLE}, {sc.duration:g} s at {1 / sc.system.dt:g} Hz ({sc.K} "
+        "samples):"
+    )
     print(f"  set-up (plan, plant, sensors): {parts['setup']:.3f} s")
     print(f"  engine (fdo.engine.inprocess.run_method): {parts['engine']:.3f} s")
     print(f"  total: {parts['total']:.3f} s   (target < 1 s)")

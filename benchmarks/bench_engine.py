@@ -58,7 +58,7 @@ def engine_run(sc: Scenario) -> tuple[RunRecord, float, float]:
     X = sc.plant().trajectory(sc.K)
     Y = sc.sensors().record(X)
     c0 = time.process_time()
-    run = run_method(m, X, Y, sc.netem, sc.dt, sc.adjacency)
+    run = run_method(m, X, Y, sc.netem, sc.system.dt, sc.system.adjacency)
     return run, run.wall_seconds, time.process_time() - c0
 
 
@@ -69,8 +69,11 @@ def paper(repeat: int) -> None:
         _, w, c = engine_run(sc)
         walls.append(w)
         cpus.append(c)
-    steps = sc.K * sc.N
-    print(f"paper example, {sc.duration:g} s at {1 / sc.dt:g} Hz, {sc.N} agents ({_load()}):")
+    steps = sc.K * sc.system.N
+    print(
+        f"paper example, {sc.duration:g} s at {1 / sc.system.dt:g} Hz, {sc.system.N} agents "
+        f"({_load()}):"
+    )
     print(f"  engine wall s: median {statistics.median(walls):.3f}, least {min(walls):.3f}")
     print(f"  engine CPU s:  median {statistics.median(cpus):.3f}, least {min(cpus):.3f}")
     print(f"  CPU per agent step: {statistics.median(cpus) / steps * 1e6:.1f} us (median)")
@@ -134,12 +137,14 @@ def runtime_only(repeat: int) -> None:
         return recs[i]
 
     c0 = time.process_time()
-    run_method(_Cores(m, record), X, Y, sc.netem, sc.dt, sc.adjacency)
+    run_method(_Cores(m, record), X, Y, sc.netem, sc.system.dt, sc.system.adjacency)
     full = time.process_time() - c0
     cpus = []
     for _ in range(repeat):
         c0 = time.process_time()
-        run_method(_Cores(m, lambda i: _Replay(recs[i])), X, Y, sc.netem, sc.dt, sc.adjacency)
+        run_method(
+            _Cores(m, lambda i: _Replay(recs[i])), X, Y, sc.netem, sc.system.dt, sc.system.adjacency
+        )
         cpus.append(time.process_time() - c0)
     print(f"paper example, 10 s at 1 kHz, delivery engine alone ({_load()}):")
     print(f"  with the cores (recording): {full:.3f} s CPU")
@@ -165,7 +170,7 @@ def generated(repeat: int, N: int = 32, duration: float = 3.0, workers: int = 1)
             X = sc.plant().trajectory(sc.K)
             Y = sc.sensors().record(X)
             t.append(c())
-            run = run_method(m, X, Y, sc.netem, sc.dt, sc.adjacency)
+            run = run_method(m, X, Y, sc.netem, sc.system.dt, sc.system.adjacency)
             t.append(c())
             write_run(Path(tmp) / f"run{r}", sc, run, figures=False)
             t.append(c())
@@ -179,9 +184,11 @@ def generated(repeat: int, N: int = 32, duration: float = 3.0, workers: int = 1)
                 write_run(Path(tmp) / f"painted{r}", sc, run, figures=True, painter=painter)
                 painted.append(time.perf_counter() - w0)
             if workers > 1:  # wall seconds: the other groups' CPU is their processes'
-                many = run_method(m, X, Y, sc.netem, sc.dt, sc.adjacency, workers=workers)
+                many = run_method(
+                    m, X, Y, sc.netem, sc.system.dt, sc.system.adjacency, workers=workers
+                )
                 spread.append(many.wall_seconds)
-    steps = sc.K * sc.N
+    steps = sc.K * sc.system.N
     print(f"fdo generate {N} --duration {duration:g}, fdo simulate's phases, CPU s ({_load()}):")
     for name, v in phases.items():
         print(f"  {name:16s} median {statistics.median(v):7.3f}, least {min(v):7.3f}")
@@ -197,7 +204,9 @@ def generated(repeat: int, N: int = 32, duration: float = 3.0, workers: int = 1)
         f" least {min(painted):.3f}; total that way {ahead + outs:.3f}"
         " (target: the whole command < 6 s)"
     )
-    print(f"  engine CPU per agent step: {eng / steps * 1e6:.1f} us ({sc.K} samples x {sc.N})")
+    print(
+        f"  engine CPU per agent step: {eng / steps * 1e6:.1f} us ({sc.K} samples x {sc.system.N})"
+    )
     if spread:
         print(
             f"  engine over {workers} worker processes (--workers): wall median"

@@ -52,15 +52,15 @@ def _child(path: str, budget: int | None) -> None:
     cpu = [marks[k + 1][1] - marks[k][1] for k in range(3)]
     consumers = [a for a in paper.agents if not a.full_state]
     out = {
-        "N": sc.N,
-        "n": sc.n,
-        "edges": int(sc.adjacency.sum()),
+        "N": sc.system.N,
+        "n": sc.system.n,
+        "edges": int(sc.system.adjacency.sum()),
         "budget": b,
         "wall": wall,
         "cpu": cpu,
         "base_mib": base_kib / 1024,
         "peak_mib": peak_kib / 1024,
-        "full_state": sc.N - len(consumers),
+        "full_state": sc.system.N - len(consumers),
         "exact": sum(a.exact for a in consumers),
         "greedy": sum(not a.exact for a in consumers),
         "max_cn": max((len(a.cn) for a in consumers), default=0),

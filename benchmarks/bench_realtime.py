@@ -215,7 +215,7 @@ def run_wall(sc: Scenario, out: Path, rate: float) -> tuple[Result, dict[str, An
     # 0.2 of a 3 s run took 40 % of its samples from that quieter part (13-19 % per agent in
     # the paper's 3 s runs, compiled, where 10 s runs, all past it, read 18-23 %).
     d = sc.duration
-    skip = max(0.2 * d, sc.t_delta + sc.tau_bar)
+    skip = max(0.2 * d, sc.system.t_delta + sc.system.tau_bar)
     smp = Sampler(skip, max(0.1 * d, 0.7 * d - skip))
     m = swarm_up(
         sc,
@@ -263,7 +263,9 @@ def examples_at_1khz(tmp: Path, duration: float) -> None:
         before = _load()
         sc = scenario(tmp, name, example(name), duration, 1000)
         r, m = run_wall(sc, tmp / f"wall-{name}", 1000)
-        print(f"\n{name}: N = {sc.N}, {r.samples} samples ({before} before, {_load()} after)")
+        print(
+            f"\n{name}: N = {sc.system.N}, {r.samples} samples ({before} before, {_load()} after)"
+        )
         print(
             "| agent | deadline misses | latency p50 (ms) | p99 (ms) | max (ms) | "
             "output arrival p50 / p99 (ms) | late |"
@@ -349,7 +351,14 @@ def consumer_latency(tmp: Path, duration: float) -> dict[str, Any]:
         argv = [sys.executable, str(ROOT / "examples" / "consumer.py"), "--run", run]
         if RT["priority"] > 0 and os.geteuid() == 0:  # a consumer is a real-time process too
             argv = ["chrt", "-f", str(RT["priority"]), *argv]
-        argv += ["--agents", str(sc.N), "--samples", str(sc.K), "--timeout", str(duration + 60)]
+        argv += [
+            "--agents",
+            str(sc.system.N),
+            "--samples",
+            str(sc.K),
+            "--timeout",
+            str(duration + 60),
+        ]
         for e in eps:
             argv += ["--connect", e]
         proc.append(subprocess.Popen(argv, stdout=subprocess.PIPE, text=True))

@@ -105,7 +105,7 @@ def _recount(sc: Scenario, out: Path, m: dict[str, Any]) -> tuple[int, int, int]
     drawn = 0
     for s, d, k in zip(tr["netem_src"], tr["netem_dst"], tr["netem_sample"], strict=True):
         s, d, k = int(s), int(d), int(k)
-        drawn += sc.netem.hop(s, d, k * sc.dt, (s, d, k)).lost
+        drawn += sc.netem.hop(s, d, k * sc.system.dt, (s, d, k)).lost
     return sum(e["lost"] for e in m["edges"]), logged, drawn
 
 
@@ -120,7 +120,8 @@ def soak(tmp: Path, name: str, sc: Scenario) -> None:
     mem.stop.set()
     load = os.getloadavg()
     print(
-        f"\n## {name}: N = {sc.N}, {sc.duration:g} s at {1 / sc.dt:g} Hz ({sc.K} samples), "
+        f"\n## {name}: N = {sc.system.N}, {sc.duration:g} s at {1 / sc.system.dt:g} Hz ({sc.K} "
+        "samples), "
         f"whole command {wall:.0f} s, load {load[0]:.1f}/{load[1]:.1f}/{load[2]:.1f}"
     )
     late = [a["late_messages"] for a in m["agents"]]

@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from fdo.config.scenario import load_scenario
+from fdo.config.scenario import Scenario, load_scenario
 from fdo.config.tomlwrite import dumps
 from fdo.engine.inprocess import run_scenario
 from fdo.net.launcher import SwarmOptions, swarm_up
@@ -30,7 +30,7 @@ from fdo.net.launcher import SwarmOptions, swarm_up
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def _scenario(tmp: Path, name: str, duration: float, text: str | None = None) -> Any:
+def _scenario(tmp: Path, name: str, duration: float, text: str | None = None) -> Scenario:
     src = text if text is not None else (ROOT / "examples" / f"{name}.toml").read_text()
     p = tmp / f"{name}.toml"
     doc = tomllib.loads(src)
@@ -125,7 +125,9 @@ def scale(tmp: Path, N: int, duration: float) -> None:
     worst = max(a["max_error_after_fixed_time"] for a in m["agents"])
     rss = [p["max_rss_mb"] for _, p in _per_process(m)]
     cpu = [p["cpu_seconds"] for _, p in _per_process(m)]
-    print(f"\n3. generated scenario: N = {N} agents, n = {sc.n}, {duration:g} s, virtual clock")
+    print(
+        f"\n3. generated scenario: N = {N} agents, n = {sc.system.n}, {duration:g} s, virtual clock"
+    )
     print(
         f"completed: {len(m['processes'])} processes, whole command {t:.1f} s, run "
         f"{_run_seconds(tmp / f'scale{N}'):.1f} s; largest error after the fixed time "

@@ -193,7 +193,7 @@ class Run:
             self.t,
             self.x,
             self.xhat,
-            sc.t_delta + sc.tau_bar,
+            sc.system.t_delta + sc.system.tau_bar,
             f"{sc.name} ({self.record.method}): true states and estimates",
             agents,
         )
@@ -209,6 +209,6 @@ class Run:
             None,
             self.t,
             curves,
-            sc.t_delta + sc.tau_bar,
+            sc.system.t_delta + sc.system.tau_bar,
             f"{sc.name} ({self.record.method}): estimation error norms",
         )

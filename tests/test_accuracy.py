@@ -50,9 +50,9 @@ def test_fused_plans_are_exact_without_noise(name: str, reconstruction: str) -> 
         system=dataclasses.replace(sc_.system, reconstruction=reconstruction),
     )
     plan = design(sc)
-    assert plan.fuse and all(a.M.shape[0] >= sc.n for a in plan.agents)
+    assert plan.fuse and all(a.M.shape[0] >= sc.system.n for a in plan.agents)
     run = run_scenario(sc, "kernel")
-    k_fixed = sc.k_delta + sc.D
+    k_fixed = sc.system.k_delta + sc.system.D
     err = np.linalg.norm(run.xhat[:, k_fixed:] - run.x[None, k_fixed:], axis=2)
     assert not np.isnan(err).any()
     print(f"\n{name} ({reconstruction}, fused): {err.max():.2e}")
@@ -166,7 +166,7 @@ def test_weights_of_the_time_keep_the_steady_gain(name: str) -> None:
         plan, agents=tuple(dataclasses.replace(a, weight_schedule=()) for a in plan.agents)
     )
     a, b = expected_noise_rms(sc, plan), expected_noise_rms(sc, steady)
-    early = (sc.t_delta + sc.tau_bar, sc.t_delta + sc.tau_bar + 0.5)
+    early = (sc.system.t_delta + sc.system.tau_bar, sc.system.t_delta + sc.system.tau_bar + 0.5)
     ea, eb = (
         expected_noise_rms(sc, plan, window=early),
         expected_noise_rms(sc, steady, window=early),
@@ -182,17 +182,17 @@ def test_discretisation_error_follows_the_noise_std() -> None:
     """The premise of the schedule: each row's error without noise is its noise std times one
     factor (both go through Gamma(t)^-1 L): agent 2 of the tuned kernels at t_delta."""
     sc = _clean(load_scenario(example("paper-noisy-tuned")))
-    sc = dataclasses.replace(sc, duration=sc.t_delta + 0.01, fuse=True)
+    sc = dataclasses.replace(sc, duration=sc.system.t_delta + 0.01, fuse=True)
     plan = design(sc)
     X = sc.plant().trajectory(sc.K)
     Y = sc.sensors().record(X)
     core = method_for(sc, plan, "kernel").core(2)
-    for k in range(sc.k_delta + 1):
+    for k in range(sc.system.k_delta + 1):
         sent = core.observe(k, Y[1][k])
     (msg,) = [m for m in sent if m.dest == 1]  # the fused plan sends agent 1 all five rows
     assert msg.rows == (0, 1, 2, 3, 4)
-    err = np.abs(msg.values - plan.agent(2).T_alpha @ X[sc.k_delta])
-    Sigma = z_cov(dataclasses.replace(sc, duration=20.0), plan)[2][sc.k_delta]
+    err = np.abs(msg.values - plan.agent(2).T_alpha @ X[sc.system.k_delta])
+    Sigma = z_cov(dataclasses.replace(sc, duration=20.0), plan)[2][sc.system.k_delta]
     ratio = err / np.sqrt(np.diag(Sigma))
     print("\nerror / noise std, rows of agent 2:", ratio)
     assert err.max() / err.min() > 100  # the rows differ by orders of magnitude ...
@@ -217,7 +217,7 @@ def _mc_noise_rms(sc: Scenario) -> list[float]:
         run = run_scenario(
             dataclasses.replace(sc, system=dataclasses.replace(sc.system, seed=s)), "kernel"
         )
-        per.append([np.mean((run.xhat[i, h:] - run.x[h:]) ** 2) for i in range(sc.N)])
+        per.append([np.mean((run.xhat[i, h:] - run.x[h:]) ** 2) for i in range(sc.system.N)])
     return [float(v) for v in np.sqrt(np.mean(per, axis=0))]
 
 

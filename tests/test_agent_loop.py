@@ -29,7 +29,7 @@ def test_on_time_the_loops_are_simulate_bit_for_bit(tmp_path: Path) -> None:
     _, _, xhat, loops = run(sc)
     ref = run_scenario(sc, "kernel").xhat
     assert np.array_equal(xhat.view(np.uint64), ref.view(np.uint64))
-    assert _counts(loops) == [(0, 0)] * sc.N
+    assert _counts(loops) == [(0, 0)] * sc.system.N
 
 
 @pytest.mark.parametrize("burst", [150, 400])
@@ -83,6 +83,6 @@ def test_the_agents_periodic_work_falls_at_samples_of_their_own(
         for k, who in at.items():
             agents = {channels[c] for c in who} if kind == "tables" else who
             if start < k < end:
-                assert len(agents) <= sc.N // 2, (kind, k, agents)
+                assert len(agents) <= sc.system.N // 2, (kind, k, agents)
     assert len(work["tables"]) > 3 * sc.K // 256 and len(work["batches"]) >= 3 * sc.K // 100
     assert np.array_equal(xhat.view(np.uint64), run_scenario(sc, "kernel").xhat.view(np.uint64))

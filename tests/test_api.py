@@ -41,15 +41,19 @@ def test_simulate_is_exact_after_the_fixed_time_and_plots() -> None:
     plan = fdo.design(sc)
     assert plan.proposed_floats_per_sample == 11
     run = fdo.simulate(sc, duration=2.0)
-    k = sc.k_delta + sc.D
-    assert run.xhat.shape == (sc.N, run.t.size, sc.n) and run.t[-1] == pytest.approx(2.0)
+    k = sc.system.k_delta + sc.system.D
+    assert run.xhat.shape == (sc.system.N, run.t.size, sc.system.n) and run.t[-1] == pytest.approx(
+        2.0
+    )
     assert np.isnan(run.xhat[:, :k]).all() and run.errors[:, k:].max() < 1e-6
     m = run.metrics
-    assert m.agent(2).accuracy.first_estimate_time == pytest.approx(sc.t_delta + sc.tau_bar)
+    assert m.agent(2).accuracy.first_estimate_time == pytest.approx(
+        sc.system.t_delta + sc.system.tau_bar
+    )
     assert m.totals.floats_per_sending_sample == pytest.approx(11)
     fig = run.plot_errors()
-    assert len(fig.axes[0].get_lines()) == sc.N + 2  # agents, Kalman, the fixed time
-    assert len(run.plot_states().axes) >= sc.n
+    assert len(fig.axes[0].get_lines()) == sc.system.N + 2  # agents, Kalman, the fixed time
+    assert len(run.plot_states().axes) >= sc.system.n
     w = run.steady(1.5)
     assert w.steady_window == (1.5, 2.0)
 
@@ -123,7 +127,7 @@ def test_swarm_equals_simulate_bit_for_bit(tmp_path: Path) -> None:
     swarm = fdo.swarm(sc, duration=2.0, out=out)
     sim = fdo.simulate(sc, duration=2.0)
     assert isinstance(swarm, fdo.Run) and isinstance(sim, fdo.Run)
-    assert swarm.xhat.shape == sim.xhat.shape == (sc.N, 2001, sc.n)
+    assert swarm.xhat.shape == sim.xhat.shape == (sc.system.N, 2001, sc.system.n)
     assert np.array_equal(swarm.xhat.view(np.uint64), sim.xhat.view(np.uint64))
     assert np.array_equal(swarm.x.view(np.uint64), sim.x.view(np.uint64))
     assert np.array_equal(swarm.t, sim.t)

@@ -278,7 +278,7 @@ def test_run_hands_the_host_blas_choice_to_every_node(
     assert blas == {"OPENBLAS_CORETYPE": "Haswell", "OPENBLAS_L2_SIZE": "262144"}
     for d in (compose_dict(sc, tmp_path, blas), stack_dict(sc, tmp_path, blas)):
         nodes = {k: v for k, v in d["services"].items() if k != "router"}
-        assert len(nodes) == sc.N + 2
+        assert len(nodes) == sc.system.N + 2
         for svc in nodes.values():
             assert svc["environment"]["OPENBLAS_CORETYPE"] == "Haswell"
             assert svc["environment"]["OPENBLAS_L2_SIZE"] == "262144"

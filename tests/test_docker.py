@@ -162,7 +162,7 @@ def _bits(a: np.ndarray) -> np.ndarray:
 def _assert_same_as_simulate(sc: Scenario, out: Path) -> dict[str, Any]:
     ref = run_scenario(sc, "kernel")
     tr = np.load(out / "trace.npz")
-    assert tr["xhat"].shape == ref.xhat.shape == (sc.N, sc.K, sc.n)
+    assert tr["xhat"].shape == ref.xhat.shape == (sc.system.N, sc.K, sc.system.n)
     assert np.array_equal(_bits(tr["xhat"]), _bits(ref.xhat))
     assert np.array_equal(tr["x"], ref.x)
     m: dict[str, Any] = json.loads((out / "metrics.json").read_text())
@@ -319,7 +319,7 @@ def test_compose_wall_clock_run_goes_on_without_a_killed_agent_container(
     # From the rebuild on, every member's rows are in: a late block only makes a prediction.
     tr = np.load(out / "trace.npz")
     err = error_norms(tr["xhat"], tr["x"])
-    after = err[[0, 2, 3], round(f["replanned_at"] / sc.dt) :]
+    after = err[[0, 2, 3], round(f["replanned_at"] / sc.system.dt) :]
     assert after.size and not np.isnan(after).any(), np.isnan(after).sum(axis=1)
     assert np.max(after) < m["convergence_threshold"], np.max(after, axis=1)
 

@@ -44,4 +44,4 @@ def test_a_written_run_reads_back_as_the_record(tmp_path: Path, name: str, durat
 def test_in_process_without_a_directory_writes_nothing(tmp_path: Path) -> None:
     sc = load_scenario(example("paper")).with_duration(1.5)
     rec = InProcess().run(sc)
-    assert rec.xhat.shape == (sc.N, sc.K, sc.n)
+    assert rec.xhat.shape == (sc.system.N, sc.K, sc.system.n)

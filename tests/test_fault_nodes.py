@@ -28,7 +28,7 @@ from tests.helpers import (
 def test_a_killed_plant_ends_the_run_with_one_clear_line(tmp_path: Path) -> None:
     sc = kill_at(tmp_path, 2.0, (1.5, "kill", "plant"))
     run = run_scenario(sc)  # in process: no estimate after the plant is gone
-    k = round(1.5 / sc.dt)
+    k = round(1.5 / sc.system.dt)
     assert np.all(np.isnan(run.xhat[:, k:])) and not np.isnan(run.xhat[:, k - 1]).any()
     r = run_fdo("swarm", "up", str(sc.path), "-o", str(tmp_path / "run"), "--no-figures")
     assert r.returncode == 1, r.stderr
@@ -106,7 +106,7 @@ def test_wall_clock_a_continued_agent_rejoins_and_spreads_no_false_loss(tmp_path
     # (if it does, there is nothing to take for news: once in nine runs here).
     assert log.count("] up:") == 1 and not any(f"agent {j} gone" in log for j in (1, 3, 4)), log
     (line,) = [ln for ln in log.splitlines() if "outputs resume at sample" in ln]
-    k_exact = int(line.split("outputs resume at sample ")[1].split()[0]) + sc.k_delta
+    k_exact = int(line.split("outputs resume at sample ")[1].split()[0]) + sc.system.k_delta
     for a in m["agents"]:
         if a["id"] != 2:
             assert [v[:2] for v in a["views"]] == [[2, False], [2, True]], a["views"]
@@ -115,9 +115,9 @@ def test_wall_clock_a_continued_agent_rejoins_and_spreads_no_false_loss(tmp_path
     tr = np.load(out / "trace.npz")
     err = error_norms(tr["xhat"], tr["x"])
     k_back = m["agents"][0]["views"][1][3]
-    assert np.max(err[1, k_back + sc.D + 10 :]) < m["convergence_threshold"]
+    assert np.max(err[1, k_back + sc.system.D + 10 :]) < m["convergence_threshold"]
     for i in (1, 3, 4):
-        after = err[i - 1, round(sc.fixed_time / sc.dt) + 10 :]
+        after = err[i - 1, round(sc.fixed_time / sc.system.dt) + 10 :]
         assert not np.isnan(after).any() and np.max(after) < m["convergence_threshold"], i
 
 
@@ -236,7 +236,7 @@ def test_router_loss_is_reported_and_the_run_completes_when_it_returns(tmp_path:
         gone, again = lost[f"agent {a['id']}"][-1]
         # No output came in the gap: every sample of it was stepped after its deadline.
         gap = min(again, sc.duration) - gone  # (the router may come back after the last sample)
-        assert a["deadline_misses"] >= 0.9 * gap / sc.dt, (a["id"], gone, again)
+        assert a["deadline_misses"] >= 0.9 * gap / sc.system.dt, (a["id"], gone, again)
     assert all(type(n) is int and n > 0 for n in m["undelivered_bundles"].values())
     # The estimates stepped in the gap reached the recorder once it was reachable again.
     assert m["lost_samples"]["samples"] == 0, m["lost_samples"]

@@ -54,11 +54,11 @@ def test_an_incomplete_recording_says_what_it_waits_for(tmp_path: Path) -> None:
     sc = short_file(tmp_path, "paper", 2.0)
     col = Collector(sc)
     assert sc.K == 2001
-    col.on("truth", "k", pack("truth", k0=0, x=arr(np.zeros((1000, sc.n))), n=sc.n))
+    col.on("truth", "k", pack("truth", k0=0, x=arr(np.zeros((1000, sc.system.n))), n=sc.system.n))
     none = arr(np.zeros((0, 5)))
     for i, (k0, k1) in ((1, (0, 500)), (2, (0, 2001)), (3, (0, 1990)), (4, (10, 2001))):
-        x = arr(np.zeros((k1 - k0, sc.n)))
-        col.on("est", "k", pack("est", i=i, k0=k0, x=x, n=sc.n, life=0.0, netem=none))
+        x = arr(np.zeros((k1 - k0, sc.system.n)))
+        col.on("est", "k", pack("est", i=i, k0=k0, x=x, n=sc.system.n, life=0.0, netem=none))
     rec = asdict(AgentRecord(2))
     col.on("stats", "k", pack("stats", role="agent", id=2, stats=rec, edges_in={}, netem=none))
     assert col.waiting() == (
@@ -153,14 +153,14 @@ def test_the_recorder_drops_a_batch_outside_the_run_and_goes_on(tmp_path: Path) 
     sample beyond the arrays, and the next status crashed the recorder (IndexError)."""
     sc = short_file(tmp_path, "paper", 2.0)
     col = Collector(sc)
-    K, n = sc.K, sc.n
+    K, n = sc.K, sc.system.n
     row = arr(np.ones((1, n)))
     for k0, x, nn in [(K, row, n), (K - 1, arr(np.ones((2, n))), n), (-1, row, n), (0, row, n + 1)]:
         with pytest.raises(ProtocolError):
             col.on("est", "k", pack("est", i=2, k0=k0, x=x, n=nn, life=0.0))
         with pytest.raises(ProtocolError):
             col.on("truth", "k", pack("truth", k0=k0, x=x, n=nn))
-    assert col.newest.tolist() == [-1] * (sc.N + 1) and not col.xhat_mask.any()
+    assert col.newest.tolist() == [-1] * (sc.system.N + 1) and not col.xhat_mask.any()
     col.status()  # nothing out of bounds
     # The last sample itself is the run's.
     col.on("est", "k", pack("est", i=2, k0=K - 1, x=row, n=n, life=0.0))
@@ -221,13 +221,13 @@ def test_outputs_resuming_after_a_gap_label_each_batch_and_give_up_the_gap(
     est = _Put()
     pubs = {j: _Put() for j in (3, 4)}
     outs = Publishers(pubs, est, _Put(), _Put())  # type: ignore[arg-type]
-    loop = _Loop(1, drv, outs, 0.0, outputs=sc.C[0].shape[0], views=views)
+    loop = _Loop(1, drv, outs, 0.0, outputs=sc.system.C[0].shape[0], views=views)
     t0 = 1000.0
     for k in [*range(150), *range(400, 520)]:
         loop.handle("y", "y/1", pack("y", k=k, y=arr(np.full(2, float(k))), t0=t0))
-        loop.tick(t0 + k * sc.dt + 5e-4)
+        loop.tick(t0 + k * sc.system.dt + 5e-4)
     batches = [unpack(b, "est") for b in est.sent]
-    spans = [(int(d["k0"]), unarr(d["x"], (-1, sc.n)).shape[0]) for d in batches]
+    spans = [(int(d["k0"]), unarr(d["x"], (-1, sc.system.n)).shape[0]) for d in batches]
     # A batch ends at the agent's own phase (every EST_BATCH samples) or before the gap.
     ends = [k for k in range(520) if (k + loop.est_phase) % EST_BATCH == EST_BATCH - 1]
 

@@ -34,7 +34,7 @@ from tests.helpers import (
 def test_the_full_view_is_the_offline_plan(tmp_path: Path) -> None:
     sc = kill_at(tmp_path, 2.0)
     plan = design(sc)
-    vp = Replanner(sc.A, sc.C, sc.adjacency).view({1, 2, 3, 4})
+    vp = Replanner(sc.system.A, sc.system.C, sc.system.adjacency).view({1, 2, 3, 4})
     assert vp.plan.flows == plan.flows
     for a, b in zip(vp.plan.agents, plan.agents, strict=True):
         assert a.cn == b.cn and a.rows == b.rows and a.routes == b.routes
@@ -44,9 +44,9 @@ def test_the_full_view_is_the_offline_plan(tmp_path: Path) -> None:
 
 def test_without_agent_2_the_others_complete_the_state(tmp_path: Path) -> None:
     sc = kill_at(tmp_path, 2.0)
-    O = {i: obsv(sc.A, sc.C[i - 1]) for i in range(1, 5)}
+    O = {i: obsv(sc.system.A, sc.system.C[i - 1]) for i in range(1, 5)}
     assert rank(np.vstack([O[1], O[4]])) == 6  # the claim, from the system itself
-    rp = Replanner(sc.A, sc.C, sc.adjacency)
+    rp = Replanner(sc.system.A, sc.system.C, sc.system.adjacency)
     vp = rp.view({1, 3, 4})
     assert vp is rp.view([4, 3, 1])  # one plan per view, whatever order it is given in
     assert vp.complete == {1, 3, 4} and vp.unseen == {}
@@ -62,16 +62,16 @@ def test_without_agent_2_the_others_complete_the_state(tmp_path: Path) -> None:
 
 def test_without_agent_1_agent_4_names_what_it_cannot_see(tmp_path: Path) -> None:
     sc = kill_at(tmp_path, 2.0)
-    vp = Replanner(sc.A, sc.C, sc.adjacency).view({2, 3, 4})
+    vp = Replanner(sc.system.A, sc.system.C, sc.system.adjacency).view({2, 3, 4})
     # Agent 4's only in-neighbour is 1: alone it sees the row space of its own obsv matrix.
-    O4 = obsv(sc.A, sc.C[3])
+    O4 = obsv(sc.system.A, sc.system.C[3])
     r4 = rank(O4)
     assert 4 in vp.unseen and vp.unseen[4].shape == (6 - r4, 6)
     U = vp.unseen[4]
     np.testing.assert_allclose(U @ U.T, np.eye(6 - r4), atol=1e-12)
     np.testing.assert_allclose(O4 @ U.T, 0.0, atol=1e-9 * np.abs(O4).max())
     # Agents 2 and 3 reach each other only: they complete the state iff their pair does.
-    pair = rank(np.vstack([obsv(sc.A, sc.C[1]), obsv(sc.A, sc.C[2])]))
+    pair = rank(np.vstack([obsv(sc.system.A, sc.system.C[1]), obsv(sc.system.A, sc.system.C[2])]))
     assert (2 in vp.complete) == (pair == 6) and (3 in vp.complete) == (pair == 6)
 
 
@@ -85,7 +85,7 @@ def _outputs_ahead(sc: Scenario, cuts: Sequence[int]) -> np.ndarray:
     drivers = drivers_for(sched, sc.K)
     by_id = {d.id: d for d in drivers}
     bus = Bus()
-    est = np.full((sc.N, sc.K, sc.n), np.nan)
+    est = np.full((sc.system.N, sc.K, sc.system.n), np.nan)
     for k0, k1 in itertools.pairwise([0, *cuts, sc.K]):
         for d in drivers:
             for k in range(k0, k1):
@@ -124,13 +124,13 @@ def test_wall_clock_views_start_where_the_first_sighting_says(tmp_path: Path) ->
     1.7005 s must not split the views at 1750 and 2000 when one agent has sent 1700)."""
     sc = kill_at(tmp_path, 3.0, (1.5, "kill", "agent 2"))
     sched = schedule_for(sc, method_for(sc, design(sc), "kernel"))
-    q, guard = round(EPOCH_QUANTUM / sc.dt), round(EPOCH_GUARD / sc.dt)
+    q, guard = round(EPOCH_QUANTUM / sc.system.dt), round(EPOCH_GUARD / sc.system.dt)
 
     def start(t: float, flushed: int) -> int:  # an agent whose only epoch began at 0
         return epoch_start(t, sched.dt, flushed, 0, lambda: True)
 
     t = 1.7005
-    want = -(-(int(t / sc.dt) + guard) // q) * q
+    want = -(-(int(t / sc.system.dt) + guard) // q) * q
     assert want == 1750
     assert {start(t, f) for f in (1650, 1699, 1700, 1749)} == {want}
     # Too late for that quantum: the next one, a guard after what it has sent.
@@ -152,9 +152,9 @@ def test_a_process_born_into_a_new_view_takes_its_plan(tmp_path: Path) -> None:
     ep = views.change(2, False, 0.6)  # told before any output of this process
     assert ep is not None and ep.vp.alive == frozenset({1, 3, 4})
     exact = drv.reborn(1043)  # its outputs begin (net/nodes/agent.py rejoin)
-    drv.on_y(1043, np.zeros(sc.C[0].shape[0]))
+    drv.on_y(1043, np.zeros(sc.system.C[0].shape[0]))
     core = drv.core
-    assert exact == 1043 + sc.spec().k_delta
+    assert exact == 1043 + sc.system.k_delta
     # The re-plan of that view, from the first sample the fresh filters are exact at.
     assert core.replanning == max(ep.start, exact)
     assert core._pending[0].members == list(ep.vp.plan.agent(1).cn)

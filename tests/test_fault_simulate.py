@@ -44,7 +44,7 @@ def test_kill_survivors_stay_exact_and_replan(killed: tuple[Scenario, RunRecord]
     sc, run = killed
     e = error_norms(run.xhat, run.x)
     thr = threshold(run)
-    k_fix, k_kill = sc.k_delta + sc.D, round(1.5 / sc.dt)
+    k_fix, k_kill = sc.system.k_delta + sc.system.D, round(1.5 / sc.system.dt)
     for i in (1, 3, 4):  # no gap: the old members' newest rows, mapped forward, stay exact
         assert np.all(e[i - 1, k_fix:] < thr), i
     assert np.all(np.isnan(run.xhat[1, k_kill:]))  # the dead agent publishes nothing
@@ -58,8 +58,8 @@ def test_kill_survivors_stay_exact_and_replan(killed: tuple[Scenario, RunRecord]
     assert f["long_routes"] == {"4 -> 1 -> 3": pytest.approx(2 * PAPER_DELAY)}
     assert f["replanned_at"] == pytest.approx(1.5 + 2 * PAPER_DELAY)
     sw = {a["id"]: a.get("switched") for a in m["agents"]}
-    assert sw[3] == [[k_kill, k_kill + round(2 * PAPER_DELAY / sc.dt)]]
-    assert sw[1] == [[k_kill, k_kill + round(PAPER_DELAY / sc.dt)]]  # 4 -> 1, one hop
+    assert sw[3] == [[k_kill, k_kill + round(2 * PAPER_DELAY / sc.system.dt)]]
+    assert sw[1] == [[k_kill, k_kill + round(PAPER_DELAY / sc.system.dt)]]  # 4 -> 1, one hop
     for a in m["agents"]:
         if a["id"] == 2:
             assert a["max_error_after_recovery"] is None
@@ -96,11 +96,13 @@ def test_a_token_lost_after_the_last_sample_is_no_fault_of_the_run(tmp_path: Pat
     sched = schedule_for(sc, method, faults=())
     k3, k4 = 1250, sc.K + 150
     agents = [
-        AgentRecord(id=i, views=[(3, False, k3 * sc.dt, k3), (4, False, k4 * sc.dt, k4)])
+        AgentRecord(
+            id=i, views=[(3, False, k3 * sc.system.dt, k3), (4, False, k4 * sc.system.dt, k4)]
+        )
         for i in (1, 2)
     ]
     (ev,) = fault_events(sc, sched, agents, Clock.wall())
-    assert (ev.action, ev.target, ev.at, ev.k_view) == ("died", "agent 3", k3 * sc.dt, k3)
+    assert (ev.action, ev.target, ev.at, ev.k_view) == ("died", "agent 3", k3 * sc.system.dt, k3)
 
 
 def test_kill_with_noise_stays_bounded(tmp_path: Path) -> None:
@@ -111,7 +113,7 @@ def test_kill_with_noise_stays_bounded(tmp_path: Path) -> None:
     sc = short_file(tmp_path, "paper", 2.2, extra)
     run = run_scenario(sc)
     e = error_norms(run.xhat, run.x)
-    k_fix, k_kill = sc.k_delta + sc.D, round(1.5 / sc.dt)
+    k_fix, k_kill = sc.system.k_delta + sc.system.D, round(1.5 / sc.system.dt)
     for i in (1, 3, 4):
         before = float(e[i - 1, k_fix:k_kill].max())
         after = float(e[i - 1, k_kill:].max())
@@ -121,8 +123,8 @@ def test_kill_with_noise_stays_bounded(tmp_path: Path) -> None:
 def test_kill_agent_1_publishes_the_observable_part(tmp_path: Path) -> None:
     sc = kill_at(tmp_path, 2.5, (1.5, "kill", "agent 1"))
     run = run_scenario(sc)
-    k = round(1.5 / sc.dt) + 10
-    O4 = obsv(sc.A, sc.C[3])
+    k = round(1.5 / sc.system.dt) + 10
+    O4 = obsv(sc.system.A, sc.system.C[3])
     r4 = rank(O4)
     # Coordinate c is determined by agent 4 alone iff e_c lies in the row space of O_4.
     seen = [c for c in range(6) if rank(np.vstack([O4, np.eye(6)[c]])) == r4]
@@ -143,22 +145,22 @@ def test_restart_rejoins_without_a_gap(tmp_path: Path) -> None:
     run = run_scenario(sc)
     e = error_norms(run.xhat, run.x)
     thr = threshold(run)
-    k_fix = sc.k_delta + sc.D
-    k_back = round(1.6 / sc.dt) + sc.k_delta  # fresh filters are exact t_delta later
+    k_fix = sc.system.k_delta + sc.system.D
+    k_back = round(1.6 / sc.system.dt) + sc.system.k_delta  # fresh filters are exact t_delta later
     for i in (1, 3, 4):
         assert np.all(e[i - 1, k_fix:] < thr), i
     # Agent 2's newest member rows cross one 0.27 s hop (3 -> 2; 1 -> 3 -> 2 is two).
-    assert np.all(np.isnan(run.xhat[1, round(1.3 / sc.dt) : k_back]))
+    assert np.all(np.isnan(run.xhat[1, round(1.3 / sc.system.dt) : k_back]))
     m = evaluate(sc, run, kalman=False).to_dict()
     kill, back = m["faults"]
     assert kill["recovered_at"] == 1.3 and kill["survivors"] == [1, 3, 4]
     assert back["action"] == "restart" and back["survivors"] == [1, 2, 3, 4]
     assert back["recovered_at"] is not None
     assert 2.6 <= back["recovered_at"] <= 2.6 + 2 * PAPER_DELAY + 1e-9
-    assert np.all(e[1, round(back["recovered_at"] / sc.dt) :] < thr)
+    assert np.all(e[1, round(back["recovered_at"] / sc.system.dt) :] < thr)
     sw = {a["id"]: a.get("switched") for a in m["agents"]}
     for i in (1, 3, 4):  # each survivor went to the reduced plan and back to the original
-        assert [s for s, _ in sw[i]] == [round(1.3 / sc.dt), k_back], sw[i]
+        assert [s for s, _ in sw[i]] == [round(1.3 / sc.system.dt), k_back], sw[i]
 
 
 def test_simulate_cli_reports_the_fault(tmp_path: Path) -> None:

@@ -126,7 +126,7 @@ def test_wall_clock_restart_while_another_is_gone_learns_the_loss(tmp_path: Path
     # edges of 0.27 s).
     back = m["faults"][2]
     assert back["long_routes"] == {"4 -> 1 -> 3": pytest.approx(2 * PAPER_DELAY)}
-    after = err[[0, 2, 3], k_back + round(2 * PAPER_DELAY / sc.dt) + 10 :]
+    after = err[[0, 2, 3], k_back + round(2 * PAPER_DELAY / sc.system.dt) + 10 :]
     assert after.size and not np.isnan(after).any(), np.isnan(after).sum(axis=1)
     assert np.max(after) < m["convergence_threshold"], np.max(after, axis=1)
 
@@ -173,14 +173,14 @@ def test_wall_clock_an_agent_lost_outside_any_schedule_is_survived(tmp_path: Pat
     (k_view,) = starts
     # The plan without agent 2 relays agent 4's rows to agent 3 through agent 1 (two edges).
     assert f["long_routes"] == {"4 -> 1 -> 3": pytest.approx(2 * PAPER_DELAY)}
-    assert f["replanned_at"] == pytest.approx(k_view * sc.dt + 2 * PAPER_DELAY, abs=0.05), f
+    assert f["replanned_at"] == pytest.approx(k_view * sc.system.dt + 2 * PAPER_DELAY, abs=0.05), f
     tr = np.load(out / "trace.npz")
     err = error_norms(tr["xhat"], tr["x"])
-    after = err[[0, 2, 3], round(f["replanned_at"] / sc.dt) :]
+    after = err[[0, 2, 3], round(f["replanned_at"] / sc.system.dt) :]
     assert after.size and not np.isnan(after).any(), np.isnan(after).sum(axis=1)
     assert np.max(after) < m["convergence_threshold"], np.max(after, axis=1)
     # What agent 2 had not sent is lost with it, and not waited for.
-    assert np.isnan(err[1, round((killed[0] + 0.3) / sc.dt) :]).all()
+    assert np.isnan(err[1, round((killed[0] + 0.3) / sc.system.dt) :]).all()
     assert set(m["lost_samples"]["agents"]) == {"1", "3", "4"}
     assert [a["id"] for a in m["agents"] if a["messages_received"]] == [1, 3, 4]
 
@@ -244,7 +244,7 @@ def test_wall_clock_restart_rejoins_once_exact(tmp_path: Path) -> None:
     assert log.count("] up:") == 2, log
     (line,) = [ln for ln in log.splitlines() if "outputs resume at sample" in ln]
     k_r = int(line.split("outputs resume at sample ")[1].split()[0])
-    k_exact = k_r + round(sc.t_delta / sc.dt)
+    k_exact = k_r + round(sc.system.t_delta / sc.system.dt)
     # Every survivor saw the loss, then the rejoin from one sample, after agent 2 is exact.
     backs = set()
     for a in m["agents"]:
@@ -252,22 +252,24 @@ def test_wall_clock_restart_rejoins_once_exact(tmp_path: Path) -> None:
             continue
         ups = [v for v in a["views"] if v[0] == 2 and v[1]]
         assert len(ups) == 1 and any(v[0] == 2 and not v[1] for v in a["views"]), a["views"]
-        assert ups[0][2] == pytest.approx(k_exact * sc.dt)  # the announced time, not a token's
+        assert ups[0][2] == pytest.approx(
+            k_exact * sc.system.dt
+        )  # the announced time, not a token's
         backs.add(ups[0][3])
     (k_back,) = backs
-    assert k_exact <= k_back <= k_exact + round((EPOCH_QUANTUM + EPOCH_GUARD) / sc.dt)
+    assert k_exact <= k_back <= k_exact + round((EPOCH_QUANTUM + EPOCH_GUARD) / sc.system.dt)
     back = m["faults"][1]
-    assert back["detected_at"] == pytest.approx(k_exact * sc.dt)
-    assert back["replanned_at"] is not None and back["replanned_at"] > k_back * sc.dt
+    assert back["detected_at"] == pytest.approx(k_exact * sc.system.dt)
+    assert back["replanned_at"] is not None and back["replanned_at"] > k_back * sc.system.dt
     real_time_or_xfail(m, steal)
     tr = np.load(out / "trace.npz")
     err = error_norms(tr["xhat"], tr["x"])
     thr = m["convergence_threshold"]
-    D = round(sc.tau_bar / sc.dt)
+    D = round(sc.system.tau_bar / sc.system.dt)
     # Agent 2's fresh filters and the others' rows: exact a delay bound after the rejoin.
     assert np.max(err[1, k_back + D + 10 :]) < thr, np.max(err[1, k_back + D + 10 :])
     for i in (1, 3, 4):  # the survivors never stop estimating, and stay exact throughout
-        after = err[i - 1, round(sc.fixed_time / sc.dt) + 10 :]
+        after = err[i - 1, round(sc.fixed_time / sc.system.dt) + 10 :]
         assert not np.isnan(after).any() and np.max(after) < thr, (i, np.max(after))
 
 

@@ -32,7 +32,7 @@ def linear_run(tmp_path_factory: pytest.TempPathFactory) -> RunRecord:
 
 
 def test_chain_gains_place_the_poles() -> None:
-    m = FiniteTimeMethod(load_scenario(example("paper")).spec())
+    m = FiniteTimeMethod(load_scenario(example("paper")).system)
     rep = m.design_report()
     for d, chans in zip(m.designs, rep["channels"], strict=True):
         off = 0
@@ -57,7 +57,7 @@ def test_chain_gains_place_the_poles() -> None:
 def test_linear_limit_follows_its_error_matrix(linear_run: RunRecord) -> None:
     """With alpha = beta = 1 the core integrates exactly the design report's linear system."""
     sc = load_scenario(example("paper-delay-free"))
-    m = FiniteTimeMethod(sc.spec())
+    m = FiniteTimeMethod(sc.system)
     F = m.linear_error_matrix()
     x0 = sc.x0
     eps0 = np.concatenate(
@@ -66,10 +66,10 @@ def test_linear_limit_follows_its_error_matrix(linear_run: RunRecord) -> None:
             for i, d in enumerate(m.designs, 1)
         ]
     )
-    Xb = np.zeros((sc.N * sc.n, eps0.size))
+    Xb = np.zeros((sc.system.N * sc.system.n, eps0.size))
     off = 0
     for i, d in enumerate(m.designs):
-        Xb[i * sc.n : (i + 1) * sc.n, off : off + d.nz + d.nw] = d.X
+        Xb[i * sc.system.n : (i + 1) * sc.system.n, off : off + d.nz + d.nw] = d.X
         off += d.nz + d.nw
     for t in (1.0, 2.0, 3.0, 5.0):
         ref = Xb @ expm(F * t) @ eps0  # x - x_hat of every agent
@@ -83,12 +83,12 @@ def test_local_order_one_chains_vanish_in_finite_time() -> None:
     """``e' = -l ⌈e⌋^alpha`` has the closed form ``(|e0|^{1-a} - (1-a) l t)^{1/(1-a)}``, zero
     from ``T = |e0|^{1-a} / ((1-a) l)`` on; the chains of agents 1 and 3 are of that kind."""
     sc = load_scenario(example("paper-delay-free"))
-    m = FiniteTimeMethod(sc.spec())
+    m = FiniteTimeMethod(sc.system)
     a = m.alpha
-    K = round(11.5 / sc.dt) + 1
+    K = round(11.5 / sc.system.dt) + 1
     X = sc.plant().trajectory(K)
     Y = sc.sensors().record(X)
-    t = np.arange(K) * sc.dt
+    t = np.arange(K) * sc.system.dt
     for i in (1, 3):
         core, d = m.core(i), m.designs[i - 1]
         assert all(ch.order == 1 for ch in d.channels)
@@ -140,7 +140,8 @@ def test_delay_free_error_reaches_the_floor(free_run: RunRecord, linear_run: Run
     assert max_error(free_run, 5.0) < 1e-2 * max_error(linear_run, 5.0)
     sc = short("paper-delay-free", 8.0)
     coarse = run_scenario(
-        dataclasses.replace(sc, system=dataclasses.replace(sc.system, dt=2 * sc.dt)), "finite-time"
+        dataclasses.replace(sc, system=dataclasses.replace(sc.system, dt=2 * sc.system.dt)),
+        "finite-time",
     )
     fine, wide = _late_error(free_run), _late_error(coarse)
     ratio = float(np.median(wide) / np.median(fine))
@@ -164,9 +165,12 @@ def test_traffic_and_determinism(tmp_path: Path) -> None:
     a = run_scenario(sc, "finite-time")
     b = run_scenario(sc, "finite-time")
     assert np.array_equal(a.xhat, b.xhat)
-    for e in edges(sc.adjacency):
-        assert a.edges[e].messages == sc.K and a.edges[e].floats == sc.n * sc.K
-    assert sum(c.floats for c in a.edges.values()) == sc.n * len(edges(sc.adjacency)) * sc.K
+    for e in edges(sc.system.adjacency):
+        assert a.edges[e].messages == sc.K and a.edges[e].floats == sc.system.n * sc.K
+    assert (
+        sum(c.floats for c in a.edges.values())
+        == sc.system.n * len(edges(sc.system.adjacency)) * sc.K
+    )
 
 
 @pytest.mark.parametrize(
@@ -183,4 +187,4 @@ def test_traffic_and_determinism(tmp_path: Path) -> None:
 def test_bad_options_name_the_key(tmp_path: Path, table: dict[str, object], key: str) -> None:
     sc = with_baselines(tmp_path, "paper", {"finite_time": table})
     with pytest.raises(ValueError, match=f"baselines.finite_time.{key}"):
-        FiniteTimeMethod(sc.spec())
+        FiniteTimeMethod(sc.system)

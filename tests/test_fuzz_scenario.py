@@ -18,6 +18,7 @@ from __future__ import annotations
 import json
 import os
 import re
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -128,7 +129,7 @@ def check_commands(path: Path, method: str, out: Path) -> str:
         assert "\n" not in line and line.startswith(f"fdo: error: {path}: ")
         return line
     sc = load_scenario(path)  # it planned: the same file loads
-    if sc.K * sc.N <= SIMULATE_AT_MOST:
+    if sc.K * sc.system.N <= SIMULATE_AT_MOST:
         args = ["simulate", str(path), "--out", str(out), "--no-figures", "--method", method]
         code, line = _invoke(args)
         assert code in (0, 2), code
@@ -243,11 +244,11 @@ def _structure(p: Plan) -> list[Any]:
     ] + [p.flows]
 
 
-def _systems() -> list[tuple[str, Any, list[np.ndarray], Any]]:
-    out = []
+def _systems() -> list[tuple[str, Any, Sequence[np.ndarray], Any]]:
+    out: list[tuple[str, Any, Sequence[np.ndarray], Any]] = []
     for name in NAMES:
         sc = load_scenario(EXAMPLES / f"{name}.toml")
-        out.append((name, sc.A, sc.C, sc.adjacency))
+        out.append((name, sc.system.A, sc.system.C, sc.system.adjacency))
     for N, seed in ((6, 1), (10, 2), (16, 3)):
         g = generate_system(N, seed)
         out.append((f"generated N={N}", g.A, list(g.C), g.adjacency))
@@ -281,9 +282,12 @@ def test_scaling_a_row_of_C_keeps_the_plan(
 def test_every_row_of_the_paper_in_millivolts() -> None:
     """All rows of all agents at once, by 1e-3 and by 1e3: the paper's plan, unchanged."""
     sc = load_scenario(EXAMPLES / "paper.toml")
-    ref = _structure(build_plan(sc.A, sc.C, sc.adjacency))
+    ref = _structure(build_plan(sc.system.A, sc.system.C, sc.system.adjacency))
     for f in (1e-3, 1e3):
-        assert _structure(build_plan(sc.A, [c * f for c in sc.C], sc.adjacency)) == ref
+        assert (
+            _structure(build_plan(sc.system.A, [c * f for c in sc.system.C], sc.system.adjacency))
+            == ref
+        )
 
 
 @pytest.mark.xfail(strict=True, raises=RuntimeWarning, reason="open: baseline step unstable")

@@ -263,9 +263,11 @@ def _scenario(name: str, tmp: Path) -> Scenario:
 
 
 def _runtimes(sc: Scenario, method: str) -> dict[int, AgentRuntime]:
-    m = make_method(method, sc.spec(), design(sc))
+    m = make_method(method, sc.system, design(sc))
     flows = m.flows()
-    return {i: AgentRuntime(m.core(i), flows, sc.netem, sc.dt) for i in range(1, sc.N + 1)}
+    return {
+        i: AgentRuntime(m.core(i), flows, sc.netem, sc.system.dt) for i in range(1, sc.system.N + 1)
+    }
 
 
 def test_output_sample_faults(tmp_path: Path) -> None:
@@ -463,7 +465,7 @@ def run_bus_with_junk(
     Y = sc.sensors().record(X)
     bus = _Bus(sc, rts, Y, rng, fed=dict.fromkeys(rts, 0))
     bus.expected = {i: Counter() for i in rts}
-    xhat = np.full((sc.N, sc.K, sc.n), np.nan)
+    xhat = np.full((sc.system.N, sc.K, sc.system.n), np.nan)
     todo = list(junk)
 
     def post(i: int) -> None:
@@ -640,7 +642,7 @@ def test_swarm_counts_bad_messages_by_kind(tmp_path: Path) -> None:
     # lands (at 500, a fast host had already carried newer bundles: "reordered" instead).
     k = 1900
     good = Block(o.kind, o.origin, k, o.in_rows, np.zeros(len(o.in_rows)))
-    stranger = next(j for j in range(1, sc.N + 1) if j != 1 and j not in rt.in_links)
+    stranger = next(j for j in range(1, sc.system.N + 1) if j != 1 and j not in rt.in_links)
     link_junk = {
         "link.malformed": b"\xc1",
         "link.version": msgpack.packb({"v": 1, "k": 0}),

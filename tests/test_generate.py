@@ -43,34 +43,36 @@ def test_generated_scenario_loads_plans_and_has_the_promised_shape(
 ) -> None:
     sc = load_scenario(generated[(N, seed)])
     assert sc.warnings == []  # in particular no two agents share a C_i
-    assert sc.N == N
-    assert sc.n == max(2, N // 2) and abs(sc.n - N / 2) <= 1
+    assert sc.system.N == N
+    assert sc.system.n == max(2, N // 2) and abs(sc.system.n - N / 2) <= 1
     # Each agent sees one or two states, one state per output row.
-    for Ci in sc.C:
+    for Ci in sc.system.C:
         assert 1 <= Ci.shape[0] <= 2
         assert all(np.count_nonzero(row) == 1 for row in Ci)
         assert 1 <= np.count_nonzero(Ci.any(axis=0)) <= 2
     # Every output channel is of order <= 4, and the observer's omega covers the largest.
-    orders = [_order(sc.A, row) for Ci in sc.C for row in Ci]
+    orders = [_order(sc.system.A, row) for Ci in sc.system.C for row in Ci]
     assert max(orders) <= 4
-    assert sc.omega[0] == [float(h) for h in range(1, max(orders) + 1)]
-    assert sc.omega_bar[0] == 2.0 and sc.t_delta == 1.0 and sc.dt == 0.001
+    assert sc.system.omega[0] == tuple(float(h) for h in range(1, max(orders) + 1))
+    assert sc.system.omega_bar[0] == 2.0 and sc.system.t_delta == 1.0 and sc.system.dt == 0.001
     # A stable, lightly damped plant.
-    re = np.linalg.eigvals(sc.A).real
+    re = np.linalg.eigvals(sc.system.A).real
     assert np.all(re < 0) and np.all(re >= -1.5)
     # Strongly connected, out-degree 2-3 counting the Hamiltonian cycle (at most N - 1).
-    n_comp, _ = connected_components(sc.adjacency, directed=True, connection="strong")
+    n_comp, _ = connected_components(sc.system.adjacency, directed=True, connection="strong")
     assert n_comp == 1
-    out_deg = sc.adjacency.sum(axis=1)
+    out_deg = sc.system.adjacency.sum(axis=1)
     assert np.all(out_deg >= min(2, N - 1)) and np.all(out_deg <= min(3, N - 1))
-    assert np.all(np.diag(sc.adjacency) == 0)
+    assert np.all(np.diag(sc.system.adjacency) == 0)
     # Both objectives plan, and every route fits tau_bar = longest route x 20 ms, in dt.
     paper = design(sc, "paper")
     bandwidth = design(sc, "bandwidth")
     hops = max((len(f.route) - 1 for f in paper.flows), default=0)
-    assert sc.tau_bar == pytest.approx(math.ceil(round(hops * 0.020 / sc.dt, 6)) * sc.dt)
+    assert sc.system.tau_bar == pytest.approx(
+        math.ceil(round(hops * 0.020 / sc.system.dt, 6)) * sc.system.dt
+    )
     assert max((len(f.route) - 1 for f in bandwidth.flows), default=0) <= hops
-    assert sc.x0.shape == (sc.n,) and np.all(np.abs(sc.x0) <= 1.0)
+    assert sc.x0.shape == (sc.system.n,) and np.all(np.abs(sc.x0) <= 1.0)
 
 
 def test_small_generated_systems_have_exact_cn_sets(

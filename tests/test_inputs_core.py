@@ -24,8 +24,8 @@ from tests.helpers import example
 def _paper_system(q: int = 2, seed: int = 11) -> tuple[np.ndarray, np.ndarray]:
     """The paper example's ``A`` and a random ``B`` (n x q), seeded."""
     sc = load_scenario(example("paper"))
-    B = np.random.default_rng(seed).standard_normal((sc.n, q))
-    return sc.A, B
+    B = np.random.default_rng(seed).standard_normal((sc.system.n, q))
+    return sc.system.A, B
 
 
 def test_zoh_matches_scipy_cont2discrete() -> None:
@@ -253,12 +253,12 @@ def _run_core(
     """
     sc = load_scenario(example("paper"))
     plan = design(sc)
-    spec = dataclasses.replace(sc.spec(), reconstruction=reconstruction, B=B)
+    spec = dataclasses.replace(sc.system, reconstruction=reconstruction, B=B)
     method = KernelMethod(spec, plan)
     cores = {i: method.core(i) for i in range(1, spec.N + 1)}
     K = round(duration / spec.dt)
     U = _multisine(np.arange(K) * spec.dt)
-    X = Plant(sc.A, sc.dt, sc.x0, B=B).trajectory(K, None if B is None else U)
+    X = Plant(sc.system.A, sc.system.dt, sc.x0, B=B).trajectory(K, None if B is None else U)
     due: dict[int, list[Message]] = {}
     est = {i: np.full((K, spec.n), np.nan) for i in cores}
     for k in range(K):
@@ -304,7 +304,7 @@ def test_an_input_system_driven_by_zero_input_is_the_autonomous_observer() -> No
 
 def test_an_input_system_refuses_a_sample_without_the_input() -> None:
     sc = load_scenario(example("paper"))
-    spec = dataclasses.replace(sc.spec(), B=_paper_system()[1])
+    spec = dataclasses.replace(sc.system, B=_paper_system()[1])
     core = KernelMethod(spec, design(sc)).core(1)
     with pytest.raises(ValueError, match=r"^u: "):
         core.observe(0, spec.C[0] @ sc.x0)

@@ -14,6 +14,7 @@ import itertools
 import json
 import math
 import tempfile
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -117,7 +118,9 @@ def _brute_force(
     )
 
 
-def _check_sound(A: np.ndarray, C: list[np.ndarray], adj: np.ndarray) -> tuple[Plan, Plan] | None:
+def _check_sound(
+    A: np.ndarray, C: Sequence[np.ndarray], adj: np.ndarray
+) -> tuple[Plan, Plan] | None:
     """The properties every joint plan has; returns (joint, paper) plans, None if unplannable."""
     try:
         paper = build_plan(A, C, adj, "paper")
@@ -182,7 +185,7 @@ def test_generated_scenarios_joint_is_sound(N: int, seed: int) -> None:
         path = Path(tmp) / "g.toml"
         path.write_text(generate_scenario(N, seed))
         sc = load_scenario(path)
-    assert _check_sound(sc.A, sc.C, sc.adjacency) is not None
+    assert _check_sound(sc.system.A, sc.system.C, sc.system.adjacency) is not None
 
 
 def test_paper_example_stays_at_its_inflow_bound() -> None:

@@ -94,13 +94,13 @@ def test_mean_square_error_matches_the_filters_own_covariance() -> None:
 
 def test_oscillator_reproduces_the_sine_exactly() -> None:
     sc = load_scenario(example("paper-noisy"))
-    C = np.vstack(sc.C)
-    m = refs.model_matched(sc.A, C, sc.dt, sc.process_noise, sc.output_noise.bound)
+    C = np.vstack(sc.system.C)
+    m = refs.model_matched(sc.system.A, C, sc.system.dt, sc.process_noise, sc.output_noise.bound)
     X = sc.plant().trajectory(sc.K)
     z = np.r_[sc.x0, 0.0, sc.process_noise.amplitude]  # w(0) = a [sin 0, cos 0]
     worst = 0.0
     for k in range(sc.K):
-        worst = max(worst, float(np.max(np.abs(z[: sc.n] - X[k]))))
+        worst = max(worst, float(np.max(np.abs(z[: sc.system.n] - X[k]))))
         z = m.Phi @ z
     scale = float(np.max(np.abs(X)))
     print(f"\noscillator model against the plant, {sc.K} samples: {worst:.1e} (|x| {scale:.2f})")
@@ -110,17 +110,17 @@ def test_oscillator_reproduces_the_sine_exactly() -> None:
 def test_model_matched_filter_is_exact_without_output_noise() -> None:
     sc = load_scenario(example("paper-noisy"))
     sc = dataclasses.replace(sc, output_noise=OutputNoise()).with_duration(3.0)
-    C = np.vstack(sc.C)
+    C = np.vstack(sc.system.C)
     X = sc.plant().trajectory(sc.K)
     Y = np.hstack(sc.sensors().record(X))
-    k = round((sc.t_delta + sc.tau_bar) / sc.dt)
+    k = round((sc.system.t_delta + sc.system.tau_bar) / sc.system.dt)
     scale = float(np.max(np.linalg.norm(X, axis=1)))
-    mm = refs.model_matched(sc.A, C, sc.dt, sc.process_noise, 0.0)
+    mm = refs.model_matched(sc.system.A, C, sc.system.dt, sc.process_noise, 0.0)
     e_mm = float(np.max(np.linalg.norm(kalman_filter(mm, Y).xhat[k:] - X[k:], axis=1)))
-    wn, _ = refs.white_noise(sc.A, C, sc.dt, sc.process_noise, 0.0)
+    wn, _ = refs.white_noise(sc.system.A, C, sc.system.dt, sc.process_noise, 0.0)
     e_wn = float(np.max(np.linalg.norm(kalman_filter(wn, Y).xhat[k:] - X[k:], axis=1)))
     print(
-        f"\nnoise-free outputs, after {k * sc.dt:g} s: model-matched {e_mm:.1e}, "
+        f"\nnoise-free outputs, after {k * sc.system.dt:g} s: model-matched {e_mm:.1e}, "
         f"white-noise model {e_wn:.1e} (|x| up to {scale:.2f})"
     )
     assert e_mm <= 1e-8 * scale
@@ -136,7 +136,7 @@ def test_metrics_list_every_reference_labelled() -> None:
     assert set(others) == {refs.RANDOM_WALK, refs.WHITE_NOISE}
     rw = others[refs.RANDOM_WALK]
     assert rw["q"] in refs.Q_GRID
-    assert others[refs.WHITE_NOISE]["q"] == 0.5 * 0.1**2 * sc.dt**2
+    assert others[refs.WHITE_NOISE]["q"] == 0.5 * 0.1**2 * sc.system.dt**2
     # The model-matched filter is the optimal one: below both the tuned and the white model.
     assert d["kalman"]["rms_steady"] < rw["rms_steady"]
     assert d["kalman"]["rms_steady"] < others[refs.WHITE_NOISE]["rms_steady"]

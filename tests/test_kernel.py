@@ -70,17 +70,19 @@ def test_fixed_time_exactness_on_the_paper_channels() -> None:
     # Exact trajectory; every channel's z_hat must equal T_alpha x from t_delta on.
     sc = load_scenario(example("paper"))
     plan = design(sc)
-    dt = sc.dt
-    Phi = expm(sc.A * dt)
+    dt = sc.system.dt
+    Phi = expm(sc.system.A * dt)
     X = np.array([np.linalg.matrix_power(Phi, k) @ sc.x0 for k in range(round(2.0 / dt) + 1)])
     for ap in plan.agents:
         for chp in ap.channels:
-            ch = KernelChannel(chp.a, list(sc.omega[ap.id - 1]), sc.omega_bar[ap.id - 1], dt)
+            ch = KernelChannel(
+                chp.a, list(sc.system.omega[ap.id - 1]), sc.system.omega_bar[ap.id - 1], dt
+            )
             Z = X @ chp.T_alpha.T
             worst = 0.0
             for k, xk in enumerate(X):
                 ch.update(float(chp.c @ xk))
-                if k >= sc.k_delta:
+                if k >= sc.system.k_delta:
                     # Gamma z = Lambda holds on the exact coordinates ...
                     res = ch.gamma() @ Z[k] - ch.lam()
                     assert np.max(np.abs(res)) <= 1e-9 * max(1.0, np.max(np.abs(ch.lam())))
@@ -121,18 +123,18 @@ def test_agents_of_one_system_share_their_propagators_and_get_expm_exactly() -> 
 
     sc = load_scenario(example("paper"))
     plan = design(sc)
-    method = KernelMethod(sc.spec(), plan)
+    method = KernelMethod(sc.system, plan)
     a1, a3 = method.core(1), method.core(3)
     assert a1._back is a3._back  # one table for the system
     for lag in (0, 1, 270, 271):
         back = a3._back.at(lag)
-        assert np.array_equal(back, expm(sc.A * (-lag * sc.dt)))
+        assert np.array_equal(back, expm(sc.system.A * (-lag * sc.system.dt)))
         assert a1._back.at(lag) is back and not back.flags.writeable
     # Another system (here the same grid and -A) has its own table.
-    spec = dataclasses.replace(sc.spec(), A=-sc.A)
+    spec = dataclasses.replace(sc.system, A=-sc.system.A)
     other = KernelMethod(spec, plan).core(1)
     assert other._back is not a1._back
-    assert np.array_equal(other._back.at(5), expm(sc.A * (5 * sc.dt)))
+    assert np.array_equal(other._back.at(5), expm(sc.system.A * (5 * sc.system.dt)))
 
 
 @pytest.mark.parametrize("r", [1, 2, 4])

@@ -34,13 +34,13 @@ def delayed_run() -> RunRecord:
 
 def test_gains_place_the_poles_and_weight_by_the_lyapunov_matrix() -> None:
     sc = load_scenario(example("paper"))
-    m = LuenbergerMethod(sc.spec())
-    for i, (g, Ci) in enumerate(zip(m.gains, sc.C, strict=True), 1):
-        n_i = agent_observability(sc.A, Ci, i).n_i  # Krylov, not the SVD used by the design
+    m = LuenbergerMethod(sc.system)
+    for i, (g, Ci) in enumerate(zip(m.gains, sc.system.C, strict=True), 1):
+        n_i = agent_observability(sc.system.A, Ci, i).n_i  # Krylov, not the SVD used by the design
         assert g.decomposition.n_i == n_i
         np.testing.assert_allclose(g.poles, np.linspace(-2.0, -6.0, n_i))
         # Output injection moves the observable modes to the poles, the rest stay A's.
-        eig = np.linalg.eigvals(sc.A - g.L @ Ci)
+        eig = np.linalg.eigvals(sc.system.A - g.L @ Ci)
         for p in g.poles:
             assert np.min(np.abs(eig - p)) < 1e-6, (i, p, eig)
         assert np.all(np.linalg.eigvalsh(g.M) > 0) and np.allclose(g.M, g.M.T)
@@ -50,7 +50,7 @@ def test_gains_place_the_poles_and_weight_by_the_lyapunov_matrix() -> None:
 
 
 def test_error_matrix_is_hurwitz_on_the_paper_example() -> None:
-    rep = LuenbergerMethod(load_scenario(example("paper")).spec()).design_report()
+    rep = LuenbergerMethod(load_scenario(example("paper")).system).design_report()
     assert rep["stable"] and rep["strongly_connected"]
     # baselines.md found -1.34 for poles -2..-6, k = 10, gamma = 5 with its own script.
     assert rep["max_real_part"] == pytest.approx(-1.34, abs=0.01)
@@ -68,16 +68,18 @@ def _held_deviation(sc: Scenario, m: LuenbergerMethod, e0: np.ndarray, t: float)
     ``x_hat_j' = A x + e_j'`` and ``e' = F e``: the deviation ``d`` from ``expm(F t) e0``
     solves ``d' = F d + B_x x + B_e e``, one matrix exponential of ``(x, e, d)``.
     """
-    n, N = sc.n, sc.N
+    n, N = sc.system.n, sc.system.N
     Nn = N * n
-    W = np.asarray(sc.adjacency.T, dtype=np.float64)  # W[i, j] = 1 iff j sends to i
+    W = np.asarray(sc.system.adjacency.T, dtype=np.float64)  # W[i, j] = 1 iff j sends to i
     F = m.error_matrix()
-    gain = -(sc.dt / 2) * m.gamma * block_diag(*[g.M for g in m.gains]) @ np.kron(W, np.eye(n))
+    gain = (
+        -(sc.system.dt / 2) * m.gamma * block_diag(*[g.M for g in m.gains]) @ np.kron(W, np.eye(n))
+    )
     aug = np.zeros((n + 2 * Nn, n + 2 * Nn))
-    aug[:n, :n] = sc.A
+    aug[:n, :n] = sc.system.A
     aug[n : n + Nn, n : n + Nn] = F
     aug[n + Nn :, n + Nn :] = F
-    aug[n + Nn :, :n] = gain @ np.kron(np.ones((N, 1)), sc.A)
+    aug[n + Nn :, :n] = gain @ np.kron(np.ones((N, 1)), sc.system.A)
     aug[n + Nn :, n : n + Nn] = gain @ F
     z = expm(aug * t) @ np.concatenate([sc.x0, e0, np.zeros(Nn)])
     return np.asarray(z[n + Nn :])
@@ -88,7 +90,7 @@ def test_delay_free_error_follows_the_error_matrix(tmp_path: Path, free_run: Run
     with the neighbours extended along their slope; held, they add the O(dt) deviation that
     :func:`_held_deviation` predicts from the design alone."""
     sc = load_scenario(example("paper-delay-free"))
-    m = LuenbergerMethod(sc.spec())
+    m = LuenbergerMethod(sc.system)
     F = m.error_matrix()
     held = run_scenario(
         with_baselines(tmp_path, "paper-delay-free", {"luenberger": {"hold": "zero"}}),
@@ -136,16 +138,20 @@ def test_rk4_linear_is_the_four_stage_rk4() -> None:
 
 def test_every_edge_carries_the_full_state_every_sample(delayed_run: RunRecord) -> None:
     sc = load_scenario(example("paper"))
-    K, n = sc.K, sc.n
-    assert set(delayed_run.edges) == set(edges(sc.adjacency))
-    for e in edges(sc.adjacency):
+    K, n = sc.K, sc.system.n
+    assert set(delayed_run.edges) == set(edges(sc.system.adjacency))
+    for e in edges(sc.system.adjacency):
         assert delayed_run.edges[e].messages == K and delayed_run.edges[e].floats == n * K
-    assert sum(c.floats for c in delayed_run.edges.values()) == n * len(edges(sc.adjacency)) * K
+    assert (
+        sum(c.floats for c in delayed_run.edges.values()) == n * len(edges(sc.system.adjacency)) * K
+    )
     # The last D samples' messages are still in flight when the run ends.
     got = [a.floats_received for a in delayed_run.agents]
-    assert got == [n * len(in_neighbours(sc.adjacency, i)) * (K - sc.D) for i in (1, 2, 3, 4)]
+    assert got == [
+        n * len(in_neighbours(sc.system.adjacency, i)) * (K - sc.system.D) for i in (1, 2, 3, 4)
+    ]
     assert all(a.bad_messages == 0 for a in delayed_run.agents)
-    m = make_method("luenberger", sc.spec(), design(sc))
+    m = make_method("luenberger", sc.system, design(sc))
     assert all(f.floats == n and f.start == 0 and f.kind == KIND_X for f in m.flows())
 
 
@@ -163,7 +169,7 @@ def test_initial_estimates_are_seeded_per_agent(tmp_path: Path) -> None:
     # 50 samples: shorter than t_delta, which with_duration refuses (the kernel's fixed time
     # must fall inside the run); the baseline has no t_delta, so replace the value directly.
     sc = dataclasses.replace(sc, duration=0.05)
-    a, b = LuenbergerMethod(sc.spec()), LuenbergerMethod(sc.spec())
+    a, b = LuenbergerMethod(sc.system), LuenbergerMethod(sc.system)
     x0 = np.array([a.initial[i] for i in (1, 2, 3, 4)])
     assert np.array_equal(x0, np.array([b.initial[i] for i in (1, 2, 3, 4)]))
     assert np.abs(x0).max() <= 5.0 and np.abs(x0).max() > 1.0
@@ -208,12 +214,12 @@ def test_neighbour_hold_keeps_the_newest_sample() -> None:
 def test_bad_options_name_the_key(tmp_path: Path, table: dict[str, object], key: str) -> None:
     sc = with_baselines(tmp_path, "paper", {"luenberger": table})
     with pytest.raises(ValueError, match=f"baselines.luenberger.{key}"):
-        LuenbergerMethod(sc.spec())
+        LuenbergerMethod(sc.system)
 
 
 def test_poles_override(tmp_path: Path) -> None:
     sc = with_baselines(tmp_path, "paper", {"luenberger": {"poles": [-1.0, -3.0]}})
-    rep = LuenbergerMethod(sc.spec()).design_report()
+    rep = LuenbergerMethod(sc.system).design_report()
     assert rep["poles"][1] == [-1.0, -1.5, -2.0, -2.5, -3.0] and rep["poles"][2] == [-1.0]
 
 
@@ -221,8 +227,8 @@ def test_poles_override(tmp_path: Path) -> None:
 def test_cores_refuse_to_run_ahead(method: str) -> None:
     """x_hat_i(t_k) depends on what estimate(k - 1) received: observe(k) may not come first."""
     sc = load_scenario(example("paper"))
-    core = make_method(method, sc.spec(), design(sc)).core(1)
-    y = sc.C[0] @ sc.x0
+    core = make_method(method, sc.system, design(sc)).core(1)
+    y = sc.system.C[0] @ sc.x0
     assert getattr(core, "lockstep", False)
     core.observe(0, y)
     with pytest.raises(ValueError, match="lock-step"):

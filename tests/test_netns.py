@@ -139,12 +139,16 @@ def test_netns_run_is_bit_identical_to_simulate(tmp_path: Path, name: str) -> No
     assert np.array_equal(_bits(tr["xhat"]), _bits(ref.xhat))
     assert np.array_equal(tr["x"], ref.x)
     # Every process (router, plant, recorder, N agents) in a network namespace of its own.
-    assert len(probe.ns_inodes) == sc.N + 3, probe.ns_inodes
-    assert len(set(probe.ns_inodes.values())) == sc.N + 3
+    assert len(probe.ns_inodes) == sc.system.N + 3, probe.ns_inodes
+    assert len(set(probe.ns_inodes.values())) == sc.system.N + 3
     desc = json.loads((out / "netns.json").read_text())
     hosts = desc["hosts"]
-    assert sorted(h["role"] for h in hosts) == ["agent"] * sc.N + ["plant", "recorder", "router"]
-    assert len({h["address"] for h in hosts} | {desc["launcher"]["address"]}) == sc.N + 4
+    assert sorted(h["role"] for h in hosts) == ["agent"] * sc.system.N + [
+        "plant",
+        "recorder",
+        "router",
+    ]
+    assert len({h["address"] for h in hosts} | {desc["launcher"]["address"]}) == sc.system.N + 4
     router = next(h for h in hosts if h["role"] == "router")["address"]
     # An agent's only TCP connection is its session with the router (client mode).
     assert probe.agent1_peers == [f"{router}:7447"], probe.agent1_peers
@@ -160,7 +164,7 @@ def test_netns_run_is_bit_identical_to_simulate(tmp_path: Path, name: str) -> No
     assert _leftovers(net.tag) == []
     print(
         f"\nnetns {name}: {wall:.1f} s wall, setup {net.setup_seconds:.2f} s, "
-        f"teardown {net.teardown_seconds:.2f} s, {sc.N + 3} namespaces in {net.subnet}"
+        f"teardown {net.teardown_seconds:.2f} s, {sc.system.N + 3} namespaces in {net.subnet}"
     )
 
 

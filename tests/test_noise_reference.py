@@ -44,7 +44,7 @@ OLD = ([1.0, 2.0, 3.0, 4.0, 5.0], 2.0)
 
 def _window(sc: Scenario) -> tuple[float, float]:
     """The window of ``rms_steady``: samples ``K // 2 .. K - 1``, in seconds."""
-    return (sc.K // 2 * sc.dt, (sc.K - 1) * sc.dt)
+    return (sc.K // 2 * sc.system.dt, (sc.K - 1) * sc.system.dt)
 
 
 def _ms(xhat: np.ndarray, x: np.ndarray) -> float:
@@ -56,14 +56,14 @@ def _expected_rms(sc: Scenario) -> np.ndarray:
     """Per agent, ``sqrt(E[mean square error])`` over the window, derived without a seed."""
     noise = expected_noise_rms(sc, design(sc), window=_window(sc))
     clean = run_scenario(dataclasses.replace(sc, output_noise=OutputNoise()), "kernel")
-    dist = [_ms(clean.xhat[i], clean.x) for i in range(sc.N)]
+    dist = [_ms(clean.xhat[i], clean.x) for i in range(sc.system.N)]
     return np.sqrt(np.square(noise) + np.asarray(dist))
 
 
 def _spread(sc: Scenario, seeds: int) -> tuple[float, float]:
     """The range of measured / expected RMS (module docstring): ``nu = seeds W / tau_c``."""
     w0, w1 = _window(sc)
-    tau_c = 1.0 / min(min(om) for om in sc.omega)
+    tau_c = 1.0 / min(min(om) for om in sc.system.omega)
     nu = seeds * (w1 - w0) / tau_c
     return (
         float(np.sqrt(chi2.ppf(P_TAIL, nu) / nu)),
@@ -74,7 +74,7 @@ def _spread(sc: Scenario, seeds: int) -> tuple[float, float]:
 def _measured_rms(sc: Scenario, seeds: list[int]) -> np.ndarray:
     """Per agent, the RMS over the window pooled over ``seeds`` (all their samples)."""
     ms = [
-        [_ms(r.xhat[i], r.x) for i in range(sc.N)]
+        [_ms(r.xhat[i], r.x) for i in range(sc.system.N)]
         for r in (
             run_scenario(
                 dataclasses.replace(sc, system=dataclasses.replace(sc.system, seed=s)), "kernel"
@@ -93,8 +93,10 @@ def _kalman_rms(sc: Scenario, seeds: list[int]) -> float:
         X = sc_s.plant().trajectory(sc.K)
         Xs.append(X)
         Ys.append(np.hstack(sc_s.sensors().record(X)))
-    m = refs.model_matched(sc.A, np.vstack(sc.C), sc.dt, sc.process_noise, sc.output_noise.bound)
-    xk, *_ = kalman_filter_batch(m.Phi, m.H, m.Q[None], m.R, m.P0, np.array(Ys), sc.n)
+    m = refs.model_matched(
+        sc.system.A, np.vstack(sc.system.C), sc.system.dt, sc.process_noise, sc.output_noise.bound
+    )
+    xk, *_ = kalman_filter_batch(m.Phi, m.H, m.Q[None], m.R, m.P0, np.array(Ys), sc.system.n)
     return float(np.sqrt(np.mean([_ms(x, X) for x, X in zip(xk[0], Xs, strict=True)])))
 
 
@@ -111,9 +113,11 @@ def _table(label: str, got: np.ndarray, exp: np.ndarray, ref: float) -> str:
 def test_every_agent_within_the_spread_of_its_expected_rms() -> None:
     """The scenario's own noise (seed 0), one 2.5 s window: nu = 2.5."""
     sc = load_scenario(example("paper-noisy"))
-    exp, got = _expected_rms(sc), _measured_rms(sc, [sc.seed])
+    exp, got = _expected_rms(sc), _measured_rms(sc, [sc.system.seed])
     lo, hi = _spread(sc, 1)
-    report = _table(f"seed {sc.seed}, spread {lo:.2f} .. {hi:.2f}", got, exp, _kalman_rms(sc, [0]))
+    report = _table(
+        f"seed {sc.system.seed}, spread {lo:.2f} .. {hi:.2f}", got, exp, _kalman_rms(sc, [0])
+    )
     print("\n" + report)
     assert np.all((got >= lo * exp) & (got <= hi * exp)), report
 
@@ -122,9 +126,12 @@ def test_the_same_parameters_are_exact_without_noise() -> None:
     sc = load_scenario(example("paper-noisy"))
     clean = dataclasses.replace(sc, output_noise=OutputNoise(), process_noise=ProcessNoise())
     run = run_scenario(clean, "kernel")
-    k = round((sc.t_delta + sc.tau_bar) / sc.dt)
+    k = round((sc.system.t_delta + sc.system.tau_bar) / sc.system.dt)
     worst = float(np.linalg.norm(run.xhat[:, k:] - run.x[None, k:], axis=2).max())
-    print(f"\nnoise-free, omega = {sc.omega[0]}, omega_bar = {sc.omega_bar[0]}: {worst:.2e}")
+    print(
+        f"\nnoise-free, omega = {sc.system.omega[0]}, omega_bar = {sc.system.omega_bar[0]}: "
+        f"{worst:.2e}"
+    )
     assert worst <= 1e-6
 
 
@@ -135,7 +142,7 @@ def test_pooled_over_noise_seeds() -> None:
     old_sc = dataclasses.replace(
         sc,
         system=dataclasses.replace(
-            sc.system, omega=(tuple(OLD[0]),) * sc.N, omega_bar=(OLD[1],) * sc.N
+            sc.system, omega=(tuple(OLD[0]),) * sc.system.N, omega_bar=(OLD[1],) * sc.system.N
         ),
     )
     lo, hi = _spread(sc, len(SEEDS))

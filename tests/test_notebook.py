@@ -80,7 +80,7 @@ def _max_after(run: fdo.Run, i: int) -> float:
     # t_delta + tau_bar on
     sc = run.scenario
     e = np.linalg.norm(run.xhat[i] - run.x, axis=1)
-    return float(np.nanmax(e[run.t >= sc.t_delta + sc.tau_bar - 1e-9]))
+    return float(np.nanmax(e[run.t >= sc.system.t_delta + sc.system.tau_bar - 1e-9]))
 
 
 def _rms(run: fdo.Run, i: int, a: float, b: float) -> float:

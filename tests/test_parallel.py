@@ -97,12 +97,12 @@ def test_workers_give_the_run_of_one_process_to_the_last_bit(
     _same(many, one)
     # ... and both are the run itself: every estimate there after the fixed time, exact for
     # the kernel method (the examples are noise-free), as one process was before workers.
-    k = sc.k_delta + sc.D
+    k = sc.system.k_delta + sc.system.D
     assert np.isfinite(one.xhat[:, k:]).all()
     if method == "kernel":
         assert np.abs(one.xhat[:, k:] - one.x[None, k:]).max() < 1e-6
     flows = method_for(sc, design(sc), method).flows()
-    owner = {i: g for g, ids in enumerate(groups_of(sc.N, workers, flows)) for i in ids}
+    owner = {i: g for g, ids in enumerate(groups_of(sc.system.N, workers, flows)) for i in ids}
     across = sum(e.messages for (u, v), e in many.edges.items() if owner[u] != owner[v])
     # Bundles crossed between the processes, and were counted the same: at least one per
     # sample from its start on every link between groups that carries an origin's own rows
@@ -164,12 +164,12 @@ class _DyingMethod:
 def test_a_failing_worker_is_a_clear_error_not_a_hang(tmp_path: Path, how: str, said: str) -> None:
     sc = short_file(tmp_path, "paper", 1.6)
     inner = method_for(sc, design(sc), "kernel")
-    victim = groups_of(sc.N, 2, inner.flows())[1][0]  # an agent of the child's group
+    victim = groups_of(sc.system.N, 2, inner.flows())[1][0]  # an agent of the child's group
     m = _DyingMethod(inner, victim=victim, how=how)
     X = sc.plant().trajectory(sc.K)
     Y = sc.sensors().record(X)
     with pytest.raises(RunError, match=said):
-        run_method(m, X, Y, sc.netem, sc.dt, sc.adjacency, workers=2)
+        run_method(m, X, Y, sc.netem, sc.system.dt, sc.system.adjacency, workers=2)
 
 
 def test_fdo_simulate_with_workers_writes_the_same_trace(tmp_path: Path) -> None:

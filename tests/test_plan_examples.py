@@ -26,13 +26,13 @@ def test_ring_needs_multihop_routes() -> None:
     # Relayed rows cross every edge of their route: on the ring the routes are forced, so
     # the unicast loads follow from the rows each agent is owed (cycle_loads), and every agent
     # is owed exactly the n - n_i rows it cannot observe (n_i by Krylov rank, not by the plan).
-    n_i = [agent_observability(sc.A, Ci, i).n_i for i, Ci in enumerate(sc.C, 1)]
+    n_i = [agent_observability(sc.system.A, Ci, i).n_i for i, Ci in enumerate(sc.system.C, 1)]
     assert [sum(map(len, p.agent(i).rows.values())) for i in (1, 2, 3, 4)] == [
-        sc.n - m for m in n_i
+        sc.system.n - m for m in n_i
     ]
     rows = {a.id: a.rows for a in p.agents}
-    assert p.unicast_edge_loads() == cycle_loads(rows, sc.N)
-    assert p.float_hops == sum(cycle_loads(rows, sc.N).values())
+    assert p.unicast_edge_loads() == cycle_loads(rows, sc.system.N)
+    assert p.float_hops == sum(cycle_loads(rows, sc.system.N).values())
     # Shared delivery: an origin's rows cross an edge once, the union of what the flows over
     # it need (3 -> 4 carries agent 3's rows for 4, 1 and 2).
     for e, load in p.edge_loads().items():
@@ -46,7 +46,7 @@ def test_ring_needs_multihop_routes() -> None:
 
 def test_leader_graph_is_not_strongly_connected() -> None:
     sc = load_scenario(example("leader-not-strongly-connected"))
-    assert not is_strongly_connected(sc.adjacency)
+    assert not is_strongly_connected(sc.system.adjacency)
     p = design(sc)
     leader = p.agent(1)
     assert leader.full_state and leader.n_i == 6 and leader.cn == ()

@@ -23,8 +23,8 @@ def test_paper_numbers_in_process() -> None:
     assert p.proposed_floats_per_sample == 11
     assert p.luenberger_floats_per_sample == 36
     # n_i is the rank of obsv(A, C_i), computed independently here.
-    for a, Ci in zip(p.agents, sc.C, strict=True):
-        assert a.n_i == np.linalg.matrix_rank(obsv(sc.A, Ci))
+    for a, Ci in zip(p.agents, sc.system.C, strict=True):
+        assert a.n_i == np.linalg.matrix_rank(obsv(sc.system.A, Ci))
     # Agent 1's two rows are each an order-1 channel; agent 4 has one order-5 channel
     # (its second row is twice the first, so it is dropped).
     assert [ch.order for ch in p.agent(1).channels] == [1, 1]
@@ -48,7 +48,7 @@ def test_canonical_coordinates_follow_the_companion_dynamics() -> None:
     sc = load_scenario(example("paper"))
     for a in design(sc).agents:
         for ch in a.channels:
-            np.testing.assert_allclose(ch.T_alpha @ sc.A, ch.A_z @ ch.T_alpha, atol=1e-9)
+            np.testing.assert_allclose(ch.T_alpha @ sc.system.A, ch.A_z @ ch.T_alpha, atol=1e-9)
             np.testing.assert_allclose(ch.T_alpha[0], ch.c)
 
 

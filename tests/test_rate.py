@@ -50,11 +50,11 @@ def test_send_every_10_is_exact_after_the_fixed_time_and_sends_every_tenth_sampl
     assert sc.fixed_time == pytest.approx(1.0 + 0.27 + 9 * 0.001)
     run = run_scenario(sc)
     e = _err(run)
-    k_first = sc.k_delta + sc.D  # the rows of t_delta arrive after the 0.27 s delay
+    k_first = sc.system.k_delta + sc.system.D  # the rows of t_delta arrive after the 0.27 s delay
     # Every agent here needs its CN members' rows: nothing to estimate before they arrive.
     assert np.isnan(e[:, :k_first]).all()
     scale = float(np.abs(run.x).max())
-    assert float(np.nanmax(e[:, round(sc.fixed_time / sc.dt) :])) < 1e-8 * scale
+    assert float(np.nanmax(e[:, round(sc.fixed_time / sc.system.dt) :])) < 1e-8 * scale
     assert float(np.nanmax(e[:, k_first:])) < 1e-8 * scale  # and already from t_delta + tau_bar
     # Each origin sends the samples k_delta, k_delta + 10, ...; a relay forwards them 270
     # samples later (the constant delay). Floats per edge follow from the trees alone.
@@ -64,8 +64,8 @@ def test_send_every_10_is_exact_after_the_fixed_time_and_sends_every_tenth_sampl
         for tree in plan.trees.values():
             if (u, v) not in tree.rows:
                 continue
-            lag = (len(tree.path(u)) - 1) * sc.D  # hops before u, 0.27 s each
-            sends = [s for s in range(sc.k_delta, K, 10) if s + lag < K]
+            lag = (len(tree.path(u)) - 1) * sc.system.D  # hops before u, 0.27 s each
+            sends = [s for s in range(sc.system.k_delta, K, 10) if s + lag < K]
             want += len(tree.rows[(u, v)]) * len(sends)
         assert c.floats == want, (u, v)
     m1 = run_scenario(short_file(_dir(tmp_path, "m1"), "paper", 1.6))
@@ -81,9 +81,9 @@ def test_event_trigger_sends_heartbeats_only_without_noise_and_stays_exact(
     ref = run_scenario(short_file(_dir(tmp_path, "m1"), "ring-multihop", 1.6))
     e = _err(run)
     scale = float(np.abs(run.x).max())
-    assert float(np.nanmax(e[:, round(sc.fixed_time / sc.dt) :])) < 1e-8 * scale
+    assert float(np.nanmax(e[:, round(sc.fixed_time / sc.system.dt) :])) < 1e-8 * scale
     # Same estimates as sending every sample, to rounding: the prediction is exact.
-    k0 = sc.k_delta + sc.D
+    k0 = sc.system.k_delta + sc.system.D
     assert np.allclose(run.xhat[:, k0:], ref.xhat[:, k0:], atol=1e-8 * scale)
     msgs = sum(c.messages for c in run.edges.values())
     floats = sum(c.floats for c in run.edges.values())
@@ -91,7 +91,7 @@ def test_event_trigger_sends_heartbeats_only_without_noise_and_stays_exact(
     assert msgs < sum(c.messages for c in ref.edges.values()) / 10
     assert nbytes < sum(c.payload_bytes for c in ref.edges.values()) / 10
     # Rows of the heartbeats only: ceil((K - k_delta) / H) sends per origin at most.
-    sends = -(-(sc.K - sc.k_delta) // 40)
+    sends = -(-(sc.K - sc.system.k_delta) // 40)
     assert floats <= sends * sum(len(r) for t in design(sc).trees.values() for r in t.rows.values())
     assert floats > 0
 
@@ -111,12 +111,12 @@ def test_event_links_carry_a_watermark_every_heartbeat_and_never_deadlock(
     sent: dict[tuple[int, int], set[int]] = {}
     for src, dst, a, _, _ in run.netem.rows:
         sent.setdefault((src, dst), set()).add(a)
-    grid = {a for a in range(sc.k_delta, sc.K) if a % H == 0} | {sc.K - 1}
+    grid = {a for a in range(sc.system.k_delta, sc.K) if a % H == 0} | {sc.K - 1}
     used = {e for t in design(sc).trees.values() for e in t.rows}
     assert used and all(grid <= sent[e] for e in used)
     assert (sum(c.lost for c in run.edges.values()) > 0) == (loss > 0)
     scale = float(np.abs(run.x).max())
-    assert float(np.nanmax(_err(run)[:, round(sc.fixed_time / sc.dt) :])) < 1e-8 * scale
+    assert float(np.nanmax(_err(run)[:, round(sc.fixed_time / sc.system.dt) :])) < 1e-8 * scale
 
 
 def test_event_trigger_fires_on_drift() -> None:
@@ -234,7 +234,7 @@ def test_rate_study_reports_bytes_against_rms_with_table_and_figure(tmp_path: Pa
     assert m10.payload_bytes * 10 == pytest.approx(m1.payload_bytes, rel=0.03)
     assert ev.messages < m1.messages
     assert all(np.isfinite(r.rms).all() for r in study.rows)
-    assert m10.fixed_time == pytest.approx(sc.t_delta + sc.tau_bar + 9 * sc.dt)
+    assert m10.fixed_time == pytest.approx(sc.system.t_delta + sc.system.tau_bar + 9 * sc.system.dt)
     v = run_variant("scenario", sc.name, sc, ["kernel"], tmp_path / "out")
     doc = write_report(tmp_path / "out", [v], False, study)
     text = (tmp_path / "out" / "report.md").read_text()

@@ -81,13 +81,13 @@ def test_virtual_lookahead_sends_frames_and_stays_bit_identical(tmp_path: Path) 
         assert sum(len(b) for b in inner) == c.payload_bytes
         assert [decode(b).sample for b in inner] == sorted(decode(b).sample for b in inner)
         # ... in far fewer wire messages: every frame but the last holds D samples' bundles.
-        D = lookahead(sc.netem, s, d, sc.dt)
+        D = lookahead(sc.netem, s, d, sc.system.dt)
         assert D == 270
         assert len(wire) <= math.ceil(c.messages / D), (s, d, len(wire), c.messages)
         assert len(wire) * 50 < sc.K
     assert used >= 3
     # The plant's outputs: batches, every sample exactly once per agent.
-    for i in range(1, sc.N + 1):
+    for i in range(1, sc.system.N + 1):
         ys = tap.msgs[f"fdo/@v1/{m['run']}/y/{i}"]
         ks: list[int] = []
         for data in ys:
@@ -108,8 +108,8 @@ def test_wall_clock_ring_frames_each_bundle_within_its_own_delay(tmp_path: Path)
     for a in m["agents"]:
         assert a["max_error_after_fixed_time"] <= 1e-6
     print("\nring, wall clock: late", [a["late_messages"] for a in m["agents"]])
-    M = math.ceil(WALL_MARGIN / sc.dt - 1e-9)
-    hops = HopTable(sc.netem, sc.dt)
+    M = math.ceil(WALL_MARGIN / sc.system.dt - 1e-9)
+    hops = HopTable(sc.netem, sc.system.dt)
     for e in m["edges"]:
         s, d = e["src"], e["dst"]
         wire = tap.msgs.get(f"fdo/@v1/{m['run']}/link/{s}/{d}", [])
@@ -124,7 +124,7 @@ def test_wall_clock_ring_frames_each_bundle_within_its_own_delay(tmp_path: Path)
         # is made, and the held bundles leave together when the first of them must. A sender
         # behind real time makes several samples at once and can only merge frames.
         lags = {a: hops.lag(s, d, a) for a in samples}
-        floor = lookahead(sc.netem, s, d, sc.dt)  # a lost bundle: the link's minimum delay
+        floor = lookahead(sc.netem, s, d, sc.system.dt)  # a lost bundle: the link's minimum delay
         frames = _frames_by_rule(
             samples, {a: floor if h is None else h for a, h in lags.items()}, M
         )
@@ -158,7 +158,7 @@ def test_consumer_receives_every_agents_estimate_every_sample(tmp_path: Path) ->
         if proc or not eps:
             return
         argv = [sys.executable, str(ROOT / "examples" / "consumer.py"), "--run", run]
-        argv += ["--agents", str(sc.N), "--samples", str(sc.K), "--timeout", "90"]
+        argv += ["--agents", str(sc.system.N), "--samples", str(sc.K), "--timeout", "90"]
         for e in eps:
             argv += ["--connect", e]
         proc.append(subprocess.Popen(argv, stdout=subprocess.PIPE, text=True))
@@ -173,7 +173,7 @@ def test_consumer_receives_every_agents_estimate_every_sample(tmp_path: Path) ->
     res = json.loads(out)
     xhat = np.load(tmp_path / "run" / "trace.npz")["xhat"]
     print("\nconsumer:", {i: (v["first"], v["latency_ms"]) for i, v in res.items()})
-    for i in range(1, sc.N + 1):
+    for i in range(1, sc.system.N + 1):
         v = res[str(i)]
         # From its subscription on (it starts beside the run), every sample, once, in order.
         assert v["last"] == sc.K - 1 and v["missing"] == 0 and v["in_order"]

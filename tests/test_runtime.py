@@ -33,17 +33,17 @@ def run_on_random_bus(
 ) -> tuple[np.ndarray, dict[tuple[int, int], EdgeCount]]:
     rng = random.Random(seed)
     plan = design(sc)
-    m = make_method(method, sc.spec(), plan)
+    m = make_method(method, sc.system, plan)
     flows = m.flows()
     X = sc.plant().trajectory(sc.K)
     Y = sc.sensors().record(X)
     drv = {
-        i: AgentDriver(AgentRuntime(m.core(i), flows, sc.netem, sc.dt), sc.K)
-        for i in range(1, sc.N + 1)
+        i: AgentDriver(AgentRuntime(m.core(i), flows, sc.netem, sc.system.dt), sc.K)
+        for i in range(1, sc.system.N + 1)
     }
     links: dict[tuple[int, int], deque[bytes]] = {}
     ys = dict.fromkeys(drv, 0)
-    xhat = np.full((sc.N, sc.K, sc.n), np.nan)
+    xhat = np.full((sc.system.N, sc.K, sc.system.n), np.nan)
 
     def post(i: int) -> None:
         for f in drv[i].sends():
@@ -124,7 +124,7 @@ def test_bursty_loss_is_counted_in_whole_windows(tmp_path: Path) -> None:
     assert all(len(v) == 1 for v in by_window.values())  # a window is lost whole or not at all
     assert any(v == {True} for v in by_window.values())
     assert run.edges[(4, 1)].lost == int(lost[:, 4].sum()) > L
-    k_fixed = sc.k_delta + sc.D
+    k_fixed = sc.system.k_delta + sc.system.D
     err = np.linalg.norm(run.xhat[:, k_fixed:] - run.x[None, k_fixed:], axis=2)
     assert err.max() <= 1e-6
 
@@ -148,7 +148,7 @@ def test_a_shared_relay_carries_the_union_of_rows_once(tmp_path: Path) -> None:
     assert {1, 2} <= set(need)
     union = len(need[1] | need[2] | need.get(4, set()))
     run = run_scenario(sc, "kernel")
-    sending = sc.K - sc.k_delta
+    sending = sc.K - sc.system.k_delta
     # 3 -> 4 carries 3's rows for 4, 1 and 2 once: the union, not the sum.
     assert run.edges[(3, 4)].floats == union * sending
     unicast = sum(len(r) for r in need.values())
@@ -160,24 +160,26 @@ def test_a_shared_relay_carries_the_union_of_rows_once(tmp_path: Path) -> None:
 def test_foreign_bundles_are_counted_and_dropped(tmp_path: Path) -> None:
     sc = _short("ring-multihop", tmp_path)
     plan = design(sc)
-    m = make_method("kernel", sc.spec(), plan)
-    rt1 = AgentRuntime(m.core(1), m.flows(), sc.netem, sc.dt)
+    m = make_method("kernel", sc.system, plan)
+    rt1 = AgentRuntime(m.core(1), m.flows(), sc.netem, sc.system.dt)
     # Agent 1 relays 3's rows (3 -> 4 -> 1 -> 2) and receives from 3 (via 4) and from 4.
     assert sorted(rt1.relays) == [3]
     assert sorted(rt1.inbound) == [3, 4]
     assert rt1.in_links == [4]
-    block = Block(KIND_Z, 3, sc.k_delta, (0, 1), np.zeros(2))
+    block = Block(KIND_Z, 3, sc.system.k_delta, (0, 1), np.zeros(2))
     # From a sender that is no tree parent of agent 1: the whole bundle is dropped, uncounted.
-    rt1.on_link(2, Bundle(sc.k_delta, 0, (block,)), 10)
+    rt1.on_link(2, Bundle(sc.system.k_delta, 0, (block,)), 10)
     assert rt1.bad == 1 and not rt1.edges
     # From the right parent, but rows that are not the tree's (3 -> 4 -> 1 carries the union
     # of what 1 and 2 need): dropped too.
     assert rt1.origins[3].in_rows != (0, 1)
-    rt1.on_link(4, Bundle(sc.k_delta, 0, (block,)), 10)
+    rt1.on_link(4, Bundle(sc.system.k_delta, 0, (block,)), 10)
     assert rt1.bad == 2 and not rt1.edges
     # The right rows are taken and counted; the same sample again is a duplicate.
     rows = rt1.origins[3].in_rows
-    good = Bundle(sc.k_delta, 0, (Block(KIND_Z, 3, sc.k_delta, rows, np.zeros(len(rows))),))
+    good = Bundle(
+        sc.system.k_delta, 0, (Block(KIND_Z, 3, sc.system.k_delta, rows, np.zeros(len(rows))),)
+    )
     rt1.on_link(4, good, 10)
     assert rt1.bad == 2 and rt1.edges[4].messages == 1
     rt1.on_link(4, good, 10)

@@ -45,7 +45,7 @@ def test_with_duration_checks_what_loading_checks(seconds: float, match: str) ->
 
 
 def test_helpers_edit_values_not_text(tmp_path: Path) -> None:
-    assert short("paper", 1.5, seed=3).seed == 3
+    assert short("paper", 1.5, seed=3).system.seed == 3
     sc = short_file(tmp_path, "ring-multihop", 1.6, {"network": {"edge": [edge(4, 1, loss=0.2)]}})
     assert sc.duration == 1.6 and sc.netem.edges[(4, 1)].loss == 0.2
     # Edits the format does not know fail at load time instead of changing nothing.

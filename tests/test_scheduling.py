@@ -73,7 +73,7 @@ def test_every_node_runs_at_sched_fifo_when_asked(tmp_path: Path) -> None:
     # The plant one above the agents (its tick is the clock), the recorder at theirs while it
     # collects: it drops back to ordinary scheduling to write the run (figures are long work).
     rec = seen.pop("recorder")
-    assert seen == {**{f"agent {i}": fifo for i in range(1, sc.N + 1)}, "plant": plant}
+    assert seen == {**{f"agent {i}": fifo for i in range(1, sc.system.N + 1)}, "plant": plant}
     assert fifo <= rec <= fifo | {(os.SCHED_OTHER, 0)}
     # ... and each says so in metrics.json, as the kernel had it.
     for a in m.agents:
@@ -81,7 +81,7 @@ def test_every_node_runs_at_sched_fifo_when_asked(tmp_path: Path) -> None:
         assert (a.record.process.scheduling, a.record.process.refused) == (f"fifo:{PRIO}", None)
     assert m.extra["plant"]["process"]["scheduling"] == f"fifo:{PRIO + 1}"
     assert m.extra["recorder"]["process"]["scheduling"] == f"fifo:{PRIO}"
-    agents = ", ".join(f"agent {i}" for i in range(1, sc.N + 1))
+    agents = ", ".join(f"agent {i}" for i in range(1, sc.system.N + 1))
     lines = realtime_lines(m)
     assert f"scheduling: SCHED_FIFO {PRIO} ({agents}, recorder); {PRIO + 1} (plant)" in lines
     assert not any(line.startswith("note:") for line in lines)

@@ -199,10 +199,10 @@ def test_secure_swarm_refuses_an_intruder_and_stays_exact(tmp_path: Path) -> Non
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
     try:
-        eps = _listen_endpoints(psutil.Process(swarm.pid), sc.N + 2)
+        eps = _listen_endpoints(psutil.Process(swarm.pid), sc.system.N + 2)
         pki = out / "secure"
         keys_live = sorted(pki.glob("*.key"))
-        assert len(keys_live) == sc.N + 3 and all(_mode(k) == 0o600 for k in keys_live)
+        assert len(keys_live) == sc.system.N + 3 and all(_mode(k) == 0o600 for k in keys_live)
         i = _probe(
             "intruder", "--pki", str(pki), "--run", "sec", "--connect", *eps,
             "--victim", "1:3", "1:4",
@@ -239,7 +239,7 @@ def test_secure_swarm_refuses_an_intruder_and_stays_exact(tmp_path: Path) -> Non
         assert a["bad_messages"] == 0
         assert a["max_error_after_fixed_time"] <= 1e-6  # exact after the fixed time
     # The private keys went with the run; the certificates stay for the record.
-    assert not list(pki.glob("*.key")) and len(list(pki.glob("*.pem"))) == sc.N + 4
+    assert not list(pki.glob("*.key")) and len(list(pki.glob("*.pem"))) == sc.system.N + 4
 
 
 @pytest.mark.slow

@@ -28,16 +28,18 @@ def test_exact_after_the_fixed_time(name: str) -> None:
         system=dataclasses.replace(sc_.system, reconstruction="fixed-lag"),
     )
     run = run_scenario(sc, "kernel")
-    k_fixed = round((sc.t_delta + sc.tau_bar) / sc.dt)
+    k_fixed = round((sc.system.t_delta + sc.system.tau_bar) / sc.system.dt)
     err = np.linalg.norm(run.xhat - run.x[None], axis=2)
-    for i in range(sc.N):
+    for i in range(sc.system.N):
         assert np.all(np.isnan(run.xhat[i, :k_fixed])), "an estimate before the data allow it"
         assert not np.isnan(run.xhat[i, k_fixed:]).any()
         assert err[i, k_fixed:].max() <= 1e-6, (i + 1, err[i, k_fixed:].max())
     m = evaluate(sc, run, kalman=False)
     for a in m.agents:
-        assert a.accuracy.first_estimate_time == pytest.approx(sc.t_delta + sc.tau_bar)
-        assert a.accuracy.convergence_time == pytest.approx(sc.t_delta + sc.tau_bar)
+        assert a.accuracy.first_estimate_time == pytest.approx(
+            sc.system.t_delta + sc.system.tau_bar
+        )
+        assert a.accuracy.convergence_time == pytest.approx(sc.system.t_delta + sc.system.tau_bar)
 
 
 @pytest.mark.parametrize("name", EXACT)
@@ -48,17 +50,17 @@ def test_fresh_is_exact_as_soon_as_the_data_are_in(name: str) -> None:
     the actual delay, never later than t_delta + tau_bar. From then on the estimate is exact.
     """
     sc = load_scenario(example(name))
-    assert sc.reconstruction == "fresh"
+    assert sc.system.reconstruction == "fresh"
     run = run_scenario(sc, "kernel")
     err = np.linalg.norm(run.xhat - run.x[None], axis=2)
-    k_fixed = sc.k_delta + sc.D
-    for i in range(sc.N):
+    k_fixed = sc.system.k_delta + sc.system.D
+    for i in range(sc.system.N):
         has = ~np.isnan(run.xhat[i]).any(axis=1)
         k0 = int(np.argmax(has))
-        assert sc.k_delta <= k0 <= k_fixed, (i + 1, k0)
+        assert sc.system.k_delta <= k0 <= k_fixed, (i + 1, k0)
         assert has[k0:].all() and not has[:k0].any()
         assert err[i, k0:].max() <= 1e-6, (i + 1, err[i, k0:].max())
-    firsts = [int(np.argmax(~np.isnan(run.xhat[i, :, 0]))) for i in range(sc.N)]
+    firsts = [int(np.argmax(~np.isnan(run.xhat[i, :, 0]))) for i in range(sc.system.N)]
     if name == "paper":  # constant 0.27 s = tau_bar: the data are in exactly at the bound
         assert firsts == [k_fixed, k_fixed, k_fixed, k_fixed]
     if name == "ring-multihop":  # 10-50 ms per hop, tau_bar = 0.15 s: earlier than the bound
@@ -67,9 +69,9 @@ def test_fresh_is_exact_as_soon_as_the_data_are_in(name: str) -> None:
 
 def test_delay_free_is_exact_from_t_delta() -> None:
     sc = load_scenario(example("paper-delay-free"))
-    assert sc.tau_bar == 0.0
+    assert sc.system.tau_bar == 0.0
     run = run_scenario(sc, "kernel")
-    k = sc.k_delta
+    k = sc.system.k_delta
     assert not np.isnan(run.xhat[:, k]).any() and np.isnan(run.xhat[:, k - 1]).all()
     assert np.linalg.norm(run.xhat[:, k:] - run.x[None, k:], axis=2).max() <= 1e-6
 
@@ -78,20 +80,20 @@ def test_messages_carry_only_the_planned_rows() -> None:
     sc = load_scenario(example("paper"))
     run = run_scenario(sc, "kernel")
     plan = design(sc)
-    sent = sc.K - sc.k_delta  # one message per flow and sample from t_delta on
+    sent = sc.K - sc.system.k_delta  # one message per flow and sample from t_delta on
     # The paper's plan routes every member to its agent directly (no relays), so each edge
     # carries the rows of the one member-to-agent flow along it, if any.
     assert all(len(a.routes[j]) == 2 for a in plan.agents for j in a.cn)
-    for src, dst in edges(sc.adjacency):
+    for src, dst in edges(sc.system.adjacency):
         rows = plan.agent(dst).rows.get(src, ())
         assert run.edges[(src, dst)].messages == (sent if rows else 0), (src, dst)
         assert run.edges[(src, dst)].floats == len(rows) * sent, (src, dst)
     # Each agent receives exactly the n - n_i rows it cannot observe (n_i by Krylov rank),
     # minus the last D = tau_bar / dt samples' messages, still in flight when the run ends.
-    got = sent - sc.D
-    n_i = [agent_observability(sc.A, Ci, i).n_i for i, Ci in enumerate(sc.C, 1)]
+    got = sent - sc.system.D
+    n_i = [agent_observability(sc.system.A, Ci, i).n_i for i, Ci in enumerate(sc.system.C, 1)]
     assert n_i == [2, 5, 1, 5]  # the paper's Table: observable subspaces of C_1 .. C_4
-    assert [a.floats_received for a in run.agents] == [(sc.n - m) * got for m in n_i]
+    assert [a.floats_received for a in run.agents] == [(sc.system.n - m) * got for m in n_i]
 
 
 def test_simulate_cli_writes_the_run_directory(tmp_path: Path) -> None:

@@ -48,7 +48,10 @@ def test_virtual_swarm_is_bit_identical_to_simulate(tmp_path: Path, name: str) -
         sc, out, SwarmOptions(figures=False), on_status=lambda sw: seen.update(sw.up)
     ).to_dict()
     # The launcher saw every node's liveliness token.
-    assert seen == {("agent", i) for i in range(1, sc.N + 1)} | {("plant", 0), ("recorder", 0)}
+    assert seen == {("agent", i) for i in range(1, sc.system.N + 1)} | {
+        ("plant", 0),
+        ("recorder", 0),
+    }
     ref = run_scenario(sc, "kernel")
     tr = np.load(out / "trace.npz")
     assert np.array_equal(_bits(tr["xhat"]), _bits(ref.xhat))
@@ -57,8 +60,8 @@ def test_virtual_swarm_is_bit_identical_to_simulate(tmp_path: Path, name: str) -
     procs = m["processes"]
     assert m["secure"] is False
     assert all(p["endpoints"][0].startswith("tcp/127.0.0.1:") for p in procs)
-    assert sorted(p["role"] for p in procs) == ["agent"] * sc.N + ["plant", "recorder"]
-    assert len({p["pid"] for p in procs}) == sc.N + 2
+    assert sorted(p["role"] for p in procs) == ["agent"] * sc.system.N + ["plant", "recorder"]
+    assert len({p["pid"] for p in procs}) == sc.system.N + 2
     # Per-edge traffic is the same as the in-process engine's, message for message.
     sim = {(s, d): c for (s, d), c in ref.edges.items()}
     for e in m["edges"]:
@@ -73,7 +76,10 @@ def test_virtual_swarm_is_bit_identical_to_simulate(tmp_path: Path, name: str) -
             assert e["wire_bytes"] > e["payload_bytes"]  # framing on top of the payload
     # The Zenoh links between agents are exactly the graph's edges (in either direction).
     undirected = sorted(
-        {tuple(sorted((i + 1, j + 1))) for i, j in zip(*np.nonzero(sc.adjacency), strict=True)}
+        {
+            tuple(sorted((i + 1, j + 1)))
+            for i, j in zip(*np.nonzero(sc.system.adjacency), strict=True)
+        }
     )
     assert [tuple(p) for p in m["agent_links"]] == undirected
     # One bundle per edge per sample at most, counted from what the receivers got over Zenoh.
@@ -85,7 +91,7 @@ def test_virtual_swarm_is_bit_identical_to_simulate(tmp_path: Path, name: str) -
         need = [set(f.rows) for f in design(sc).flows if f.origin == 3]
         union, each = len(set().union(*need)), sum(len(r) for r in need)
         e34 = next(e for e in m["edges"] if (e["src"], e["dst"]) == (3, 4))
-        assert union < each and e34["floats"] == union * (sc.K - sc.k_delta)
+        assert union < each and e34["floats"] == union * (sc.K - sc.system.k_delta)
 
 
 def test_wall_clock_run_is_exact_with_no_late_message(tmp_path: Path) -> None:
@@ -107,9 +113,9 @@ def test_wall_clock_run_is_exact_with_no_late_message(tmp_path: Path) -> None:
     # lag a late message, or a sample without an estimate, is fdo's fault; above it the host
     # did not give the run real time (seen on a loaded host: 826 late messages).
     slack = min(
-        (D - (wall_cap(D, sc.dt) if D > 1 else 0)) * sc.dt
-        for i, j in zip(*np.nonzero(sc.adjacency), strict=True)
-        if (D := lookahead(sc.netem, int(i) + 1, int(j) + 1, sc.dt)) > 0
+        (D - (wall_cap(D, sc.system.dt) if D > 1 else 0)) * sc.system.dt
+        for i, j in zip(*np.nonzero(sc.system.adjacency), strict=True)
+        if (D := lookahead(sc.netem, int(i) + 1, int(j) + 1, sc.system.dt)) > 0
     )
     assert slack == pytest.approx(0.135)  # the paper's 0.27 s: half of it to spare
     behind = max(a["latency_ms"]["max"] for a in m["agents"]) / 1e3
@@ -119,8 +125,8 @@ def test_wall_clock_run_is_exact_with_no_late_message(tmp_path: Path) -> None:
             f"an agent fell {behind * 1e3:.0f} ms behind real time, past the links' slack "
             f"({slack * 1e3:.0f} ms); late messages {late}, missing {missing} (CPU stolen: {st})"
         )
-    assert late == [0] * sc.N
-    assert missing == [0] * sc.N
+    assert late == [0] * sc.system.N
+    assert missing == [0] * sc.system.N
 
 
 def test_lossy_edges_degrade_but_never_stop(tmp_path: Path) -> None:

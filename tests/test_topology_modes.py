@@ -88,8 +88,8 @@ def test_counted_ranks_equal_svd_ranks(seed: int) -> None:
 
 def test_no_sets_where_eigenvalues_repeat_or_blur() -> None:
     sc = load_scenario(example("paper"))  # a repeated eigenvalue
-    obs = [agent_observability(sc.A, c, i + 1) for i, c in enumerate(sc.C)]
-    assert modal_masks(sc.A, [o.basis for o in obs]) is None
+    obs = [agent_observability(sc.system.A, c, i + 1) for i, c in enumerate(sc.system.C)]
+    assert modal_masks(sc.system.A, [o.basis for o in obs]) is None
     # Two real modes 2.9e-4 apart (-0.59151, -0.59122): distinct, but their eigenvectors are
     # too close to say which subspace holds which.
     A, C, _ = _system(476)

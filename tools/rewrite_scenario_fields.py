@@ -17,7 +17,10 @@ are those mypy reports (``"Scenario" has no attribute "A"``, ``Unexpected keywor
 works on any file mypy checks (``[tool.mypy] files``), and a second run finds nothing to do.
 Expressions whose type mypy does not know (``Any``: an unannotated parameter) are not seen;
 the tests find those. The edits are made round by round (an edit can uncover another error)
-until mypy reports none of these; ``ruff format`` then lays the touched files out.
+until mypy reports none of these; ``ruff format`` then lays the touched files out, and
+f-string lines made too long are split in two (what is left too long is named). What the
+longer types cannot give is left to the type checker: ``SystemSpec`` holds tuples where
+``Scenario`` held lists (``C``, ``omega``, ``omega_bar``).
 """
 
 from __future__ import annotations
@@ -205,6 +208,51 @@ def apply(path: Path, found: list[Site]) -> bool:
     return bool(edits)
 
 
+#: ``[tool.ruff] line-length``.
+LINE_LENGTH = 100
+_FSTRING_LINE = re.compile(r'(?P<indent>\s*)f"(?P<body>(?:[^"\\]|\\.)*)"(?P<tail>,?)')
+
+
+def _split_fstring(line: str) -> list[str] | None:
+    """A too long line that is one f-string piece (inside brackets), as two pieces split at a
+    space outside the placeholders; None where it is not such a line."""
+    m = _FSTRING_LINE.fullmatch(line)
+    if m is None:
+        return None
+    indent, body = m["indent"], m["body"]
+    room = LINE_LENGTH - len(indent) - len('f""')
+    depth, cut = 0, -1
+    for k, ch in enumerate(body[:room]):
+        depth += {"{": 1, "}": -1}.get(ch, 0)
+        if ch == " " and depth == 0:
+            cut = k + 1
+    if cut <= 0:
+        return None
+
+    def piece(text: str) -> str:
+        return ("f" if "{" in text else "") + f'"{text}"'
+
+    return [indent + piece(body[:cut]), indent + piece(body[cut:]) + m["tail"]]
+
+
+def shorten(path: Path) -> list[int]:
+    """Split the f-string lines of ``path`` that the rewrite made too long (ruff format leaves
+    strings alone); the numbers of the long lines left."""
+    lines = path.read_text().splitlines()
+    out: list[str] = []
+    left: list[int] = []
+    for line in lines:
+        ours = ".system" in line
+        while ours and len(line) > LINE_LENGTH and (parts := _split_fstring(line)) is not None:
+            out.append(parts[0])
+            line = parts[1]
+        if ours and len(line) > LINE_LENGTH:
+            left.append(len(out) + 1)
+        out.append(line)
+    path.write_text("\n".join(out) + "\n")
+    return left
+
+
 def main(argv: list[str]) -> int:
     check = "--check" in argv
     mypy_args = [a for a in argv if a != "--check"]
@@ -220,10 +268,12 @@ def main(argv: list[str]) -> int:
         if not changed:
             break
         touched |= changed
-    if touched:
-        files = sorted(str(p.relative_to(ROOT)) for p in touched)
+    files = sorted(str(p.relative_to(ROOT)) for p in touched)
+    if files:
         subprocess.run([sys.executable, "-m", "ruff", "format", "--quiet", *files], cwd=ROOT)
-        print("\n".join(files))
+    for f in files:
+        long = shorten(ROOT / f)
+        print(f + "".join(f"\n{f}:{ln}: too long: shorten by hand" for ln in long))
     return 0
 
 

@@ -13,6 +13,7 @@ that was built.
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
@@ -211,7 +212,7 @@ class Plan:
 
 def build_plan(
     A: Array,
-    C: list[Array],
+    C: Sequence[Array],
     adjacency: Adjacency,
     objective: Objective = "paper",
     budget: int = DEFAULT_BUDGET,

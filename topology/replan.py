@@ -20,7 +20,7 @@ directions touch are NaN (agent/fixed_time.py).
 
 from __future__ import annotations
 
-from collections.abc import Collection
+from collections.abc import Collection, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -78,7 +78,7 @@ class Replanner:
     """
 
     def __init__(
-        self, A: Array, C: list[Array], adjacency: Adjacency, objective: Objective = "paper"
+        self, A: Array, C: Sequence[Array], adjacency: Adjacency, objective: Objective = "paper"
     ) -> None:
         self.A = A
         self.adjacency = np.asarray(adjacency, dtype=np.int64)

@@ -89,7 +89,7 @@ def accuracy(sc: Scenario, obj: Objective) -> dict[str, Any]:
 
     out: dict[str, Any] = {
         "window": list(STEADY),
-        "reconstruction": sc.reconstruction,
+        "reconstruction": sc.system.reconstruction,
         "noise_std": float(np.sqrt(output_var(sc))) if sc.output_noise.bound > 0 else 1.0,
     }
     for name, f in (("minimal", False), ("fused", True)):

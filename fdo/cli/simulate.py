@@ -28,7 +28,7 @@ def _run_with_progress(
 ) -> RunRecord:
     """Run ``method`` in process, with a progress bar on stderr for long runs."""
     checked_method(method)
-    if not show_progress or sc.K * sc.N < PROGRESS_ABOVE:
+    if not show_progress or sc.K * sc.system.N < PROGRESS_ABOVE:
         return InProcess(workers=workers).run(sc, method)
     with Progress(
         TextColumn("[bold]simulate[/bold] {task.description}"),
@@ -41,7 +41,7 @@ def _run_with_progress(
         task = prog.add_task(f"{sc.name} ({method})", total=sc.K, t=0.0)
 
         def tick(k: int) -> None:
-            prog.update(task, completed=k + 1, t=k * sc.dt)
+            prog.update(task, completed=k + 1, t=k * sc.system.dt)
 
         return InProcess(workers=workers, progress=tick).run(sc, method)
 

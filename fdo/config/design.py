@@ -24,7 +24,7 @@ MAX_COND_M = 1e14
 def design(sc: Scenario, objective: Objective = "paper", budget: int = DEFAULT_BUDGET) -> Plan:
     """Algorithm 1 on the scenario; every CN route must stay within ``tau_bar``."""
     try:
-        plan = build_plan(sc.A, sc.C, sc.adjacency, objective, budget)
+        plan = build_plan(sc.system.A, sc.system.C, sc.system.adjacency, objective, budget)
     except NoComplementarySet as e:
         raise InputError(str(e), source=str(sc.path), field="graph.adjacency") from None
     for a in plan.agents:  # the cores invert M_i: it must be invertible in float64
@@ -37,7 +37,7 @@ def design(sc: Scenario, objective: Objective = "paper", budget: int = DEFAULT_B
                 source=str(sc.path),
                 field="system.A",
             )
-    bad = check_routes(sc.netem, [f.route for f in plan.flows], sc.tau_bar, sc.dt)
+    bad = check_routes(sc.netem, [f.route for f in plan.flows], sc.system.tau_bar, sc.system.dt)
     if bad:
         raise InputError("; ".join(bad), source=str(sc.path), field="network.tau_bar")
     if sc.fuse:  # [plan] fuse: extra rows by the exact noise map (config/noise.py)
@@ -64,7 +64,7 @@ def rate_edge_loads(sc: Scenario, plan: Plan) -> dict[tuple[int, int], float]:
     -------
     ``{(u, v): floats per sample}``; ``plan.edge_loads()`` when every agent sends every sample.
     """
-    spec = sc.spec()
+    spec = sc.system
     load: dict[tuple[int, int], float] = {}
     for j, tree in plan.trees.items():
         g = spec.rate_of(j).max_gap
@@ -82,19 +82,19 @@ def plan_extra(sc: Scenario, plan: Plan | None = None) -> dict[str, Any]:
     """
     out: dict[str, Any] = {
         "scenario": {"name": sc.name, "hash": sc.hash, "path": str(sc.path)},
-        "tau_bar": sc.tau_bar,
-        "t_delta": sc.t_delta,
+        "tau_bar": sc.system.tau_bar,
+        "t_delta": sc.system.t_delta,
         "fixed_time": sc.fixed_time,
     }
-    if sc.rate and plan is not None:
+    if sc.system.rate and plan is not None:
         loads = rate_edge_loads(sc, plan)
         out["rate"] = {
-            "agents": [{"id": i, **dataclasses.asdict(p)} for i, p in enumerate(sc.rate, 1)],
+            "agents": [{"id": i, **dataclasses.asdict(p)} for i, p in enumerate(sc.system.rate, 1)],
             "edge_floats_per_sample": [
                 {"src": u, "dst": v, "floats": f} for (u, v), f in sorted(loads.items())
             ],
             "floats_per_sample": sum(loads.values()),
-            "event_floor": any(p.event for p in sc.rate),
+            "event_floor": any(p.event for p in sc.system.rate),
         }
     return out
 
@@ -153,7 +153,7 @@ def method_for(sc: Scenario, plan: Plan, name: str) -> Method:
     """
     checked_method(name)
     try:
-        return make_method(name, sc.spec(), plan)
+        return make_method(name, sc.system, plan)
     except ValueError as e:
         msg = str(e)
         fld, _, rest = msg.partition(": ")

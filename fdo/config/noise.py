@@ -29,19 +29,26 @@ def output_var(sc: Scenario) -> float:
 
 
 def _horizon(sc: Scenario) -> int:
-    return round(nm.STEADY[1] / sc.dt) + 1
+    return round(nm.STEADY[1] / sc.system.dt) + 1
 
 
 def z_cov(sc: Scenario, plan: Plan, var: float = 1.0) -> dict[int, Array]:
     """Per agent, the covariance series of its stacked ``z_hat`` up to the window's end."""
     return nm.z_cov(
-        plan, sc.omega, sc.omega_bar, sc.dt, sc.interpolation, _horizon(sc), sc.k_delta, var
+        plan,
+        sc.system.omega,
+        sc.system.omega_bar,
+        sc.system.dt,
+        sc.system.interpolation,
+        _horizon(sc),
+        sc.system.k_delta,
+        var,
     )
 
 
 def steady_z_cov(sc: Scenario, plan: Plan) -> dict[int, Array]:
     """Per agent, the mean over the steady window of its stacked ``z_hat``'s covariance."""
-    a, b = (round(t / sc.dt) for t in nm.STEADY)
+    a, b = (round(t / sc.system.dt) for t in nm.STEADY)
     return {i: np.nanmean(c[a : b + 1], axis=0) for i, c in z_cov(sc, plan).items()}
 
 
@@ -52,17 +59,17 @@ def fuse_for(sc: Scenario, plan: Plan) -> Plan:
     routes: dict[int, dict[int, tuple[int, ...]]] = {}
     for ap in plan.agents:
         ok: dict[int, tuple[int, ...]] = {}
-        for j in hops_to(sc.adjacency, ap.id):
+        for j in hops_to(sc.system.adjacency, ap.id):
             # The origin's delivery tree decides the route (every process derives the same).
-            r = tuple(ap.routes.get(j) or out_tree(sc.adjacency, j, {ap.id: ()}).path(ap.id))
-            if not check_routes(sc.netem, [r], sc.tau_bar, sc.dt):
+            r = tuple(ap.routes.get(j) or out_tree(sc.system.adjacency, j, {ap.id: ()}).path(ap.id))
+            if not check_routes(sc.netem, [r], sc.system.tau_bar, sc.system.dt):
                 ok[j] = r
         routes[ap.id] = ok
-    lag = expm(sc.A * sc.tau_bar)
-    if sc.reconstruction == "fresh":
-        B, E = np.linalg.inv(lag), np.eye(sc.n)
+    lag = expm(sc.system.A * sc.system.tau_bar)
+    if sc.system.reconstruction == "fresh":
+        B, E = np.linalg.inv(lag), np.eye(sc.system.n)
     else:
-        B, E = np.eye(sc.n), lag
+        B, E = np.eye(sc.system.n), lag
     fused = fuse_plan(plan, T, Sigma, routes, B, E)
     return scheduled(sc, fused, B, E)
 
@@ -78,9 +85,9 @@ def scheduled(sc: Scenario, plan: Plan, B: Array, E: Array) -> Plan:
     zc = z_cov(sc, plan)
     K = _horizon(sc)
     every = nm.EVERY
-    d = every * round(sc.D / every)  # the lag on the covariances' grid
-    k0 = every * -(-(sc.k_delta + d) // every)
-    own_lag = 0 if sc.reconstruction == "fresh" else d
+    d = every * round(sc.system.D / every)  # the lag on the covariances' grid
+    k0 = every * -(-(sc.system.k_delta + d) // every)
+    own_lag = 0 if sc.system.reconstruction == "fresh" else d
     agents = []
     for ap in plan.agents:
         if ap.weights is None:
@@ -91,7 +98,7 @@ def scheduled(sc: Scenario, plan: Plan, B: Array, E: Array) -> Plan:
         S = nm.stacked_cov(ap, zc, at)
         o = len(ap.own_rows)
         Mk = np.vstack([ap.M[:o], ap.M[o:] @ B])
-        times = np.arange(k0, K, every, dtype=np.float64) * sc.dt
+        times = np.arange(k0, K, every, dtype=np.float64) * sc.system.dt
         agents.append(dataclasses.replace(ap, weight_schedule=weight_schedule(Mk, S, times, E)))
     return dataclasses.replace(plan, agents=tuple(agents))
 
@@ -111,6 +118,6 @@ def expected_noise_rms(
     """
     v = output_var(sc) if var is None else var
     zc = z_cov(sc, plan, v if v > 0 else 1.0)
-    lags = {ap.id: dict.fromkeys(ap.cn, sc.D) for ap in plan.agents}
-    series = nm.agent_noise_var(sc.A, plan, zc, sc.dt, lags, sc.reconstruction)
-    return [float(np.sqrt(nm.window_mean(s, sc.dt, window))) for s in series]
+    lags = {ap.id: dict.fromkeys(ap.cn, sc.system.D) for ap in plan.agents}
+    series = nm.agent_noise_var(sc.system.A, plan, zc, sc.system.dt, lags, sc.system.reconstruction)
+    return [float(np.sqrt(nm.window_mean(s, sc.system.dt, window))) for s in series]

@@ -23,7 +23,6 @@ import numpy as np
 
 from fdo.agent.baselines import options as baseline_options
 from fdo.agent.core import SystemSpec, samples
-from fdo.agent.rate import RatePolicy
 from fdo.config.faults import FAULT_SCHEMA, Fault, parse_faults
 from fdo.config.rate import RATE_SCHEMA, rate_policies
 from fdo.errors import InputError
@@ -185,81 +184,6 @@ class Scenario:
     def sensors(self) -> Sensors:
         """The agents' sensors (the output noise, the system's seed)."""
         return Sensors(self.system.C, self.output_noise.bound, self.system.seed)
-
-    # Read-through views of the system's fields, in the types the flat Scenario had, for
-    # callers that do not name ``system`` yet (tools/rewrite_scenario_fields.py moves them).
-
-    def spec(self) -> SystemSpec:
-        """What the estimator cores need (they never see files): :attr:`system`."""
-        return self.system
-
-    @property
-    def A(self) -> Array:
-        return self.system.A
-
-    @property
-    def C(self) -> list[Array]:
-        return list(self.system.C)
-
-    @property
-    def adjacency(self) -> IntArray:
-        return self.system.adjacency
-
-    @property
-    def dt(self) -> float:
-        return self.system.dt
-
-    @property
-    def t_delta(self) -> float:
-        return self.system.t_delta
-
-    @property
-    def tau_bar(self) -> float:
-        return self.system.tau_bar
-
-    @property
-    def omega(self) -> list[list[float]]:
-        return [list(w) for w in self.system.omega]
-
-    @property
-    def omega_bar(self) -> list[float]:
-        return list(self.system.omega_bar)
-
-    @property
-    def interpolation(self) -> str:
-        return self.system.interpolation
-
-    @property
-    def reconstruction(self) -> str:
-        return self.system.reconstruction
-
-    @property
-    def baselines(self) -> dict[str, dict[str, Any]]:
-        return self.system.baselines
-
-    @property
-    def seed(self) -> int:
-        return self.system.seed
-
-    @property
-    def rate(self) -> tuple[RatePolicy, ...]:
-        return self.system.rate
-
-    @property
-    def n(self) -> int:
-        return self.system.n
-
-    @property
-    def N(self) -> int:
-        return self.system.N
-
-    @property
-    def k_delta(self) -> int:
-        return self.system.k_delta
-
-    @property
-    def D(self) -> int:
-        return self.system.D
 
 
 # --- generic checks ---------------------------------------------------------------------

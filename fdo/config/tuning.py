@@ -94,8 +94,8 @@ def tune(sc: Scenario, grid: tuple[tuple[float, ...], ...] = GRID, sweeps: int =
                 continue
             a = ap.channels[0].a
             for w0, d, wb in itertools.product(*grid):
-                om = [w0 + h * d for h in range(len(cur.omega[ap.id - 1]))]
-                if cond_gamma(a, om[:r], wb, sc.t_delta, sc.dt) > COND_MAX:
+                om = [w0 + h * d for h in range(len(cur.system.omega[ap.id - 1]))]
+                if cond_gamma(a, om[:r], wb, sc.system.t_delta, sc.system.dt) > COND_MAX:
                     continue
                 trial = _with(cur, ap.id, om, wb)
                 v, _ = worst(trial)
@@ -104,8 +104,8 @@ def tune(sc: Scenario, grid: tuple[tuple[float, ...], ...] = GRID, sweeps: int =
                     best, cur = v, trial
     _, after = worst(cur)
     return Tuned(
-        omega=[list(w) for w in cur.omega],
-        omega_bar=list(cur.omega_bar),
+        omega=[list(w) for w in cur.system.omega],
+        omega_bar=list(cur.system.omega_bar),
         before=before,
         after=after,
         evaluations=evals,

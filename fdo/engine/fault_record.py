@@ -115,7 +115,7 @@ def fault_events(
             ]
             ev.detected_at = min(t for t, _ in seen) if seen else None
             ev.k_view = min(kk for _, kk in seen) if seen else k
-        ev.replanned_at = replanned_at(ev, agents, sc.dt)
+        ev.replanned_at = replanned_at(ev, agents, sc.system.dt)
         events.append(ev)
     events += [
         FaultEvent(f.at, f.action, f.target, f.at if f.target == "plant" else None)
@@ -124,7 +124,7 @@ def fault_events(
     ]
     if wall:
         for ev in unscheduled_losses(sc, sched, agents):
-            ev.replanned_at = replanned_at(ev, agents, sc.dt)
+            ev.replanned_at = replanned_at(ev, agents, sc.system.dt)
             events.append(ev)
     events.sort(key=lambda e: e.at)
     return events

@@ -107,9 +107,9 @@ def run_scenario(
     X = sc.plant().trajectory(sc.K)
     Y = sc.sensors().record(X)
     if sched is None:
-        return run_method(m, X, Y, sc.netem, sc.dt, sc.adjacency, progress, workers)
+        return run_method(m, X, Y, sc.netem, sc.system.dt, sc.system.adjacency, progress, workers)
     plant_end = [f.k for f in sc.faults if f.target == "plant" and f.action == "kill"]
     end = min(plant_end, default=sc.K)
-    run = run_method(m, X, Y, sc.netem, sc.dt, sc.adjacency, progress, 1, sched, end)
+    run = run_method(m, X, Y, sc.netem, sc.system.dt, sc.system.adjacency, progress, 1, sched, end)
     run.faults = fault_events(sc, sched, run.agents)
     return run

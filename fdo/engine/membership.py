@@ -147,10 +147,10 @@ def replan_refusal(sc: Scenario, method: Method) -> InputError | None:
             source=src,
             field="fault",
         )
-    if sc.reconstruction != "fresh":
+    if sc.system.reconstruction != "fresh":
         return InputError(
             'expected reconstruction = "fresh" with a [[fault]] schedule (a re-plan swaps the '
-            f"rows each agent stacks), found {sc.reconstruction!r}",
+            f"rows each agent stacks), found {sc.system.reconstruction!r}",
             source=src,
             field="observer.reconstruction",
         )
@@ -183,9 +183,9 @@ def schedule_for(sc: Scenario, method: Method, faults: Sequence[Fault] | None = 
     if refusal is not None:
         raise refusal
     assert isinstance(method, KernelMethod)
-    rp = Replanner(sc.A, sc.C, sc.adjacency, method.plan.objective)
+    rp = Replanner(sc.system.A, sc.system.C, sc.system.adjacency, method.plan.objective)
     fs = sc.faults if faults is None else faults
-    return Schedule(method, fs, rp, sc.netem, sc.tau_bar, sc.dt)
+    return Schedule(method, fs, rp, sc.netem, sc.system.tau_bar, sc.system.dt)
 
 
 #: Wall clock: a view change starts at a multiple of this much plant time (s), so that

@@ -101,7 +101,7 @@ def derive(
         method=method,
         failover=failover(sc, m, Clock.parse(clock)),
         scheduled=bool(sc.faults),
-        seed=sc.seed,
+        seed=sc.system.seed,
         scenario_hash=sc.hash,
         plan_hash=file_hash(plan_file) if plan_file is not None else "",
     )

@@ -456,7 +456,12 @@ def compose_run(sc: Scenario, out: Path, opts: RunOptions) -> int:
             r = _run([*base, "up", "-d", "--no-build"], timeout=300, env=env)
             if r.returncode != 0:
                 raise RunError(f"compose up failed: {_last_line(r.stderr)}")
-            services = ["router", *(f"agent-{i}" for i in range(1, sc.N + 1)), "plant", "recorder"]
+            services = [
+                "router",
+                *(f"agent-{i}" for i in range(1, sc.system.N + 1)),
+                "plant",
+                "recorder",
+            ]
             label = f"com.docker.compose.project={project}"
             boxes, lost = _follow(
                 eng.docker, label, services, opts.timeout, out, failover=_failover(sc, opts)
@@ -518,7 +523,12 @@ def stack_run(sc: Scenario, out: Path, opts: RunOptions) -> int:
             )
             if r.returncode != 0:
                 raise RunError(f"docker stack deploy failed: {_last_line(r.stderr)}")
-            services = ["router", *(f"agent-{i}" for i in range(1, sc.N + 1)), "plant", "recorder"]
+            services = [
+                "router",
+                *(f"agent-{i}" for i in range(1, sc.system.N + 1)),
+                "plant",
+                "recorder",
+            ]
             label = f"com.docker.stack.namespace={name}"
             boxes, lost = _follow(
                 eng.docker, label, services, opts.timeout, out, f"{name}_", _failover(sc, opts)

@@ -138,7 +138,7 @@ class FaultRunner:
         if self.sw.opts.clock == "virtual" and f.agent is None:
             # Plant time from the recorder's status, or from the agents' progress (the plant
             # has published every sample an agent has stepped) while the recorder is frozen.
-            t = max(float(self.sw.status.get("t", 0.0)), self.k_stepped * self.sw.sc.dt)
+            t = max(float(self.sw.status.get("t", 0.0)), self.k_stepped * self.sw.sc.system.dt)
             return t >= f.at
         if self.sw.opts.clock == "virtual" and f.agent is not None and not f.leaves:
             # A new process as soon as the old one is gone: the plant holds sample k for it.

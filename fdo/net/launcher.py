@@ -69,16 +69,16 @@ def _wire(sw: Swarm) -> Wiring:
     if opts.netns:
         w = sw.open_netns()
     elif opts.router:
-        w = router_wiring(sc.N, free_ports(1)[0])
+        w = router_wiring(sc.system.N, free_ports(1)[0])
     else:
-        w = peer_wiring(sc.adjacency, free_ports(sc.N + 2))
+        w = peer_wiring(sc.system.adjacency, free_ports(sc.system.N + 2))
     if not opts.secure:
         return w
     net = sw.net
     hosts = {}
     if net is not None:  # a listener's certificate must name the address it is reached at
         hosts = {p: net.host(*p).address for p in w.by_process() if p[0] != "launcher"}
-    return secure(w, sw.out / "secure", sw.keys, sc.adjacency, hosts)
+    return secure(w, sw.out / "secure", sw.keys, sc.system.adjacency, hosts)
 
 
 def swarm_up(

@@ -33,7 +33,7 @@ def info(
     if not (opts.router or opts.netns) and wirebytes.available():
         socks = wirebytes.snapshot()
         per = wirebytes.per_edge(socks, agents)
-        wire = {f"{s}->{d}": per.get((s, d), 0) for s, d in graph_edges(sc.adjacency)}
+        wire = {f"{s}->{d}": per.get((s, d), 0) for s, d in graph_edges(sc.system.adjacency)}
         links = [list(p) for p in sorted(wirebytes.agent_links(socks, agents))]
     agent_sent: dict[str, int] | None = None
     if opts.router and wirebytes.available():

@@ -128,10 +128,10 @@ class Swarm:
     def open_netns(self) -> Wiring:
         """A network namespace per process (net/netns.py), all clients of one router."""
         roles = [("router", 0), ("plant", 0), ("recorder", 0)]
-        roles += [("agent", i) for i in range(1, self.sc.N + 1)]
+        roles += [("agent", i) for i in range(1, self.sc.system.N + 1)]
         self.net = netns.create(roles, self.run, note=lambda m: print(f"fdo: {m}", file=sys.stderr))
         (self.out / "netns.json").write_text(json.dumps(self.net.describe(), indent=1) + "\n")
-        return served_wiring(self.sc.N, self.net.host("router", 0).address, ROUTER_PORT)
+        return served_wiring(self.sc.system.N, self.net.host("router", 0).address, ROUTER_PORT)
 
     def start_zygote(self) -> None:
         """Start the nodes' fork server now, so that its imports overlap the planning.

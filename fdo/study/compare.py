@@ -96,17 +96,21 @@ def variants_of(
     noisy["plant"]["duration"] = max(sc.duration, noisy_duration)
     uniform = copy.deepcopy(base)
     uniform["network"] = {
-        "tau_bar": sc.tau_bar,
-        "delay": {"profile": "uniform", "low": 0.0, "high": sc.tau_bar},
+        "tau_bar": sc.system.tau_bar,
+        "delay": {"profile": "uniform", "low": 0.0, "high": sc.system.tau_bar},
     }
     cases = [
         ("delay-free", "delay-free and noise-free", free),
-        ("delayed", f"delayed (tau_bar = {sc.tau_bar:g} s), noise-free", base),
-        ("noisy", f"delayed (tau_bar = {sc.tau_bar:g} s) and noisy", noisy),
+        ("delayed", f"delayed (tau_bar = {sc.system.tau_bar:g} s), noise-free", base),
+        ("noisy", f"delayed (tau_bar = {sc.system.tau_bar:g} s) and noisy", noisy),
     ]
-    if sc.tau_bar > 0:
+    if sc.system.tau_bar > 0:
         cases.append(
-            ("uniform-delay", f"random delay uniform in [0, {sc.tau_bar:g}] s, noise-free", uniform)
+            (
+                "uniform-delay",
+                f"random delay uniform in [0, {sc.system.tau_bar:g}] s, noise-free",
+                uniform,
+            )
         )
     res = []
     for key, title, doc in cases:

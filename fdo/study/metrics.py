@@ -435,7 +435,7 @@ def kalman_run(sc: Scenario) -> tuple[Array, Array, dict[str, float]]:
 
 
 def _r(sc: Scenario) -> float | None:
-    r = sc.baselines.get("kalman", {}).get("r")
+    r = sc.system.baselines.get("kalman", {}).get("r")
     return None if r is None else float(r)
 
 
@@ -443,7 +443,12 @@ def kalman_reference(sc: Scenario, X: Array, Y: list[Array]) -> tuple[Array, dic
     """The model-matched centralised Kalman filter on all outputs, no delay
     (:func:`fdo.study.reference.model_matched`): estimates and parameters."""
     m = refs.model_matched(
-        sc.A, np.vstack(sc.C), sc.dt, sc.process_noise, sc.output_noise.bound, refs.P0
+        sc.system.A,
+        np.vstack(sc.system.C),
+        sc.system.dt,
+        sc.process_noise,
+        sc.output_noise.bound,
+        refs.P0,
     )
     r = _r(sc)
     if r is not None:
@@ -463,12 +468,12 @@ def reference_set(
     price of a dozen more filters over the run."""
     if not sc.noisy:
         return {refs.MODEL_MATCHED: kalman_reference(sc, X, Y)}
-    kal = sc.baselines.get("kalman", {})
+    kal = sc.system.baselines.get("kalman", {})
     q = kal.get("q")
     got = refs.references(
-        sc.A,
-        np.vstack(sc.C),
-        sc.dt,
+        sc.system.A,
+        np.vstack(sc.system.C),
+        sc.system.dt,
         sc.process_noise,
         sc.output_noise.bound,
         np.hstack(Y)[None],
@@ -516,13 +521,15 @@ def evaluate(
     """
     t, x = run.t, run.x
     K = t.size
-    k_fixed = round(sc.fixed_time / sc.dt)  # t_delta + tau_bar (+ (m - 1) dt at a reduced rate)
+    k_fixed = round(
+        sc.fixed_time / sc.system.dt
+    )  # t_delta + tau_bar (+ (m - 1) dt at a reduced rate)
     thr = CONVERGED * float(np.max(np.linalg.norm(x, axis=1)))
     if steady is None:
         win = slice(K // 2, K)
     else:
-        win = slice(round(steady[0] / sc.dt), min(K, round(steady[1] / sc.dt)))
-    window = (float(win.start * sc.dt), float(win.stop * sc.dt))
+        win = slice(round(steady[0] / sc.system.dt), min(K, round(steady[1] / sc.system.dt)))
+    window = (float(win.start * sc.system.dt), float(win.stop * sc.system.dt))
     agents = [
         AgentMetrics(rec, Accuracy.of(run.xhat[i], x, t, k_fixed, thr, win))
         for i, rec in enumerate(run.agents)
@@ -556,13 +563,13 @@ def evaluate(
         scenario={"name": sc.name, "hash": sc.hash, "path": str(sc.path)},
         method=run.method,
         fixed_time=sc.fixed_time,
-        t_delta=sc.t_delta,
-        tau_bar=sc.tau_bar,
-        dt=sc.dt,
+        t_delta=sc.system.t_delta,
+        tau_bar=sc.system.tau_bar,
+        dt=sc.system.dt,
         duration=sc.duration,
         samples=K,
-        n=sc.n,
-        N=sc.N,
+        n=sc.system.n,
+        N=sc.system.N,
         convergence_threshold=thr,
         steady_window=window,
         agents=agents,

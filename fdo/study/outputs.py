@@ -49,7 +49,7 @@ def write_run(
         figures = False
         print(f"fdo: figures {figs.NO_MATPLOTLIB}", file=sys.stderr)
     draw = painter.draw if painter is not None else _draw_here
-    fixed = sc.t_delta + sc.tau_bar
+    fixed = sc.system.t_delta + sc.system.tau_bar
     if figures:  # needs nothing of the metrics: drawn while they are computed
         title = f"{sc.name} ({run.method}): true states and every agent's estimate"
         draw("states", out / FIGURES[0], run.t, run.x, run.xhat, fixed, title)

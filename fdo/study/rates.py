@@ -200,7 +200,7 @@ def run_rates(
     _, xk, cov = kalman_run(first)
     reference = (xk, cov)
     study = RateStudy(
-        f"delayed (tau_bar = {first.tau_bar:g} s) and noisy", first.duration, (0.0, 0.0)
+        f"delayed (tau_bar = {first.system.tau_bar:g} s) and noisy", first.duration, (0.0, 0.0)
     )
     for key, label, rate, csc in cases:
         if progress is not None:

@@ -64,7 +64,7 @@ def fig_agent_states(path: Path, v: Variant, agent: int = 1) -> None:
                     ls="--",
                     label=LABELS[name],
                 )
-        ax.axvline(sc.t_delta + sc.tau_bar, color="grey", ls=":", lw=1)
+        ax.axvline(sc.system.t_delta + sc.system.tau_bar, color="grey", ls=":", lw=1)
         lo, hi = float(x[:, j].min()), float(x[:, j].max())
         pad = 0.6 * max(hi - lo, 1e-3)
         ax.set_ylim(lo - pad, hi + pad)
@@ -110,11 +110,11 @@ def fig_method_errors(path: Path, v: Variant) -> None:
             label="model-matched centralised Kalman (all outputs, no delay)",
         )
     ax.axvline(
-        sc.t_delta + sc.tau_bar,
+        sc.system.t_delta + sc.system.tau_bar,
         color="grey",
         ls=":",
         lw=1.2,
-        label=f"$t_\\delta + \\bar\\tau$ = {sc.t_delta + sc.tau_bar:g} s",
+        label=f"$t_\\delta + \\bar\\tau$ = {sc.system.t_delta + sc.system.tau_bar:g} s",
     )
     ax.set_xlabel("t (s)")
     ax.set_ylabel("$|\\hat x_i - x|$ (every agent)")
@@ -135,7 +135,7 @@ def fig_kernel_states(path: Path, v: Variant) -> None:
         r.t,
         r.x,
         r.xhat,
-        sc.t_delta + sc.tau_bar,
+        sc.system.t_delta + sc.system.tau_bar,
         f"Kernel method, every agent, {v.title} ($t_\\delta + \\bar\\tau$ marked)",
     )
 
@@ -145,7 +145,7 @@ def _g(x: float | None, fmt: str = ".2e") -> str:
 
 
 def accuracy_table(v: Variant) -> list[str]:
-    ft = v.scenario.t_delta + v.scenario.tau_bar
+    ft = v.scenario.system.t_delta + v.scenario.system.tau_bar
     dur = v.scenario.duration
     lines = [
         f"Steady-state RMS over the last half of the run, [{dur / 2:g}, {dur:g}] s.",
@@ -218,7 +218,7 @@ def findings(variants: list[Variant]) -> list[str]:
     """Plain statements with the measured numbers (no claim without a number)."""
     out = []
     for v in variants:
-        ft = v.scenario.t_delta + v.scenario.tau_bar
+        ft = v.scenario.system.t_delta + v.scenario.system.tau_bar
         for name, r in v.results.items():
             accs = [a.accuracy for a in r.metrics.agents]
             worst = max((a.max_error_after_fixed_time or np.inf) for a in accs)
@@ -361,16 +361,19 @@ def write_report(
         "",
         "## What was run",
         "",
-        f"A linear plant x' = Ax with n = {sc.n} states is sensed by N = {sc.N} agents; agent i "
+        f"A linear plant x' = Ax with n = {sc.system.n} states is sensed by N = {sc.system.N} "
+        "agents; agent i "
         "sees only y_i = C_i x and talks to its neighbours in a directed graph. Each method "
         "below ran on the same plant trajectory, the same output noise and the same network "
         f"delays ({HOW[swarm]}), "
-        f"sampled every {sc.dt:g} s for {sc.duration:g} s.",
+        f"sampled every {sc.system.dt:g} s for {sc.duration:g} s.",
         "",
     ]
     for name in variants[0].results:
         lines.append(f"- **{LABELS.get(name, name)}**: {ABOUT.get(name, '')}.")
-    om = sorted({(tuple(w), wb) for w, wb in zip(sc.omega, sc.omega_bar, strict=True)})
+    om = sorted(
+        {(tuple(w), wb) for w, wb in zip(sc.system.omega, sc.system.omega_bar, strict=True)}
+    )
     params = "; ".join(f"omega = {list(w)}, omega_bar = {wb:g}" for w, wb in om)
     lines += [
         "",
@@ -381,7 +384,7 @@ def write_report(
     for v in variants:
         lines.append(
             f"- **{v.title}** (`{v.scenario.path}`, {v.scenario.duration:g} s, "
-            f"{v.scenario.reconstruction} reconstruction)"
+            f"{v.scenario.system.reconstruction} reconstruction)"
         )
     lines += ["", "## Figures", ""]
     if not available():  # the slim install: the tables without the PNGs, said so

@@ -86,8 +86,8 @@ def main(cfg: NodeArgs) -> int:
     t_start = time.time()
     sc = load_scenario(cfg.scenario, kernels_of=(i,))
     plan = load_plan_for(sc, cfg.plan)
-    if not 1 <= i <= sc.N:
-        raise ValueError(f"--id: expected an agent id in 1..{sc.N}, found {i}")
+    if not 1 <= i <= sc.system.N:
+        raise ValueError(f"--id: expected an agent id in 1..{sc.system.N}, found {i}")
     spec = spec_for(sc, plan, cfg.spec, cfg.plan, cfg.run, cfg.clock, cfg.method)
     method = method_for(sc, plan, spec.method)
     clock = Clock.parse(spec.clock)
@@ -122,7 +122,7 @@ def main(cfg: NodeArgs) -> int:
             drv,
             outs,
             t_start,
-            outputs=sc.C[i - 1].shape[0],
+            outputs=sc.system.C[i - 1].shape[0],
             holder=holder,
             pacer=pacer,
             views=views,
@@ -183,11 +183,11 @@ def driver_of(
         replan = failover(sc, method, clock)
     if replan:  # the run's failover (engine/runspec.py); else schedule_for refuses
         sched = schedule_for(sc, method, faults=())
-        drv = EpochDriver(sched.method.core(i), sc.netem, sc.dt, sc.K, sched.epochs, clock)
+        drv = EpochDriver(sched.method.core(i), sc.netem, sc.system.dt, sc.K, sched.epochs, clock)
         return drv, Views(sched, drv)
     if sc.faults:
         return driver_for(schedule_for(sc, method), i, sc.K), None
-    rt = AgentRuntime(method.core(i), method.flows(), sc.netem, sc.dt)
+    rt = AgentRuntime(method.core(i), method.flows(), sc.netem, sc.system.dt)
     return AgentDriver(rt, sc.K, clock), None
 
 
@@ -212,7 +212,7 @@ def frames(sc: Scenario, adjacency: Adjacency, i: int, clock: Clock) -> tuple[Ho
 
     Every out-link of the graph: a re-plan (faults) may route over new ones.
     """
-    dt = sc.dt
+    dt = sc.system.dt
     caps = {j: lookahead(sc.netem, i, j, dt) for j in out_neighbours(adjacency, i)}
     if not clock.is_wall:
         return Holder(caps, sc.K - 1), None

@@ -29,7 +29,7 @@ class Collector:
 
     def __init__(self, sc: Scenario) -> None:
         self.sc = sc
-        K, n, N = sc.K, sc.n, sc.N
+        K, n, N = sc.K, sc.system.n, sc.system.N
         self.x = np.full((K, n), np.nan)
         self.x_mask = np.zeros(K, dtype=bool)  # samples held (a batch sent again is one)
         self.xhat = np.full((N, K, n), np.nan)
@@ -94,9 +94,11 @@ class Collector:
         the end would be cut short without an error (a one-row block even broadcasts into an
         empty one), and a negative start would count from the end."""
         k0, n = uint(d, "k0"), d.get("n")
-        if n != self.sc.n:
-            raise ProtocolError(f"field 'n': expected {self.sc.n} states, found {n!r}", "shape")
-        block = unarr(d.get("x"), (-1, self.sc.n))
+        if n != self.sc.system.n:
+            raise ProtocolError(
+                f"field 'n': expected {self.sc.system.n} states, found {n!r}", "shape"
+            )
+        block = unarr(d.get("x"), (-1, self.sc.system.n))
         if k0 + block.shape[0] > self.sc.K:
             raise ProtocolError(
                 f"samples {k0}..{k0 + block.shape[0] - 1} outside the run's 0..{self.sc.K - 1}",
@@ -119,8 +121,8 @@ class Collector:
         elif kind == "est":
             d = unpack(data, "est")
             i = int(d["i"])
-            if not 1 <= i <= sc.N:
-                raise ValueError(f"field 'i': expected an agent id in 1..{sc.N}, found {i}")
+            if not 1 <= i <= sc.system.N:
+                raise ValueError(f"field 'i': expected an agent id in 1..{sc.system.N}, found {i}")
             k0, block = self._span(d)
             self.xhat[i - 1, k0 : k0 + block.shape[0]] = block
             self.xhat_mask[i - 1, k0 : k0 + block.shape[0]] = True
@@ -177,7 +179,7 @@ class Collector:
         gone or back. An agent leaves only after the recorder's stop, so a token that goes
         before its final report is its process lost: the run completes without it (what it
         had not sent is lost with it, as with a scheduled kill)."""
-        if not self.wall or not 1 <= i <= self.sc.N:
+        if not self.wall or not 1 <= i <= self.sc.system.N:
             return False
         if up:
             return self.gone.pop(i, None) is not None
@@ -246,7 +248,7 @@ class Collector:
         for a little). Virtual time: every agent (a dying one hands over everything before
         its end first).
         """
-        N = self.sc.N
+        N = self.sc.system.N
         if not self.wall:
             return np.arange(1, N + 1)
         hit = {f.agent for f in self.sc.faults if f.agent is not None} | set(self.gone)
@@ -262,7 +264,7 @@ class Collector:
         K = self.sc.K
         return [
             i
-            for i in range(1, self.sc.N + 1)
+            for i in range(1, self.sc.system.N + 1)
             if i not in need and self.ends[i - 1] == K and self.reports[i - 1] == 0
         ]
 
@@ -270,7 +272,7 @@ class Collector:
         """A compact live summary (what the launcher shows)."""
         sc = self.sc
         agents = {}
-        for i in range(1, sc.N + 1):
+        for i in range(1, sc.system.N + 1):
             k = int(self.newest[i])
             err = None
             if k >= 0 and self.x_mask[k] and self.xhat_mask[i - 1, k]:
@@ -278,7 +280,7 @@ class Collector:
                 err = None if np.isnan(e).any() else float(np.linalg.norm(e))
             agents[str(i)] = {"k": k, "err": err}
         return {
-            "t": max(int(self.newest[0]), 0) * sc.dt,
+            "t": max(int(self.newest[0]), 0) * sc.system.dt,
             "agents": agents,
             "edges": {f"{s}->{d}": m for (s, d), m in sorted(self.edges_now.items())},
             "complete": self.complete,
@@ -315,7 +317,7 @@ class Collector:
     def run_record(self, method: str, wire: dict[str, int] | None, wall: float) -> RunRecord:
         """The run as the in-process engine records it, from what the agents reported."""
         sc = self.sc
-        edges = {e: EdgeCount() for e in graph_edges(sc.adjacency)}
+        edges = {e: EdgeCount() for e in graph_edges(sc.system.adjacency)}
         for i, per_src in self.edges_in.items():
             for src, c in per_src.items():
                 ec = edges[(int(src), i)]
@@ -329,11 +331,11 @@ class Collector:
         X = self.x
         return RunRecord(
             method=method,
-            t=np.arange(sc.K, dtype=np.float64) * sc.dt,
+            t=np.arange(sc.K, dtype=np.float64) * sc.system.dt,
             x=X,
             xhat=self.xhat,
             # An agent killed in wall time sends no final counters: only its estimates count.
-            agents=[self.agents.get(i, AgentRecord(i)) for i in range(1, sc.N + 1)],
+            agents=[self.agents.get(i, AgentRecord(i)) for i in range(1, sc.system.N + 1)],
             edges=edges,
             netem=NetemLog.merged([rs for _, rs in sorted(self.netem_parts.items())]),
             wall_seconds=wall,

@@ -65,11 +65,11 @@ def main(cfg: NodeArgs, up_timeout: float = 60.0) -> int:
     if wall:
         realtime_start("plant", +1)
     with Transport(fault_lease(sc, zopts)) as tr:
-        ypubs = {i: tr.publisher(keys.y(i), express=wall) for i in range(1, sc.N + 1)}
+        ypubs = {i: tr.publisher(keys.y(i), express=wall) for i in range(1, sc.system.N + 1)}
         truth_pub = tr.publisher(keys.truth, express=False)
         ctl_pub = tr.publisher(keys.ctl)
         stats_pub = tr.publisher(keys.stats("plant", 0), express=False)
-        progress = dict.fromkeys(range(1, sc.N + 1), -1)
+        progress = dict.fromkeys(range(1, sc.system.N + 1), -1)
         alive = _Alive()
         # True states are held until the recorder journals them; a recorder (back) up gets
         # every batch still held and the final counters again (net/nodes/held.py).
@@ -114,7 +114,9 @@ def main(cfg: NodeArgs, up_timeout: float = 60.0) -> int:
 
         tr.watch(keys.base + "/alive/**", on_alive)
         declare_alive(tr, keys.alive("plant", 0))
-        need = {keys.alive("agent", i) for i in range(1, sc.N + 1)} | {keys.alive("recorder", 0)}
+        need = {keys.alive("agent", i) for i in range(1, sc.system.N + 1)} | {
+            keys.alive("recorder", 0)
+        }
         if cfg.expect_launcher:  # so it sees the run from its first sample
             need.add(keys.alive("launcher", 0))
         t_end = time.time() + up_timeout
@@ -126,7 +128,7 @@ def main(cfg: NodeArgs, up_timeout: float = 60.0) -> int:
                 return 0 if ev.stopping else 1
         t0 = time.time() + LEAD_IN
         ctl_pub.put(pack("ctl", cmd="start", t0=t0, clock=spec.clock))
-        log("plant", f"all {sc.N} agents up; {sc.K} samples, {spec.clock} clock")
+        log("plant", f"all {sc.system.N} agents up; {sc.K} samples, {spec.clock} clock")
         plant, sensors = sc.plant(), sc.sensors()
         reborn: dict[int, list[int]] = {}  # sample -> agents whose new process starts there
         for f in sc.faults:
@@ -137,7 +139,9 @@ def main(cfg: NodeArgs, up_timeout: float = 60.0) -> int:
         rows: list[np.ndarray] = []
         k0 = 0
         late = Histogram()  # wall clock: how late each tick woke (bounded memory)
-        held: list[list[np.ndarray]] = [[] for _ in range(sc.N)]  # virtual: outputs in batches
+        held: list[list[np.ndarray]] = [
+            [] for _ in range(sc.system.N)
+        ]  # virtual: outputs in batches
         yk0 = 0
 
         def ship_y() -> None:
@@ -152,7 +156,7 @@ def main(cfg: NodeArgs, up_timeout: float = 60.0) -> int:
         K = sc.K  # a property: not recomputed every tick
         for k in range(K):
             if wall:
-                late.add([_sleep_until(t0 + k * sc.dt)])
+                late.add([_sleep_until(t0 + k * sc.system.dt)])
             else:
                 if reborn.get(k):
                     ship_y()  # never wait holding outputs
@@ -181,7 +185,7 @@ def main(cfg: NodeArgs, up_timeout: float = 60.0) -> int:
                     held[i - 1].append(y)
             if outage is not None:
                 try:
-                    puts = outage.offer(k, k * sc.dt, puts)
+                    puts = outage.offer(k, k * sc.system.dt, puts)
                 except OverflowError:
                     lost_at = outage.log[-1][0] or 0.0
                     log(
@@ -199,7 +203,11 @@ def main(cfg: NodeArgs, up_timeout: float = 60.0) -> int:
             metrics.count(k + 1)
             if len(rows) >= TRUTH_BATCH or k == K - 1:
                 msg = pack(
-                    "truth", k0=k0, x=arr(np.array(rows)), n=sc.n, given_up=alive.held.given_up
+                    "truth",
+                    k0=k0,
+                    x=arr(np.array(rows)),
+                    n=sc.system.n,
+                    given_up=alive.held.given_up,
                 )
                 truth_pub.put(msg)
                 alive.held.add(k0, len(rows), msg)
@@ -215,7 +223,7 @@ def main(cfg: NodeArgs, up_timeout: float = 60.0) -> int:
             if _drain(ev, progress, alive, 0.05):
                 return 0
             if outage.connected():
-                for pub, msg in outage.offer(sc.K, sc.K * sc.dt, []):
+                for pub, msg in outage.offer(sc.K, sc.K * sc.system.dt, []):
                     pub.put(msg)
         stats = {
             "samples": sc.K,

@@ -132,7 +132,7 @@ class Recording:
         self.status_pub = tr.publisher(keys.status, express=False)
         self.ctl_pub = tr.publisher(keys.ctl)
         self.acks = {
-            ("agent", i): tr.publisher(keys.ack("agent", i)) for i in range(1, self.sc.N + 1)
+            ("agent", i): tr.publisher(keys.ack("agent", i)) for i in range(1, self.sc.system.N + 1)
         }
         self.acks[("plant", 0)] = tr.publisher(keys.ack("plant", 0))
         ev = self.ev
