@@ -26,7 +26,7 @@ from tests.helpers import EXAMPLES, example, run_fdo
 
 ALL = sorted(p.stem for p in EXAMPLES.glob("*.toml"))
 #: Fused plans: every example but those with a fault schedule (re-planning designs minimal
-#: plans, so a fused plan with [[fault]] is refused: tests/test_faults.py).
+#: plans, so a fused plan with [[fault]] is refused: tests/test_fault_errors.py).
 FUSABLE = [n for n in ALL if "[[fault]]" not in example(n).read_text()]
 #: Monte Carlo seeds (each a 20 s run; the window [10, 20] s holds ~10 correlation times).
 SEEDS = [11, 12, 13, 14]

@@ -1,6 +1,6 @@
 """The nodes' fork server (net/zygote.py): real forks, real exit codes, real logs.
 
-The swarm tests (test_swarm, test_faults, test_simulate...) run every node through it; here
+The swarm tests (test_swarm, test_fault_swarm, test_simulate...) run every node through it; here
 the contract the launcher relies on: a fork behaves as the fresh interpreter it replaces.
 """
 

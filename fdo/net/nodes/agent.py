@@ -666,7 +666,7 @@ class _Loop:
         drv = self.drv
         if self.unreported and not stepped and drv.reports_idle:
             # Idle, with bundles in since the last report: a parked sender's kill waits for
-            # this count (net/launcher.py FaultRunner), and no step may come to carry it (the
+            # this count (net/faultrun.py FaultRunner), and no step may come to carry it (the
             # plant holds the restart's sample until the sender is gone).
             self.progress(self.k_reported)
         if not self.parked:
