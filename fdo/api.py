@@ -176,6 +176,13 @@ class Run:
         """Accuracy and traffic (the content of metrics.json), with the Kalman reference."""
         return evaluate(self.scenario, self.record)
 
+    def __repr__(self) -> str:
+        # The scenario and the record hold arrays: a dataclass repr would print them all.
+        return f"Run({self.metrics!r})"
+
+    def _repr_html_(self) -> str:
+        return self.metrics._repr_html_()
+
     def steady(self, t_from: float, t_to: float | None = None) -> RunMetrics:
         """The metrics with the steady-state RMS over ``[t_from, t_to)`` seconds."""
         end = self.scenario.duration if t_to is None else t_to

@@ -102,11 +102,18 @@ def test_metrics_repr_is_one_short_line(run: fdo.Run) -> None:
     assert f"{_max_after(run, 1):.3g}" in repr(m.agent(2))
 
 
+def test_run_repr_is_its_metrics_in_one_line(run: fdo.Run) -> None:
+    text = repr(run)
+    assert text == f"Run({run.metrics!r})"
+    assert "\n" not in text and len(text) < 320
+    assert run._repr_html_() == run.metrics._repr_html_()
+
+
 def test_metrics_html_is_a_table_of_agents(run: fdo.Run) -> None:
     m = run.steady(1.5, 3.0)
     t = _cells(m._repr_html_())
     body = [r for r in t.rows if r]  # the header row has <th> cells only
-    assert [r[0] for r in body] == ["1", "2", "3", "4", "centralised Kalman"]
+    assert [r[0] for r in body] == ["1", "2", "3", "4", "centralised Kalman (model-matched)"]
     for i, row in enumerate(body[:4]):
         assert row[1] == f"{_max_after(run, i):.3g}"
         assert row[3] == f"{_rms(run, i, 1.5, 3.0):.3g}"

@@ -86,6 +86,7 @@ def test_simulate(tmp_path: Path, env: dict[str, str]) -> None:
     assert _pngs(out) == []
     m = json.loads((out / "metrics.json").read_text())
     assert m["figures"] == NO_MATPLOTLIB
+    assert f"fdo: figures {NO_MATPLOTLIB}" in r.stderr
     assert m["agents"][0]["max_error_after_fixed_time"] < 1e-6  # the run itself is whole
 
 

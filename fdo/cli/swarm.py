@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 import time
 from pathlib import Path
 from typing import Annotated, Any
@@ -19,6 +20,7 @@ from fdo.net.launcher import Swarm, SwarmOptions, swarm_up
 from fdo.net.netns import check_available as check_netns
 from fdo.net.nodeargs import CLOCKS
 from fdo.net.nodes.common import RT_MAX
+from fdo.study import figures as figs
 from fdo.study.outputs import print_summary
 
 app = typer.Typer(help="Run the observer as a swarm of processes.", no_args_is_help=True)
@@ -142,6 +144,8 @@ def up(
     else:
         metrics = swarm_up(sc, out, opts)
     print_summary(metrics, out)
+    if figures and not figs.available():  # the recorder skipped them (metrics.json says so)
+        print(f"fdo: figures {figs.NO_MATPLOTLIB}", file=sys.stderr)
     procs = metrics.extra.get("processes", [])
     names = [
         p["role"] if p["role"] in ("plant", "recorder", "router") else f"agent {p['id']}"

@@ -404,7 +404,7 @@ class RunMetrics:
             k = self.kalman.accuracy
             rows.append(
                 [
-                    "centralised Kalman",
+                    f"centralised Kalman ({self.kalman.model})",
                     _num(k.max_error_after_fixed_time),
                     _num(k.convergence_time, "s"),
                     _num(k.rms_steady),
