@@ -26,7 +26,7 @@ from fdo.engine.inprocess import run_scenario
 from fdo.errors import RunError
 from fdo.net.launcher import SwarmOptions, swarm_up
 from fdo.net.lookahead import WALL_MARGIN, lookahead, wall_cap
-from tests.helpers import CpuSteal, edge, interruptible, short_file
+from tests.helpers import STEAL_XFAIL, CpuSteal, edge, interruptible, short_file
 
 pytestmark = pytest.mark.slow
 
@@ -119,11 +119,13 @@ def test_wall_clock_run_is_exact_with_no_late_message(tmp_path: Path) -> None:
     )
     assert slack == pytest.approx(0.135)  # the paper's 0.27 s: half of it to spare
     behind = max(a["latency_ms"]["max"] for a in m["agents"]) / 1e3
-    if behind > slack - WALL_MARGIN:
-        st = "unknown" if steal.share is None else f"{steal.share:.0%}"
+    # Behind that far, the late messages are excused only when the host measurably stole the
+    # run's CPU (tests/helpers.py, CpuSteal): a slowdown nobody stole is fdo's.
+    if behind > slack - WALL_MARGIN and steal.share is not None and steal.share > STEAL_XFAIL:
         pytest.xfail(
             f"an agent fell {behind * 1e3:.0f} ms behind real time, past the links' slack "
-            f"({slack * 1e3:.0f} ms); late messages {late}, missing {missing} (CPU stolen: {st})"
+            f"({slack * 1e3:.0f} ms), while the host stole {steal.share:.0%} of the CPU; late "
+            f"messages {late}, missing {missing}"
         )
     assert late == [0] * sc.system.N
     assert missing == [0] * sc.system.N
