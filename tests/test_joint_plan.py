@@ -24,6 +24,7 @@ from fdo.config.design import design
 from fdo.config.generate import generate_scenario
 from fdo.config.scenario import load_scenario
 from fdo.topology import NoComplementarySet, Plan, build_plan, observable_basis, obsv
+from fdo.topology.cnsets import choose_cn_sets
 from fdo.topology.joint import joint_cn_sets
 from fdo.topology.observability import agent_observability
 from tests.helpers import example, random_system, run_fdo
@@ -243,9 +244,33 @@ def test_small_graph_joint_optimum_by_brute_force() -> None:
     assert all(a.exact for a in joint.agents)
     # The local search alone stays at 8: the exhaustive search found the 7.
     obs = [agent_observability(A5, c, i + 1) for i, c in enumerate(C5)]
-    res = joint_cn_sets(obs, ADJ5)
+    start = choose_cn_sets(obs, ADJ5, "float-hops")
+    res = joint_cn_sets(obs, ADJ5, start)
     assert (res.start, res.local, res.floats, res.exact) == (8, 8, 7, True)
     # Without budget for the search the local optimum is kept, and said not to be proven.
-    res0 = joint_cn_sets(obs, ADJ5, budget=0)
+    res0 = joint_cn_sets(obs, ADJ5, start, budget=0)
     assert (res0.floats, res0.exact) == (8, False)
     assert all(not c.exact for c in res0.choices if c.rows)
+
+
+def test_topology_modules_import_without_a_cycle() -> None:
+    # Every import counts, function-level ones too: a deferred import hides a cycle, it does
+    # not remove it.
+    import ast
+    import graphlib
+
+    root = Path(__file__).resolve().parent.parent / "topology"
+    graph: dict[str, set[str]] = {}
+    for f in root.glob("*.py"):
+        deps = set()
+        for node in ast.walk(ast.parse(f.read_text())):
+            if isinstance(node, ast.ImportFrom) and node.module:
+                deps.add(node.module)
+            elif isinstance(node, ast.Import):
+                deps.update(a.name for a in node.names)
+        graph[f"fdo.topology.{f.stem}"] = {
+            d for d in deps if d.startswith("fdo.topology.") and d != "fdo.topology"
+        }
+    graph.pop("fdo.topology.__init__")
+    graphlib.TopologicalSorter(graph).prepare()  # raises CycleError on a cycle
+    assert "fdo.topology.cnsets" not in graph["fdo.topology.joint"]

@@ -41,12 +41,13 @@ decomposing, taking exactly the same steps (and spending the same budget).
 from __future__ import annotations
 
 from bisect import insort
-from dataclasses import dataclass, field
-from typing import Literal, cast
+from typing import cast
 
 import numpy as np
 from numpy.typing import NDArray
 
+from fdo.topology.choice import OBJECTIVES, CNChoice, NoComplementarySet, Objective
+from fdo.topology.joint import joint_cn_sets
 from fdo.topology.modes import modal_masks
 from fdo.topology.observability import (
     RANK_TOL,
@@ -58,11 +59,6 @@ from fdo.topology.observability import (
 from fdo.topology.routes import Adjacency, hops_to, out_lists, shortest_route
 from fdo.types import Array
 
-#: ``paper``: Algorithm 1 (fewest CN members); ``float-hops``: per agent, fewest rows x hops;
-#: ``bandwidth``: fewest floats on the edges with shared delivery, jointly (topology/joint.py).
-Objective = Literal["paper", "bandwidth", "float-hops"]
-OBJECTIVES: tuple[Objective, ...] = ("paper", "bandwidth", "float-hops")
-
 #: Rank evaluations the exhaustive minimum-size search may spend before it falls back to
 #: greedy. On generated systems (config/generate.py, 20 seeds each) an exact search needed at
 #: most 35 evaluations for N = 16 agents, 217 for N = 25 and 2862 for N = 32 (98 % within
@@ -70,61 +66,6 @@ OBJECTIVES: tuple[Objective, ...] = ("paper", "bandwidth", "float-hops")
 #: budget is pure cost, about 15 us per evaluation. 1000 keeps everything up to N = 25 exact
 #: with a margin of 4 and bounds the waste at N = 100 to about 1.5 s (docs/benchmarks.md).
 DEFAULT_BUDGET = 1_000
-
-
-class NoComplementarySet(ValueError):
-    """Assumption 2 fails for at least one agent (one line per agent in ``lines``).
-
-    Assumption 2: the agents that can reach ``i`` give
-    ``rank [T_i_alpha; col_{j -> i} T_j_alpha] = n``. The message is the lines joined by
-    ``"; "``.
-
-    Parameters
-    ----------
-    lines : one ``"agent i: no complementary set: ..."`` line per failing agent.
-    """
-
-    def __init__(self, lines: list[str]) -> None:
-        super().__init__("; ".join(lines))
-        self.lines = lines
-
-
-@dataclass
-class CNChoice:
-    """The design for one consumer agent ``i``: its CN set, the rows ``T*`` and their routes.
-
-    Attributes
-    ----------
-    id : the consumer ``i``.
-    P : the hop radius of Algorithm 1 (``N_i^P`` completes the rank); 0 if ``n_i = n``.
-        Under the float-hops and bandwidth objectives, the largest hop count of a member.
-    cn : ``CN_i``, sorted ids (empty if ``n_i = n``).
-    exact : the CN set is proven minimum-size (paper objective); always true for the
-        float-hops objective; for the bandwidth objective, the whole plan is proven optimal.
-    rows : ``{j: row indices into T_j_alpha}`` forming ``T*``; ``n - n_i`` rows in total.
-    hops : ``{j: hops j -> i}`` for every member.
-    routes : ``{j: shortest_route(adj, j, i)}`` (ids, inclusive) for every member.
-    visited : rank evaluations the exhaustive search spent (0 if none ran).
-    """
-
-    id: int
-    P: int
-    cn: list[int]
-    exact: bool
-    rows: dict[int, list[int]] = field(default_factory=dict)
-    hops: dict[int, int] = field(default_factory=dict)
-    routes: dict[int, list[int]] = field(default_factory=dict)
-    visited: int = 0
-
-    @property
-    def inflow_floats(self) -> int:
-        """Floats ``i`` receives per sample: ``sum_j |rows_j|`` (``= n - n_i``)."""
-        return sum(len(r) for r in self.rows.values())
-
-    @property
-    def float_hops(self) -> int:
-        """Network load of ``i``'s inflow per sample: ``sum_j |rows_j| * hops_j``."""
-        return sum(len(r) * self.hops[j] for j, r in self.rows.items())
 
 
 def _complement(basis: Array) -> Array:
@@ -637,10 +578,9 @@ def choose_cn_sets(
         # A re-plan over survivors (some agents left out): the per-agent objective, whose
         # choices do not depend on the agents left out.
         objective = "float-hops"
-    if objective == "bandwidth":
-        from fdo.topology.joint import joint_cn_sets  # it starts from the float-hops plan
-
-        return joint_cn_sets(obs, adj, A=A).choices
+    if objective == "bandwidth":  # the joint search starts from the float-hops plan
+        start = choose_cn_sets(obs, adj, "float-hops", budget, A=A)
+        return joint_cn_sets(obs, adj, start).choices
     n = obs[0].basis.shape[1]
     T = {o.id: o.T_alpha for o in obs}
     modal = modal_masks(A, [o.basis for o in obs]) if A is not None else None

@@ -51,7 +51,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from fdo.topology.cnsets import CNChoice, choose_cn_sets
+from fdo.topology.choice import CNChoice
 from fdo.topology.observability import (
     RANK_TOL,
     TIE_TOL,
@@ -60,7 +60,7 @@ from fdo.topology.observability import (
     unit_rows,
 )
 from fdo.topology.routes import Adjacency
-from fdo.topology.trees import bfs_parents
+from fdo.topology.trees import bfs_parents, out_tree, shared_loads
 from fdo.types import Array
 
 __all__ = ["JOINT_BUDGET", "JointResult", "joint_cn_sets", "shared_cost"]
@@ -327,8 +327,6 @@ def shared_cost(choices: list[CNChoice], adj: Adjacency) -> int:
     -------
     ``sum_j sum_{(u, v) in tree_j} |U_j(u, v)|``.
     """
-    from fdo.topology.trees import out_tree, shared_loads
-
     needs: dict[int, dict[int, list[int]]] = {}
     for ch in choices:
         for j, r in ch.rows.items():
@@ -340,8 +338,8 @@ def shared_cost(choices: list[CNChoice], adj: Adjacency) -> int:
 def joint_cn_sets(
     obs: list[AgentObservability],
     adj: Adjacency,
+    start: list[CNChoice],
     budget: int = JOINT_BUDGET,
-    A: Array | None = None,
 ) -> JointResult:
     """The bandwidth objective: rows of every agent chosen jointly, minimising ``F``.
 
@@ -354,20 +352,14 @@ def joint_cn_sets(
     ----------
     obs : every agent's :class:`~fdo.topology.observability.AgentObservability`, in id order.
     adj : adjacency, ``adj[i-1][j-1] = 1`` iff ``i`` sends to ``j``.
+    start : the per-agent ``float-hops`` plan, ``choose_cn_sets(obs, adj, "float-hops")``
+        (:func:`~fdo.topology.cnsets.choose_cn_sets`): the search starts from it.
     budget : evaluations the exact search may spend (:data:`JOINT_BUDGET`).
-    A : the state matrix, optional: passed on to the float-hops start
-        (:func:`~fdo.topology.cnsets.choose_cn_sets`, its exact rank shortcut).
 
     Returns
     -------
     The :class:`JointResult`; its choices carry ``exact`` = the plan is proven optimal.
-
-    Raises
-    ------
-    NoComplementarySet
-        Naming every agent for which Assumption 2 fails.
     """
-    start = choose_cn_sets(obs, adj, "float-hops", A=A)
     agents, index, label, parents = _agents(obs, adj, start)
     use = _Use(len(label), len(obs))
     by_id = {ch.id: ch for ch in start}
