@@ -53,10 +53,11 @@ from fdo.topology.observability import (
     RANK_TOL,
     AgentObservability,
     extend_basis,
+    pivot_classes,
     pivot_rows,
     unit_rows,
 )
-from fdo.topology.routes import Adjacency, hops_to, out_lists, shortest_route
+from fdo.topology.routes import Adjacency, graph_of, shortest_route
 from fdo.types import Array
 
 #: Rank evaluations the exhaustive minimum-size search may spend before it falls back to
@@ -482,20 +483,23 @@ def _choose_rows(
     ``members`` holds ``(hops, id)``; the returned row indices are sorted per member.
     """
     Q = extend_basis(np.zeros((0, own.shape[1])), own)
+    klasses = [sorted(j for hop, j in members if hop == h) for h in sorted({h for h, _ in members})]
+    labels = [[(j, r) for j in klass for r in range(T[j].shape[0])] for klass in klasses]
+    cands = [np.vstack([T[j] for j in klass]) for klass in klasses]
+    picks = pivot_classes(Q, cands, need)
+    if picks is None:  # one block: class by class on the dense stack
+        picks = []
+        taken = 0
+        for cand in cands:
+            picked, Q = pivot_rows(Q, cand, limit=need - taken) if taken < need else ([], Q)
+            picks.append(picked)
+            taken += len(picked)
     rows: dict[int, list[int]] = {}
-    taken = 0
-    for h in sorted({hop for hop, _ in members}):
-        klass = sorted(j for hop, j in members if hop == h)
-        labels = [(j, r) for j in klass for r in range(T[j].shape[0])]
-        cand = np.vstack([T[j] for j in klass])
-        picked, Q = pivot_rows(Q, cand, limit=need - taken)
+    for lab, picked in zip(labels, picks, strict=True):
         for p in picked:
-            j, r = labels[p]
+            j, r = lab[p]
             rows.setdefault(j, []).append(r)
-        taken += len(picked)
-        if taken == need:
-            break
-    if taken != need:
+    if sum(len(p) for p in picks) != need:
         raise AssertionError("row selection could not complete the rank")
     return {j: sorted(r) for j, r in sorted(rows.items())}
 
@@ -585,7 +589,8 @@ def choose_cn_sets(
     T = {o.id: o.T_alpha for o in obs}
     modal = modal_masks(A, [o.basis for o in obs]) if A is not None else None
     bases = _Bases(obs) if modal is None else None
-    out = out_lists(adj)
+    g = graph_of(adj)
+    out = g.out
     results: list[CNChoice] = []
     failures: list[str] = []
     for o in obs:
@@ -593,7 +598,7 @@ def choose_cn_sets(
         if o.n_i == n or (only is not None and i not in only):
             results.append(CNChoice(id=i, P=0, cn=[], exact=True))
             continue
-        dist = hops_to(adj, i)
+        dist = g.hops_to(i)  # the graph's own dict: read, never changed
         d = n - o.n_i
         W: dict[int, Array] = {}
         M: dict[int, int] | None = None

@@ -49,6 +49,7 @@ import dataclasses
 
 import numpy as np
 
+from fdo.topology.observability import cond2
 from fdo.topology.plan import Flow, Plan
 from fdo.types import Array
 
@@ -150,8 +151,8 @@ def fuse_plan(
                 cn=cn,
                 rows={j: tuple(rows[j]) for j in cn},
                 routes={j: ap.routes.get(j, routes[i].get(j, ())) for j in cn},
-                M=M,
-                cond_M=float(np.linalg.cond(M)),
+                sources={j: T[j] for j in (i, *cn)},
+                cond_M=cond2(M),
                 weights=0.5 * (W + W.T) if M.shape[0] > M.shape[1] else None,
             )
         )

@@ -59,8 +59,8 @@ from fdo.topology.observability import (
     extend_basis,
     unit_rows,
 )
-from fdo.topology.routes import Adjacency
-from fdo.topology.trees import bfs_parents, out_tree, shared_loads
+from fdo.topology.routes import Adjacency, graph_of
+from fdo.topology.trees import out_tree, shared_loads, tree_parents
 from fdo.types import Array
 
 __all__ = ["JOINT_BUDGET", "JointResult", "joint_cn_sets", "shared_cost"]
@@ -184,8 +184,8 @@ def _agents(
     label = [(o.id, r) for o, t in zip(obs, T, strict=True) for r in range(t.shape[0])]
     index = {lab: q for q, lab in enumerate(label)}
     U = unit_rows(np.vstack(T))  # row by row, so the same as per agent
-    out = [[int(v) + 1 for v in np.flatnonzero(row)] for row in adj]
-    parents = {o.id: bfs_parents(adj, o.id, out) for o in obs}
+    g = graph_of(adj)
+    parents = {o.id: tree_parents(g, o.id) for o in obs}  # the graph's own: read only
     N = len(obs)
     agents: list[_Agent] = []
     for o, ch in zip(obs, start, strict=True):
@@ -331,7 +331,8 @@ def shared_cost(choices: list[CNChoice], adj: Adjacency) -> int:
     for ch in choices:
         for j, r in ch.rows.items():
             needs.setdefault(j, {})[ch.id] = r
-    trees = [out_tree(adj, j, nd) for j, nd in sorted(needs.items())]
+    g = graph_of(adj)
+    trees = [out_tree(adj, j, nd, g) for j, nd in sorted(needs.items())]
     return sum(shared_loads(trees).values())
 
 

@@ -26,6 +26,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import NDArray
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
 
 from fdo.types import Array
 
@@ -37,10 +40,12 @@ __all__ = [
     "agent_observability",
     "canonical_channel",
     "channel_order",
+    "cond2",
     "extend_basis",
     "observable_basis",
     "obsv",
     "orthonormal_rows",
+    "pivot_classes",
     "pivot_rows",
     "unobservable_direction",
 ]
@@ -71,6 +76,56 @@ def obsv(A: Array, C: Array) -> Array:
     for _ in range(n - 1):
         blocks.append(blocks[-1] @ A)
     return np.vstack(blocks)
+
+
+#: Matrices up to this size get one dense SVD in :func:`cond2` (under 10 ms); larger ones are
+#: split into the blocks their zero pattern allows first.
+DENSE_COND = 256
+
+
+def _row_components(pattern: NDArray[np.bool_]) -> tuple[int, NDArray[np.int32], NDArray[np.int32]]:
+    """Connected components of the rows and columns of a zero pattern (bipartite graph).
+
+    Returns ``(k, row_label, col_label)``: rows and columns that share no component share no
+    non-zero entry, so the matrix is block diagonal under that grouping.
+    """
+    m, n = pattern.shape
+    r, c = np.nonzero(pattern)
+    g = coo_matrix((np.ones(r.size, dtype=np.int8), (r, m + c)), shape=(m + n, m + n))
+    k, label = connected_components(g, directed=False)
+    return int(k), label[:m], label[m:]
+
+
+def cond2(M: Array) -> float:
+    """2-norm condition number ``s_max / s_min`` of a square matrix, as ``np.linalg.cond``.
+
+    A large matrix whose zero pattern makes it block diagonal up to a permutation of rows and
+    columns (every block square) has the union of its blocks' singular values, so the
+    decomposition is done block by block: an agent's ``M_i`` over a sparse plant is hundreds
+    of small blocks, and one dense SVD of it costs a cube of ``n``. Small matrices, and those
+    that do not split so, get the dense SVD (the same value to rounding).
+
+    Parameters
+    ----------
+    M : the matrix, shape ``(m, n)``.
+
+    Returns
+    -------
+    ``cond_2(M)``; ``inf`` if ``M`` is singular.
+    """
+    M = np.asarray(M, dtype=np.float64)
+    if M.shape[0] != M.shape[1] or M.shape[0] <= DENSE_COND:
+        return float(np.linalg.cond(M))
+    k, rl, cl = _row_components(M != 0)
+    rows = [np.flatnonzero(rl == q) for q in range(k)]
+    cols = [np.flatnonzero(cl == q) for q in range(k)]
+    if k == 1 or any(r.size != c.size for r, c in zip(rows, cols, strict=True)):
+        return float(np.linalg.cond(M))
+    s_max, s_min = 0.0, np.inf
+    for r, c in zip(rows, cols, strict=True):
+        s = np.linalg.svd(M[np.ix_(r, c)], compute_uv=False)
+        s_max, s_min = max(s_max, float(s[0])), min(s_min, float(s[-1]))
+    return s_max / s_min if s_min > 0 else float("inf")
 
 
 def unit_rows(W: Array) -> Array:
@@ -398,6 +453,108 @@ def pivot_rows(
     if new:
         return chosen, np.vstack([Q, *new])
     return chosen, (Q.copy() if Q.shape[0] else np.zeros((0, n)))
+
+
+#: Stacks of at least this many rows are reduced block by block (:class:`SplitRows`).
+SPLIT_ROWS = 64
+
+
+class SplitRows:
+    """Unit rows reduced modulo a growing span, one dense block per connected component.
+
+    Rows and columns that share no non-zero entry (``_row_components``) never meet in a
+    projection: the direction of a row of one block is zero on every other block's columns,
+    so projecting it out leaves the other blocks exactly as they were. Each step therefore
+    updates the chosen row's block only, a few columns wide on a sparse plant instead of
+    ``n``. The choices are those of the dense reduction (:func:`pivot_rows`); residuals
+    agree to rounding.
+
+    Attributes
+    ----------
+    res : every row's residual norm (``-1`` once chosen).
+    """
+
+    def __init__(self, R: Array) -> None:
+        self.n = R.shape[1]
+        _, rl, cl = _row_components(R != 0)
+        self.comp = rl
+        self.blocks: dict[int, tuple[NDArray[np.intp], NDArray[np.intp], Array]] = {}
+        self.local = np.zeros(R.shape[0], dtype=np.intp)
+        for q in np.unique(rl).tolist():
+            rows = np.flatnonzero(rl == q)
+            cols = np.flatnonzero(cl == q)
+            self.local[rows] = np.arange(rows.size)
+            self.blocks[q] = (rows, cols, R[np.ix_(rows, cols)])
+        self.res = np.sqrt(np.add.reduce(R * R, axis=1))
+
+    @classmethod
+    def of(cls, R: Array) -> SplitRows | None:
+        """The split of ``R``, or ``None`` when it is small or its rows form one block."""
+        if R.shape[0] < SPLIT_ROWS:
+            return None
+        split = cls(R)
+        return split if len(split.blocks) > 1 else None
+
+    def copy(self) -> SplitRows:
+        out = object.__new__(SplitRows)
+        out.n, out.comp, out.local, out.res = self.n, self.comp, self.local, self.res.copy()
+        out.blocks = {q: (r, c, B.copy()) for q, (r, c, B) in self.blocks.items()}
+        return out
+
+    def take(self, g: int) -> Array:
+        """Choose row ``g``: project its direction out of its block; returns the direction."""
+        rows, cols, B = self.blocks[int(self.comp[g])]
+        v = B[self.local[g]] / self.res[g]
+        B -= np.outer(B @ v, v)
+        self.res[rows] = np.sqrt(np.add.reduce(B * B, axis=1))
+        self.res[g] = -1.0
+        full = np.zeros(self.n)
+        full[cols] = v
+        return full
+
+    def dense(self, rows: NDArray[np.intp] | list[int] | None = None) -> Array:
+        """The current residual rows (all, or ``rows``), as one dense array."""
+        out = np.zeros((self.comp.size, self.n))
+        for r, c, B in self.blocks.values():
+            out[np.ix_(r, c)] = B
+        return out if rows is None else out[rows]
+
+
+def pivot_classes(
+    Q: Array, classes: list[Array], need: int, tol: float = RANK_TOL
+) -> list[list[int]] | None:
+    """:func:`pivot_rows` over hop classes in turn, ``need`` rows in all, block by block.
+
+    The rows of every class are reduced modulo ``span(Q)`` and the rows chosen so far; class
+    after class, the greedy of :func:`pivot_rows` picks until the class adds no rank or
+    ``need`` rows are taken. Returns the chosen indices per class (choice order), or
+    ``None`` when the stack does not split (:meth:`SplitRows.of`): then the caller's dense
+    reduction costs no more.
+    """
+    sizes = [c.shape[0] for c in classes]
+    R = unit_rows(np.vstack(classes))
+    if Q.shape[0]:
+        for _ in range(2):
+            R = R - (R @ Q.T) @ Q
+    split = SplitRows.of(R)
+    if split is None:
+        return None
+    out: list[list[int]] = []
+    lo, taken = 0, 0
+    for size in sizes:
+        picked: list[int] = []
+        out.append(picked)
+        while taken < need and size:
+            res = split.res[lo : lo + size]
+            best = res.max()
+            if best <= tol:
+                break
+            k = int((res >= best * (1.0 - TIE_TOL)).argmax())  # the first within the tie
+            split.take(lo + k)
+            picked.append(k)
+            taken += 1
+        lo += size
+    return out
 
 
 def _multiple_of(c: Array, channels: list[Channel]) -> tuple[int, float] | None:

@@ -12,7 +12,9 @@ that was built.
 
 from __future__ import annotations
 
+import dataclasses
 import json
+from collections.abc import Mapping
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
@@ -21,8 +23,8 @@ from typing import Any
 import numpy as np
 
 from fdo.topology.cnsets import DEFAULT_BUDGET, Objective, choose_cn_sets
-from fdo.topology.observability import Channel, agent_observability
-from fdo.topology.routes import Adjacency, edges
+from fdo.topology.observability import Channel, agent_observability, cond2
+from fdo.topology.routes import Adjacency, edges, graph_of
 from fdo.topology.trees import OriginTree, out_tree, shared_loads
 from fdo.types import Array
 
@@ -38,7 +40,9 @@ __all__ = [
     "write_plan",
 ]
 
-PLAN_VERSION = 1
+PLAN_VERSION = 2
+#: Versions :func:`plan_from_dict` reads: 1 also held every ``M`` and tree, derived again now.
+READABLE_VERSIONS = (1, 2)
 
 
 @dataclass(frozen=True)
@@ -81,8 +85,9 @@ class AgentPlan:
     exact : ``CN_i`` is proven minimum-size.
     rows : ``{j: row indices into T_j_alpha}`` that member ``j`` sends (``T*``).
     routes : ``{j: route j -> i}`` (ids, inclusive), the paths of ``j``'s delivery tree.
-    M : ``M_i = [T_i_alpha(own_rows); T_j_alpha(rows_j) for j in cn]``, shape ``(n, n)``
-        (more rows in a fused plan), stacked in the order the agent stacks its vector.
+    sources : ``{j: T_j_alpha}`` for ``i`` and every member, the stacked channel rows that
+        ``M`` is taken from; the arrays are the agents' own, shared by every plan that uses
+        them, so a plan of ``N`` agents holds no ``N`` dense ``n x n`` matrices.
     cond_M : 2-norm condition number of ``M``.
     weights : WLS weights over the rows of ``M`` in a fused plan; ``None`` if ``M`` is square.
     weight_schedule : ``((t_b, W_b), ...)``, the time-varying weights of a fused plan
@@ -99,7 +104,7 @@ class AgentPlan:
     exact: bool
     rows: dict[int, tuple[int, ...]]
     routes: dict[int, tuple[int, ...]]
-    M: Array
+    sources: Mapping[int, Array]
     cond_M: float
     #: Weights ``W`` of the weighted least-squares reconstruction over the rows of ``M``
     #: (a fused plan, where ``M`` has more rows than ``n``); ``None``: ``M`` is square.
@@ -112,6 +117,18 @@ class AgentPlan:
     def full_state(self) -> bool:
         """The agent observes everything on its own (``CN_i`` empty, ``n_i = n``)."""
         return not self.cn
+
+    @property
+    def M(self) -> Array:
+        """``M_i = [T_i_alpha(own_rows); T_j_alpha(rows_j) for j in cn]``, shape ``(n, n)``.
+
+        More rows in a fused plan; stacked in the order the agent stacks its vector. Built on
+        each access from :attr:`sources` (a fresh array: a caller may change it).
+        """
+        S = self.sources
+        return np.vstack(
+            [S[self.id][list(self.own_rows)]] + [S[j][list(self.rows[j])] for j in self.cn]
+        )
 
     @property
     def T_alpha(self) -> Array:
@@ -254,30 +271,27 @@ def build_plan(
     for o, ch in zip(obs, choices, strict=True):
         for j in ch.cn:
             needs.setdefault(j, {})[o.id] = tuple(ch.rows[j])
-    trees = {j: out_tree(adjacency, j, nd) for j, nd in sorted(needs.items())}
+    g = graph_of(adjacency)
+    trees = {j: out_tree(adjacency, j, nd, g) for j, nd in sorted(needs.items())}
+    T = {o.id: o.T_alpha for o in obs}  # stacked once, shared by every agent's sources
     for o, ch in zip(obs, choices, strict=True):
         # Routes are the tree paths (shortest paths, like the planner's, but shared).
         ch.routes = {j: list(trees[j].path(o.id)) for j in ch.cn}
-        # M is stacked in the order the agent stacks its vector: own rows, then members by id.
-        blocks = [o.T_alpha[list(o.own_rows)]]
-        blocks += [obs[j - 1].T_alpha[ch.rows[j]] for j in ch.cn]
-        M = np.vstack(blocks)
-        agents.append(
-            AgentPlan(
-                id=o.id,
-                n_i=o.n_i,
-                channels=o.channels,
-                dropped_rows=o.dropped_rows,
-                own_rows=o.own_rows,
-                P=ch.P,
-                cn=tuple(ch.cn),
-                exact=ch.exact,
-                rows={j: tuple(r) for j, r in ch.rows.items()},
-                routes={j: tuple(r) for j, r in ch.routes.items()},
-                M=M,
-                cond_M=float(np.linalg.cond(M)),
-            )
+        ap = AgentPlan(
+            id=o.id,
+            n_i=o.n_i,
+            channels=o.channels,
+            dropped_rows=o.dropped_rows,
+            own_rows=o.own_rows,
+            P=ch.P,
+            cn=tuple(ch.cn),
+            exact=ch.exact,
+            rows={j: tuple(r) for j, r in ch.rows.items()},
+            routes={j: tuple(r) for j, r in ch.routes.items()},
+            sources={j: T[j] for j in (o.id, *ch.cn)},
+            cond_M=0.0,
         )
+        agents.append(dataclasses.replace(ap, cond_M=cond2(ap.M)))
         for j in ch.cn:
             flows.append(Flow(j, o.id, tuple(ch.rows[j]), tuple(ch.routes[j])))
     flows.sort(key=lambda f: (f.origin, f.dest))
@@ -308,8 +322,10 @@ def plan_to_dict(plan: Plan, extra: dict[str, Any] | None = None) -> dict[str, A
     Returns
     -------
     ``version``, ``n``, ``N``, ``objective``, ``fuse``, ``adjacency``, ``agents`` (with
-    channels and ``M``), ``edges`` (loads), ``trees``, ``flows`` and ``totals``; floats as
-    Python floats, so JSON keeps ``repr`` precision. ``totals`` counts the way the swarm
+    channels), ``edges`` (loads), ``flows`` and ``totals``; floats as Python floats, so JSON
+    keeps ``repr`` precision. What the reader derives again is left out: each ``M_i`` (the
+    rows its agent and members send, from their channels) and the delivery trees (from the
+    graph and the flows). ``totals`` counts the way the swarm
     sends: ``proposed_floats_per_sample`` is ``sum_e load_e`` with shared relays (each
     origin's rows cross an edge once), ``luenberger_floats_per_sample`` is ``n |E|``,
     ``inflow_bound_floats_per_sample`` is ``sum_i (n - n_i)``, ``edges_used`` the bundles
@@ -364,7 +380,6 @@ def plan_to_dict(plan: Plan, extra: dict[str, Any] | None = None) -> dict[str, A
                     }
                     for ch in ap.channels
                 ],
-                "M": _floats(ap.M),
             }
         )
         if ap.weights is not None:
@@ -381,13 +396,6 @@ def plan_to_dict(plan: Plan, extra: dict[str, Any] | None = None) -> dict[str, A
                 "unicast_floats_per_sample": uni[(src, dst)],
             }
         )
-    out["trees"] = [
-        {
-            "origin": j,
-            "edges": [{"src": u, "dst": v, "rows": list(r)} for (u, v), r in tr.rows.items()],
-        }
-        for j, tr in plan.trees.items()
-    ]
     for f in plan.flows:
         out["flows"].append(
             {"origin": f.origin, "dest": f.dest, "rows": list(f.rows), "route": list(f.route)}
@@ -411,11 +419,15 @@ def plan_from_dict(d: dict[str, Any]) -> Plan:
     Raises
     ------
     ValueError
-        If ``d["version"]`` is not :data:`PLAN_VERSION`.
+        If ``d["version"]`` is not one of :data:`READABLE_VERSIONS`.
     """
-    if d.get("version") != PLAN_VERSION:
-        raise ValueError(f"plan version {d.get('version')!r} is not {PLAN_VERSION}")
+    if d.get("version") not in READABLE_VERSIONS:
+        raise ValueError(
+            f"plan version {d.get('version')!r} is not one of {READABLE_VERSIONS} "
+            "(make the plan again with this fdo)"
+        )
     agents = []
+    T: dict[int, Array] = {}
     for a in d["agents"]:
         channels = tuple(
             Channel(
@@ -427,6 +439,7 @@ def plan_from_dict(d: dict[str, Any]) -> Plan:
             )
             for c in a["channels"]
         )
+        T[int(a["id"])] = np.vstack([ch.T_alpha for ch in channels])
         agents.append(
             AgentPlan(
                 id=int(a["id"]),
@@ -439,7 +452,7 @@ def plan_from_dict(d: dict[str, Any]) -> Plan:
                 exact=bool(a["exact"]),
                 rows={int(j): tuple(r) for j, r in a["rows"].items()},
                 routes={int(j): tuple(r) for j, r in a["routes"].items()},
-                M=np.asarray(a["M"], dtype=np.float64),
+                sources=T,  # completed below: every agent's rows are read first
                 cond_M=float(a["cond_M"]),
                 weights=np.asarray(a["weights"], dtype=np.float64) if "weights" in a else None,
                 weight_schedule=tuple(
@@ -448,6 +461,7 @@ def plan_from_dict(d: dict[str, Any]) -> Plan:
                 ),
             )
         )
+    agents = [dataclasses.replace(ap, sources={j: T[j] for j in (ap.id, *ap.cn)}) for ap in agents]
     flows = tuple(
         Flow(int(f["origin"]), int(f["dest"]), tuple(f["rows"]), tuple(f["route"]))
         for f in d["flows"]
@@ -471,7 +485,9 @@ def write_plan(plan: Plan, path: Path, extra: dict[str, Any] | None = None) -> N
     path : the file to (over)write.
     extra : top-level keys added to the file.
     """
-    path.write_text(json.dumps(plan_to_dict(plan, extra), indent=1) + "\n")
+    # Compact: an indented file of N agents' channels is several times the size, for nothing
+    # a reader needs.
+    path.write_text(json.dumps(plan_to_dict(plan, extra), separators=(",", ":")) + "\n")
 
 
 def read_plan(path: Path) -> tuple[Plan, dict[str, Any]]:
@@ -495,4 +511,5 @@ def _trees(adjacency: Adjacency, flows: tuple[Flow, ...]) -> dict[int, OriginTre
     needs: dict[int, dict[int, tuple[int, ...]]] = {}
     for f in flows:
         needs.setdefault(f.origin, {})[f.dest] = f.rows
-    return {j: out_tree(adjacency, j, nd) for j, nd in sorted(needs.items())}
+    g = graph_of(adjacency)
+    return {j: out_tree(adjacency, j, nd, g) for j, nd in sorted(needs.items())}

@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from fdo.topology.cnsets import NoComplementarySet, Objective, _choose_rows, choose_cn_sets
-from fdo.topology.observability import RANK_TOL, agent_observability, orthonormal_rows
+from fdo.topology.observability import RANK_TOL, agent_observability, cond2, orthonormal_rows
 from fdo.topology.plan import AgentPlan, Flow, Plan
 from fdo.topology.routes import Adjacency, hops_to
 from fdo.topology.trees import out_tree
@@ -182,8 +182,8 @@ class Replanner:
                     exact=ch.exact if ch is not None else True,
                     rows=mrows,
                     routes=routes,
-                    M=M,
-                    cond_M=float(np.linalg.cond(M)) if M.shape[0] == n else float("inf"),
+                    sources={j: T[j] for j in (i, *members)},
+                    cond_M=cond2(M) if M.shape[0] == n else float("inf"),
                 )
             )
             flows += [Flow(j, i, mrows[j], routes[j]) for j in members]

@@ -6,14 +6,14 @@ Agent ids are 1-based everywhere outside this module's index arithmetic.
 
 from __future__ import annotations
 
-from typing import Any
-
 import numpy as np
 from numpy.typing import NDArray
 
 __all__ = [
     "Adjacency",
+    "Graph",
     "edges",
+    "graph_of",
     "hops_to",
     "in_neighbours",
     "is_strongly_connected",
@@ -75,9 +75,9 @@ def in_neighbours(adj: Adjacency, i: int) -> list[int]:
 def hops_to(adj: Adjacency, i: int) -> dict[int, int]:
     """``{j: length of the shortest path j -> i}`` for every ``j != i`` that can reach ``i``.
 
-    Breadth-first backwards from ``i``, one whole frontier per step; keys in order of
-    (hops, id). ``N_i^P = {j : hops_to(adj, i)[j] <= P}``. Remembered for the latest
-    adjacency (every objective asks for the same distances); the caller gets a copy.
+    Breadth-first backwards from ``i``; keys in order of (hops, id).
+    ``N_i^P = {j : hops_to(adj, i)[j] <= P}``. Remembered for the latest adjacency (every
+    objective asks for the same distances, :func:`graph_of`); the caller gets a copy.
 
     Parameters
     ----------
@@ -88,21 +88,47 @@ def hops_to(adj: Adjacency, i: int) -> dict[int, int]:
     -------
     ``{j: hops}``, ``i`` itself excluded.
     """
-    key = (adj.shape, np.asarray(adj).tobytes())
-    if key != _HOPS_TO[0]:
-        _HOPS_TO[:] = [key, {}]
-    known: dict[int, dict[int, int]] = _HOPS_TO[1]
-    if i not in known:
-        known[i] = _hops_to(adj, i)
-    return dict(known[i])  # a copy: the remembered one stays as computed
+    return dict(graph_of(adj).hops_to(i))
 
 
-#: ``[(shape, bytes) of the latest adjacency, {i: hops_to(adj, i)}]``: every objective and
-#: the route builder ask for the same distances.
-_HOPS_TO: list[Any] = [None, {}]
+class Graph:
+    """One adjacency's neighbour lists, built once, and the distances asked of it.
+
+    A planner asks for the distances to every agent and the tree of every origin; walking
+    the lists costs the edges, where a pass over the dense matrix costs ``N`` per agent.
+    """
+
+    def __init__(self, adj: Adjacency) -> None:
+        self.adj = adj
+        self.out = out_lists(adj)
+        self.inn = out_lists(np.asarray(adj).T)
+        self._hops: dict[int, dict[int, int]] = {}
+        #: ``{origin: {v: parent}}``, the delivery trees (topology/trees.py).
+        self.parents: dict[int, dict[int, int]] = {}
+
+    def hops_to(self, i: int) -> dict[int, int]:
+        """:func:`hops_to` of this graph (the remembered dict itself: do not change it)."""
+        known = self._hops.get(i)
+        if known is None:
+            dist = {i: 0}
+            frontier = [i]
+            h = 0
+            while frontier:
+                h += 1
+                nxt = []
+                for v in frontier:
+                    for u in self.inn[v - 1]:
+                        if u not in dist:
+                            dist[u] = h
+                            nxt.append(u)
+                frontier = nxt
+            del dist[i]
+            known = self._hops[i] = dict(sorted(dist.items(), key=lambda kv: (kv[1], kv[0])))
+        return known
 
 
 def _hops_to(adj: Adjacency, i: int) -> dict[int, int]:
+    """:func:`hops_to` computed afresh on the dense matrix, one frontier per step."""
     N = adj.shape[0]
     dist = np.full(N, -1, dtype=np.int64)
     dist[i - 1] = 0
@@ -115,6 +141,19 @@ def _hops_to(adj: Adjacency, i: int) -> dict[int, int]:
         dist[frontier] = h
     order = np.lexsort((np.arange(N), dist))
     return {int(j) + 1: int(dist[j]) for j in order if dist[j] > 0}
+
+
+def graph_of(adj: Adjacency) -> Graph:
+    """The :class:`Graph` of ``adj``, remembered for the latest adjacency (equal bytes)."""
+    a = np.asarray(adj)
+    g = _GRAPH[0]
+    if g is None or g.adj.shape != a.shape or not np.array_equal(g.adj, a):
+        g = _GRAPH[0] = Graph(a.copy())
+    return g
+
+
+#: The latest adjacency's :class:`Graph`.
+_GRAPH: list[Graph | None] = [None]
 
 
 def shortest_route(

@@ -20,11 +20,10 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
 
 import numpy as np
 
-from fdo.topology.routes import Adjacency, out_lists
+from fdo.topology.routes import Adjacency, Graph, graph_of, out_lists
 
 __all__ = ["OriginTree", "out_tree", "shared_loads"]
 
@@ -57,20 +56,20 @@ def bfs_parents(
     closer to ``origin`` (a breadth-first search, one whole frontier per step).
 
     ``out[u - 1]`` may pass ``out_neighbours(adj, u)`` for every ``u`` when the caller
-    already has them (planning all origins at once). The trees of the latest adjacency are
-    remembered: both objectives, the joint planner and ``Plan.trees`` ask for the same ones.
+    already has them; it is not needed (the lists of the latest adjacency are kept,
+    :func:`~fdo.topology.routes.graph_of`), and neither are the trees: both objectives, the
+    joint planner and ``Plan.trees`` ask for the same ones.
     """
-    key = (adj.shape, np.asarray(adj).tobytes(), origin)
-    if key[:2] != _PARENTS_OF[0]:
-        _PARENTS_OF[:] = [key[:2], {}]
-    known = _PARENTS_OF[1]
-    if origin not in known:
-        known[origin] = _bfs_parents(adj, origin, out)
-    return dict(known[origin])  # a copy: the cached one stays as computed
+    return dict(tree_parents(graph_of(adj), origin))  # a copy: the kept one stays as computed
 
 
-#: ``[(shape, bytes) of the latest adjacency, {origin: bfs_parents}]``.
-_PARENTS_OF: list[Any] = [None, {}]
+def tree_parents(g: Graph, origin: int) -> dict[int, int]:
+    """:func:`bfs_parents` of a :class:`~fdo.topology.routes.Graph`, remembered in it (the
+    kept dict itself: do not change it)."""
+    known = g.parents.get(origin)
+    if known is None:
+        known = g.parents[origin] = _bfs_parents(g.adj, origin, g.out)
+    return known
 
 
 def _bfs_parents(
@@ -95,7 +94,9 @@ def _bfs_parents(
     return parent
 
 
-def out_tree(adj: Adjacency, origin: int, needs: Mapping[int, Sequence[int]]) -> OriginTree:
+def out_tree(
+    adj: Adjacency, origin: int, needs: Mapping[int, Sequence[int]], g: Graph | None = None
+) -> OriginTree:
     """The tree of ``origin`` for destinations ``needs = {dest: rows it needs}``.
 
     The :func:`bfs_parents` tree pruned to the paths to the destinations; edge ``(u, v)``
@@ -106,6 +107,7 @@ def out_tree(adj: Adjacency, origin: int, needs: Mapping[int, Sequence[int]]) ->
     adj : adjacency, shape ``(N, N)``.
     origin : the sending agent ``j``.
     needs : ``{dest: row indices into T_j_alpha}``.
+    g : ``graph_of(adj)`` when the caller builds many trees of one graph.
 
     Returns
     -------
@@ -117,7 +119,7 @@ def out_tree(adj: Adjacency, origin: int, needs: Mapping[int, Sequence[int]]) ->
     ValueError
         If a destination cannot be reached from ``origin``.
     """
-    parent_all = bfs_parents(adj, origin)
+    parent_all = tree_parents(graph_of(adj) if g is None else g, origin)
     rows: dict[tuple[int, int], set[int]] = {}
     for dest, r in needs.items():
         if dest != origin and dest not in parent_all:

@@ -65,7 +65,7 @@ def plan(
     if out is not None:
         save_plan(sc, p, out)
     if json_out:
-        typer.echo(json.dumps(plan_to_dict(p, extra), indent=1))
+        typer.echo(json.dumps(plan_to_dict(p, extra), separators=(",", ":")))
         return
     _print_tables(sc.name, p, other)
     if "rate" in extra:  # [rate]: rows go out less often (docs/scenario.md)

@@ -6,8 +6,6 @@ import dataclasses
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from fdo.agent.core import Method
 from fdo.agent.methods import check_method, make_method
 from fdo.config.scenario import Scenario
@@ -15,7 +13,7 @@ from fdo.errors import InputError
 from fdo.netem import check_routes
 from fdo.topology import NoComplementarySet, Plan, build_plan, read_plan, write_plan
 from fdo.topology.cnsets import DEFAULT_BUDGET, Objective
-from fdo.topology.observability import unit_rows
+from fdo.topology.observability import cond2, unit_rows
 
 #: Largest condition number of an agent's M_i (1 / float64's epsilon is 4.5e15).
 MAX_COND_M = 1e14
@@ -29,7 +27,7 @@ def design(sc: Scenario, objective: Objective = "paper", budget: int = DEFAULT_B
         raise InputError(str(e), source=str(sc.path), field="graph.adjacency") from None
     for a in plan.agents:  # the cores invert M_i: it must be invertible in float64
         # Row by row: a row's scale (a sensor's units) costs the solve no accuracy.
-        cond = float(np.linalg.cond(unit_rows(a.M)))
+        cond = cond2(unit_rows(a.M))
         if not cond <= MAX_COND_M:
             raise InputError(
                 f"expected M_{a.id} = [T_{a.id}; T*] invertible in float64 (cond of its unit "
