@@ -229,6 +229,10 @@ def _top_sums(g: NDArray[np.int64], t: int) -> tuple[list[int], list[int]]:
     return [*a, 0], [*b, 0]
 
 
+#: Candidate lists at least this long get :func:`_top_sums` instead of :func:`_top_sums_py`.
+_LONG = 48
+
+
 def _top_sums_py(g: list[int], t: int) -> tuple[list[int], list[int]]:
     """:func:`_top_sums` on a short list of ints, without numpy's per-call overhead."""
     n = len(g)
@@ -307,7 +311,8 @@ class _MinCoverSearch:
         """
         need = k - len(chosen)
         g = [m.bit_count() for m in masks]
-        head, tail = _top_sums_py(g, need)
+        # The same integers either way; numpy's per-call cost pays off on long lists only.
+        head, tail = _top_sums_py(g, need) if len(g) < _LONG else _top_sums(np.array(g), need)
         for t in range(len(g) - need + 1):
             if rank + head[t] < self.d:
                 break
@@ -388,23 +393,34 @@ def _greedy_cover(
     return _prune(sorted(picked), W, d)
 
 
+def _bits(masks: list[int]) -> NDArray[np.bool_]:
+    """Eigenvalue sets as rows of booleans, column ``b`` for bit ``b``."""
+    width = max((m.bit_length() for m in masks), default=0)
+    nbytes = (width + 7) // 8
+    raw = b"".join(m.to_bytes(nbytes, "little") for m in masks)
+    bits = np.unpackbits(np.frombuffer(raw, dtype=np.uint8), bitorder="little")
+    return bits.reshape(len(masks), 8 * nbytes).astype(bool)
+
+
 def _greedy_masks(ids: list[int], masks: dict[int, int], d: int) -> list[int]:
-    """The greedy's picks (before pruning) on eigenvalue sets: the same gains, counted."""
-    live = [masks[j] for j in ids]
-    where = list(range(len(ids)))
+    """The greedy's picks (before pruning) on eigenvalue sets: the same gains, counted.
+
+    One boolean row per candidate: a pick clears its eigenvalues from every row, and each
+    candidate's gain drops by the ones it had among them.
+    """
+    B = _bits([masks[j] for j in ids])
+    gain = B.sum(axis=1)
     rank = 0
     picked: list[int] = []
     while rank < d:
-        g = [m.bit_count() for m in live]
-        p = max(range(len(g)), key=g.__getitem__, default=-1)  # the first maximum
-        if p < 0 or g[p] <= 0:
+        p = int(gain.argmax()) if gain.size else -1  # the first maximum
+        if p < 0 or gain[p] <= 0:
             raise AssertionError("greedy cover called without a spanning candidate set")
-        new = live[p]
-        rank += g[p]
-        picked.append(ids[where[p]])
-        keep = [q for q in range(len(g)) if q != p and g[q] > 0]
-        live = [live[q] & ~new for q in keep]
-        where = [where[q] for q in keep]
+        new = np.flatnonzero(B[p])
+        rank += int(gain[p])
+        picked.append(ids[p])
+        gain -= B[:, new].sum(axis=1)
+        B[:, new] = False
     return sorted(picked)
 
 

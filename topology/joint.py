@@ -56,6 +56,7 @@ from fdo.topology.observability import (
     RANK_TOL,
     TIE_TOL,
     AgentObservability,
+    SplitRows,
     extend_basis,
     unit_rows,
 )
@@ -81,7 +82,15 @@ class _Agent:
     cand: Ints  # global row index of each candidate (origin j, row r)
     hops: Ints  # hops j -> i of each candidate
     paths: Ints  # (m, max hops) 0-based nodes of j's tree path to i, root excluded, padded
-    R: Array  # the candidates' unit rows, own span projected out (rank decisions)
+    R: Array | None  # the candidates' unit rows, own span projected out (rank decisions)
+    split: SplitRows | None = None  # the same rows block by block, when they split (R None)
+
+    def rows(self, S: list[int]) -> Array:
+        """The residual rows ``S`` as one dense array."""
+        if self.R is not None:
+            return self.R[S]
+        assert self.split is not None
+        return self.split.dense(S)
 
 
 @dataclass
@@ -148,8 +157,11 @@ def _greedy_basis(a: _Agent, weight: Ints) -> Ints:
     Matroid greedy (exact for an additive weight); ties within ``TIE_TOL`` of the largest
     residual go to the lowest candidate index. Returns candidate indices, sorted.
     """
-    R = a.R.copy()
     key = weight * (int(a.hops.max()) + 1) + a.hops
+    if a.R is None:
+        assert a.split is not None
+        return _greedy_split(a, a.split.copy(), key)
+    R = a.R.copy()
     picked: list[int] = []
     for _ in range(a.d):
         res = np.sqrt(np.einsum("ij,ij->i", R, R))
@@ -163,6 +175,22 @@ def _greedy_basis(a: _Agent, weight: Ints) -> Ints:
         v = R[k] / res[k]
         picked.append(k)
         R = R - np.outer(R @ v, v)
+    return np.array(sorted(picked), dtype=np.int64)
+
+
+def _greedy_split(a: _Agent, split: SplitRows, key: Ints) -> Ints:
+    """:func:`_greedy_basis` on rows reduced block by block (:class:`SplitRows`)."""
+    picked: list[int] = []
+    for _ in range(a.d):
+        res = split.res  # chosen rows are at -1
+        ok = res > RANK_TOL
+        if not ok.any():
+            raise AssertionError(f"agent {a.id}: the candidates cannot complete the rank")
+        klass = ok & (key == key[ok].min())
+        best = float(res[klass].max())
+        k = int(np.flatnonzero(klass & (res >= best * (1.0 - TIE_TOL)))[0])
+        split.take(k)
+        picked.append(k)
     return np.array(sorted(picked), dtype=np.int64)
 
 
@@ -191,29 +219,33 @@ def _agents(
     for o, ch in zip(obs, start, strict=True):
         if not ch.rows:
             continue
+        # The origins whose tree reaches i within P_i hops: tree paths are shortest paths.
+        dist = g.hops_to(o.id)
         members: list[tuple[int, list[int]]] = []  # (j, tree path j -> i without j)
-        for j in range(1, N + 1):
-            par = parents[j]
-            if j == o.id or o.id not in par:
-                continue
+        for jj in sorted(k for k, h in dist.items() if h <= ch.P):
+            par = parents[jj]
             p = [o.id]
-            while p[-1] != j and len(p) <= ch.P:
+            while p[-1] != jj:
                 p.append(par[p[-1]])
-            if p[-1] == j:
-                members.append((j, p[:-1]))
+            members.append((jj, p[:-1]))
         width = max(len(p) for _, p in members)
-        counts = [T[j - 1].shape[0] for j, _ in members]
-        cand = np.concatenate([np.arange(first[j - 1], first[j]) for j, _ in members])
+        counts = np.array([T[jj - 1].shape[0] for jj, _ in members], dtype=np.int64)
+        starts = first[[jj - 1 for jj, _ in members]]
+        offset = np.repeat(starts - (np.cumsum(counts) - counts), counts)
+        cand = offset + np.arange(int(counts.sum()), dtype=np.int64)
         hops = np.repeat([len(p) for _, p in members], counts).astype(np.int64)
-        pad = np.array([[v - 1 for v in p] + [N] * (width - len(p)) for _, p in members])
-        paths = np.repeat(pad.astype(np.int64), counts, axis=0)
+        pad = np.full((len(members), width), N, dtype=np.int64)
+        for k, (_, p) in enumerate(members):
+            pad[k, : len(p)] = np.asarray(p) - 1
+        paths = np.repeat(pad, counts, axis=0)
         Q = extend_basis(np.zeros((0, o.basis.shape[1])), T[o.id - 1][list(o.own_rows)])
         R = U[cand]
         for _ in range(2):  # twice (Kahan-Parlett), as pivot_rows does
             R = R - (R @ Q.T) @ Q
         # Rows inside span(T_i_alpha) can never be picked (the start's rows never are).
         keep = np.sqrt(np.einsum("ij,ij->i", R, R)) > RANK_TOL
-        keep |= np.isin(cand, [index[(j, r)] for j, rs in ch.rows.items() for r in rs])
+        keep |= np.isin(cand, [index[(jj, r)] for jj, rs in ch.rows.items() for r in rs])
+        split = SplitRows.of(R[keep])
         agents.append(
             _Agent(
                 id=o.id,
@@ -221,7 +253,8 @@ def _agents(
                 cand=cand[keep],
                 hops=hops[keep],
                 paths=paths[keep],
-                R=R[keep],
+                R=R[keep] if split is None else None,
+                split=split,
             )
         )
     return agents, index, label, parents
@@ -269,7 +302,7 @@ def _exact_search(
         found = []
         for S in itertools.combinations(range(a.cand.size), a.d):
             visited += 1
-            if _full_rank(a.R[list(S)]):
+            if _full_rank(a.rows(list(S))):
                 found.append(S)
         bases.append(np.array(found, dtype=np.int64).reshape(len(found), a.d))
     order = sorted(range(len(agents)), key=lambda k: (bases[k].shape[0], agents[k].id))

@@ -78,9 +78,9 @@ def obsv(A: Array, C: Array) -> Array:
     return np.vstack(blocks)
 
 
-#: Matrices up to this size get one dense SVD in :func:`cond2` (under 10 ms); larger ones are
+#: Matrices up to this size get one dense SVD in :func:`cond2` (a few ms); larger ones are
 #: split into the blocks their zero pattern allows first.
-DENSE_COND = 256
+DENSE_COND = 128
 
 
 def _row_components(pattern: NDArray[np.bool_]) -> tuple[int, NDArray[np.int32], NDArray[np.int32]]:
@@ -459,6 +459,13 @@ def pivot_rows(
 SPLIT_ROWS = 64
 
 
+def _groups(label: NDArray[np.int32]) -> dict[int, NDArray[np.intp]]:
+    """``{q: the increasing indices with label q}``, by one stable sort."""
+    order = np.argsort(label, kind="stable")
+    cuts = np.flatnonzero(np.diff(label[order])) + 1
+    return {int(label[g[0]]): g for g in np.split(order, cuts) if g.size}
+
+
 class SplitRows:
     """Unit rows reduced modulo a growing span, one dense block per connected component.
 
@@ -480,9 +487,10 @@ class SplitRows:
         self.comp = rl
         self.blocks: dict[int, tuple[NDArray[np.intp], NDArray[np.intp], Array]] = {}
         self.local = np.zeros(R.shape[0], dtype=np.intp)
-        for q in np.unique(rl).tolist():
-            rows = np.flatnonzero(rl == q)
-            cols = np.flatnonzero(cl == q)
+        row_of = _groups(rl)
+        col_of = _groups(cl)
+        for q, rows in row_of.items():
+            cols = col_of.get(q, np.zeros(0, dtype=np.intp))  # a zero row: no columns
             self.local[rows] = np.arange(rows.size)
             self.blocks[q] = (rows, cols, R[np.ix_(rows, cols)])
         self.res = np.sqrt(np.add.reduce(R * R, axis=1))
