@@ -45,6 +45,7 @@ from typing import cast
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.sparse import csr_matrix
 
 from fdo.topology.choice import OBJECTIVES, CNChoice, NoComplementarySet, Objective
 from fdo.topology.joint import joint_cn_sets
@@ -492,17 +493,24 @@ def _span_dim(ids: list[int], W: dict[int, Array], d: int) -> int:
 
 
 def _choose_rows(
-    own: Array, members: list[tuple[int, int]], T: dict[int, Array], need: int
+    own: Array,
+    members: list[tuple[int, int]],
+    T: dict[int, Array],
+    need: int,
+    units: _Units | None = None,
 ) -> dict[int, list[int]]:
     """``need`` rows from the members' ``T_j_alpha``: by hop class, pivoting within a class.
 
     ``members`` holds ``(hops, id)``; the returned row indices are sorted per member.
+    ``units``: every agent's unit rows, kept by a caller that chooses for many agents.
     """
     Q = extend_basis(np.zeros((0, own.shape[1])), own)
-    klasses = [sorted(j for hop, j in members if hop == h) for h in sorted({h for h, _ in members})]
+    hops = sorted({h for h, _ in members})
+    klasses = [sorted(j for hop, j in members if hop == h) for h in hops]
     labels = [[(j, r) for j in klass for r in range(T[j].shape[0])] for klass in klasses]
     cands = [np.vstack([T[j] for j in klass]) for klass in klasses]
-    picks = pivot_classes(Q, cands, need)
+    U = None if units is None else units.of([j for klass in klasses for j in klass])
+    picks = pivot_classes(Q, cands, need, units=U)
     if picks is None:  # one block: class by class on the dense stack
         picks = []
         taken = 0
@@ -518,6 +526,27 @@ def _choose_rows(
     if sum(len(p) for p in picks) != need:
         raise AssertionError("row selection could not complete the rank")
     return {j: sorted(r) for j, r in sorted(rows.items())}
+
+
+class _Units:
+    """Every agent's unit rows (``unit_rows`` of its ``T_alpha``), one sparse stack.
+
+    ``unit_rows`` works row by row, so a member's rows are the same whether they are
+    normalised here once or in each consumer's stack.
+    """
+
+    def __init__(self, T: dict[int, Array]) -> None:
+        ids = sorted(T)
+        self.first = dict(
+            zip(ids, np.cumsum([0] + [T[j].shape[0] for j in ids]).tolist()[:-1], strict=True)
+        )
+        self.count = {j: T[j].shape[0] for j in ids}
+        self.U = csr_matrix(unit_rows(np.vstack([T[j] for j in ids])))
+
+    def of(self, ids: list[int]) -> csr_matrix:
+        """The unit rows of ``ids``, stacked in that order."""
+        idx = np.concatenate([np.arange(self.first[j], self.first[j] + self.count[j]) for j in ids])
+        return self.U[idx]
 
 
 def _radius(
@@ -607,6 +636,7 @@ def choose_cn_sets(
     bases = _Bases(obs) if modal is None else None
     g = graph_of(adj)
     out = g.out
+    units = _Units(T)
     results: list[CNChoice] = []
     failures: list[str] = []
     for o in obs:
@@ -638,7 +668,7 @@ def choose_cn_sets(
         own = T[i][list(o.own_rows)]
         if objective == "float-hops":
             members = [(dist[j], j) for j in useful]
-            rows = _choose_rows(own, members, T, d)
+            rows = _choose_rows(own, members, T, d, units)
             choice = CNChoice(
                 id=i,
                 P=max(dist[j] for j in rows),
@@ -656,7 +686,7 @@ def choose_cn_sets(
             else:
                 cn = _greedy_cover(cand, W, d, M)
                 exact = len(cn) == proven + 1
-            rows = _choose_rows(own, [(dist[j], j) for j in cn], T, d)
+            rows = _choose_rows(own, [(dist[j], j) for j in cn], T, d, units)
             choice = CNChoice(
                 id=i,
                 P=P,

@@ -50,6 +50,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.sparse import csr_matrix
 
 from fdo.topology.choice import CNChoice
 from fdo.topology.observability import (
@@ -212,6 +213,7 @@ def _agents(
     label = [(o.id, r) for o, t in zip(obs, T, strict=True) for r in range(t.shape[0])]
     index = {lab: q for q, lab in enumerate(label)}
     U = unit_rows(np.vstack(T))  # row by row, so the same as per agent
+    Us = csr_matrix(U)
     g = graph_of(adj)
     parents = {o.id: tree_parents(g, o.id) for o in obs}  # the graph's own: read only
     N = len(obs)
@@ -239,13 +241,20 @@ def _agents(
             pad[k, : len(p)] = np.asarray(p) - 1
         paths = np.repeat(pad, counts, axis=0)
         Q = extend_basis(np.zeros((0, o.basis.shape[1])), T[o.id - 1][list(o.own_rows)])
-        R = U[cand]
-        for _ in range(2):  # twice (Kahan-Parlett), as pivot_rows does
-            R = R - (R @ Q.T) @ Q
-        # Rows inside span(T_i_alpha) can never be picked (the start's rows never are).
-        keep = np.sqrt(np.einsum("ij,ij->i", R, R)) > RANK_TOL
-        keep |= np.isin(cand, [index[(jj, r)] for jj, rs in ch.rows.items() for r in rs])
-        split = SplitRows.of(R[keep])
+        started = np.isin(cand, [index[(jj, r)] for jj, rs in ch.rows.items() for r in rs])
+        split = SplitRows.reduced(Us[cand], Q)
+        R: Array | None = None
+        if split is None:
+            R = U[cand]
+            for _ in range(2):  # twice (Kahan-Parlett), as pivot_rows does
+                R = R - (R @ Q.T) @ Q
+            # Rows inside span(T_i_alpha) can never be picked (the start's rows never are).
+            keep = np.sqrt(np.einsum("ij,ij->i", R, R)) > RANK_TOL
+            keep |= started
+            R = R[keep]
+        else:
+            keep = (split.res > RANK_TOL) | started
+            split = split.subset(keep)
         agents.append(
             _Agent(
                 id=o.id,
@@ -253,7 +262,7 @@ def _agents(
                 cand=cand[keep],
                 hops=hops[keep],
                 paths=paths[keep],
-                R=R[keep] if split is None else None,
+                R=R,
                 split=split,
             )
         )

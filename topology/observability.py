@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.sparse import coo_matrix
+from scipy.sparse import coo_matrix, csr_matrix
 from scipy.sparse.csgraph import connected_components
 
 from fdo.types import Array
@@ -503,6 +503,71 @@ class SplitRows:
         split = cls(R)
         return split if len(split.blocks) > 1 else None
 
+    @classmethod
+    def reduced(cls, U: csr_matrix, Q: Array) -> SplitRows | None:
+        """Sparse unit rows ``U`` modulo ``span(Q)``, block by block; ``None`` as :meth:`of`.
+
+        The rows of ``Q`` join the blocks whose columns they touch, and each block is
+        projected on its own (twice, Kahan-Parlett, as :func:`pivot_rows` does): nothing of
+        size ``rows x n`` is formed.
+        """
+        m, n = U.shape
+        if m < SPLIT_ROWS:
+            return None
+        k = Q.shape[0]
+        coo = U.tocoo()
+        qr, qc = np.nonzero(Q)
+        src = np.concatenate([coo.row, m + qr])
+        dst = m + k + np.concatenate([coo.col, qc])
+        g = coo_matrix((np.ones(src.size, dtype=np.int8), (src, dst)), shape=(m + k + n, m + k + n))
+        _, label = connected_components(g, directed=False)
+        rl, ql, cl = label[:m], label[m : m + k], label[m + k :]
+        row_of = _groups(rl)
+        if len(row_of) < 2:
+            return None
+        col_of, q_of = _groups(cl), _groups(ql)
+        out = object.__new__(cls)
+        out.n, out.comp = n, rl
+        out.local = np.zeros(m, dtype=np.intp)
+        out.blocks = {}
+        col_local = np.zeros(n, dtype=np.intp)
+        for q, rows in row_of.items():
+            out.local[rows] = np.arange(rows.size)
+            col_local[col_of.get(q, np.zeros(0, dtype=np.intp))] = np.arange(
+                col_of.get(q, np.zeros(0, dtype=np.intp)).size
+            )
+        entry = _groups(rl[coo.row])
+        res = np.zeros(m)
+        for q, rows in row_of.items():
+            cols = col_of.get(q, np.zeros(0, dtype=np.intp))  # a zero row: no columns
+            B = np.zeros((rows.size, cols.size))
+            e = entry.get(q)
+            if e is not None:
+                B[out.local[coo.row[e]], col_local[coo.col[e]]] = coo.data[e]
+            if q in q_of:
+                Qb = Q[np.ix_(q_of[q], cols)]
+                for _ in range(2):
+                    B = B - (B @ Qb.T) @ Qb
+            out.blocks[q] = (rows, cols, B)
+            res[rows] = np.sqrt(np.add.reduce(B * B, axis=1))
+        out.res = res
+        return out
+
+    def subset(self, keep: NDArray[np.bool_]) -> SplitRows:
+        """The rows ``keep`` only, renumbered in order (each row's reduction is its own)."""
+        new = np.cumsum(keep) - 1
+        out = object.__new__(SplitRows)
+        out.n, out.comp, out.res = self.n, self.comp[keep], self.res[keep]
+        out.local = np.zeros(out.comp.size, dtype=np.intp)
+        out.blocks = {}
+        for q, (r, c, B) in self.blocks.items():
+            sel = keep[r]
+            if sel.any():
+                rows = new[r[sel]]
+                out.local[rows] = np.arange(rows.size)
+                out.blocks[q] = (rows, c, B[sel])
+        return out
+
     def copy(self) -> SplitRows:
         out = object.__new__(SplitRows)
         out.n, out.comp, out.local, out.res = self.n, self.comp, self.local, self.res.copy()
@@ -529,7 +594,11 @@ class SplitRows:
 
 
 def pivot_classes(
-    Q: Array, classes: list[Array], need: int, tol: float = RANK_TOL
+    Q: Array,
+    classes: list[Array],
+    need: int,
+    tol: float = RANK_TOL,
+    units: csr_matrix | None = None,
 ) -> list[list[int]] | None:
     """:func:`pivot_rows` over hop classes in turn, ``need`` rows in all, block by block.
 
@@ -537,14 +606,13 @@ def pivot_classes(
     after class, the greedy of :func:`pivot_rows` picks until the class adds no rank or
     ``need`` rows are taken. Returns the chosen indices per class (choice order), or
     ``None`` when the stack does not split (:meth:`SplitRows.of`): then the caller's dense
-    reduction costs no more.
+    reduction costs no more. ``units`` may pass ``unit_rows`` of the stacked classes, as a
+    sparse matrix, when the caller keeps them.
     """
     sizes = [c.shape[0] for c in classes]
-    R = unit_rows(np.vstack(classes))
-    if Q.shape[0]:
-        for _ in range(2):
-            R = R - (R @ Q.T) @ Q
-    split = SplitRows.of(R)
+    if units is None:
+        units = csr_matrix(unit_rows(np.vstack(classes)))
+    split = SplitRows.reduced(units, Q)
     if split is None:
         return None
     out: list[list[int]] = []
