@@ -217,28 +217,34 @@ def _agents(
     g = graph_of(adj)
     parents = {o.id: tree_parents(g, o.id) for o in obs}  # the graph's own: read only
     N = len(obs)
+    # up[j - 1, v - 1]: v's parent in j's tree, 0-based (N where there is none).
+    up = np.full((N, N), N, dtype=np.int64)
+    for jj, par in parents.items():
+        if par:
+            up[jj - 1, np.fromiter(par.keys(), np.int64) - 1] = (
+                np.fromiter(par.values(), np.int64) - 1
+            )
+    sizes = np.array([t.shape[0] for t in T], dtype=np.int64)
     agents: list[_Agent] = []
     for o, ch in zip(obs, start, strict=True):
         if not ch.rows:
             continue
-        # The origins whose tree reaches i within P_i hops: tree paths are shortest paths.
+        # The origins whose tree reaches i within P_i hops: tree paths are shortest paths,
+        # so the walk up j's tree from i takes dist(j -> i) steps; all members at once.
         dist = g.hops_to(o.id)
-        members: list[tuple[int, list[int]]] = []  # (j, tree path j -> i without j)
-        for jj in sorted(k for k, h in dist.items() if h <= ch.P):
-            par = parents[jj]
-            p = [o.id]
-            while p[-1] != jj:
-                p.append(par[p[-1]])
-            members.append((jj, p[:-1]))
-        width = max(len(p) for _, p in members)
-        counts = np.array([T[jj - 1].shape[0] for jj, _ in members], dtype=np.int64)
-        starts = first[[jj - 1 for jj, _ in members]]
-        offset = np.repeat(starts - (np.cumsum(counts) - counts), counts)
+        js = np.array(sorted(k for k, h in dist.items() if h <= ch.P), dtype=np.int64)
+        hop = np.array([dist[int(k)] for k in js], dtype=np.int64)
+        width = int(hop.max())
+        pad = np.full((js.size, width), N, dtype=np.int64)
+        cur = np.full(js.size, o.id - 1, dtype=np.int64)
+        for s in range(width):
+            on = s < hop
+            pad[on, s] = cur[on]
+            cur[on] = up[js[on] - 1, cur[on]]
+        counts = sizes[js - 1]
+        offset = np.repeat(first[js - 1] - (np.cumsum(counts) - counts), counts)
         cand = offset + np.arange(int(counts.sum()), dtype=np.int64)
-        hops = np.repeat([len(p) for _, p in members], counts).astype(np.int64)
-        pad = np.full((len(members), width), N, dtype=np.int64)
-        for k, (_, p) in enumerate(members):
-            pad[k, : len(p)] = np.asarray(p) - 1
+        hops = np.repeat(hop, counts)
         paths = np.repeat(pad, counts, axis=0)
         Q = extend_basis(np.zeros((0, o.basis.shape[1])), T[o.id - 1][list(o.own_rows)])
         started = np.isin(cand, [index[(jj, r)] for jj, rs in ch.rows.items() for r in rs])

@@ -122,9 +122,12 @@ def cond2(M: Array) -> float:
     if k == 1 or any(r.size != c.size for r, c in zip(rows, cols, strict=True)):
         return float(np.linalg.cond(M))
     s_max, s_min = 0.0, np.inf
+    by_size: dict[int, list[Array]] = {}
     for r, c in zip(rows, cols, strict=True):
-        s = np.linalg.svd(M[np.ix_(r, c)], compute_uv=False)
-        s_max, s_min = max(s_max, float(s[0])), min(s_min, float(s[-1]))
+        by_size.setdefault(r.size, []).append(M[np.ix_(r, c)])
+    for blocks in by_size.values():  # one batched SVD per block size
+        s = np.linalg.svd(np.stack(blocks), compute_uv=False)
+        s_max, s_min = max(s_max, float(s[:, 0].max())), min(s_min, float(s[:, -1].min()))
     return s_max / s_min if s_min > 0 else float("inf")
 
 
@@ -574,16 +577,13 @@ class SplitRows:
         out.blocks = {q: (r, c, B.copy()) for q, (r, c, B) in self.blocks.items()}
         return out
 
-    def take(self, g: int) -> Array:
-        """Choose row ``g``: project its direction out of its block; returns the direction."""
-        rows, cols, B = self.blocks[int(self.comp[g])]
+    def take(self, g: int) -> None:
+        """Choose row ``g``: project its direction out of its block."""
+        rows, _, B = self.blocks[int(self.comp[g])]
         v = B[self.local[g]] / self.res[g]
-        B -= np.outer(B @ v, v)
+        B -= (B @ v)[:, None] * v
         self.res[rows] = np.sqrt(np.add.reduce(B * B, axis=1))
         self.res[g] = -1.0
-        full = np.zeros(self.n)
-        full[cols] = v
-        return full
 
     def dense(self, rows: NDArray[np.intp] | list[int] | None = None) -> Array:
         """The current residual rows (all, or ``rows``), as one dense array."""
