@@ -10,10 +10,15 @@ wall and CPU seconds per phase and ``ru_maxrss`` (the process's peak resident se
 includes the interpreter and numpy: the ``base`` column is the same figure taken after the
 imports, before loading) plus the CN-set statistics.
 
-Run: ``.venv/bin/python -m benchmarks.bench_plan [--sizes 25,50,100,200] [--seed 0]
-[--budget N] [--threads K]``. ``--threads`` sets ``OPENBLAS_NUM_THREADS`` (and the OpenMP/MKL
-equivalents) in the child; the default leaves the environment as it is, as ``fdo plan`` would
-run. Target: N = 100 in under 5 s (load + both designs).
+A second table runs the command itself, ``fdo plan FILE --json --objective X --out plan.json``,
+once per objective, as its own process: wall seconds, its peak resident set (``wait4``'s
+``ru_maxrss`` of that child alone) and the size of the plan file it wrote.
+
+Run: ``.venv/bin/python -m benchmarks.bench_plan [--sizes 100,200,500,1000] [--seed 0]
+[--budget N] [--threads K] [--no-cli]``. ``--threads`` sets ``OPENBLAS_NUM_THREADS`` (and the
+OpenMP/MKL equivalents) in the children; the default leaves the environment as it is, as
+``fdo plan`` would run. Targets: N = 100 in under 5 s (load + both designs); ``fdo plan`` of
+N = 1000 under 60 s and 2 GB for either objective, its plan file under 50 MB.
 """
 
 from __future__ import annotations
@@ -30,6 +35,38 @@ from pathlib import Path
 from typing import Any
 
 TARGET_N, TARGET_S = 100, 5.0
+CLI_N, CLI_S, CLI_MIB, FILE_MIB = 1000, 60.0, 2048.0, 50.0
+
+
+def _env(threads: int | None) -> dict[str, str]:
+    env = dict(os.environ)
+    if threads is not None:
+        for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+            env[var] = str(threads)
+    return env
+
+
+def measure_cli(path: Path, objective: str, threads: int | None, tmp: Path) -> dict[str, Any]:
+    """``fdo plan path --json --objective objective --out plan.json`` in a process of its own:
+    wall seconds, that process's peak RSS and the plan file's size."""
+    out = tmp / f"{path.stem}.{objective}.plan.json"
+    fdo = Path(sys.executable).with_name("fdo")
+    cmd = [str(fdo), "plan", str(path), "--json", "--objective", objective, "--out", str(out)]
+    t0 = time.perf_counter()
+    proc = subprocess.Popen(
+        cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=_env(threads)
+    )
+    _, status, usage = os.wait4(proc.pid, 0)
+    wall = time.perf_counter() - t0
+    err = proc.stderr.read().decode() if proc.stderr else ""
+    if status != 0:
+        raise SystemExit(f"{' '.join(cmd)} failed:\n{err}")
+    return {
+        "objective": objective,
+        "wall": wall,
+        "peak_mib": usage.ru_maxrss / 1024,
+        "file_mib": out.stat().st_size / 2**20,
+    }
 
 
 def _child(path: str, budget: int | None) -> None:
@@ -86,10 +123,7 @@ def measure(
     gen_s = time.perf_counter() - t0
     path = tmp / f"generated-N{N}-seed{seed}.toml"
     path.write_text(text)
-    env = dict(os.environ)
-    if threads is not None:
-        for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-            env[var] = str(threads)
+    env = _env(threads)
     cmd = [sys.executable, "-m", "benchmarks.bench_plan", "--child", str(path)]
     if budget is not None:
         cmd += ["--budget", str(budget)]
@@ -99,7 +133,18 @@ def measure(
     res: dict[str, Any] = json.loads(r.stdout.strip().splitlines()[-1])
     res["generate_s"] = gen_s
     res["toml_kib"] = len(text.encode()) / 1024
+    res["path"] = str(path)
     return res
+
+
+CLI_HEADER = "|    N | objective | fdo plan s | peak MiB | plan file MiB |"
+
+
+def cli_row(N: int, c: dict[str, Any]) -> str:
+    return (
+        f"| {N:4d} | {c['objective']:>9} | {c['wall']:10.1f} | {c['peak_mib']:8.0f} "
+        f"| {c['file_mib']:13.2f} |"
+    )
 
 
 HEADER = (
@@ -123,12 +168,13 @@ def row(r: dict[str, Any]) -> str:
 
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--sizes", default="25,50,100,200", help="comma-separated agent counts")
+    ap.add_argument("--sizes", default="100,200,500,1000", help="comma-separated agent counts")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--budget", type=int, default=None, help="CN search budget (default: ours)")
     ap.add_argument("--threads", type=int, default=None, help="BLAS threads in the child")
     ap.add_argument("--child", default=None, help=argparse.SUPPRESS)
     ap.add_argument("--json", action="store_true", help="print the raw results as JSON lines")
+    ap.add_argument("--no-cli", action="store_true", help="skip the fdo plan command table")
     args = ap.parse_args(argv)
     if args.child is not None:
         _child(args.child, args.budget)
@@ -143,11 +189,29 @@ def main(argv: list[str] | None = None) -> None:
     print(HEADER)
     print("|" + "|".join("-" * (len(c)) for c in HEADER.split("|")[1:-1]) + "|")
     results = []
+    cli: list[tuple[int, dict[str, Any]]] = []
     with tempfile.TemporaryDirectory() as td:
         for N in sizes:
             r = measure(N, args.seed, args.budget, args.threads, Path(td))
             results.append(r)
             print(json.dumps(r) if args.json else row(r), flush=True)
+        if not args.no_cli:
+            print()
+            print(CLI_HEADER)
+            print("|" + "|".join("-" * (len(c)) for c in CLI_HEADER.split("|")[1:-1]) + "|")
+            for r in results:
+                for obj in ("paper", "bandwidth"):
+                    c = measure_cli(Path(r["path"]), obj, args.threads, Path(td))
+                    cli.append((r["N"], c))
+                    print(json.dumps({"N": r["N"], **c}) if args.json else cli_row(r["N"], c))
+    for N, c in cli:
+        if N == CLI_N:
+            ok = c["wall"] < CLI_S and c["peak_mib"] < CLI_MIB and c["file_mib"] < FILE_MIB
+            print(
+                f"target fdo plan N = {CLI_N} ({c['objective']}) under {CLI_S:g} s, "
+                f"{CLI_MIB:g} MiB, file under {FILE_MIB:g} MiB: {'met' if ok else 'MISSED'} "
+                f"({c['wall']:.1f} s, {c['peak_mib']:.0f} MiB, {c['file_mib']:.1f} MiB)"
+            )
     load = os.getloadavg()[0]
     for r in results:
         if r["N"] == TARGET_N:
