@@ -58,6 +58,7 @@ from fdo.topology.observability import (
     TIE_TOL,
     AgentObservability,
     SplitRows,
+    _groups,
     extend_basis,
     unit_rows,
 )
@@ -180,16 +181,25 @@ def _greedy_basis(a: _Agent, weight: Ints) -> Ints:
 
 
 def _greedy_split(a: _Agent, split: SplitRows, key: Ints) -> Ints:
-    """:func:`_greedy_basis` on rows reduced block by block (:class:`SplitRows`)."""
+    """:func:`_greedy_basis` on rows reduced block by block (:class:`SplitRows`).
+
+    A projection never raises a residual, so once the cheapest class has no row above
+    RANK_TOL it never has one again: the classes are taken in increasing key, each until it
+    adds no rank, and a step looks at its own class only.
+    """
     picked: list[int] = []
-    for _ in range(a.d):
-        res = split.res  # chosen rows are at -1
-        ok = res > RANK_TOL
-        if not ok.any():
-            raise AssertionError(f"agent {a.id}: the candidates cannot complete the rank")
-        klass = ok & (key == key[ok].min())
-        best = float(res[klass].max())
-        k = int(np.flatnonzero(klass & (res >= best * (1.0 - TIE_TOL)))[0])
+    classes = iter(_groups(key).items())
+    _, idx = next(classes)
+    while len(picked) < a.d:
+        res = split.res[idx]  # chosen rows are at -1
+        best = float(res.max())
+        if best <= RANK_TOL:
+            nxt = next(classes, None)
+            if nxt is None:
+                raise AssertionError(f"agent {a.id}: the candidates cannot complete the rank")
+            idx = nxt[1]
+            continue
+        k = int(idx[int((res >= best * (1.0 - TIE_TOL)).argmax())])  # the first within the tie
         split.take(k)
         picked.append(k)
     return np.array(sorted(picked), dtype=np.int64)

@@ -24,6 +24,7 @@ intrinsic.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -462,8 +463,8 @@ def pivot_rows(
 SPLIT_ROWS = 64
 
 
-def _groups(label: NDArray[np.int32]) -> dict[int, NDArray[np.intp]]:
-    """``{q: the increasing indices with label q}``, by one stable sort."""
+def _groups(label: NDArray[np.integer[Any]]) -> dict[int, NDArray[np.intp]]:
+    """``{q: the increasing indices with label q}``, by one stable sort, in increasing ``q``."""
     order = np.argsort(label, kind="stable")
     cuts = np.flatnonzero(np.diff(label[order])) + 1
     return {int(label[g[0]]): g for g in np.split(order, cuts) if g.size}
