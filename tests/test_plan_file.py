@@ -145,3 +145,28 @@ def test_split_pivoting_chooses_the_dense_pivoting_rows() -> None:
             want.append(picked)
             taken += len(picked)
         assert got == want
+
+
+def test_split_best_response_is_the_dense_one() -> None:
+    # The joint planner's best response, block by block and on the dense residual rows, for
+    # random additive weights: the same basis.
+    import dataclasses
+
+    from fdo.config.generate import generate_system
+    from fdo.topology.cnsets import choose_cn_sets
+    from fdo.topology.joint import _agents, _greedy_basis
+    from fdo.topology.observability import agent_observability
+
+    g = generate_system(60, 1)
+    obs = [agent_observability(g.A, c, i + 1) for i, c in enumerate(g.C)]
+    start = choose_cn_sets(obs, g.adjacency, "float-hops", A=g.A)
+    agents, *_ = _agents(obs, g.adjacency, start)
+    rng = np.random.default_rng(0)
+    split = [a for a in agents if a.split is not None]
+    assert split  # the generated plant splits
+    for a in split[:15]:
+        assert a.split is not None
+        dense = dataclasses.replace(a, R=a.split.dense(), split=None)
+        for _ in range(3):
+            w = rng.integers(0, 4, size=a.cand.size).astype(np.int64)
+            assert _greedy_basis(a, w).tolist() == _greedy_basis(dense, w).tolist()
