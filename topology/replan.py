@@ -25,7 +25,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fdo.topology.cnsets import NoComplementarySet, Objective, _choose_rows, choose_cn_sets
+from fdo.topology.cnsets import (
+    CNChoice,
+    NoComplementarySet,
+    Objective,
+    _choose_rows,
+    choose_cn_sets,
+)
 from fdo.topology.observability import RANK_TOL, agent_observability, cond2, orthonormal_rows
 from fdo.topology.plan import AgentPlan, Flow, Plan
 from fdo.topology.routes import Adjacency, hops_to
@@ -87,6 +93,8 @@ class Replanner:
         self.N = len(C)
         self.n = A.shape[0]
         self._cache: dict[frozenset[int], ViewPlan] = {}
+        #: The full graph's choices and distances, ``{i: (choice, hops_to)}`` (on first use).
+        self._base: dict[int, tuple[CNChoice, dict[int, int]]] | None = None
 
     def view(self, alive: Collection[int]) -> ViewPlan:
         """The plan of the view ``alive`` (computed once per view, then cached).
@@ -105,14 +113,44 @@ class Replanner:
             vp = self._cache[key] = self._design(key)
         return vp
 
+    def _unchanged(self, alive: frozenset[int], adj: Adjacency) -> dict[int, CNChoice]:
+        """The full graph's paper-objective choices that the view ``alive`` leaves as they are.
+
+        Agent ``i``'s choice reads only the agents within its radius ``P_i`` and their hop
+        counts: ``P_i`` is the first ring that completes the rank, the search and the rows
+        look no further. Removing agents never shortens a path, so when every agent within
+        ``P_i`` of ``i`` is alive and as near as before, Algorithm 1 over the view takes the
+        same steps and gives the same ``P_i``, CN set and rows: only the routes (the trees of
+        the restricted graph) are designed again. A failure that touches no agent's
+        neighbourhood then re-plans nothing but the trees.
+        """
+        if self.objective != "paper":  # the per-agent fallback reads every ring it needs
+            return {}
+        if self._base is None:
+            try:
+                base = choose_cn_sets(self.obs, self.adjacency, "paper")
+            except NoComplementarySet:
+                base = []
+            self._base = {c.id: (c, hops_to(self.adjacency, c.id)) for c in base if c.cn}
+        kept: dict[int, CNChoice] = {}
+        for i, (c, full) in self._base.items():
+            if i not in alive:
+                continue
+            dist = hops_to(adj, i)
+            if all(j in alive and dist.get(j) == h for j, h in full.items() if h <= c.P):
+                kept[i] = c
+        return kept
+
     def _design(self, alive: frozenset[int]) -> ViewPlan:
         n, obs = self.n, self.obs
         adj = restrict(self.adjacency, alive)
         T = {o.id: o.T_alpha for o in obs}
         complete: set[int] = set()
         partial: dict[int, tuple[dict[int, int], int]] = {}
+        kept = self._unchanged(alive, adj)
+        complete.update(kept)
         for o in obs:
-            if o.id not in alive or o.n_i == n:
+            if o.id not in alive or o.n_i == n or o.id in kept:
                 continue
             dist = hops_to(adj, o.id)
             stack = np.vstack([o.basis] + [obs[j - 1].basis for j in dist])
@@ -123,7 +161,9 @@ class Replanner:
                 partial[o.id] = (dist, r)
         while True:  # Algorithm 1's rank decisions are final: where it disagrees, partial
             try:
-                found = choose_cn_sets(obs, adj, self.objective, only=frozenset(complete))
+                found = choose_cn_sets(
+                    obs, adj, self.objective, only=frozenset(complete - kept.keys())
+                )
                 break
             except NoComplementarySet as e:
                 failed = {int(ln.split(":")[0].split()[1]) for ln in e.lines}
@@ -132,7 +172,8 @@ class Replanner:
                     dist = hops_to(adj, i)
                     stack = np.vstack([obs[i - 1].basis] + [obs[j - 1].basis for j in dist])
                     partial[i] = (dist, min(n - 1, orthonormal_rows(stack).shape[0]))
-        choices = {c.id: c for c in found if c.id in complete}
+        choices = {c.id: c for c in found if c.id in complete and c.id not in kept}
+        choices.update(kept)
         cn: dict[int, tuple[int, ...]] = {}
         rows: dict[int, dict[int, tuple[int, ...]]] = {}
         for i, c in choices.items():
