@@ -11,8 +11,8 @@ includes the interpreter and numpy: the ``base`` column is the same figure taken
 imports, before loading) plus the CN-set statistics.
 
 A second table runs the command itself, ``fdo plan FILE --json --objective X --out plan.json``,
-once per objective, as its own process: wall seconds, its peak resident set (``wait4``'s
-``ru_maxrss`` of that child alone) and the size of the plan file it wrote.
+once per objective, as its own process: wall seconds, its peak resident set (GNU
+``/usr/bin/time -f %M``) and the size of the plan file it wrote.
 
 Run: ``.venv/bin/python -m benchmarks.bench_plan [--sizes 100,200,500,1000] [--seed 0]
 [--budget N] [--threads K] [--no-cli]``. ``--threads`` sets ``OPENBLAS_NUM_THREADS`` (and the
@@ -46,25 +46,35 @@ def _env(threads: int | None) -> dict[str, str]:
     return env
 
 
+#: GNU time reports the peak RSS of a process it starts; ``wait4`` from this process would count
+#: the pages of the fork (this interpreter, after generating N = 1000) before the exec.
+TIME = Path("/usr/bin/time")
+
+
 def measure_cli(path: Path, objective: str, threads: int | None, tmp: Path) -> dict[str, Any]:
     """``fdo plan path --json --objective objective --out plan.json`` in a process of its own:
-    wall seconds, that process's peak RSS and the plan file's size."""
+    wall seconds, that process's peak RSS (``/usr/bin/time -f %M``) and the plan file's size."""
     out = tmp / f"{path.stem}.{objective}.plan.json"
     fdo = Path(sys.executable).with_name("fdo")
     cmd = [str(fdo), "plan", str(path), "--json", "--objective", objective, "--out", str(out)]
+    if not TIME.exists():
+        raise SystemExit(f"{TIME} is needed for the peak RSS of fdo plan (or pass --no-cli)")
     t0 = time.perf_counter()
-    proc = subprocess.Popen(
-        cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=_env(threads)
+    r = subprocess.run(
+        [str(TIME), "-f", "%M", *cmd],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=_env(threads),
+        check=False,
     )
-    _, status, usage = os.wait4(proc.pid, 0)
     wall = time.perf_counter() - t0
-    err = proc.stderr.read().decode() if proc.stderr else ""
-    if status != 0:
-        raise SystemExit(f"{' '.join(cmd)} failed:\n{err}")
+    if r.returncode != 0:
+        raise SystemExit(f"{' '.join(cmd)} failed:\n{r.stderr}")
     return {
         "objective": objective,
         "wall": wall,
-        "peak_mib": usage.ru_maxrss / 1024,
+        "peak_mib": int(r.stderr.strip().splitlines()[-1]) / 1024,
         "file_mib": out.stat().st_size / 2**20,
     }
 
