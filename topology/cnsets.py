@@ -41,27 +41,25 @@ decomposing, taking exactly the same steps (and spending the same budget).
 from __future__ import annotations
 
 from bisect import insort
-from dataclasses import dataclass, field
-from typing import Literal, cast
+from typing import cast
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.sparse import csr_matrix
 
+from fdo.topology.choice import OBJECTIVES, CNChoice, NoComplementarySet, Objective
+from fdo.topology.joint import joint_cn_sets
 from fdo.topology.modes import modal_masks
 from fdo.topology.observability import (
     RANK_TOL,
     AgentObservability,
     extend_basis,
+    pivot_classes,
     pivot_rows,
     unit_rows,
 )
-from fdo.topology.routes import Adjacency, hops_to, out_lists, shortest_route
+from fdo.topology.routes import Adjacency, graph_of, shortest_route
 from fdo.types import Array
-
-#: ``paper``: Algorithm 1 (fewest CN members); ``float-hops``: per agent, fewest rows x hops;
-#: ``bandwidth``: fewest floats on the edges with shared delivery, jointly (topology/joint.py).
-Objective = Literal["paper", "bandwidth", "float-hops"]
-OBJECTIVES: tuple[Objective, ...] = ("paper", "bandwidth", "float-hops")
 
 #: Rank evaluations the exhaustive minimum-size search may spend before it falls back to
 #: greedy. On generated systems (config/generate.py, 20 seeds each) an exact search needed at
@@ -70,61 +68,6 @@ OBJECTIVES: tuple[Objective, ...] = ("paper", "bandwidth", "float-hops")
 #: budget is pure cost, about 15 us per evaluation. 1000 keeps everything up to N = 25 exact
 #: with a margin of 4 and bounds the waste at N = 100 to about 1.5 s (docs/benchmarks.md).
 DEFAULT_BUDGET = 1_000
-
-
-class NoComplementarySet(ValueError):
-    """Assumption 2 fails for at least one agent (one line per agent in ``lines``).
-
-    Assumption 2: the agents that can reach ``i`` give
-    ``rank [T_i_alpha; col_{j -> i} T_j_alpha] = n``. The message is the lines joined by
-    ``"; "``.
-
-    Parameters
-    ----------
-    lines : one ``"agent i: no complementary set: ..."`` line per failing agent.
-    """
-
-    def __init__(self, lines: list[str]) -> None:
-        super().__init__("; ".join(lines))
-        self.lines = lines
-
-
-@dataclass
-class CNChoice:
-    """The design for one consumer agent ``i``: its CN set, the rows ``T*`` and their routes.
-
-    Attributes
-    ----------
-    id : the consumer ``i``.
-    P : the hop radius of Algorithm 1 (``N_i^P`` completes the rank); 0 if ``n_i = n``.
-        Under the float-hops and bandwidth objectives, the largest hop count of a member.
-    cn : ``CN_i``, sorted ids (empty if ``n_i = n``).
-    exact : the CN set is proven minimum-size (paper objective); always true for the
-        float-hops objective; for the bandwidth objective, the whole plan is proven optimal.
-    rows : ``{j: row indices into T_j_alpha}`` forming ``T*``; ``n - n_i`` rows in total.
-    hops : ``{j: hops j -> i}`` for every member.
-    routes : ``{j: shortest_route(adj, j, i)}`` (ids, inclusive) for every member.
-    visited : rank evaluations the exhaustive search spent (0 if none ran).
-    """
-
-    id: int
-    P: int
-    cn: list[int]
-    exact: bool
-    rows: dict[int, list[int]] = field(default_factory=dict)
-    hops: dict[int, int] = field(default_factory=dict)
-    routes: dict[int, list[int]] = field(default_factory=dict)
-    visited: int = 0
-
-    @property
-    def inflow_floats(self) -> int:
-        """Floats ``i`` receives per sample: ``sum_j |rows_j|`` (``= n - n_i``)."""
-        return sum(len(r) for r in self.rows.values())
-
-    @property
-    def float_hops(self) -> int:
-        """Network load of ``i``'s inflow per sample: ``sum_j |rows_j| * hops_j``."""
-        return sum(len(r) * self.hops[j] for j, r in self.rows.items())
 
 
 def _complement(basis: Array) -> Array:
@@ -287,6 +230,10 @@ def _top_sums(g: NDArray[np.int64], t: int) -> tuple[list[int], list[int]]:
     return [*a, 0], [*b, 0]
 
 
+#: Candidate lists at least this long get :func:`_top_sums` instead of :func:`_top_sums_py`.
+_LONG = 48
+
+
 def _top_sums_py(g: list[int], t: int) -> tuple[list[int], list[int]]:
     """:func:`_top_sums` on a short list of ints, without numpy's per-call overhead."""
     n = len(g)
@@ -365,7 +312,8 @@ class _MinCoverSearch:
         """
         need = k - len(chosen)
         g = [m.bit_count() for m in masks]
-        head, tail = _top_sums_py(g, need)
+        # The same integers either way; numpy's per-call cost pays off on long lists only.
+        head, tail = _top_sums_py(g, need) if len(g) < _LONG else _top_sums(np.array(g), need)
         for t in range(len(g) - need + 1):
             if rank + head[t] < self.d:
                 break
@@ -446,23 +394,34 @@ def _greedy_cover(
     return _prune(sorted(picked), W, d)
 
 
+def _bits(masks: list[int]) -> NDArray[np.bool_]:
+    """Eigenvalue sets as rows of booleans, column ``b`` for bit ``b``."""
+    width = max((m.bit_length() for m in masks), default=0)
+    nbytes = (width + 7) // 8
+    raw = b"".join(m.to_bytes(nbytes, "little") for m in masks)
+    bits = np.unpackbits(np.frombuffer(raw, dtype=np.uint8), bitorder="little")
+    return bits.reshape(len(masks), 8 * nbytes).astype(bool)
+
+
 def _greedy_masks(ids: list[int], masks: dict[int, int], d: int) -> list[int]:
-    """The greedy's picks (before pruning) on eigenvalue sets: the same gains, counted."""
-    live = [masks[j] for j in ids]
-    where = list(range(len(ids)))
+    """The greedy's picks (before pruning) on eigenvalue sets: the same gains, counted.
+
+    One boolean row per candidate: a pick clears its eigenvalues from every row, and each
+    candidate's gain drops by the ones it had among them.
+    """
+    B = _bits([masks[j] for j in ids])
+    gain = B.sum(axis=1)
     rank = 0
     picked: list[int] = []
     while rank < d:
-        g = [m.bit_count() for m in live]
-        p = max(range(len(g)), key=g.__getitem__, default=-1)  # the first maximum
-        if p < 0 or g[p] <= 0:
+        p = int(gain.argmax()) if gain.size else -1  # the first maximum
+        if p < 0 or gain[p] <= 0:
             raise AssertionError("greedy cover called without a spanning candidate set")
-        new = live[p]
-        rank += g[p]
-        picked.append(ids[where[p]])
-        keep = [q for q in range(len(g)) if q != p and g[q] > 0]
-        live = [live[q] & ~new for q in keep]
-        where = [where[q] for q in keep]
+        new = np.flatnonzero(B[p])
+        rank += int(gain[p])
+        picked.append(ids[p])
+        gain -= B[:, new].sum(axis=1)
+        B[:, new] = False
     return sorted(picked)
 
 
@@ -534,29 +493,60 @@ def _span_dim(ids: list[int], W: dict[int, Array], d: int) -> int:
 
 
 def _choose_rows(
-    own: Array, members: list[tuple[int, int]], T: dict[int, Array], need: int
+    own: Array,
+    members: list[tuple[int, int]],
+    T: dict[int, Array],
+    need: int,
+    units: _Units | None = None,
 ) -> dict[int, list[int]]:
     """``need`` rows from the members' ``T_j_alpha``: by hop class, pivoting within a class.
 
     ``members`` holds ``(hops, id)``; the returned row indices are sorted per member.
+    ``units``: every agent's unit rows, kept by a caller that chooses for many agents.
     """
     Q = extend_basis(np.zeros((0, own.shape[1])), own)
+    hops = sorted({h for h, _ in members})
+    klasses = [sorted(j for hop, j in members if hop == h) for h in hops]
+    labels = [[(j, r) for j in klass for r in range(T[j].shape[0])] for klass in klasses]
+    cands = [np.vstack([T[j] for j in klass]) for klass in klasses]
+    U = None if units is None else units.of([j for klass in klasses for j in klass])
+    picks = pivot_classes(Q, cands, need, units=U)
+    if picks is None:  # one block: class by class on the dense stack
+        picks = []
+        taken = 0
+        for cand in cands:
+            picked, Q = pivot_rows(Q, cand, limit=need - taken) if taken < need else ([], Q)
+            picks.append(picked)
+            taken += len(picked)
     rows: dict[int, list[int]] = {}
-    taken = 0
-    for h in sorted({hop for hop, _ in members}):
-        klass = sorted(j for hop, j in members if hop == h)
-        labels = [(j, r) for j in klass for r in range(T[j].shape[0])]
-        cand = np.vstack([T[j] for j in klass])
-        picked, Q = pivot_rows(Q, cand, limit=need - taken)
+    for lab, picked in zip(labels, picks, strict=True):
         for p in picked:
-            j, r = labels[p]
+            j, r = lab[p]
             rows.setdefault(j, []).append(r)
-        taken += len(picked)
-        if taken == need:
-            break
-    if taken != need:
+    if sum(len(p) for p in picks) != need:
         raise AssertionError("row selection could not complete the rank")
     return {j: sorted(r) for j, r in sorted(rows.items())}
+
+
+class _Units:
+    """Every agent's unit rows (``unit_rows`` of its ``T_alpha``), one sparse stack.
+
+    ``unit_rows`` works row by row, so a member's rows are the same whether they are
+    normalised here once or in each consumer's stack.
+    """
+
+    def __init__(self, T: dict[int, Array]) -> None:
+        ids = sorted(T)
+        self.first = dict(
+            zip(ids, np.cumsum([0] + [T[j].shape[0] for j in ids]).tolist()[:-1], strict=True)
+        )
+        self.count = {j: T[j].shape[0] for j in ids}
+        self.U = csr_matrix(unit_rows(np.vstack([T[j] for j in ids])))
+
+    def of(self, ids: list[int]) -> csr_matrix:
+        """The unit rows of ``ids``, stacked in that order."""
+        idx = np.concatenate([np.arange(self.first[j], self.first[j] + self.count[j]) for j in ids])
+        return self.U[idx]
 
 
 def _radius(
@@ -637,15 +627,16 @@ def choose_cn_sets(
         # A re-plan over survivors (some agents left out): the per-agent objective, whose
         # choices do not depend on the agents left out.
         objective = "float-hops"
-    if objective == "bandwidth":
-        from fdo.topology.joint import joint_cn_sets  # it starts from the float-hops plan
-
-        return joint_cn_sets(obs, adj, A=A).choices
+    if objective == "bandwidth":  # the joint search starts from the float-hops plan
+        start = choose_cn_sets(obs, adj, "float-hops", budget, A=A)
+        return joint_cn_sets(obs, adj, start).choices
     n = obs[0].basis.shape[1]
     T = {o.id: o.T_alpha for o in obs}
     modal = modal_masks(A, [o.basis for o in obs]) if A is not None else None
     bases = _Bases(obs) if modal is None else None
-    out = out_lists(adj)
+    g = graph_of(adj)
+    out = g.out
+    units = _Units(T)
     results: list[CNChoice] = []
     failures: list[str] = []
     for o in obs:
@@ -653,7 +644,7 @@ def choose_cn_sets(
         if o.n_i == n or (only is not None and i not in only):
             results.append(CNChoice(id=i, P=0, cn=[], exact=True))
             continue
-        dist = hops_to(adj, i)
+        dist = g.hops_to(i)  # the graph's own dict: read, never changed
         d = n - o.n_i
         W: dict[int, Array] = {}
         M: dict[int, int] | None = None
@@ -677,7 +668,7 @@ def choose_cn_sets(
         own = T[i][list(o.own_rows)]
         if objective == "float-hops":
             members = [(dist[j], j) for j in useful]
-            rows = _choose_rows(own, members, T, d)
+            rows = _choose_rows(own, members, T, d, units)
             choice = CNChoice(
                 id=i,
                 P=max(dist[j] for j in rows),
@@ -695,7 +686,7 @@ def choose_cn_sets(
             else:
                 cn = _greedy_cover(cand, W, d, M)
                 exact = len(cn) == proven + 1
-            rows = _choose_rows(own, [(dist[j], j) for j in cn], T, d)
+            rows = _choose_rows(own, [(dist[j], j) for j in cn], T, d, units)
             choice = CNChoice(
                 id=i,
                 P=P,

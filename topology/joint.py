@@ -50,17 +50,20 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.sparse import csr_matrix
 
-from fdo.topology.cnsets import CNChoice, choose_cn_sets
+from fdo.topology.choice import CNChoice
 from fdo.topology.observability import (
     RANK_TOL,
     TIE_TOL,
     AgentObservability,
+    SplitRows,
+    _groups,
     extend_basis,
     unit_rows,
 )
-from fdo.topology.routes import Adjacency
-from fdo.topology.trees import bfs_parents
+from fdo.topology.routes import Adjacency, graph_of
+from fdo.topology.trees import out_tree, shared_loads, tree_parents
 from fdo.types import Array
 
 __all__ = ["JOINT_BUDGET", "JointResult", "joint_cn_sets", "shared_cost"]
@@ -81,7 +84,15 @@ class _Agent:
     cand: Ints  # global row index of each candidate (origin j, row r)
     hops: Ints  # hops j -> i of each candidate
     paths: Ints  # (m, max hops) 0-based nodes of j's tree path to i, root excluded, padded
-    R: Array  # the candidates' unit rows, own span projected out (rank decisions)
+    R: Array | None  # the candidates' unit rows, own span projected out (rank decisions)
+    split: SplitRows | None = None  # the same rows block by block, when they split (R None)
+
+    def rows(self, S: list[int]) -> Array:
+        """The residual rows ``S`` as one dense array."""
+        if self.R is not None:
+            return self.R[S]
+        assert self.split is not None
+        return self.split.dense(S)
 
 
 @dataclass
@@ -148,8 +159,11 @@ def _greedy_basis(a: _Agent, weight: Ints) -> Ints:
     Matroid greedy (exact for an additive weight); ties within ``TIE_TOL`` of the largest
     residual go to the lowest candidate index. Returns candidate indices, sorted.
     """
-    R = a.R.copy()
     key = weight * (int(a.hops.max()) + 1) + a.hops
+    if a.R is None:
+        assert a.split is not None
+        return _greedy_split(a, a.split.copy(), key)
+    R = a.R.copy()
     picked: list[int] = []
     for _ in range(a.d):
         res = np.sqrt(np.einsum("ij,ij->i", R, R))
@@ -163,6 +177,31 @@ def _greedy_basis(a: _Agent, weight: Ints) -> Ints:
         v = R[k] / res[k]
         picked.append(k)
         R = R - np.outer(R @ v, v)
+    return np.array(sorted(picked), dtype=np.int64)
+
+
+def _greedy_split(a: _Agent, split: SplitRows, key: Ints) -> Ints:
+    """:func:`_greedy_basis` on rows reduced block by block (:class:`SplitRows`).
+
+    A projection never raises a residual, so once the cheapest class has no row above
+    RANK_TOL it never has one again: the classes are taken in increasing key, each until it
+    adds no rank, and a step looks at its own class only.
+    """
+    picked: list[int] = []
+    classes = iter(_groups(key).items())
+    _, idx = next(classes)
+    while len(picked) < a.d:
+        res = split.res[idx]  # chosen rows are at -1
+        best = float(res.max())
+        if best <= RANK_TOL:
+            nxt = next(classes, None)
+            if nxt is None:
+                raise AssertionError(f"agent {a.id}: the candidates cannot complete the rank")
+            idx = nxt[1]
+            continue
+        k = int(idx[int((res >= best * (1.0 - TIE_TOL)).argmax())])  # the first within the tie
+        split.take(k)
+        picked.append(k)
     return np.array(sorted(picked), dtype=np.int64)
 
 
@@ -184,36 +223,54 @@ def _agents(
     label = [(o.id, r) for o, t in zip(obs, T, strict=True) for r in range(t.shape[0])]
     index = {lab: q for q, lab in enumerate(label)}
     U = unit_rows(np.vstack(T))  # row by row, so the same as per agent
-    out = [[int(v) + 1 for v in np.flatnonzero(row)] for row in adj]
-    parents = {o.id: bfs_parents(adj, o.id, out) for o in obs}
+    Us = csr_matrix(U)
+    g = graph_of(adj)
+    parents = {o.id: tree_parents(g, o.id) for o in obs}  # the graph's own: read only
     N = len(obs)
+    # up[j - 1, v - 1]: v's parent in j's tree, 0-based (N where there is none).
+    up = np.full((N, N), N, dtype=np.int64)
+    for jj, par in parents.items():
+        if par:
+            up[jj - 1, np.fromiter(par.keys(), np.int64) - 1] = (
+                np.fromiter(par.values(), np.int64) - 1
+            )
+    sizes = np.array([t.shape[0] for t in T], dtype=np.int64)
     agents: list[_Agent] = []
     for o, ch in zip(obs, start, strict=True):
         if not ch.rows:
             continue
-        members: list[tuple[int, list[int]]] = []  # (j, tree path j -> i without j)
-        for j in range(1, N + 1):
-            par = parents[j]
-            if j == o.id or o.id not in par:
-                continue
-            p = [o.id]
-            while p[-1] != j and len(p) <= ch.P:
-                p.append(par[p[-1]])
-            if p[-1] == j:
-                members.append((j, p[:-1]))
-        width = max(len(p) for _, p in members)
-        counts = [T[j - 1].shape[0] for j, _ in members]
-        cand = np.concatenate([np.arange(first[j - 1], first[j]) for j, _ in members])
-        hops = np.repeat([len(p) for _, p in members], counts).astype(np.int64)
-        pad = np.array([[v - 1 for v in p] + [N] * (width - len(p)) for _, p in members])
-        paths = np.repeat(pad.astype(np.int64), counts, axis=0)
+        # The origins whose tree reaches i within P_i hops: tree paths are shortest paths,
+        # so the walk up j's tree from i takes dist(j -> i) steps; all members at once.
+        dist = g.hops_to(o.id)
+        js = np.array(sorted(k for k, h in dist.items() if h <= ch.P), dtype=np.int64)
+        hop = np.array([dist[int(k)] for k in js], dtype=np.int64)
+        width = int(hop.max())
+        pad = np.full((js.size, width), N, dtype=np.int64)
+        cur = np.full(js.size, o.id - 1, dtype=np.int64)
+        for s in range(width):
+            on = s < hop
+            pad[on, s] = cur[on]
+            cur[on] = up[js[on] - 1, cur[on]]
+        counts = sizes[js - 1]
+        offset = np.repeat(first[js - 1] - (np.cumsum(counts) - counts), counts)
+        cand = offset + np.arange(int(counts.sum()), dtype=np.int64)
+        hops = np.repeat(hop, counts)
+        paths = np.repeat(pad, counts, axis=0)
         Q = extend_basis(np.zeros((0, o.basis.shape[1])), T[o.id - 1][list(o.own_rows)])
-        R = U[cand]
-        for _ in range(2):  # twice (Kahan-Parlett), as pivot_rows does
-            R = R - (R @ Q.T) @ Q
-        # Rows inside span(T_i_alpha) can never be picked (the start's rows never are).
-        keep = np.sqrt(np.einsum("ij,ij->i", R, R)) > RANK_TOL
-        keep |= np.isin(cand, [index[(j, r)] for j, rs in ch.rows.items() for r in rs])
+        started = np.isin(cand, [index[(jj, r)] for jj, rs in ch.rows.items() for r in rs])
+        split = SplitRows.reduced(Us[cand], Q)
+        R: Array | None = None
+        if split is None:
+            R = U[cand]
+            for _ in range(2):  # twice (Kahan-Parlett), as pivot_rows does
+                R = R - (R @ Q.T) @ Q
+            # Rows inside span(T_i_alpha) can never be picked (the start's rows never are).
+            keep = np.sqrt(np.einsum("ij,ij->i", R, R)) > RANK_TOL
+            keep |= started
+            R = R[keep]
+        else:
+            keep = (split.res > RANK_TOL) | started
+            split = split.subset(keep)
         agents.append(
             _Agent(
                 id=o.id,
@@ -221,7 +278,8 @@ def _agents(
                 cand=cand[keep],
                 hops=hops[keep],
                 paths=paths[keep],
-                R=R[keep],
+                R=R,
+                split=split,
             )
         )
     return agents, index, label, parents
@@ -269,7 +327,7 @@ def _exact_search(
         found = []
         for S in itertools.combinations(range(a.cand.size), a.d):
             visited += 1
-            if _full_rank(a.R[list(S)]):
+            if _full_rank(a.rows(list(S))):
                 found.append(S)
         bases.append(np.array(found, dtype=np.int64).reshape(len(found), a.d))
     order = sorted(range(len(agents)), key=lambda k: (bases[k].shape[0], agents[k].id))
@@ -327,21 +385,20 @@ def shared_cost(choices: list[CNChoice], adj: Adjacency) -> int:
     -------
     ``sum_j sum_{(u, v) in tree_j} |U_j(u, v)|``.
     """
-    from fdo.topology.trees import out_tree, shared_loads
-
     needs: dict[int, dict[int, list[int]]] = {}
     for ch in choices:
         for j, r in ch.rows.items():
             needs.setdefault(j, {})[ch.id] = r
-    trees = [out_tree(adj, j, nd) for j, nd in sorted(needs.items())]
+    g = graph_of(adj)
+    trees = [out_tree(adj, j, nd, g) for j, nd in sorted(needs.items())]
     return sum(shared_loads(trees).values())
 
 
 def joint_cn_sets(
     obs: list[AgentObservability],
     adj: Adjacency,
+    start: list[CNChoice],
     budget: int = JOINT_BUDGET,
-    A: Array | None = None,
 ) -> JointResult:
     """The bandwidth objective: rows of every agent chosen jointly, minimising ``F``.
 
@@ -354,20 +411,14 @@ def joint_cn_sets(
     ----------
     obs : every agent's :class:`~fdo.topology.observability.AgentObservability`, in id order.
     adj : adjacency, ``adj[i-1][j-1] = 1`` iff ``i`` sends to ``j``.
+    start : the per-agent ``float-hops`` plan, ``choose_cn_sets(obs, adj, "float-hops")``
+        (:func:`~fdo.topology.cnsets.choose_cn_sets`): the search starts from it.
     budget : evaluations the exact search may spend (:data:`JOINT_BUDGET`).
-    A : the state matrix, optional: passed on to the float-hops start
-        (:func:`~fdo.topology.cnsets.choose_cn_sets`, its exact rank shortcut).
 
     Returns
     -------
     The :class:`JointResult`; its choices carry ``exact`` = the plan is proven optimal.
-
-    Raises
-    ------
-    NoComplementarySet
-        Naming every agent for which Assumption 2 fails.
     """
-    start = choose_cn_sets(obs, adj, "float-hops", A=A)
     agents, index, label, parents = _agents(obs, adj, start)
     use = _Use(len(label), len(obs))
     by_id = {ch.id: ch for ch in start}
