@@ -52,17 +52,23 @@ lock: $(STAMP)
 		pyproject.toml requirements/tools.in --extra dev -o $(LOCK)
 
 # Drift by name: the newest allowed releases, unlocked, through lint, types and the unit tests
-# (no swarms of processes). Reported, not blocking: make test is what must pass.
+# (no swarms of processes), when they differ from the lock (tools/same_as_lock.py names what
+# differs; the same versions are what make test tests). Reported, not blocking.
 test-latest:
 	rm -rf $(LATEST)
 	$(PYTHON) -m venv $(LATEST)
 	$(LATEST)/bin/pip install --quiet --upgrade pip
 	$(LATEST)/bin/pip install --quiet --upgrade -e '.[dev]'
 	@$(LATEST)/bin/pip list --format=freeze | grep -iE '^(numpy|scipy|mypy|ruff|pytest|eclipse-zenoh|typer)=' | tr '\n' ' '; echo
-	$(LATEST)/bin/ruff check .
-	$(LATEST)/bin/ruff format --check .
-	$(LATEST)/bin/python -m tools.typecheck
-	FDO_COMPILED=0 $(LATEST)/bin/pytest -q -m 'not slow and not netns and not docker'
+	@if $(LATEST)/bin/python -m tools.same_as_lock $(LOCK); then \
+		echo "test-latest: the newest allowed releases are the locked ones, which make test tests"; \
+	else \
+		set -e; \
+		$(LATEST)/bin/ruff check .; \
+		$(LATEST)/bin/ruff format --check .; \
+		$(LATEST)/bin/python -m tools.typecheck; \
+		FDO_COMPILED=0 $(LATEST)/bin/pytest -q -m 'not slow and not netns and not docker'; \
+	fi
 
 clean:
 	rm -rf $(VENV) $(LATEST) runs
