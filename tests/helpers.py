@@ -21,6 +21,7 @@ import pytest
 
 from fdo.config.scenario import Scenario, load_scenario
 from fdo.config.tomlwrite import dumps
+from fdo.engine.membership import EPOCH_GUARD
 from fdo.engine.record import RunRecord
 from fdo.study.metrics import CONVERGED
 
@@ -279,6 +280,22 @@ def real_time_or_xfail(m: dict[str, Any], steal: CpuSteal, frozen: int | None = 
         f"{os.cpu_count()} CPUs, over the {STEAL_XFAIL:.0%} allowed; load average "
         f"{os.getloadavg()[0]:.1f})"
     )
+
+
+def split_view_or_xfail(
+    views: dict[int, Any], starts: set[int], m: dict[str, Any], steal: CpuSteal
+) -> None:
+    """xfail a wall-clock run whose survivors started the new view at different samples only
+    when that is the host's doing: an agent fell behind by more than the epoch guard (so the
+    news reached it late) and the host stole more than :data:`STEAL_XFAIL` of the CPU."""
+    if len(starts) <= 1:
+        return
+    worst = max(a["latency_ms"]["max"] for a in m["agents"] if a.get("latency_ms"))
+    if worst > EPOCH_GUARD * 1e3 and steal.share is not None and steal.share > STEAL_XFAIL:
+        pytest.xfail(
+            f"views split {views}: an agent fell {worst:.0f} ms behind real time while the "
+            f"host stole {steal.share:.0%} of the CPU"
+        )
 
 
 def random_system(

@@ -22,11 +22,11 @@ from fdo.net.launcher import SwarmOptions, swarm_up
 from fdo.study.metrics import error_norms, evaluate
 from tests.helpers import (
     PAPER_DELAY,
-    STEAL_XFAIL,
     CpuSteal,
     kill_at,
     pids_of,
     real_time_or_xfail,
+    split_view_or_xfail,
     threshold,
     wall_kill_at,
 )
@@ -167,13 +167,7 @@ def test_wall_clock_an_agent_lost_outside_any_schedule_is_survived(tmp_path: Pat
     views = {a["id"]: a.get("views") for a in m["agents"] if a["id"] != 2}
     assert all(v and [(j, up) for j, up, _, _ in v] == [(2, False)] for v in views.values())
     starts = {v[0][3] for v in views.values()}
-    if len(starts) > 1:  # fair only if every agent heard the news within the guard
-        worst = max(a["latency_ms"]["max"] for a in m["agents"] if a.get("latency_ms"))
-        if worst > EPOCH_GUARD * 1e3 and steal.share is not None and steal.share > STEAL_XFAIL:
-            pytest.xfail(
-                f"views split {views}: an agent fell {worst:.0f} ms behind real time while "
-                f"the host stole {steal.share:.0%} of the CPU"
-            )
+    split_view_or_xfail(views, starts, m, steal)
     (k_view,) = starts
     # The plan without agent 2 relays agent 4's rows to agent 3 through agent 1 (two edges).
     assert f["long_routes"] == {"4 -> 1 -> 3": pytest.approx(2 * PAPER_DELAY)}
@@ -199,13 +193,7 @@ def test_wall_clock_kill_is_seen_within_100_ms_and_replanned(tmp_path: Path) -> 
     views = {a["id"]: a.get("views") for a in m["agents"] if a["id"] != 2}
     starts = {v[0][3] for v in views.values() if v}
     assert all(views.values()), views
-    if len(starts) > 1:  # fair only if every agent heard the news within the guard
-        worst = max(a["latency_ms"]["max"] for a in m["agents"] if a.get("latency_ms"))
-        if worst > EPOCH_GUARD * 1e3 and steal.share is not None and steal.share > STEAL_XFAIL:
-            pytest.xfail(
-                f"views split {views}: an agent fell {worst:.0f} ms behind real time while "
-                f"the host stole {steal.share:.0%} of the CPU"
-            )
+    split_view_or_xfail(views, starts, m, steal)
     assert len(starts) == 1, views
     # Liveliness: the killed process's connections close; a survivor sees its token go
     # (14-33 ms measured on an idle host).
